@@ -1,0 +1,181 @@
+"""Knowledge K: what the learner knows about each fidelity's model, and how well.
+
+For every fidelity d and state-action pair (s, a) the learner keeps the sample count, the
+count of each observed outcome (next state, terminal) - normalised, these are T-hat - and
+a running average of the reward (R-hat). A pair is *known* once its count reaches the
+KWIK threshold ``m``; until then it is unknown (the KWIK "bottom").
+
+The knowledge-based shaping term of the marginal update (the KMDP's R(s, a, K)) lives in
+``KnowledgeBase.shaping``, apart from the learned reward, so later samples never average
+it away.
+
+States are indexed as they are discovered (``StateIndex``); arrays grow with them, so
+planning works on the explored part of the state space only (the paper's S-hat).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mfrl.protocol.simulator import State
+
+
+def known_threshold(epsilon: float, delta: float) -> int:
+    """KWIK known threshold m(epsilon, delta) from the Hoeffding bound.
+
+    For n i.i.d. samples of a quantity bounded in [0, 1] (here each outcome indicator,
+    whose mean is T(s'|s, a), and the reward rescaled to [0, 1]),
+    P(|mean - expectation| >= epsilon) <= 2 exp(-2 n epsilon^2). Asking this to be at most
+    delta gives
+
+        m = ceil( ln(2 / delta) / (2 epsilon^2) ).
+
+    With the paper's epsilon = 0.25, delta = 0.5: m = ceil(ln 4 / 0.125) = 12.
+    """
+    if not 0.0 < epsilon:
+        raise ValueError(f"epsilon must be positive, got {epsilon}")
+    if not 0.0 < delta < 1.0:
+        raise ValueError(f"delta must be in (0, 1), got {delta}")
+    return max(1, math.ceil(math.log(2.0 / delta) / (2.0 * epsilon**2)))
+
+
+class StateIndex:
+    """States in order of discovery: tuple -> row index, and back."""
+
+    def __init__(self) -> None:
+        self._index: dict[State, int] = {}
+        self.states: list[State] = []
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    def __contains__(self, state: State) -> bool:
+        return state in self._index
+
+    def get(self, state: State) -> int | None:
+        return self._index.get(state)
+
+    def add(self, state: State) -> int:
+        """The index of ``state``, adding it if new."""
+        i = self._index.get(state)
+        if i is None:
+            i = self._index[state] = len(self.states)
+            self.states.append(state)
+        return i
+
+
+def _grown(a: np.ndarray, rows: int, fill: float | int = 0) -> np.ndarray:
+    out = np.full((rows, *a.shape[1:]), fill, dtype=a.dtype)
+    out[: a.shape[0]] = a
+    return out
+
+
+class Knowledge:
+    """K_d for one fidelity: counts, outcome counts and reward averages per pair.
+
+    Outcomes are stored flat (one slot per distinct (pair, next state, terminal)), which
+    is the sparse transition model value iteration consumes without a Python loop.
+    """
+
+    def __init__(self, n_actions: int, m: int, capacity: int = 64) -> None:
+        self.n_actions = n_actions
+        self.m = m
+        self.count = np.zeros((capacity, n_actions), dtype=np.int64)
+        self.reward_sum = np.zeros((capacity, n_actions), dtype=np.float64)
+        self._slots: dict[tuple[int, int, bool], int] = {}
+        self._by_pair: dict[int, list[int]] = {}
+        self.out_pair = np.zeros(capacity, dtype=np.int64)  # flat pair s * A + a
+        self.out_next = np.zeros(capacity, dtype=np.int64)
+        self.out_terminal = np.zeros(capacity, dtype=bool)
+        self.out_count = np.zeros(capacity, dtype=np.int64)
+        self.n_outcomes = 0
+
+    def grow(self, rows: int) -> None:
+        if rows > self.count.shape[0]:
+            self.count = _grown(self.count, rows)
+            self.reward_sum = _grown(self.reward_sum, rows)
+
+    def known(self, s: int, a: int) -> bool:
+        return bool(self.count[s, a] >= self.m)
+
+    def known_mask(self, rows: int) -> np.ndarray:
+        return self.count[:rows] >= self.m
+
+    def update(self, s: int, a: int, s_next: int, reward: float, terminal: bool) -> bool:
+        """Add one sample of (s, a); return True if this sample made the pair known."""
+        pair = s * self.n_actions + a
+        key = (pair, s_next, bool(terminal))
+        slot = self._slots.get(key)
+        if slot is None:
+            slot = self._slots[key] = self.n_outcomes
+            self.n_outcomes += 1
+            if slot >= self.out_pair.shape[0]:
+                cap = 2 * self.out_pair.shape[0]
+                self.out_pair = _grown(self.out_pair, cap)
+                self.out_next = _grown(self.out_next, cap)
+                self.out_terminal = _grown(self.out_terminal, cap)
+                self.out_count = _grown(self.out_count, cap)
+            self.out_pair[slot], self.out_next[slot], self.out_terminal[slot] = pair, s_next, terminal
+            self._by_pair.setdefault(pair, []).append(slot)
+        self.out_count[slot] += 1
+        self.count[s, a] += 1
+        self.reward_sum[s, a] += reward
+        return bool(self.count[s, a] == self.m)
+
+    def observed(self, s: int, a: int, s_next: int) -> bool:
+        """Has (s, a) -> s_next ever been sampled in this fidelity?"""
+        pair = s * self.n_actions + a
+        return (pair, s_next, False) in self._slots or (pair, s_next, True) in self._slots
+
+    def t_hat(self, s: int, a: int) -> dict[tuple[int, bool], float]:
+        """T-hat(. | s, a) as {(next index, terminal): probability} (empty if never sampled)."""
+        n = self.count[s, a]
+        slots = self._by_pair.get(s * self.n_actions + a, [])
+        return {(int(self.out_next[k]), bool(self.out_terminal[k])): self.out_count[k] / n for k in slots}
+
+    def r_hat(self, rows: int) -> np.ndarray:
+        """R-hat(s, a), the running average reward (0 where never sampled)."""
+        n = self.count[:rows]
+        return np.divide(self.reward_sum[:rows], n, out=np.zeros(n.shape), where=n > 0)
+
+    def outcomes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(pair, next, terminal, count) arrays of every distinct observed outcome."""
+        k = self.n_outcomes
+        return self.out_pair[:k], self.out_next[:k], self.out_terminal[:k], self.out_count[:k]
+
+
+class KnowledgeBase:
+    """K over all fidelities (index 0 = lowest), the shared state index, and the shaping term."""
+
+    def __init__(self, n_fidelities: int, n_actions: int, m: int) -> None:
+        self.states = StateIndex()
+        self.n_actions = n_actions
+        self.levels = [Knowledge(n_actions, m) for _ in range(n_fidelities)]
+        self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
+
+    @property
+    def capacity(self) -> int:
+        return self.shaping.shape[0]
+
+    def index(self, state: State) -> int:
+        """Row of ``state``, growing every array when a new state is discovered."""
+        i = self.states.add(state)
+        if i >= self.capacity:
+            rows = 2 * self.capacity
+            self.shaping = _grown(self.shaping, rows)
+            for k in self.levels:
+                k.grow(rows)
+        return i
+
+    def known_at(self, d: int, s: int, a: int) -> bool:
+        """Known at fidelity d: K_{d'} knows (s, a) for some d' >= d (information passed down)."""
+        return any(k.known(s, a) for k in self.levels[d:])
+
+    def source(self, d: int) -> np.ndarray:
+        """For each pair, the highest fidelity d' >= d that knows it, or -1 (Alg. 1, plan)."""
+        rows = len(self.states)
+        src = np.full((rows, self.n_actions), -1, dtype=np.int64)
+        for dd in range(d, len(self.levels)):
+            src[self.levels[dd].known_mask(rows)] = dd
+        return src

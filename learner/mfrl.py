@@ -1,0 +1,304 @@
+"""MF-RL-falsify (Algorithm 1 of the paper); with one fidelity it is the appendix's KWIK.
+
+Read this next to Algorithm 1. Fidelities are indexed 0 .. D-1 here (the paper's 1 .. D).
+
+    search(s, n)        run n trajectories from s, collect failure scenarios, check each
+                        for plausibility in fidelity D as it is found
+    evaluate_state(s)   one trajectory: switch fidelity down / sample / switch up
+    plan(d)             value iteration at fidelity d with knowledge passed down (pairs
+                        known at d' >= d use K_d') and up (unknown pairs valued
+                        Q_{d-1}(rho(s), a) + beta_{d-1}, or R_max / (1 - gamma) at d = 0)
+    marginal_update(f)  on a converged trajectory, lower the reward of the pair with the
+                        largest best-versus-second-best gap by R_inc, and replan
+
+Decisions where the paper is silent (see README, "Decisions"):
+
+* "known at d" means known at some d' >= d (the paper's plan() copies K_d' into K_d; we
+  read through instead of copying). K_d is updated only while (s, a) is unknown at d.
+* The in-fidelity test (|Q_d - Q_{d-1}| <= beta over the pairs known at d) decides whether
+  the lower fidelity's values stand in for the unknown pairs of d (Q_{d-1} + beta); when it
+  fails, those pairs fall back to the uninformed R_max / (1 - gamma).
+* rho maps a state of fidelity d to fidelity d-1 and is used where the paper writes it
+  (the heuristic and the move-down test); trajectories keep their state across a switch.
+* m_k, m_u, change_d and d persist across trajectories (the paper initialises them once).
+* A trajectory is converged when each of its pairs is known at the fidelity it was sampled
+  in. The shaping term of the marginal update is one table shared by all fidelities.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from mfrl.learner.knowledge import KnowledgeBase, known_threshold
+from mfrl.learner.planner import PlannerSettings, PlanningModel, greedy, marginal, value_iteration
+from mfrl.learner.plausibility import PlausibilityChecker
+from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
+from mfrl.learner.seeding import SeedStream
+from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol.simulator import Simulator, State
+
+Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
+
+
+def identity_rho(d: int, state: State) -> State:
+    return state
+
+
+@dataclass
+class Trajectory:
+    steps: list[Step]
+    converged: bool
+
+    @property
+    def failed(self) -> bool:
+        return bool(self.steps) and self.steps[-1].failure
+
+
+class MFRLFalsify:
+    """The learner. ``simulators`` run from the lowest fidelity to the highest (D)."""
+
+    def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
+                 settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
+                 algorithm: str | None = None) -> None:
+        if not simulators:
+            raise ValueError("MF-RL-falsify needs at least one simulator")
+        self.sims = simulators
+        self.settings = settings or LearnerSettings()
+        infos = [sim.info() for sim in simulators]
+        self.names = fidelity_names or [i.fidelity for i in infos]
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"fidelity names must be distinct, got {self.names}")
+        n_actions = {i.n_actions for i in infos}
+        if len(n_actions) != 1:
+            raise ValueError(f"all fidelities must have the same number of actions, got {sorted(n_actions)}")
+        self.D = len(simulators)
+        self.A = n_actions.pop()
+        self.algorithm = algorithm or ("mf" if self.D > 1 else "sf")
+        self.seed = seed
+        self.rho = rho
+        s = self.settings
+        self.beta = s.betas(self.D)
+        self.planner = PlannerSettings(gamma=s.gamma, tolerance=s.vi_tolerance, max_sweeps=s.vi_max_sweeps)
+        self.r_max = max(i.reward_max for i in infos)
+        self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
+        self.m = known_threshold(s.epsilon, s.delta)
+
+        # initialize: K, Q_d, change_d = false, d = 1, m_k = m_u = 0
+        self.K = KnowledgeBase(self.D, self.A, self.m)
+        self.Q = [np.full((self.K.capacity, self.A), self._unknown_fill(d)) for d in range(self.D)]
+        self.change_d = False
+        self.d = 0
+        self.m_k = self.m_u = 0
+
+        self.samples = [0] * self.D
+        self.search_seeds = SeedStream(seed, "search")
+        self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
+                                                self.K.states, s.plausibility_samples, seed)
+        self.replans = 0
+        self.plan_seconds: list[float] = []
+        self.in_fidelity = [True] * self.D
+
+    # -- search(s, n) -------------------------------------------------------------------
+
+    def search(self, s0: State, n: int, on_iteration: Callable[[IterationRecord], None] | None = None,
+               should_stop: Callable[[], bool] | None = None) -> SearchResult:
+        start = time.perf_counter()
+        failures: dict[tuple, FailureScenario] = {}
+        log: list[IterationRecord] = []
+        failed_iterations = 0
+        first_hf: int | None = None
+        first_iter: int | None = None
+        stopped = False
+        for i in range(1, n + 1):
+            if should_stop is not None and should_stop():
+                stopped = True
+                break
+            f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+            if f.failed:
+                failed_iterations += 1
+                key = scenario_key(f.steps)
+                if key in failures:
+                    failures[key].times_found += 1
+                else:
+                    bad = self.plausibility.check(f.steps)
+                    failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
+                    if not bad and first_hf is None:
+                        first_hf, first_iter = self.high_fidelity_samples, i
+            record = IterationRecord(
+                iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
+                failures=failed_iterations, distinct_failures=len(failures),
+                plausible_failures=sum(x.plausible for x in failures.values()),
+                fidelity=self.names[self.d], converged=f.converged, failed=f.failed)
+            log.append(record)
+            if on_iteration is not None:
+                on_iteration(record)
+        # The paper filters at the end of search: re-judge against D's final knowledge.
+        for fs in failures.values():
+            if not fs.plausible:
+                fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
+                fs.plausible = not fs.implausible_steps
+                if fs.plausible and first_hf is None:
+                    first_hf, first_iter = self.high_fidelity_samples, len(log)
+        return SearchResult(
+            algorithm=self.algorithm, iterations=len(log), seed=self.seed, initial_state=s0,
+            fidelities=list(self.names), samples=self.sample_counts(),
+            plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
+            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, log=log,
+            wall_time_s=time.perf_counter() - start, stopped_early=stopped)
+
+    # -- evaluateState(s) ---------------------------------------------------------------
+
+    def evaluate_state(self, s: State) -> Trajectory:
+        K, t_max = self.K, self.settings.t_max
+        f: list[Step] = []
+        si = K.index(s)
+        terminal = False
+        while not terminal and len(f) < t_max:
+            d = self.d
+            a = greedy(self._q(d)[si])
+            if (d > 0 and self.change_d and self.m_u >= self.settings.m_unknown
+                    and not K.known_at(d - 1, K.index(self.rho(d, s)), a)):
+                self.Q[d - 1] = self.plan(d - 1)
+                self._switch(d - 1)
+                continue
+
+            t = self.sims[d].sample(s, a, self.search_seeds.next())
+            self.samples[d] += 1
+            s_next = t.next_state
+            sn = K.index(s_next)
+            if not K.known_at(d, si, a):
+                self.m_u, self.m_k = self.m_u + 1, 0
+                if K.levels[d].update(si, a, sn, t.reward, t.terminal):
+                    self.change_d = True
+                    self.Q[d] = self.plan(d)
+            else:
+                self.m_k, self.m_u = self.m_k + 1, 0
+            f.append(Step(s, a, s_next, t.reward, self.names[d], t.failure))
+            s, si, terminal = s_next, sn, t.terminal
+
+            if d < self.D - 1 and self.m_k >= self.settings.m_known:
+                self.Q[d + 1] = self.plan(d + 1)
+                self._switch(d + 1)
+                self.change_d = False
+
+        converged = self.is_converged(f)
+        if converged and self.settings.r_inc > 0:
+            self.marginal_update(f)
+        return Trajectory(f, converged)
+
+    def _switch(self, d: int) -> None:
+        self.d = d
+        self.m_k = self.m_u = 0
+
+    def is_converged(self, f: list[Step]) -> bool:
+        level = {name: i for i, name in enumerate(self.names)}
+        index = self.K.states.get
+        return bool(f) and all(self.K.known_at(level[st.fidelity], index(st.state), st.action) for st in f)
+
+    # -- plan(d) ------------------------------------------------------------------------
+
+    def plan(self, d: int) -> np.ndarray:
+        """Value iteration on fidelity d's knowledge model, warm-started from Q_d."""
+        start = time.perf_counter()
+        model = self.planning_model(d, use_lower=self.settings.fidelity_check is False or self.in_fidelity[d])
+        result = value_iteration(model, self.Q[d], self.planner)
+        if d > 0 and self.settings.fidelity_check:
+            in_fid = self.fidelity_gap(d, result.q, model.known) <= self.beta[d - 1]
+            if in_fid != self.in_fidelity[d]:
+                self.in_fidelity[d] = in_fid
+                model = self.planning_model(d, use_lower=in_fid)
+                result = value_iteration(model, result.q, self.planner)
+        self.replans += 1
+        self.plan_seconds.append(time.perf_counter() - start)
+        return self._padded(result.q, self._unknown_fill(d))
+
+    def planning_model(self, d: int, use_lower: bool = True) -> PlanningModel:
+        """The MDP that fidelity d plans on: Alg. 1's plan(d) before P.train."""
+        K, rows, A = self.K, len(self.K.states), self.A
+        src = K.source(d)  # highest d' >= d knowing each pair, -1 if none
+        src_flat = src.reshape(-1)
+        reward = np.zeros((rows, A))
+        pairs, nexts, probs, terms = [], [], [], []
+        for dd in range(d, self.D):
+            level = K.levels[dd]
+            mine = src == dd
+            reward[mine] = level.r_hat(rows)[mine]
+            pair, nxt, term, count = level.outcomes()
+            keep = src_flat[pair] == dd
+            pairs.append(pair[keep])
+            nexts.append(nxt[keep])
+            terms.append(term[keep])
+            probs.append(count[keep] / level.count[:rows].reshape(-1)[pair[keep]])
+        reward += K.shaping[:rows]
+        return PlanningModel(
+            n_states=rows, n_actions=A, known=src >= 0, reward=reward,
+            heuristic=self.heuristic(d, rows) if use_lower else np.full((rows, A), self.v_max),
+            out_pair=np.concatenate(pairs), out_next=np.concatenate(nexts),
+            out_prob=np.concatenate(probs), out_terminal=np.concatenate(terms))
+
+    def heuristic(self, d: int, rows: int) -> np.ndarray:
+        """Value of pairs unknown at d: Q_{d-1}(rho(s), a) + beta_{d-1}, or R_max/(1-gamma)."""
+        if d == 0:
+            return np.full((rows, self.A), self.v_max)
+        return self._q(d - 1)[self._rho_rows(d, rows)] + self.beta[d - 1]
+
+    def fidelity_gap(self, d: int, q_d: np.ndarray, known: np.ndarray) -> float:
+        """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none)."""
+        if not known.any():
+            return 0.0
+        rows = q_d.shape[0]
+        q_lower = self._q(d - 1)[self._rho_rows(d, rows)]
+        return float(np.max(np.abs(q_d[known] - q_lower[known])))
+
+    # -- marginalUpdate(f) --------------------------------------------------------------
+
+    def marginal_update(self, f: list[Step]) -> tuple[State, int] | None:
+        """Lower R(t) by R_inc for the step t of f with the largest marginal; replan Q_d."""
+        q = self._q(self.d)
+        m_max, target = 0.0, None
+        for st in f:
+            si = self.K.states.get(st.state)
+            m = marginal(q[si])
+            if m > m_max:
+                m_max, target = m, (si, st.action)
+        if target is None:
+            return None
+        self.K.shaping[target] -= self.settings.r_inc
+        self.Q[self.d] = self.plan(self.d)
+        return self.K.states.states[target[0]], target[1]
+
+    # -- accounting and helpers --------------------------------------------------------
+
+    @property
+    def high_fidelity_samples(self) -> int:
+        """Every sample of fidelity D so far: search and plausibility checks together."""
+        return self.samples[-1] + self.plausibility.samples
+
+    def sample_counts(self) -> dict[str, int]:
+        return dict(zip(self.names, self.samples))
+
+    def _unknown_fill(self, d: int) -> float:
+        """What plan(d) gives a state with no known pair: R_max/(1-gamma) + sum of betas below d."""
+        return self.v_max + sum(self.beta[:d])
+
+    def _padded(self, q: np.ndarray, fill: float) -> np.ndarray:
+        out = np.full((self.K.capacity, self.A), fill)
+        out[: q.shape[0]] = q
+        return out
+
+    def _q(self, d: int) -> np.ndarray:
+        """Q_d, grown to the current state capacity (new rows: all pairs unknown)."""
+        if self.Q[d].shape[0] < self.K.capacity:
+            self.Q[d] = self._padded(self.Q[d], self._unknown_fill(d))
+        return self.Q[d]
+
+    def _rho_rows(self, d: int, rows: int) -> np.ndarray:
+        if self.rho is identity_rho:
+            return np.arange(rows)
+        states = self.K.states.states
+        mapped = [self.K.index(self.rho(d, states[i])) for i in range(rows)]
+        self._q(d - 1)
+        return np.asarray(mapped, dtype=np.int64)

@@ -1,0 +1,63 @@
+"""isPlausible(f, D): can every transition of a failure scenario happen in fidelity D?
+
+A step is plausible in the highest fidelity D if
+
+1. it was sampled in D itself, or
+2. D's knowledge has observed the same transition (s, a) -> s', or
+3. sampling D from s with a, up to ``max_samples`` times, produces s'.
+
+Samples of (3) are counted apart from search samples and never enter the learner's
+knowledge, so checking a scenario as soon as it is found does not change the search.
+Their seeds depend only on (run seed, state, action, draw number), and the draws are kept
+per pair, so a transition's verdict does not depend on when it is checked: the final set
+equals the paper's filter at the end of search (``recheck`` applies rule 2 once more with
+D's final knowledge).
+"""
+from __future__ import annotations
+
+from mfrl.learner.knowledge import Knowledge, StateIndex
+from mfrl.learner.results import Step
+from mfrl.learner.seeding import derived_seed
+from mfrl.protocol.simulator import Simulator, State
+
+
+class PlausibilityChecker:
+    def __init__(self, sim: Simulator, fidelity: str, knowledge: Knowledge, states: StateIndex,
+                 max_samples: int, seed: int) -> None:
+        self.sim = sim
+        self.fidelity = fidelity
+        self.knowledge = knowledge
+        self.states = states
+        self.max_samples = max_samples
+        self.seed = seed
+        self.samples = 0
+        self._draws: dict[tuple[State, int], list[State]] = {}
+
+    def _observed_in_d(self, step: Step) -> bool:
+        s, s_next = self.states.get(step.state), self.states.get(step.next_state)
+        return s is not None and s_next is not None and self.knowledge.observed(s, step.action, s_next)
+
+    def step_plausible(self, step: Step) -> bool:
+        if step.fidelity == self.fidelity or self._observed_in_d(step):
+            return True
+        pair = (step.state, step.action)
+        draws = self._draws.setdefault(pair, [])
+        if step.next_state in draws:
+            return True
+        s_index = self.states.get(step.state)
+        assert s_index is not None, "a scenario's states are always indexed"
+        while len(draws) < self.max_samples:
+            z = derived_seed(self.seed, "plausibility", s_index, step.action, len(draws))
+            draws.append(self.sim.sample(step.state, step.action, z).next_state)
+            self.samples += 1
+            if draws[-1] == step.next_state:
+                return True
+        return False
+
+    def check(self, steps: list[Step]) -> list[int]:
+        """Indices of the implausible steps (empty: the scenario is plausible)."""
+        return [i for i, step in enumerate(steps) if not self.step_plausible(step)]
+
+    def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
+        """Re-judge implausible steps against D's current knowledge (no new samples)."""
+        return [i for i in implausible if not self._observed_in_d(steps[i])]

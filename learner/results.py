@@ -1,0 +1,135 @@
+"""What a search returns: failure scenarios, sample accounting, and a per-iteration log."""
+from __future__ import annotations
+
+import platform
+import sys
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from typing import Any
+
+from mfrl.protocol.simulator import State
+
+
+@dataclass(frozen=True)
+class Step:
+    """One transition of a trajectory, with the fidelity that produced it."""
+
+    state: State
+    action: int
+    next_state: State
+    reward: float
+    fidelity: str
+    failure: bool = False
+
+
+@dataclass
+class FailureScenario:
+    """A trajectory that ended in failure, and its plausibility in the highest fidelity."""
+
+    steps: list[Step]
+    first_found_at_iteration: int
+    plausible: bool
+    times_found: int = 1
+    implausible_steps: list[int] = field(default_factory=list)
+
+    @property
+    def key(self) -> tuple:
+        return scenario_key(self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "plausible": self.plausible,
+            "first_found_at_iteration": self.first_found_at_iteration,
+            "times_found": self.times_found,
+            "implausible_steps": list(self.implausible_steps),
+            "fidelities": sorted({s.fidelity for s in self.steps}),
+            "steps": [
+                {"state": list(s.state), "action": s.action, "next_state": list(s.next_state),
+                 "reward": s.reward, "fidelity": s.fidelity}
+                for s in self.steps
+            ],
+        }
+
+
+def scenario_key(steps: list[Step]) -> tuple:
+    """Two failures are the same scenario when their (s, a, s') sequences are equal."""
+    return tuple((s.state, s.action, s.next_state) for s in steps)
+
+
+@dataclass
+class IterationRecord:
+    """The per-iteration log line (all counts cumulative up to the end of the iteration)."""
+
+    iteration: int
+    samples: dict[str, int]
+    plausibility_samples: int
+    failures: int  # iterations that ended in a failure
+    distinct_failures: int
+    plausible_failures: int  # distinct scenarios that passed the plausibility check
+    fidelity: str  # fidelity in use at the end of the iteration
+    converged: bool  # every pair of the trajectory was known
+    failed: bool  # this iteration's trajectory ended in a failure
+
+
+@dataclass
+class SearchResult:
+    algorithm: str
+    iterations: int
+    seed: int
+    initial_state: State
+    fidelities: list[str]
+    samples: dict[str, int]
+    plausibility_samples: int
+    failures: list[FailureScenario]
+    first_failure_high_fidelity_samples: int | None
+    first_failure_iteration: int | None
+    log: list[IterationRecord]
+    config: dict[str, Any] = field(default_factory=dict)
+    versions: dict[str, str] = field(default_factory=dict)
+    wall_time_s: float = 0.0
+    stopped_early: bool = False
+
+    @property
+    def plausible_failures(self) -> list[FailureScenario]:
+        return [f for f in self.failures if f.plausible]
+
+    def to_dict(self, *, with_log: bool = True) -> dict[str, Any]:
+        out = {
+            "algorithm": self.algorithm,
+            "iterations": self.iterations,
+            "seed": self.seed,
+            "initial_state": list(self.initial_state),
+            "fidelities": list(self.fidelities),
+            "samples": dict(self.samples),
+            "plausibility_samples": self.plausibility_samples,
+            "high_fidelity_samples_total": self.samples[self.fidelities[-1]] + self.plausibility_samples,
+            "first_failure_high_fidelity_samples": self.first_failure_high_fidelity_samples,
+            "first_failure_iteration": self.first_failure_iteration,
+            "n_failures": len(self.failures),
+            "n_plausible_failures": len(self.plausible_failures),
+            "failures": [f.to_dict() for f in self.failures],
+            "stopped_early": self.stopped_early,
+            "wall_time_s": round(self.wall_time_s, 4),
+            "config": self.config,
+            "versions": self.versions,
+        }
+        if with_log:
+            out["log"] = [asdict(r) for r in self.log]
+        return out
+
+    def comparable(self) -> dict[str, Any]:
+        """The result without what legitimately differs between identical runs (timings)."""
+        d = self.to_dict()
+        d.pop("wall_time_s")
+        return d
+
+
+def versions() -> dict[str, str]:
+    """Versions of everything that could change a result."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for dist in ("mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out

@@ -1,0 +1,71 @@
+"""The one error hierarchy of mfrl-falsify.
+
+Every error that can cross the wire carries a stable ``code`` (a short string) and a
+human-readable message. A remote error reply is re-raised on the learner side as the
+class registered for its code, so local and remote failures look the same.
+"""
+from __future__ import annotations
+
+
+class MfrlError(Exception):
+    """Base class: every error of this project has a code and a message."""
+
+    code = "internal"
+
+    def __init__(self, message: str, *, code: str | None = None) -> None:
+        super().__init__(message)
+        if code is not None:
+            self.code = code
+
+    @property
+    def message(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+class ConfigError(MfrlError):
+    """A configuration file or option is wrong (unknown key, wrong type, bad value)."""
+
+    code = "config"
+
+
+class SimulatorError(MfrlError):
+    """A simulator rejected a request or failed while serving it."""
+
+    code = "simulator"
+
+
+class InvalidRequest(SimulatorError):
+    """A request names a state, action or seed the simulator cannot take."""
+
+    code = "invalid_request"
+
+
+class ProtocolError(MfrlError):
+    """A message is malformed, of an unknown version, or otherwise not ours."""
+
+    code = "protocol"
+
+
+class SimulatorUnavailable(SimulatorError):
+    """No instance of the named simulator answered (absent, killed or frozen)."""
+
+    code = "unavailable"
+
+
+class SimulatorTimeout(SimulatorUnavailable):
+    """The simulator did not reply within the timeout."""
+
+    code = "timeout"
+
+
+ERRORS_BY_CODE: dict[str, type[MfrlError]] = {
+    cls.code: cls
+    for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, ProtocolError,
+                SimulatorUnavailable, SimulatorTimeout)
+}
+
+
+def error_from_code(code: str, message: str) -> MfrlError:
+    """Rebuild the error class registered for ``code`` (unknown codes keep their code)."""
+    cls = ERRORS_BY_CODE.get(code, MfrlError)
+    return cls(message, code=code)

@@ -1,0 +1,118 @@
+"""A conformance checker any simulator author can run on their own simulator.
+
+    from mfrl.services.conformance import check_simulator
+    report = check_simulator(MySimulator())
+    assert report.ok, report
+
+It checks what the learner relies on: a well-formed ``info``; ``reset`` returns valid
+states and is a function of its seed; ``sample`` called after ``reset`` accepts every
+action in range, returns valid transitions, is a function of (state, action, seed) alone
+(no hidden state carried between calls, so calls may come in any order); rejects an
+out-of-range action and an invalid state with ``InvalidRequest``; a failure is terminal;
+rewards lie within the announced bounds.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from mfrl.protocol.errors import InvalidRequest
+from mfrl.protocol.simulator import Simulator, SimulatorInfo, Transition
+
+
+@dataclass
+class ConformanceReport:
+    simulator: str
+    problems: list[str] = field(default_factory=list)
+    checks: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def __str__(self) -> str:
+        head = f"{self.simulator}: {self.checks} checks, {len(self.problems)} problems"
+        return "\n".join([head, *("  - " + p for p in self.problems)])
+
+
+def _transition_problems(info: SimulatorInfo, t: object, where: str) -> list[str]:
+    if not isinstance(t, Transition):
+        return [f"{where}: sample returned {type(t).__name__}, expected Transition"]
+    out = []
+    if not info.state_space.contains(t.next_state):
+        out.append(f"{where}: next_state {t.next_state!r} is not a valid state (tuple of ints within the state space)")
+    if not isinstance(t.reward, float) or not math.isfinite(t.reward):
+        out.append(f"{where}: reward {t.reward!r} is not a finite float")
+    elif not info.reward_min - 1e-9 <= t.reward <= info.reward_max + 1e-9:
+        out.append(f"{where}: reward {t.reward} outside the announced bounds [{info.reward_min}, {info.reward_max}]")
+    if type(t.terminal) is not bool or type(t.failure) is not bool:
+        out.append(f"{where}: terminal and failure must be bools")
+    elif t.failure and not t.terminal:
+        out.append(f"{where}: a failure must be terminal")
+    if not isinstance(t.info, dict) or not all(isinstance(k, str) for k in t.info):
+        out.append(f"{where}: info must be a dict with str keys")
+    return out
+
+
+def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> ConformanceReport:
+    """Run the conformance checks; collect every problem rather than stop at the first."""
+    report = ConformanceReport(simulator=type(sim).__name__)
+    p = report.problems
+
+    def check(cond: bool, msg: str) -> bool:
+        report.checks += 1
+        if not cond:
+            p.append(msg)
+        return cond
+
+    if not check(isinstance(sim, Simulator), "does not implement info(), reset(seed), sample(state, action, seed)"):
+        return report
+    info = sim.info()
+    if not check(isinstance(info, SimulatorInfo), f"info() returned {type(info).__name__}, expected SimulatorInfo"):
+        return report
+    report.simulator = f"{info.name}/{info.fidelity}"
+    check(bool(info.name) and "/" not in info.name and "*" not in info.name, f"info.name {info.name!r} must be non-empty, without '/' or '*'")
+    check(bool(info.fidelity) and "/" not in info.fidelity and "*" not in info.fidelity, f"info.fidelity {info.fidelity!r} must be non-empty, without '/' or '*'")
+    check(type(info.n_actions) is int and info.n_actions >= 1, f"info.n_actions {info.n_actions!r} must be a positive int")
+    check(info.reward_min <= info.reward_max, "info.reward_min exceeds info.reward_max")
+    check(not info.action_names or len(info.action_names) == info.n_actions, "info.action_names must name every action or be empty")
+
+    for k in range(n_starts):
+        z = seed + k
+        s = sim.reset(z)
+        if not check(info.state_space.contains(s), f"reset({z}) returned {s!r}, not a valid state"):
+            continue
+        check(sim.reset(z) == s, f"reset({z}) is not a function of its seed")
+        for a in range(info.n_actions):
+            t1 = sim.sample(s, a, 1000 * k + a)
+            problems = _transition_problems(info, t1, f"sample({s}, {a}, {1000 * k + a})")
+            report.checks += 1
+            p.extend(problems)
+            if problems:
+                continue
+            # interleave another call: a generative model keeps no hidden state between calls
+            sim.sample(s, (a + 1) % info.n_actions, 7 + k)
+            t2 = sim.sample(s, a, 1000 * k + a)
+            check(t1 == t2, f"sample({s}, {a}, seed) gave different transitions for the same seed")
+            if not t1.terminal:
+                t3 = sim.sample(t1.next_state, a, 3 + k)
+                p.extend(_transition_problems(info, t3, f"sample({t1.next_state}, {a}, 3)"))
+
+    s0 = sim.reset(seed)
+    for bad_action in (-1, info.n_actions):
+        try:
+            sim.sample(s0, bad_action, 0)
+            check(False, f"sample accepted the out-of-range action {bad_action} (must raise InvalidRequest)")
+        except InvalidRequest:
+            check(True, "")
+        except Exception as e:  # noqa: BLE001 - any other exception is the problem reported
+            check(False, f"out-of-range action {bad_action} raised {type(e).__name__}, expected InvalidRequest")
+    bad_state = tuple(h + 1 for h in info.state_space.high)
+    try:
+        sim.sample(bad_state, 0, 0)
+        check(False, f"sample accepted the invalid state {bad_state} (must raise InvalidRequest)")
+    except InvalidRequest:
+        check(True, "")
+    except Exception as e:  # noqa: BLE001
+        check(False, f"invalid state {bad_state} raised {type(e).__name__}, expected InvalidRequest")
+    return report

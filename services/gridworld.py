@@ -1,0 +1,258 @@
+"""The paper's grid world (Section IV): an adversary tries to intercept a myopic SUT.
+
+State ``(sut_x, sut_y, adv_x, adv_y)``. The learner's action moves the adversary one cell
+north, east, south, west, or stays; a move off the grid is a stay. The system under test
+(SUT) moves at the same time, myopically (see ``sut_action``).
+
+Fidelities differ only in transitions: in ``high`` fidelity an agent standing in a puddle
+reaches the cell it aims for with probability ``puddle_success`` and otherwise stays; in
+``low`` fidelity puddles do not affect transitions (they still cost the adversary reward).
+
+Decisions where the paper is silent (all are parameters where that makes sense):
+
+* distance is Manhattan distance, for the SUT's choice and the adversary's penalty;
+* the SUT picks, among the moves N, E, S, W, stay that stay on the grid and do not enter
+  the adversary's current cell, the one whose target is nearest its goal, ties broken in
+  that order (so it never walks into the adversary, and swapping cells cannot happen);
+* failure: both agents end the step in the same cell;
+* reward per step: ``-distance_weight * dist(sut', adv')``, ``puddle_penalty`` if the
+  adversary ends in a puddle, ``goal_penalty`` if the SUT reaches its goal without a
+  failure, ``failure_reward`` on a failure;
+* terminal: failure or the SUT at its goal (the learner enforces ``t_max``);
+* default layout: 4x4, goal (3, 3), puddles on the centre 2x2 block, which every path
+  of the adversary across the grid and most SUT paths must reckon with;
+* randomness: two uniforms per step drawn from the sample's seed with splitmix64 (fast,
+  and the same in any language).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mfrl.protocol.errors import InvalidRequest
+from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
+
+MOVES: tuple[tuple[int, int], ...] = ((0, 1), (1, 0), (0, -1), (-1, 0), (0, 0))
+ACTION_NAMES = ("north", "east", "south", "west", "stay")
+FIDELITIES = ("low", "high")
+
+_MASK64 = (1 << 64) - 1
+
+
+def splitmix64(x: int) -> int:
+    """One step of splitmix64: a well-mixed 64-bit output for a 64-bit input."""
+    x = (x + 0x9E3779B97F4A7C15) & _MASK64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return x ^ (x >> 31)
+
+
+def uniforms(seed: int, n: int) -> list[float]:
+    """``n`` uniforms in [0, 1) derived from ``seed`` (53-bit resolution)."""
+    out, x = [], seed & _MASK64
+    for _ in range(n):
+        x = splitmix64(x)
+        out.append((x >> 11) / float(1 << 53))
+    return out
+
+
+def manhattan(ax: int, ay: int, bx: int, by: int) -> int:
+    return abs(ax - bx) + abs(ay - by)
+
+
+@dataclass(frozen=True)
+class GridWorldParams:
+    size: int = 4
+    goal: tuple[int, int] = (3, 3)
+    puddles: tuple[tuple[int, int], ...] = ((1, 1), (1, 2), (2, 1), (2, 2))
+    puddle_success: float = 0.2
+    distance_weight: float = 1.0
+    puddle_penalty: float = -5.0
+    goal_penalty: float = -25.0
+    failure_reward: float = 50.0
+    initial_state: tuple[int, int, int, int] | None = None
+    horizon: int = 20  # only used to reject initial states from which no failure is reachable
+
+
+class GridWorld:
+    """One fidelity of the grid world, as a generative model (implements ``Simulator``)."""
+
+    def __init__(
+        self,
+        fidelity: str = "high",
+        size: int = 4,
+        goal: tuple[int, int] | list[int] = (3, 3),
+        puddles: tuple | list | None = None,
+        puddle_success: float = 0.2,
+        distance_weight: float = 1.0,
+        puddle_penalty: float = -5.0,
+        goal_penalty: float = -25.0,
+        failure_reward: float = 50.0,
+        initial_state: tuple | list | None = None,
+        horizon: int = 20,
+    ) -> None:
+        if fidelity not in FIDELITIES:
+            raise ValueError(f"gridworld fidelity must be one of {FIDELITIES}, got {fidelity!r}")
+        if size < 2:
+            raise ValueError(f"gridworld size must be at least 2, got {size}")
+        if not 0.0 <= puddle_success <= 1.0:
+            raise ValueError(f"puddle_success must be in [0, 1], got {puddle_success}")
+        default = GridWorldParams()
+        puddles = default.puddles if puddles is None else puddles
+        self.fidelity = fidelity
+        self.params = GridWorldParams(
+            size=int(size),
+            goal=tuple(int(v) for v in goal),  # type: ignore[arg-type]
+            puddles=tuple(tuple(int(v) for v in p) for p in puddles),  # type: ignore[misc]
+            puddle_success=float(puddle_success),
+            distance_weight=float(distance_weight),
+            puddle_penalty=float(puddle_penalty),
+            goal_penalty=float(goal_penalty),
+            failure_reward=float(failure_reward),
+            initial_state=None if initial_state is None else tuple(int(v) for v in initial_state),  # type: ignore[arg-type]
+            horizon=int(horizon),
+        )
+        p = self.params
+        for cell in (p.goal, *p.puddles):
+            if len(cell) != 2 or not self._on_grid(*cell):
+                raise ValueError(f"gridworld cell {cell} is not on the {size}x{size} grid")
+        self._puddles = frozenset(p.puddles)
+        self._space = StateSpace(("sut_x", "sut_y", "adv_x", "adv_y"), (0,) * 4, (p.size - 1,) * 4)
+        if p.initial_state is not None and not self._space.contains(p.initial_state):
+            raise ValueError(f"initial_state {p.initial_state} is not a state of this grid")
+
+    # -- the Simulator protocol ------------------------------------------------------
+
+    def info(self) -> SimulatorInfo:
+        p = self.params
+        worst = -p.distance_weight * 2 * (p.size - 1) + min(p.puddle_penalty, 0.0) + min(p.goal_penalty, 0.0)
+        best = max(p.failure_reward, 0.0)
+        return SimulatorInfo(
+            name="gridworld",
+            fidelity=self.fidelity,
+            state_space=self._space,
+            n_actions=len(MOVES),
+            reward_min=float(worst),
+            reward_max=float(best),
+            action_names=ACTION_NAMES,
+            description=f"{p.size}x{p.size} adversary/SUT grid world, goal {p.goal}, puddles {list(p.puddles)}",
+        )
+
+    def reset(self, seed: int) -> State:
+        """The configured initial state, or one drawn uniformly from ``seed`` by rejection."""
+        if self.params.initial_state is not None:
+            return self.params.initial_state
+        n = self.params.size
+        x = seed & _MASK64
+        for _ in range(100_000):
+            x = splitmix64(x)
+            idx = x % (n**4)
+            state = (idx % n, (idx // n) % n, (idx // n**2) % n, (idx // n**3) % n)
+            if self.admissible_start(state):
+                return state
+        raise InvalidRequest("no admissible initial state found on this grid")
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        self._check(state, action)
+        sx, sy, ax, ay = state
+        p = self.params
+        sdx, sdy = MOVES[self.sut_action(state)]
+        adx, ady = MOVES[action]
+        if self.fidelity == "high":
+            u_sut, u_adv = uniforms(seed, 2)
+            if (sx, sy) in self._puddles and u_sut >= p.puddle_success:
+                sdx, sdy = 0, 0
+            if (ax, ay) in self._puddles and u_adv >= p.puddle_success:
+                adx, ady = 0, 0
+        nsx, nsy = self._clip(sx + sdx, sy + sdy)
+        nax, nay = self._clip(ax + adx, ay + ady)
+        return self._outcome((nsx, nsy, nax, nay))
+
+    # -- the model ---------------------------------------------------------------------
+
+    def sut_action(self, state: State) -> int:
+        """The myopic SUT's move: the unobstructed move that brings it closest to its goal."""
+        sx, sy, ax, ay = state
+        gx, gy = self.params.goal
+        best, best_dist = len(MOVES) - 1, manhattan(sx, sy, gx, gy)
+        for i, (dx, dy) in enumerate(MOVES[:-1]):
+            tx, ty = sx + dx, sy + dy
+            if not self._on_grid(tx, ty) or (tx, ty) == (ax, ay):
+                continue
+            dist = manhattan(tx, ty, gx, gy)
+            if dist < best_dist:
+                best, best_dist = i, dist
+        return best
+
+    def is_failure(self, state: State) -> bool:
+        return state[0] == state[2] and state[1] == state[3]
+
+    def is_terminal(self, state: State) -> bool:
+        return self.is_failure(state) or (state[0], state[1]) == self.params.goal
+
+    def admissible_start(self, state: State) -> bool:
+        """Rejection rule for random starts (the experiment's "obviously cannot fail" test).
+
+        A start is admissible if it is not terminal and some adversary action sequence of
+        at most ``horizon`` steps ends in a failure under low-fidelity (puddle-free)
+        dynamics. Every low-fidelity trajectory also has positive probability in high
+        fidelity, so such a failure is reachable in both fidelities.
+        """
+        if self.is_terminal(state):
+            return False
+        frontier = {state}
+        for _ in range(self.params.horizon):
+            nxt = set()
+            for s in frontier:
+                for a in range(len(MOVES)):
+                    t = self._deterministic_step(s, a)
+                    if t.failure:
+                        return True
+                    if not t.terminal:
+                        nxt.add(t.next_state)
+            if not nxt:
+                return False
+            frontier = nxt
+        return False
+
+    # -- helpers -----------------------------------------------------------------------
+
+    def _deterministic_step(self, state: State, action: int) -> Transition:
+        sx, sy, ax, ay = state
+        sdx, sdy = MOVES[self.sut_action(state)]
+        adx, ady = MOVES[action]
+        return self._outcome((*self._clip(sx + sdx, sy + sdy), *self._clip(ax + adx, ay + ady)))
+
+    def _outcome(self, nxt: State) -> Transition:
+        p = self.params
+        nsx, nsy, nax, nay = nxt
+        failure = (nsx, nsy) == (nax, nay)
+        at_goal = (nsx, nsy) == p.goal
+        in_puddle = (nax, nay) in self._puddles
+        reward = -p.distance_weight * manhattan(nsx, nsy, nax, nay)
+        if in_puddle:
+            reward += p.puddle_penalty
+        if failure:
+            reward += p.failure_reward
+        elif at_goal:
+            reward += p.goal_penalty
+        return Transition(
+            next_state=nxt,
+            reward=float(reward),
+            terminal=failure or at_goal,
+            failure=failure,
+            info={"sut_at_goal": at_goal, "adversary_in_puddle": in_puddle},
+        )
+
+    def _on_grid(self, x: int, y: int) -> bool:
+        return 0 <= x < self.params.size and 0 <= y < self.params.size
+
+    def _clip(self, x: int, y: int) -> tuple[int, int]:
+        """A move off the grid is a stay: clipping a one-cell move does exactly that."""
+        n = self.params.size - 1
+        return min(max(x, 0), n), min(max(y, 0), n)
+
+    def _check(self, state: State, action: object) -> None:
+        if not self._space.contains(state):
+            raise InvalidRequest(f"gridworld: state {state!r} is not a tuple of 4 ints in [0, {self.params.size - 1}]")
+        if type(action) is not int or not 0 <= action < len(MOVES):
+            raise InvalidRequest(f"gridworld: action {action!r} is not an int in [0, {len(MOVES) - 1}]")

@@ -1,0 +1,43 @@
+"""Build a simulator object from a name: a built-in, or ``package.module:Class``."""
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable
+
+from mfrl.protocol.errors import ConfigError
+from mfrl.protocol.simulator import Simulator
+
+
+def _gridworld(**options: Any) -> Simulator:
+    from mfrl.services.gridworld import GridWorld
+
+    return GridWorld(**options)
+
+
+BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld}
+
+
+def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
+    """``spec`` is a built-in name (``gridworld``) or ``package.module:Class``."""
+    options = dict(options or {})
+    if spec in BUILTINS:
+        factory = BUILTINS[spec]
+    elif ":" in spec:
+        module_name, _, attr = spec.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as e:
+            raise ConfigError(f"simulator plug-in {spec!r}: cannot import module {module_name!r}: {e}") from e
+        try:
+            factory = getattr(module, attr)
+        except AttributeError as e:
+            raise ConfigError(f"simulator plug-in {spec!r}: module {module_name!r} has no attribute {attr!r}") from e
+    else:
+        raise ConfigError(f"unknown simulator {spec!r}: use one of {sorted(BUILTINS)} or 'package.module:Class'")
+    try:
+        sim = factory(**options)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"simulator {spec!r} rejected its options {options}: {e}") from e
+    if not isinstance(sim, Simulator):
+        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)")
+    return sim
