@@ -111,6 +111,7 @@ class MFRLFalsify:
         failed_iterations = 0
         first_hf: int | None = None
         first_iter: int | None = None
+        first_wall: float | None = None
         stopped = False
         for i in range(1, n + 1):
             if should_stop is not None and should_stop():
@@ -127,6 +128,7 @@ class MFRLFalsify:
                     failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
                     if not bad and first_hf is None:
                         first_hf, first_iter = self.high_fidelity_samples, i
+                        first_wall = time.perf_counter() - start
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
                 failures=failed_iterations, distinct_failures=len(failures),
@@ -142,11 +144,12 @@ class MFRLFalsify:
                 fs.plausible = not fs.implausible_steps
                 if fs.plausible and first_hf is None:
                     first_hf, first_iter = self.high_fidelity_samples, len(log)
+                    first_wall = time.perf_counter() - start
         return SearchResult(
             algorithm=self.algorithm, iterations=len(log), seed=self.seed, initial_state=s0,
             fidelities=list(self.names), samples=self.sample_counts(),
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
-            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, log=log,
+            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
             wall_time_s=time.perf_counter() - start, stopped_early=stopped)
 
     # -- evaluateState(s) ---------------------------------------------------------------

@@ -84,6 +84,7 @@ class SearchResult:
     first_failure_high_fidelity_samples: int | None
     first_failure_iteration: int | None
     log: list[IterationRecord]
+    first_failure_wall_s: float | None = None  # wall time from search start to the first plausible failure
     config: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     wall_time_s: float = 0.0
@@ -105,6 +106,7 @@ class SearchResult:
             "high_fidelity_samples_total": self.samples[self.fidelities[-1]] + self.plausibility_samples,
             "first_failure_high_fidelity_samples": self.first_failure_high_fidelity_samples,
             "first_failure_iteration": self.first_failure_iteration,
+            "first_failure_wall_s": None if self.first_failure_wall_s is None else round(self.first_failure_wall_s, 4),
             "n_failures": len(self.failures),
             "n_plausible_failures": len(self.plausible_failures),
             "failures": [f.to_dict() for f in self.failures],
@@ -121,6 +123,7 @@ class SearchResult:
         """The result without what legitimately differs between identical runs (timings)."""
         d = self.to_dict()
         d.pop("wall_time_s")
+        d.pop("first_failure_wall_s")
         return d
 
 

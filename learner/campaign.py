@@ -1,0 +1,79 @@
+"""A campaign: build the simulators and the learner a config names, run the search.
+
+This is the only place that turns configuration into running objects; the algorithm
+modules never read a config.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable
+
+from mfrl.learner.config import CampaignConfig
+from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
+from mfrl.learner.results import IterationRecord, SearchResult, versions
+from mfrl.protocol.errors import ConfigError
+from mfrl.protocol.simulator import Simulator, State
+from mfrl.services.loader import load_simulator
+
+
+def build_simulators(cfg: CampaignConfig, session: Any = None) -> list[Simulator]:
+    """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
+    sims: list[Simulator] = []
+    for fid in cfg.fidelities:
+        if fid.remote is not None:
+            if session is None:
+                raise ConfigError(f"fidelity {fid.name!r} is remote: a Zenoh session is needed")
+            from mfrl.learner.remote import RemoteSimulator
+
+            r = fid.remote
+            sims.append(RemoteSimulator(session, r.name, r.fidelity, instance=r.instance, timeout=r.timeout))
+        else:
+            assert fid.simulator is not None
+            sims.append(load_simulator(fid.simulator, fid.options))
+    return sims
+
+
+def load_rho(spec: str | None) -> Rho:
+    if spec is None:
+        return identity_rho
+    module_name, _, attr = spec.partition(":")
+    try:
+        fn = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError, ValueError) as e:
+        raise ConfigError(f"rho {spec!r} cannot be loaded: {e}") from None
+    if not callable(fn):
+        raise ConfigError(f"rho {spec!r} is not callable")
+    return fn
+
+
+def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
+    if cfg.initial_state is not None:
+        state = tuple(cfg.initial_state)
+        space = sims[-1].info().state_space
+        if not space.contains(state):
+            raise ConfigError(f"initial_state {list(state)} is not a state of {sims[-1].info().name}: "
+                              f"{space.dim} ints within {list(space.low)}..{list(space.high)}")
+        return state
+    from mfrl.learner.seeding import derived_seed
+
+    return tuple(sims[-1].reset(derived_seed(cfg.seed, "reset")))
+
+
+def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
+    """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest."""
+    names = [f.name for f in cfg.fidelities]
+    if cfg.algorithm == "sf":
+        sims, names = sims[-1:], names[-1:]
+    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+
+
+def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
+                 on_iteration: Callable[[IterationRecord], None] | None = None,
+                 should_stop: Callable[[], bool] | None = None) -> SearchResult:
+    """Run cfg's search on ``sims``; the result records the config and versions."""
+    s0 = initial_state(cfg, sims)
+    learner = make_learner(cfg, sims)
+    result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop)
+    result.config = cfg.to_dict()
+    result.versions = versions()
+    return result
