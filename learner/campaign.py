@@ -60,8 +60,12 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
-    """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest."""
+    """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest (baselines: see baselines.py)."""
     names = [f.name for f in cfg.fidelities]
+    if cfg.algorithm in ("random", "unidirectional"):
+        from mfrl.learner.baselines import make_baseline
+
+        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
     if cfg.algorithm == "sf":
         sims, names = sims[-1:], names[-1:]
     return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)

@@ -5,6 +5,7 @@ import argparse
 import json
 import signal
 import sys
+from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
@@ -73,12 +74,11 @@ def _progress(cfg: CampaignConfig, enabled: bool):
     return bar, update
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    cfg = with_overrides(load_config(args.config), seed=args.seed, iterations=args.iterations,
-                         r_inc=args.r_inc, json=args.json)
+def run_config(cfg: CampaignConfig, quiet: bool = False) -> SearchResult:
+    """Run a campaign with a progress bar; SIGINT/SIGTERM stop it and keep what was found."""
     stop = _StopFlag()
     stop.install()
-    bar, update = _progress(cfg, enabled=not args.quiet)
+    bar, update = _progress(cfg, enabled=not quiet)
     try:
         sims = build_simulators(cfg)
         result = run_campaign(cfg, sims, on_iteration=update, should_stop=lambda: stop.requested)
@@ -87,7 +87,34 @@ def cmd_run(args: argparse.Namespace) -> int:
     if cfg.output.json:
         write_json(result, cfg.output.json, with_log=cfg.output.log)
     print(summary(result, cfg.output.json))
+    return result
+
+
+def _overridden(path: str | Path, args: argparse.Namespace) -> CampaignConfig:
+    return with_overrides(load_config(path), seed=args.seed, iterations=args.iterations,
+                          r_inc=args.r_inc, json=args.json)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    run_config(_overridden(args.config, args), quiet=args.quiet)
     return EXIT_OK
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    with resources.as_file(resources.files("mfrl.learner") / "default.toml") as path:
+        cfg = _overridden(path, args)
+    print(f"mfrl-learner demo: the embedded default campaign ({cfg.algorithm.upper()} on the "
+          f"paper's grid world, {cfg.iterations} iterations, seed {cfg.seed})")
+    run_config(cfg, quiet=args.quiet)
+    return EXIT_OK
+
+
+def _campaign_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, help="override the config's seed")
+    p.add_argument("--iterations", type=int, help="override the number of search iterations")
+    p.add_argument("--r-inc", type=float, dest="r_inc", help="override the marginal update's R_inc")
+    p.add_argument("--json", help="write the result as JSON to this path")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,12 +123,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one falsification campaign from a TOML config")
     run.add_argument("config", help="campaign config (TOML)")
-    run.add_argument("--seed", type=int, help="override the config's seed")
-    run.add_argument("--iterations", type=int, help="override the number of search iterations")
-    run.add_argument("--r-inc", type=float, dest="r_inc", help="override the marginal update's R_inc")
-    run.add_argument("--json", help="write the result as JSON to this path")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _campaign_options(run)
     run.set_defaults(func=cmd_run)
+    demo = sub.add_parser("demo", help="run the embedded default campaign (the paper's grid world)")
+    _campaign_options(demo)
+    demo.set_defaults(func=cmd_demo)
     return parser
 
 

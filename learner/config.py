@@ -15,8 +15,8 @@ import msgspec
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import ConfigError
 
-ALGORITHMS = ("mf", "sf")
-Algorithm = Literal["mf", "sf"]
+ALGORITHMS = ("mf", "sf", "random", "unidirectional")
+Algorithm = Literal["mf", "sf", "random", "unidirectional"]  # random, unidirectional: baselines
 
 
 class RemoteRef(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -79,7 +79,7 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
             raise ValueError(f"iterations must be non-negative, got {self.iterations}")
         if self.seed < 0:
             raise ValueError(f"seed must be non-negative, got {self.seed}")
-        if self.algorithm == "mf" and len(self.fidelities) < 2:
+        if self.algorithm in ("mf", "unidirectional") and len(self.fidelities) < 2:
             raise ValueError(f"algorithm {self.algorithm!r} needs at least two fidelities")
 
     @property

@@ -90,10 +90,12 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
             p.extend(problems)
             if problems:
                 continue
-            # interleave another call: a generative model keeps no hidden state between calls
+            # repeat after one other call and right away: a generative model keeps no
+            # hidden state between calls, so call order and count cannot matter
             sim.sample(s, (a + 1) % info.n_actions, 7 + k)
             t2 = sim.sample(s, a, 1000 * k + a)
-            check(t1 == t2, f"sample({s}, {a}, seed) gave different transitions for the same seed")
+            t3 = sim.sample(s, a, 1000 * k + a)
+            check(t1 == t2 == t3, f"sample({s}, {a}, seed) gave different transitions for the same seed")
             if not t1.terminal:
                 t3 = sim.sample(t1.next_state, a, 3 + k)
                 p.extend(_transition_problems(info, t3, f"sample({t1.next_state}, {a}, 3)"))

@@ -1,0 +1,37 @@
+"""Scripted simulators for unit tests of the learner (fakes are for unit tests only)."""
+from __future__ import annotations
+
+from mfrl.protocol.errors import InvalidRequest
+from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
+
+
+class Chain:
+    """States (t,); every action moves t -> t + 1; terminal at ``end``; rewards per action.
+
+    ``rewards[t][a]`` is the reward of action a at t (default 0). Records every call.
+    """
+
+    def __init__(self, fidelity: str, end: int, n_actions: int = 1, rewards: dict | None = None,
+                 failure_at: int | None = None, size: int = 50) -> None:
+        self.fidelity, self.end, self.n_actions = fidelity, end, n_actions
+        self.rewards = rewards or {}
+        self.failure_at = failure_at
+        self.size = size
+        self.calls: list[tuple[str, State, int]] = []
+
+    def info(self) -> SimulatorInfo:
+        lo = min([0.0] + [r for row in self.rewards.values() for r in row])
+        hi = max([1.0] + [r for row in self.rewards.values() for r in row])
+        return SimulatorInfo("chain", self.fidelity, StateSpace(("t",), (0,), (self.size,)), self.n_actions, lo, hi)
+
+    def reset(self, seed: int) -> State:
+        return (0,)
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        if not 0 <= action < self.n_actions:
+            raise InvalidRequest(f"bad action {action}")
+        self.calls.append((self.fidelity, state, action))
+        t = state[0] + 1
+        reward = float(self.rewards.get(state[0], [0.0] * self.n_actions)[action])
+        failure = self.failure_at is not None and t == self.failure_at
+        return Transition((t,), reward, terminal=failure or t >= self.end, failure=failure)

@@ -1,0 +1,117 @@
+"""The paper's grid world: puddle statistics, the SUT's choices, each reward term."""
+import math
+
+import pytest
+
+from mfrl.protocol.errors import InvalidRequest
+from mfrl.services.conformance import check_simulator
+from mfrl.services.gridworld import GridWorld
+
+N, E, S, W, STAY = range(5)
+
+
+def test_puddle_success_frequency_within_binomial_bound():
+    g = GridWorld("high")  # adversary at (1, 1), a puddle; SUT far from puddles
+    n, p = 20_000, 0.2
+    moved = sum(g.sample((0, 3, 1, 1), E, seed).next_state[2:] == (2, 1) for seed in range(n))
+    sd = math.sqrt(n * p * (1 - p))
+    assert abs(moved - n * p) < 4.5 * sd  # a 4.5-sigma band: fails on a wrong probability
+
+
+def test_custom_puddle_success_and_sut_in_puddle():
+    g = GridWorld("high", puddle_success=0.7)
+    n = 5000
+    moved = sum(g.sample((1, 1, 3, 0), STAY, seed).next_state[:2] != (1, 1) for seed in range(n))
+    assert abs(moved / n - 0.7) < 4.5 * math.sqrt(0.7 * 0.3 / n)
+
+
+def test_low_fidelity_ignores_puddles_in_transitions():
+    g = GridWorld("low")
+    assert all(g.sample((0, 3, 1, 1), E, seed).next_state == (1, 3, 2, 1) for seed in range(200))
+
+
+def test_sut_is_myopic_with_documented_tie_break_and_obstacle():
+    g = GridWorld("low")  # goal (3, 3)
+    assert g.sut_action((0, 0, 3, 0)) == N  # N and E both get closer: N comes first
+    assert g.sut_action((0, 0, 0, 1)) == E  # the adversary's cell is an obstacle
+    assert g.sut_action((2, 3, 3, 3)) == STAY  # blocked at the goal's door: nothing gets closer
+    assert g.sut_action((3, 2, 0, 0)) == N
+    assert g.sut_action((3, 3, 0, 0)) == STAY
+    g2 = GridWorld("low", goal=(0, 0))
+    assert g2.sut_action((2, 2, 3, 3)) == S  # S and W tie: S comes first
+
+
+def test_off_grid_move_is_a_stay():
+    g = GridWorld("low")
+    assert g.sample((1, 2, 0, 0), W, 0).next_state[2:] == (0, 0)
+    assert g.sample((1, 2, 0, 0), S, 0).next_state[2:] == (0, 0)
+
+
+def test_each_reward_term():
+    g = GridWorld("low")
+    # distance only: SUT (0,0)->(0,1), adversary (3,0)->(3,0): distance 3 + 1 = 4
+    t = g.sample((0, 0, 3, 0), STAY, 0)
+    assert t.next_state == (0, 1, 3, 0) and t.reward == -4.0 and not t.terminal
+    # puddle: adversary steps into (2, 1): distance |0-2| + |1-1| = 2, plus -5
+    t = g.sample((0, 0, 3, 1), W, 0)
+    assert t.next_state == (0, 1, 2, 1) and t.reward == -2.0 - 5.0 and t.info["adversary_in_puddle"]
+    # goal: SUT (3,2)->(3,3) with the adversary far away: distance 3 + 3 = 6, plus -25
+    t = g.sample((3, 2, 0, 0), STAY, 0)
+    assert t.next_state == (3, 3, 0, 0) and t.reward == -6.0 - 25.0 and t.terminal and not t.failure
+    # failure: both end in (0, 1): +50, distance 0, terminal
+    t = g.sample((0, 0, 1, 1), W, 0)
+    assert t.next_state == (0, 1, 0, 1) and t.reward == 50.0 and t.failure and t.terminal
+    # reward bounds announce the extremes
+    info = g.info()
+    assert info.reward_max == 50.0 and info.reward_min == -6.0 - 5.0 - 25.0
+
+
+def test_failure_on_the_goal_is_a_failure_not_a_goal():
+    g = GridWorld("low")
+    t = g.sample((3, 2, 2, 3), E, 0)  # SUT goes N to (3,3); adversary goes E to (3,3)
+    assert t.failure and t.reward == 50.0
+
+
+def test_rejects_bad_requests_and_parameters():
+    g = GridWorld("high")
+    with pytest.raises(InvalidRequest, match="action"):
+        g.sample((0, 0, 1, 1), 5, 0)
+    with pytest.raises(InvalidRequest, match="state"):
+        g.sample((0, 0, 4, 1), 0, 0)
+    with pytest.raises(ValueError, match="fidelity"):
+        GridWorld("medium")
+    with pytest.raises(ValueError, match="not on the"):
+        GridWorld("low", puddles=[(5, 5)])
+
+
+def test_random_starts_obey_the_rejection_rule():
+    g = GridWorld("high")
+    starts = {g.reset(seed) for seed in range(300)}
+    assert len(starts) > 50
+    for s in starts:
+        assert not g.is_terminal(s) and g.admissible_start(s)
+    assert not g.admissible_start((1, 1, 1, 1))  # already a failure
+    assert not g.admissible_start((3, 3, 0, 0))  # SUT already at its goal
+    assert not g.admissible_start((3, 2, 0, 0))  # SUT one step from its goal, adversary far
+
+
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_grid_world_passes_the_conformance_checker(fidelity):
+    report = check_simulator(GridWorld(fidelity))
+    assert report.ok, str(report)
+    assert report.checks > 100
+
+
+def test_conformance_checker_catches_a_stateful_simulator():
+    class Stateful(GridWorld):
+        def __init__(self):
+            super().__init__("low")
+            self.k = 0
+
+        def sample(self, state, action, seed):
+            self.k += 1
+            t = super().sample(state, action, seed)
+            return t if self.k % 2 else super().sample(t.next_state, action, seed) if not t.terminal else t
+
+    report = check_simulator(Stateful())
+    assert not report.ok and any("different transitions" in p for p in report.problems)
