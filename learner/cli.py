@@ -87,6 +87,8 @@ def run_config(cfg: CampaignConfig, quiet: bool = False) -> SearchResult:
     if cfg.output.json:
         write_json(result, cfg.output.json, with_log=cfg.output.log)
     print(summary(result, cfg.output.json))
+    if result.error:
+        print(f"mfrl-learner: search stopped: {result.error}", file=sys.stderr)
     return result
 
 
@@ -96,8 +98,8 @@ def _overridden(path: str | Path, args: argparse.Namespace) -> CampaignConfig:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    run_config(_overridden(args.config, args), quiet=args.quiet)
-    return EXIT_OK
+    result = run_config(_overridden(args.config, args), quiet=args.quiet)
+    return EXIT_SIMULATOR if result.error else EXIT_OK
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -38,6 +38,7 @@ from mfrl.learner.plausibility import PlausibilityChecker
 from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol.errors import MfrlError
 from mfrl.protocol.simulator import Simulator, State
 
 Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
@@ -113,11 +114,17 @@ class MFRLFalsify:
         first_iter: int | None = None
         first_wall: float | None = None
         stopped = False
+        error: str | None = None
         for i in range(1, n + 1):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
-            f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+            try:
+                f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+            except MfrlError as e:
+                # A simulator died, refused or answered garbage: stop, keeping what was found.
+                error, stopped = f"{type(e).__name__} [{e.code}]: {e}", True
+                break
             if f.failed:
                 failed_iterations += 1
                 key = scenario_key(f.steps)
@@ -150,7 +157,7 @@ class MFRLFalsify:
             fidelities=list(self.names), samples=self.sample_counts(),
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
             first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
-            wall_time_s=time.perf_counter() - start, stopped_early=stopped)
+            wall_time_s=time.perf_counter() - start, stopped_early=stopped, error=error)
 
     # -- evaluateState(s) ---------------------------------------------------------------
 

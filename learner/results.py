@@ -89,6 +89,7 @@ class SearchResult:
     versions: dict[str, str] = field(default_factory=dict)
     wall_time_s: float = 0.0
     stopped_early: bool = False
+    error: str | None = None  # why the search stopped early, if a simulator failed
 
     @property
     def plausible_failures(self) -> list[FailureScenario]:
@@ -111,6 +112,7 @@ class SearchResult:
             "n_plausible_failures": len(self.plausible_failures),
             "failures": [f.to_dict() for f in self.failures],
             "stopped_early": self.stopped_early,
+            "error": self.error,
             "wall_time_s": round(self.wall_time_s, 4),
             "config": self.config,
             "versions": self.versions,
