@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, Callable
 
-from mfrl.learner.config import CampaignConfig
+from mfrl.learner.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError
@@ -16,17 +16,30 @@ from mfrl.protocol.simulator import Simulator, State
 from mfrl.services.loader import load_simulator
 
 
-def build_simulators(cfg: CampaignConfig, session: Any = None) -> list[Simulator]:
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
+    """A proxy to a live instance of ``ref`` that survives the instance's crash (see resilience)."""
+    from mfrl.learner.remote import RemoteSimulator
+    from mfrl.learner.resilience import RetryingSimulator
+
+    waits = iter([ref.wait if wait is None else wait])
+
+    def connect() -> Simulator:
+        # The first connection waits for an instance to appear; a reconnect looks briefly
+        # (the retry loop repeats it until retry_for runs out).
+        return RemoteSimulator(session, ref.name, ref.fidelity, instance=ref.instance,
+                               timeout=ref.timeout, wait=next(waits, 0.5))
+
+    return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
+
+
+def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None) -> list[Simulator]:
     """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
     sims: list[Simulator] = []
     for fid in cfg.fidelities:
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelity {fid.name!r} is remote: a Zenoh session is needed")
-            from mfrl.learner.remote import RemoteSimulator
-
-            r = fid.remote
-            sims.append(RemoteSimulator(session, r.name, r.fidelity, instance=r.instance, timeout=r.timeout))
+            sims.append(remote_simulator(session, fid.remote, wait))
         else:
             assert fid.simulator is not None
             sims.append(load_simulator(fid.simulator, fid.options))

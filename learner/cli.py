@@ -11,8 +11,12 @@ from typing import Sequence
 
 from mfrl.learner.campaign import build_simulators, run_campaign
 from mfrl.learner.config import CampaignConfig, load_config, with_overrides
+from mfrl.learner.daemon import LearnerDaemon, default_instance
+from mfrl.learner.embedded import LocalGridWorld
 from mfrl.learner.results import SearchResult
+from mfrl.learner.study_cli import add_study_commands
 from mfrl.protocol.errors import ConfigError, MfrlError
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_SIMULATOR = 0, 1, 2, 3
 
@@ -74,16 +78,57 @@ def _progress(cfg: CampaignConfig, enabled: bool):
     return bar, update
 
 
-def run_config(cfg: CampaignConfig, quiet: bool = False) -> SearchResult:
-    """Run a campaign with a progress bar; SIGINT/SIGTERM stop it and keep what was found."""
+def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions:
+    """The config's [zenoh] table, overridden by the command line's options."""
+    z = cfg.zenoh
+    cli = ZenohOptions.from_args(args)
+    listen = cli.listen or tuple(z.listen)
+    config_file = cli.config_file or z.config_file
+    extra = {}
+    if not listen and not config_file:
+        extra["listen/endpoints"] = ["tcp/127.0.0.1:0"]  # reachable from this host only, any free port
+    return ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect), listen=listen,
+                        config_file=config_file, multicast_scouting=cli.multicast_scouting or z.multicast_scouting,
+                        extra=extra)
+
+
+def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
+    names = [f.name for f in cfg.fidelities]
+    return names[-1:] if cfg.algorithm in ("sf", "random") else names
+
+
+def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | None:
+    """Run a campaign as the learner daemon: a Zenoh session, liveliness, progress, status.
+
+    SIGINT / SIGTERM stop the search after the current iteration; what was found so far is
+    written all the same. Returns None if the simulators could not be reached at all.
+    """
     stop = _StopFlag()
     stop.install()
-    bar, update = _progress(cfg, enabled=not quiet)
-    try:
-        sims = build_simulators(cfg)
-        result = run_campaign(cfg, sims, on_iteration=update, should_stop=lambda: stop.requested)
-    finally:
-        bar.close()
+    options = zenoh_options(cfg, args)
+    instance = args.instance or default_instance()
+    with open_session(options) as session:
+        try:
+            sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
+        except MfrlError as e:
+            print(f"mfrl-learner: cannot start: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
+            return None
+        daemon = LearnerDaemon(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
+                               seed=cfg.seed, fidelities=campaign_fidelities(cfg))
+        with daemon:
+            if not args.quiet:
+                print(f"mfrl-learner: learner {instance} running ({describe(options)}); "
+                      f"status: mfrl-learner status --instance {instance}", file=sys.stderr)
+            bar, update = _progress(cfg, enabled=not args.quiet)
+            try:
+                result = run_campaign(cfg, sims, should_stop=lambda: stop.requested,
+                                      on_iteration=lambda r: (update(r), daemon.on_iteration(r)))
+            except BaseException as e:
+                daemon.finish(None, error=f"{type(e).__name__}: {e}")
+                raise
+            finally:
+                bar.close()
+            daemon.finish(result)
     if cfg.output.json:
         write_json(result, cfg.output.json, with_log=cfg.output.log)
     print(summary(result, cfg.output.json))
@@ -97,17 +142,67 @@ def _overridden(path: str | Path, args: argparse.Namespace) -> CampaignConfig:
                           r_inc=args.r_inc, json=args.json)
 
 
+def _exit_code(result: SearchResult | None) -> int:
+    return EXIT_SIMULATOR if result is None or result.error else EXIT_OK
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    result = run_config(_overridden(args.config, args), quiet=args.quiet)
-    return EXIT_SIMULATOR if result.error else EXIT_OK
+    return _exit_code(run_config(_overridden(args.config, args), args))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    """The embedded default: local grid-world services on loopback, MF-RL-falsify against them."""
     with resources.as_file(resources.files("mfrl.learner") / "default.toml") as path:
         cfg = _overridden(path, args)
-    print(f"mfrl-learner demo: the embedded default campaign ({cfg.algorithm.upper()} on the "
-          f"paper's grid world, {cfg.iterations} iterations, seed {cfg.seed})")
-    run_config(cfg, quiet=args.quiet)
+    json_path = Path(cfg.output.json or "results/demo.json")
+    if args.in_process:
+        cfg = with_overrides(cfg, fidelities=[{"name": f.name, "simulator": "gridworld",
+                                               "options": {"fidelity": f.remote.fidelity}}
+                                              for f in cfg.fidelities if f.remote is not None])
+        print(f"mfrl-learner demo: {cfg.algorithm.upper()} on the paper's grid world, in-process simulators")
+        return _exit_code(run_config(cfg, args))
+    log = json_path.with_name(json_path.stem + "-services.log")
+    with LocalGridWorld(log) as services:
+        print(f"mfrl-learner demo: grid-world services low and high on {', '.join(services.endpoints)} "
+              f"(log: {log})")
+        print(f"mfrl-learner demo: {cfg.algorithm.upper()} against them, {cfg.iterations} iterations, seed {cfg.seed}")
+        args.connect = list(args.connect) + services.endpoints
+        result = run_config(cfg, args)
+        services.check_alive()
+    print("mfrl-learner demo: services stopped")
+    return _exit_code(result)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    """Ask running learner daemons for their status."""
+    from mfrl.protocol import keys
+    from mfrl.protocol.messages import decode_learner_status
+
+    options = ZenohOptions.from_args(args)
+    found = 0
+    with open_session(options) as session:
+        if args.instance:
+            instances = [args.instance]
+        else:
+            instances = sorted({i for r in session.liveliness().get(keys.learner_alive_pattern(), timeout=args.timeout)
+                                if r.ok is not None and (i := keys.parse_learner_alive_key(str(r.ok.key_expr)))})
+        for instance in instances:
+            for reply in session.get(keys.learner_status_key(instance), timeout=args.timeout):
+                if reply.ok is None:
+                    continue
+                try:
+                    st = decode_learner_status(reply.ok.payload.to_bytes())
+                except MfrlError as e:
+                    print(f"{instance}: bad status reply: {e}", file=sys.stderr)
+                    continue
+                found += 1
+                print(f"{st.instance}: {st.state}, {st.algorithm.upper()} iteration {st.iteration}/{st.iterations}, "
+                      f"fidelity {st.fidelity}, samples " + ", ".join(f"{k} {v}" for k, v in st.samples.items())
+                      + f", failures {st.failures} ({st.plausible_failures} plausible), {st.elapsed_s:.1f} s"
+                      + (f", error: {st.error}" if st.error else ""))
+    if not found:
+        print(f"mfrl-learner: no learner answered ({describe(options)})", file=sys.stderr)
+        return EXIT_SIMULATOR
     return EXIT_OK
 
 
@@ -117,6 +212,10 @@ def _campaign_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--r-inc", type=float, dest="r_inc", help="override the marginal update's R_inc")
     p.add_argument("--json", help="write the result as JSON to this path")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--instance", help="this learner's instance name in Zenoh keys (default HOST-PID)")
+    p.add_argument("--wait-for-simulators", type=float, default=None, metavar="S",
+                   help="seconds to wait at start for remote simulators to appear (default: the config's)")
+    add_zenoh_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,9 +226,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("config", help="campaign config (TOML)")
     _campaign_options(run)
     run.set_defaults(func=cmd_run)
-    demo = sub.add_parser("demo", help="run the embedded default campaign (the paper's grid world)")
+    demo = sub.add_parser("demo", help="the embedded default: grid-world services on loopback and the learner")
     _campaign_options(demo)
+    demo.add_argument("--in-process", action="store_true", help="the same campaign with in-process simulators")
     demo.set_defaults(func=cmd_demo)
+    status = sub.add_parser("status", help="ask running learners for their progress")
+    status.add_argument("--instance", help="one learner instance (default: every live learner)")
+    status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
+    add_zenoh_arguments(status)
+    status.set_defaults(func=cmd_status)
+    add_study_commands(sub)
     return parser
 
 

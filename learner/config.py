@@ -26,6 +26,12 @@ class RemoteRef(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only
     fidelity: str
     instance: str | None = None  # None: the first live instance, in sorted order
     timeout: float = 10.0  # seconds to wait for one reply
+    wait: float = 10.0  # seconds to wait at start for a live instance to appear
+    retry_for: float = 30.0  # seconds to keep retrying a call when the instance dies (0: never)
+
+    def __post_init__(self) -> None:
+        if self.timeout <= 0 or self.wait < 0 or self.retry_for < 0:
+            raise ValueError("timeout must be positive; wait and retry_for must not be negative")
 
 
 class FidelityConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -44,11 +50,13 @@ class FidelityConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
 
 
 class ZenohConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
-    mode: Literal["peer", "client", "router"] = "peer"
+    """The learner's Zenoh session; the command line's --mode/--connect/--listen override it."""
+
+    mode: Literal["peer", "client", "router"] | None = None
     connect: list[str] = []
     listen: list[str] = []
     config_file: str | None = None
-    multicast_scouting: bool = False
+    multicast_scouting: str | None = None  # an interface ("lo"), "auto", or None: off
 
 
 class OutputConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -130,9 +138,6 @@ def with_overrides(cfg: CampaignConfig, **overrides: Any) -> CampaignConfig:
             data["learner"]["r_inc"] = value
         elif key == "json":
             data["output"]["json"] = value
-        elif key in ("mode", "connect", "listen", "config_file"):
-            if value != []:
-                data["zenoh"][key] = value
         else:
             data[key] = value
     return parse_config(data, "command line")
