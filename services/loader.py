@@ -14,11 +14,17 @@ def _gridworld(**options: Any) -> Simulator:
     return GridWorld(**options)
 
 
-BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld}
+def _gym(**options: Any) -> Simulator:
+    from mfrl.services.gym_adapter import GymSimulator
+
+    return GymSimulator(**options)
+
+
+BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym}
 
 
 def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
-    """``spec`` is a built-in name (``gridworld``) or ``package.module:Class``."""
+    """``spec`` is a built-in name (``gridworld``, ``gym``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
         factory = BUILTINS[spec]

@@ -1,0 +1,165 @@
+#!/usr/bin/env python3
+"""Cost of a remote simulator: per-sample latency against the raw Zenoh floor, and batch throughput.
+
+    python benchmarks/bench_remote.py [--n 3000] [--rounds 3] [--batches 200] [--floor PATH]
+
+(a) The learner's remote ``sample`` (RemoteSimulator -> an ``mfrl-sim serve gridworld``
+    process -> reply), sequential, per-sample median. Reference: the raw round-trip floor
+    of ``zenoh_floor.py`` (a bare echo queryable, ~100-byte msgpack), run by this command
+    in the same run. Rounds alternate floor and ours so that drift of a shared machine hits
+    both. Target: ours / floor <= 1.5.
+(b) ``sample_batch`` throughput with batches of 256, one learner and one local service.
+    Reference: the per-sample rate of (a). Target: >= 20,000 samples/s.
+
+Both use peer-to-peer TCP on 127.0.0.1 with multicast scouting off, as the floor does.
+The floor script is found by --floor, else $MFRL_ZENOH_FLOOR, else ../shared/tools/
+zenoh_floor.py from the repository root. This is a benchmark, never a test: it prints.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mfrl.learner.remote import RemoteSimulator
+from mfrl.learner.seeding import SeedStream
+from mfrl.protocol.zenoh_config import ZenohOptions, open_session
+from mfrl.services.gridworld import GridWorld
+
+REPO = Path(__file__).resolve().parent.parent
+TARGET_RATIO, TARGET_THROUGHPUT, BATCH = 1.5, 20_000, 256
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def floor_script(option: str | None) -> Path:
+    path = Path(option or os.environ.get("MFRL_ZENOH_FLOOR") or REPO.parent / "shared" / "tools" / "zenoh_floor.py")
+    if not path.is_file():
+        raise SystemExit(f"bench_remote: the floor script {path} does not exist (give --floor or $MFRL_ZENOH_FLOOR)")
+    return path
+
+
+def run_floor(script: Path, n: int) -> dict:
+    out = subprocess.run([sys.executable, str(script), "--n", str(n), "--port", str(free_port())],
+                         capture_output=True, text=True, timeout=600, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def start_service(port: int) -> subprocess.Popen:
+    script = shutil.which("mfrl-sim", path=str(Path(sys.executable).parent))
+    cmd = [script] if script else [sys.executable, "-m", "mfrl.services.cli"]
+    proc = subprocess.Popen([*cmd, "serve", "gridworld", "--fidelity", "high", "--instance", "bench",
+                             "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True)
+    line = proc.stdout.readline()
+    if not line.startswith("mfrl-sim: serving"):
+        proc.kill()
+        raise SystemExit(f"bench_remote: the service did not start: {line!r}")
+    return proc
+
+
+def learner_workload(n: int, seed: int) -> list[tuple]:
+    """(state, action, seed) triples as a learner sends them: varied states and fresh seeds."""
+    gw, seeds = GridWorld("high"), SeedStream(seed, "search")
+    starts = [gw.reset(z) for z in range(64)]
+    return [(starts[i % 64], i % 5, seeds.next()) for i in range(n)]
+
+
+def sample_median_us(remote: RemoteSimulator, work: list[tuple], warmup: int) -> float:
+    for s, a, z in work[:warmup]:
+        remote.sample(s, a, z)
+    lat = []
+    for s, a, z in work[warmup:]:
+        t = time.perf_counter_ns()
+        remote.sample(s, a, z)
+        lat.append(time.perf_counter_ns() - t)
+    return statistics.median(lat) / 1e3
+
+
+def batch_throughput(remote: RemoteSimulator, work: list[tuple], batches: int) -> tuple[float, float]:
+    chunks = [work[i:i + BATCH] for i in range(0, len(work) - BATCH + 1, BATCH)]
+    args = [([w[0] for w in c], [w[1] for w in c], [w[2] for w in c]) for c in chunks]
+    for s, a, z in args[:5]:
+        remote.sample_batch(s, a, z)
+    per_batch = []
+    start = time.perf_counter()
+    for k in range(batches):
+        s, a, z = args[k % len(args)]
+        t = time.perf_counter_ns()
+        remote.sample_batch(s, a, z)
+        per_batch.append(time.perf_counter_ns() - t)
+    wall = time.perf_counter() - start
+    return batches * BATCH / wall, statistics.median(per_batch) / 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=3000, help="timed samples per round (and floor round trips)")
+    parser.add_argument("--warmup", type=int, default=300)
+    parser.add_argument("--rounds", type=int, default=3, help="alternating floor / ours rounds")
+    parser.add_argument("--batches", type=int, default=200, help="timed batches of 256")
+    parser.add_argument("--floor", help="path of zenoh_floor.py")
+    args = parser.parse_args()
+    script = floor_script(args.floor)
+
+    port = free_port()
+    service = start_service(port)
+    floors, ours = [], []
+    try:
+        # like the floor: a peer that connects to the service and listens nowhere
+        options = ZenohOptions(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))
+        with open_session(options) as session:
+            remote = RemoteSimulator(session, "gridworld", "high", "bench", timeout=10.0)
+            for r in range(args.rounds):
+                floors.append(run_floor(script, args.n))
+                ours.append(sample_median_us(remote, learner_workload(args.warmup + args.n, r), args.warmup))
+            throughput, batch_us = batch_throughput(remote, learner_workload(BATCH * 64, 99), args.batches)
+    finally:
+        service.send_signal(signal.SIGTERM)
+        try:
+            service.wait(15)
+        except subprocess.TimeoutExpired:
+            service.kill()
+            service.wait()
+
+    floor_us = statistics.median(f["median_us"] for f in floors)
+    ours_us = statistics.median(ours)
+    ratio = ours_us / floor_us
+    per_sample_rate = 1e6 / ours_us
+    rows = [
+        ("remote sample, per-sample median", f"{ours_us:.1f} us", f"floor {floor_us:.1f} us",
+         f"ratio {ratio:.2f} <= {TARGET_RATIO}", ratio <= TARGET_RATIO),
+        (f"sample_batch throughput (batch {BATCH})", f"{throughput:,.0f} samples/s",
+         f"sequential sample {per_sample_rate:,.0f}/s", f">= {TARGET_THROUGHPUT:,}", throughput >= TARGET_THROUGHPUT),
+        (f"sample_batch, per-batch median", f"{batch_us:.0f} us", f"{BATCH} x sample {BATCH * ours_us:,.0f} us",
+         "-", None),
+    ]
+    headers = ("measure", "figure", "reference (same run)", "target", "met")
+    table = [headers] + [(a, b, c, d, "-" if e is None else ("yes" if e else "NO")) for a, b, c, d, e in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(5)]
+    print(f"bench_remote: gridworld/high over tcp/127.0.0.1, {args.rounds} rounds x {args.n} samples; "
+          f"floor script {script}")
+    for k, row in enumerate(table):
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
+        if k == 0:
+            print("  ".join("-" * w for w in widths))
+    print("rounds: floor " + ", ".join(f"{f['median_us']:.1f}" for f in floors)
+          + " us; ours " + ", ".join(f"{o:.1f}" for o in ours) + " us")
+    print(json.dumps({"sample_median_us": round(ours_us, 1), "floor_median_us": floor_us, "ratio": round(ratio, 3),
+                      "batch_throughput_sps": round(throughput), "batch_median_us": round(batch_us, 1),
+                      "rounds_floor_us": [f["median_us"] for f in floors], "rounds_ours_us": [round(o, 1) for o in ours]}))
+
+
+if __name__ == "__main__":
+    main()

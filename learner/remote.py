@@ -1,0 +1,173 @@
+"""A simulator service seen through Zenoh, as one more ``Simulator``.
+
+``RemoteSimulator`` implements the same contract as a local simulator (``info``, ``reset``,
+``sample``, plus ``sample_batch``), so the learner cannot tell them apart; with the seed of
+every sample passed along, a run gives the same results locally and remotely. Failures
+become the project's typed errors, each naming the simulator instance:
+
+* no live instance, or an instance that died (empty reply) -> ``SimulatorUnavailable``
+* no reply within ``timeout`` (frozen or overloaded)       -> ``SimulatorTimeout``
+* an error reply                                           -> the class of its code
+  (``error_from_code``), with ``remote_code`` and ``remote_message`` attributes
+
+Open the session with ``open_session(ZenohOptions.from_args(args))`` (the options of
+``add_zenoh_arguments``), inside a ``with`` so it is always closed.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import zenoh
+
+from mfrl.protocol import keys
+from mfrl.protocol.errors import (InvalidRequest, ProtocolError, SimulatorTimeout,
+                                  SimulatorUnavailable, error_from_code)
+from mfrl.protocol.keys import SimInstance
+from mfrl.protocol.messages import (MAX_BATCH, ErrorReply, InfoReply, InfoRequest, Reply, ResetReply,
+                                    ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
+                                    SampleRequest, decode_reply, encode_request)
+from mfrl.protocol.simulator import SimulatorInfo, State, Transition
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
+
+__all__ = ["RemoteSimulator", "discover", "SimInstance", "ZenohOptions", "add_zenoh_arguments",
+           "open_session", "zenoh_config"]
+
+_NONE = zenoh.ConsolidationMode.NONE
+_SEED_MAX = 2**63 - 1
+
+
+def discover(session: zenoh.Session, name: str | None = None, fidelity: str | None = None,
+             timeout: float = 2.0) -> list[SimInstance]:
+    """The live simulator instances (by their liveliness tokens), sorted; None matches any."""
+    found = set()
+    for reply in session.liveliness().get(keys.sim_alive_pattern(name, fidelity), timeout=timeout):
+        if reply.ok is not None:
+            sim = keys.parse_sim_alive_key(str(reply.ok.key_expr))
+            if sim is not None:
+                found.add(sim)
+    return sorted(found)
+
+
+class RemoteSimulator:
+    """Proxy for one instance of simulator ``name`` at ``fidelity``.
+
+    With ``instance=None`` the instance is found by liveliness, waiting up to ``wait``
+    seconds for one to appear; if several are live, the first in sorted order is used (a
+    deterministic choice; there is no load balancing or fail-over). ``timeout`` bounds each
+    call, in seconds.
+    """
+
+    def __init__(self, session: zenoh.Session, name: str, fidelity: str, instance: str | None = None,
+                 *, timeout: float = 10.0, wait: float = 5.0) -> None:
+        keys.check_chunk(name, "simulator name")
+        keys.check_chunk(fidelity, "fidelity")
+        if timeout <= 0:
+            raise ValueError(f"timeout must be positive, got {timeout}")
+        self.session = session
+        self.timeout = float(timeout)
+        if instance is None:
+            instance = self._find(session, name, fidelity, wait)
+        self.ref = SimInstance(name, fidelity, instance)
+        # declared key expressions travel as small ids instead of strings: ~30 us less per query
+        self._keys = {op: session.declare_keyexpr(keys.sim_key(self.ref, op)) for op in keys.OPERATIONS}
+        self._info: SimulatorInfo | None = None
+
+    @staticmethod
+    def _find(session: zenoh.Session, name: str, fidelity: str, wait: float) -> str:
+        deadline = time.monotonic() + wait
+        while True:
+            live = discover(session, name, fidelity, timeout=min(2.0, max(wait, 0.1)))
+            if live:
+                return live[0].instance
+            if time.monotonic() >= deadline:
+                raise SimulatorUnavailable(
+                    f"simulator {name}/{fidelity}: no live instance (no liveliness token on "
+                    f"{keys.sim_alive_pattern(name, fidelity)} after {wait:g} s); start one with "
+                    f"`mfrl-sim serve ...` and check the --connect/--listen endpoints")
+            time.sleep(0.05)
+
+    def __repr__(self) -> str:
+        return f"RemoteSimulator({self.ref})"
+
+    def close(self) -> None:
+        """Undeclare this proxy's key expressions (closing the session does it too)."""
+        for key in self._keys.values():
+            try:
+                self.session.undeclare(key)
+            except zenoh.ZError:  # the session is already closed
+                pass
+        self._keys = {}
+
+    # -- the Simulator protocol ------------------------------------------------------
+
+    def info(self) -> SimulatorInfo:
+        """The service's handshake (asked once, then remembered)."""
+        if self._info is None:
+            reply = self._call("info", InfoRequest(), InfoReply)
+            self._info = reply.to_info()
+        return self._info
+
+    def reset(self, seed: int) -> State:
+        self._check_seed(seed)
+        return self._call("reset", ResetRequest(seed=seed), ResetReply).state
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        self._check_seed(seed)
+        return self._call("sample", SampleRequest(state=state, action=action, seed=seed), SampleReply).to_transition()
+
+    def sample_batch(self, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
+        """Many samples in few queries (at most ``MAX_BATCH`` per query), results in order."""
+        if not len(states) == len(actions) == len(seeds):
+            raise InvalidRequest(f"{self.ref}: sample_batch needs as many actions and seeds as states, got "
+                                 f"{len(states)}, {len(actions)}, {len(seeds)}")
+        out: list[Transition] = []
+        for i in range(0, len(states), MAX_BATCH):
+            j = i + MAX_BATCH
+            request = SampleBatchRequest.from_lists(states[i:j], actions[i:j], seeds[i:j])
+            out.extend(self._call("sample_batch", request, SampleBatchReply).to_transitions())
+        return out
+
+    # -- one query -----------------------------------------------------------------------
+
+    def _check_seed(self, seed: Any) -> None:
+        if type(seed) is not int or not 0 <= seed <= _SEED_MAX:
+            raise InvalidRequest(f"{self.ref}: seed {seed!r} is not an int in [0, 2**63)")
+
+    def _call(self, op: str, request: Any, expected: type) -> Any:
+        try:
+            payload = encode_request(request)
+        except ProtocolError as e:
+            raise InvalidRequest(f"simulator {self.ref}: cannot send this {op!r} request: {e}") from None
+        try:
+            reply = self.session.get(self._keys[op], payload=payload, timeout=self.timeout,
+                                     consolidation=_NONE).recv()
+        except zenoh.ZError:  # the reply channel closed without a reply: nobody answered
+            raise SimulatorUnavailable(f"simulator {self.ref} did not answer {op!r}: no live instance on "
+                                       f"{self._keys[op]} (not started, killed, or unreachable)") from None
+        if reply.ok is not None:
+            message = self._decode(reply.ok.payload.to_bytes(), op)
+        else:
+            raw = reply.err.payload.to_bytes() if reply.err is not None else b""
+            if raw == b"Timeout":  # Zenoh's own error reply when the timeout expires
+                raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s "
+                                       "(frozen or overloaded)")
+            message = self._decode(raw, op)
+            if not isinstance(message, ErrorReply):
+                raise ProtocolError(f"simulator {self.ref}: an error reply to {op!r} holds a "
+                                    f"{type(message).__name__} instead of an error")
+        if isinstance(message, ErrorReply):
+            err = error_from_code(message.code, f"simulator {self.ref}: {message.message}")
+            err.remote_code, err.remote_message = message.code, message.message  # type: ignore[attr-defined]
+            raise err
+        if not isinstance(message, expected):
+            raise ProtocolError(f"simulator {self.ref}: expected a {expected.__name__} to {op!r}, "
+                                f"got a {type(message).__name__}")
+        return message
+
+    def _decode(self, raw: bytes, op: str) -> Reply:
+        try:
+            return decode_reply(raw)
+        except ProtocolError as e:
+            raise ProtocolError(f"simulator {self.ref} sent a bad reply to {op!r}: {e}") from None
+

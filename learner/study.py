@@ -1,0 +1,358 @@
+"""The Monte Carlo study (Section IV): many trials of SF, MF and the baselines, resumable.
+
+A study config is one TOML file: a ``[study]`` table (trials, iterations, R_inc values,
+algorithms, seed), the ``[learner]`` parameters and the ``[[fidelities]]`` of a campaign
+(see ``examples/paper-study.toml``). Every trial is the campaign ``campaign_for(cfg,
+trial)`` - exactly what ``mfrl-learner run`` would run with that config - so any trial can
+be replayed on its own.
+
+Trial identity and seeds (reproducibility regardless of workers and resumes):
+
+* a trial is (algorithm, R_inc, index); random search has no R_inc (it learns nothing);
+* the initial state of index i is ``reset`` of the highest fidelity with
+  ``derived_seed(study seed, "reset", i)`` - the simulator's documented uniform draw with
+  its rejection rule - and is shared by every algorithm and R_inc of index i;
+* the learner seed of index i is ``derived_seed(study seed, "trial", i)``, also shared:
+  SF at R_inc = 0 and SF at R_inc = 5 of the same index sample the same random numbers
+  until their first marginal update, so R_inc comparisons are paired (common random
+  numbers), and so are comparisons between algorithms on the same initial state.
+
+Running: trials run in worker processes (spawn) that return ``SearchResult``s; only the
+main process writes the database, one transaction per finished trial. A rerun of the same
+config finds the study by its config hash and runs only the trials not 'done' (after
+deleting any partial rows). SIGINT / SIGTERM stop handing out trials, wait for the
+running ones and record them; a second signal stops at once. A killed worker breaks the
+pool: the trials finished so far are kept, and a rerun does the rest.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import sys
+import threading
+import time
+import tomllib
+import traceback
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Literal
+
+import msgspec
+
+from mfrl.learner.campaign import build_simulators, make_learner
+from mfrl.learner.config import ALGORITHMS, Algorithm, CampaignConfig, FidelityConfig, _explain
+from mfrl.learner.db import StudyDB, TrialRow
+from mfrl.learner.results import SearchResult, versions
+from mfrl.learner.seeding import derived_seed
+from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol.errors import ConfigError
+from mfrl.protocol.simulator import Simulator, State
+from mfrl.services.loader import load_simulator
+
+LEARNERS_WITH_R_INC = ("sf", "mf", "unidirectional")
+
+
+class StudySettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    """The ``[study]`` table: which trials make up the study."""
+
+    name: str = "study"
+    seed: int = 0
+    trials: int = 25  # Monte Carlo trials per (algorithm, R_inc)
+    iterations: int = 1000  # search iterations per trial
+    r_inc: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.25, 1.0, 2.0, 5.0])  # sf, mf, unidirectional
+    algorithms: list[Algorithm] = msgspec.field(default_factory=lambda: ["sf", "mf", "unidirectional", "random"])
+    high_fidelity_delay_s: float = 0.0  # wall-time cost of one high-fidelity sample (CostlySimulator)
+    workers: int = 0  # worker processes; 0: one per core. Not part of the study's identity.
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.seed >= 0, f"seed must be non-negative, got {self.seed}"),
+            (self.trials >= 1, f"trials must be at least 1, got {self.trials}"),
+            (self.iterations >= 1, f"iterations must be at least 1, got {self.iterations}"),
+            (bool(self.algorithms), "algorithms must not be empty"),
+            (len(set(self.algorithms)) == len(self.algorithms), f"algorithms repeat: {self.algorithms}"),
+            (all(r >= 0 for r in self.r_inc), f"r_inc values must be non-negative, got {self.r_inc}"),
+            (len(set(self.r_inc)) == len(self.r_inc), f"r_inc values repeat: {self.r_inc}"),
+            (self.high_fidelity_delay_s >= 0, f"high_fidelity_delay_s must be non-negative, got {self.high_fidelity_delay_s}"),
+            (self.workers >= 0, f"workers must be non-negative, got {self.workers}"),
+        ]
+        if any(a in LEARNERS_WITH_R_INC for a in self.algorithms):
+            checks.append((bool(self.r_inc), "r_inc must list at least one value"))
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+
+class StudyConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    """A study: the ``[study]`` table plus the campaign tables every trial shares."""
+
+    fidelities: list[FidelityConfig]
+    study: StudySettings = StudySettings()
+    rho: str | None = None
+    learner: LearnerSettings = LearnerSettings()
+
+    def __post_init__(self) -> None:
+        if not self.fidelities:
+            raise ValueError("at least one [[fidelities]] entry is needed")
+        if any(f.remote is not None for f in self.fidelities):
+            raise ValueError("studies run in-process simulators only (worker processes cannot share a Zenoh "
+                             "session); use 'simulator', not 'remote'")
+        if self.learner.r_inc != 0:
+            raise ValueError("set R_inc in [study] r_inc (a list), not in [learner]")
+        multi = [a for a in self.study.algorithms if a in ("mf", "unidirectional")]
+        if multi and len(self.fidelities) < 2:
+            raise ValueError(f"algorithms {multi} need at least two fidelities")
+
+    def to_dict(self) -> dict[str, Any]:
+        return msgspec.to_builtins(self)
+
+    def identity(self) -> dict[str, Any]:
+        """What determines the study's results and timings: everything but the worker count."""
+        d = self.to_dict()
+        d["study"].pop("workers")
+        return d
+
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.identity(), sort_keys=True).encode()).hexdigest()
+
+
+def parse_study_config(data: dict[str, Any], source: str = "<study config>") -> StudyConfig:
+    try:
+        return msgspec.convert(data, StudyConfig, strict=True)
+    except msgspec.ValidationError as e:
+        raise ConfigError(f"{source}: {_explain(e)}") from None
+
+
+def load_study_config(path: str | Path) -> StudyConfig:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"study config {str(path)!r} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    return parse_study_config(data, str(path))
+
+
+def with_study_overrides(cfg: StudyConfig, **overrides: Any) -> StudyConfig:
+    """Command-line overrides of [study] keys (None: keep the file's value), re-validated."""
+    data = cfg.to_dict()
+    for key, value in overrides.items():
+        if value is not None:
+            data["study"][key] = value
+    return parse_study_config(data, "command line")
+
+
+# -- trials -------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: its identity, initial state and seed (all derived from the study seed)."""
+
+    algorithm: str
+    r_inc: float | None
+    index: int
+    initial_state: State
+    seed: int
+
+    @property
+    def key(self) -> str:
+        return trial_key(self.algorithm, self.r_inc, self.index)
+
+    def row(self) -> TrialRow:
+        return TrialRow(self.key, self.algorithm, self.r_inc, self.index, tuple(self.initial_state), self.seed)
+
+
+def trial_key(algorithm: str, r_inc: float | None, index: int) -> str:
+    return f"{algorithm}/{index}" if r_inc is None else f"{algorithm}/r_inc={r_inc:g}/{index}"
+
+
+def trial_initial_state(study_seed: int, index: int, high: Simulator) -> State:
+    """Index i's initial state: the highest fidelity's uniform admissible draw (rejection rule)."""
+    return tuple(high.reset(derived_seed(study_seed, "reset", index)))
+
+
+def trial_seed(study_seed: int, index: int) -> int:
+    return derived_seed(study_seed, "trial", index)
+
+
+def enumerate_trials(cfg: StudyConfig, high: Simulator | None = None) -> list[TrialSpec]:
+    """Every trial of the study, index-major (an interrupted study has whole indices done)."""
+    s = cfg.study
+    high = high or load_simulator(cfg.fidelities[-1].simulator or "", cfg.fidelities[-1].options)
+    out = []
+    for i in range(s.trials):
+        s0, seed = trial_initial_state(s.seed, i, high), trial_seed(s.seed, i)
+        for alg in s.algorithms:
+            for r in (s.r_inc if alg in LEARNERS_WITH_R_INC else [None]):
+                out.append(TrialSpec(alg, r, i, s0, seed))
+    return out
+
+
+def campaign_for(cfg: StudyConfig, spec: TrialSpec) -> CampaignConfig:
+    """The single campaign this trial is (``mfrl-learner run`` of it gives the same result)."""
+    learner = msgspec.structs.replace(cfg.learner, r_inc=spec.r_inc or 0.0)
+    return CampaignConfig(fidelities=cfg.fidelities, algorithm=spec.algorithm, iterations=cfg.study.iterations,
+                          seed=spec.seed, initial_state=list(spec.initial_state), rho=cfg.rho, learner=learner)
+
+
+def run_trial(cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
+    """Run one trial (in a worker process). The high fidelity gets the configured cost."""
+    campaign = campaign_for(cfg, spec)
+    sims = build_simulators(campaign)
+    if cfg.study.high_fidelity_delay_s > 0:
+        from mfrl.services.costly import CostlySimulator
+
+        sims[-1] = CostlySimulator(sims[-1], cfg.study.high_fidelity_delay_s)
+    learner = make_learner(campaign, sims)
+    return learner.search(tuple(spec.initial_state), campaign.iterations)
+
+
+# -- the runner ---------------------------------------------------------------------------
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit when the main process is gone (a killed main must not leave workers behind)."""
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def _worker_init(parent: int) -> None:
+    # Ctrl-C reaches the whole process group: the main process alone decides what to do.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    pass
+
+
+class _Stop:
+    """First SIGINT / SIGTERM: finish the running trials, start no more. Second: stop now."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def __call__(self, signum: int, frame: object) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nmfrl-learner: stopping after the running trials (signal again to stop now)", file=sys.stderr)
+
+
+Outcome = Literal["complete", "interrupted", "incomplete"]
+
+
+@dataclass
+class StudyRun:
+    """What one invocation of a study did."""
+
+    study_id: int
+    run_id: int
+    created: bool
+    total: int
+    already_done: int
+    done: int = 0  # finished in this run
+    failed: list[str] = field(default_factory=list)
+    not_run: int = 0
+    outcome: Outcome = "complete"
+    workers: int = 0
+    wall_time_s: float = 0.0
+    message: str = ""
+
+
+TrialFn = Callable[[StudyConfig, TrialSpec], SearchResult]
+
+
+def run_study(cfg: StudyConfig, db_path: str | Path, *, progress: bool = True, trial_fn: TrialFn = run_trial,
+              install_signals: bool = True) -> StudyRun:
+    """Run (or resume) the study ``cfg`` into the database at ``db_path``."""
+    start = time.perf_counter()
+    specs = enumerate_trials(cfg)
+    with StudyDB(db_path) as db:
+        study_id, created = db.get_or_create_study(cfg.study.name, cfg.to_dict(), cfg.config_hash(), cfg.study.seed,
+                                                   versions())
+        db.ensure_trials(study_id, [s.row() for s in specs])
+        db.reset_unfinished(study_id)
+        status = db.trial_status(study_id)
+        todo = [s for s in specs if status[s.key] != "done"]
+        n_workers = min(cfg.study.workers or available_cores(), len(todo))
+        run = StudyRun(study_id, db.start_run(study_id, n_workers, versions()), created, len(specs),
+                       len(specs) - len(todo), workers=n_workers)
+        stop = _Stop()
+        previous = {}
+        if install_signals and threading.current_thread() is threading.main_thread():
+            previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            if todo:
+                _run_pool(cfg, todo, db, run, n_workers, stop, trial_fn, progress)
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            run.wall_time_s = time.perf_counter() - start
+            done_now = run.already_done + run.done
+            if run.outcome == "complete" and (run.failed or done_now < run.total):
+                run.outcome = "incomplete"
+            db.finish_run(run.run_id, run.outcome, run.done, run.wall_time_s)
+    return run
+
+
+def _run_pool(cfg: StudyConfig, todo: list[TrialSpec], db: StudyDB, run: StudyRun, n_workers: int, stop: _Stop,
+              trial_fn: TrialFn, progress: bool) -> None:
+    from tqdm import tqdm
+
+    bar = tqdm(total=run.total, initial=run.already_done, unit="trial", desc=cfg.study.name, disable=not progress,
+               dynamic_ncols=True, file=sys.stderr)
+    pool = ProcessPoolExecutor(n_workers, mp_context=get_context("spawn"), initializer=_worker_init,
+                               initargs=(os.getpid(),))
+    pending: dict[Future, TrialSpec] = {pool.submit(trial_fn, cfg, s): s for s in todo}
+    broken = False
+    try:
+        while pending:
+            finished, _ = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                spec = pending.pop(fut)
+                if fut.cancelled():
+                    run.not_run += 1
+                    continue
+                exc = fut.exception()
+                if isinstance(exc, BrokenProcessPool):
+                    broken = True
+                    run.not_run += 1
+                elif exc is not None:
+                    text = "".join(traceback.format_exception(exc)).strip()
+                    db.mark_failed(run.study_id, spec.key, text, run.run_id)
+                    run.failed.append(spec.key)
+                    bar.write(f"mfrl-learner: trial {spec.key} failed: {type(exc).__name__}: {exc}")
+                else:
+                    db.write_trial(run.study_id, spec.key, fut.result(), run.run_id)
+                    run.done += 1
+                    bar.update(1)
+                bar.set_postfix(failed=len(run.failed), refresh=False)
+            if stop.requested and run.outcome != "interrupted":
+                run.outcome = "interrupted"
+                for fut in pending:
+                    fut.cancel()
+        pool.shutdown(wait=True)
+    except KeyboardInterrupt:  # the second signal: do not wait for running trials
+        run.outcome = "interrupted"
+        run.not_run += len(pending)
+        for proc in list(getattr(pool, "_processes", {}).values()):  # no public API for this before 3.14
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    finally:
+        bar.close()
+    if broken:
+        run.outcome = "incomplete"
+        run.message = ("a worker process died; the trials finished so far are stored, "
+                       "rerun the same command to run the rest")

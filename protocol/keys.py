@@ -1,0 +1,125 @@
+"""Every Zenoh key expression of mfrl-falsify is built here, and nowhere else.
+
+    mfrl/v1/sim/{name}/{fidelity}/{instance}/{op}    queryables of one simulator instance
+    mfrl/v1/alive/sim/{name}/{fidelity}/{instance}   its liveliness token
+    mfrl/v1/learner/{instance}/progress              a learner daemon's publications
+    mfrl/v1/learner/{instance}/status                its status queryable
+    mfrl/v1/alive/learner/{instance}                 its liveliness token
+
+``op`` is one of ``OPERATIONS``. Every instance has keys of its own: two queryables on one
+key would both receive (and both step) every query, so instances are told apart by key
+and announced by liveliness, and a client picks one explicitly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mfrl.protocol.errors import ConfigError
+
+PREFIX = "mfrl/v1"
+OPERATIONS: tuple[str, ...] = ("info", "reset", "sample", "sample_batch")
+_FORBIDDEN = set("/*$#?")
+
+
+def check_chunk(value: object, what: str) -> str:
+    """Return ``value`` if it can be one chunk of a key expression, else raise ConfigError.
+
+    A chunk is a non-empty string without ``/ * $ # ?``, whitespace or control characters,
+    and not starting with ``@`` (Zenoh reserves those chunks).
+    """
+    if not isinstance(value, str) or not value:
+        raise ConfigError(f"{what} must be a non-empty string, got {value!r}")
+    bad = sorted({c for c in value if c in _FORBIDDEN or c.isspace() or not c.isprintable()})
+    if bad:
+        raise ConfigError(f"{what} {value!r} cannot be part of a key expression: it contains {''.join(bad)!r}"
+                          " (not allowed: / * $ # ? whitespace)")
+    if value.startswith("@"):
+        raise ConfigError(f"{what} {value!r} cannot start with '@' (reserved by Zenoh)")
+    return value
+
+
+@dataclass(frozen=True, order=True)
+class SimInstance:
+    """One live simulator service: what its liveliness token names."""
+
+    name: str
+    fidelity: str
+    instance: str
+
+    def __post_init__(self) -> None:
+        check_chunk(self.name, "simulator name")
+        check_chunk(self.fidelity, "fidelity")
+        check_chunk(self.instance, "instance")
+
+    def __str__(self) -> str:
+        return f"{self.name}/{self.fidelity}/{self.instance}"
+
+
+def sim_key(sim: SimInstance, op: str) -> str:
+    """Key of the queryable serving ``op`` for one simulator instance."""
+    if op not in OPERATIONS:
+        raise ValueError(f"unknown operation {op!r}; expected one of {OPERATIONS}")
+    return f"{PREFIX}/sim/{sim}/{op}"
+
+
+def sim_alive_key(sim: SimInstance) -> str:
+    """Key of the liveliness token a simulator instance declares while it serves."""
+    return f"{PREFIX}/alive/sim/{sim}"
+
+
+def sim_alive_pattern(name: str | None = None, fidelity: str | None = None) -> str:
+    """Key expression matching the liveliness tokens of the named simulators (None: any)."""
+    name = "*" if name is None else check_chunk(name, "simulator name")
+    fidelity = "*" if fidelity is None else check_chunk(fidelity, "fidelity")
+    return f"{PREFIX}/alive/sim/{name}/{fidelity}/*"
+
+
+def alive_pattern() -> str:
+    """Key expression matching every liveliness token of the project (simulators, learners)."""
+    return f"{PREFIX}/alive/**"
+
+
+def parse_sim_alive_key(key: str) -> SimInstance | None:
+    """The instance a simulator liveliness key names, or None if ``key`` is not one."""
+    head = f"{PREFIX}/alive/sim/"
+    if not key.startswith(head):
+        return None
+    parts = key[len(head):].split("/")
+    if len(parts) != 3:
+        return None
+    try:
+        return SimInstance(*parts)
+    except ConfigError:
+        return None
+
+
+def learner_progress_key(instance: str) -> str:
+    """Key on which a learner daemon publishes its progress."""
+    return f"{PREFIX}/learner/{check_chunk(instance, 'learner instance')}/progress"
+
+
+def learner_status_key(instance: str) -> str:
+    """Key of a learner daemon's status queryable."""
+    return f"{PREFIX}/learner/{check_chunk(instance, 'learner instance')}/status"
+
+
+def learner_alive_key(instance: str) -> str:
+    """Key of the liveliness token a learner daemon declares while it runs."""
+    return f"{PREFIX}/alive/learner/{check_chunk(instance, 'learner instance')}"
+
+
+def learner_alive_pattern() -> str:
+    """Key expression matching every learner daemon's liveliness token."""
+    return f"{PREFIX}/alive/learner/*"
+
+
+def parse_learner_alive_key(key: str) -> str | None:
+    """The learner instance a liveliness key names, or None if ``key`` is not one."""
+    head = f"{PREFIX}/alive/learner/"
+    if not key.startswith(head) or "/" in key[len(head):]:
+        return None
+    instance = key[len(head):]
+    try:
+        return check_chunk(instance, "learner instance")
+    except ConfigError:
+        return None

@@ -1,0 +1,129 @@
+"""One Zenoh configuration for every command, from the same options everywhere.
+
+    --mode peer|client|router   --connect ENDPOINT (repeatable)   --listen ENDPOINT (repeatable)
+    --zenoh-config FILE         --multicast-scouting IFACE
+
+Decisions:
+
+* Multicast scouting is OFF unless ``--multicast-scouting IFACE`` asks for it (``lo`` keeps it
+  on this host, ``auto`` lets Zenoh pick interfaces). This also overrides what a config file
+  says, so a stray file never turns discovery on over a real network.
+* A peer or client listens only where ``--listen`` (or the config file) says: without
+  them it listens nowhere, instead of Zenoh's default of a random port on every
+  interface. A router keeps Zenoh's default (``tcp/[::]:7447``) unless told otherwise.
+* Options given on the command line override the same settings of the config file.
+* Connect retries start at 100 ms and back off to 500 ms, so a restarted simulator is
+  reached again within about 0.3 s instead of up to 4 s with Zenoh's defaults.
+
+Sessions must be closed (``with open_session(options) as session:``): a Python process
+that still holds a Zenoh callback when it ends hangs at exit.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from mfrl.protocol.errors import ConfigError
+
+MODES = ("peer", "client", "router")
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """The shared Zenoh options; ``None`` / empty means "leave Zenoh's (or the file's) value"."""
+
+    mode: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config_file: str | None = None
+    multicast_scouting: str | bool | None = None  # interface name, "auto" (or True), None/False: off
+    extra: dict[str, Any] = field(default_factory=dict)  # more json5 paths -> values, set last
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> "ZenohOptions":
+        return cls(mode=args.mode, connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
+                   config_file=args.zenoh_config, multicast_scouting=args.multicast_scouting)
+
+    @property
+    def has_endpoints(self) -> bool:
+        """Whether anything tells this session where its peers are."""
+        return bool(self.connect or self.listen or self.config_file or self.multicast_scouting)
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the shared Zenoh options to a command's parser (mfrl-sim, mfrl-learner)."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=MODES, default=None,
+                   help="Zenoh session mode (default: peer, or the config file's)")
+    g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
+                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7448 (repeatable)")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh json5 config file; the options above override it")
+    g.add_argument("--multicast-scouting", metavar="IFACE", default=None,
+                   help="turn multicast scouting on, on interface IFACE ('lo' for this host only, "
+                        "'auto' for Zenoh's choice); it is off otherwise")
+
+
+def zenoh_config(options: ZenohOptions) -> zenoh.Config:
+    """Build the one ``zenoh.Config`` of a process from its options."""
+    if options.config_file:
+        try:
+            conf = zenoh.Config.from_file(options.config_file)
+        except Exception as e:  # noqa: BLE001 - zenoh raises ZError for a missing or bad file
+            raise ConfigError(f"cannot read the Zenoh config file {options.config_file!r}: {e}") from e
+    else:
+        conf = zenoh.Config()
+    settings: list[tuple[str, Any]] = [("connect/retry", CONNECT_RETRY)]
+    if options.mode is not None:
+        if options.mode not in MODES:
+            raise ConfigError(f"Zenoh mode must be one of {MODES}, got {options.mode!r}")
+        settings.append(("mode", options.mode))
+    if options.connect:
+        settings.append(("connect/endpoints", list(options.connect)))
+    if options.listen:
+        settings.append(("listen/endpoints", list(options.listen)))
+    elif not options.config_file and options.mode != "router":
+        settings.append(("listen/endpoints", []))
+    if options.multicast_scouting:
+        settings.append(("scouting/multicast/enabled", True))
+        if isinstance(options.multicast_scouting, str) and options.multicast_scouting != "auto":
+            settings.append(("scouting/multicast/interface", options.multicast_scouting))
+    else:
+        settings.append(("scouting/multicast/enabled", False))
+    settings.extend(options.extra.items())
+    for path, value in settings:
+        try:
+            conf.insert_json5(path, json.dumps(value))
+        except Exception as e:  # noqa: BLE001
+            raise ConfigError(f"invalid Zenoh setting {path} = {value!r}: {e}") from e
+    return conf
+
+
+def open_session(options: ZenohOptions) -> zenoh.Session:
+    """Open a Zenoh session (use it as a context manager so it is always closed)."""
+    conf = zenoh_config(options)
+    try:
+        return zenoh.open(conf)
+    except Exception as e:  # noqa: BLE001 - zenoh raises ZError with the reason
+        raise ConfigError(f"cannot open a Zenoh session ({describe(options)}): {e}") from e
+
+
+def describe(options: ZenohOptions) -> str:
+    """A short human description of where a session connects and listens."""
+    parts = [f"mode {options.mode or 'peer'}"]
+    if options.connect:
+        parts.append("connect " + ", ".join(options.connect))
+    if options.listen:
+        parts.append("listen " + ", ".join(options.listen))
+    if options.config_file:
+        parts.append(f"config {options.config_file}")
+    scouting = options.multicast_scouting
+    parts.append("multicast scouting " + ("off" if not scouting else "on" if scouting is True else f"on {scouting}"))
+    return "; ".join(parts)

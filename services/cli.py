@@ -1,0 +1,280 @@
+"""``mfrl-sim``: serve simulators over Zenoh, list live instances, check a simulator.
+
+    mfrl-sim serve gridworld --fidelity low|high [--size 4 --goal 3,3 --puddles "1,1 1,2" ...]
+    mfrl-sim serve --plugin package.module:Class [--plugin-args JSON]
+    mfrl-sim serve --gym ENV_ID [--gym-kwargs JSON] [--failure-... options]
+    mfrl-sim list                       live simulator (and learner) instances
+    mfrl-sim check SIMULATOR-OPTIONS    conformance check of a local simulator
+    mfrl-sim check --remote NAME/FIDELITY[/INSTANCE]   ... of a running service
+    mfrl-sim router                     a Zenoh router (for machines that reach each other through it)
+
+Every command takes the shared Zenoh options (--mode, --connect, --listen, --zenoh-config,
+--multicast-scouting). Exit codes: 0 done, 1 failed (check found problems, simulator
+error), 2 bad options or configuration.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from typing import Any
+
+from mfrl.protocol import keys
+from mfrl.protocol.errors import ConfigError, MfrlError
+from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
+
+PROG = "mfrl-sim"
+
+# gridworld options: argparse dest -> GridWorld keyword
+GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
+                     "goal_penalty", "initial_state", "horizon")
+GYM_OPTIONS = ("gym_kwargs", "gym_mode", "state_attr", "failure_terminal_reward_below", "failure_reward_below",
+               "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
+
+
+# -- option parsing helpers ------------------------------------------------------------------
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.replace(",", " ").split())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated ints, got {text!r}") from None
+
+
+def _cell(text: str) -> tuple[int, int]:
+    cell = _ints(text)
+    if len(cell) != 2:
+        raise argparse.ArgumentTypeError(f"expected a cell X,Y, got {text!r}")
+    return cell  # type: ignore[return-value]
+
+
+def _cells(text: str) -> tuple[tuple[int, int], ...]:
+    """``"1,1 1,2"`` or ``"1,1;1,2"``; ``""`` or ``none`` for no cells."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    return tuple(_cell(c) for c in text.replace(";", " ").split())
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({e}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
+def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options that say which simulator to build (for ``serve`` and ``check``)."""
+    parser.add_argument("builtin", nargs="?", choices=["gridworld"], help="a built-in simulator")
+    parser.add_argument("--plugin", metavar="MODULE:CLASS", help="a simulator class (or factory) to import")
+    parser.add_argument("--plugin-args", type=_json_object, default=None, metavar="JSON",
+                        help="keyword arguments for the plug-in, as a JSON object")
+    parser.add_argument("--gym", metavar="ENV_ID", help="a Gymnasium environment id (needs mfrl-falsify[gym])")
+    parser.add_argument("--fidelity", help="fidelity name (gridworld: low or high, which also selects its "
+                                           "dynamics; default: the simulator's own)")
+    parser.add_argument("--failure-reward", type=float, default=None,
+                        help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
+    g = parser.add_argument_group("gridworld")
+    g.add_argument("--size", type=int)
+    g.add_argument("--goal", type=_cell, metavar="X,Y")
+    g.add_argument("--puddles", type=_cells, metavar='"X,Y X,Y ..."')
+    g.add_argument("--puddle-success", type=float, metavar="P")
+    g.add_argument("--distance-weight", type=float)
+    g.add_argument("--puddle-penalty", type=float)
+    g.add_argument("--goal-penalty", type=float)
+    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY")
+    g.add_argument("--horizon", type=int)
+    g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
+    g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
+    g.add_argument("--gym-mode", choices=["auto", "set-state", "replay"], default=None,
+                   help="how sample() puts the environment in a state (default auto: set-state if possible)")
+    g.add_argument("--state-attr", default=None, help="unwrapped attribute holding the state (default s)")
+    g.add_argument("--failure-terminal-reward-below", type=float, metavar="X",
+                   help="failure: the episode ends with a reward below X (FrozenLake hole: 0.5)")
+    g.add_argument("--failure-reward-below", type=float, metavar="X", help="failure: any reward below X")
+    g.add_argument("--failure-info-key", metavar="KEY", help="failure: the step's info[KEY] is true")
+    g.add_argument("--failure-states", type=_ints, metavar="S,S,...", help="failure: next observation in this set")
+    g.add_argument("--reward-scale", type=float, help="multiply the env's reward (e.g. -1), default 1")
+    g.add_argument("--reward-min", type=float, help="lowest env reward (if the env does not say)")
+    g.add_argument("--reward-max", type=float, help="highest env reward (if the env does not say)")
+
+
+def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
+    return ["--" + n.replace("_", "-") for n in names if getattr(args, n, None) is not None]
+
+
+def build_simulator(args: argparse.Namespace) -> Simulator:
+    """The simulator the options describe; ConfigError names what is wrong."""
+    from mfrl.services.loader import load_simulator
+
+    kinds = [k for k, v in (("gridworld", args.builtin), ("--plugin", args.plugin), ("--gym", args.gym)) if v]
+    if len(kinds) != 1:
+        raise ConfigError("say which simulator: exactly one of 'gridworld', --plugin MODULE:CLASS or --gym ENV_ID"
+                          + (f" (got {', '.join(kinds)})" if kinds else ""))
+    if not args.plugin and args.plugin_args is not None:
+        raise ConfigError("--plugin-args applies to --plugin only")
+    if not args.builtin and _given(args, GRIDWORLD_OPTIONS):
+        raise ConfigError(f"{', '.join(_given(args, GRIDWORLD_OPTIONS))} are for gridworld only")
+    if not args.gym and _given(args, GYM_OPTIONS):
+        raise ConfigError(f"{', '.join(_given(args, GYM_OPTIONS))} are for --gym only")
+
+    if args.builtin == "gridworld":
+        if args.fidelity not in ("low", "high"):
+            raise ConfigError(f"gridworld needs --fidelity low or high, got {args.fidelity!r}")
+        options = {k: getattr(args, k) for k in GRIDWORLD_OPTIONS if getattr(args, k) is not None}
+        if args.failure_reward is not None:
+            options["failure_reward"] = args.failure_reward
+        return load_simulator("gridworld", {"fidelity": args.fidelity, **options})
+    if args.plugin:
+        if ":" not in args.plugin:
+            raise ConfigError(f"--plugin must be MODULE:CLASS, got {args.plugin!r}")
+        return load_simulator(args.plugin, args.plugin_args or {})
+
+    from mfrl.services.gym_adapter import FailurePredicate
+
+    if (args.reward_min is None) != (args.reward_max is None):
+        raise ConfigError("give both --reward-min and --reward-max, or neither")
+    failure = FailurePredicate(terminal_reward_below=args.failure_terminal_reward_below,
+                               reward_below=args.failure_reward_below, info_key=args.failure_info_key,
+                               states=args.failure_states or ())
+    return load_simulator("gym", {
+        "env_id": args.gym, "env_kwargs": args.gym_kwargs or {}, "name": args.name,
+        "fidelity": args.fidelity or "default", "mode": args.gym_mode or "auto", "state_attr": args.state_attr or "s",
+        "failure": failure, "failure_reward": args.failure_reward,
+        "reward_scale": 1.0 if args.reward_scale is None else args.reward_scale,
+        "reward_range": None if args.reward_min is None else (args.reward_min, args.reward_max),
+    })
+
+
+# -- commands --------------------------------------------------------------------------------
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from mfrl.services.service import SimulatorService, print_ready, run_service
+
+    sim = build_simulator(args)
+    if args.name is not None:
+        keys.check_chunk(args.name, "--name")
+    if args.instance is not None:
+        keys.check_chunk(args.instance, "--instance")
+    service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance)
+    return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    options = ZenohOptions.from_args(args)
+    with open_session(options) as session:
+        replies = list(session.liveliness().get(keys.alive_pattern(), timeout=args.timeout))
+    rows = []
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        key = str(reply.ok.key_expr)
+        sim = keys.parse_sim_alive_key(key)
+        if sim is not None and args.name in (None, sim.name) and args.fidelity in (None, sim.fidelity):
+            rows.append(("simulator", sim.name, sim.fidelity, sim.instance))
+        learner = keys.parse_learner_alive_key(key)
+        if learner is not None and args.name is None and args.fidelity is None:
+            rows.append(("learner", "-", "-", learner))
+    rows.sort()
+    if not rows:
+        print(f"{PROG}: no live instances found ({describe(options)})", file=sys.stderr)
+        return 0
+    header = ("KIND", "NAME", "FIDELITY", "INSTANCE")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
+    for row in [header, *rows]:
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
+    return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from mfrl.services.conformance import check_simulator
+
+    if args.remote:
+        if args.builtin or args.plugin or args.gym:
+            raise ConfigError("--remote checks a running service: give no local simulator with it")
+        parts = args.remote.split("/")
+        if len(parts) not in (2, 3):
+            raise ConfigError(f"--remote must be NAME/FIDELITY or NAME/FIDELITY/INSTANCE, got {args.remote!r}")
+        from mfrl.learner.remote import RemoteSimulator
+
+        with open_session(ZenohOptions.from_args(args)) as session:
+            sim = RemoteSimulator(session, parts[0], parts[1], parts[2] if len(parts) == 3 else None,
+                                  timeout=args.timeout)
+            report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
+    else:
+        report = check_simulator(build_simulator(args), n_starts=args.starts, seed=args.seed)
+    print(report)
+    return 0 if report.ok else 1
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    options = ZenohOptions.from_args(args)
+    options = ZenohOptions(**{**options.__dict__, "mode": "router"})
+    with open_session(options):
+        print(f"{PROG}: router running ({describe(options)})", flush=True)
+        while not stop.wait(0.25):
+            pass
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.")
+    parser.add_argument("--verbose", "-v", action="store_true", help="log more")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("serve", help="serve one simulator instance over Zenoh")
+    add_simulator_arguments(p)
+    p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
+    p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("list", help="list live simulator and learner instances")
+    p.add_argument("--name", help="only simulators of this name")
+    p.add_argument("--fidelity", help="only simulators of this fidelity")
+    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_list)
+
+    p = sub.add_parser("check", help="run the conformance checker on a simulator")
+    add_simulator_arguments(p)
+    p.add_argument("--name", help=argparse.SUPPRESS)
+    p.add_argument("--remote", metavar="NAME/FIDELITY[/INSTANCE]", help="check a running service instead")
+    p.add_argument("--starts", type=int, default=20, help="initial states to check from (default 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds per remote call (default 10)")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("router", help="run a Zenoh router that clients and peers connect to")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_router)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format=f"{PROG}: %(levelname)s: %(message)s", stream=sys.stderr)
+    try:
+        return args.func(args)
+    except ConfigError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 2
+    except MfrlError as e:
+        print(f"{PROG}: {e.code} error: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""An expensive simulator: any simulator with a fixed wall-time cost per sample.
+
+The paper's premise is that high-fidelity samples are expensive. The grid world's high
+fidelity costs microseconds, so wall-time comparisons between SF and MF would only
+measure the learner's own bookkeeping. ``CostlySimulator`` wraps a simulator and sleeps
+``delay_s`` before every sample, standing in for a simulator that is slow (a physics
+engine, a remote service); it does not consume CPU while it waits, like a remote call.
+Results are unchanged: only wall times grow.
+"""
+from __future__ import annotations
+
+import time
+
+from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
+
+
+class CostlySimulator:
+    """``inner`` with ``delay_s`` seconds of wall time added to every ``sample``."""
+
+    def __init__(self, inner: Simulator, delay_s: float) -> None:
+        if delay_s < 0:
+            raise ValueError(f"delay_s must be non-negative, got {delay_s}")
+        self.inner = inner
+        self.delay_s = float(delay_s)
+        self.samples = 0
+
+    def info(self) -> SimulatorInfo:
+        return self.inner.info()
+
+    def reset(self, seed: int) -> State:
+        return self.inner.reset(seed)
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        self.samples += 1
+        if self.delay_s > 0:
+            time.sleep(self.delay_s)
+        return self.inner.sample(state, action, seed)

@@ -1,0 +1,239 @@
+#!/usr/bin/env python3
+"""A simulator service written from protocol/PROTOCOL.md alone: plain zenoh + msgpack.
+
+It imports nothing of mfrl-falsify, on purpose: it stands for a service written in another
+language, and shows that the protocol document is enough.
+
+The simulator: a cart on a corridor of cells 1..LENGTH with a cliff at cell 0. The system
+under test drives the cart one cell towards the goal (cell LENGTH) per step; in fidelity
+"high" its wheels slip and it stays put with probability SLIP. The adversary (the learner)
+pushes the cart back by 0, 1 or 2 cells. Reaching cell 0 means it fell off the cliff: a
+failure. Reaching the goal ends the episode without one.
+
+    python foreign_sim.py --listen tcp/127.0.0.1:7450 [--connect ...] [--fidelity low|high]
+                          [--name corridor] [--instance ID]
+
+Prints one line "foreign-sim: serving NAME/FIDELITY/INSTANCE" once it answers queries;
+SIGINT or SIGTERM stop it cleanly (exit code 0).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import struct
+import threading
+
+import msgpack
+import zenoh
+
+VERSION = 1
+MAX_PAYLOAD = 16 * 1024 * 1024
+MAX_BATCH = 16384
+LENGTH = 8
+SLIP = 0.3
+ACTIONS = ("push0", "push1", "push2")
+FAILURE_REWARD, GOAL_REWARD, STEP_REWARD = 10.0, -10.0, -1.0
+MASK64 = (1 << 64) - 1
+
+
+class Reject(Exception):
+    """A request we answer with an error reply carrying ``code``."""
+
+    def __init__(self, code: str, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+# -- the simulator -------------------------------------------------------------------------
+
+def uniform(seed: int) -> float:
+    """One uniform in [0, 1) from the seed (splitmix64)."""
+    x = (seed + 0x9E3779B97F4A7C15) & MASK64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & MASK64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & MASK64
+    return ((x ^ (x >> 31)) >> 11) / float(1 << 53)
+
+
+def reset(seed: int) -> list[int]:
+    return [2 + int(uniform(seed) * 3)]  # start in cells 2..4
+
+
+def sample(fidelity: str, state: list[int], action: int, seed: int) -> tuple[list[int], float, bool, bool, dict]:
+    if len(state) != 1 or not 0 <= state[0] <= LENGTH:
+        raise Reject("invalid_request", f"corridor: state {state} is not [cell] with 0 <= cell <= {LENGTH}")
+    if not 0 <= action < len(ACTIONS):
+        raise Reject("invalid_request", f"corridor: action {action} is not in [0, {len(ACTIONS) - 1}]")
+    cell = state[0]
+    if cell == 0:
+        return [0], FAILURE_REWARD, True, True, {"slipped": False}
+    if cell == LENGTH:
+        return [LENGTH], GOAL_REWARD, True, False, {"slipped": False}
+    slipped = fidelity == "high" and uniform(seed) < SLIP
+    nxt = max(0, min(LENGTH, cell + (0 if slipped else 1) - action))
+    if nxt == 0:
+        return [0], FAILURE_REWARD, True, True, {"slipped": slipped}
+    if nxt == LENGTH:
+        return [LENGTH], GOAL_REWARD, True, False, {"slipped": slipped}
+    return [nxt], STEP_REWARD, False, False, {"slipped": slipped}
+
+
+# -- the protocol --------------------------------------------------------------------------
+
+def is_int(x: object) -> bool:
+    return type(x) is int and -(2**63) <= x < 2**63
+
+
+def is_seed(x: object) -> bool:
+    return type(x) is int and 0 <= x < 2**63
+
+
+def fields(msg: dict, required: set[str], optional: set[str] = frozenset()) -> None:
+    keys = set(msg) - {"type", "v"}
+    if required - keys:
+        raise Reject("protocol", f"missing field(s) {sorted(required - keys)}")
+    if keys - required - optional:
+        raise Reject("protocol", f"unknown field(s) {sorted(keys - required - optional)}")
+
+
+def array(msg: dict, field: str, dtype: str, ndim: int) -> tuple[list[int], bytes]:
+    a = msg[field]
+    if not isinstance(a, dict) or set(a) != {"dtype", "shape", "data"}:
+        raise Reject("protocol", f"{field} must be a map with exactly dtype, shape, data")
+    shape, data = a["shape"], a["data"]
+    if a["dtype"] != dtype:
+        raise Reject("protocol", f"{field} must have dtype {dtype}, got {a['dtype']!r}")
+    if not isinstance(shape, list) or len(shape) != ndim or not all(type(s) is int and s >= 0 for s in shape):
+        raise Reject("protocol", f"{field} must have a shape of {ndim} non-negative ints, got {shape!r}")
+    if not isinstance(data, bytes):
+        raise Reject("protocol", f"{field}.data must be bin")
+    n = 1
+    for s in shape:
+        n *= s
+    if len(data) != 8 * n:
+        raise Reject("protocol", f"{field}: shape {shape} of {dtype} needs {8 * n} bytes, got {len(data)}")
+    return shape, data
+
+
+def handle(fidelity: str, name: str, op: str, payload: bytes) -> dict:
+    """One request -> one reply message (raises Reject for an error reply)."""
+    if len(payload) > MAX_PAYLOAD:
+        raise Reject("protocol", f"request of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
+    try:
+        msg = msgpack.unpackb(payload)
+    except Exception as e:  # noqa: BLE001 - any decoding failure is the sender's
+        raise Reject("protocol", f"request is not valid msgpack: {type(e).__name__}") from None
+    if not isinstance(msg, dict):
+        raise Reject("protocol", "request must be a msgpack map")
+    if "v" not in msg:
+        raise Reject("protocol", "request has no protocol version field 'v'")
+    if msg["v"] != VERSION or type(msg["v"]) is not int:
+        raise Reject("protocol", f"protocol version mismatch: the request has v={msg['v']!r}, this side speaks v={VERSION}")
+    if msg.get("type") != op:
+        raise Reject("protocol", f"a {msg.get('type')!r} request was sent to the {op!r} key")
+    if op == "info":
+        fields(msg, set())
+        return {"type": "info_reply", "v": VERSION, "name": name, "fidelity": fidelity,
+                "state_space": {"names": ["cell"], "low": [0], "high": [LENGTH]},
+                "n_actions": len(ACTIONS), "reward_min": GOAL_REWARD, "reward_max": FAILURE_REWARD,
+                "action_names": list(ACTIONS),
+                "description": f"corridor of {LENGTH} cells with a cliff at 0 (written from PROTOCOL.md)"}
+    if op == "reset":
+        fields(msg, {"seed"})
+        if not is_seed(msg["seed"]):
+            raise Reject("protocol", f"seed must be an int in [0, 2**63), got {msg['seed']!r}")
+        return {"type": "reset_reply", "v": VERSION, "state": reset(msg["seed"])}
+    if op == "sample":
+        fields(msg, {"state", "action", "seed"})
+        state, action, seed = msg["state"], msg["action"], msg["seed"]
+        if not isinstance(state, list) or not all(is_int(x) for x in state):
+            raise Reject("protocol", f"state must be an array of ints, got {state!r}")
+        if not is_int(action):
+            raise Reject("protocol", f"action must be an int, got {action!r}")
+        if not is_seed(seed):
+            raise Reject("protocol", f"seed must be an int in [0, 2**63), got {seed!r}")
+        nxt, reward, terminal, failure, info = sample(fidelity, state, action, seed)
+        return {"type": "sample_reply", "v": VERSION, "next_state": nxt, "reward": reward,
+                "terminal": terminal, "failure": failure, "info": info}
+    if op == "sample_batch":
+        fields(msg, {"states", "actions", "seeds"})
+        (n, dim), states = array(msg, "states", "<i8", 2)
+        (na,), actions = array(msg, "actions", "<i8", 1)
+        (nz,), seeds = array(msg, "seeds", "<i8", 1)
+        if not n == na == nz or n > MAX_BATCH or dim < 1:
+            raise Reject("protocol", f"batch lengths {n}, {na}, {nz} must agree, be at most {MAX_BATCH}, dim >= 1")
+        s = struct.unpack(f"<{n * dim}q", states)
+        a = struct.unpack(f"<{n}q", actions)
+        z = struct.unpack(f"<{n}q", seeds)
+        if any(x < 0 for x in z):
+            raise Reject("protocol", "seeds must be non-negative")
+        out = []
+        for i in range(n):
+            try:
+                out.append(sample(fidelity, list(s[i * dim:(i + 1) * dim]), a[i], z[i]))
+            except Reject as e:
+                raise Reject(e.code, f"batch item {i}: {e}") from None
+        return {"type": "sample_batch_reply", "v": VERSION,
+                "next_states": {"dtype": "<i8", "shape": [n, 1],
+                                "data": struct.pack(f"<{n}q", *(t[0][0] for t in out))},
+                "rewards": {"dtype": "<f8", "shape": [n], "data": struct.pack(f"<{n}d", *(t[1] for t in out))},
+                "terminal": {"dtype": "|b1", "shape": [n], "data": bytes(t[2] for t in out)},
+                "failure": {"dtype": "|b1", "shape": [n], "data": bytes(t[3] for t in out)},
+                "infos": [t[4] for t in out]}
+    raise Reject("protocol", f"unknown operation {op!r}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--listen", action="append", default=[])
+    parser.add_argument("--connect", action="append", default=[])
+    parser.add_argument("--mode", default="peer")
+    parser.add_argument("--name", default="corridor")
+    parser.add_argument("--fidelity", choices=["low", "high"], default="high")
+    parser.add_argument("--instance", default=f"foreign-{os.getpid()}")
+    args = parser.parse_args()
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(args.mode))
+    conf.insert_json5("listen/endpoints", json.dumps(args.listen))
+    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    base = f"mfrl/v1/sim/{args.name}/{args.fidelity}/{args.instance}"
+    lock = threading.Lock()
+
+    def callback(op: str):
+        def on_query(query: zenoh.Query) -> None:
+            try:  # every query gets a reply: an exception here would look like "no simulator"
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                with lock:
+                    reply = handle(args.fidelity, args.name, op, payload)
+                query.reply(f"{base}/{op}", msgpack.packb(reply))
+            except Reject as e:
+                query.reply_err(msgpack.packb({"type": "error", "v": VERSION, "code": e.code, "message": str(e)}))
+            except Exception as e:  # noqa: BLE001
+                query.reply_err(msgpack.packb({"type": "error", "v": VERSION, "code": "simulator",
+                                               "message": f"{type(e).__name__}: {e}"}))
+        return on_query
+
+    with zenoh.open(conf) as session:
+        alive = f"mfrl/v1/alive/sim/{args.name}/{args.fidelity}/{args.instance}"
+        if any(r.ok is not None for r in session.liveliness().get(alive, timeout=1.0)):
+            raise SystemExit(f"foreign-sim: {alive} is already live")
+        queryables = [session.declare_queryable(f"{base}/{op}", callback(op))
+                      for op in ("info", "reset", "sample", "sample_batch")]
+        token = session.liveliness().declare_token(alive)
+        print(f"foreign-sim: serving {args.name}/{args.fidelity}/{args.instance}", flush=True)
+        while not stop.wait(0.25):
+            pass
+        token.undeclare()
+        for q in queryables:
+            q.undeclare()
+
+
+if __name__ == "__main__":
+    main()
