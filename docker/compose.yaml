@@ -1,20 +1,17 @@
 # A complete MF-RL-falsify deployment: a Zenoh router, one container per simulator
 # fidelity, and the learner daemon, all talking through the router.
 #
-#   docker compose -f docker/compose.yaml up --build --abort-on-container-exit learner
+#   docker compose -p mfrl-falsify -f docker/compose.yaml up --build --abort-on-container-exit learner
 #
 # The result lands in ./results/ on the host. Swap `sim-high` for your own high-fidelity
 # simulator service (any language; see protocol/PROTOCOL.md): nothing else changes.
-name: mfrl-falsify
-
 x-mfrl: &mfrl
   build:
     context: ..
     dockerfile: docker/Dockerfile
   image: mfrl-falsify:latest
   depends_on:
-    router:
-      condition: service_started
+    - router
   restart: on-failure
 
 services:

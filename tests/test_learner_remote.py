@@ -214,3 +214,39 @@ def test_remote_ref_needs_name_and_fidelity(missing, tmp_path):
     del ref[missing]
     with pytest.raises(ConfigError, match=missing):
         parse_config({"algorithm": "sf", "fidelities": [{"name": "x", "remote": ref}]})
+
+
+def test_through_a_router_in_client_mode(start_service, tmp_path):
+    """The Docker topology without Docker: a router, services and learner as its clients."""
+    from procs import mfrl_sim_command
+
+    router = start_service(listen=False, ready="mfrl-sim: router running",
+                           command=[*mfrl_sim_command(), "router", "--listen", endpoint(free_port())])
+    ep = router.command[-1]
+    for fidelity in ("low", "high"):
+        start_service(listen=False, command=[*mfrl_sim_command(), "serve", "gridworld", "--fidelity", fidelity,
+                                             "--mode", "client", "--connect", ep])
+    out = tmp_path / "routed.json"
+    sp = learner("run", str(REMOTE), "--iterations", "120", "--mode", "client", "--json", str(out), connect=[ep])
+    assert finish(sp) == 0, sp.text
+    same_search(json.loads(out.read_text()), in_process(120))
+
+
+def test_frozenlake_served_as_two_fidelities_is_falsified(start_service, tmp_path):
+    pytest.importorskip("gymnasium")
+    common = ["--gym", "FrozenLake-v1", "--name", "frozenlake", "--failure-reward", "1", "--reward-scale", "-1"]
+    low = start_service(*common, "--gym-kwargs", '{"is_slippery": false}', "--fidelity", "low")
+    high = start_service(*common, "--gym-kwargs", '{"is_slippery": true}', "--fidelity", "high")
+    out = tmp_path / "frozenlake.json"
+    sp = learner("run", str(REPO / "examples/frozenlake/frozenlake-mf-remote.toml"), "--json", str(out),
+                 connect=[low.endpoint, high.endpoint])
+    assert finish(sp) == 0, sp.text
+    remote = json.loads(out.read_text())
+    assert remote["n_plausible_failures"] > 0
+    # every plausible failure ends in a hole of the 4x4 map: cells 5, 7, 11, 12
+    for f in remote["failures"]:
+        if f["plausible"]:
+            assert f["steps"][-1]["next_state"][0] in (5, 7, 11, 12)
+    cfg = load_config(REPO / "examples/frozenlake/frozenlake-mf.toml")
+    local = run_campaign(cfg, build_simulators(cfg))
+    same_search(remote, local)

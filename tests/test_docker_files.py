@@ -1,0 +1,54 @@
+"""What can be checked of docker/ without a Docker engine: every command the compose file
+runs parses with our command lines, every file it names exists, the Dockerfile copies
+what the package needs, and the router config is a router on the port the clients use."""
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mfrl.learner.cli import build_parser as learner_parser
+from mfrl.learner.config import load_config
+from mfrl.services.cli import build_parser as sim_parser
+
+DOCKER = Path(__file__).resolve().parent.parent / "docker"
+REPO = DOCKER.parent
+
+
+@pytest.fixture(scope="module")
+def compose():
+    return yaml.safe_load((DOCKER / "compose.yaml").read_text())
+
+
+def test_compose_commands_parse_and_name_existing_files(compose):
+    services = compose["services"]
+    assert {"router", "sim-low", "sim-high", "learner"} <= set(services)
+    ours = {name: s for name, s in services.items() if s.get("image", "").startswith("mfrl-falsify")}
+    assert len(ours) == 3
+    for name, service in ours.items():
+        prog, *args = service["command"]
+        parser = {"mfrl-sim": sim_parser, "mfrl-learner": learner_parser}[prog]()
+        ns = parser.parse_args(args)
+        assert ns.connect == ["tcp/router:7447"] and ns.mode == "client", name
+        if prog == "mfrl-learner":
+            cfg = load_config(REPO / ns.config)
+            assert {f.remote.fidelity for f in cfg.fidelities} == {"low", "high"}
+        assert service["build"]["dockerfile"] == "docker/Dockerfile"
+
+
+def test_router_config_listens_where_clients_connect(compose):
+    text = (DOCKER / "zenoh-router.json5").read_text()
+    assert re.search(r'mode:\s*"router"', text) and "tcp/0.0.0.0:7447" in text
+    router = compose["services"]["router"]
+    assert router["image"].startswith("eclipse/zenoh:")
+    assert any(v.startswith("./zenoh-router.json5:") for v in router["volumes"])
+
+
+def test_dockerfile_copies_every_package_folder():
+    lines = [shlex.split(line) for line in (DOCKER / "Dockerfile").read_text().splitlines()
+             if line.startswith("COPY ")]
+    copied = {src for parts in lines for src in parts[1:-1] if not src.startswith("--")}
+    assert {"pyproject.toml", "README.md", "protocol", "services", "learner", "examples"} <= copied
+    for src in copied:
+        assert (REPO / src).exists(), src
