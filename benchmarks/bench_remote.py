@@ -6,12 +6,16 @@
 (a) The learner's remote ``sample`` (RemoteSimulator -> an ``mfrl-sim serve gridworld``
     process -> reply), sequential, per-sample median. Reference: the raw round-trip floor
     of ``zenoh_floor.py`` (a bare echo queryable, ~100-byte msgpack), run by this command
-    in the same run. Rounds alternate floor and ours so that drift of a shared machine hits
-    both. Target: ours / floor <= 1.5.
+    in the same run. Rounds alternate floor and ours, and the ratio is the median of the
+    per-round ratios, so that drift of a shared machine hits both sides of each ratio.
+    Target: ours / floor <= 1.5.
 (b) ``sample_batch`` throughput with batches of 256, one learner and one local service.
     Reference: the per-sample rate of (a). Target: >= 20,000 samples/s.
 
 Both use peer-to-peer TCP on 127.0.0.1 with multicast scouting off, as the floor does.
+For the reading, two more figures of the same run: the same remote ``sample`` against a
+service whose simulator returns one constant transition (``ConstantSimulator``: the cost
+of the protocol layer alone), and the grid world's own ``sample`` called in-process.
 The floor script is found by --floor, else $MFRL_ZENOH_FLOOR, else ../shared/tools/
 zenoh_floor.py from the repository root. This is a benchmark, never a test: it prints.
 """
@@ -31,6 +35,7 @@ from pathlib import Path
 
 from mfrl.learner.remote import RemoteSimulator
 from mfrl.learner.seeding import SeedStream
+from mfrl.protocol.simulator import SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 from mfrl.services.gridworld import GridWorld
 
@@ -57,11 +62,30 @@ def run_floor(script: Path, n: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def start_service(port: int) -> subprocess.Popen:
+class ConstantSimulator:
+    """The grid world's interface and reply sizes, with no dynamics: one fixed transition."""
+
+    def __init__(self) -> None:
+        self._info = GridWorld("high").info()
+        self._t = GridWorld("high").sample((1, 3, 2, 3), 1, 5)
+
+    def info(self) -> SimulatorInfo:
+        return self._info
+
+    def reset(self, seed: int) -> State:
+        return (0, 0, 3, 3)
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        return self._t
+
+
+def start_service(port: int, *simulator: str) -> subprocess.Popen:
     script = shutil.which("mfrl-sim", path=str(Path(sys.executable).parent))
     cmd = [script] if script else [sys.executable, "-m", "mfrl.services.cli"]
-    proc = subprocess.Popen([*cmd, "serve", "gridworld", "--fidelity", "high", "--instance", "bench",
-                             "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).parent),
+                                                                      os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.Popen([*cmd, "serve", *simulator, "--fidelity", "high", "--instance", "bench",
+                             "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True, env=env)
     line = proc.stdout.readline()
     if not line.startswith("mfrl-sim: serving"):
         proc.kill()
@@ -105,41 +129,57 @@ def batch_throughput(remote: RemoteSimulator, work: list[tuple], batches: int) -
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=3000, help="timed samples per round (and floor round trips)")
+    parser.add_argument("--n", type=int, default=2000, help="timed samples per round (and floor round trips)")
     parser.add_argument("--warmup", type=int, default=300)
-    parser.add_argument("--rounds", type=int, default=3, help="alternating floor / ours rounds")
+    parser.add_argument("--rounds", type=int, default=5, help="alternating floor / ours rounds")
     parser.add_argument("--batches", type=int, default=200, help="timed batches of 256")
     parser.add_argument("--floor", help="path of zenoh_floor.py")
     args = parser.parse_args()
     script = floor_script(args.floor)
 
-    port = free_port()
-    service = start_service(port)
-    floors, ours = [], []
+    ports = free_port(), free_port()
+    services = [start_service(ports[0], "gridworld"),
+                start_service(ports[1], "--plugin", "bench_remote:ConstantSimulator", "--name", "constant")]
+    floors, ours, constant = [], [], []
     try:
-        # like the floor: a peer that connects to the service and listens nowhere
-        options = ZenohOptions(mode="peer", connect=(f"tcp/127.0.0.1:{port}",))
+        # like the floor: a peer that connects to the services and listens nowhere
+        options = ZenohOptions(mode="peer", connect=tuple(f"tcp/127.0.0.1:{p}" for p in ports))
         with open_session(options) as session:
             remote = RemoteSimulator(session, "gridworld", "high", "bench", timeout=10.0)
+            remote_constant = RemoteSimulator(session, "constant", "high", "bench", timeout=10.0)
             for r in range(args.rounds):
+                work = learner_workload(args.warmup + args.n, r)
                 floors.append(run_floor(script, args.n))
-                ours.append(sample_median_us(remote, learner_workload(args.warmup + args.n, r), args.warmup))
+                ours.append(sample_median_us(remote, work, args.warmup))
+                constant.append(sample_median_us(remote_constant, work, args.warmup))
             throughput, batch_us = batch_throughput(remote, learner_workload(BATCH * 64, 99), args.batches)
     finally:
-        service.send_signal(signal.SIGTERM)
-        try:
-            service.wait(15)
-        except subprocess.TimeoutExpired:
-            service.kill()
-            service.wait()
+        for service in services:
+            service.send_signal(signal.SIGTERM)
+            try:
+                service.wait(15)
+            except subprocess.TimeoutExpired:
+                service.kill()
+                service.wait()
+    gw, work = GridWorld("high"), learner_workload(20_000, 7)
+    start = time.perf_counter()
+    for s, a, z in work:
+        gw.sample(s, a, z)
+    local_us = (time.perf_counter() - start) / len(work) * 1e6
 
     floor_us = statistics.median(f["median_us"] for f in floors)
     ours_us = statistics.median(ours)
-    ratio = ours_us / floor_us
+    ratios = [o / f["median_us"] for o, f in zip(ours, floors)]
+    ratio = statistics.median(ratios)
+    constant_us = statistics.median(constant)
+    constant_ratio = statistics.median(c / f["median_us"] for c, f in zip(constant, floors))
     per_sample_rate = 1e6 / ours_us
     rows = [
         ("remote sample, per-sample median", f"{ours_us:.1f} us", f"floor {floor_us:.1f} us",
-         f"ratio {ratio:.2f} <= {TARGET_RATIO}", ratio <= TARGET_RATIO),
+         f"ratio {ratio:.2f} <= {TARGET_RATIO}", ratio <= TARGET_RATIO),  # ratio: median of the rounds' ratios
+        ("  the same, constant simulator", f"{constant_us:.1f} us", f"floor {floor_us:.1f} us",
+         f"ratio {constant_ratio:.2f}", None),
+        ("  the grid world's sample, in-process", f"{local_us:.1f} us", "-", "-", None),
         (f"sample_batch throughput (batch {BATCH})", f"{throughput:,.0f} samples/s",
          f"sequential sample {per_sample_rate:,.0f}/s", f">= {TARGET_THROUGHPUT:,}", throughput >= TARGET_THROUGHPUT),
         (f"sample_batch, per-batch median", f"{batch_us:.0f} us", f"{BATCH} x sample {BATCH * ours_us:,.0f} us",
@@ -155,10 +195,14 @@ def main() -> None:
         if k == 0:
             print("  ".join("-" * w for w in widths))
     print("rounds: floor " + ", ".join(f"{f['median_us']:.1f}" for f in floors)
-          + " us; ours " + ", ".join(f"{o:.1f}" for o in ours) + " us")
+          + " us; ours " + ", ".join(f"{o:.1f}" for o in ours) + " us; ratios "
+          + ", ".join(f"{r:.2f}" for r in ratios) + " (ratio = their median)")
     print(json.dumps({"sample_median_us": round(ours_us, 1), "floor_median_us": floor_us, "ratio": round(ratio, 3),
+                      "constant_sample_median_us": round(constant_us, 1), "constant_ratio": round(constant_ratio, 3),
+                      "local_gridworld_sample_us": round(local_us, 2),
                       "batch_throughput_sps": round(throughput), "batch_median_us": round(batch_us, 1),
-                      "rounds_floor_us": [f["median_us"] for f in floors], "rounds_ours_us": [round(o, 1) for o in ours]}))
+                      "rounds_floor_us": [f["median_us"] for f in floors], "rounds_ours_us": [round(o, 1) for o in ours],
+                      "rounds_ratio": [round(r, 3) for r in ratios]}))
 
 
 if __name__ == "__main__":

@@ -42,8 +42,9 @@ def discover(session: zenoh.Session, name: str | None = None, fidelity: str | No
     """The live simulator instances (by their liveliness tokens), sorted; None matches any."""
     found = set()
     for reply in session.liveliness().get(keys.sim_alive_pattern(name, fidelity), timeout=timeout):
-        if reply.ok is not None:
-            sim = keys.parse_sim_alive_key(str(reply.ok.key_expr))
+        sample = reply.ok
+        if sample is not None:
+            sim = keys.parse_sim_alive_key(str(sample.key_expr))
             if sim is not None:
                 found.add(sim)
     return sorted(found)
@@ -104,8 +105,11 @@ class RemoteSimulator:
     def info(self) -> SimulatorInfo:
         """The service's handshake (asked once, then remembered)."""
         if self._info is None:
-            reply = self._call("info", InfoRequest(), InfoReply)
-            self._info = reply.to_info()
+            info = self._call("info", InfoRequest(), InfoReply).to_info()
+            if (info.name, info.fidelity) != (self.ref.name, self.ref.fidelity):
+                raise ProtocolError(f"simulator {self.ref} announces itself as {info.name}/{info.fidelity}; "
+                                    "a service must answer under the name and fidelity of its keys")
+            self._info = info
         return self._info
 
     def reset(self, seed: int) -> State:
@@ -139,16 +143,20 @@ class RemoteSimulator:
             payload = encode_request(request)
         except ProtocolError as e:
             raise InvalidRequest(f"simulator {self.ref}: cannot send this {op!r} request: {e}") from None
+        key = self._keys.get(op)
+        if key is None:
+            raise SimulatorUnavailable(f"simulator {self.ref}: this proxy was closed")
         try:
-            reply = self.session.get(self._keys[op], payload=payload, timeout=self.timeout,
-                                     consolidation=_NONE).recv()
+            reply = self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE).recv()
         except zenoh.ZError:  # the reply channel closed without a reply: nobody answered
             raise SimulatorUnavailable(f"simulator {self.ref} did not answer {op!r}: no live instance on "
-                                       f"{self._keys[op]} (not started, killed, or unreachable)") from None
-        if reply.ok is not None:
-            message = self._decode(reply.ok.payload.to_bytes(), op)
+                                       f"{key} (not started, killed, or unreachable)") from None
+        sample = reply.ok  # (each attribute access builds a new Python object: read it once)
+        if sample is not None:
+            message = self._decode(sample.payload.to_bytes(), op)
         else:
-            raw = reply.err.payload.to_bytes() if reply.err is not None else b""
+            err = reply.err
+            raw = err.payload.to_bytes() if err is not None else b""
             if raw == b"Timeout":  # Zenoh's own error reply when the timeout expires
                 raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s "
                                        "(frozen or overloaded)")
@@ -157,9 +165,9 @@ class RemoteSimulator:
                 raise ProtocolError(f"simulator {self.ref}: an error reply to {op!r} holds a "
                                     f"{type(message).__name__} instead of an error")
         if isinstance(message, ErrorReply):
-            err = error_from_code(message.code, f"simulator {self.ref}: {message.message}")
-            err.remote_code, err.remote_message = message.code, message.message  # type: ignore[attr-defined]
-            raise err
+            error = error_from_code(message.code, f"simulator {self.ref}: {message.message}")
+            error.remote_code, error.remote_message = message.code, message.message  # type: ignore[attr-defined]
+            raise error
         if not isinstance(message, expected):
             raise ProtocolError(f"simulator {self.ref}: expected a {expected.__name__} to {op!r}, "
                                 f"got a {type(message).__name__}")

@@ -43,7 +43,7 @@ class RetryingSimulator:
             while time.monotonic() < deadline:
                 time.sleep(self.pause)
                 try:
-                    self.sim = self._connect()
+                    self._reconnect()
                     result = getattr(self.sim, op)(*args)
                 except SimulatorUnavailable as e:
                     last = e
@@ -52,6 +52,17 @@ class RetryingSimulator:
                 self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})")
                 return result
             raise SimulatorUnavailable(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
+
+    def _reconnect(self) -> None:
+        old, self.sim = self.sim, self._connect()
+        close = getattr(old, "close", None)
+        if close is not None:
+            close()  # a proxy holds declarations on the session: release them
+
+    def close(self) -> None:
+        close = getattr(self.sim, "close", None)
+        if close is not None:
+            close()
 
     def info(self) -> SimulatorInfo:
         return self._call("info")

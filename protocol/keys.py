@@ -55,11 +55,16 @@ class SimInstance:
         return f"{self.name}/{self.fidelity}/{self.instance}"
 
 
+def sim_prefix(sim: SimInstance) -> str:
+    """Common prefix of one simulator instance's queryable keys."""
+    return f"{PREFIX}/sim/{sim}"
+
+
 def sim_key(sim: SimInstance, op: str) -> str:
     """Key of the queryable serving ``op`` for one simulator instance."""
     if op not in OPERATIONS:
         raise ValueError(f"unknown operation {op!r}; expected one of {OPERATIONS}")
-    return f"{PREFIX}/sim/{sim}/{op}"
+    return f"{sim_prefix(sim)}/{op}"
 
 
 def sim_alive_key(sim: SimInstance) -> str:

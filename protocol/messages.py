@@ -67,7 +67,7 @@ def check_plain(value: Any, where: str) -> None:
     raise ValueError(f"{where} holds a {type(value).__name__}, not a plain msgpack value")
 
 
-class Array(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+class Array(msgspec.Struct, forbid_unknown_fields=True, frozen=True, gc=False):
     """An n-dimensional array as raw bytes: ``len(data) == prod(shape) * itemsize(dtype)``."""
 
     dtype: str
@@ -99,7 +99,7 @@ class Array(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
                              f"got dtype {self.dtype} and shape {list(self.shape)}")
 
 
-class _Message(msgspec.Struct, tag_field="type", forbid_unknown_fields=True, frozen=True, kw_only=True):
+class _Message(msgspec.Struct, tag_field="type", forbid_unknown_fields=True, frozen=True, kw_only=True, gc=False):
     v: int = PROTOCOL_VERSION
 
 
@@ -176,7 +176,7 @@ def _int_array(values: list, field: str, ndim: int) -> np.ndarray:
 
 # -- replies: simulator -> learner -------------------------------------------------------
 
-class StateSpaceMsg(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
+class StateSpaceMsg(msgspec.Struct, forbid_unknown_fields=True, frozen=True, gc=False):
     names: tuple[str, ...]
     low: tuple[Int64, ...]
     high: tuple[Int64, ...]
@@ -314,7 +314,7 @@ def decode_reply(payload: bytes) -> Reply:
     return _decode(payload, REPLY_TYPES, "reply")  # type: ignore[return-value]
 
 
-class _Envelope(msgspec.Struct):
+class _Envelope(msgspec.Struct, gc=False):
     """The two fields read before anything else: which message, which version."""
 
     type: Any = None

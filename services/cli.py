@@ -15,11 +15,10 @@ error), 2 bad options or configuration.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
-import signal
 import sys
-import threading
 from typing import Any
 
 from mfrl.protocol import keys
@@ -214,15 +213,12 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
-    options = ZenohOptions.from_args(args)
-    options = ZenohOptions(**{**options.__dict__, "mode": "router"})
-    with open_session(options):
+    from mfrl.services.service import stop_on_signals, wait_for
+
+    options = dataclasses.replace(ZenohOptions.from_args(args), mode="router")
+    with stop_on_signals() as stop, open_session(options):
         print(f"{PROG}: router running ({describe(options)})", flush=True)
-        while not stop.wait(0.25):
-            pass
+        wait_for(stop)
     return 0
 
 

@@ -12,13 +12,14 @@ not be thread-safe (Zenoh may run callbacks of different queryables concurrently
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import signal
 import socket
-import sys
 import threading
-from typing import Any, Callable
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import zenoh
@@ -27,7 +28,7 @@ from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError, ProtocolError, SimulatorError
 from mfrl.protocol.messages import (InfoReply, InfoRequest, ResetReply, ResetRequest,
                                     SampleBatchReply, SampleBatchRequest, SampleReply, SampleRequest,
-                                    check_plain, decode_request, encode_reply, error_reply)
+                                    decode_request, encode_reply, error_reply)
 from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 
@@ -53,7 +54,7 @@ class SimulatorService:
             raise ConfigError(f"the simulator's info() returned {type(info).__name__}, expected SimulatorInfo")
         self.sim = sim
         # The service answers under the name and fidelity it is addressed by.
-        self.info = SimulatorInfo(**{**info.__dict__, "name": name or info.name, "fidelity": fidelity or info.fidelity})
+        self.info = dataclasses.replace(info, name=name or info.name, fidelity=fidelity or info.fidelity)
         self.ref = keys.SimInstance(self.info.name, self.info.fidelity, instance or default_instance())
         self._info_reply = encode_reply(InfoReply.from_info(self.info))
         self._dim = self.info.state_space.dim
@@ -78,11 +79,11 @@ class SimulatorService:
                 case SampleRequest(state=state, action=action, seed=seed):
                     with self._lock:
                         t = self.sim.sample(state, action, seed)
-                    return True, self._encode(SampleReply.from_transition(self._transition(t)))
+                    return True, self._encode(self._build(SampleReply.from_transition, self._transition(t)))
                 case SampleBatchRequest():
                     with self._lock:
                         ts = [self._sample_item(i, s, a, z) for i, (s, a, z) in enumerate(request.items())]
-                    return True, self._encode(SampleBatchReply.from_transitions(ts, self._dim))
+                    return True, self._encode(self._build(SampleBatchReply.from_transitions, ts, self._dim))
         except Exception as e:  # noqa: BLE001 - every failure becomes an error reply
             if not isinstance(e, MfrlError):
                 log.warning("%s: %s raised %s: %s", self.ref, op, type(e).__name__, e)
@@ -97,6 +98,13 @@ class SimulatorService:
             raise
         except Exception as e:  # noqa: BLE001
             raise SimulatorError(f"batch item {i}: {type(e).__name__}: {e}") from e
+
+    def _build(self, make: Callable[..., Any], *args: Any) -> Any:
+        """A reply from the simulator's results; an info that is not plain data is its fault."""
+        try:
+            return make(*args)
+        except ValueError as e:
+            raise SimulatorError(f"{self.ref}: sample returned an info that cannot be sent: {e}") from e
 
     def _encode(self, reply: Any) -> bytes:
         try:
@@ -117,12 +125,8 @@ class SimulatorService:
         """Check what the simulator returned before it goes on the wire; say what is wrong."""
         if not isinstance(t, Transition):
             raise SimulatorError(f"{self.ref}: sample returned a {type(t).__name__}, expected a Transition")
-        try:
-            if not isinstance(t.info, dict):
-                raise ValueError(f"it is a {type(t.info).__name__}, not a dict")
-            check_plain(t.info, "info")
-        except ValueError as e:
-            raise SimulatorError(f"{self.ref}: sample returned an info that cannot be sent: {e}") from e
+        if not isinstance(t.info, dict):  # (its content is checked when the reply is built)
+            raise SimulatorError(f"{self.ref}: sample returned an info that is a {type(t.info).__name__}, not a dict")
         if (type(t.reward) is float and type(t.terminal) is bool and type(t.failure) is bool
                 and type(t.next_state) is tuple and len(t.next_state) == self._dim
                 and all(type(x) is int for x in t.next_state)):
@@ -138,7 +142,6 @@ class SimulatorService:
     # -- Zenoh ---------------------------------------------------------------------------
 
     def _callback(self, key: zenoh.KeyExpr, op: str) -> Callable[[zenoh.Query], None]:
-
         def on_query(query: zenoh.Query) -> None:
             try:
                 payload = query.payload
@@ -169,38 +172,44 @@ class SimulatorService:
         try:
             if ready is not None:
                 ready(self)
-            while not stop.wait(0.25):
-                pass
+            wait_for(stop)
         finally:
             token.undeclare()  # first, so no new client picks this instance while it goes
             for q in queryables:
                 q.undeclare()
 
 
-def run_service(service: SimulatorService, options: ZenohOptions,
-                ready: Callable[[SimulatorService], None] | None = None) -> int:
-    """Serve until SIGINT or SIGTERM; return the process exit code (0 on a clean stop)."""
+@contextmanager
+def stop_on_signals() -> Iterator[threading.Event]:
+    """An event that SIGINT and SIGTERM set while inside (the old handlers come back after)."""
     stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous = {s: signal.signal(s, lambda signum, frame: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if not options.has_endpoints:
-            log.warning("no --listen, --connect, --zenoh-config or --multicast-scouting given: "
-                        "no learner will find this service")
-        with open_session(options) as session:
-            service.serve(session, stop, ready)
-        return 0
+        yield stop
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
 
 
+def wait_for(stop: threading.Event) -> None:
+    """Block the main thread until ``stop`` is set (waking now and then, so signals get in)."""
+    while not stop.wait(0.25):
+        pass
+
+
+def run_service(service: SimulatorService, options: ZenohOptions,
+                ready: Callable[[SimulatorService], None] | None = None) -> int:
+    """Serve until SIGINT or SIGTERM; return the process exit code (0 on a clean stop)."""
+    if not options.has_endpoints:
+        log.warning("no --listen, --connect, --zenoh-config or --multicast-scouting given: "
+                    "no learner will find this service")
+    with stop_on_signals() as stop, open_session(options) as session:
+        service.serve(session, stop, ready)
+    return 0
+
+
 def print_ready(service: SimulatorService) -> None:
     """The line a supervisor (or a test) waits for before it sends queries."""
-    print(f"mfrl-sim: serving {service.ref} on {keys.sim_key(service.ref, 'info').rsplit('/', 1)[0]}/"
-          f"{{{','.join(keys.OPERATIONS)}}}", flush=True)
-    sys.stderr.flush()
+    print(f"mfrl-sim: serving {service.ref} on {keys.sim_prefix(service.ref)}/{{{','.join(keys.OPERATIONS)}}}",
+          flush=True)
 

@@ -198,20 +198,32 @@ def test_service_survives_malformed_requests(start_service, zenoh_session) -> No
     assert service.proc.poll() is None
 
 
-def test_version_mismatch_in_a_reply_is_a_protocol_error(zenoh_session) -> None:
-    """A fake service of another version: the client names both versions."""
+def test_bad_replies_are_protocol_errors_naming_the_simulator(zenoh_session) -> None:
+    """Fake services: one of another version, one that announces another simulator."""
     port = free_port()
+    future, liar = keys.SimInstance("future", "high", "v2"), keys.SimInstance("liar", "high", "x")
+    liar_info = m.encode_reply(m.InfoReply.from_info(GridWorld("high").info()))
     with zenoh.open(_peer_config(endpoint(port))) as fake:
-        ref = keys.SimInstance("future", "high", "v2")
-        queryable = fake.declare_queryable(
-            keys.sim_key(ref, "info"), lambda q: q.reply(q.key_expr, msgpack.packb({"type": "info_reply", "v": 2})))
+        queryables = [
+            fake.declare_queryable(keys.sim_key(future, "info"),
+                                   lambda q: q.reply(q.key_expr, msgpack.packb({"type": "info_reply", "v": 2}))),
+            fake.declare_queryable(keys.sim_key(liar, "info"), lambda q: q.reply(q.key_expr, liar_info)),
+            fake.declare_queryable(keys.sim_key(liar, "reset"), lambda q: q.reply(q.key_expr, liar_info)),
+        ]
         try:
-            remote = RemoteSimulator(zenoh_session(endpoint(port)), "future", "high", instance="v2")
+            session = zenoh_session(endpoint(port))
+            remote = RemoteSimulator(session, "future", "high", instance="v2")
             with pytest.raises(ProtocolError, match=r"future/high/v2 sent a bad reply to 'info': protocol version "
                                                     r"mismatch: the reply has v=2, this side speaks v=1"):
                 remote.info()
+            remote = RemoteSimulator(session, "liar", "high", instance="x")
+            with pytest.raises(ProtocolError, match=r"liar/high/x announces itself as gridworld/high"):
+                remote.info()
+            with pytest.raises(ProtocolError, match=r"liar/high/x: expected a ResetReply to 'reset', got a InfoReply"):
+                remote.reset(0)
         finally:
-            queryable.undeclare()
+            for q in queryables:
+                q.undeclare()
 
 
 def _peer_config(listen: str) -> zenoh.Config:
