@@ -175,19 +175,9 @@ class MFRLFalsify:
                 self._switch(d - 1)
                 continue
 
-            t = self.sims[d].sample(s, a, self.search_seeds.next())
-            self.samples[d] += 1
-            s_next = t.next_state
-            sn = K.index(s_next)
-            if not K.known_at(d, si, a):
-                self.m_u, self.m_k = self.m_u + 1, 0
-                if K.levels[d].update(si, a, sn, t.reward, t.terminal):
-                    self.change_d = True
-                    self.Q[d] = self.plan(d)
-            else:
-                self.m_k, self.m_u = self.m_k + 1, 0
-            f.append(Step(s, a, s_next, t.reward, self.names[d], t.failure))
-            s, si, terminal = s_next, sn, t.terminal
+            step, sn, terminal = self.sample_and_learn(d, s, si, a)
+            f.append(step)
+            s, si = step.next_state, sn
 
             if d < self.D - 1 and self.m_k >= self.settings.m_known:
                 self.Q[d + 1] = self.plan(d + 1)
@@ -198,6 +188,24 @@ class MFRLFalsify:
         if converged and self.settings.r_inc > 0:
             self.marginal_update(f)
         return Trajectory(f, converged)
+
+    def sample_and_learn(self, d: int, s: State, si: int, a: int) -> tuple[Step, int, bool]:
+        """Sample fidelity d; update K_d if (s, a) is unknown there; replan once it is known.
+
+        Returns the step, the next state's index, and whether the step was terminal.
+        """
+        K = self.K
+        t = self.sims[d].sample(s, a, self.search_seeds.next())
+        self.samples[d] += 1
+        sn = K.index(t.next_state)
+        if not K.known_at(d, si, a):
+            self.m_u, self.m_k = self.m_u + 1, 0
+            if K.levels[d].update(si, a, sn, t.reward, t.terminal):
+                self.change_d = True
+                self.Q[d] = self.plan(d)
+        else:
+            self.m_k, self.m_u = self.m_k + 1, 0
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal
 
     def _switch(self, d: int) -> None:
         self.d = d
