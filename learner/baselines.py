@@ -63,24 +63,16 @@ class UnidirectionalMF(MFRLFalsify):
         self._trajectories = 0
 
     def evaluate_state(self, s: State) -> Trajectory:
-        K, t_max, d = self.K, self.settings.t_max, self.d
+        t_max, d = self.settings.t_max, self.d
         f: list[Step] = []
-        si = K.index(s)
+        si = self.K.index(s)
         terminal = False
         while not terminal and len(f) < t_max:
-            a = greedy(self._q(d)[si])
-            t = self.sims[d].sample(s, a, self.search_seeds.next())
-            self.samples[d] += 1
-            s_next = t.next_state
-            sn = K.index(s_next)
-            if not K.known_at(d, si, a):
-                self.m_u, self.m_k = self.m_u + 1, 0
-                if K.levels[d].update(si, a, sn, t.reward, t.terminal):
-                    self.Q[d] = self.plan(d)
-            else:
-                self.m_k, self.m_u = self.m_k + 1, 0
-            f.append(Step(s, a, s_next, t.reward, self.names[d], t.failure))
-            s, si, terminal = s_next, sn, t.terminal
+            # the learner's own step (sample d, learn while unknown, replan once known);
+            # change_d, which it may set, only matters for moving down, which never happens here
+            step, si, terminal = self.sample_and_learn(d, s, si, greedy(self._q(d)[si]))
+            f.append(step)
+            s = step.next_state
 
         self._trajectories += 1
         converged = self.is_converged(f)

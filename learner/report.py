@@ -81,6 +81,7 @@ class Arm:
     first_wall: np.ndarray  # wall time to the first plausible failure, s (NaN: none)
     first_iteration: np.ndarray
     wall: np.ndarray  # wall time of the trial, s
+    end_states: np.ndarray  # distinct final (failure) states among a trial's plausible failure scenarios
 
     @property
     def n(self) -> int:
@@ -164,6 +165,11 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
             hf_search[pos[tid], it - 1] = n
         else:
             lf[pos[tid], it - 1] += n
+    ends: dict[int, set] = {tid: set() for tid in ids}
+    for tid, steps in c.execute(
+            "SELECT f.trial_id, f.steps FROM failures f JOIN trials t ON t.trial_id = f.trial_id "
+            "WHERE t.study_id = ? AND t.status = 'done' AND f.plausible = 1", (sid,)):
+        ends[tid].add(tuple(json.loads(steps)[-1][2]))
     arms: dict[tuple[str, float | None], Arm] = {}
     groups: dict[tuple[str, float | None], list[int]] = {}
     for tid in ids:
@@ -178,7 +184,7 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
         arms[key] = Arm(key[0], key[1], np.array([by_id[i]["trial_index"] for i in tids]), hf[rows], hf_search[rows], lf[rows],
                         fails[rows], in_high[rows], conv[rows], col(tids, "first_failure_high_fidelity_samples"),
                         col(tids, "first_failure_wall_s"), col(tids, "first_failure_iteration"),
-                        col(tids, "wall_time_s"))
+                        col(tids, "wall_time_s"), np.array([len(ends[i]) for i in tids], dtype=float))
     status = db.trial_status(sid)
     return Study(row, arms, db.runs(sid), n_iter, sum(s == "pending" for s in status.values()),
                  sum(s == "failed" for s in status.values()))
@@ -427,26 +433,27 @@ def claim_marginal(st: Study) -> Claim:
         if alg == "mf":
             ok = ok and bool(hrel <= 0.10)
         oks.append(ok)
-        late0 = _per_iteration(r0.failures, half + 1, n_it)
+        late0 = _est(at(r0.failures, n_it) - (at(r0.failures, half) if half >= 1 else 0))
         updates = _est(r5.converged.sum(axis=1).astype(float))  # each converged trajectory triggers one update
         numbers[alg] = {"r0": m0, "r5": m5, "relative": rel, "difference": diff, "hf_relative": hrel,
-                        "late_rate_r0": late0, "updates": updates}
+                        "late_new_r0": late0, "updates": updates}
         parts.append(f"{alg.upper()}: {m5.format()} failures at R_inc = 5 vs {m0.format()} at R_inc = 0, "
                      f"{100 * rel:+.1f}% (paired difference {diff.format()}), with {100 * hrel:+.1f}% high-fidelity "
-                     f"samples; at R_inc = 0 it still finds {late0.format()} new failures per iteration over "
-                     f"iterations {half + 1}-{n_it}")
+                     f"samples; at R_inc = 0 it still finds {late0.format()} new failures in iterations "
+                     f"{half + 1}-{n_it}")
         if not ok:
             why.append(f"{alg.upper()}: {_verdict_part(rel, diff, hrel if alg == 'mf' else None)}; at R_inc = 5 a trial "
-                       f"had {updates.format()} converged trajectories, each followed by a marginal update")
+                       f"had {updates.format()} converged trajectories, each of which triggers a marginal update (when some "
+                       "step has a positive gap)")
     if not oks:
         return Claim(title, paper, CRITERIA["marginal"], "not measured", "The study lacks R_inc = 0 or 5 for SF and MF.")
     if not all(oks):
         why.append("the updates happen but move little: each lowers one pair's reward by R_inc = 5, small next to the "
                    "failure reward (+50) and to the gaps between best and second-best Q it has to close before the "
-                   "greedy action changes, and on a 4x4 grid the alternatives it opens up are mostly failures already "
-                   "found (our reading; the paper gives no mechanism for its 15%)")
+                   "greedy action changes (our reading, not measured by the study; the paper gives no mechanism for "
+                   "its 15%)")
     sf = numbers.get("sf")
-    if sf is not None and sf["late_rate_r0"].mean > 0:
+    if sf is not None and sf["late_new_r0"].mean > 0:
         why.append("SF at R_inc = 0 does not stop finding new failures: it has not converged, and with puddles even "
                    "a fixed policy produces new distinct (s, a, s') sequences")
     return Claim(title, paper, CRITERIA["marginal"], _verdict(oks), "; ".join(parts) + ".", why if not all(oks) else [],
@@ -590,16 +597,25 @@ def metric_table(st: Study, metric: str, arms: list[Arm] | None = None) -> str:
     return "\n".join(lines)
 
 
+def _median_censored(x: np.ndarray) -> str:
+    """Median over every trial, a trial without a plausible failure counting as 'later than all'."""
+    if x.size == 0:
+        return "n/a"
+    m = float(np.median(np.where(np.isnan(x), np.inf, x)))
+    return "not reached" if math.isinf(m) else f"{m:.4g}"
+
+
 def first_failure_table(st: Study) -> str:
-    lines = ["| algorithm | R_inc | found / trials | high-fidelity samples to first failure, mean [CI] (median) | "
-             "iteration, median | wall time to first failure, s, mean [CI] (median) | trial wall time, s, median |",
+    lines = ["| algorithm | R_inc | found / trials | high-fidelity samples to first failure: median, mean [CI] | "
+             "iteration: median | wall time to first failure, s: median, mean [CI] | trial wall time, s: median |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for arm in _arm_order(st):
         found = ~np.isnan(arm.first_hf)
-        med = lambda x: f"{np.nanmedian(x):.4g}" if np.any(~np.isnan(x)) else "n/a"  # noqa: E731
         lines.append(f"| {arm.label} | {'-' if arm.r_inc is None else f'{arm.r_inc:g}'} | {int(found.sum())} / {arm.n} "
-                     f"| {mean_ci(arm.first_hf).format()} ({med(arm.first_hf)}) | {med(arm.first_iteration)} | "
-                     f"{mean_ci(arm.first_wall).format()} ({med(arm.first_wall)}) | {med(arm.wall)} |")
+                     f"| {_median_censored(arm.first_hf)}, {mean_ci(arm.first_hf).format()} "
+                     f"| {_median_censored(arm.first_iteration)} "
+                     f"| {_median_censored(arm.first_wall)}, {mean_ci(arm.first_wall).format()} "
+                     f"| {float(np.median(arm.wall)):.4g} |")
     return "\n".join(lines)
 
 
@@ -621,6 +637,19 @@ def baseline_paragraph(st: Study) -> str:
                         f"{mean_ci(at(arm.hf, n_it)).format()} high-fidelity samples")
         if bits:
             rows.append(f"At R_inc = {r:g} after {n_it} iterations: " + "; ".join(bits) + ".")
+    arms = [a for a in _arm_order(st) if a.r_inc in (None, 0.0)]
+    if len(arms) > 1:
+        most = max(arms, key=lambda a: mean_ci(at(a.failures, n_it)).mean)
+        best = max(arms, key=lambda a: mean_ci(at(a.efficiency(), n_it)).mean)
+        first = min(arms, key=lambda a: mean_ci(a.first_hf).mean if np.any(~np.isnan(a.first_hf)) else math.inf)
+        rows.append(f"Among these (R_inc = 0), {most.label} finds the most distinct failure scenarios, {best.label} the "
+                    f"most per high-fidelity sample, and {first.label} needs the fewest high-fidelity samples to its "
+                    f"first plausible failure ({mean_ci(first.first_hf).format()}; see the last table).")
+        rows.append("Distinct failure states (where the interception happens) per trial: "
+                    + ", ".join(f"{a.label} {mean_ci(a.end_states).format()}" for a in arms) + ".")
+        if most.algorithm == "random":
+            rows.append("So random search's lead in distinct scenarios (each a distinct (s, a, s') sequence) comes "
+                        "from many variants of about as many interceptions as the learners find, not from new ones.")
     return " ".join(rows)
 
 
@@ -645,7 +674,9 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
              "failures per high-fidelity sample are per-trial ratios averaged over trials; intervals are 95% "
              "Student-t intervals over trials. Initial states are drawn per trial index (uniform, with the "
              "grid world's rejection rule) and shared by all algorithms and R_inc values of that index, and so are "
-             "the seeds. The x axes are logarithmic.", ""]
+             "the seeds: trials of one algorithm and index at different R_inc coincide until their first marginal "
+             "update, which is why their early curves overlap (a paired design). The x axes are logarithmic. "
+             "Verdicts follow criteria fixed before the full study was run.", ""]
     lines += ["## Claims of the paper", ""]
     for c in cl:
         why = "; ".join(c.why)
@@ -653,7 +684,7 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
                   c.text + (f" **Why not:** {why}." if why else ""), ""]
     bp = baseline_paragraph(st)
     if bp:
-        lines += ["### Baselines", "", bp, ""]
+        lines += ["### All algorithms", "", bp, ""]
     lines += ["## Figures", ""]
     for name in figs:
         lines += [f"![{name}]({name})", ""]
@@ -663,7 +694,9 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
     lines += ["## Time to the first plausible failure", "",
               f"High-fidelity delay: {s['high_fidelity_delay_s']} s per sample"
               + (" (no delay: wall times measure computation only)" if not s["high_fidelity_delay_s"] else "")
-              + ". Trials that found no plausible failure are left out of the means.", "",
+              + ". Medians are over every trial, one without a plausible failure counting as later than all others; "
+              "means and intervals are over the trials that found one (so they flatter an algorithm that sometimes "
+              "finds none).", "",
               first_failure_table(st), ""]
     return "\n".join(lines)
 

@@ -45,7 +45,7 @@ from typing import Any, Callable, Literal
 import msgspec
 
 from mfrl.learner.campaign import build_simulators, make_learner
-from mfrl.learner.config import ALGORITHMS, Algorithm, CampaignConfig, FidelityConfig, _explain
+from mfrl.learner.config import Algorithm, CampaignConfig, FidelityConfig, _explain
 from mfrl.learner.db import StudyDB, TrialRow
 from mfrl.learner.results import SearchResult, versions
 from mfrl.learner.seeding import derived_seed
@@ -233,7 +233,7 @@ def _watch_parent(parent: int) -> None:
 def _worker_init(parent: int) -> None:
     # Ctrl-C reaches the whole process group: the main process alone decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    pass
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
 class _Stop:

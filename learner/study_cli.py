@@ -39,6 +39,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        print("mfrl-learner: report needs matplotlib: pip install 'mfrl-falsify[report]'", file=sys.stderr)
+        return EXIT_ERROR
     from mfrl.learner.report import write_report
 
     out = write_report(args.db, args.out, study_id=args.study)
