@@ -51,7 +51,7 @@ class RetryingSimulator:
                 self.retries += 1
                 self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})")
                 return result
-            raise SimulatorUnavailable(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
+            raise type(last)(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
 
     def _reconnect(self) -> None:
         old, self.sim = self.sim, self._connect()

@@ -250,3 +250,21 @@ def test_frozenlake_served_as_two_fidelities_is_falsified(start_service, tmp_pat
     cfg = load_config(REPO / "examples/frozenlake/frozenlake-mf.toml")
     local = run_campaign(cfg, build_simulators(cfg))
     same_search(remote, local)
+
+
+def test_frozen_simulator_is_a_typed_timeout_naming_it(start_service, zenoh_session, tmp_path):
+    low, high = gridworld_services(start_service)
+    cfg = tmp_path / "frozen.toml"
+    cfg.write_text(REMOTE.read_text().replace(
+        'remote = { name = "gridworld", fidelity = "low" }',
+        'remote = { name = "gridworld", fidelity = "low", timeout = 1.0, retry_for = 1.0 }'))
+    learner_ep, out = endpoint(free_port()), tmp_path / "frozen.json"
+    sp = learner("run", str(cfg), "--iterations", "100000", "--instance", "t-frozen", "--listen", learner_ep,
+                 "--json", str(out), connect=[low.endpoint, high.endpoint])
+    session = zenoh_session(learner_ep)
+    wait_for_iteration(session, "t-frozen", 20, sp)
+    low.freeze()  # SIGSTOP: alive (its token stays for the lease) but silent
+    assert finish(sp, 60) == 3, sp.text
+    result = json.loads(out.read_text())
+    assert "SimulatorTimeout" in result["error"] and "gridworld/low/t-low" in result["error"]
+    assert result["iterations"] >= 20 and result["n_failures"] > 0
