@@ -182,7 +182,7 @@ def main() -> None:
         ("  the grid world's sample, in-process", f"{local_us:.1f} us", "-", "-", None),
         (f"sample_batch throughput (batch {BATCH})", f"{throughput:,.0f} samples/s",
          f"sequential sample {per_sample_rate:,.0f}/s", f">= {TARGET_THROUGHPUT:,}", throughput >= TARGET_THROUGHPUT),
-        (f"sample_batch, per-batch median", f"{batch_us:.0f} us", f"{BATCH} x sample {BATCH * ours_us:,.0f} us",
+        ("sample_batch, per-batch median", f"{batch_us:.0f} us", f"{BATCH} x sample {BATCH * ours_us:,.0f} us",
          "-", None),
     ]
     headers = ("measure", "figure", "reference (same run)", "target", "met")

@@ -8,12 +8,14 @@ from __future__ import annotations
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import msgspec
 
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import ConfigError
+
+T = TypeVar("T")
 
 ALGORITHMS = ("mf", "sf", "random", "unidirectional")
 Algorithm = Literal["mf", "sf", "random", "unidirectional"]  # random, unidirectional: baselines
@@ -109,23 +111,32 @@ def _explain(e: msgspec.ValidationError) -> str:
     return f"{message} (at config key '{where}')" if where else message
 
 
-def parse_config(data: dict[str, Any], source: str = "<config>") -> CampaignConfig:
-    """Validate a decoded TOML document; any problem raises ConfigError naming the key."""
+def parse_struct(data: dict[str, Any], schema: type[T], source: str) -> T:
+    """Validate a decoded TOML document against ``schema``; problems name the key."""
     try:
-        return msgspec.convert(data, CampaignConfig, strict=True)
+        return msgspec.convert(data, schema, strict=True)
     except msgspec.ValidationError as e:
         raise ConfigError(f"{source}: {_explain(e)}") from None
 
 
-def load_config(path: str | Path) -> CampaignConfig:
+def load_toml(path: str | Path, schema: type[T], what: str = "config file") -> T:
+    """Read and validate one TOML file (a missing file or bad TOML is a ConfigError)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+        raise ConfigError(f"{what} {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return parse_config(data, str(path))
+    return parse_struct(data, schema, str(path))
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>") -> CampaignConfig:
+    return parse_struct(data, CampaignConfig, source)
+
+
+def load_config(path: str | Path) -> CampaignConfig:
+    return load_toml(path, CampaignConfig)
 
 
 def with_overrides(cfg: CampaignConfig, **overrides: Any) -> CampaignConfig:

@@ -33,7 +33,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 import traceback
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -45,12 +44,11 @@ from typing import Any, Callable, Literal
 import msgspec
 
 from mfrl.learner.campaign import build_simulators, make_learner
-from mfrl.learner.config import Algorithm, CampaignConfig, FidelityConfig, _explain
+from mfrl.learner.config import Algorithm, CampaignConfig, FidelityConfig, load_toml, parse_struct
 from mfrl.learner.db import StudyDB, TrialRow
 from mfrl.learner.results import SearchResult, versions
 from mfrl.learner.seeding import derived_seed
 from mfrl.learner.settings import LearnerSettings
-from mfrl.protocol.errors import ConfigError
 from mfrl.protocol.simulator import Simulator, State
 from mfrl.services.loader import load_simulator
 
@@ -122,21 +120,11 @@ class StudyConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_on
 
 
 def parse_study_config(data: dict[str, Any], source: str = "<study config>") -> StudyConfig:
-    try:
-        return msgspec.convert(data, StudyConfig, strict=True)
-    except msgspec.ValidationError as e:
-        raise ConfigError(f"{source}: {_explain(e)}") from None
+    return parse_struct(data, StudyConfig, source)
 
 
 def load_study_config(path: str | Path) -> StudyConfig:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"study config {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return parse_study_config(data, str(path))
+    return load_toml(path, StudyConfig, "study config")
 
 
 def with_study_overrides(cfg: StudyConfig, **overrides: Any) -> StudyConfig:

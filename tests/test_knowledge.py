@@ -31,7 +31,7 @@ def test_known_threshold_rejects_bad_parameters(bad):
 
 def test_pair_turns_known_exactly_at_threshold():
     k = Knowledge(n_actions=2, m=12)
-    for i in range(11):
+    for _ in range(11):
         assert k.update(0, 1, 1, -1.0, False) is False
         assert not k.known(0, 1)
     assert k.update(0, 1, 2, -3.0, True) is True

@@ -149,16 +149,22 @@ def spawn_on(start_service, port: int):
                                                 "--instance", "t-low-restarted", "--listen", endpoint(port)])
 
 
-def test_dead_simulator_ends_the_search_keeping_its_failures(start_service, zenoh_session, tmp_path):
+def long_run_with_low_fidelity(start_service, zenoh_session, tmp_path, instance: str, low_options: str):
+    """Services, and a learner (long campaign; extra options on the low fidelity's remote
+    reference) that has got past iteration 30: returns the low service, the learner, its JSON."""
     low, high = gridworld_services(start_service)
-    cfg = tmp_path / "fragile.toml"
+    cfg = tmp_path / f"{instance}.toml"
     cfg.write_text(REMOTE.read_text().replace('remote = { name = "gridworld", fidelity = "low" }',
-                                              'remote = { name = "gridworld", fidelity = "low", retry_for = 1.0 }'))
-    learner_ep, out = endpoint(free_port()), tmp_path / "dead.json"
-    sp = learner("run", str(cfg), "--iterations", "100000", "--instance", "t-orphan", "--listen", learner_ep,
+                                              f'remote = {{ name = "gridworld", fidelity = "low", {low_options} }}'))
+    learner_ep, out = endpoint(free_port()), tmp_path / f"{instance}.json"
+    sp = learner("run", str(cfg), "--iterations", "100000", "--instance", instance, "--listen", learner_ep,
                  "--json", str(out), connect=[low.endpoint, high.endpoint])
-    session = zenoh_session(learner_ep)
-    wait_for_iteration(session, "t-orphan", 30, sp)
+    wait_for_iteration(zenoh_session(learner_ep), instance, 30, sp)
+    return low, sp, out
+
+
+def test_dead_simulator_ends_the_search_keeping_its_failures(start_service, zenoh_session, tmp_path):
+    low, sp, out = long_run_with_low_fidelity(start_service, zenoh_session, tmp_path, "t-orphan", "retry_for = 1.0")
     low.proc.kill()
     assert finish(sp, 60) == 3, sp.text
     result = json.loads(out.read_text())
@@ -253,18 +259,10 @@ def test_frozenlake_served_as_two_fidelities_is_falsified(start_service, tmp_pat
 
 
 def test_frozen_simulator_is_a_typed_timeout_naming_it(start_service, zenoh_session, tmp_path):
-    low, high = gridworld_services(start_service)
-    cfg = tmp_path / "frozen.toml"
-    cfg.write_text(REMOTE.read_text().replace(
-        'remote = { name = "gridworld", fidelity = "low" }',
-        'remote = { name = "gridworld", fidelity = "low", timeout = 1.0, retry_for = 1.0 }'))
-    learner_ep, out = endpoint(free_port()), tmp_path / "frozen.json"
-    sp = learner("run", str(cfg), "--iterations", "100000", "--instance", "t-frozen", "--listen", learner_ep,
-                 "--json", str(out), connect=[low.endpoint, high.endpoint])
-    session = zenoh_session(learner_ep)
-    wait_for_iteration(session, "t-frozen", 20, sp)
+    low, sp, out = long_run_with_low_fidelity(start_service, zenoh_session, tmp_path, "t-frozen",
+                                              "timeout = 1.0, retry_for = 1.0")
     low.freeze()  # SIGSTOP: alive (its token stays for the lease) but silent
     assert finish(sp, 60) == 3, sp.text
     result = json.loads(out.read_text())
     assert "SimulatorTimeout" in result["error"] and "gridworld/low/t-low" in result["error"]
-    assert result["iterations"] >= 20 and result["n_failures"] > 0
+    assert result["iterations"] >= 30 and result["n_failures"] > 0
