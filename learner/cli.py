@@ -11,10 +11,11 @@ from typing import Sequence
 
 from mfrl.learner.campaign import build_simulators, run_campaign
 from mfrl.learner.config import CampaignConfig, load_config, with_overrides
-from mfrl.learner.daemon import LearnerDaemon, default_instance
+from mfrl.learner.daemon import LearnerDaemon
 from mfrl.learner.embedded import LocalGridWorld
 from mfrl.learner.results import SearchResult
 from mfrl.learner.study_cli import add_study_commands
+from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
@@ -106,7 +107,7 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
     stop = _StopFlag()
     stop.install()
     options = zenoh_options(cfg, args)
-    instance = args.instance or default_instance()
+    instance = args.instance or keys.default_instance()
     with open_session(options) as session:
         try:
             sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
@@ -175,7 +176,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     """Ask running learner daemons for their status."""
-    from mfrl.protocol import keys
     from mfrl.protocol.messages import decode_learner_status
 
     options = ZenohOptions.from_args(args)

@@ -13,19 +13,12 @@ replaced whole (never mutated), so they never wait for the search.
 """
 from __future__ import annotations
 
-import os
-import socket
 import time
 from typing import Any
 
 from mfrl.learner.results import IterationRecord, SearchResult
 from mfrl.protocol import keys
 from mfrl.protocol.messages import LearnerStatus, encode_learner_status, error_reply
-
-
-def default_instance() -> str:
-    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname()) or "host"
-    return f"{host}-{os.getpid()}"
 
 
 class LearnerDaemon:

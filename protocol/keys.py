@@ -12,6 +12,8 @@ and announced by liveliness, and a client picks one explicitly.
 """
 from __future__ import annotations
 
+import os
+import socket
 from dataclasses import dataclass
 
 from mfrl.protocol.errors import ConfigError
@@ -36,6 +38,12 @@ def check_chunk(value: object, what: str) -> str:
     if value.startswith("@"):
         raise ConfigError(f"{what} {value!r} cannot start with '@' (reserved by Zenoh)")
     return value
+
+
+def default_instance() -> str:
+    """A per-process instance id: host name and pid (a valid key chunk)."""
+    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname()) or "host"
+    return f"{host}-{os.getpid()}"
 
 
 @dataclass(frozen=True, order=True)

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import os
 import signal
-import socket
 import threading
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
@@ -38,12 +36,6 @@ EXPECTED_REQUEST = {"info": InfoRequest, "reset": ResetRequest, "sample": Sample
                     "sample_batch": SampleBatchRequest}
 
 
-def default_instance() -> str:
-    """A per-process instance id: host name and pid (a valid key chunk)."""
-    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname()) or "host"
-    return f"{host}-{os.getpid()}"
-
-
 class SimulatorService:
     """The protocol side of one simulator instance: request bytes in, reply bytes out."""
 
@@ -55,7 +47,7 @@ class SimulatorService:
         self.sim = sim
         # The service answers under the name and fidelity it is addressed by.
         self.info = dataclasses.replace(info, name=name or info.name, fidelity=fidelity or info.fidelity)
-        self.ref = keys.SimInstance(self.info.name, self.info.fidelity, instance or default_instance())
+        self.ref = keys.SimInstance(self.info.name, self.info.fidelity, instance or keys.default_instance())
         self._info_reply = encode_reply(InfoReply.from_info(self.info))
         self._dim = self.info.state_space.dim
         self._lock = threading.Lock()
