@@ -11,7 +11,7 @@ for search and in ``plausibility.samples`` for plausibility checks, in every alg
   nothing is learned. Every step is a high-fidelity sample, so every failure is
   plausible by construction and no plausibility samples are ever drawn.
 * ``UnidirectionalMF``: learn in fidelity d until a whole trajectory is converged there
-  (each pair known at d), then move to d + 1 - planning with Q_d + beta_d as the heuristic
+  (``is_converged``, the learner's own test), then move to d + 1 - planning with Q_d + beta_d as the heuristic
   for pairs d + 1 does not know, exactly as MF-RL-falsify's plan(d + 1) does - and never
   come back down. Transfer is one-way (low -> high), in the spirit of Koren et al. (2021)
   and the unidirectional transfer Cutler et al. (2015) compare against. The marginal
@@ -66,16 +66,17 @@ class UnidirectionalMF(MFRLFalsify):
         t_max, d = self.settings.t_max, self.d
         f: list[Step] = []
         si = self.K.index(s)
-        terminal = False
+        terminal = met_unknown = False
         while not terminal and len(f) < t_max:
             # the learner's own step (sample d, learn while unknown, replan once known);
             # change_d, which it may set, only matters for moving down, which never happens here
-            step, si, terminal = self.sample_and_learn(d, s, si, greedy(self._q(d)[si]))
+            step, si, terminal, known = self.sample_and_learn(d, s, si, greedy(self._q(d)[si]))
+            met_unknown |= not known
             f.append(step)
             s = step.next_state
 
         self._trajectories += 1
-        converged = self.is_converged(f)
+        converged = self.is_converged(f, met_unknown)
         if converged and d < self.D - 1:
             self.Q[d + 1] = self.plan(d + 1)
             self._switch(d + 1)

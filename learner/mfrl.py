@@ -27,13 +27,14 @@ Decisions where the paper is silent (see README, "Decisions"):
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
-from mfrl.learner.planner import PlannerSettings, PlanningModel, greedy, marginal, value_iteration
+from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
 from mfrl.learner.plausibility import PlausibilityChecker
 from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
 from mfrl.learner.seeding import SeedStream
@@ -89,6 +90,7 @@ class MFRLFalsify:
 
         # initialize: K, Q_d, change_d = false, d = 1, m_k = m_u = 0
         self.K = KnowledgeBase(self.D, self.A, self.m)
+        self.in_fidelity = [True] * self.D  # per d > 0: d and d-1 in fidelity (Delta <= beta_{d-1})
         self.Q = [np.full((self.K.capacity, self.A), self._unknown_fill(d)) for d in range(self.D)]
         self.change_d = False
         self.d = 0
@@ -100,7 +102,7 @@ class MFRLFalsify:
                                                 self.K.states, s.plausibility_samples, seed)
         self.replans = 0
         self.plan_seconds: list[float] = []
-        self.in_fidelity = [True] * self.D
+        self.vi_unconverged = 0  # plans that hit vi_max_sweeps
 
     # -- search(s, n) -------------------------------------------------------------------
 
@@ -165,7 +167,7 @@ class MFRLFalsify:
         K, t_max = self.K, self.settings.t_max
         f: list[Step] = []
         si = K.index(s)
-        terminal = False
+        terminal = met_unknown = False
         while not terminal and len(f) < t_max:
             d = self.d
             a = greedy(self._q(d)[si])
@@ -175,7 +177,12 @@ class MFRLFalsify:
                 self._switch(d - 1)
                 continue
 
-            step, sn, terminal = self.sample_and_learn(d, s, si, a)
+            step, sn, terminal, known = self.sample_and_learn(d, s, si, a)
+            if known:
+                self.m_k, self.m_u = self.m_k + 1, 0
+            else:
+                self.m_u, self.m_k = self.m_u + 1, 0
+                met_unknown = True
             f.append(step)
             s, si = step.next_state, sn
 
@@ -184,59 +191,69 @@ class MFRLFalsify:
                 self._switch(d + 1)
                 self.change_d = False
 
-        converged = self.is_converged(f)
+        converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
             self.marginal_update(f)
         return Trajectory(f, converged)
 
-    def sample_and_learn(self, d: int, s: State, si: int, a: int) -> tuple[Step, int, bool]:
+    def sample_and_learn(self, d: int, s: State, si: int, a: int) -> tuple[Step, int, bool, bool]:
         """Sample fidelity d; update K_d if (s, a) is unknown there; replan once it is known.
 
-        Returns the step, the next state's index, and whether the step was terminal.
+        Returns the step, the next state's index, whether the step was terminal, and
+        whether (s, a) was known at d when met.
         """
         K = self.K
+        known = K.known_at(d, si, a)
         t = self.sims[d].sample(s, a, self.search_seeds.next())
         self.samples[d] += 1
         sn = K.index(t.next_state)
-        if not K.known_at(d, si, a):
-            self.m_u, self.m_k = self.m_u + 1, 0
-            if K.levels[d].update(si, a, sn, t.reward, t.terminal):
-                self.change_d = True
-                self.Q[d] = self.plan(d)
-        else:
-            self.m_k, self.m_u = self.m_k + 1, 0
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal
+        if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
+            self.change_d = True  # a pair became known at d
+            self.Q[d] = self.plan(d)
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
 
     def _switch(self, d: int) -> None:
         self.d = d
         self.m_k = self.m_u = 0
 
-    def is_converged(self, f: list[Step]) -> bool:
+    def is_converged(self, f: list[Step], met_unknown: bool) -> bool:
+        """isConverged(f): every pair of f known - when met (default), or at the end of f."""
+        if not f:
+            return False
+        if self.settings.convergence == "met":
+            return not met_unknown
         level = {name: i for i, name in enumerate(self.names)}
         index = self.K.states.get
-        return bool(f) and all(self.K.known_at(level[st.fidelity], index(st.state), st.action) for st in f)
+        return all(self.K.known_at(level[st.fidelity], index(st.state), st.action) for st in f)
 
     # -- plan(d) ------------------------------------------------------------------------
 
     def plan(self, d: int) -> np.ndarray:
         """Value iteration on fidelity d's knowledge model, warm-started from Q_d."""
         start = time.perf_counter()
-        model = self.planning_model(d, use_lower=self.settings.fidelity_check is False or self.in_fidelity[d])
-        result = value_iteration(model, self.Q[d], self.planner)
+        rows = len(self.K.states)
         if d > 0 and self.settings.fidelity_check:
-            in_fid = self.fidelity_gap(d, result.q, model.known) <= self.beta[d - 1]
-            if in_fid != self.in_fidelity[d]:
-                self.in_fidelity[d] = in_fid
-                model = self.planning_model(d, use_lower=in_fid)
-                result = value_iteration(model, result.q, self.planner)
+            self.in_fidelity[d] = self.fidelity_gap(d, rows) <= self.beta[d - 1]
+        result = self._solve(self.planning_model(d, self.heuristic(d, rows)), self.Q[d])
         self.replans += 1
         self.plan_seconds.append(time.perf_counter() - start)
         return self._padded(result.q, self._unknown_fill(d))
 
-    def planning_model(self, d: int, use_lower: bool = True) -> PlanningModel:
-        """The MDP that fidelity d plans on: Alg. 1's plan(d) before P.train."""
-        K, rows, A = self.K, len(self.K.states), self.A
-        src = K.source(d)  # highest d' >= d knowing each pair, -1 if none
+    def _solve(self, model: PlanningModel, q0: np.ndarray) -> PlanResult:
+        result = value_iteration(model, q0, self.planner)
+        if not result.converged:
+            self.vi_unconverged += 1
+            if self.vi_unconverged == 1:
+                warnings.warn(f"value iteration stopped after {result.sweeps} sweeps with residual "
+                              f"{result.residual:.3g} > vi_tolerance; raise vi_max_sweeps", RuntimeWarning,
+                              stacklevel=3)
+        return result
+
+    def planning_model(self, d: int, heuristic: np.ndarray) -> PlanningModel:
+        """The MDP that fidelity d plans on (Alg. 1's plan(d) before P.train), over the
+        first ``len(heuristic)`` states (states that rho added since are left out)."""
+        K, rows, A = self.K, heuristic.shape[0], self.A
+        src = K.source(d)[:rows]  # highest d' >= d knowing each pair, -1 if none
         src_flat = src.reshape(-1)
         reward = np.zeros((rows, A))
         pairs, nexts, probs, terms = [], [], [], []
@@ -252,24 +269,34 @@ class MFRLFalsify:
             probs.append(count[keep] / level.count[:rows].reshape(-1)[pair[keep]])
         reward += K.shaping[:rows]
         return PlanningModel(
-            n_states=rows, n_actions=A, known=src >= 0, reward=reward,
-            heuristic=self.heuristic(d, rows) if use_lower else np.full((rows, A), self.v_max),
+            n_states=rows, n_actions=A, known=src >= 0, reward=reward, heuristic=heuristic,
             out_pair=np.concatenate(pairs), out_next=np.concatenate(nexts),
             out_prob=np.concatenate(probs), out_terminal=np.concatenate(terms))
 
     def heuristic(self, d: int, rows: int) -> np.ndarray:
-        """Value of pairs unknown at d: Q_{d-1}(rho(s), a) + beta_{d-1}, or R_max/(1-gamma)."""
-        if d == 0:
+        """Value of pairs unknown at d: Q_{d-1}(rho(s), a) + beta_{d-1} while d and d-1 are
+        in fidelity, else (and at the lowest fidelity) R_max / (1 - gamma)."""
+        if d == 0 or not self.in_fidelity[d]:
             return np.full((rows, self.A), self.v_max)
-        return self._q(d - 1)[self._rho_rows(d, rows)] + self.beta[d - 1]
+        return self._lower_q(d, rows) + self.beta[d - 1]
 
-    def fidelity_gap(self, d: int, q_d: np.ndarray, known: np.ndarray) -> float:
-        """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none)."""
-        if not known.any():
+    def fidelity_gap(self, d: int, rows: int) -> float:
+        """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none).
+
+        Q_d here is planned on d's known pairs with Q_{d-1}(rho(s), a) - without + beta -
+        for the others: the optimism must not enter the test that decides on it.
+        """
+        lower = self._lower_q(d, rows)
+        model = self.planning_model(d, lower)
+        if not model.known.any():
             return 0.0
-        rows = q_d.shape[0]
-        q_lower = self._q(d - 1)[self._rho_rows(d, rows)]
-        return float(np.max(np.abs(q_d[known] - q_lower[known])))
+        q = self._solve(model, lower).q
+        return float(np.max(np.abs(q[model.known] - lower[model.known])))
+
+    def _lower_q(self, d: int, rows: int) -> np.ndarray:
+        """Q_{d-1}(rho(s), a) for the first ``rows`` states (mapping first: it may grow Q)."""
+        mapped = self._rho_rows(d, rows)
+        return self._q(d - 1)[mapped]
 
     # -- marginalUpdate(f) --------------------------------------------------------------
 
@@ -299,8 +326,11 @@ class MFRLFalsify:
         return dict(zip(self.names, self.samples))
 
     def _unknown_fill(self, d: int) -> float:
-        """What plan(d) gives a state with no known pair: R_max/(1-gamma) + sum of betas below d."""
-        return self.v_max + sum(self.beta[:d])
+        """What plan(d) gives a state with no known pair: R_max / (1 - gamma), plus beta_{d-1}
+        and the fill of d-1 for every fidelity in fidelity with the one below."""
+        if d == 0 or not self.in_fidelity[d]:
+            return self.v_max
+        return self._unknown_fill(d - 1) + self.beta[d - 1]
 
     def _padded(self, q: np.ndarray, fill: float) -> np.ndarray:
         out = np.full((self.K.capacity, self.A), fill)
@@ -317,6 +347,4 @@ class MFRLFalsify:
         if self.rho is identity_rho:
             return np.arange(rows)
         states = self.K.states.states
-        mapped = [self.K.index(self.rho(d, states[i])) for i in range(rows)]
-        self._q(d - 1)
-        return np.asarray(mapped, dtype=np.int64)
+        return np.asarray([self.K.index(self.rho(d, states[i])) for i in range(rows)], dtype=np.int64)

@@ -21,6 +21,11 @@ from mfrl.learner.seeding import derived_seed
 from mfrl.protocol.simulator import Simulator, State
 
 
+def zigzag(x: int) -> int:
+    """An int as a non-negative int, one to one (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...)."""
+    return 2 * x if x >= 0 else -2 * x - 1
+
+
 class PlausibilityChecker:
     def __init__(self, sim: Simulator, fidelity: str, knowledge: Knowledge, states: StateIndex,
                  max_samples: int, seed: int) -> None:
@@ -44,10 +49,9 @@ class PlausibilityChecker:
         draws = self._draws.setdefault(pair, [])
         if step.next_state in draws:
             return True
-        s_index = self.states.get(step.state)
-        assert s_index is not None, "a scenario's states are always indexed"
+        key = [zigzag(x) for x in step.state]
         while len(draws) < self.max_samples:
-            z = derived_seed(self.seed, "plausibility", s_index, step.action, len(draws))
+            z = derived_seed(self.seed, "plausibility", *key, step.action, len(draws))
             draws.append(self.sim.sample(step.state, step.action, z).next_state)
             self.samples += 1
             if draws[-1] == step.next_state:

@@ -1,6 +1,8 @@
 """The learner's parameters: one documented object, also the [learner] table of a config."""
 from __future__ import annotations
 
+from typing import Literal
+
 import msgspec
 
 
@@ -17,6 +19,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     r_inc: float = 0.0  # marginal update decrement R_inc (0: no marginal update)
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
+    convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
     vi_tolerance: float = 1e-6  # value iteration stops when no Q moves by more
     vi_max_sweeps: int = 10_000
 

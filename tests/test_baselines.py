@@ -85,7 +85,7 @@ def test_random_search_acts_uniformly_in_high_fidelity_and_learns_nothing():
 
 
 def test_unidirectional_moves_up_once_after_a_converged_low_fidelity_trajectory_and_never_comes_back():
-    learner, result, _ = run_counted("unidirectional", iterations=300)
+    learner, result, _ = run_counted("unidirectional", iterations=1000)
     assert isinstance(learner, UnidirectionalMF)
     fid = [r.fidelity for r in result.log]
     assert "high" in fid

@@ -4,6 +4,7 @@ import pytest
 from fakes import Chain
 
 from mfrl.learner.mfrl import MFRLFalsify
+from mfrl.learner.planner import marginal
 from mfrl.learner.settings import LearnerSettings
 
 # Two actions that both move t -> t + 1; action 0 pays more. The Q gap at a state is the
@@ -44,13 +45,38 @@ def test_marginal_update_lowers_exactly_the_widest_gap_by_r_inc():
     assert q_after[index((2,)), 0] == pytest.approx(q_before[index((2,)), 0])
 
 
-def test_search_applies_marginal_update_on_converged_trajectories_only():
-    learner, sim, _ = trained(r_inc=0.5)
-    # every converged trajectory lowered one pair by 0.5; the total is a multiple of 0.5
-    total = -learner.K.shaping.sum()
-    assert total > 0 and (total / 0.5) == pytest.approx(round(total / 0.5))
+def test_marginal_update_fires_once_per_converged_trajectory_and_never_otherwise():
+    sim = Chain("only", end=3, n_actions=2, rewards=REWARDS)
+    learner = MFRLFalsify([sim], None, LearnerSettings(epsilon=1.0, delta=0.5, r_inc=0.5, gamma=0.9), seed=3)
+    fired = 0
+    for _ in range(30):
+        before = learner.K.shaping.copy()
+        traj = learner.evaluate_state((0,))
+        changed = np.flatnonzero(learner.K.shaping != before)
+        if traj.converged and changed.size:
+            # exactly one pair, lowered by exactly R_inc
+            assert changed.size == 1 and (before - learner.K.shaping).flat[changed[0]] == pytest.approx(0.5)
+            fired += 1
+        elif traj.converged:
+            # no update only once no state of the trajectory has a positive gap left
+            q = learner.Q[0]
+            assert all(marginal(q[learner.K.states.get(st.state)]) <= 0 for st in traj.steps)
+        else:
+            assert changed.size == 0
+    # gaps 1 + 5 + 2 shrink by 0.5 per update: 16 updates, then none is left to erode
+    assert fired == 16
     learner0, _, _ = trained(r_inc=0.0)
     assert not learner0.K.shaping.any()
+
+
+def test_converged_means_every_pair_known_when_met_unless_configured_otherwise():
+    # the first greedy trajectory meets three unknown pairs, which its own samples make
+    # known (m = 1): converged at its end, but not when met.
+    for mode, expected in (("met", False), ("end", True)):
+        sim = Chain("only", end=3)
+        learner = MFRLFalsify([sim], None, LearnerSettings(epsilon=1.0, delta=0.5, convergence=mode), seed=0)
+        assert learner.evaluate_state((0,)).converged is expected, mode
+        assert learner.evaluate_state((0,)).converged is True  # now every pair was known when met
 
 
 def test_no_update_when_no_state_has_a_gap():
