@@ -17,7 +17,6 @@ from mfrl.protocol.errors import ConfigError
 
 T = TypeVar("T")
 
-ALGORITHMS = ("mf", "sf", "random", "unidirectional")
 Algorithm = Literal["mf", "sf", "random", "unidirectional"]  # random, unidirectional: baselines
 
 
@@ -91,10 +90,6 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
             raise ValueError(f"seed must be non-negative, got {self.seed}")
         if self.algorithm in ("mf", "unidirectional") and len(self.fidelities) < 2:
             raise ValueError(f"algorithm {self.algorithm!r} needs at least two fidelities")
-
-    @property
-    def uses_remote(self) -> bool:
-        return any(f.remote is not None for f in self.fidelities)
 
     def to_dict(self) -> dict[str, Any]:
         return msgspec.to_builtins(self)

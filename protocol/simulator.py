@@ -96,16 +96,3 @@ class Simulator(Protocol):
         """Take ``action`` from ``state``; all randomness comes from ``seed``."""
         ...
 
-
-def sample_batch(
-    sim: Simulator, states: list[State], actions: list[int], seeds: list[int]
-) -> list[Transition]:
-    """Sample several (state, action, seed) triples, in one call where the simulator can.
-
-    A simulator may offer ``sample_batch(states, actions, seeds)`` (a remote proxy does,
-    to save round trips); otherwise this falls back to one ``sample`` per triple.
-    """
-    batch = getattr(sim, "sample_batch", None)
-    if batch is not None:
-        return batch(states, actions, seeds)
-    return [sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
