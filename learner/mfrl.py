@@ -26,6 +26,7 @@ Decisions where the paper is silent (see README, "Decisions"):
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass
@@ -91,6 +92,7 @@ class MFRLFalsify:
         # initialize: K, Q_d, change_d = false, d = 1, m_k = m_u = 0
         self.K = KnowledgeBase(self.D, self.A, self.m)
         self.in_fidelity = [True] * self.D  # per d > 0: d and d-1 in fidelity (Delta <= beta_{d-1})
+        self.gap = [0.0] * self.D  # per d > 0: the last Delta measured
         self.Q = [np.full((self.K.capacity, self.A), self._unknown_fill(d)) for d in range(self.D)]
         self.change_d = False
         self.d = 0
@@ -232,9 +234,12 @@ class MFRLFalsify:
         """Value iteration on fidelity d's knowledge model, warm-started from Q_d."""
         start = time.perf_counter()
         rows = len(self.K.states)
+        lower = self._lower_q(d, rows) if d > 0 else np.full((rows, self.A), self.v_max)
+        model = self.planning_model(d, lower)
         if d > 0 and self.settings.fidelity_check:
-            self.in_fidelity[d] = self.fidelity_gap(d, rows) <= self.beta[d - 1]
-        result = self._solve(self.planning_model(d, self.heuristic(d, rows)), self.Q[d])
+            self.gap[d] = self.fidelity_gap(model, lower)
+            self.in_fidelity[d] = self.gap[d] <= self.beta[d - 1]
+        result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower)), self.Q[d])
         self.replans += 1
         self.plan_seconds.append(time.perf_counter() - start)
         return self._padded(result.q, self._unknown_fill(d))
@@ -273,24 +278,22 @@ class MFRLFalsify:
             out_pair=np.concatenate(pairs), out_next=np.concatenate(nexts),
             out_prob=np.concatenate(probs), out_terminal=np.concatenate(terms))
 
-    def heuristic(self, d: int, rows: int) -> np.ndarray:
-        """Value of pairs unknown at d: Q_{d-1}(rho(s), a) + beta_{d-1} while d and d-1 are
-        in fidelity, else (and at the lowest fidelity) R_max / (1 - gamma)."""
+    def heuristic(self, d: int, lower: np.ndarray) -> np.ndarray:
+        """Value of pairs unknown at d: Q_{d-1}(rho(s), a) + beta_{d-1} (``lower`` + beta) while
+        d and d-1 are in fidelity, else (and at the lowest fidelity) R_max / (1 - gamma)."""
         if d == 0 or not self.in_fidelity[d]:
-            return np.full((rows, self.A), self.v_max)
-        return self._lower_q(d, rows) + self.beta[d - 1]
+            return np.full(lower.shape, self.v_max)
+        return lower + self.beta[d - 1]
 
-    def fidelity_gap(self, d: int, rows: int) -> float:
+    def fidelity_gap(self, model: PlanningModel, lower: np.ndarray) -> float:
         """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none).
 
-        Q_d here is planned on d's known pairs with Q_{d-1}(rho(s), a) - without + beta -
-        for the others: the optimism must not enter the test that decides on it.
+        Q_d here is planned on d's known pairs (``model``) with Q_{d-1}(rho(s), a) - ``lower``,
+        without + beta - for the others: the optimism must not enter the test that decides on it.
         """
-        lower = self._lower_q(d, rows)
-        model = self.planning_model(d, lower)
         if not model.known.any():
             return 0.0
-        q = self._solve(model, lower).q
+        q = self._solve(dataclasses.replace(model, heuristic=lower), lower).q
         return float(np.max(np.abs(q[model.known] - lower[model.known])))
 
     def _lower_q(self, d: int, rows: int) -> np.ndarray:

@@ -46,7 +46,7 @@ def test_fidelities_that_differ_by_more_than_beta_fall_back_to_r_max():
     l = learner(high_reward=50.0, beta=1.0)
     run_until_high_knows_something(l)
     q1, unknown, rows = unknown_values_at_high(l)
-    assert not l.in_fidelity[1]
+    assert not l.in_fidelity[1] and l.gap[1] > 1.0
     assert unknown.any()
     np.testing.assert_allclose(q1[unknown], l.v_max)
     # the same learner with a loose beta stays in fidelity
@@ -69,7 +69,8 @@ def test_the_gap_does_not_see_its_own_optimism():
     for beta in (10.0, 1000.0):
         l = learner(high_reward=0.0, beta=beta)
         run_until_high_knows_something(l)
-        assert l.fidelity_gap(1, len(l.K.states)) == pytest.approx(0.0, abs=1e-6)
+        l.plan(1)
+        assert l.gap[1] == pytest.approx(0.0, abs=1e-6)
 
 
 def test_a_non_identity_rho_is_used_for_the_heuristic_and_grows_the_state_index():
