@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 from importlib import resources
 from pathlib import Path
@@ -18,6 +17,7 @@ from mfrl.learner.study_cli import add_study_commands
 from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
+from mfrl.services.service import stop_on_signals
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_SIMULATOR = 0, 1, 2, 3
 
@@ -48,20 +48,6 @@ def summary(result: SearchResult, json_path: str | None) -> str:
     if json_path:
         lines.append(f"result: {json_path}")
     return "\n".join(lines)
-
-
-class _StopFlag:
-    """SIGINT / SIGTERM ask the search to stop after the current iteration."""
-
-    def __init__(self) -> None:
-        self.requested = False
-
-    def __call__(self, signum: int, frame: object) -> None:
-        self.requested = True
-
-    def install(self) -> None:
-        signal.signal(signal.SIGINT, self)
-        signal.signal(signal.SIGTERM, self)
 
 
 def _progress(cfg: CampaignConfig, enabled: bool):
@@ -104,11 +90,9 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
     SIGINT / SIGTERM stop the search after the current iteration; what was found so far is
     written all the same. Returns None if the simulators could not be reached at all.
     """
-    stop = _StopFlag()
-    stop.install()
     options = zenoh_options(cfg, args)
     instance = args.instance or keys.default_instance()
-    with open_session(options) as session:
+    with stop_on_signals() as stop, open_session(options) as session:
         try:
             sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
         except MfrlError as e:
@@ -122,7 +106,7 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
                       f"status: mfrl-learner status --instance {instance}", file=sys.stderr)
             bar, update = _progress(cfg, enabled=not args.quiet)
             try:
-                result = run_campaign(cfg, sims, should_stop=lambda: stop.requested,
+                result = run_campaign(cfg, sims, should_stop=stop.is_set,
                                       on_iteration=lambda r: (update(r), daemon.on_iteration(r)))
             except BaseException as e:
                 daemon.finish(None, error=f"{type(e).__name__}: {e}")

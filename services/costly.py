@@ -22,7 +22,6 @@ class CostlySimulator:
             raise ValueError(f"delay_s must be non-negative, got {delay_s}")
         self.inner = inner
         self.delay_s = float(delay_s)
-        self.samples = 0
 
     def info(self) -> SimulatorInfo:
         return self.inner.info()
@@ -31,7 +30,6 @@ class CostlySimulator:
         return self.inner.reset(seed)
 
     def sample(self, state: State, action: int, seed: int) -> Transition:
-        self.samples += 1
         if self.delay_s > 0:
             time.sleep(self.delay_s)
         return self.inner.sample(state, action, seed)

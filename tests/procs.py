@@ -9,7 +9,6 @@ import os
 import queue
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,6 +16,8 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from mfrl.learner.embedded import free_loopback_port
 
 RUN_ID = uuid.uuid4().hex
 RUN_MARK = f"MFRL_TEST_RUN={RUN_ID}".encode()
@@ -37,9 +38,7 @@ def marked_env() -> dict[str, str]:
 
 
 def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_loopback_port()
 
 
 def endpoint(port: int) -> str:
