@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from mfrl.learner.campaign import build_simulators, run_campaign
-from mfrl.learner.config import load_config, with_overrides
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.config import load_config, with_overrides
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.settings import LearnerSettings
 from mfrl.services.gridworld import GridWorld

@@ -33,7 +33,7 @@ import sys
 import time
 from pathlib import Path
 
-from mfrl.learner.remote import RemoteSimulator
+from mfrl.protocol.client import RemoteSimulator
 from mfrl.learner.seeding import SeedStream
 from mfrl.protocol.simulator import SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session

@@ -20,8 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from mfrl.learner.db import StudyDB
-from mfrl.learner.study import load_study_config, run_study, with_study_overrides
+from mfrl.learner.study.db import StudyDB
+from mfrl.learner.study.runner import load_study_config, run_study, with_study_overrides
 
 CONFIG = Path(__file__).resolve().parent.parent / "examples" / "paper-study.toml"
 TARGET_S = 300.0

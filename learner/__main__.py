@@ -1,6 +1,6 @@
 """``python -m mfrl.learner`` is ``mfrl-learner``."""
 import sys
 
-from mfrl.learner.cli import main
+from mfrl.learner.campaign.cli import main
 
 sys.exit(main())

@@ -1,1 +1,1 @@
-"""mfrl.services: the built-in simulators, plug-in loading, and (over Zenoh) the services."""
+"""mfrl.services: simulators (grid world, Gymnasium adapter, plug-in loader), conformance, ``mfrl-sim``."""

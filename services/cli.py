@@ -154,7 +154,7 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
 # -- commands --------------------------------------------------------------------------------
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from mfrl.services.service import SimulatorService, print_ready, run_service
+    from mfrl.protocol.server import SimulatorService, print_ready, run_service
 
     sim = build_simulator(args)
     if args.name is not None:
@@ -200,7 +200,7 @@ def cmd_check(args: argparse.Namespace) -> int:
         parts = args.remote.split("/")
         if len(parts) not in (2, 3):
             raise ConfigError(f"--remote must be NAME/FIDELITY or NAME/FIDELITY/INSTANCE, got {args.remote!r}")
-        from mfrl.learner.remote import RemoteSimulator
+        from mfrl.protocol.client import RemoteSimulator
 
         with open_session(ZenohOptions.from_args(args)) as session:
             sim = RemoteSimulator(session, parts[0], parts[1], parts[2] if len(parts) == 3 else None,
@@ -213,7 +213,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from mfrl.services.service import stop_on_signals, wait_for
+    from mfrl.protocol.server import stop_on_signals, wait_for
 
     options = dataclasses.replace(ZenohOptions.from_args(args), mode="router")
     with stop_on_signals() as stop, open_session(options):

@@ -17,7 +17,7 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mfrl.learner.embedded import free_loopback_port
+from mfrl.learner.campaign.embedded import free_loopback_port
 
 RUN_ID = uuid.uuid4().hex
 RUN_MARK = f"MFRL_TEST_RUN={RUN_ID}".encode()

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import os
 
-from mfrl.learner.study import StudyConfig, TrialSpec, run_trial
+from mfrl.learner.study.runner import StudyConfig, TrialSpec, run_trial
 
 CRASH_KEY = "sf/r_inc=0/1"
 

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from mfrl.learner.baselines import RandomSearch, UnidirectionalMF, make_baseline
-from mfrl.learner.campaign import make_learner
-from mfrl.learner.config import parse_config
+from mfrl.learner.campaign.build import make_learner
+from mfrl.learner.campaign.config import parse_config
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import ConfigError
 from mfrl.services.gridworld import GridWorld

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from mfrl.learner.campaign import build_simulators, run_campaign
-from mfrl.learner.config import load_config, parse_config, with_overrides
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.config import load_config, parse_config, with_overrides
 from mfrl.protocol.errors import ConfigError
 
 

@@ -5,9 +5,9 @@ import sqlite3
 
 import pytest
 
-from mfrl.learner.campaign import build_simulators, run_campaign
-from mfrl.learner.config import parse_config
-from mfrl.learner.db import SCHEMA_VERSION, TABLES, DatabaseError, StudyDB, TrialRow
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.config import parse_config
+from mfrl.learner.study.db import SCHEMA_VERSION, TABLES, DatabaseError, StudyDB, TrialRow
 
 FIDS = [{"name": "low", "simulator": "gridworld", "options": {"fidelity": "low"}},
         {"name": "high", "simulator": "gridworld", "options": {"fidelity": "high"}}]

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from mfrl.learner.cli import build_parser as learner_parser
-from mfrl.learner.config import load_config
+from mfrl.learner.campaign.cli import build_parser as learner_parser
+from mfrl.learner.campaign.config import load_config
 from mfrl.services.cli import build_parser as sim_parser
 
 DOCKER = Path(__file__).resolve().parent.parent / "docker"

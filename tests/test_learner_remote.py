@@ -15,8 +15,8 @@ import time
 import pytest
 from procs import REPO, endpoint, free_port, spawn
 
-from mfrl.learner.campaign import build_simulators, run_campaign
-from mfrl.learner.config import load_config, with_overrides
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.config import load_config, with_overrides
 from mfrl.protocol import keys
 from mfrl.protocol.messages import decode_learner_status
 
@@ -213,7 +213,7 @@ def test_demo_runs_the_embedded_default_and_leaves_no_process(tmp_path):
 
 @pytest.mark.parametrize("missing", ["name", "fidelity"])
 def test_remote_ref_needs_name_and_fidelity(missing, tmp_path):
-    from mfrl.learner.config import parse_config
+    from mfrl.learner.campaign.config import parse_config
     from mfrl.protocol.errors import ConfigError
 
     ref = {"name": "gridworld", "fidelity": "low"}

@@ -18,7 +18,7 @@ from mfrl.protocol.errors import ConfigError, InvalidRequest, ProtocolError
 from mfrl.protocol.simulator import SimulatorInfo, StateSpace, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, zenoh_config
 from mfrl.services.gridworld import GridWorld
-from mfrl.services.service import SimulatorService
+from mfrl.protocol.server import SimulatorService
 
 # -- keys -------------------------------------------------------------------------------
 

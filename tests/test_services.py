@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from mfrl.learner.mfrl import MFRLFalsify
-from mfrl.learner.remote import RemoteSimulator, discover
+from mfrl.protocol.client import RemoteSimulator, discover
 from mfrl.learner.seeding import derived_seed
 from mfrl.protocol import keys, messages as m
 from mfrl.protocol.errors import InvalidRequest, ProtocolError, SimulatorTimeout, SimulatorUnavailable

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from mfrl.learner.stats import band, betainc, mean_ci, ratio, t_cdf, t_quantile
+from mfrl.learner.study.stats import band, betainc, mean_ci, ratio, t_cdf, t_quantile
 
 
 @pytest.mark.parametrize("df, expected", [

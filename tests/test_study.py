@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 import study_faults
-from mfrl.learner.campaign import build_simulators, run_campaign
-from mfrl.learner.cli import main
-from mfrl.learner.db import StudyDB
-from mfrl.learner.study import (campaign_for, enumerate_trials, load_study_config, parse_study_config, run_study,
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.cli import main
+from mfrl.learner.study.db import StudyDB
+from mfrl.learner.study.runner import (campaign_for, enumerate_trials, load_study_config, parse_study_config, run_study,
                                 run_trial, with_study_overrides)
 from mfrl.protocol.errors import ConfigError
 from mfrl.services.costly import CostlySimulator

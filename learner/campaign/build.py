@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, Callable
 
-from mfrl.learner.config import CampaignConfig, RemoteRef
+from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError
@@ -18,8 +18,8 @@ from mfrl.services.loader import load_simulator
 
 def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
     """A proxy to a live instance of ``ref`` that survives the instance's crash (see resilience)."""
-    from mfrl.learner.remote import RemoteSimulator
-    from mfrl.learner.resilience import RetryingSimulator
+    from mfrl.protocol.client import RemoteSimulator
+    from mfrl.protocol.client import RetryingSimulator
 
     waits = iter([ref.wait if wait is None else wait])
 

@@ -42,13 +42,18 @@ from pathlib import Path
 from typing import Any, Callable, Literal
 
 import msgspec
-
-from mfrl.learner.campaign import build_simulators, make_learner
-from mfrl.learner.config import Algorithm, CampaignConfig, FidelityConfig, load_toml, parse_struct
-from mfrl.learner.db import StudyDB, TrialRow
+from mfrl.learner.campaign.build import build_simulators, make_learner
+from mfrl.learner.campaign.config import (
+    Algorithm,
+    CampaignConfig,
+    FidelityConfig,
+    load_toml,
+    parse_struct,
+)
 from mfrl.learner.results import SearchResult, versions
 from mfrl.learner.seeding import derived_seed
 from mfrl.learner.settings import LearnerSettings
+from mfrl.learner.study.db import StudyDB, TrialRow
 from mfrl.protocol.simulator import Simulator, State
 from mfrl.services.loader import load_simulator
 

@@ -13,7 +13,11 @@ EXIT_OK, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 130
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from mfrl.learner.study import load_study_config, run_study, with_study_overrides
+    from mfrl.learner.study.runner import (
+        load_study_config,
+        run_study,
+        with_study_overrides,
+    )
 
     cfg = with_study_overrides(load_study_config(args.config), trials=args.trials, iterations=args.iterations,
                                high_fidelity_delay_s=args.hf_delay, workers=args.workers)
@@ -44,7 +48,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     except ImportError:
         print("mfrl-learner: report needs matplotlib: pip install 'mfrl-falsify[report]'", file=sys.stderr)
         return EXIT_ERROR
-    from mfrl.learner.report import write_report
+    from mfrl.learner.study.markdown import write_report
 
     out = write_report(args.db, args.out, study_id=args.study)
     print(f"report: {out}")
@@ -52,7 +56,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_studies(args: argparse.Namespace) -> int:
-    from mfrl.learner.db import StudyDB
+    from mfrl.learner.study.db import StudyDB
 
     with StudyDB(args.db) as db:
         rows = db.studies()
@@ -72,7 +76,7 @@ def cmd_studies(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from mfrl.learner.db import StudyDB
+    from mfrl.learner.study.db import StudyDB
 
     with StudyDB(args.db) as db:
         if args.study is not None:

@@ -1,4 +1,4 @@
-"""A simulator service seen through Zenoh, as one more ``Simulator``.
+"""The client half of the wire: a simulator service seen through Zenoh, as one more ``Simulator``.
 
 ``RemoteSimulator`` implements the same contract as a local simulator (``info``, ``reset``,
 ``sample``, plus ``sample_batch``), so the learner cannot tell them apart; with the seed of
@@ -10,13 +10,18 @@ become the project's typed errors, each naming the simulator instance:
 * an error reply                                           -> the class of its code
   (``error_from_code``), with ``remote_code`` and ``remote_message`` attributes
 
+``RetryingSimulator`` survives a simulator crash: every call is a pure function of its
+arguments (the seed travels with it), so a failed call is repeated - on a restarted instance
+or on another live instance of the same name and fidelity - with the same answer.
+
 Open the session with ``open_session(ZenohOptions.from_args(args))`` (the options of
 ``add_zenoh_arguments``), inside a ``with`` so it is always closed.
 """
 from __future__ import annotations
 
+import sys
 import time
-from typing import Any
+from typing import Any, Callable
 
 import zenoh
 
@@ -27,10 +32,10 @@ from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import (MAX_BATCH, ErrorReply, InfoReply, InfoRequest, Reply, ResetReply,
                                     ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
                                     SampleRequest, decode_reply, encode_request)
-from mfrl.protocol.simulator import SimulatorInfo, State, Transition
+from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
 
-__all__ = ["RemoteSimulator", "discover", "SimInstance", "ZenohOptions", "add_zenoh_arguments",
+__all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "SimInstance", "ZenohOptions", "add_zenoh_arguments",
            "open_session", "zenoh_config"]
 
 _NONE = zenoh.ConsolidationMode.NONE
@@ -179,3 +184,66 @@ class RemoteSimulator:
         except ProtocolError as e:
             raise ProtocolError(f"simulator {self.ref} sent a bad reply to {op!r}: {e}") from None
 
+
+# -- surviving a crash -----------------------------------------------------------------
+
+
+class RetryingSimulator:
+    """A ``Simulator`` around ``connect()``, which returns a fresh proxy to a live instance."""
+
+    def __init__(self, connect: Callable[[], Simulator], retry_for: float, *, label: str = "simulator",
+                 pause: float = 0.2, log: Callable[[str], None] | None = None) -> None:
+        self._connect = connect
+        self.retry_for = retry_for
+        self.label = label
+        self.pause = pause
+        self.log = log or (lambda msg: print(msg, file=sys.stderr))
+        self.sim = connect()
+        self.retries = 0
+
+    def __repr__(self) -> str:
+        return f"RetryingSimulator({self.sim!r})"
+
+    def _call(self, op: str, *args: Any) -> Any:
+        try:
+            return getattr(self.sim, op)(*args)
+        except SimulatorUnavailable as first:
+            if self.retry_for <= 0:
+                raise
+            self.log(f"mfrl-learner: {first}; retrying on a live instance for up to {self.retry_for:g} s")
+            deadline, last = time.monotonic() + self.retry_for, first
+            while time.monotonic() < deadline:
+                time.sleep(self.pause)
+                try:
+                    self._reconnect()
+                    result = getattr(self.sim, op)(*args)
+                except SimulatorUnavailable as e:
+                    last = e
+                    continue
+                self.retries += 1
+                self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})")
+                return result
+            raise type(last)(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
+
+    def _reconnect(self) -> None:
+        old, self.sim = self.sim, self._connect()
+        close = getattr(old, "close", None)
+        if close is not None:
+            close()  # a proxy holds declarations on the session: release them
+
+    def close(self) -> None:
+        close = getattr(self.sim, "close", None)
+        if close is not None:
+            close()
+
+    def info(self) -> SimulatorInfo:
+        return self._call("info")
+
+    def reset(self, seed: int) -> State:
+        return self._call("reset", seed)
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        return self._call("sample", state, action, seed)
+
+    def sample_batch(self, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
+        return self._call("sample_batch", states, actions, seeds)

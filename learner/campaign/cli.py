@@ -8,16 +8,16 @@ from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
-from mfrl.learner.campaign import build_simulators, run_campaign
-from mfrl.learner.config import CampaignConfig, load_config, with_overrides
-from mfrl.learner.daemon import LearnerDaemon
-from mfrl.learner.embedded import LocalGridWorld
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.config import CampaignConfig, load_config, with_overrides
+from mfrl.learner.campaign.daemon import LearnerDaemon
+from mfrl.learner.campaign.embedded import LocalGridWorld
 from mfrl.learner.results import SearchResult
-from mfrl.learner.study_cli import add_study_commands
+from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
-from mfrl.services.service import stop_on_signals
+from mfrl.protocol.server import stop_on_signals
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_SIMULATOR = 0, 1, 2, 3
 
@@ -137,7 +137,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The embedded default: local grid-world services on loopback, MF-RL-falsify against them."""
-    with resources.as_file(resources.files("mfrl.learner") / "default.toml") as path:
+    with resources.as_file(resources.files("mfrl.learner.campaign") / "default.toml") as path:
         cfg = _overridden(path, args)
     json_path = Path(cfg.output.json or "results/demo.json")
     if args.in_process:

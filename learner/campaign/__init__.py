@@ -1,0 +1,1 @@
+"""mfrl.learner.campaign: one falsification campaign - config, simulators, learner daemon, ``mfrl-learner``."""

@@ -1,0 +1,1 @@
+"""mfrl.learner.study: the Monte Carlo study - trials, SQLite results, statistics, figures and report."""
