@@ -1,6 +1,7 @@
 """``mfrl-sim``: serve simulators over Zenoh, list live instances, check a simulator.
 
     mfrl-sim serve gridworld --fidelity low|high [--size 4 --goal 3,3 --puddles "1,1 1,2" ...]
+    mfrl-sim serve highway --fidelity low|high [--lanes 3 --traffic 4 --initial-state ...]  (mfrl-falsify[highway])
     mfrl-sim serve --plugin package.module:Class [--plugin-args JSON]
     mfrl-sim serve --gym ENV_ID [--gym-kwargs JSON] [--failure-... options]
     mfrl-sim list                       live simulator (and learner) instances
@@ -31,6 +32,7 @@ PROG = "mfrl-sim"
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
                      "goal_penalty", "initial_state", "horizon")
+HIGHWAY_OPTIONS = ("lanes", "traffic", "cut_in_headway_s")
 GYM_OPTIONS = ("gym_kwargs", "gym_mode", "state_attr", "failure_terminal_reward_below", "failure_reward_below",
                "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
@@ -70,7 +72,7 @@ def _json_object(text: str) -> dict[str, Any]:
 
 def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     """Options that say which simulator to build (for ``serve`` and ``check``)."""
-    parser.add_argument("builtin", nargs="?", choices=["gridworld"], help="a built-in simulator")
+    parser.add_argument("builtin", nargs="?", choices=["gridworld", "highway"], help="a built-in simulator")
     parser.add_argument("--plugin", metavar="MODULE:CLASS", help="a simulator class (or factory) to import")
     parser.add_argument("--plugin-args", type=_json_object, default=None, metavar="JSON",
                         help="keyword arguments for the plug-in, as a JSON object")
@@ -87,8 +89,14 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--distance-weight", type=float)
     g.add_argument("--puddle-penalty", type=float)
     g.add_argument("--goal-penalty", type=float)
-    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY")
+    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY",
+                   help="the initial state (gridworld: SX,SY,AX,AY; highway: a cell, see mfrl.services.highway)")
     g.add_argument("--horizon", type=int)
+    g = parser.add_argument_group("highway (highway-env; needs mfrl-falsify[highway])")
+    g.add_argument("--lanes", type=int, help="lanes of the highway (default 3)")
+    g.add_argument("--traffic", type=int, help="traffic cars besides the ego and the adversary (default 4)")
+    g.add_argument("--cut-in-headway", type=float, dest="cut_in_headway_s", metavar="S",
+                   help="a cut-in with a time headway below S seconds puts the cutting car at fault (default 1)")
     g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
     g.add_argument("--gym-mode", choices=["auto", "set-state", "replay"], default=None,
@@ -112,14 +120,17 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
     """The simulator the options describe; ConfigError names what is wrong."""
     from mfrl.services.loader import load_simulator
 
-    kinds = [k for k, v in (("gridworld", args.builtin), ("--plugin", args.plugin), ("--gym", args.gym)) if v]
+    kinds = [k for k, v in ((args.builtin, args.builtin), ("--plugin", args.plugin), ("--gym", args.gym)) if v]
     if len(kinds) != 1:
         raise ConfigError("say which simulator: exactly one of 'gridworld', --plugin MODULE:CLASS or --gym ENV_ID"
                           + (f" (got {', '.join(kinds)})" if kinds else ""))
     if not args.plugin and args.plugin_args is not None:
         raise ConfigError("--plugin-args applies to --plugin only")
-    if not args.builtin and _given(args, GRIDWORLD_OPTIONS):
-        raise ConfigError(f"{', '.join(_given(args, GRIDWORLD_OPTIONS))} are for gridworld only")
+    gridworld_only = tuple(o for o in GRIDWORLD_OPTIONS if args.builtin != "highway" or o != "initial_state")
+    if args.builtin != "gridworld" and _given(args, gridworld_only):
+        raise ConfigError(f"{', '.join(_given(args, gridworld_only))} are for gridworld only")
+    if args.builtin != "highway" and _given(args, HIGHWAY_OPTIONS):
+        raise ConfigError(f"{', '.join(_given(args, HIGHWAY_OPTIONS))} are for highway only")
     if not args.gym and _given(args, GYM_OPTIONS):
         raise ConfigError(f"{', '.join(_given(args, GYM_OPTIONS))} are for --gym only")
 
@@ -130,6 +141,13 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
         if args.failure_reward is not None:
             options["failure_reward"] = args.failure_reward
         return load_simulator("gridworld", {"fidelity": args.fidelity, **options})
+    if args.builtin == "highway":
+        if args.fidelity not in ("low", "high"):
+            raise ConfigError(f"highway needs --fidelity low or high, got {args.fidelity!r}")
+        options = {k: getattr(args, k) for k in (*HIGHWAY_OPTIONS, "initial_state") if getattr(args, k) is not None}
+        if args.failure_reward is not None:
+            options["failure_reward"] = args.failure_reward
+        return load_simulator("highway", {"fidelity": args.fidelity, **options})
     if args.plugin:
         if ":" not in args.plugin:
             raise ConfigError(f"--plugin must be MODULE:CLASS, got {args.plugin!r}")

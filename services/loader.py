@@ -20,11 +20,18 @@ def _gym(**options: Any) -> Simulator:
     return GymSimulator(**options)
 
 
-BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym}
+def _highway(**options: Any) -> Simulator:
+    from mfrl.services.episode_replay import EpisodeReplay
+    from mfrl.services.highway import HighwayScenario
+
+    return EpisodeReplay(HighwayScenario(**options))  # type: ignore[return-value]
+
+
+BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym, "highway": _highway}
 
 
 def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
-    """``spec`` is a built-in name (``gridworld``, ``gym``) or ``package.module:Class``."""
+    """``spec`` is a built-in name (``gridworld``, ``gym``, ``highway``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
         factory = BUILTINS[spec]
