@@ -206,13 +206,14 @@ class MFRLFalsify:
         """
         K = self.K
         known = K.known_at(d, si, a)
-        t = self.sims[d].sample(s, a, self.search_seeds.next())
+        z = self.search_seeds.next()
+        t = self.sims[d].sample(s, a, z)
         self.samples[d] += 1
         sn = K.index(t.next_state)
         if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, z), sn, t.terminal, known
 
     def _switch(self, d: int) -> None:
         self.d = d

@@ -2,19 +2,23 @@
 
 The learner of today asks ``sample(state, action, seed)``; an episodic simulator can only
 start an episode in an initial state and step it. ``EpisodeReplay`` remembers, for each
-state it has handed out, the first path that reached it (the episode's initial state and
-the (action, seed) steps since) and answers ``sample`` by replaying that path in a fresh
-episode, then stepping ``action`` with ``seed``. A state it has never produced (an
-initial state, or a state another fidelity produced) starts a new episode in that
-state's scene (``begin``), with a begin seed derived from the state alone.
+state it has handed out, the latest path that reached it (the episode's initial state and
+the (action, seed) steps since) and answers ``sample`` from there: it steps the live
+episode if that is where the live episode stands by that path - the common case, the
+learner going on along its trajectory, costs one step and the trajectory is one coherent
+episode - and otherwise replays the path in a fresh episode first. A state it has never
+produced (an initial state, or a state another fidelity produced) starts a new episode in
+that state's scene (``begin``), with a begin seed derived from the state alone, and keeps
+that empty path for good.
 
-So ``sample`` is a function of (state, action, seed) within one service process - the
-conformance check holds, retries after a lost reply are safe - and the common case, the
-learner going on along the path it is on, costs one step: the live episode is kept and
-stepped when the state asked for is where it stands *by the same path*. The cost is hidden
-state: two paths to one cell behave as the first one did. Memory is bounded
-(``max_paths``, least recently used first). A learner that replays trajectories itself
-(episodic fidelities in the protocol) does without this adapter.
+So a trajectory's failure re-runs as one episode from its initial state
+(``mfrl-learner replay``), and ``sample`` is repeatable as long as no newer path has
+reached the state in between (what the conformance check exercises). It is *not* a pure
+function of (state, action, seed): the answer depends on the latest path to the state -
+the hidden state of a cell of a continuous scene - and a restarted service has forgotten
+its paths (it begins unknown states afresh). Memory is bounded (``max_paths``, least
+recently used first). A learner that replays trajectories itself (episodic fidelities in
+the protocol) does without this adapter.
 """
 from __future__ import annotations
 
@@ -85,7 +89,7 @@ class EpisodeReplay:
         self._live = None
         t = self.sim.step(episode, action, seed)
         new_path: Path = (path[0], path[1] + ((action, seed),))
-        if not t.terminal and t.next_state not in self._paths:
+        if not t.terminal and self._paths.get(t.next_state, (None, (0,)))[1]:  # a begun state keeps its empty path
             self._remember(t.next_state, new_path)
         if t.terminal:
             self.sim.end(episode)

@@ -256,3 +256,73 @@ class GridWorld:
             raise InvalidRequest(f"gridworld: state {state!r} is not a tuple of 4 ints in [0, {self.params.size - 1}]")
         if type(action) is not int or not 0 <= action < len(MOVES):
             raise InvalidRequest(f"gridworld: action {action!r} is not an int in [0, {len(MOVES) - 1}]")
+
+    # -- looking at a scenario ------------------------------------------------------------
+
+    def render_scenario(self, initial_state: State, steps: list[tuple[int, int]], begin_seed: int,
+                        path: str) -> dict:
+        """Re-run ``steps`` ((action, seed) pairs) from ``initial_state``; draw both agents' paths as PNG.
+
+        Returns the PNG path and a text rendering (the grid, row y = size-1 on top: ``S``/``A``
+        the start of the SUT / adversary, ``s``/``a`` cells on their paths, ``~`` puddles,
+        ``G`` the goal, ``X`` where they met).
+        """
+        states, state = [tuple(initial_state)], tuple(initial_state)
+        for action, seed in steps:
+            t = self.sample(state, action, seed)
+            state = t.next_state
+            states.append(state)
+            if t.terminal:
+                break
+        text = self.text_paths(states)
+        _draw_paths(self.params, states, path, f"grid world ({self.fidelity} fidelity): SUT (blue) vs adversary (red)")
+        return {"path": path, "text": text, "states": states}
+
+    def text_paths(self, states: list[State]) -> str:
+        n, p = self.params.size, self.params
+        grid = [["." for _ in range(n)] for _ in range(n)]
+        for x, y in p.puddles:
+            grid[y][x] = "~"
+        grid[p.goal[1]][p.goal[0]] = "G"
+        for s in states[1:]:
+            grid[s[1]][s[0]] = "s"
+            grid[s[3]][s[2]] = "a"
+        grid[states[0][1]][states[0][0]] = "S"
+        grid[states[0][3]][states[0][2]] = "A"
+        last = states[-1]
+        if self.is_failure(last):
+            grid[last[1]][last[0]] = "X"
+        return "\n".join(" ".join(row) for row in reversed(grid))
+
+
+def _draw_paths(p: GridWorldParams, states: list[State], path: str, title: str) -> None:
+    """Both agents' paths on the grid, one PNG (matplotlib, no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4, 4))
+    for x, y in p.puddles:
+        ax.add_patch(plt.Rectangle((x - 0.5, y - 0.5), 1, 1, color="#9ecae1", alpha=0.6))
+    ax.add_patch(plt.Rectangle((p.goal[0] - 0.5, p.goal[1] - 0.5), 1, 1, color="#a1d99b"))
+    ax.text(p.goal[0], p.goal[1] + 0.3, "goal", ha="center", fontsize=7)
+    for (i, colour, label) in ((0, "tab:blue", "SUT"), (2, "tab:red", "adversary")):
+        xs = [s[i] + (0.08 if i else -0.08) for s in states]
+        ys = [s[i + 1] + (0.08 if i else -0.08) for s in states]
+        ax.plot(xs, ys, "-o", color=colour, label=label, markersize=4)
+        ax.annotate("start", (xs[0], ys[0]), fontsize=7, color=colour)
+    last = states[-1]
+    if (last[0], last[1]) == (last[2], last[3]):
+        ax.plot(last[0], last[1], "kx", markersize=14, mew=3, label="failure")
+    ax.set_xlim(-0.5, p.size - 0.5)
+    ax.set_ylim(-0.5, p.size - 0.5)
+    ax.set_xticks(range(p.size))
+    ax.set_yticks(range(p.size))
+    ax.grid(True, alpha=0.3)
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7, loc="upper left")
+    ax.set_title(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -205,6 +205,12 @@ def _make_env_class():
                                target_speed=speed, timer=0.0)
                 road.vehicles.append(v)
 
+        def step(self, action: Any) -> tuple:
+            """One decision: simulate, and skip highway-env's observation, reward and info (unused here)."""
+            self.time += 1 / self.config["policy_frequency"]
+            self._simulate(action)
+            return None, 0.0, self._is_terminated(), False, {}
+
         def _is_terminated(self) -> bool:
             return bool(self.ego.crashed or self.vehicle.crashed or not self.vehicle.on_road)
 
@@ -248,7 +254,7 @@ class HighwayScenario:
         self.dims = state_dimensions(self.lanes)
         self._space = StateSpace(tuple(d.name for d in self.dims), (0,) * len(self.dims),
                                  tuple(d.bins - 1 for d in self.dims))
-        default = (1, 0, self.dims[2].cell(-12.0), self.dims[3].cell(2.0), self.dims[4].cell(25.0))
+        default = (self.lanes - 1, 0, self.dims[2].cell(-7.0), self.dims[3].cell(2.0), self.dims[4].cell(25.0))
         self.initial_state: State = tuple(int(v) for v in (initial_state if initial_state is not None else default))
         self.check_initial(self.initial_state)
         self._episodes: dict[int, _Episode] = {}
@@ -352,11 +358,15 @@ class HighwayScenario:
         rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF) if self.fidelity == "high" else None
         traffic = []
         for i in range(self.n_traffic):
-            lane = i % self.lanes
-            x = 200.0 + (45.0 if i % 2 == 0 else -35.0) * (1 + i // self.lanes) + 7.0 * lane
+            if i == 0:  # a slow car ahead of the ego in its lane: the ego will want to overtake it
+                lane, x, speed = int(state[0]), 200.0 + 35.0, 20.0
+            else:
+                lane = (int(state[0]) + i) % self.lanes
+                x = 200.0 + (70.0 if i % 2 else -60.0) * (1 + (i - 1) // 2)
+                speed = 24.0 + 2.0 * (i % 3)
             if rng is not None:
                 x += float(rng.uniform(-5.0, 5.0))
-            traffic.append((lane, x, 22.0 + 2.0 * (i % 3)))
+            traffic.append((lane, x, speed))
         return {"ego_lane": int(state[0]), "adv_lane": int(state[1]), "ego_x": 200.0, "dx": c[2], "dv": c[3],
                 "ego_speed": ego_speed, "ego_target_speed": 30.0, "traffic": traffic}
 

@@ -219,8 +219,50 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     add_zenoh_arguments(status)
     status.set_defaults(func=cmd_status)
+    rp = sub.add_parser("replay", help="re-run a failure's actions and seeds, show it, export it as a scenario")
+    rp.add_argument("source", help="a campaign result (JSON) or a scenario file")
+    rp.add_argument("--failure", type=int, default=1, metavar="K", help="which failure of the result (from 1; default 1)")
+    rp.add_argument("--fidelity", help="fidelity to re-run it in (default: the highest; a scenario file: its own)")
+    rp.add_argument("--out", metavar="PNG", help="where to save the picture (default: next to SOURCE)")
+    rp.add_argument("--no-render", action="store_true", help="re-run and report only, draw nothing")
+    rp.add_argument("--export", metavar="FILE", help="write the failure as a portable scenario file")
+    rp.set_defaults(func=cmd_replay)
     add_study_commands(sub)
     return parser
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Re-run one failure (from a result or a scenario file), print it, draw it, optionally export it."""
+    from mfrl.learner.campaign import replay as rp
+    from mfrl.learner.campaign import scenario as sc
+
+    try:
+        data = json.loads(Path(args.source).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ConfigError(f"cannot read {args.source}: {e}") from None
+    if sc.is_scenario(data):
+        scenario = sc.from_dict(data, args.source)
+        if args.fidelity and args.fidelity != scenario.fidelity:
+            raise ConfigError(f"{args.source} is a {scenario.fidelity}-fidelity scenario; edit its options to change it")
+    else:
+        scenario = rp.scenario_from_result(data, args.failure, args.fidelity, origin=args.source)
+    if args.export:
+        sc.write(scenario, args.export)
+        print(f"scenario written: {args.export}")
+    outcome, sim = rp.replay(scenario)
+    print(rp.describe(outcome, sim.info().action_names))
+    if not args.no_render:
+        stem = Path(args.source).with_suffix("")
+        out = args.out or f"{stem}-failure{scenario.source.get('failure', '')}-{scenario.fidelity}.png"
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        drawn = rp.render(scenario, sim, out)
+        if drawn is None:
+            print(f"({scenario.simulator} cannot draw itself: no render_scenario)")
+        else:
+            if drawn.get("text"):
+                print(drawn["text"])
+            print(f"picture: {drawn['path']}")
+    return EXIT_OK if outcome.reproduced else EXIT_ERROR
 
 
 def main(argv: Sequence[str] | None = None) -> int:

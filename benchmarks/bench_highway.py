@@ -1,0 +1,142 @@
+#!/usr/bin/env python3
+"""highway-env falsification: MF, SF, random (and cross-entropy if present) on a high-fidelity budget.
+
+    python benchmarks/bench_highway.py [--budget 2000] [--seeds 0 1 2 3 4] [--workers 2] [--out FILE]
+
+Each trial runs ``examples/highway/highway-mf.toml`` with one algorithm and one seed until
+the high-fidelity samples (search and plausibility checks together) reach ``--budget``.
+Per trial: high-fidelity samples and wall time to the first plausible failure, distinct
+plausible failures, samples per fidelity. The reference measured in the same run is the
+cost of one low- and one high-fidelity step (median over a few hundred steps of a random
+adversary, begin excluded). Target: MF finds a plausible failure in every seed, its
+median high-fidelity samples to it at most 1/5 of random search's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import random
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "examples" / "highway" / "highway-mf.toml"
+
+
+def algorithms() -> list[str]:
+    from mfrl.learner.campaign import config
+
+    known = ["mf", "sf", "random"]
+    if "cross-entropy" in str(getattr(config, "Algorithm", "")):
+        known.append("cross-entropy")
+    return known
+
+
+def trial(args: tuple[str, int, int]) -> dict[str, Any]:
+    """One (algorithm, seed) trial, stopped once the high-fidelity budget is spent."""
+    algorithm, seed, budget = args
+    from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner
+    from mfrl.learner.campaign.config import load_config, with_overrides
+
+    cfg = with_overrides(load_config(CONFIG), seed=seed, iterations=1_000_000, algorithm=algorithm)
+    sims = build_simulators(cfg)
+    learner = make_learner(cfg, sims)
+    s0 = initial_state(cfg, sims)
+    start = time.perf_counter()
+    result = learner.search(s0, cfg.iterations, should_stop=lambda: learner.high_fidelity_samples >= budget)
+    return {
+        "algorithm": algorithm, "seed": seed, "iterations": result.iterations,
+        "hf_samples": learner.high_fidelity_samples, "samples": result.samples,
+        "plausibility_samples": result.plausibility_samples,
+        "first_failure_hf": result.first_failure_high_fidelity_samples,
+        "first_failure_wall_s": result.first_failure_wall_s,
+        "plausible_failures": len(result.plausible_failures), "failures": len(result.failures),
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def step_cost(fidelity: str, steps: int = 300) -> float:
+    """Median seconds of one step of the scenario in ``fidelity`` (random adversary)."""
+    from mfrl.services.highway import HighwayScenario
+
+    sim, rng, times = HighwayScenario(fidelity), random.Random(0), []
+    while len(times) < steps:
+        ep, _ = sim.begin(sim.reset(0), len(times))
+        for _ in range(15):
+            t0 = time.perf_counter()
+            t = sim.step(ep, rng.randrange(5), rng.getrandbits(63))
+            times.append(time.perf_counter() - t0)
+            if t.terminal:
+                break
+        sim.end(ep)
+    return statistics.median(times)
+
+
+def median_or_none(values: list[float | None]) -> float | None:
+    """The median over the trials that found a failure (None if none did)."""
+    got = [v for v in values if v is not None]
+    return statistics.median(got) if got else None
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--budget", type=int, default=2000)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--algorithms", nargs="+", default=None)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default=str(ROOT / "docs" / "results" / "highway" / "bench.json"))
+    args = p.parse_args()
+    algos = args.algorithms or algorithms()
+    if "cross-entropy" not in algos:
+        print("cross-entropy: not available on this branch (the search issue has not landed); random only")
+    cost = {f: step_cost(f) for f in ("low", "high")}
+    print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
+          f"(high/low {cost['high'] / cost['low']:.1f}x)")
+    jobs = [(a, s, args.budget) for a in algos for s in args.seeds]
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        rows = []
+        for row in pool.imap_unordered(trial, jobs):
+            rows.append(row)
+            print(f"  {row['algorithm']:>13} seed {row['seed']}: first plausible failure after "
+                  f"{row['first_failure_hf']} HF samples ({row['first_failure_wall_s'] or float('nan'):.1f} s), "
+                  f"{row['plausible_failures']} plausible failures, samples {row['samples']}, "
+                  f"{row['wall_s']:.0f} s", flush=True)
+    rows.sort(key=lambda r: (algos.index(r["algorithm"]), r["seed"]))
+    print()
+    print(f"| algorithm | seeds with a plausible failure | HF samples to it, median [per seed] | wall time to it, median "
+          f"| distinct plausible failures, median | low-fidelity samples, median |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    summary = {}
+    for a in algos:
+        rs = [r for r in rows if r["algorithm"] == a]
+        hf = [r["first_failure_hf"] for r in rs]
+        wall = [r["first_failure_wall_s"] for r in rs]
+        mh, mw = median_or_none(hf), median_or_none(wall)
+        summary[a] = {"found": sum(h is not None for h in hf), "median_hf": mh, "median_wall_s": mw}
+        lows = [r["samples"].get("low", 0) for r in rs]
+        print(f"| {a} | {summary[a]['found']} / {len(rs)} | {mh if mh is not None else '-'} "
+              f"[{', '.join(str(h) if h is not None else '-' for h in hf)}] "
+              f"| {'-' if mw is None else f'{mw:.1f} s'} | {statistics.median(r['plausible_failures'] for r in rs):g} "
+              f"| {statistics.median(lows):g} |")
+    mf, rnd = summary.get("mf"), summary.get("random")
+    if mf and rnd:
+        if rnd["median_hf"] and mf["median_hf"] is not None:
+            print(f"\nMF / random, median HF samples to the first plausible failure: "
+                  f"{mf['median_hf'] / rnd['median_hf']:.2f} (target <= 0.2); "
+                  f"wall time: MF {mf['median_wall_s']:.1f} s vs random {rnd['median_wall_s']:.1f} s")
+        print(f"MF found a plausible failure in {mf['found']} / {len(args.seeds)} seeds (target: all)")
+    from mfrl.learner.results import versions
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"budget": args.budget, "seeds": args.seeds, "step_cost_s": cost, "trials": rows,
+                               "summary": summary, "versions": versions()}, indent=1) + "\n")
+    print(f"results: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
