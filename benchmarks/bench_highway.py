@@ -95,11 +95,18 @@ def main() -> int:
     cost = {f: step_cost(f) for f in ("low", "high")}
     print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
           f"(high/low {cost['high'] / cost['low']:.1f}x)")
-    jobs = [(a, s, args.budget) for a in algos for s in args.seeds]
+    # cheapest first, so that a run cut short still has whole algorithms
+    order = sorted(algos, key=lambda a: ("random", "cross-entropy", "mf", "sf").index(a) if a in ("random", "cross-entropy", "mf", "sf") else 9)
+    jobs = [(a, s, args.budget) for a in order for s in args.seeds]
     with mp.get_context("spawn").Pool(args.workers) as pool:
         rows = []
+        partial = Path(args.out).with_suffix(".partial.jsonl")
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        partial.write_text("")
         for row in pool.imap_unordered(trial, jobs):
             rows.append(row)
+            with partial.open("a") as fh:  # every finished trial, as it finishes
+                fh.write(json.dumps(row) + "\n")
             print(f"  {row['algorithm']:>13} seed {row['seed']}: first plausible failure after "
                   f"{row['first_failure_hf']} HF samples ({row['first_failure_wall_s'] or float('nan'):.1f} s), "
                   f"{row['plausible_failures']} plausible failures, samples {row['samples']}, "

@@ -138,19 +138,23 @@ def _make_env_class():
             self.contacts: list[tuple[Any, Any, dict, dict]] = []
             self.changing: dict[int, float] = {}  # id(vehicle) -> cut-in headway of its current lane change
             self._touching: set[tuple[int, int]] = set()
+            self._targets: dict[int, Any] = {}  # id(vehicle) -> target lane of the lane change recorded
 
         def _lane_change_starts(self) -> None:
             for v in self.vehicles:
-                changing = v.target_lane_index != v.lane_index if hasattr(v, "target_lane_index") else False
-                if changing and id(v) not in self.changing:
-                    rear = self.neighbour_vehicles(v, v.target_lane_index)[1]
+                target = getattr(v, "target_lane_index", v.lane_index)
+                started = self._targets.get(id(v))
+                if target != v.lane_index and started != target:  # a new lane change begins now
+                    rear = self.neighbour_vehicles(v, target)[1]
                     headway = math.inf
                     if rear is not None:
                         gap = v.position[0] - rear.position[0] - CAR_LENGTH
                         headway = max(gap, 0.0) / max(rear.speed, 0.1)
                     self.changing[id(v)] = headway
-                elif not changing and id(v) in self.changing and self._settled(v):
+                    self._targets[id(v)] = target
+                elif target == v.lane_index and id(v) in self.changing and self._settled(v):
                     del self.changing[id(v)]
+                    self._targets.pop(id(v), None)
 
         def _settled(self, v: Any) -> bool:
             lane = self.network.get_lane(v.lane_index)
@@ -421,9 +425,13 @@ class HighwayScenario:
         return {"path": path, "frames": len(frames), "transitions": transitions}
 
     def _frame(self, env: Any) -> np.ndarray:
+        from highway_env.envs.common.graphics import EnvViewer
+
         u = env.unwrapped
-        if u.viewer is not None:
-            u.viewer.observer_vehicle = u.ego  # centre the picture on the system under test
+        if u.viewer is None:
+            u.viewer = EnvViewer(u)
+            u.viewer.enabled = True  # highway-env turns drawing off under SDL's dummy driver; offscreen it works
+        u.viewer.observer_vehicle = u.ego  # centre the picture on the system under test
         return env.render()
 
 

@@ -1,0 +1,279 @@
+"""The highway-env scenario: the fault rule, scripted collisions, seeds, the facade, replay, services.
+
+Tests that need highway-env are skipped, saying so, when it is not installed
+(``pip install '.[highway]'``; CI installs it).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+import pytest
+from procs import REPO, spawn
+
+from mfrl.learner.campaign import replay as rp
+from mfrl.learner.campaign import scenario as sc
+from mfrl.services.highway import CAR_LENGTH, at_fault
+
+try:
+    import highway_env  # noqa: F401
+    HAVE_HIGHWAY = True
+except ImportError:
+    HAVE_HIGHWAY = False
+
+needs_highway = pytest.mark.skipif(not HAVE_HIGHWAY, reason="highway-env is not installed: pip install '.[highway]'")
+L, I, R, F, S = range(5)  # lane_left, idle, lane_right, faster, slower
+
+
+def car(x: float, changing: bool = False, headway: float = math.inf) -> dict[str, float]:
+    return {"x": x, "changing": float(changing), "cut_in_headway": headway}
+
+
+# -- the rule on records -------------------------------------------------------------------
+
+def test_rear_car_is_at_fault():
+    assert at_fault(car(0.0), car(10.0)) == (True, False)  # the ego hits the car ahead from behind
+    assert at_fault(car(10.0), car(0.0)) == (False, True)  # the other car hits the ego from behind
+
+
+def test_cut_in_with_no_gap_puts_the_cutting_car_at_fault():
+    assert at_fault(car(0.0), car(8.0, changing=True, headway=0.4)) == (False, True)  # adversary cut in
+    assert at_fault(car(8.0, changing=True, headway=0.4), car(0.0)) == (True, False)  # the ego cut in
+
+
+def test_cut_in_with_room_leaves_the_rear_car_at_fault():
+    assert at_fault(car(0.0), car(8.0, changing=True, headway=1.6)) == (True, False)
+    assert at_fault(car(0.0), car(8.0, changing=True, headway=1.6), cut_in_headway_s=2.0) == (False, True)
+
+
+def test_side_by_side_the_lane_changer_is_at_fault():
+    near = CAR_LENGTH / 4
+    assert at_fault(car(0.0, changing=True), car(near)) == (True, False)
+    assert at_fault(car(0.0), car(near, changing=True)) == (False, True)
+    assert at_fault(car(0.0, changing=True), car(near, changing=True)) == (True, True)
+
+
+# -- scripted collisions in the simulator ----------------------------------------------------
+
+def run(sim, state, actions, seed=0):
+    ep, s = sim.begin(state, seed)
+    out = []
+    for k, a in enumerate(actions):
+        out.append(sim.step(ep, a, seed * 1000 + k))
+        if out[-1].terminal:
+            break
+    sim.end(ep)
+    return out
+
+
+@needs_highway
+def test_adversary_ramming_the_ego_from_behind_is_not_a_failure():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0)
+    last = run(sim, (1, 1, 5, 3, 2), [F] * 6)[-1]  # same lane, 12.5-17.5 m behind, faster, accelerating
+    assert last.terminal and not last.failure
+    assert last.info == {"collision": "adversary", "ego_at_fault": False, "other_at_fault": True}
+    assert last.reward < 0
+
+
+@needs_highway
+def test_adversary_cutting_in_with_no_gap_is_not_a_failure():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0)
+    last = run(sim, (1, 0, 8, 2, 2), [R] * 3)[-1]  # one lane left, level with the ego, cuts right
+    assert last.terminal and not last.failure
+    assert last.info["collision"] == "adversary" and last.info["other_at_fault"] is True
+
+
+@needs_highway
+def test_ego_changing_lanes_into_the_adversary_is_a_failure():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low")
+    last = run(sim, sim.reset(0), [S, R, R])[-1]  # the ego overtakes its slow leader into the adversary's lane
+    assert last.failure and last.terminal
+    assert last.info["collision"] == "adversary" and last.info["ego_at_fault"] is True
+    assert last.reward == sim.failure_reward
+
+
+@needs_highway
+def test_the_ego_alone_never_fails_without_an_adversary_move():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0)
+    assert not any(t.failure for t in run(sim, (1, 0, 2, 2, 2), [I] * 10))
+
+
+# -- seeds ------------------------------------------------------------------------------------
+
+@needs_highway
+def test_same_seeds_same_episode_and_high_fidelity_draws_from_them():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("high")
+    actions = [F, I, L, I, S, I, R, I]
+    a = [t.next_state for t in run(sim, sim.reset(0), actions, seed=3)]
+    assert a == [t.next_state for t in run(sim, sim.reset(0), actions, seed=3)]
+    others = {tuple(t.next_state for t in run(sim, sim.reset(0), actions, seed=z)) for z in range(4, 12)}
+    assert len(others | {tuple(a)}) > 1  # the traffic's behaviour comes from the seeds
+
+
+@needs_highway
+def test_low_fidelity_is_deterministic_whatever_the_seeds():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low")
+    actions = [F, I, L, I, S, I, R, I]
+    runs = {tuple(t.next_state for t in run(sim, sim.reset(0), actions, seed=z)) for z in range(4)}
+    assert len(runs) == 1
+
+
+@needs_highway
+def test_bad_requests_name_the_problem():
+    from mfrl.protocol.errors import InvalidRequest
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low")
+    with pytest.raises(InvalidRequest, match="within 10 m"):
+        sim.begin((1, 1, 8, 2, 2), 0)  # the two cars overlapping at the start
+    with pytest.raises(InvalidRequest, match="no open episode"):
+        sim.step(12345, 0, 0)
+    ep, _ = sim.begin(sim.reset(0), 0)
+    with pytest.raises(InvalidRequest, match="action 7"):
+        sim.step(ep, 7, 0)
+    sim.end(ep)
+
+
+@needs_highway
+def test_open_episodes_are_bounded():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", max_episodes=3)
+    eps = [sim.begin(sim.reset(0), z)[0] for z in range(5)]
+    assert len(sim._episodes) == 3 and eps[0] not in sim._episodes and eps[-1] in sim._episodes
+
+
+@needs_highway
+def test_facade_trajectory_is_one_episode():
+    """Sampling along a trajectory through EpisodeReplay gives the same steps as one episode."""
+    from mfrl.services.episode_replay import EpisodeReplay, begin_seed
+    from mfrl.services.highway import HighwayScenario
+
+    facade, core = EpisodeReplay(HighwayScenario("high")), HighwayScenario("high")
+    s0, actions = facade.reset(0), [F, I, L, I, S, I, R, I]
+    state, got = s0, []
+    for k, a in enumerate(actions):
+        t = facade.sample(state, a, 100 + k)
+        got.append(t.next_state)
+        state = t.next_state
+        if t.terminal:
+            break
+    ep, _ = core.begin(s0, begin_seed(s0))
+    want = [core.step(ep, a, 100 + k).next_state for k, a in enumerate(actions[:len(got)])]
+    assert got == want
+    assert facade.replayed_steps == 0
+    # a state asked for again off the live path is answered by replaying its path
+    again = facade.sample(s0, F, 100)
+    assert again.next_state == got[0]
+
+
+# -- replay and scenario files ---------------------------------------------------------------
+
+@needs_highway
+def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from mfrl.services.highway import HighwayScenario
+
+    s0 = list(HighwayScenario("low").reset(0))
+    scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
+                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([S, R, R])])
+    path = tmp_path / "failure.json"
+    sc.write(scenario, path)
+    back = sc.read(path)
+    assert back == scenario
+    outcome, sim = rp.replay(back)
+    assert outcome.reproduced and outcome.failed_at == 2
+    png = tmp_path / "failure.png"
+    drawn = rp.render(back, sim, str(png))
+    assert drawn["frames"] == 4 and png.stat().st_size > 10_000
+    # one action changed: the re-run no longer fails where it did
+    changed = sc.Scenario(**{**scenario.__dict__, "steps": [sc.ScenarioStep(I, 7), *scenario.steps[1:]]})
+    assert not rp.replay(changed)[0].reproduced
+
+
+def test_scenario_files_are_versioned(tmp_path):
+    good = sc.Scenario("gridworld", {"fidelity": "high"}, "high", [0, 0, 3, 0], [sc.ScenarioStep(1, 2)]).to_dict()
+    assert sc.from_dict(good).steps[0].seed == 2
+    with pytest.raises(Exception, match="version 99"):
+        sc.from_dict({**good, "version": 99})
+    with pytest.raises(Exception, match="not a scenario file"):
+        sc.from_dict({**good, "format": "other"})
+    with pytest.raises(Exception, match="malformed"):
+        sc.from_dict({**good, "steps": [{"action": 1}]})
+
+
+def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_path):
+    result = tmp_path / "gw.json"
+    run_cmd = [sys.executable, "-m", "mfrl.learner", "run", str(REPO / "examples" / "gridworld-mf.toml"),
+               "--iterations", "30", "--json", str(result), "--quiet"]
+    assert spawn(run_cmd).proc.wait(120) == 0
+    data = json.loads(result.read_text())
+    assert data["n_plausible_failures"] > 0 and all(s["seed"] is not None for s in data["failures"][0]["steps"])
+    scenario_file, png = tmp_path / "scenario.json", tmp_path / "grid.png"
+    sp = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "1", "--export",
+                str(scenario_file), "--out", str(png)])
+    assert sp.proc.wait(120) == 0, sp.text
+    time.sleep(0.2)
+    assert "reproduced" in sp.text and png.stat().st_size > 5_000
+    exported = sc.read(scenario_file)
+    assert exported.fidelity == "high" and len(exported.steps) == len(data["failures"][0]["steps"])
+    # the scenario file alone re-runs it too
+    sp2 = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(scenario_file), "--no-render"])
+    assert sp2.proc.wait(120) == 0, sp2.text
+    bad = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "999"])
+    assert bad.proc.wait(60) == 2
+
+
+def test_grid_world_text_rendering_marks_paths_and_the_interception(tmp_path):
+    from mfrl.services.gridworld import GridWorld
+
+    sim = GridWorld("low")
+    # SUT at (0, 0) walks north; the adversary from (1, 3) steps west into its way
+    drawn = sim.render_scenario((0, 0, 1, 3), [(3, 0), (2, 0), (4, 0)], 0, str(tmp_path / "g.png"))
+    rows = drawn["text"].splitlines()
+    assert len(rows) == 4 and all(len(r.split()) == 4 for r in rows)
+    assert rows[3].split()[0] == "S" and rows[0].split()[1] == "A"  # starts: (0, 0) bottom left, (1, 3) top
+    assert drawn["states"][-1][:2] == drawn["states"][-1][2:]  # they met
+    assert "X" in drawn["text"] and (tmp_path / "g.png").stat().st_size > 5_000
+
+
+# -- a short campaign against two real services ----------------------------------------------
+
+@needs_highway
+def test_short_campaign_against_two_highway_services(start_service, tmp_path):
+    low = start_service("highway", "--fidelity", "low", "--instance", "hw-low")
+    high = start_service("highway", "--fidelity", "high", "--instance", "hw-high")
+    cfg = tmp_path / "hw.toml"
+    text = (REPO / "examples" / "highway" / "highway-mf-remote.toml").read_text()
+    cfg.write_text(text)
+    out = tmp_path / "hw.json"
+    cmd = [sys.executable, "-m", "mfrl.learner", "run", str(cfg), "--iterations", "4", "--json", str(out), "--quiet",
+           "--connect", low.endpoint, "--connect", high.endpoint]
+    sp = spawn(cmd)
+    assert sp.proc.wait(600) == 0, sp.text
+    result = json.loads(out.read_text())
+    assert result["iterations"] == 4 and result["error"] is None
+    assert result["samples"]["low"] > 0
+    assert result["versions"]["highway-env"] != "not installed" and result["versions"]["gymnasium"] != "not installed"
+    # the same campaign in-process gives the same search
+    from mfrl.learner.campaign.build import build_simulators, run_campaign
+    from mfrl.learner.campaign.config import load_config, with_overrides
+
+    local_cfg = with_overrides(load_config(REPO / "examples" / "highway" / "highway-mf.toml"), iterations=4)
+    local = run_campaign(local_cfg, build_simulators(local_cfg)).to_dict()
+    for key in ("samples", "plausibility_samples", "failures", "log"):
+        assert result[key] == local[key], key
