@@ -20,6 +20,7 @@ class Step:
     reward: float
     fidelity: str
     failure: bool = False
+    seed: int | None = None  # the seed the step was drawn with (replays and exported scenarios use it)
 
 
 @dataclass
@@ -45,7 +46,7 @@ class FailureScenario:
             "fidelities": sorted({s.fidelity for s in self.steps}),
             "steps": [
                 {"state": list(s.state), "action": s.action, "next_state": list(s.next_state),
-                 "reward": s.reward, "fidelity": s.fidelity}
+                 "reward": s.reward, "fidelity": s.fidelity, "seed": s.seed}
                 for s in self.steps
             ],
         }
@@ -132,7 +133,7 @@ class SearchResult:
 def versions() -> dict[str, str]:
     """Versions of everything that could change a result."""
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for dist in ("mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh"):
+    for dist in ("mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh", "gymnasium", "highway-env"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

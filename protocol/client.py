@@ -1,8 +1,9 @@
 """The client half of the wire: a simulator service seen through Zenoh, as one more ``Simulator``.
 
 ``RemoteSimulator`` implements the same contract as a local simulator (``info``, ``reset``,
-``sample``, plus ``sample_batch``), so the learner cannot tell them apart; with the seed of
-every sample passed along, a run gives the same results locally and remotely. Failures
+``sample``, plus ``sample_batch``; for an episodic service ``begin``, ``step`` and ``end``,
+one open episode per proxy), so the learner cannot tell them apart; with the seed of every
+sample passed along, a run gives the same results locally and remotely. Failures
 become the project's typed errors, each naming the simulator instance:
 
 * no live instance, or an instance that died (empty reply) -> ``SimulatorUnavailable``
@@ -12,7 +13,10 @@ become the project's typed errors, each naming the simulator instance:
 
 ``RetryingSimulator`` survives a simulator crash: every call is a pure function of its
 arguments (the seed travels with it), so a failed call is repeated - on a restarted instance
-or on another live instance of the same name and fidelity - with the same answer.
+or on another live instance of the same name and fidelity - with the same answer. An
+episode is a pure function of its begin arguments and its (action, seed) steps: when the
+instance holding it dies (or forgets it: ``unknown_episode``), the episode is begun again
+on the instance that takes over and its steps replayed, then the step is taken.
 
 Open the session with ``open_session(ZenohOptions.from_args(args))`` (the options of
 ``add_zenoh_arguments``), inside a ``with`` so it is always closed.
@@ -26,13 +30,14 @@ from typing import Any, Callable
 import zenoh
 
 from mfrl.protocol import keys
-from mfrl.protocol.errors import (InvalidRequest, ProtocolError, SimulatorTimeout,
-                                  SimulatorUnavailable, error_from_code)
+from mfrl.protocol.errors import (InvalidRequest, MfrlError, ProtocolError, SimulatorTimeout,
+                                  SimulatorUnavailable, UnknownEpisode, error_from_code)
 from mfrl.protocol.keys import SimInstance
-from mfrl.protocol.messages import (MAX_BATCH, ErrorReply, InfoReply, InfoRequest, Reply, ResetReply,
-                                    ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
-                                    SampleRequest, decode_reply, encode_request)
-from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
+from mfrl.protocol.messages import (MAX_BATCH, BeginReply, BeginRequest, EndReply, EndRequest, ErrorReply,
+                                    InfoReply, InfoRequest, Reply, ResetReply, ResetRequest, SampleBatchReply,
+                                    SampleBatchRequest, SampleReply, SampleRequest, StepReply, StepRequest,
+                                    decode_reply, encode_request)
+from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
 
 __all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "SimInstance", "ZenohOptions", "add_zenoh_arguments",
@@ -78,6 +83,7 @@ class RemoteSimulator:
         # declared key expressions travel as small ids instead of strings: ~30 us less per query
         self._keys = {op: session.declare_keyexpr(keys.sim_key(self.ref, op)) for op in keys.OPERATIONS}
         self._info: SimulatorInfo | None = None
+        self.episode: str | None = None  # the id of this proxy's open episode
 
     @staticmethod
     def _find(session: zenoh.Session, name: str, fidelity: str, wait: float) -> str:
@@ -137,6 +143,33 @@ class RemoteSimulator:
             out.extend(self._call("sample_batch", request, SampleBatchReply).to_transitions())
         return out
 
+    # -- the EpisodicSimulator protocol ---------------------------------------------------
+
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        """Start an episode on the service (ending this proxy's open one first)."""
+        self._check_seed(seed)
+        self.end()
+        state = None if initial_state is None else tuple(initial_state)
+        reply = self._call("begin", BeginRequest(seed=seed, initial_state=state), BeginReply)
+        self.episode = reply.episode
+        return reply.state
+
+    def step(self, action: int, seed: int) -> Transition:
+        """One step of the open episode; after a terminal step the episode is over."""
+        self._check_seed(seed)
+        if self.episode is None:
+            raise InvalidRequest(f"{self.ref}: no open episode to step (call begin first)")
+        t = self._call("step", StepRequest(episode=self.episode, action=action, seed=seed), StepReply).to_transition()
+        if t.terminal:
+            self.episode = None  # the service closed it
+        return t
+
+    def end(self) -> None:
+        """Tell the service this proxy is done with its open episode (if it has one)."""
+        if self.episode is not None:
+            eid, self.episode = self.episode, None
+            self._call("end", EndRequest(episode=eid), EndReply)
+
     # -- one query -----------------------------------------------------------------------
 
     def _check_seed(self, seed: Any) -> None:
@@ -189,9 +222,15 @@ class RemoteSimulator:
 
 
 class RetryingSimulator:
-    """A ``Simulator`` around ``connect()``, which returns a fresh proxy to a live instance."""
+    """A simulator around ``connect()``, which returns a fresh proxy to a live instance.
 
-    def __init__(self, connect: Callable[[], Simulator], retry_for: float, *, label: str = "simulator",
+    Generative calls are repeated as they are; an episode's step that finds its instance
+    dead (or its episode forgotten) begins the episode again on the instance that takes
+    over, replays its steps (``replayed_steps`` counts them; they are not samples of the
+    learner), and takes the step: the same seeds give the same episode.
+    """
+
+    def __init__(self, connect: Callable[[], AnySimulator], retry_for: float, *, label: str = "simulator",
                  pause: float = 0.2, log: Callable[[str], None] | None = None) -> None:
         self._connect = connect
         self.retry_for = retry_for
@@ -200,30 +239,47 @@ class RetryingSimulator:
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.sim = connect()
         self.retries = 0
+        self.replayed_steps = 0
+        self._episode: tuple[State | None, int, list[tuple[int, int]]] | None = None  # begin args, steps
 
     def __repr__(self) -> str:
         return f"RetryingSimulator({self.sim!r})"
 
-    def _call(self, op: str, *args: Any) -> Any:
+    def _call(self, op: str, *args: Any, replay: bool = False) -> Any:
+        """``op(*args)`` on the proxy; on a dead instance (or, with ``replay``, a forgotten
+        episode) reconnect, replay the open episode if ``replay``, and call again."""
+        recoverable: tuple[type[MfrlError], ...] = (SimulatorUnavailable, UnknownEpisode) if replay else (SimulatorUnavailable,)
         try:
             return getattr(self.sim, op)(*args)
-        except SimulatorUnavailable as first:
+        except recoverable as first:
             if self.retry_for <= 0:
                 raise
             self.log(f"mfrl-learner: {first}; retrying on a live instance for up to {self.retry_for:g} s")
             deadline, last = time.monotonic() + self.retry_for, first
             while time.monotonic() < deadline:
-                time.sleep(self.pause)
                 try:
-                    self._reconnect()
+                    if isinstance(last, SimulatorUnavailable):
+                        time.sleep(self.pause)
+                        self._reconnect()
+                    if replay:
+                        self._replay()
                     result = getattr(self.sim, op)(*args)
-                except SimulatorUnavailable as e:
+                except recoverable as e:
                     last = e
                     continue
                 self.retries += 1
                 self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})")
                 return result
             raise type(last)(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
+
+    def _replay(self) -> None:
+        """Begin the open episode again on the current proxy and replay its steps."""
+        assert self._episode is not None
+        initial_state, seed, steps = self._episode
+        self.sim.begin(initial_state, seed)  # type: ignore[union-attr]
+        for action, z in steps:
+            self.sim.step(action, z)  # type: ignore[union-attr]
+            self.replayed_steps += 1
 
     def _reconnect(self) -> None:
         old, self.sim = self.sim, self._connect()
@@ -247,3 +303,28 @@ class RetryingSimulator:
 
     def sample_batch(self, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
         return self._call("sample_batch", states, actions, seeds)
+
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        self._episode = None
+        state = self._call("begin", initial_state, seed)
+        self._episode = (initial_state, seed, [])
+        return state
+
+    def step(self, action: int, seed: int) -> Transition:
+        if self._episode is None:
+            raise InvalidRequest(f"{self.label}: no open episode to step (call begin first)")
+        t = self._call("step", action, seed, replay=True)
+        self._episode[2].append((action, seed))
+        if t.terminal:
+            self._episode = None
+        return t
+
+    def end(self) -> None:
+        """Done with the episode; a dead instance took it with it, so that is not an error."""
+        self._episode = None
+        end = getattr(self.sim, "end", None)
+        if end is not None:
+            try:
+                end()
+            except SimulatorUnavailable:
+                pass

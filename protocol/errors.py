@@ -58,10 +58,28 @@ class SimulatorTimeout(SimulatorUnavailable):
     code = "timeout"
 
 
+class UnsupportedOperation(SimulatorError):
+    """The operation is not one of this simulator's kind (``sample`` on an episodic one...)."""
+
+    code = "unsupported"
+
+
+class UnknownEpisode(SimulatorError):
+    """The episode id is not open on this instance: never begun, ended, or idle too long."""
+
+    code = "unknown_episode"
+
+
+class TooManyEpisodes(SimulatorError):
+    """The service holds as many open episodes as it allows; end some, or wait for idle ones to expire."""
+
+    code = "too_many_episodes"
+
+
 ERRORS_BY_CODE: dict[str, type[MfrlError]] = {
     cls.code: cls
     for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, ProtocolError,
-                SimulatorUnavailable, SimulatorTimeout)
+                SimulatorUnavailable, SimulatorTimeout, UnsupportedOperation, UnknownEpisode, TooManyEpisodes)
 }
 
 

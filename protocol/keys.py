@@ -6,7 +6,9 @@
     mfrl/v1/learner/{instance}/status                its status queryable
     mfrl/v1/alive/learner/{instance}                 its liveliness token
 
-``op`` is one of ``OPERATIONS``. Every instance has keys of its own: two queryables on one
+``op`` is one of ``OPERATIONS``: ``info``, the generative ones (reset, sample,
+sample_batch) and the episodic ones (begin, step, end); a service declares all of them
+and answers those of the other kind with an ``unsupported`` error. Every instance has keys of its own: two queryables on one
 key would both receive (and both step) every query, so instances are told apart by key
 and announced by liveliness, and a client picks one explicitly.
 """
@@ -19,7 +21,9 @@ from dataclasses import dataclass
 from mfrl.protocol.errors import ConfigError
 
 PREFIX = "mfrl/v1"
-OPERATIONS: tuple[str, ...] = ("info", "reset", "sample", "sample_batch")
+GENERATIVE_OPERATIONS: tuple[str, ...] = ("reset", "sample", "sample_batch")
+EPISODIC_OPERATIONS: tuple[str, ...] = ("begin", "step", "end")
+OPERATIONS: tuple[str, ...] = ("info", *GENERATIVE_OPERATIONS, *EPISODIC_OPERATIONS)
 _FORBIDDEN = set("/*$#?")
 
 

@@ -6,8 +6,9 @@ languages). Requests go learner -> simulator, replies simulator -> learner.
 
 Decoding is strict and checks every field before anything reaches a simulator or the
 learner: the payload must be msgpack, at most ``MAX_PAYLOAD_BYTES`` long, one map, of our
-version, of a known type, with every required field, no unknown field (decision: a field
-added later comes with a new protocol version, never silently), values of the declared
+version, of a known type, with every required field, no unknown field (decision: v1 is
+pre-release and gains optional fields with defaults; after the first release a field added
+later comes with a new protocol version, never silently), values of the declared
 types and ranges, and batch arrays whose dtype, shape and byte length agree. Anything else
 raises ``ProtocolError`` naming the problem. Error replies are readable at any version, so
 that a version mismatch can itself be reported.
@@ -23,13 +24,13 @@ simulator in tests/foreign_sim uses the ``msgpack`` package).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Union
+from typing import Annotated, Any, Literal, Union
 
 import msgspec
 import numpy as np
 
 from mfrl.protocol.errors import InvalidRequest, MfrlError, ProtocolError, SimulatorError
-from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
+from mfrl.protocol.simulator import GENERATIVE, SimulatorInfo, State, StateSpace, Transition
 
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # any message, request or reply
@@ -38,6 +39,8 @@ MAX_BATCH = 16_384  # items of one sample_batch request
 Int64 = Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]
 Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 NonEmptyStr = Annotated[str, msgspec.Meta(min_length=1)]
+EpisodeId = Annotated[str, msgspec.Meta(min_length=1, max_length=128)]  # chosen by the service
+MAX_EPISODE_ID = 128
 
 # dtype of every batch array, as NumPy array-interface type strings (little-endian)
 INT64, FLOAT64, BOOL = "<i8", "<f8", "|b1"
@@ -158,6 +161,27 @@ class SampleBatchRequest(_Message, tag="sample_batch"):
         return list(zip(states, self.actions.numpy().tolist(), self.seeds.numpy().tolist()))
 
 
+class BeginRequest(_Message, tag="begin"):
+    """Start an episode: from ``initial_state`` if given, else from the simulator's reset drawn from ``seed``."""
+
+    seed: Seed
+    initial_state: tuple[Int64, ...] | None = None
+
+
+class StepRequest(_Message, tag="step"):
+    """Take ``action`` in the open episode ``episode``; its randomness comes from ``seed``."""
+
+    episode: EpisodeId
+    action: Int64
+    seed: Seed
+
+
+class EndRequest(_Message, tag="end"):
+    """The client is done with ``episode`` (ending one that is not open is not an error)."""
+
+    episode: EpisodeId
+
+
 def _int_array(values: list, field: str, ndim: int) -> np.ndarray:
     """``values`` as an int64 array of ``ndim`` dimensions; never truncates a float silently."""
     if len(values) == 0:
@@ -197,10 +221,14 @@ class InfoReply(_Message, tag="info_reply"):
     reward_max: float
     action_names: tuple[str, ...] = ()
     description: str = ""
+    kind: Literal["generative", "episodic"] = GENERATIVE
+    discretization: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.action_names and len(self.action_names) != self.n_actions:
             raise ValueError(f"action_names must name all {self.n_actions} actions or be empty")
+        if self.discretization is not None:
+            check_plain(self.discretization, "discretization")
 
     @classmethod
     def from_info(cls, info: SimulatorInfo) -> "InfoReply":
@@ -208,14 +236,16 @@ class InfoReply(_Message, tag="info_reply"):
         return cls(name=info.name, fidelity=info.fidelity,
                    state_space=StateSpaceMsg(tuple(ss.names), tuple(ss.low), tuple(ss.high)),
                    n_actions=info.n_actions, reward_min=float(info.reward_min), reward_max=float(info.reward_max),
-                   action_names=tuple(info.action_names), description=info.description)
+                   action_names=tuple(info.action_names), description=info.description,
+                   kind=info.kind, discretization=info.discretization)  # type: ignore[arg-type]
 
     def to_info(self) -> SimulatorInfo:
         ss = self.state_space
         return SimulatorInfo(name=self.name, fidelity=self.fidelity,
                              state_space=StateSpace(ss.names, ss.low, ss.high), n_actions=self.n_actions,
                              reward_min=self.reward_min, reward_max=self.reward_max,
-                             action_names=self.action_names, description=self.description)
+                             action_names=self.action_names, description=self.description,
+                             kind=self.kind, discretization=self.discretization)
 
 
 class ResetReply(_Message, tag="reset_reply"):
@@ -238,6 +268,23 @@ class SampleReply(_Message, tag="sample_reply"):
 
     def to_transition(self) -> Transition:
         return Transition(self.next_state, self.reward, self.terminal, self.failure, self.info)
+
+
+class BeginReply(_Message, tag="begin_reply"):
+    """The episode's id (opaque, unique: never reused by the instance or its restarts) and first state."""
+
+    episode: EpisodeId
+    state: tuple[Int64, ...]
+
+
+class StepReply(SampleReply, tag="step_reply"):
+    """One step of an episode: the fields of ``sample_reply``. After a terminal step the episode is over."""
+
+
+class EndReply(_Message, tag="end_reply"):
+    """``was_open``: the episode was open until this request (false: already ended or expired)."""
+
+    was_open: bool
 
 
 class SampleBatchReply(_Message, tag="sample_batch_reply"):
@@ -288,8 +335,8 @@ class ErrorReply(_Message, tag="error"):
     message: str
 
 
-Request = Union[InfoRequest, ResetRequest, SampleRequest, SampleBatchRequest]
-Reply = Union[InfoReply, ResetReply, SampleReply, SampleBatchReply, ErrorReply]
+Request = Union[InfoRequest, ResetRequest, SampleRequest, SampleBatchRequest, BeginRequest, StepRequest, EndRequest]
+Reply = Union[InfoReply, ResetReply, SampleReply, SampleBatchReply, BeginReply, StepReply, EndReply, ErrorReply]
 
 # type tag -> class; converting to one class is ~10x faster than to the Union
 REQUEST_TYPES: dict[str, type] = {c.__struct_config__.tag: c for c in Request.__args__}  # type: ignore[attr-defined]

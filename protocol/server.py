@@ -6,6 +6,12 @@ queryable per operation on the instance's own keys plus a liveliness token, and 
 ``stop``. ``run_service`` is the process around it: one session, SIGINT/SIGTERM set ``stop``,
 and the session is always closed so the process never hangs at exit.
 
+An episodic simulator's episodes live here, in an ``EpisodeTable``: the service hands out
+an id per episode, holds at most ``max_episodes`` open ones, forgets those idle for more
+than ``idle_timeout`` seconds (so a learner that dies leaks nothing), and since the one
+simulator object holds one episode at a time, a step of another open episode first
+replays that episode's begin and steps (the simulator is a function of its seeds).
+
 Every query gets a reply: an error inside a Zenoh callback would otherwise look like "no
 simulator" to the learner. A lock serialises calls into the simulator, so plug-ins need
 not be thread-safe (Zenoh may run callbacks of different queryables concurrently).
@@ -16,35 +22,111 @@ import dataclasses
 import logging
 import signal
 import threading
+import time
+import uuid
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
 import numpy as np
 import zenoh
 
 from mfrl.protocol import keys
-from mfrl.protocol.errors import ConfigError, MfrlError, ProtocolError, SimulatorError
-from mfrl.protocol.messages import (InfoReply, InfoRequest, ResetReply, ResetRequest,
-                                    SampleBatchReply, SampleBatchRequest, SampleReply, SampleRequest,
-                                    decode_request, encode_reply, error_reply)
-from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
+from mfrl.protocol.errors import (ConfigError, InvalidRequest, MfrlError, ProtocolError, SimulatorError,
+                                  TooManyEpisodes, UnknownEpisode, UnsupportedOperation)
+from mfrl.protocol.messages import (BeginReply, BeginRequest, EndReply, EndRequest, InfoReply, InfoRequest,
+                                    ResetReply, ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
+                                    SampleRequest, StepReply, StepRequest, decode_request, encode_reply,
+                                    error_reply)
+from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 
 log = logging.getLogger("mfrl.services")
 
 EXPECTED_REQUEST = {"info": InfoRequest, "reset": ResetRequest, "sample": SampleRequest,
-                    "sample_batch": SampleBatchRequest}
+                    "sample_batch": SampleBatchRequest, "begin": BeginRequest, "step": StepRequest,
+                    "end": EndRequest}
+MAX_EPISODES = 64  # open episodes per service instance
+IDLE_TIMEOUT = 300.0  # seconds after its last request that an open episode is forgotten
+MAX_EPISODE_STEPS = 100_000  # steps one episode may take
+
+
+@dataclass
+class Episode:
+    """One open episode: what it takes to replay it, and when it was last used."""
+
+    initial_state: State | None
+    seed: int
+    last_used: float
+    steps: list[tuple[int, int]] = field(default_factory=list)  # (action, seed)
+
+
+class EpisodeTable:
+    """The open episodes of one service: bounded in number, forgotten when idle.
+
+    ``clock`` is injectable so that tests can move time instead of sleeping.
+    """
+
+    def __init__(self, max_episodes: int = MAX_EPISODES, idle_timeout: float = IDLE_TIMEOUT,
+                 max_steps: int = MAX_EPISODE_STEPS, clock: Callable[[], float] = time.monotonic) -> None:
+        if max_episodes < 1 or idle_timeout <= 0 or max_steps < 1:
+            raise ConfigError(f"max_episodes ({max_episodes}) and max_steps ({max_steps}) must be at least 1 "
+                              f"and idle_timeout ({idle_timeout}) positive")
+        self.max_episodes, self.idle_timeout, self.max_steps, self.clock = max_episodes, idle_timeout, max_steps, clock
+        self.episodes: dict[str, Episode] = {}
+        self.expired = 0  # episodes forgotten for being idle, since the start
+
+    def __len__(self) -> int:
+        return len(self.episodes)
+
+    def sweep(self) -> None:
+        """Forget the episodes idle for more than ``idle_timeout``."""
+        now = self.clock()
+        for eid in [e for e, ep in self.episodes.items() if now - ep.last_used > self.idle_timeout]:
+            del self.episodes[eid]
+            self.expired += 1
+
+    def open(self, initial_state: State | None, seed: int) -> str:
+        self.sweep()
+        if len(self.episodes) >= self.max_episodes:
+            raise TooManyEpisodes(f"{len(self.episodes)} episodes are open, the most this service allows "
+                                  f"(--max-episodes {self.max_episodes}); end some, or wait until those idle for "
+                                  f"{self.idle_timeout:g} s are forgotten")
+        eid = uuid.uuid4().hex  # never reused, not even by a restart of this instance
+        self.episodes[eid] = Episode(initial_state, seed, self.clock())
+        return eid
+
+    def get(self, eid: str) -> Episode:
+        self.sweep()
+        ep = self.episodes.get(eid)
+        if ep is None:
+            raise UnknownEpisode(f"episode {eid!r} is not open on this instance (never begun here, ended, "
+                                 f"ended by a terminal step, or idle for more than {self.idle_timeout:g} s)")
+        if len(ep.steps) >= self.max_steps:
+            raise InvalidRequest(f"episode {eid!r} has taken {len(ep.steps)} steps, the most this service allows")
+        ep.last_used = self.clock()
+        return ep
+
+    def close(self, eid: str) -> bool:
+        return self.episodes.pop(eid, None) is not None
 
 
 class SimulatorService:
     """The protocol side of one simulator instance: request bytes in, reply bytes out."""
 
-    def __init__(self, sim: Simulator, name: str | None = None, fidelity: str | None = None,
-                 instance: str | None = None) -> None:
+    def __init__(self, sim: AnySimulator, name: str | None = None, fidelity: str | None = None,
+                 instance: str | None = None, episodes: EpisodeTable | None = None) -> None:
         info = sim.info()
         if not isinstance(info, SimulatorInfo):
             raise ConfigError(f"the simulator's info() returned {type(info).__name__}, expected SimulatorInfo")
+        needs = ("begin", "step") if info.episodic else ("reset", "sample")
+        missing = [m for m in needs if not callable(getattr(sim, m, None))]
+        if missing:
+            raise ConfigError(f"a simulator of kind {info.kind!r} needs the methods {', '.join(needs)}; "
+                              f"{type(sim).__name__} has no {', '.join(missing)}")
         self.sim = sim
+        self.episodes = episodes if episodes is not None else EpisodeTable()
+        self._live: str | None = None  # the episode the simulator object holds now
         # The service answers under the name and fidelity it is addressed by.
         self.info = dataclasses.replace(info, name=name or info.name, fidelity=fidelity or info.fidelity)
         self.ref = keys.SimInstance(self.info.name, self.info.fidelity, instance or keys.default_instance())
@@ -61,9 +143,26 @@ class SimulatorService:
             if type(request) is not EXPECTED_REQUEST[op]:
                 raise ProtocolError(f"a {type(request).__name__} was sent to the {op!r} key; "
                                     f"that key takes a {EXPECTED_REQUEST[op].__name__}")
+            other_kind = keys.GENERATIVE_OPERATIONS if self.info.episodic else keys.EPISODIC_OPERATIONS
+            if op in other_kind:
+                raise UnsupportedOperation(
+                    f"{self.ref} is {self.info.kind}: it does not answer {op!r} (a generative simulator answers "
+                    "reset, sample, sample_batch; an episodic one begin, step, end)")
             match request:
                 case InfoRequest():
                     return True, self._info_reply
+                case BeginRequest(seed=seed, initial_state=initial_state):
+                    with self._lock:
+                        return True, self._encode(self._begin(initial_state, seed))
+                case StepRequest(episode=eid, action=action, seed=seed):
+                    with self._lock:
+                        return True, self._encode(self._step(eid, action, seed))
+                case EndRequest(episode=eid):
+                    with self._lock:
+                        was_open = self.episodes.close(eid)
+                        if eid == self._live:
+                            self._live = None
+                    return True, self._encode(EndReply(was_open=was_open))
                 case ResetRequest(seed=seed):
                     with self._lock:
                         state = self.sim.reset(seed)
@@ -81,6 +180,45 @@ class SimulatorService:
                 log.warning("%s: %s raised %s: %s", self.ref, op, type(e).__name__, e)
             return False, error_reply(e)
         raise AssertionError("unreachable")  # pragma: no cover
+
+    # -- episodes --------------------------------------------------------------------
+
+    def _begin(self, initial_state: State | None, seed: int) -> BeginReply:
+        if initial_state is not None and not self.info.state_space.contains(initial_state):
+            raise InvalidRequest(f"{self.ref}: initial state {list(initial_state)} is not in the state space "
+                                 f"{list(zip(self.info.state_space.low, self.info.state_space.high))}")
+        eid = self.episodes.open(initial_state, seed)
+        try:
+            self._live = None
+            state = self._state(self.sim.begin(initial_state, seed), "begin")  # type: ignore[union-attr]
+        except BaseException:
+            self.episodes.close(eid)
+            raise
+        self._live = eid
+        return BeginReply(episode=eid, state=state)
+
+    def _step(self, eid: str, action: int, seed: int) -> StepReply:
+        ep = self.episodes.get(eid)
+        if not 0 <= action < self.info.n_actions:
+            raise InvalidRequest(f"{self.ref}: action {action} is not an int in [0, {self.info.n_actions - 1}]")
+        sim = self.sim
+        try:
+            if self._live != eid:  # the simulator holds another episode: replay this one
+                self._live = None
+                sim.begin(ep.initial_state, ep.seed)  # type: ignore[union-attr]
+                for a, z in ep.steps:
+                    sim.step(a, z)  # type: ignore[union-attr]
+                self._live = eid
+            t = self._transition(sim.step(action, seed))  # type: ignore[union-attr]
+        except BaseException:
+            self._live = None  # where the simulator stands is unknown now
+            raise
+        ep.steps.append((action, seed))
+        reply = self._build(StepReply.from_transition, t)
+        if t.terminal:
+            self.episodes.close(eid)
+            self._live = None
+        return reply
 
     def _sample_item(self, i: int, state: State, action: int, seed: int) -> Transition:
         try:
@@ -157,7 +295,8 @@ class SimulatorService:
         alive = keys.sim_alive_key(self.ref)
         if any(r.ok is not None for r in session.liveliness().get(alive, timeout=1.0)):
             raise ConfigError(f"instance {self.ref} is already being served; give this one another --instance")
-        # declared key expressions travel as small ids instead of strings
+        # declared key expressions travel as small ids instead of strings; every operation is
+        # declared, those of the other kind answer "unsupported"
         declared = {op: session.declare_keyexpr(keys.sim_key(self.ref, op)) for op in keys.OPERATIONS}
         queryables = [session.declare_queryable(key, self._callback(key, op)) for op, key in declared.items()]
         token = session.liveliness().declare_token(alive)

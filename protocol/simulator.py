@@ -1,12 +1,18 @@
-"""The simulator contract: a simulator used as a generative model.
+"""The simulator contract: two kinds of simulator, one small Protocol each.
 
-Every simulator the learner talks to - a built-in grid world, a user's Python class, a
-Gymnasium environment, or a remote service proxy - implements this one small Protocol.
-The learner never knows which kind it has.
+* ``Simulator`` (kind ``generative``): a generative model, ``sample(state, action, seed)``
+  from any state, in any order.
+* ``EpisodicSimulator`` (kind ``episodic``): a black box that can only start an episode and
+  step it, as Gymnasium's ``reset``/``step``: ``begin(initial_state, seed)`` then
+  ``step(action, seed)`` until a terminal transition; ``end()`` (optional) frees what the
+  episode holds. One object holds one episode at a time; a service multiplexes several
+  (protocol/server.py).
 
-States are tuples of ints. Actions are ints in ``range(info().n_actions)``. Every call
-that draws randomness takes the seed to draw it from, so the same (state, action, seed)
-always gives the same transition, wherever the simulator runs.
+``info().kind`` says which one an object is; a remote proxy speaks both, following the
+service's kind. States are tuples of ints. Actions are ints in ``range(info().n_actions)``.
+Every call that draws randomness takes the seed to draw it from, so the same (state,
+action, seed) - or for an episode the same begin seed and the same (action, seed) steps -
+always gives the same transitions, wherever the simulator runs.
 """
 from __future__ import annotations
 
@@ -14,6 +20,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 State = tuple[int, ...]
+
+GENERATIVE, EPISODIC = "generative", "episodic"
+KINDS = (GENERATIVE, EPISODIC)
 
 
 @dataclass(frozen=True)
@@ -62,6 +71,18 @@ class SimulatorInfo:
     reward_max: float
     action_names: tuple[str, ...] = ()
     description: str = ""
+    kind: str = GENERATIVE  # one of KINDS: which Protocol the simulator implements
+    # how observations become states, when they are not ints already (plain data, e.g.
+    # {"method": "bins", "low": [...], "high": [...], "bins": [...], "out_of_range": "clip"})
+    discretization: dict[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"simulator kind must be one of {KINDS}, got {self.kind!r}")
+
+    @property
+    def episodic(self) -> bool:
+        return self.kind == EPISODIC
 
 
 @dataclass(frozen=True)
@@ -96,3 +117,37 @@ class Simulator(Protocol):
         """Take ``action`` from ``state``; all randomness comes from ``seed``."""
         ...
 
+
+
+@runtime_checkable
+class EpisodicSimulator(Protocol):
+    """A simulator fidelity that can only be reset and stepped (``info().kind == "episodic"``).
+
+    ``begin`` starts a new episode (abandoning any open one) and returns its first state:
+    from ``initial_state`` if given (a simulator that cannot start there raises
+    ``InvalidRequest``), else from its own reset drawn from ``seed``. ``step`` takes
+    ``action`` in the open episode, all its randomness drawn from ``seed``; after a terminal
+    transition the episode is over. The same begin arguments and the same (action, seed)
+    steps must give the same transitions. An ``end()`` method, if the object has one, is
+    called when the learner is done with the episode.
+    """
+
+    def info(self) -> SimulatorInfo:
+        """Describe the simulator; ``kind`` is ``"episodic"``."""
+        ...
+
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        """Start an episode; return its first state."""
+        ...
+
+    def step(self, action: int, seed: int) -> Transition:
+        """Take ``action`` in the open episode; all randomness comes from ``seed``."""
+        ...
+
+
+AnySimulator = Simulator | EpisodicSimulator
+
+
+def is_episodic(sim: Any) -> bool:
+    """Whether ``sim`` is episodic (by its info's kind; a remote proxy follows its service)."""
+    return sim.info().kind == EPISODIC

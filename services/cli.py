@@ -161,7 +161,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
         keys.check_chunk(args.name, "--name")
     if args.instance is not None:
         keys.check_chunk(args.instance, "--instance")
-    service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance)
+    from mfrl.protocol.server import EpisodeTable
+
+    if args.episodic:
+        if not args.builtin and not args.plugin:
+            raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
+        from mfrl.services.episodic import EpisodicView
+
+        sim = EpisodicView(sim)  # type: ignore[arg-type]
+    episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
+    service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
@@ -231,6 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
+    p.add_argument("--episodic", action="store_true",
+                   help="serve a generative simulator as an episodic one (begin/step only)")
+    p.add_argument("--max-episodes", type=int, default=64, metavar="N",
+                   help="episodic: most open episodes at once (default 64)")
+    p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
+                   help="episodic: forget an episode idle this long (default 300)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_serve)
 

@@ -32,7 +32,7 @@ def test_sim_keys_follow_the_documented_scheme() -> None:
     assert keys.parse_sim_alive_key("mfrl/v1/alive/learner/x") is None
     assert keys.parse_sim_alive_key("mfrl/v1/alive/sim/a/b") is None
     with pytest.raises(ValueError, match="unknown operation"):
-        keys.sim_key(sim, "step")
+        keys.sim_key(sim, "jump")
 
 
 def test_learner_keys() -> None:
@@ -166,8 +166,8 @@ def test_missing_version_or_type_is_rejected() -> None:
         m.decode_request(msgpack.packb(_sample(v=_DROP)))
     with pytest.raises(ProtocolError, match="no field 'type'"):
         m.decode_request(msgpack.packb(_sample(type=_DROP)))
-    with pytest.raises(ProtocolError, match="unknown request type 'step'"):
-        m.decode_request(msgpack.packb(_sample(type="step")))
+    with pytest.raises(ProtocolError, match="unknown request type 'jump'"):
+        m.decode_request(msgpack.packb(_sample(type="jump")))
     with pytest.raises(ProtocolError, match="unknown request type 'sample_reply'"):
         m.decode_request(msgpack.packb(_sample(type="sample_reply")))
 
