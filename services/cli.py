@@ -31,8 +31,8 @@ PROG = "mfrl-sim"
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
                      "goal_penalty", "initial_state", "horizon")
-GYM_OPTIONS = ("gym_kwargs", "gym_mode", "state_attr", "failure_terminal_reward_below", "failure_reward_below",
-               "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
+GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "discretize", "state_attr", "failure_terminal_reward_below",
+               "failure_reward_below", "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
 
 # -- option parsing helpers ------------------------------------------------------------------
@@ -56,6 +56,14 @@ def _cells(text: str) -> tuple[tuple[int, int], ...]:
     if text.strip().lower() in ("", "none"):
         return ()
     return tuple(_cell(c) for c in text.replace(";", " ").split())
+
+
+def _state_groups(text: str) -> tuple[tuple[int, ...], ...]:
+    """``"1,2 3,4"`` (states apart by spaces or ';', components by ','): a tuple of states."""
+    groups = tuple(_ints(g) for g in text.replace(";", " ").split())
+    if not groups or not all(groups):
+        raise argparse.ArgumentTypeError(f"expected states as comma-separated ints, apart by spaces, got {text!r}")
+    return groups
 
 
 def _json_object(text: str) -> dict[str, Any]:
@@ -91,14 +99,23 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--horizon", type=int)
     g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
-    g.add_argument("--gym-mode", choices=["auto", "set-state", "replay"], default=None,
-                   help="how sample() puts the environment in a state (default auto: set-state if possible)")
+    g.add_argument("--gym-mode", choices=["episodic", "set-state", "auto"], default=None,
+                   help="episodic (default): begin/step the wrapped environment; set-state: sample any state by "
+                        "setting the unwrapped env's state attribute (toy-text only; mfrl-sim check reports hidden "
+                        "state); auto: set-state for the environments known to keep no hidden state")
+    g.add_argument("--gym-wrapper", metavar="MODULE:FUNCTION", help="a function env -> wrapped env, applied after "
+                                                                    "gym.make (presets then do not apply)")
+    g.add_argument("--discretize", metavar="LOW:HIGH:BINS,...|MODULE:FUNCTION",
+                   help="map continuous observations to cells: one LOW:HIGH:BINS per dimension (out-of-range "
+                        "values are clipped), or a function with a state_space attribute")
     g.add_argument("--state-attr", default=None, help="unwrapped attribute holding the state (default s)")
     g.add_argument("--failure-terminal-reward-below", type=float, metavar="X",
                    help="failure: the episode ends with a reward below X (FrozenLake hole: 0.5)")
     g.add_argument("--failure-reward-below", type=float, metavar="X", help="failure: any reward below X")
     g.add_argument("--failure-info-key", metavar="KEY", help="failure: the step's info[KEY] is true")
-    g.add_argument("--failure-states", type=_ints, metavar="S,S,...", help="failure: next observation in this set")
+    g.add_argument("--failure-states", type=_state_groups, metavar='"S S ..."',
+                   help="failure: the next state is one of these; one-component states as 3,5,7, "
+                        "others as components joined by ',' and states apart: \"1,2 3,4\"")
     g.add_argument("--reward-scale", type=float, help="multiply the env's reward (e.g. -1), default 1")
     g.add_argument("--reward-min", type=float, help="lowest env reward (if the env does not say)")
     g.add_argument("--reward-max", type=float, help="highest env reward (if the env does not say)")
@@ -139,12 +156,20 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
 
     if (args.reward_min is None) != (args.reward_max is None):
         raise ConfigError("give both --reward-min and --reward-max, or neither")
+    from mfrl.services.discretize import parse_discretization
+
     failure = FailurePredicate(terminal_reward_below=args.failure_terminal_reward_below,
                                reward_below=args.failure_reward_below, info_key=args.failure_info_key,
                                states=args.failure_states or ())
+    wrapper = None
+    if args.gym_wrapper is not None:
+        from mfrl.services.loader import load_callable
+
+        wrapper = load_callable(args.gym_wrapper, "--gym-wrapper")
     return load_simulator("gym", {
         "env_id": args.gym, "env_kwargs": args.gym_kwargs or {}, "name": args.name,
-        "fidelity": args.fidelity or "default", "mode": args.gym_mode or "auto", "state_attr": args.state_attr or "s",
+        "fidelity": args.fidelity or "default", "mode": args.gym_mode or "episodic", "state_attr": args.state_attr or "s",
+        "wrapper": wrapper, "discretize": None if args.discretize is None else parse_discretization(args.discretize),
         "failure": failure, "failure_reward": args.failure_reward,
         "reward_scale": 1.0 if args.reward_scale is None else args.reward_scale,
         "reward_range": None if args.reward_min is None else (args.reward_min, args.reward_max),
@@ -216,7 +241,14 @@ def cmd_check(args: argparse.Namespace) -> int:
                                   timeout=args.timeout)
             report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
     else:
-        report = check_simulator(build_simulator(args), n_starts=args.starts, seed=args.seed)
+        sim = build_simulator(args)
+        report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
+        from mfrl.services.gym_adapter import GymSimulator
+
+        if isinstance(sim, GymSimulator):  # does set-state agree with episodes?
+            checks, problems = sim.hidden_state_problems(episodes=args.starts, seed=args.seed)
+            report.checks += checks
+            report.problems.extend(problems)
     print(report)
     return 0 if report.ok else 1
 

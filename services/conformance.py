@@ -10,14 +10,22 @@ action in range, returns valid transitions, is a function of (state, action, see
 (no hidden state carried between calls, so calls may come in any order); rejects an
 out-of-range action and an invalid state with ``InvalidRequest``; a failure is terminal;
 rewards lie within the announced bounds.
+
+An episodic simulator (``info().kind == "episodic"``) is checked through episodes: begin
+gives a valid state and is a function of its seed; the same begin seed and the same
+(action, seed) steps give the same episode, even with another episode run in between;
+every transition is valid; an out-of-range action and an invalid initial state raise
+``InvalidRequest``.
 """
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 from mfrl.protocol.errors import InvalidRequest
-from mfrl.protocol.simulator import Simulator, SimulatorInfo, Transition
+from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, Transition
 
 
 @dataclass
@@ -54,7 +62,7 @@ def _transition_problems(info: SimulatorInfo, t: object, where: str) -> list[str
     return out
 
 
-def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> ConformanceReport:
+def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> ConformanceReport:
     """Run the conformance checks; collect every problem rather than stop at the first."""
     report = ConformanceReport(simulator=type(sim).__name__)
     p = report.problems
@@ -65,8 +73,6 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
             p.append(msg)
         return cond
 
-    if not check(isinstance(sim, Simulator), "does not implement info(), reset(seed), sample(state, action, seed)"):
-        return report
     info = sim.info()
     if not check(isinstance(info, SimulatorInfo), f"info() returned {type(info).__name__}, expected SimulatorInfo"):
         return report
@@ -76,6 +82,13 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
     check(type(info.n_actions) is int and info.n_actions >= 1, f"info.n_actions {info.n_actions!r} must be a positive int")
     check(info.reward_min <= info.reward_max, "info.reward_min exceeds info.reward_max")
     check(not info.action_names or len(info.action_names) == info.n_actions, "info.action_names must name every action or be empty")
+    if info.episodic:
+        if check(isinstance(sim, EpisodicSimulator), "an episodic simulator must implement begin(initial_state, "
+                                                     "seed) and step(action, seed)"):
+            _check_episodes(sim, info, check, p, n_starts, seed)  # type: ignore[arg-type]
+        return report
+    if not check(isinstance(sim, Simulator), "does not implement info(), reset(seed), sample(state, action, seed)"):
+        return report
 
     for k in range(n_starts):
         z = seed + k
@@ -118,3 +131,57 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
     except Exception as e:  # noqa: BLE001
         check(False, f"invalid state {bad_state} raised {type(e).__name__}, expected InvalidRequest")
     return report
+
+
+def _run_episode(sim: EpisodicSimulator, z: int, plan: list[tuple[int, int]]) -> tuple[Any, list[Transition]]:
+    """Begin with seed ``z`` and take the planned (action, seed) steps until a terminal one."""
+    s0, out = sim.begin(None, z), []
+    for a, seed in plan:
+        t = sim.step(a, seed)
+        out.append(t)
+        if not isinstance(t, Transition) or t.terminal:
+            break
+    return s0, out
+
+
+def _check_episodes(sim: EpisodicSimulator, info: SimulatorInfo, check: Callable[[bool, str], bool],
+                    p: list[str], n_starts: int, seed: int, length: int = 30) -> None:
+    rng = random.Random(seed)
+    for k in range(n_starts):
+        z = seed + k
+        plan = [(rng.randrange(info.n_actions), rng.randrange(2**62)) for _ in range(length)]
+        s0, first = _run_episode(sim, z, plan)
+        if not check(info.state_space.contains(s0), f"begin(None, {z}) returned {s0!r}, not a valid state"):
+            continue
+        problems = [q for i, t in enumerate(first) for q in _transition_problems(info, t, f"episode {z} step {i}")]
+        p.extend(problems)
+        if problems:
+            continue
+        _run_episode(sim, z + 7919, plan[::-1])  # another episode in between: none of its state may carry over
+        again_s0, again = _run_episode(sim, z, plan)
+        check(again_s0 == s0, f"begin(None, {z}) is not a function of its seed: {s0} then {again_s0}")
+        check(again == first, f"episode of begin seed {z}: the same (action, seed) steps gave different transitions")
+        try:  # an episode may start in a state it reached, or refuse to: nothing else
+            check(sim.begin(s0, z) == s0, f"begin({s0}, {z}) started elsewhere than the initial state it was given")
+        except InvalidRequest:
+            check(True, "")
+    for bad_action in (-1, info.n_actions):
+        sim.begin(None, seed)
+        try:
+            sim.step(bad_action, 0)
+            check(False, f"step accepted the out-of-range action {bad_action} (must raise InvalidRequest)")
+        except InvalidRequest:
+            check(True, "")
+        except Exception as e:  # noqa: BLE001 - any other exception is the problem reported
+            check(False, f"out-of-range action {bad_action} raised {type(e).__name__}, expected InvalidRequest")
+    bad_state = tuple(h + 1 for h in info.state_space.high)
+    try:
+        sim.begin(bad_state, seed)
+        check(False, f"begin accepted the invalid initial state {bad_state} (must raise InvalidRequest)")
+    except InvalidRequest:
+        check(True, "")
+    except Exception as e:  # noqa: BLE001
+        check(False, f"invalid initial state {bad_state} raised {type(e).__name__}, expected InvalidRequest")
+    end = getattr(sim, "end", None)
+    if callable(end):
+        end()

@@ -47,3 +47,17 @@ def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulato
     if not isinstance(sim, Simulator):
         raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)")
     return sim
+
+
+def load_callable(spec: str, what: str) -> Callable[..., Any]:
+    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ConfigError(f"{what} must be MODULE:FUNCTION, got {spec!r}")
+    try:
+        fn = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{what} {spec!r} cannot be loaded: {e}") from None
+    if not callable(fn):
+        raise ConfigError(f"{what} {spec!r} is not callable")
+    return fn

@@ -9,6 +9,7 @@ import sys
 import time
 
 import msgpack
+import numpy as np
 import pytest
 import zenoh
 
@@ -269,7 +270,7 @@ def test_a_second_service_on_the_same_instance_is_refused(start_service) -> None
     (["gridworld", "--fidelity", "medium"], "gridworld needs --fidelity low or high"),
     (["gridworld", "--fidelity", "low", "--size", "1"], "size must be at least 2"),
     (["gridworld", "--fidelity", "low", "--goal", "9,9"], "not on the 4x4 grid"),
-    (["gridworld", "--fidelity", "low", "--gym-mode", "replay"], "--gym-mode are for --gym only"),
+    (["gridworld", "--fidelity", "low", "--gym-mode", "set-state"], "--gym-mode are for --gym only"),
     (["--plugin", "no_such_module:Sim"], "cannot import module 'no_such_module'"),
     (["--plugin", "mfrl.services.gridworld:Nope"], "has no attribute 'Nope'"),
     (["--plugin", "mfrl.services.gridworld:GridWorld", "--plugin-args", '{"colour": 1}'], "rejected its options"),
@@ -345,25 +346,40 @@ def test_foreign_simulator_rejects_garbage_with_protocol_errors(start_foreign_si
 # -- Gymnasium ----------------------------------------------------------------------------
 
 def test_frozenlake_services_answer_as_the_local_adapter(start_service, zenoh_session) -> None:
+    """A set-state service samples as the local adapter; an episodic one gives the same episodes."""
     pytest.importorskip("gymnasium")
     from mfrl.services.gym_adapter import GymSimulator
 
     common = ["--gym", "FrozenLake-v1", "--name", "frozenlake", "--failure-reward", "1", "--reward-scale", "-1"]
-    low = start_service(*common, "--fidelity", "low", "--gym-kwargs", '{"is_slippery": false}', "--instance", "fl-low")
+    low = start_service(*common, "--fidelity", "low", "--gym-kwargs", '{"is_slippery": false}', "--instance", "fl-low",
+                        "--gym-mode", "set-state")
     high = start_service(*common, "--fidelity", "high", "--gym-kwargs", '{"is_slippery": true}', "--instance", "fl-high")
     session = zenoh_session(low.endpoint, high.endpoint)
-    for fidelity, slippery in (("low", False), ("high", True)):
-        local = GymSimulator("FrozenLake-v1", {"is_slippery": slippery}, name="frozenlake", fidelity=fidelity,
-                             failure_reward=1.0, reward_scale=-1.0)
-        remote = RemoteSimulator(session, "frozenlake", fidelity)
-        assert remote.info() == local.info()
-        s, a, z = triples(n_actions=4, states=[(c,) for c in range(16)], salt=5)
-        assert remote.sample_batch(s, a, z) == [local.sample(*x) for x in zip(s, a, z)]
-        assert [remote.sample(*x) for x in zip(s, a, z)] == [local.sample(*x) for x in zip(s, a, z)]
-        assert check_simulator(remote).ok
+    local = GymSimulator("FrozenLake-v1", {"is_slippery": False}, name="frozenlake", fidelity="low",
+                         failure_reward=1.0, reward_scale=-1.0, mode="set-state")
+    remote = RemoteSimulator(session, "frozenlake", "low")
+    assert remote.info() == local.info() and remote.info().kind == "generative"
+    s, a, z = triples(n_actions=4, states=[(c,) for c in range(16)], salt=5)
+    assert remote.sample_batch(s, a, z) == [local.sample(*x) for x in zip(s, a, z)]
+    assert [remote.sample(*x) for x in zip(s, a, z)] == [local.sample(*x) for x in zip(s, a, z)]
+    assert check_simulator(remote).ok
     # cell 4 is left of the hole at 5: moving right without slipping falls in
-    hole = RemoteSimulator(session, "frozenlake", "low").sample((4,), 2, 0)
-    assert hole == Transition((5,), 1.0, True, True, {"prob": 1.0})
+    assert remote.sample((4,), 2, 0) == Transition((5,), 1.0, True, True, {"prob": 1.0})
+
+    local = GymSimulator("FrozenLake-v1", {"is_slippery": True}, name="frozenlake", fidelity="high",
+                         failure_reward=1.0, reward_scale=-1.0)
+    remote = RemoteSimulator(session, "frozenlake", "high")
+    assert remote.info() == local.info() and remote.info().kind == "episodic"
+    rng = np.random.default_rng(3)
+    for k in range(10):
+        plan = [(int(rng.integers(4)), int(rng.integers(2**62))) for _ in range(30)]
+        assert remote.begin(None, k) == local.begin(None, k) == (0,)
+        for action, seed in plan:
+            t = remote.step(action, seed)
+            assert t == local.step(action, seed)
+            if t.terminal:
+                break
+    assert check_simulator(remote).ok
 
 
 def test_gym_adapter_modes_agree_and_predicates_work() -> None:
@@ -372,33 +388,25 @@ def test_gym_adapter_modes_agree_and_predicates_work() -> None:
     from mfrl.services.gym_adapter import FailurePredicate, GymSimulator
 
     set_state = GymSimulator("FrozenLake-v1", {"is_slippery": True}, mode="set-state")
-    replay = GymSimulator("FrozenLake-v1", {"is_slippery": True}, mode="replay")
-    assert set_state.mode == "set-state" and replay.mode == "replay"
-    frontier, seen = [replay.reset(0)], set()
-    z = 0
-    while frontier:  # every state replay mode can reach, all actions, same seeds
-        s = frontier.pop()
-        if s in seen:
-            continue
-        seen.add(s)
-        for a in range(4):
-            z += 1
-            t = replay.sample(s, a, z)
-            assert t == set_state.sample(s, a, z)
-            if not t.terminal:
-                frontier.append(t.next_state)
-    assert len(seen) > 5
-    with pytest.raises(InvalidRequest, match="never produced by this service"):
-        GymSimulator("FrozenLake-v1", mode="replay").sample((14,), 0, 0)
-    assert check_simulator(replay).ok and check_simulator(set_state).ok
+    episodic = GymSimulator("FrozenLake-v1", {"is_slippery": True})
+    assert set_state.mode == "set-state" and episodic.mode == "episodic" and episodic.info().kind == "episodic"
+    assert GymSimulator("FrozenLake-v1", mode="auto").mode == "set-state"  # known to keep no hidden state
+    checks, problems = episodic.hidden_state_problems(episodes=30)
+    assert checks > 100 and problems == []  # FrozenLake's observation is its whole state
+    assert check_simulator(episodic).ok and check_simulator(set_state).ok
+    with pytest.raises(InvalidRequest, match="cannot start in"):
+        episodic.begin((14,), 0)  # its reset puts it in 0
+    with pytest.raises(InvalidRequest, match="needs set-state mode"):
+        episodic.sample((0,), 0, 0)
 
-    by_states = GymSimulator("FrozenLake-v1", {"is_slippery": False}, failure=FailurePredicate(states=(5,)))
+    by_states = GymSimulator("FrozenLake-v1", {"is_slippery": False}, failure=FailurePredicate(states=(5,)),
+                             mode="set-state")
     assert by_states.sample((4,), 2, 0).failure and not by_states.sample((0,), 2, 0).failure
-    cliff = GymSimulator("CliffWalking-v1")  # preset: a reward of -100 is falling off the cliff
+    cliff = GymSimulator("CliffWalking-v1", mode="set-state")  # preset: a reward of -100 is falling off the cliff
     assert cliff.sample((36,), 1, 0).failure and cliff.sample((36,), 1, 0).terminal
     with pytest.raises(ConfigError, match="no failure predicate"):
         GymSimulator("Blackjack-v1", reward_range=(-1, 1.5))
-    with pytest.raises(ConfigError, match="observation space must be Discrete"):
+    with pytest.raises(ConfigError, match="give a discretisation"):
         GymSimulator("CartPole-v1", failure={"terminal_reward_below": 0.5}, reward_range=(0, 1))
     with pytest.raises(ConfigError, match="cannot make the Gymnasium environment"):
         GymSimulator("NoSuchEnv-v0")

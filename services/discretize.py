@@ -1,0 +1,125 @@
+"""Continuous observations as cells: the declared abstraction between a simulator and the learner.
+
+The learner's states are tuples of ints; a simulator whose observations are real vectors
+maps each observation to a *cell* with a ``Discretizer``, which the service declares in
+its info (``discretization``), so that what the learner's model is over is never implicit:
+
+* ``Bins(low, high, bins)``: per dimension, ``bins[i]`` equal-width cells over
+  ``[low[i], high[i]]``; cell ``k`` holds ``low + k*w <= x < low + (k+1)*w`` and the last
+  cell also holds ``x == high``. An observation outside the bounds is **clipped** to the
+  first or last cell, and the step's info says so (``obs_clipped: true``).
+* a user function ``module:function``: any callable with a ``state_space`` attribute (a
+  ``StateSpace``), mapping an observation to a tuple of ints within it.
+
+``parse_discretization("LOW:HIGH:N,LOW:HIGH:N,...")`` or ``("module:function")`` builds
+one from the command line (``--discretize``).
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import re
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from mfrl.protocol.errors import ConfigError, SimulatorError
+from mfrl.protocol.simulator import State, StateSpace
+
+
+@runtime_checkable
+class Discretizer(Protocol):
+    """Maps an observation to a cell: ``(cell, clipped)``; ``describe()`` is what info reports."""
+
+    state_space: StateSpace
+
+    def cell(self, obs: Any) -> tuple[State, bool]:
+        ...
+
+    def describe(self) -> dict[str, Any]:
+        ...
+
+
+class Bins:
+    """Equal-width bins per dimension over declared bounds; out-of-range values are clipped."""
+
+    def __init__(self, low: list[float], high: list[float], bins: list[int]) -> None:
+        if not (len(low) == len(high) == len(bins)) or not low:
+            raise ConfigError(f"discretization: low, high and bins need the same, non-zero length, got "
+                              f"{len(low)}, {len(high)}, {len(bins)}")
+        for i, (lo, hi, n) in enumerate(zip(low, high, bins)):
+            if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi:
+                raise ConfigError(f"discretization: dimension {i} needs finite bounds with low < high, got [{lo}, {hi}]")
+            if type(n) is not int or n < 1:
+                raise ConfigError(f"discretization: dimension {i} needs a whole number of bins >= 1, got {n!r}")
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        self.bins = np.asarray(bins, dtype=np.int64)
+        self.state_space = StateSpace(tuple(f"cell{i}" for i in range(len(bins))), (0,) * len(bins),
+                                      tuple(int(n) - 1 for n in bins))
+
+    def cell(self, obs: Any) -> tuple[State, bool]:
+        x = np.asarray(obs, dtype=np.float64).reshape(-1)
+        if x.shape[0] != self.bins.shape[0]:
+            raise SimulatorError(f"discretization: an observation of {x.shape[0]} values, expected {self.bins.shape[0]}")
+        if not np.all(np.isfinite(x)):
+            raise SimulatorError(f"discretization: the observation {x.tolist()} is not finite")
+        clipped = bool(np.any(x < self.low) or np.any(x > self.high))
+        k = np.floor((x - self.low) / (self.high - self.low) * self.bins).astype(np.int64)
+        k = np.clip(k, 0, self.bins - 1)
+        return tuple(int(v) for v in k), clipped
+
+    def describe(self) -> dict[str, Any]:
+        return {"method": "bins", "low": self.low.tolist(), "high": self.high.tolist(),
+                "bins": self.bins.tolist(), "out_of_range": "clip"}
+
+
+class FunctionDiscretizer:
+    """A user function ``obs -> tuple of ints`` with a ``state_space`` attribute."""
+
+    def __init__(self, fn: Any, spec: str = "") -> None:
+        space = getattr(fn, "state_space", None)
+        if not isinstance(space, StateSpace):
+            raise ConfigError(f"discretization {spec or fn!r}: the function needs a state_space attribute "
+                              "(a mfrl.protocol.simulator.StateSpace) declaring its cells")
+        self.fn, self.spec, self.state_space = fn, spec, space
+
+    def cell(self, obs: Any) -> tuple[State, bool]:
+        out = self.fn(obs)
+        try:
+            state = tuple(int(v) for v in out)
+        except (TypeError, ValueError):
+            raise SimulatorError(f"discretization {self.spec}: returned {out!r}, not a tuple of ints") from None
+        if not self.state_space.contains(state):
+            raise SimulatorError(f"discretization {self.spec}: returned {state}, outside its declared state space "
+                                 f"{list(zip(self.state_space.low, self.state_space.high))}")
+        return state, False
+
+    def describe(self) -> dict[str, Any]:
+        return {"method": "function", "function": self.spec}
+
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_BIN = re.compile(rf"^\s*({_NUMBER})\s*:\s*({_NUMBER})\s*:\s*(\d+)\s*$")
+
+
+def parse_discretization(text: str) -> Discretizer:
+    """``"LOW:HIGH:N,LOW:HIGH:N,..."`` (one triple per dimension) or ``"module:function"``."""
+    parts = [p for p in text.split(",")]
+    matches = [_BIN.match(p) for p in parts]
+    if all(matches):
+        return Bins([float(m.group(1)) for m in matches], [float(m.group(2)) for m in matches],  # type: ignore[union-attr]
+                    [int(m.group(3)) for m in matches])  # type: ignore[union-attr]
+    if any(c.isdigit() for c in text.split(":")[0][:1]) or text.strip().startswith("-"):
+        bad = [p for p, m in zip(parts, matches) if not m]
+        raise ConfigError(f"--discretize {text!r}: {bad[0]!r} is not LOW:HIGH:BINS (e.g. -1.2:0.6:12)")
+    module_name, sep, attr = text.partition(":")
+    if not sep or not module_name or not attr:
+        raise ConfigError(f"--discretize {text!r}: expected LOW:HIGH:BINS,... or module:function")
+    try:
+        fn = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"--discretize {text!r} cannot be loaded: {e}") from None
+    if isinstance(fn, Discretizer):
+        return fn  # a ready discretizer object
+    return FunctionDiscretizer(fn, text)
