@@ -44,9 +44,10 @@ class RandomSearch(MFRLFalsify):
         terminal = False
         while not terminal and len(f) < self.settings.t_max:
             a = self.action_seeds.next() % self.A  # modulo bias of 2^63 mod A is negligible
-            t = self.sims[0].sample(s, a, self.search_seeds.next())
+            z = self.search_seeds.next()
+            t = self.episodes.step(0, s, a, z)  # a sample, or a step of the episode
             self.samples[0] += 1
-            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure))
+            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure, z))
             s, terminal = t.next_state, t.terminal
         return Trajectory(f, converged=False)
 

@@ -23,6 +23,9 @@ Decisions where the paper is silent (see README, "Decisions"):
 * m_k, m_u, change_d and d persist across trajectories (the paper initialises them once).
 * A trajectory is converged when each of its pairs is known at the fidelity it was sampled
   in. The shaping term of the marginal update is one table shared by all fidelities.
+* An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
+  episode; at a switch into one in mid-trajectory the trajectory is replayed there from
+  its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
 """
 from __future__ import annotations
 
@@ -34,6 +37,7 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.episodes import Episodes, ReplayPlausibility
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
 from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
 from mfrl.learner.plausibility import PlausibilityChecker
@@ -41,7 +45,7 @@ from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult,
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import MfrlError
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import AnySimulator, State, Transition
 
 Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
 
@@ -63,9 +67,9 @@ class Trajectory:
 class MFRLFalsify:
     """The learner. ``simulators`` run from the lowest fidelity to the highest (D)."""
 
-    def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
+    def __init__(self, simulators: list[AnySimulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
-                 algorithm: str | None = None) -> None:
+                 algorithm: str | None = None, begin_from_state: bool = True) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -100,8 +104,15 @@ class MFRLFalsify:
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
-        self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
-                                                self.K.states, s.plausibility_samples, seed)
+        # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
+        # the simulator's own reset puts them
+        self.episodes = Episodes(simulators, seed)
+        self.begin_from_state = begin_from_state
+        self.plausibility: PlausibilityChecker | ReplayPlausibility = (
+            ReplayPlausibility(simulators[-1], self.names[-1], self.episodes, s.plausibility_samples, seed)
+            if self.episodes.episodic[-1] else
+            PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
+                                s.plausibility_samples, seed))
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
@@ -119,12 +130,15 @@ class MFRLFalsify:
         first_wall: float | None = None
         stopped = False
         error: str | None = None
+        self.episodes.start_state = s0 if self.begin_from_state else None
         for i in range(1, n + 1):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
             try:
-                f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+                # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
+                f = self.evaluate_state(self.episodes.start(self.d, s0))
+                self.episodes.finish()
             except MfrlError as e:
                 # A simulator died, refused or answered garbage: stop, keeping what was found.
                 error, stopped = f"{type(e).__name__} [{e.code}]: {e}", True
@@ -148,6 +162,10 @@ class MFRLFalsify:
             log.append(record)
             if on_iteration is not None:
                 on_iteration(record)
+        try:
+            self.episodes.finish()  # (after an error: free what a live service still holds)
+        except MfrlError:
+            pass
         # The paper filters at the end of search: re-judge against D's final knowledge.
         for fs in failures.values():
             if not fs.plausible:
@@ -177,6 +195,11 @@ class MFRLFalsify:
                     and not K.known_at(d - 1, K.index(self.rho(d, s)), a)):
                 self.Q[d - 1] = self.plan(d - 1)
                 self._switch(d - 1)
+                if self.episodes.needs_replay(d - 1):  # episodic d-1: replay the trajectory there
+                    if self.settings.episodic_switch == "end":
+                        break
+                    s, si, terminal, unknown = self._replay(d - 1, f)
+                    met_unknown |= unknown
                 continue
 
             step, sn, terminal, known = self.sample_and_learn(d, s, si, a)
@@ -192,6 +215,11 @@ class MFRLFalsify:
                 self.Q[d + 1] = self.plan(d + 1)
                 self._switch(d + 1)
                 self.change_d = False
+                if self.episodes.needs_replay(d + 1):  # episodic d+1: replay the trajectory there
+                    if self.settings.episodic_switch == "end":
+                        break
+                    s, si, terminal, unknown = self._replay(d + 1, f)
+                    met_unknown |= unknown
 
         converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
@@ -204,15 +232,28 @@ class MFRLFalsify:
         Returns the step, the next state's index, whether the step was terminal, and
         whether (s, a) was known at d when met.
         """
+        z = self.search_seeds.next()
+        return self.learn(d, s, si, a, z, self.episodes.step(d, s, a, z))
+
+    def learn(self, d: int, s: State, si: int, a: int, z: int, t: Transition) -> tuple[Step, int, bool, bool]:
+        """Count the sample t of (s, a) in fidelity d (drawn with seed z); learn from it as above."""
         K = self.K
         known = K.known_at(d, si, a)
-        t = self.sims[d].sample(s, a, self.search_seeds.next())
         self.samples[d] += 1
         sn = K.index(t.next_state)
         if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, z), sn, t.terminal, known
+
+    def _replay(self, d: int, f: list[Step]) -> tuple[State, int, bool, bool]:
+        """Replay the trajectory in episodic fidelity d; f becomes d's episode (learner/episodes.py)."""
+        def learn(d: int, s: State, a: int, z: int, t: Transition) -> tuple[Step, bool]:
+            step, _, _, known = self.learn(d, s, self.K.index(s), a, z, t)
+            return step, known
+
+        f[:], s, terminal, met_unknown = self.episodes.replay(d, learn)
+        return s, self.K.index(s), terminal, met_unknown
 
     def _switch(self, d: int) -> None:
         self.d = d

@@ -20,6 +20,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
+    episodic_switch: Literal["replay", "end"] = "replay"  # at a switch into an episodic fidelity: replay the trajectory there, or end it
     vi_tolerance: float = 1e-6  # value iteration stops when no Q moves by more
     vi_max_sweeps: int = 10_000
 

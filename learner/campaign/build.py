@@ -12,7 +12,7 @@ from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.services.loader import load_simulator
 
 
@@ -69,7 +69,14 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
         return state
     from mfrl.learner.seeding import derived_seed
 
-    return tuple(sims[-1].reset(derived_seed(cfg.seed, "reset")))
+    z, hf = derived_seed(cfg.seed, "reset"), sims[-1]
+    if is_episodic(hf):  # where the highest fidelity's reset puts an episode (every episode begins alike)
+        state = tuple(hf.begin(None, z))  # type: ignore[union-attr]
+        end = getattr(hf, "end", None)
+        if callable(end):
+            end()
+        return state
+    return tuple(hf.reset(z))  # type: ignore[union-attr]
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
@@ -78,10 +85,13 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     if cfg.algorithm in ("random", "unidirectional"):
         from mfrl.learner.baselines import make_baseline
 
-        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
+        learner = make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
+        learner.begin_from_state = cfg.initial_state is not None
+        return learner
     if cfg.algorithm == "sf":
         sims, names = sims[-1:], names[-1:]
-    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
+                       begin_from_state=cfg.initial_state is not None)
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],

@@ -1,0 +1,145 @@
+"""Trajectories as episodes: how the learner runs on fidelities that can only be reset and stepped.
+
+Algorithm 1 samples each fidelity as a generative model: at a switch from d to d' in
+mid-trajectory it simply samples d' from the state it was in. An episodic fidelity
+(``info().kind == "episodic"``) cannot be put in a state, so here a trajectory *is* an
+episode of the fidelity it is in:
+
+* it begins with ``begin(start_state, reset_seed)`` (``start_state``: the campaign's initial
+  state, or None for the simulator's own reset; ``reset_seed`` is fixed per run, so every
+  episode begins alike);
+* at a switch to an episodic fidelity in mid-trajectory, the trajectory's actions and
+  seeds so far are replayed there from the start, and the trajectory goes on from wherever
+  that lands; the replayed steps are samples of that fidelity (counted, and learned from)
+  and become the trajectory's steps (``Episodes.replay``). With ``episodic_switch = "end"``
+  the trajectory ends at the switch instead;
+* a generative fidelity keeps Algorithm 1's behaviour (it samples from the current state),
+  so a campaign can mix both kinds;
+* a failure is plausible in an episodic highest fidelity if replaying its actions there
+  ends in a failure, in one of up to ``plausibility_samples`` tries with fresh seeds
+  (``ReplayPlausibility``); every step of every try is a counted high-fidelity sample.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from mfrl.learner.results import Step
+from mfrl.learner.seeding import derived_seed
+from mfrl.protocol.simulator import AnySimulator, State, Transition, is_episodic
+
+Learn = Callable[[int, State, int, int, Transition], tuple[Step, bool]]  # (d, s, a, seed, t) -> (step, known)
+
+
+class Episodes:
+    """The current trajectory's actions and seeds, and which episodic fidelity has taken them."""
+
+    def __init__(self, sims: list[AnySimulator], seed: int) -> None:
+        self.sims = sims
+        self.episodic = [is_episodic(sim) for sim in sims]
+        self.reset_seed = derived_seed(seed, "reset")
+        self.start_state: State | None = None  # where episodes begin (None: the simulator's own reset)
+        self.history: list[tuple[int, int]] = []  # (action, seed) of the trajectory so far
+        self._taken: list[int | None] = [None] * len(sims)  # steps of history fidelity d's open episode has taken
+
+    @property
+    def any(self) -> bool:
+        return any(self.episodic)
+
+    def start(self, d: int, s0: State) -> State:
+        """A new trajectory in fidelity d: its first state (s0 for a generative d)."""
+        self.finish()
+        return self.begin(d) if self.episodic[d] else s0
+
+    def begin(self, d: int) -> State:
+        self._taken[d] = 0
+        return tuple(self.sims[d].begin(self.start_state, self.reset_seed))  # type: ignore[union-attr]
+
+    def needs_replay(self, d: int) -> bool:
+        """Whether fidelity d is episodic and its episode has not taken the trajectory's steps."""
+        return self.episodic[d] and self._taken[d] != len(self.history)
+
+    def step(self, d: int, s: State, a: int, seed: int) -> Transition:
+        """One step of the trajectory in fidelity d: a sample from s, or a step of d's episode."""
+        if self.episodic[d]:
+            if self._taken[d] != len(self.history):
+                raise RuntimeError(f"fidelity {d}'s episode is not where the trajectory is (replay it first)")
+            t = self.sims[d].step(a, seed)  # type: ignore[union-attr]
+            self._taken[d] = len(self.history) + 1
+        else:
+            t = self.sims[d].sample(s, a, seed)  # type: ignore[union-attr]
+        self.history.append((a, seed))
+        return t
+
+    def replay(self, d: int, learn: Learn) -> tuple[list[Step], State, bool, bool]:
+        """Begin fidelity d's episode and take the trajectory's actions and seeds again.
+
+        Returns the replayed steps, the state it lands in, whether a replayed step was
+        terminal (the trajectory then ends there) and whether one met an unknown pair.
+        """
+        s = self.begin(d)
+        steps: list[Step] = []
+        terminal = met_unknown = False
+        for i, (a, z) in enumerate(self.history):
+            t = self.sims[d].step(a, z)  # type: ignore[union-attr]
+            self._taken[d] = i + 1
+            step, known = learn(d, s, a, z, t)
+            steps.append(step)
+            met_unknown |= not known
+            s = t.next_state
+            if t.terminal:
+                terminal = True
+                del self.history[i + 1:]
+                break
+        return steps, s, terminal, met_unknown
+
+    def finish(self) -> None:
+        """The trajectory is over: end the open episodes (a service then frees them)."""
+        for d, taken in enumerate(self._taken):
+            if taken is not None:
+                end = getattr(self.sims[d], "end", None)
+                if callable(end):
+                    end()
+        self._taken = [None] * len(self.sims)
+        self.history = []
+
+
+class ReplayPlausibility:
+    """isPlausible(f, D) for an episodic D: replay f's actions in D with fresh seeds.
+
+    A failure sampled wholly in D is one episode of D: plausible without a sample. Any
+    other is replayed from the start, up to ``max_tries`` times with seeds derived from
+    (run seed, actions, try, step); it is plausible as soon as a replay ends in a failure.
+    The verdict depends on the scenario only, never on when it is checked, and is final
+    (``recheck`` changes nothing). An implausible scenario reports its last step.
+    """
+
+    def __init__(self, sim: AnySimulator, fidelity: str, episodes: Episodes, max_tries: int, seed: int) -> None:
+        self.sim = sim
+        self.fidelity = fidelity
+        self.episodes = episodes
+        self.max_tries = max_tries
+        self.seed = seed
+        self.samples = 0
+
+    def check(self, steps: list[Step]) -> list[int]:
+        if all(st.fidelity == self.fidelity for st in steps):
+            return []
+        actions = [st.action for st in steps]
+        end: Any = getattr(self.sim, "end", None)
+        for k in range(self.max_tries):
+            self.sim.begin(self.episodes.start_state, self.episodes.reset_seed)  # type: ignore[union-attr]
+            try:
+                for i, a in enumerate(actions):
+                    t = self.sim.step(a, derived_seed(self.seed, "plausibility", len(actions), *actions, k, i))  # type: ignore[union-attr]
+                    self.samples += 1
+                    if t.failure:
+                        return []
+                    if t.terminal:
+                        break
+            finally:
+                if callable(end):
+                    end()
+        return [len(steps) - 1]
+
+    def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
+        return implausible
