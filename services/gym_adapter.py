@@ -203,7 +203,8 @@ class GymSimulator:
             self._space, self._encode = self._state_encoding(self.env.observation_space, spaces, env_id)
         self.failure = chosen.for_dim(self._space.dim)
 
-        rng = reward_range or (preset.reward_range if preset else None) or getattr(self.unwrapped, "reward_range", None)
+        rng = reward_range or (preset.reward_range if preset else None) or (
+            getattr(self.unwrapped, "reward_range", None) if wrapper is None else None)
         if rng is None or not all(math.isfinite(float(r)) for r in rng):
             raise ConfigError(f"{env_id}: the reward range is unknown (Gymnasium >= 1.0 does not declare one); "
                               "give --reward-min and --reward-max")
