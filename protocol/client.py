@@ -280,6 +280,7 @@ class RetryingSimulator:
         for action, z in steps:
             self.sim.step(action, z)  # type: ignore[union-attr]
             self.replayed_steps += 1
+        self.log(f"mfrl-learner: {self.label}: replayed the open episode ({len(steps)} steps) on {self.sim!r}")
 
     def _reconnect(self) -> None:
         old, self.sim = self.sim, self._connect()

@@ -11,7 +11,8 @@ from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.results import Step
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol import messages as m
-from mfrl.protocol.errors import ProtocolError
+from mfrl.protocol.client import RetryingSimulator
+from mfrl.protocol.errors import ProtocolError, SimulatorUnavailable, UnknownEpisode
 from mfrl.protocol.server import EpisodeTable, SimulatorService
 from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, StateSpace, Transition
 from mfrl.services.episodic import EpisodicView
@@ -233,3 +234,44 @@ def test_a_campaign_can_mix_generative_and_episodic_fidelities() -> None:
     again = MFRLFalsify([GridWorld(fidelity="low"), EpisodicView(GridWorld(fidelity="high"))], ["low", "high"],
                         settings, seed=0).search((0, 0, 3, 0), 1000)
     assert again.comparable() == result.comparable()  # same seed, same run
+
+
+def test_retrying_simulator_replays_the_open_episode_on_the_instance_that_takes_over() -> None:
+    class Dying(Line):
+        """Dies (as a killed service looks) at its ``dies_at``-th step; ``forgets`` instead
+        answers unknown_episode once (a restarted service, or an idle timeout)."""
+
+        def __init__(self, dies_at: int | None = None, forgets: bool = False) -> None:
+            super().__init__("high")
+            self.dies_at, self.forgets = dies_at, forgets
+
+        def step(self, action: int, seed: int) -> Transition:
+            if self.dies_at is not None and len(self.steps) + 1 == self.dies_at:
+                self.calls.append(("died",))
+                if self.forgets:
+                    self.dies_at = None
+                    raise UnknownEpisode("episode 'x' is not open on this instance")
+                raise SimulatorUnavailable("simulator line/high/a did not answer 'step'")
+            return super().step(action, seed)
+
+    plan = [(1, 3), (0, 4), (1, 5), (1, 6), (0, 7)]
+    alone = Line("high")
+    alone.begin(None, 11)
+    expected = [alone.step(a, z) for a, z in plan]
+    for forgets in (False, True):
+        first = Dying(dies_at=4, forgets=forgets)
+        instances = iter([first] if forgets else [first, Line("high")])
+        logs: list[str] = []
+        sim = RetryingSimulator(lambda: next(instances), retry_for=5.0, pause=0.0, log=logs.append)
+        sim.begin(None, 11)
+        assert [sim.step(a, z) for a, z in plan] == expected
+        taker = sim.sim
+        assert (taker is first) == forgets
+        # the instance that took over began the episode again and replayed its first 3 steps
+        assert taker.calls[-6:] == [("begin", None, 11), *(("step", a, z) for a, z in plan[:3]),
+                                    *(("step", a, z) for a, z in plan[3:])]
+        assert sim.replayed_steps == 3 and any("replayed the open episode (3 steps)" in x for x in logs)
+    never = RetryingSimulator(lambda: Dying(dies_at=1), retry_for=0.0, log=lambda _: None)
+    never.begin(None, 0)
+    with pytest.raises(SimulatorUnavailable):
+        never.step(1, 1)
