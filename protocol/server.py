@@ -64,15 +64,18 @@ class Episode:
 class EpisodeTable:
     """The open episodes of one service: bounded in number, forgotten when idle.
 
-    ``clock`` is injectable so that tests can move time instead of sleeping.
+    ``clock`` and ``new_id`` are injectable so that tests can move time instead of sleeping
+    and documents can show fixed ids.
     """
 
     def __init__(self, max_episodes: int = MAX_EPISODES, idle_timeout: float = IDLE_TIMEOUT,
-                 max_steps: int = MAX_EPISODE_STEPS, clock: Callable[[], float] = time.monotonic) -> None:
+                 max_steps: int = MAX_EPISODE_STEPS, clock: Callable[[], float] = time.monotonic,
+                 new_id: Callable[[], str] = lambda: uuid.uuid4().hex) -> None:
         if max_episodes < 1 or idle_timeout <= 0 or max_steps < 1:
             raise ConfigError(f"max_episodes ({max_episodes}) and max_steps ({max_steps}) must be at least 1 "
                               f"and idle_timeout ({idle_timeout}) positive")
         self.max_episodes, self.idle_timeout, self.max_steps, self.clock = max_episodes, idle_timeout, max_steps, clock
+        self.new_id = new_id  # random 128-bit ids: never reused, not even by a restart of this instance
         self.episodes: dict[str, Episode] = {}
         self.expired = 0  # episodes forgotten for being idle, since the start
 
@@ -92,7 +95,7 @@ class EpisodeTable:
             raise TooManyEpisodes(f"{len(self.episodes)} episodes are open, the most this service allows "
                                   f"(--max-episodes {self.max_episodes}); end some, or wait until those idle for "
                                   f"{self.idle_timeout:g} s are forgotten")
-        eid = uuid.uuid4().hex  # never reused, not even by a restart of this instance
+        eid = self.new_id()
         self.episodes[eid] = Episode(initial_state, seed, self.clock())
         return eid
 

@@ -275,3 +275,26 @@ def test_retrying_simulator_replays_the_open_episode_on_the_instance_that_takes_
     never.begin(None, 0)
     with pytest.raises(SimulatorUnavailable):
         never.step(1, 1)
+
+
+def test_the_episodic_worked_example_of_protocol_md_is_what_the_code_sends() -> None:
+    """PROTOCOL.md section 9.3 shows bytes; they must stay the bytes of this implementation."""
+    import re
+    from pathlib import Path
+
+    text = (Path(m.__file__).parent / "PROTOCOL.md").read_text()
+    example = text[text.index("### 9.3 Worked example"):text.index("### 9.4")]
+    blocks = [bytes.fromhex(b.replace("\n", " ")) for b in re.findall(r"```\n([0-9a-f \n]+)```", example)]
+    begin, begun, step, stepped, end, ended = blocks
+    eid = "5d41402abc4b2a76b9719d911017c592"
+    svc = SimulatorService(EpisodicView(GridWorld("high")), instance="x", episodes=EpisodeTable(new_id=lambda: eid))
+    assert m.encode_request(m.BeginRequest(seed=5, initial_state=(1, 3, 2, 3))) == begin
+    assert svc.handle("begin", begin) == (True, begun)
+    assert m.encode_request(m.StepRequest(episode=eid, action=1, seed=5)) == step
+    assert svc.handle("step", step) == (True, stepped)
+    assert m.decode_reply(stepped).to_transition() == GridWorld("high").sample((1, 3, 2, 3), 1, 5)
+    assert m.encode_request(m.EndRequest(episode=eid)) == end
+    assert svc.handle("end", end) == (True, ended)
+    ok, error = svc.handle("step", step)
+    assert not ok and m.decode_reply(error).code == "unknown_episode"
+    assert m.decode_reply(error).message in example.replace("5d41...c592", eid).replace("\n", " ")
