@@ -139,3 +139,37 @@ def test_the_episode_table_stays_bounded_however_long_the_run() -> None:
         finally:
             stop.set()
             thread.join(10)
+
+
+def test_episodic_service_written_from_the_protocol_document_conforms_and_is_falsified(
+        start_foreign_sim, zenoh_session, tmp_path) -> None:
+    low = start_foreign_sim("--fidelity", "low", "--instance", "fe-low", "--episodic")
+    high = start_foreign_sim("--fidelity", "high", "--instance", "fe-high", "--episodic")
+    from mfrl.protocol.errors import UnsupportedOperation
+    from mfrl.services.conformance import check_simulator
+
+    remote = RemoteSimulator(zenoh_session(high.endpoint), "corridor", "high")
+    assert remote.info().kind == "episodic"
+    report = check_simulator(remote)
+    assert report.ok and report.checks > 40, report
+    with pytest.raises(UnsupportedOperation, match="episodic"):
+        remote.sample((3,), 0, 0)
+    cfg = tmp_path / "corridor.toml"
+    cfg.write_text('''algorithm = "mf"
+iterations = 200
+seed = 4
+[learner]
+r_inc = 1.0
+[[fidelities]]
+name = "low"
+remote = { name = "corridor", fidelity = "low" }
+[[fidelities]]
+name = "high"
+remote = { name = "corridor", fidelity = "high" }
+''')
+    out = tmp_path / "corridor.json"
+    sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
+    assert finish(sp) == 0, sp.text
+    result = json.loads(out.read_text())
+    assert result["n_plausible_failures"] > 0 and result["samples"]["low"] > 0
+    assert result["samples"]["high"] + result["plausibility_samples"] > 0

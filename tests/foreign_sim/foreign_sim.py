@@ -11,7 +11,11 @@ pushes the cart back by 0, 1 or 2 cells. Reaching cell 0 means it fell off the c
 failure. Reaching the goal ends the episode without one.
 
     python foreign_sim.py --listen tcp/127.0.0.1:7450 [--connect ...] [--fidelity low|high]
-                          [--name corridor] [--instance ID]
+                          [--name corridor] [--instance ID] [--episodic]
+
+With --episodic it is an episodic service (PROTOCOL.md section 9): it answers begin, step
+and end, holds at most MAX_EPISODES open episodes, forgets those idle for IDLE_TIMEOUT
+seconds, and answers reset, sample and sample_batch with "unsupported".
 
 Prints one line "foreign-sim: serving NAME/FIDELITY/INSTANCE" once it answers queries;
 SIGINT or SIGTERM stop it cleanly (exit code 0).
@@ -24,6 +28,8 @@ import os
 import signal
 import struct
 import threading
+import time
+import uuid
 
 import msgpack
 import zenoh
@@ -36,6 +42,8 @@ SLIP = 0.3
 ACTIONS = ("push0", "push1", "push2")
 FAILURE_REWARD, GOAL_REWARD, STEP_REWARD = 10.0, -10.0, -1.0
 MASK64 = (1 << 64) - 1
+MAX_EPISODES, IDLE_TIMEOUT = 16, 60.0
+EPISODES: dict[str, dict] = {}  # episode id -> {"cell": int, "used": monotonic time}
 
 
 class Reject(Exception):
@@ -116,7 +124,56 @@ def array(msg: dict, field: str, dtype: str, ndim: int) -> tuple[list[int], byte
     return shape, data
 
 
-def handle(fidelity: str, name: str, op: str, payload: bytes) -> dict:
+def episode_id(msg: dict) -> str:
+    eid = msg["episode"]
+    if not isinstance(eid, str) or not 1 <= len(eid) <= 128:
+        raise Reject("protocol", f"episode must be a str of 1 to 128 characters, got {eid!r}")
+    return eid
+
+
+def handle_episodic(fidelity: str, op: str, msg: dict) -> dict:
+    """begin / step / end of an episodic service; episodes live in EPISODES."""
+    now = time.monotonic()
+    for eid in [e for e, ep in EPISODES.items() if now - ep["used"] > IDLE_TIMEOUT]:
+        del EPISODES[eid]
+    if op == "begin":
+        fields(msg, {"seed"}, {"initial_state"})
+        if not is_seed(msg["seed"]):
+            raise Reject("protocol", f"seed must be an int in [0, 2**63), got {msg['seed']!r}")
+        initial = msg.get("initial_state")
+        if initial is not None:
+            if not isinstance(initial, list) or not all(is_int(x) for x in initial):
+                raise Reject("protocol", f"initial_state must be an array of ints or nil, got {initial!r}")
+            if len(initial) != 1 or not 0 <= initial[0] <= LENGTH:
+                raise Reject("invalid_request", f"corridor: initial state {initial} is not [cell], 0 <= cell <= {LENGTH}")
+        if len(EPISODES) >= MAX_EPISODES:
+            raise Reject("too_many_episodes", f"{len(EPISODES)} episodes are open, the most this service allows")
+        state = initial if initial is not None else reset(msg["seed"])
+        eid = uuid.uuid4().hex
+        EPISODES[eid] = {"cell": state[0], "used": now}
+        return {"type": "begin_reply", "v": VERSION, "episode": eid, "state": state}
+    if op == "step":
+        fields(msg, {"episode", "action", "seed"})
+        eid, action, seed = episode_id(msg), msg["action"], msg["seed"]
+        if not is_int(action):
+            raise Reject("protocol", f"action must be an int, got {action!r}")
+        if not is_seed(seed):
+            raise Reject("protocol", f"seed must be an int in [0, 2**63), got {seed!r}")
+        if eid not in EPISODES:
+            raise Reject("unknown_episode", f"episode {eid!r} is not open on this instance")
+        ep = EPISODES[eid]
+        nxt, reward, terminal, failure, info = sample(fidelity, [ep["cell"]], action, seed)
+        if terminal:
+            del EPISODES[eid]
+        else:
+            ep["cell"], ep["used"] = nxt[0], now
+        return {"type": "step_reply", "v": VERSION, "next_state": nxt, "reward": reward,
+                "terminal": terminal, "failure": failure, "info": info}
+    fields(msg, {"episode"})
+    return {"type": "end_reply", "v": VERSION, "was_open": EPISODES.pop(episode_id(msg), None) is not None}
+
+
+def handle(fidelity: str, name: str, op: str, payload: bytes, episodic: bool = False) -> dict:
     """One request -> one reply message (raises Reject for an error reply)."""
     if len(payload) > MAX_PAYLOAD:
         raise Reject("protocol", f"request of {len(payload)} bytes exceeds {MAX_PAYLOAD}")
@@ -132,13 +189,18 @@ def handle(fidelity: str, name: str, op: str, payload: bytes) -> dict:
         raise Reject("protocol", f"protocol version mismatch: the request has v={msg['v']!r}, this side speaks v={VERSION}")
     if msg.get("type") != op:
         raise Reject("protocol", f"a {msg.get('type')!r} request was sent to the {op!r} key")
+    if op != "info" and (op in ("begin", "step", "end")) != episodic:
+        raise Reject("unsupported", f"corridor is {'episodic' if episodic else 'generative'}: it does not answer {op!r}")
+    if op in ("begin", "step", "end"):
+        return handle_episodic(fidelity, op, msg)
     if op == "info":
         fields(msg, set())
         return {"type": "info_reply", "v": VERSION, "name": name, "fidelity": fidelity,
                 "state_space": {"names": ["cell"], "low": [0], "high": [LENGTH]},
                 "n_actions": len(ACTIONS), "reward_min": GOAL_REWARD, "reward_max": FAILURE_REWARD,
                 "action_names": list(ACTIONS),
-                "description": f"corridor of {LENGTH} cells with a cliff at 0 (written from PROTOCOL.md)"}
+                "description": f"corridor of {LENGTH} cells with a cliff at 0 (written from PROTOCOL.md)",
+                "kind": "episodic" if episodic else "generative"}
     if op == "reset":
         fields(msg, {"seed"})
         if not is_seed(msg["seed"]):
@@ -192,6 +254,7 @@ def main() -> None:
     parser.add_argument("--name", default="corridor")
     parser.add_argument("--fidelity", choices=["low", "high"], default="high")
     parser.add_argument("--instance", default=f"foreign-{os.getpid()}")
+    parser.add_argument("--episodic", action="store_true", help="serve begin/step/end instead of reset/sample")
     args = parser.parse_args()
 
     conf = zenoh.Config()
@@ -211,7 +274,7 @@ def main() -> None:
             try:  # every query gets a reply: an exception here would look like "no simulator"
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 with lock:
-                    reply = handle(args.fidelity, args.name, op, payload)
+                    reply = handle(args.fidelity, args.name, op, payload, args.episodic)
                 query.reply(f"{base}/{op}", msgpack.packb(reply))
             except Reject as e:
                 query.reply_err(msgpack.packb({"type": "error", "v": VERSION, "code": e.code, "message": str(e)}))
@@ -225,7 +288,7 @@ def main() -> None:
         if any(r.ok is not None for r in session.liveliness().get(alive, timeout=1.0)):
             raise SystemExit(f"foreign-sim: {alive} is already live")
         queryables = [session.declare_queryable(f"{base}/{op}", callback(op))
-                      for op in ("info", "reset", "sample", "sample_batch")]
+                      for op in ("info", "reset", "sample", "sample_batch", "begin", "step", "end")]
         token = session.liveliness().declare_token(alive)
         print(f"foreign-sim: serving {args.name}/{args.fidelity}/{args.instance}", flush=True)
         while not stop.wait(0.25):
