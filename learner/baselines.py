@@ -1,15 +1,26 @@
-"""Baselines for the Monte Carlo study: random search and unidirectional multi-fidelity.
+"""Baselines for the Monte Carlo study: random search, cross-entropy, unidirectional multi-fidelity.
 
 Both subclass ``MFRLFalsify`` and replace only ``evaluate_state`` (one trajectory), so
 ``search`` - failure bookkeeping, distinct scenarios, plausibility checks in fidelity D,
 the per-iteration log and every sample counter - is the very same code for baselines and
 learners. A sample is counted where a simulator's ``sample`` is called, in ``samples[d]``
-for search and in ``plausibility.samples`` for plausibility checks, in every algorithm.
+for search and in ``plausibility.samples`` for plausibility checks, in every algorithm,
+and every search sample goes through ``draw``, which enforces the HF budget.
 
 * ``RandomSearch``: Monte Carlo falsification. Each iteration runs one trajectory of at
   most ``t_max`` steps in the highest fidelity with uniformly random adversary actions;
   nothing is learned. Every step is a high-fidelity sample, so every failure is
   plausible by construction and no plausibility samples are ever drawn.
+* ``CrossEntropy``: the cross-entropy method over the adversary's open-loop action
+  sequences of length ``t_max`` in the highest fidelity (the standard sampler of
+  falsification toolkits). A categorical distribution P_t over actions per step t, uniform
+  at first; each iteration samples one trajectory from it; after every generation of
+  ``ce_population`` (N) trajectories the elite - the ceil(``ce_elite_fraction`` * N) with
+  the highest return (sum of rewards; ties to the earlier) - gives the action frequencies
+  F_t of the elite trajectories that reached step t, and P_t <- alpha F_t + (1 - alpha) P_t
+  with alpha = ``ce_smoothing`` (steps no elite reached keep P_t). Like random search every
+  step is a high-fidelity sample and every failure plausible by construction. Defaults
+  (N = 25, rho = 0.2, alpha = 0.7) are common textbook values, chosen before any run.
 * ``UnidirectionalMF``: learn in fidelity d until a whole trajectory is converged there
   (``is_converged``, the learner's own test), then move to d + 1 - planning with Q_d + beta_d as the heuristic
   for pairs d + 1 does not know, exactly as MF-RL-falsify's plan(d + 1) does - and never
@@ -20,23 +31,27 @@ for search and in ``plausibility.samples`` for plausibility checks, in every alg
 """
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from mfrl.learner.mfrl import MFRLFalsify, Rho, Trajectory, identity_rho
-from mfrl.learner.planner import greedy
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.simulator import Simulator, State
 
-BASELINES = ("random", "unidirectional")
+BASELINES = ("random", "cross-entropy", "unidirectional")
 
 
 class RandomSearch(MFRLFalsify):
     """Uniformly random adversary actions in the highest fidelity (nothing is learned)."""
 
     def __init__(self, simulator: Simulator, fidelity_name: str | None = None,
-                 settings: LearnerSettings | None = None, seed: int = 0) -> None:
+                 settings: LearnerSettings | None = None, seed: int = 0, hf_budget: int | None = None,
+                 algorithm: str = "random") -> None:
         super().__init__([simulator], None if fidelity_name is None else [fidelity_name], settings,
-                         seed=seed, algorithm="random")
+                         seed=seed, algorithm=algorithm, hf_budget=hf_budget)
         self.action_seeds = SeedStream(seed, "baseline")
 
     def evaluate_state(self, s: State) -> Trajectory:
@@ -44,21 +59,65 @@ class RandomSearch(MFRLFalsify):
         terminal = False
         while not terminal and len(f) < self.settings.t_max:
             a = self.action_seeds.next() % self.A  # modulo bias of 2^63 mod A is negligible
-            t = self.sims[0].sample(s, a, self.search_seeds.next())
-            self.samples[0] += 1
+            t = self.draw(0, s, a)
             f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure))
             s, terminal = t.next_state, t.terminal
         return Trajectory(f, converged=False)
+
+
+class CrossEntropy(RandomSearch):
+    """The cross-entropy method over open-loop action sequences in the highest fidelity."""
+
+    def __init__(self, simulator: Simulator, fidelity_name: str | None = None,
+                 settings: LearnerSettings | None = None, seed: int = 0, hf_budget: int | None = None) -> None:
+        super().__init__(simulator, fidelity_name, settings, seed=seed, hf_budget=hf_budget, algorithm="cross-entropy")
+        s = self.settings
+        self.population, self.alpha = s.ce_population, s.ce_smoothing
+        self.n_elite = max(1, math.ceil(s.ce_elite_fraction * s.ce_population))
+        self.P = np.full((s.t_max, self.A), 1.0 / self.A)  # P_t(a), one row per step
+        self.generation: list[tuple[float, list[int]]] = []  # (return, actions) of this generation
+        self.generations = 0
+        self._rng = np.random.Generator(np.random.PCG64(self.action_seeds.next()))
+
+    def evaluate_state(self, s: State) -> Trajectory:
+        f: list[Step] = []
+        terminal = False
+        while not terminal and len(f) < self.settings.t_max:
+            a = int(self._rng.choice(self.A, p=self.P[len(f)]))
+            t = self.draw(0, s, a)
+            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure))
+            s, terminal = t.next_state, t.terminal
+        self.generation.append((sum(st.reward for st in f), [st.action for st in f]))
+        if len(self.generation) == self.population:
+            self.P = self.elite_update(self.P, self.generation, self.n_elite, self.alpha)
+            self.generation = []
+            self.generations += 1
+        return Trajectory(f, converged=False)
+
+    @staticmethod
+    def elite_update(P: np.ndarray, generation: list[tuple[float, list[int]]], n_elite: int,
+                     alpha: float) -> np.ndarray:
+        """P_t <- alpha F_t + (1 - alpha) P_t, F_t the elite's action frequencies at step t."""
+        order = sorted(range(len(generation)), key=lambda k: -generation[k][0])  # stable: ties to the earlier
+        counts = np.zeros_like(P)
+        for k in order[:n_elite]:
+            for t, a in enumerate(generation[k][1]):
+                counts[t, a] += 1
+        reached = counts.sum(axis=1, keepdims=True)
+        freq = np.divide(counts, reached, out=P.copy(), where=reached > 0)
+        return alpha * freq + (1.0 - alpha) * P
 
 
 class UnidirectionalMF(MFRLFalsify):
     """Low fidelity until converged, then up, never down (one-way transfer of Q_d + beta)."""
 
     def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
-                 settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho) -> None:
+                 settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
+                 known_samples: list[int | None] | None = None, hf_budget: int | None = None) -> None:
         if len(simulators) < 2:
             raise ValueError("unidirectional multi-fidelity needs at least two simulators")
-        super().__init__(simulators, fidelity_names, settings, seed=seed, rho=rho, algorithm="unidirectional")
+        super().__init__(simulators, fidelity_names, settings, seed=seed, rho=rho, algorithm="unidirectional",
+                         known_samples=known_samples, hf_budget=hf_budget)
         self.switch_iterations: list[int] = []  # trajectories completed before each move up
         self._trajectories = 0
 
@@ -70,7 +129,7 @@ class UnidirectionalMF(MFRLFalsify):
         while not terminal and len(f) < t_max:
             # the learner's own step (sample d, learn while unknown, replan once known);
             # change_d, which it may set, only matters for moving down, which never happens here
-            step, si, terminal, known = self.sample_and_learn(d, s, si, greedy(self._q(d)[si]))
+            step, si, terminal, known = self.sample_and_learn(d, s, si, self.choose(self._q(d)[si]))
             met_unknown |= not known
             f.append(step)
             s = step.next_state
@@ -87,10 +146,14 @@ class UnidirectionalMF(MFRLFalsify):
 
 
 def make_baseline(algorithm: str, simulators: list[Simulator], names: list[str],
-                  settings: LearnerSettings, seed: int, rho: Rho = identity_rho) -> MFRLFalsify:
-    """The baseline ``algorithm`` on the configured fidelities (random uses only the highest)."""
+                  settings: LearnerSettings, seed: int, rho: Rho = identity_rho,
+                  known_samples: list[int | None] | None = None, hf_budget: int | None = None) -> MFRLFalsify:
+    """The baseline ``algorithm`` on the configured fidelities (random, cross-entropy: the highest only)."""
     if algorithm == "random":
-        return RandomSearch(simulators[-1], names[-1], settings, seed=seed)
+        return RandomSearch(simulators[-1], names[-1], settings, seed=seed, hf_budget=hf_budget)
+    if algorithm == "cross-entropy":
+        return CrossEntropy(simulators[-1], names[-1], settings, seed=seed, hf_budget=hf_budget)
     if algorithm == "unidirectional":
-        return UnidirectionalMF(simulators, names, settings, seed=seed, rho=rho)
+        return UnidirectionalMF(simulators, names, settings, seed=seed, rho=rho, known_samples=known_samples,
+                                hf_budget=hf_budget)
     raise ValueError(f"unknown baseline {algorithm!r}; use one of {BASELINES}")

@@ -3,7 +3,8 @@
 For every fidelity d and state-action pair (s, a) the learner keeps the sample count, the
 count of each observed outcome (next state, terminal) - normalised, these are T-hat - and
 a running average of the reward (R-hat). A pair is *known* once its count reaches the
-KWIK threshold ``m``; until then it is unknown (the KWIK "bottom").
+KWIK threshold ``m`` of its fidelity; until then it is unknown (the KWIK "bottom"). The
+threshold may differ per fidelity (a deterministic one needs a single sample).
 
 The knowledge-based shaping term of the marginal update (the KMDP's R(s, a, K)) lives in
 ``KnowledgeBase.shaping``, apart from the learned reward, so later samples never average
@@ -148,10 +149,14 @@ class Knowledge:
 class KnowledgeBase:
     """K over all fidelities (index 0 = lowest), the shared state index, and the shaping term."""
 
-    def __init__(self, n_fidelities: int, n_actions: int, m: int) -> None:
+    def __init__(self, n_fidelities: int, n_actions: int, m: int | list[int]) -> None:
+        """``m``: the known threshold, one for every fidelity or one per fidelity (lowest first)."""
+        ms = [m] * n_fidelities if isinstance(m, int) else list(m)
+        if len(ms) != n_fidelities or any(k < 1 for k in ms):
+            raise ValueError(f"need {n_fidelities} known thresholds of at least 1, got {m}")
         self.states = StateIndex()
         self.n_actions = n_actions
-        self.levels = [Knowledge(n_actions, m) for _ in range(n_fidelities)]
+        self.levels = [Knowledge(n_actions, k) for k in ms]
         self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
 
     @property

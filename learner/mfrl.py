@@ -10,6 +10,8 @@ Read this next to Algorithm 1. Fidelities are indexed 0 .. D-1 here (the paper's
                         Q_{d-1}(rho(s), a) + beta_{d-1}, or R_max / (1 - gamma) at d = 0)
     marginal_update(f)  on a converged trajectory, lower the reward of the pair with the
                         largest best-versus-second-best gap by R_inc, and replan
+    draw(d, s, a)       one sample of fidelity d, counted; refused (BudgetExhausted) when a
+                        fidelity-D sample would exceed the HF budget
 
 Decisions where the paper is silent (see README, "Decisions"):
 
@@ -23,6 +25,17 @@ Decisions where the paper is silent (see README, "Decisions"):
 * m_k, m_u, change_d and d persist across trajectories (the paper initialises them once).
 * A trajectory is converged when each of its pairs is known at the fidelity it was sampled
   in. The shaping term of the marginal update is one table shared by all fidelities.
+* The known threshold is per fidelity: ``known_samples[d]`` if given, else 1 for a fidelity
+  whose info says deterministic (when ``trust_deterministic``), else m(epsilon, delta).
+* HF budget: before every sample of fidelity D (search or plausibility) the learner checks
+  that it stays within ``hf_budget``; a trajectory the budget cuts is dropped (it cannot be a
+  failure: its last step was never sampled), a plausibility check it cuts leaves the
+  scenario unchecked. The search stops once the budget is spent.
+* Beyond the paper (settings; the paper's values reproduce it bit for bit): the action
+  choice may be a softmax over Q_d (``exploration``), the marginal update may be bounded
+  per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
+  model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
+  held at fixed optimistic values.
 """
 from __future__ import annotations
 
@@ -34,14 +47,16 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
-from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
-from mfrl.learner.plausibility import PlausibilityChecker
-from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
+from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, marginal, value_iteration
+from mfrl.learner.plausibility import BudgetExhausted, PlausibilityChecker
+from mfrl.learner.results import (FailureScenario, IterationRecord, SearchResult, Step, failure_state, path_key,
+                                  scenario_key)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import MfrlError
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, Transition
 
 Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
 
@@ -65,7 +80,8 @@ class MFRLFalsify:
 
     def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
-                 algorithm: str | None = None) -> None:
+                 algorithm: str | None = None, known_samples: list[int | None] | None = None,
+                 hf_budget: int | None = None) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -88,9 +104,13 @@ class MFRLFalsify:
         self.r_max = max(i.reward_max for i in infos)
         self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
         self.m = known_threshold(s.epsilon, s.delta)
+        self.known_samples = self.thresholds(infos, known_samples)
+        if hf_budget is not None and hf_budget < 0:
+            raise ValueError(f"hf_budget must be non-negative, got {hf_budget}")
+        self.hf_budget = hf_budget
 
         # initialize: K, Q_d, change_d = false, d = 1, m_k = m_u = 0
-        self.K = KnowledgeBase(self.D, self.A, self.m)
+        self.K = KnowledgeBase(self.D, self.A, self.known_samples)
         self.in_fidelity = [True] * self.D  # per d > 0: d and d-1 in fidelity (Delta <= beta_{d-1})
         self.gap = [0.0] * self.D  # per d > 0: the last Delta measured
         self.Q = [np.full((self.K.capacity, self.A), self._unknown_fill(d)) for d in range(self.D)]
@@ -100,43 +120,62 @@ class MFRLFalsify:
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
+        self.choose = ActionChoice(s.temperature, seed)  # greedy at temperature 0 (Alg. 1)
         self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
-                                                self.K.states, s.plausibility_samples, seed)
+                                                self.K.states, s.plausibility_samples, seed,
+                                                deterministic=s.trust_deterministic and infos[-1].deterministic,
+                                                may_sample=self.hf_sample_allowed)
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
 
     # -- search(s, n) -------------------------------------------------------------------
 
-    def search(self, s0: State, n: int, on_iteration: Callable[[IterationRecord], None] | None = None,
+    def search(self, s0: State, n: int | None, on_iteration: Callable[[IterationRecord], None] | None = None,
                should_stop: Callable[[], bool] | None = None) -> SearchResult:
+        """Run up to n trajectories from s0 (n None: no limit, until the HF budget is spent)."""
+        if n is None and self.hf_budget is None:
+            raise ValueError("a search without an iteration limit needs an HF budget")
         start = time.perf_counter()
         failures: dict[tuple, FailureScenario] = {}
+        paths: set[tuple] = set()  # state paths and failure states of the plausible failures
+        places: set[State] = set()
         log: list[IterationRecord] = []
         failed_iterations = 0
         first_hf: int | None = None
         first_iter: int | None = None
         first_wall: float | None = None
-        stopped = False
+        stopped_on = "iterations"
         error: str | None = None
-        for i in range(1, n + 1):
+        i = 0
+        while n is None or i < n:
+            if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
+                stopped_on = "hf_budget"
+                break
             if should_stop is not None and should_stop():
-                stopped = True
+                stopped_on = "signal"
                 break
             try:
                 f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+            except BudgetExhausted:
+                stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
+                break
             except MfrlError as e:
                 # A simulator died, refused or answered garbage: stop, keeping what was found.
-                error, stopped = f"{type(e).__name__} [{e.code}]: {e}", True
+                error, stopped_on = f"{type(e).__name__} [{e.code}]: {e}", "error"
                 break
+            i += 1
             if f.failed:
                 failed_iterations += 1
                 key = scenario_key(f.steps)
                 if key in failures:
                     failures[key].times_found += 1
                 else:
-                    bad = self.plausibility.check(f.steps)
-                    failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
+                    bad, cut = self.plausibility.judge(f.steps)
+                    failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad, unchecked=cut)
+                    if not bad:
+                        paths.add(path_key(f.steps))
+                        places.add(failure_state(f.steps))
                     if not bad and first_hf is None:
                         first_hf, first_iter = self.high_fidelity_samples, i
                         first_wall = time.perf_counter() - start
@@ -144,7 +183,8 @@ class MFRLFalsify:
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
                 failures=failed_iterations, distinct_failures=len(failures),
                 plausible_failures=sum(x.plausible for x in failures.values()),
-                fidelity=self.names[self.d], converged=f.converged, failed=f.failed)
+                fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
+                plausible_paths=len(paths), plausible_failure_states=len(places))
             log.append(record)
             if on_iteration is not None:
                 on_iteration(record)
@@ -161,7 +201,8 @@ class MFRLFalsify:
             fidelities=list(self.names), samples=self.sample_counts(),
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
             first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
-            wall_time_s=time.perf_counter() - start, stopped_early=stopped, error=error)
+            wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
+            stopped_on=stopped_on, hf_budget=self.hf_budget)
 
     # -- evaluateState(s) ---------------------------------------------------------------
 
@@ -172,7 +213,7 @@ class MFRLFalsify:
         terminal = met_unknown = False
         while not terminal and len(f) < t_max:
             d = self.d
-            a = greedy(self._q(d)[si])
+            a = self.choose(self._q(d)[si])  # argmax_a Q_d(s, a); a softmax at temperature > 0
             if (d > 0 and self.change_d and self.m_u >= self.settings.m_unknown
                     and not K.known_at(d - 1, K.index(self.rho(d, s)), a)):
                 self.Q[d - 1] = self.plan(d - 1)
@@ -206,13 +247,37 @@ class MFRLFalsify:
         """
         K = self.K
         known = K.known_at(d, si, a)
-        t = self.sims[d].sample(s, a, self.search_seeds.next())
-        self.samples[d] += 1
+        t = self.draw(d, s, a)
         sn = K.index(t.next_state)
         if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
         return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
+
+    def draw(self, d: int, s: State, a: int) -> Transition:
+        """One search sample of fidelity d, counted; refused when it would exceed the HF budget."""
+        if d == self.D - 1 and not self.hf_sample_allowed():
+            raise BudgetExhausted
+        t = self.sims[d].sample(s, a, self.search_seeds.next())
+        self.samples[d] += 1
+        return t
+
+    def hf_sample_allowed(self) -> bool:
+        """May one more fidelity-D sample be taken within the HF budget?"""
+        return self.hf_budget is None or self.high_fidelity_samples < self.hf_budget
+
+    def thresholds(self, infos: list, known_samples: list[int | None] | None) -> list[int]:
+        """The known threshold of each fidelity: configured, 1 if trusted deterministic, else m."""
+        given = list(known_samples) if known_samples is not None else [None] * self.D
+        if len(given) != self.D:
+            raise ValueError(f"known_samples lists {len(given)} values for {self.D} fidelities")
+        out = []
+        for k, info in zip(given, infos):
+            if k is not None and k < 1:
+                raise ValueError(f"known_samples must be at least 1, got {k}")
+            deterministic = self.settings.trust_deterministic and getattr(info, "deterministic", False)
+            out.append(k if k is not None else 1 if deterministic else self.m)
+        return out
 
     def _switch(self, d: int) -> None:
         self.d = d
@@ -239,7 +304,8 @@ class MFRLFalsify:
         if d > 0 and self.settings.fidelity_check:
             self.gap[d] = self.fidelity_gap(model, lower)
             self.in_fidelity[d] = self.gap[d] <= self.beta[d - 1]
-        result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower)), self.Q[d])
+        result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower),
+                                                 **self.initial_model(d, model)), self.Q[d])
         self.replans += 1
         self.plan_seconds.append(time.perf_counter() - start)
         return self._padded(result.q, self._unknown_fill(d))
@@ -285,6 +351,13 @@ class MFRLFalsify:
             return np.full(lower.shape, self.v_max)
         return lower + self.beta[d - 1]
 
+    def initial_model(self, d: int, model: PlanningModel) -> dict:
+        """optimism = "model": where unknown pairs would take R_max / (1 - gamma), they take the
+        paper's initial model instead - reward R_max, uniform transitions over S-hat."""
+        if self.settings.optimism != "model" or (d > 0 and self.in_fidelity[d]):
+            return {}
+        return {"uniform": ~model.known, "uniform_reward": self.r_max}
+
     def fidelity_gap(self, model: PlanningModel, lower: np.ndarray) -> float:
         """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none).
 
@@ -304,17 +377,26 @@ class MFRLFalsify:
     # -- marginalUpdate(f) --------------------------------------------------------------
 
     def marginal_update(self, f: list[Step]) -> tuple[State, int] | None:
-        """Lower R(t) by R_inc for the step t of f with the largest marginal; replan Q_d."""
+        """Lower R(t) by R_inc for the step t of f with the largest marginal; replan Q_d.
+
+        With ``r_inc_max`` > 0 no pair's total shaping goes below -r_inc_max: a pair at its
+        bound is passed over for the next-largest marginal, and with every pair of f at its
+        bound nothing changes.
+        """
         q = self._q(self.d)
+        bound = self.settings.r_inc_max
         m_max, target = 0.0, None
         for st in f:
             si = self.K.states.get(st.state)
             m = marginal(q[si])
-            if m > m_max:
+            if m > m_max and (bound == 0 or self.K.shaping[si, st.action] > -bound):
                 m_max, target = m, (si, st.action)
         if target is None:
             return None
-        self.K.shaping[target] -= self.settings.r_inc
+        if bound == 0:
+            self.K.shaping[target] -= self.settings.r_inc
+        else:
+            self.K.shaping[target] = max(self.K.shaping[target] - self.settings.r_inc, -bound)
         self.Q[self.d] = self.plan(self.d)
         return self.K.states.states[target[0]], target[1]
 

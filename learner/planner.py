@@ -5,7 +5,12 @@ One sweep computes, for every pair at once,
 
     Q(s, a) = R(s, a) + gamma * sum_{s'} T(s' | s, a) * [not terminal] * max_a' Q(s', a')
 
-for known pairs, and holds unknown pairs at their optimistic value H(s, a). Sweeps run
+for known pairs, and holds unknown pairs at their optimistic value H(s, a) - or, for the
+pairs in ``uniform`` (the paper's literal initial model), backs them up as if they had
+reward R_max and uniform transitions over the S states planned on:
+
+    Q(s, a) = R_max + gamma * (1 / S) * sum_{s'} max_a' Q(s', a').
+ Sweeps run
 until no Q moves by more than ``tolerance`` (or ``max_sweeps``), warm-started from the
 previous Q of the same fidelity.
 """
@@ -40,6 +45,8 @@ class PlanningModel:
     out_next: np.ndarray
     out_prob: np.ndarray
     out_terminal: np.ndarray
+    uniform: np.ndarray | None = None  # (S, A) bool: unknown pairs modelled as R_max + uniform transitions
+    uniform_reward: float = 0.0  # R_max, the reward of the ``uniform`` pairs
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,9 @@ def value_iteration(model: PlanningModel, q0: np.ndarray | None, settings: Plann
     S, A = model.n_states, model.n_actions
     known = model.known.reshape(-1)
     base = np.where(known, model.reward.reshape(-1), model.heuristic.reshape(-1))
+    uniform = None if model.uniform is None else model.uniform.reshape(-1) & ~known
+    if uniform is not None:
+        base = np.where(uniform, model.uniform_reward, base)
     # Outcomes of unknown pairs do not enter the backup; terminal outcomes add no future value.
     keep = known[model.out_pair] & ~model.out_terminal
     pair, nxt = model.out_pair[keep], model.out_next[keep]
@@ -64,13 +74,15 @@ def value_iteration(model: PlanningModel, q0: np.ndarray | None, settings: Plann
     if q0 is not None:
         rows = min(q0.shape[0], S)
         q[: rows * A] = q0[:rows].reshape(-1)
-    q = np.where(known, q, base)
+    q = np.where(known if uniform is None else known | uniform, q, base)
 
     residual, sweeps = np.inf, 0
     while sweeps < settings.max_sweeps:
         v = q.reshape(S, A).max(axis=1)
         future = np.bincount(pair, weights=weight * v[nxt], minlength=S * A)
         q_new = base + future
+        if uniform is not None:
+            q_new = q_new + np.where(uniform, settings.gamma * v.mean(), 0.0)
         residual = float(np.max(np.abs(q_new - q))) if q.size else 0.0
         q = q_new
         sweeps += 1

@@ -12,13 +12,24 @@ Their seeds depend only on (run seed, state, action, draw number), and the draws
 per pair, so a transition's verdict does not depend on when it is checked: the final set
 equals the paper's filter at the end of search (``recheck`` applies rule 2 once more with
 D's final knowledge).
+
+A deterministic fidelity D (its info says so and the learner trusts it) needs one draw per
+pair: every further draw would repeat it. Before every draw the checker asks ``may_sample``
+(the learner's HF budget); when it says no, the check raises ``BudgetExhausted`` and the
+search records the scenario as unchecked.
 """
 from __future__ import annotations
+
+from typing import Callable
 
 from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
 from mfrl.protocol.simulator import Simulator, State
+
+
+class BudgetExhausted(Exception):
+    """The next fidelity-D sample would exceed the HF budget (never leaves the search)."""
 
 
 def zigzag(x: int) -> int:
@@ -28,12 +39,14 @@ def zigzag(x: int) -> int:
 
 class PlausibilityChecker:
     def __init__(self, sim: Simulator, fidelity: str, knowledge: Knowledge, states: StateIndex,
-                 max_samples: int, seed: int) -> None:
+                 max_samples: int, seed: int, deterministic: bool = False,
+                 may_sample: Callable[[], bool] = lambda: True) -> None:
         self.sim = sim
         self.fidelity = fidelity
         self.knowledge = knowledge
         self.states = states
-        self.max_samples = max_samples
+        self.max_samples = 1 if deterministic else max_samples
+        self.may_sample = may_sample
         self.seed = seed
         self.samples = 0
         self._draws: dict[tuple[State, int], list[State]] = {}
@@ -51,6 +64,8 @@ class PlausibilityChecker:
             return True
         key = [zigzag(x) for x in step.state]
         while len(draws) < self.max_samples:
+            if not self.may_sample():
+                raise BudgetExhausted
             z = derived_seed(self.seed, "plausibility", *key, step.action, len(draws))
             draws.append(self.sim.sample(step.state, step.action, z).next_state)
             self.samples += 1
@@ -62,6 +77,19 @@ class PlausibilityChecker:
         """Indices of the implausible steps (empty: the scenario is plausible)."""
         return [i for i, step in enumerate(steps) if not self.step_plausible(step)]
 
+    def judge(self, steps: list[Step]) -> tuple[list[int], bool]:
+        """Like ``check``, but a check the budget cuts ends there: (implausible or undecided
+        step indices, whether the budget cut it)."""
+        bad: list[int] = []
+        for i, step in enumerate(steps):
+            try:
+                ok = self.step_plausible(step)
+            except BudgetExhausted:
+                return bad + list(range(i, len(steps))), True
+            if not ok:
+                bad.append(i)
+        return bad, False
+
     def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
         """Re-judge implausible steps against D's current knowledge (no new samples)."""
-        return [i for i in implausible if not self._observed_in_d(steps[i])]
+        return [i for i in implausible if not (steps[i].fidelity == self.fidelity or self._observed_in_d(steps[i]))]

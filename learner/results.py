@@ -1,4 +1,10 @@
-"""What a search returns: failure scenarios, sample accounting, and a per-iteration log."""
+"""What a search returns: failure scenarios, sample accounting, and a per-iteration log.
+
+Failure diversity is counted three ways (``diversity``): distinct (s, a, s') sequences
+(the paper's scenario, ``scenario_key``), distinct state paths (the states visited, actions
+aside, ``path_key``) and distinct failure states (where the failure happened,
+``failure_state``). A count never exceeds the one before it.
+"""
 from __future__ import annotations
 
 import platform
@@ -31,6 +37,7 @@ class FailureScenario:
     plausible: bool
     times_found: int = 1
     implausible_steps: list[int] = field(default_factory=list)
+    unchecked: bool = False  # the HF budget ran out during its plausibility check (steps left undecided)
 
     @property
     def key(self) -> tuple:
@@ -42,6 +49,7 @@ class FailureScenario:
             "first_found_at_iteration": self.first_found_at_iteration,
             "times_found": self.times_found,
             "implausible_steps": list(self.implausible_steps),
+            "unchecked": self.unchecked,
             "fidelities": sorted({s.fidelity for s in self.steps}),
             "steps": [
                 {"state": list(s.state), "action": s.action, "next_state": list(s.next_state),
@@ -54,6 +62,29 @@ class FailureScenario:
 def scenario_key(steps: list[Step]) -> tuple:
     """Two failures are the same scenario when their (s, a, s') sequences are equal."""
     return tuple((s.state, s.action, s.next_state) for s in steps)
+
+
+def path_key(steps: list[Step]) -> tuple:
+    """The states a failure visited, in order (actions aside): the same path, the same key."""
+    return (steps[0].state, *(s.next_state for s in steps))
+
+
+def failure_state(steps: list[Step]) -> State:
+    """Where the failure happened: the last state of the trajectory."""
+    return steps[-1].next_state
+
+
+COUNTS = ("sequences", "paths", "failure_states")  # the three diversity counts, in order
+
+
+def diversity(failures: list[FailureScenario] | Any) -> dict[str, int]:
+    """Distinct failures counted three ways: (s, a, s') sequences, state paths, failure states."""
+    failures = list(failures)
+    return {
+        "sequences": len({scenario_key(f.steps) for f in failures}),
+        "paths": len({path_key(f.steps) for f in failures}),
+        "failure_states": len({failure_state(f.steps) for f in failures}),
+    }
 
 
 @dataclass
@@ -69,6 +100,8 @@ class IterationRecord:
     fidelity: str  # fidelity in use at the end of the iteration
     converged: bool  # every pair of the trajectory was known
     failed: bool  # this iteration's trajectory ended in a failure
+    plausible_paths: int = 0  # distinct state paths among the plausible failures
+    plausible_failure_states: int = 0  # distinct failure states among the plausible failures
 
 
 @dataclass
@@ -90,6 +123,8 @@ class SearchResult:
     wall_time_s: float = 0.0
     stopped_early: bool = False
     error: str | None = None  # why the search stopped early, if a simulator failed
+    stopped_on: str = "iterations"  # "iterations", "hf_budget", "signal" or "error"
+    hf_budget: int | None = None  # the budget of fidelity-D samples (search + plausibility), if any
 
     @property
     def plausible_failures(self) -> list[FailureScenario]:
@@ -110,8 +145,12 @@ class SearchResult:
             "first_failure_wall_s": None if self.first_failure_wall_s is None else round(self.first_failure_wall_s, 4),
             "n_failures": len(self.failures),
             "n_plausible_failures": len(self.plausible_failures),
+            "diversity": diversity(self.failures),
+            "plausible_diversity": diversity(self.plausible_failures),
             "failures": [f.to_dict() for f in self.failures],
             "stopped_early": self.stopped_early,
+            "stopped_on": self.stopped_on,
+            "hf_budget": self.hf_budget,
             "error": self.error,
             "wall_time_s": round(self.wall_time_s, 4),
             "config": self.config,

@@ -1,14 +1,32 @@
-"""The learner's parameters: one documented object, also the [learner] table of a config."""
+"""The learner's parameters: one documented object, also the [learner] table of a config.
+
+Two profiles. ``LearnerSettings()`` - every field's default - is the paper's profile
+(Section IV's values, Algorithm 1's greedy choice and unbounded marginal update). A config
+table is resolved by ``resolve_profile``: ``profile = "paper"`` fills every unset key with
+the paper's value, ``profile = "product"`` (a config's default) with ``PRODUCT`` - the one
+place where the product defaults differ from the paper.
+"""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import msgspec
+
+Profile = Literal["paper", "product"]
+
+# The product defaults, where they differ from the paper's (all other keys: the paper's).
+# Evidence so far: a deterministic fidelity's pair is exactly known after one sample.
+# The exploration keys (temperature, r_inc_max) stay at the paper's values until the
+# budgeted benchmark (benchmarks/bench_budget.py) chooses them.
+PRODUCT: dict[str, Any] = {
+    "trust_deterministic": True,
+}
 
 
 class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
     """Parameters of MF-RL-falsify; defaults are the paper's (Section IV)."""
 
+    profile: Profile = "paper"  # which profile filled the keys a config left unset (see resolve_profile)
     gamma: float = 0.95  # discount factor
     epsilon: float = 0.25  # KWIK accuracy (Hoeffding epsilon)
     delta: float = 0.5  # KWIK confidence (Hoeffding delta)
@@ -17,11 +35,18 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     m_unknown: int = 5  # unknown pairs in a row before moving down a fidelity
     t_max: int = 20  # steps per trajectory
     r_inc: float = 0.0  # marginal update decrement R_inc (0: no marginal update)
+    r_inc_max: float = 0.0  # bound on one pair's total shaping (0: unbounded, the paper's)
+    temperature: float = 0.0  # softmax temperature of the action choice over Q_d (0: greedy, the paper's)
+    optimism: Literal["values", "model"] = "values"  # unknown pairs: fixed optimistic values, or the uniform R_max model
+    trust_deterministic: bool = False  # a fidelity whose info says deterministic knows a pair after one sample
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
     vi_tolerance: float = 1e-6  # value iteration stops when no Q moves by more
     vi_max_sweeps: int = 10_000
+    ce_population: int = 25  # cross-entropy baseline: trajectories per generation (N)
+    ce_elite_fraction: float = 0.2  # cross-entropy baseline: share of a generation kept as elite (rho)
+    ce_smoothing: float = 0.7  # cross-entropy baseline: weight of the elite frequencies in the update (alpha)
 
     def __post_init__(self) -> None:
         checks = [
@@ -32,9 +57,14 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (self.m_unknown >= 1, f"m_unknown must be at least 1, got {self.m_unknown}"),
             (self.t_max >= 1, f"t_max must be at least 1, got {self.t_max}"),
             (self.r_inc >= 0, f"r_inc must be non-negative, got {self.r_inc}"),
+            (self.r_inc_max >= 0, f"r_inc_max must be non-negative (0: unbounded), got {self.r_inc_max}"),
+            (self.temperature >= 0, f"temperature must be non-negative (0: greedy), got {self.temperature}"),
             (self.plausibility_samples >= 1, f"plausibility_samples must be at least 1, got {self.plausibility_samples}"),
             (self.vi_tolerance > 0, f"vi_tolerance must be positive, got {self.vi_tolerance}"),
             (self.vi_max_sweeps >= 1, f"vi_max_sweeps must be at least 1, got {self.vi_max_sweeps}"),
+            (self.ce_population >= 1, f"ce_population must be at least 1, got {self.ce_population}"),
+            (0.0 < self.ce_elite_fraction <= 1.0, f"ce_elite_fraction must be in (0, 1], got {self.ce_elite_fraction}"),
+            (0.0 < self.ce_smoothing <= 1.0, f"ce_smoothing must be in (0, 1], got {self.ce_smoothing}"),
         ]
         for ok, message in checks:
             if not ok:
@@ -47,3 +77,21 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
                 raise ValueError(f"beta lists {len(self.beta)} values; {n_fidelities} fidelities need {n_fidelities - 1}")
             return [float(b) for b in self.beta]
         return [float(self.beta)] * max(0, n_fidelities - 1)
+
+
+def resolve_profile(table: Any, default: Profile = "product") -> Any:
+    """A [learner] table with every unset key filled from its profile (``default`` if unnamed).
+
+    Keys the table sets always win; anything that is not a table is returned unchanged for
+    the validator to reject with a message naming it.
+    """
+    if not isinstance(table, dict):
+        return table
+    profile = table.get("profile", default)
+    base = PRODUCT if profile == "product" else {}
+    return {**base, **table, "profile": profile}
+
+
+def profile_settings(profile: Profile, **overrides: Any) -> LearnerSettings:
+    """The settings of ``profile`` with ``overrides`` (the code-side twin of a config table)."""
+    return msgspec.convert(resolve_profile({"profile": profile, **overrides}), LearnerSettings)

@@ -197,6 +197,7 @@ class InfoReply(_Message, tag="info_reply"):
     reward_max: float
     action_names: tuple[str, ...] = ()
     description: str = ""
+    deterministic: bool = False  # every seed gives the same transition (optional; old services leave it out)
 
     def __post_init__(self) -> None:
         if self.action_names and len(self.action_names) != self.n_actions:
@@ -208,14 +209,16 @@ class InfoReply(_Message, tag="info_reply"):
         return cls(name=info.name, fidelity=info.fidelity,
                    state_space=StateSpaceMsg(tuple(ss.names), tuple(ss.low), tuple(ss.high)),
                    n_actions=info.n_actions, reward_min=float(info.reward_min), reward_max=float(info.reward_max),
-                   action_names=tuple(info.action_names), description=info.description)
+                   action_names=tuple(info.action_names), description=info.description,
+                   deterministic=bool(info.deterministic))
 
     def to_info(self) -> SimulatorInfo:
         ss = self.state_space
         return SimulatorInfo(name=self.name, fidelity=self.fidelity,
                              state_space=StateSpace(ss.names, ss.low, ss.high), n_actions=self.n_actions,
                              reward_min=self.reward_min, reward_max=self.reward_max,
-                             action_names=self.action_names, description=self.description)
+                             action_names=self.action_names, description=self.description,
+                             deterministic=self.deterministic)
 
 
 class ResetReply(_Message, tag="reset_reply"):

@@ -62,6 +62,7 @@ class SimulatorInfo:
     reward_max: float
     action_names: tuple[str, ...] = ()
     description: str = ""
+    deterministic: bool = False  # the same (state, action) gives the same transition for every seed
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ PROG = "mfrl-sim"
 
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
-                     "goal_penalty", "initial_state", "horizon")
+                     "goal_penalty", "initial_state", "horizon", "dead_end_terminal")
 GYM_OPTIONS = ("gym_kwargs", "gym_mode", "state_attr", "failure_terminal_reward_below", "failure_reward_below",
                "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
@@ -88,7 +88,11 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--puddle-penalty", type=float)
     g.add_argument("--goal-penalty", type=float)
     g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY")
-    g.add_argument("--horizon", type=int)
+    g.add_argument("--horizon", type=int, help="steps within which a failure must be reachable: for random "
+                   "starts and the dead-end terminal (default 20)")
+    g.add_argument("--dead-end-terminal", action=argparse.BooleanOptionalAction, default=None,
+                   help="end a trajectory in a state from which no failure is reachable within --horizon "
+                   "(the paper's third terminal; default on)")
     g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
     g.add_argument("--gym-mode", choices=["auto", "set-state", "replay"], default=None,

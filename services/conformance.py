@@ -9,7 +9,10 @@ states and is a function of its seed; ``sample`` called after ``reset`` accepts 
 action in range, returns valid transitions, is a function of (state, action, seed) alone
 (no hidden state carried between calls, so calls may come in any order); rejects an
 out-of-range action and an invalid state with ``InvalidRequest``; a failure is terminal;
-rewards lie within the announced bounds.
+rewards lie within the announced bounds; and a simulator whose ``info`` says
+``deterministic`` gives the same transition for different seeds (``DETERMINISM_SEEDS`` seeds
+per pair, on every start and its successors) - a false claim would make the learner trust
+a single sample.
 """
 from __future__ import annotations
 
@@ -17,7 +20,9 @@ import math
 from dataclasses import dataclass, field
 
 from mfrl.protocol.errors import InvalidRequest
-from mfrl.protocol.simulator import Simulator, SimulatorInfo, Transition
+from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
+
+DETERMINISM_SEEDS = 8  # different seeds tried per (state, action) when info says deterministic
 
 
 @dataclass
@@ -54,6 +59,23 @@ def _transition_problems(info: SimulatorInfo, t: object, where: str) -> list[str
     return out
 
 
+def _outcome(t: Transition) -> tuple:
+    """What a deterministic simulator must repeat for any seed (info aside)."""
+    return (t.next_state, t.reward, t.terminal, t.failure)
+
+
+def determinism_problem(sim: Simulator, s: State, a: int, seed: int) -> str | None:
+    """A description of two seeds giving (s, a) different transitions, or None."""
+    first = _outcome(sim.sample(s, a, seed))
+    for k in range(1, DETERMINISM_SEEDS):
+        z = seed + 7919 * k
+        other = _outcome(sim.sample(s, a, z))
+        if other != first:
+            return (f"info says deterministic, but sample({s}, {a}, seed) differs between seeds {seed} and {z}: "
+                    f"{first} vs {other}")
+    return None
+
+
 def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> ConformanceReport:
     """Run the conformance checks; collect every problem rather than stop at the first."""
     report = ConformanceReport(simulator=type(sim).__name__)
@@ -77,6 +99,7 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
     check(info.reward_min <= info.reward_max, "info.reward_min exceeds info.reward_max")
     check(not info.action_names or len(info.action_names) == info.n_actions, "info.action_names must name every action or be empty")
 
+    determinism_failed = False
     for k in range(n_starts):
         z = seed + k
         s = sim.reset(z)
@@ -99,6 +122,12 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
             if not t1.terminal:
                 t3 = sim.sample(t1.next_state, a, 3 + k)
                 p.extend(_transition_problems(info, t3, f"sample({t1.next_state}, {a}, 3)"))
+            if info.deterministic and not determinism_failed:
+                for state in (s, *(() if t1.terminal else (t1.next_state,))):
+                    problem = determinism_problem(sim, state, a, 1000 * k + a)
+                    if not check(problem is None, problem or ""):
+                        determinism_failed = True  # one counterexample says it; do not repeat it
+                        break
 
     s0 = sim.reset(seed)
     for bad_action in (-1, info.n_actions):

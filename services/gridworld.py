@@ -18,11 +18,21 @@ Decisions where the paper is silent (all are parameters where that makes sense):
 * reward per step: ``-distance_weight * dist(sut', adv')``, ``puddle_penalty`` if the
   adversary ends in a puddle, ``goal_penalty`` if the SUT reaches its goal without a
   failure, ``failure_reward`` on a failure;
-* terminal: failure or the SUT at its goal (the learner enforces ``t_max``);
+* terminal: failure, the SUT at its goal, or - the paper's third condition, "reaching some
+  state where failure cannot occur" - a *dead end*: a state from which no adversary action
+  sequence of at most ``horizon`` steps can end in a failure under this fidelity's possible
+  outcomes (low: its one outcome per action; high: each agent in a puddle may move or be
+  held, so up to four outcomes). A state carries no clock, so the horizon is the fidelity's
+  own (default 20 = the paper's t_max), not the trajectory's remaining steps. The set is
+  computed exactly, once per simulator, by backward induction over all states, and
+  cached. ``dead_end_terminal = False`` turns it off (the learner still enforces ``t_max``);
+  a dead end is terminal, never a failure, and its step's info says ``dead_end``;
 * default layout: 4x4, goal (3, 3), puddles on the centre 2x2 block, which every path
   of the adversary across the grid and most SUT paths must reckon with;
 * randomness: two uniforms per step drawn from the sample's seed with splitmix64 (fast,
-  and the same in any language).
+  and the same in any language);
+* ``info`` says ``deterministic`` for the low fidelity (and for a high fidelity without
+  puddles or with ``puddle_success`` 0 or 1, where no draw matters).
 """
 from __future__ import annotations
 
@@ -70,7 +80,8 @@ class GridWorldParams:
     goal_penalty: float = -25.0
     failure_reward: float = 50.0
     initial_state: tuple[int, int, int, int] | None = None
-    horizon: int = 20  # only used to reject initial states from which no failure is reachable
+    horizon: int = 20  # a failure must be reachable within it: random starts, dead ends
+    dead_end_terminal: bool = True  # a state from which no failure is reachable is terminal
 
 
 class GridWorld:
@@ -89,6 +100,7 @@ class GridWorld:
         failure_reward: float = 50.0,
         initial_state: tuple | list | None = None,
         horizon: int = 20,
+        dead_end_terminal: bool = True,
     ) -> None:
         if fidelity not in FIDELITIES:
             raise ValueError(f"gridworld fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -110,6 +122,7 @@ class GridWorld:
             failure_reward=float(failure_reward),
             initial_state=None if initial_state is None else tuple(int(v) for v in initial_state),  # type: ignore[arg-type]
             horizon=int(horizon),
+            dead_end_terminal=bool(dead_end_terminal),
         )
         p = self.params
         for cell in (p.goal, *p.puddles):
@@ -119,6 +132,9 @@ class GridWorld:
         self._space = StateSpace(("sut_x", "sut_y", "adv_x", "adv_y"), (0,) * 4, (p.size - 1,) * 4)
         if p.initial_state is not None and not self._space.contains(p.initial_state):
             raise ValueError(f"initial_state {p.initial_state} is not a state of this grid")
+        if p.horizon < 1:
+            raise ValueError(f"horizon must be at least 1, got {p.horizon}")
+        self._can_fail: frozenset[State] | None = None  # states a failure is reachable from (lazy)
 
     # -- the Simulator protocol ------------------------------------------------------
 
@@ -135,6 +151,7 @@ class GridWorld:
             reward_max=float(best),
             action_names=ACTION_NAMES,
             description=f"{p.size}x{p.size} adversary/SUT grid world, goal {p.goal}, puddles {list(p.puddles)}",
+            deterministic=self.fidelity == "low" or not p.puddles or p.puddle_success in (0.0, 1.0),
         )
 
     def reset(self, seed: int) -> State:
@@ -165,7 +182,10 @@ class GridWorld:
                 adx, ady = 0, 0
         nsx, nsy = self._clip(sx + sdx, sy + sdy)
         nax, nay = self._clip(ax + adx, ay + ady)
-        return self._outcome((nsx, nsy, nax, nay))
+        t = self._outcome((nsx, nsy, nax, nay))
+        if self.params.dead_end_terminal and not t.terminal and self.dead_end(t.next_state):
+            t = Transition(t.next_state, t.reward, terminal=True, failure=False, info={**t.info, "dead_end": True})
+        return t
 
     # -- the model ---------------------------------------------------------------------
 
@@ -188,6 +208,43 @@ class GridWorld:
 
     def is_terminal(self, state: State) -> bool:
         return self.is_failure(state) or (state[0], state[1]) == self.params.goal
+
+    def dead_end(self, state: State) -> bool:
+        """No failure reachable from ``state`` within ``horizon`` steps (this fidelity's outcomes)."""
+        if self._can_fail is None:
+            self._can_fail = self._failure_reachable()
+        return state not in self._can_fail
+
+    def possible_steps(self, state: State, action: int) -> list[Transition]:
+        """Every transition (state, action) can have in this fidelity (puddles: move or be held)."""
+        sx, sy, ax, ay = state
+        sdx, sdy = MOVES[self.sut_action(state)]
+        adx, ady = MOVES[action]
+        sut = {(sdx, sdy)}
+        adv = {(adx, ady)}
+        if self.fidelity == "high":
+            if (sx, sy) in self._puddles and self.params.puddle_success < 1.0:
+                sut = sut | {(0, 0)} if self.params.puddle_success > 0.0 else {(0, 0)}
+            if (ax, ay) in self._puddles and self.params.puddle_success < 1.0:
+                adv = adv | {(0, 0)} if self.params.puddle_success > 0.0 else {(0, 0)}
+        return [self._outcome((*self._clip(sx + u, sy + v), *self._clip(ax + x, ay + y)))
+                for (u, v) in sorted(sut) for (x, y) in sorted(adv)]
+
+    def _failure_reachable(self) -> frozenset[State]:
+        """Backward induction: states from which some action sequence of at most ``horizon``
+        steps has a possible outcome sequence ending in a failure."""
+        n = self.params.size
+        states = [(a, b, c, d) for a in range(n) for b in range(n) for c in range(n) for d in range(n)]
+        live = [s for s in states if not self.is_terminal(s)]
+        succ = {s: [self.possible_steps(s, a) for a in range(len(MOVES))] for s in live}
+        reach: set[State] = set()
+        for _ in range(self.params.horizon):
+            new = {s for s in live if s not in reach and any(
+                t.failure or (not t.terminal and t.next_state in reach) for ts in succ[s] for t in ts)}
+            if not new:
+                break  # a fixed point: longer horizons add nothing
+            reach |= new
+        return frozenset(reach)
 
     def admissible_start(self, state: State) -> bool:
         """Rejection rule for random starts (the experiment's "obviously cannot fail" test).

@@ -113,7 +113,7 @@ def test_reset_unfinished_deletes_partial_rows_of_unfinished_trials_only(tmp_pat
         db.mark_failed(sid, "mf/r_inc=1/0", "boom")
         # rows a non-transactional writer could have left behind for the failed trial
         tid = db.conn.execute("SELECT trial_id FROM trials WHERE trial_key = 'mf/r_inc=1/0'").fetchone()[0]
-        db.conn.execute("INSERT INTO iterations VALUES (?, 1, 0, 0, 0, 0, 'low', 0, 0)", (tid,))
+        db.conn.execute("INSERT INTO iterations VALUES (?, 1, 0, 0, 0, 0, 0, 0, 'low', 0, 0)", (tid,))
         assert db.integrity() == ["1 iterations rows belong to unfinished trials"]
         assert db.reset_unfinished(sid) == 1
         assert db.trial_status(sid) == {"sf/r_inc=1/0": "done", "mf/r_inc=1/0": "pending"}

@@ -74,14 +74,16 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest (baselines: see baselines.py)."""
-    names = [f.name for f in cfg.fidelities]
-    if cfg.algorithm in ("random", "unidirectional"):
+    names, known = [f.name for f in cfg.fidelities], cfg.known_samples()
+    if cfg.algorithm in ("random", "cross-entropy", "unidirectional"):
         from mfrl.learner.baselines import make_baseline
 
-        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
+        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
+                             known_samples=known, hf_budget=cfg.hf_budget)
     if cfg.algorithm == "sf":
-        sims, names = sims[-1:], names[-1:]
-    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+        sims, names, known = sims[-1:], names[-1:], known[-1:]
+    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
+                       known_samples=known, hf_budget=cfg.hf_budget)
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
@@ -90,7 +92,7 @@ def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
     """Run cfg's search on ``sims``; the result records the config and versions."""
     s0 = initial_state(cfg, sims)
     learner = make_learner(cfg, sims)
-    result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop)
+    result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop)
     result.config = cfg.to_dict()
     result.versions = versions()
     return result

@@ -9,10 +9,10 @@ from pathlib import Path
 from typing import Sequence
 
 from mfrl.learner.campaign.build import build_simulators, run_campaign
-from mfrl.learner.campaign.config import CampaignConfig, load_config, with_overrides
+from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld
-from mfrl.learner.results import SearchResult
+from mfrl.learner.results import SearchResult, diversity
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
@@ -34,10 +34,13 @@ def summary(result: SearchResult, json_path: str | None) -> str:
     high = result.fidelities[-1]
     lines = [
         f"{result.algorithm.upper()} search: {result.iterations} iterations, seed {result.seed}, "
-        f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else ""),
+        f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else "")
+        + (f" (stopped on the HF budget of {result.hf_budget})" if result.stopped_on == "hf_budget" else ""),
         "samples: " + ", ".join(f"{k} {v}" for k, v in result.samples.items())
         + f"; plausibility checks in {high}: {result.plausibility_samples}",
         f"failure scenarios: {len(result.failures)} distinct, {len(result.plausible_failures)} plausible in {high}",
+        "plausible failures counted three ways: {sequences} (s, a, s') sequences, {paths} state paths, "
+        "{failure_states} failure states".format(**diversity(result.plausible_failures)),
     ]
     if result.first_failure_high_fidelity_samples is not None:
         lines.append(f"first plausible failure: iteration {result.first_failure_iteration}, after "
@@ -81,7 +84,7 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
 
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     names = [f.name for f in cfg.fidelities]
-    return names[-1:] if cfg.algorithm in ("sf", "random") else names
+    return names[-1:] if cfg.algorithm in HIGHEST_ONLY else names
 
 
 def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | None:
@@ -124,7 +127,7 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
 
 def _overridden(path: str | Path, args: argparse.Namespace) -> CampaignConfig:
     return with_overrides(load_config(path), seed=args.seed, iterations=args.iterations,
-                          r_inc=args.r_inc, json=args.json)
+                          r_inc=args.r_inc, json=args.json, hf_budget=args.hf_budget, temperature=args.temperature)
 
 
 def _exit_code(result: SearchResult | None) -> int:
@@ -192,7 +195,12 @@ def cmd_status(args: argparse.Namespace) -> int:
 
 def _campaign_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="override the config's seed")
-    p.add_argument("--iterations", type=int, help="override the number of search iterations")
+    p.add_argument("--iterations", type=int, help="override the number of search iterations (0: no limit, "
+                   "needs an HF budget)")
+    p.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
+                   help="stop before the highest fidelity's samples (search + plausibility checks) would exceed N")
+    p.add_argument("--temperature", type=float, help="override the softmax temperature of the action choice "
+                   "(0: the paper's greedy choice)")
     p.add_argument("--r-inc", type=float, dest="r_inc", help="override the marginal update's R_inc")
     p.add_argument("--json", help="write the result as JSON to this path")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

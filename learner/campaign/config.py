@@ -1,23 +1,26 @@
 """Campaign configuration: one TOML file, validated whole before anything runs.
 
 Every table is a typed struct that rejects unknown keys, so a typo such as ``gama`` is
-an error naming ``learner.gama`` rather than a silently ignored setting.
+an error naming ``learner.gama`` rather than a silently ignored setting. The [learner]
+table is first filled from its profile (``settings.resolve_profile``: the product defaults
+unless it says ``profile = "paper"``), so a parsed config records every value it ran with.
 """
 from __future__ import annotations
 
 import re
 import tomllib
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, Callable, Literal, TypeVar
 
 import msgspec
 
-from mfrl.learner.settings import LearnerSettings
+from mfrl.learner.settings import LearnerSettings, resolve_profile
 from mfrl.protocol.errors import ConfigError
 
 T = TypeVar("T")
 
-Algorithm = Literal["mf", "sf", "random", "unidirectional"]  # random, unidirectional: baselines
+Algorithm = Literal["mf", "sf", "random", "cross-entropy", "unidirectional"]  # the last three: baselines
+HIGHEST_ONLY = ("sf", "random", "cross-entropy")  # algorithms that use the highest fidelity alone
 
 
 class RemoteRef(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
@@ -42,8 +45,11 @@ class FidelityConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
     simulator: str | None = None  # built-in name ("gridworld") or "package.module:Class"
     options: dict[str, Any] = {}
     remote: RemoteRef | None = None
+    known_samples: int | None = None  # samples that make a pair known here (None: 1 if trusted deterministic, else m)
 
     def __post_init__(self) -> None:
+        if self.known_samples is not None and self.known_samples < 1:
+            raise ValueError(f"fidelity {self.name!r}: known_samples must be at least 1, got {self.known_samples}")
         if (self.simulator is None) == (self.remote is None):
             raise ValueError(f"fidelity {self.name!r} needs exactly one of 'simulator' or 'remote'")
         if self.remote is not None and self.options:
@@ -70,7 +76,8 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
 
     fidelities: list[FidelityConfig]
     algorithm: Algorithm = "mf"
-    iterations: int = 1000
+    iterations: int = 1000  # 0: no iteration limit (needs hf_budget)
+    hf_budget: int | None = None  # most fidelity-D samples, search and plausibility checks together
     seed: int = 0
     initial_state: list[int] | None = None  # None: reset(seed) of the highest fidelity
     rho: str | None = None  # "package.module:function" mapping (d, state) -> state of d-1
@@ -86,6 +93,10 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
             raise ValueError(f"fidelity names must be distinct, got {names}")
         if self.iterations < 0:
             raise ValueError(f"iterations must be non-negative, got {self.iterations}")
+        if self.hf_budget is not None and self.hf_budget < 0:
+            raise ValueError(f"hf_budget must be non-negative, got {self.hf_budget}")
+        if self.iterations == 0 and self.hf_budget is None:
+            raise ValueError("iterations = 0 means no iteration limit, which needs an hf_budget")
         if self.seed < 0:
             raise ValueError(f"seed must be non-negative, got {self.seed}")
         if self.algorithm in ("mf", "unidirectional") and len(self.fidelities) < 2:
@@ -93,6 +104,22 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
 
     def to_dict(self) -> dict[str, Any]:
         return msgspec.to_builtins(self)
+
+    @property
+    def iteration_limit(self) -> int | None:
+        """The search's iteration limit (None: none, the HF budget ends the run)."""
+        return self.iterations or None
+
+    def known_samples(self) -> list[int | None]:
+        """Each fidelity's configured known threshold, lowest first (None: the learner decides)."""
+        return [f.known_samples for f in self.fidelities]
+
+
+def with_profile(data: Any) -> Any:
+    """The decoded document with its [learner] table filled from its profile."""
+    if not isinstance(data, dict):
+        return data
+    return {**data, "learner": resolve_profile(data.get("learner", {}))}
 
 
 def _explain(e: msgspec.ValidationError) -> str:
@@ -114,8 +141,10 @@ def parse_struct(data: dict[str, Any], schema: type[T], source: str) -> T:
         raise ConfigError(f"{source}: {_explain(e)}") from None
 
 
-def load_toml(path: str | Path, schema: type[T], what: str = "config file") -> T:
-    """Read and validate one TOML file (a missing file or bad TOML is a ConfigError)."""
+def load_toml(path: str | Path, schema: type[T], what: str = "config file",
+              transform: Callable[[Any], Any] = lambda d: d) -> T:
+    """Read and validate one TOML file (a missing file or bad TOML is a ConfigError);
+    ``transform`` prepares the decoded document (profiles)."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -123,15 +152,15 @@ def load_toml(path: str | Path, schema: type[T], what: str = "config file") -> T
         raise ConfigError(f"{what} {str(path)!r} does not exist") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
-    return parse_struct(data, schema, str(path))
+    return parse_struct(transform(data), schema, str(path))
 
 
 def parse_config(data: dict[str, Any], source: str = "<config>") -> CampaignConfig:
-    return parse_struct(data, CampaignConfig, source)
+    return parse_struct(with_profile(data), CampaignConfig, source)
 
 
 def load_config(path: str | Path) -> CampaignConfig:
-    return load_toml(path, CampaignConfig)
+    return load_toml(path, CampaignConfig, transform=with_profile)
 
 
 def with_overrides(cfg: CampaignConfig, **overrides: Any) -> CampaignConfig:
@@ -140,8 +169,8 @@ def with_overrides(cfg: CampaignConfig, **overrides: Any) -> CampaignConfig:
     for key, value in overrides.items():
         if value is None:
             continue
-        if key == "r_inc":
-            data["learner"]["r_inc"] = value
+        if key in ("r_inc", "temperature"):
+            data["learner"][key] = value
         elif key == "json":
             data["output"]["json"] = value
         else:

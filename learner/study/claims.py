@@ -1,4 +1,8 @@
-"""The paper's claims, each judged by a criterion fixed before the full study was run."""
+"""The paper's claims, each judged by a criterion fixed before the full study was run.
+
+Every claim counts failures as distinct plausible (s, a, s') sequences (the paper's
+scenario); each criterion says so (``COUNTED``).
+"""
 from __future__ import annotations
 
 import math
@@ -9,6 +13,8 @@ import numpy as np
 from mfrl.learner.study.data import Arm, Study, at, early_iteration, paired
 from mfrl.learner.study.stats import Band, Estimate, band, mean_ci, ratio
 
+COUNTED = "failures counted as distinct plausible (s, a, s') sequences"
+
 # Fixed before the full study was run; never adjusted to the outcome.
 CRITERIA = {
     "ratio": "reproduced if at least half of the MF trials at R_inc = 0 settle in high fidelity and the mean "
@@ -17,10 +23,10 @@ CRITERIA = {
                "disjoint 95% intervals, at every R_inc; (b) 'about the same rate': over the second half of the "
                "iterations, MF's mean high-fidelity samples per iteration within a factor 1.25 of SF's, at every R_inc. "
                "Reproduced if both hold, partly if one does",
-    "efficiency": "reproduced if the peak, over the first 10% of the iterations, of the ratio of mean failures per "
+    "efficiency": f"({COUNTED}) reproduced if the peak, over the first 10% of the iterations, of the ratio of mean failures per "
                   "high-fidelity sample MF / SF (where SF's is positive) lies in [3, 12] (within a factor 2 of 6) "
                   "and at the last iteration the ratio lies in [0.67, 1.5] (parity), judged per R_inc",
-    "marginal": "reproduced if at the last iteration the mean number of failures at R_inc = 5 exceeds that at "
+    "marginal": f"({COUNTED}) reproduced if at the last iteration the mean number of failures at R_inc = 5 exceeds that at "
                 "R_inc = 0 by 7.5% to 30% (within a factor 2 of 15%) with a 95% interval of the paired difference "
                 "(same initial state and seed) above 0, for SF and for MF; for MF, also at most 10% more "
                 "high-fidelity samples ('almost no extra')",

@@ -21,7 +21,9 @@ class Arm:
     hf: np.ndarray  # cumulative high-fidelity samples (search + plausibility)
     hf_search: np.ndarray  # cumulative high-fidelity search samples only
     lf: np.ndarray  # cumulative low-fidelity samples (all lower fidelities)
-    failures: np.ndarray  # cumulative plausible distinct failure scenarios
+    failures: np.ndarray  # cumulative plausible distinct failure scenarios ((s, a, s') sequences)
+    paths: np.ndarray  # cumulative distinct state paths among the plausible failures
+    places: np.ndarray  # cumulative distinct failure states among the plausible failures
     in_high: np.ndarray  # bool: fidelity in use at the end of the iteration is the highest
     converged: np.ndarray  # bool: the iteration's trajectory was converged
     first_hf: np.ndarray  # high-fidelity samples to the first plausible failure (NaN: none)
@@ -40,7 +42,8 @@ class Arm:
 
     @property
     def label(self) -> str:
-        name = {"sf": "SF", "mf": "MF", "unidirectional": "unidirectional MF", "random": "random search"}
+        name = {"sf": "SF", "mf": "MF", "unidirectional": "unidirectional MF", "random": "random search",
+                "cross-entropy": "cross-entropy"}
         return name.get(self.algorithm, self.algorithm)
 
     def efficiency(self) -> np.ndarray:
@@ -72,7 +75,7 @@ class Study:
     failed: int
 
     def arm(self, algorithm: str, r_inc: float | None) -> Arm | None:
-        return self.arms.get((algorithm, None if algorithm == "random" else r_inc))
+        return self.arms.get((algorithm, None if algorithm in ("random", "cross-entropy") else r_inc))
 
     def r_incs(self, algorithm: str) -> list[float]:
         return sorted(r for a, r in self.arms if a == algorithm and r is not None)
@@ -91,17 +94,23 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
     hf_search = np.zeros((T, n_iter))
     lf = np.zeros((T, n_iter))
     fails = np.zeros((T, n_iter))
+    paths = np.zeros((T, n_iter))
+    places = np.zeros((T, n_iter))
+    last = np.zeros(T, dtype=np.int64)  # iterations a trial ran (fewer than n_iter: its HF budget ended it)
     in_high = np.zeros((T, n_iter), dtype=bool)
     conv = np.zeros((T, n_iter), dtype=bool)
     tops = {tid: json.loads(t["fidelities"])[-1] for tid, t in by_id.items()}
     c = db.conn
-    for tid, it, plaus, pf, fid, cv in c.execute(
-            "SELECT i.trial_id, i.iteration, i.plausibility_samples, i.plausible_failures, i.fidelity, i.converged "
+    for tid, it, plaus, pf, pp, ps, fid, cv in c.execute(
+            "SELECT i.trial_id, i.iteration, i.plausibility_samples, i.plausible_failures, i.plausible_paths, "
+            "i.plausible_failure_states, i.fidelity, i.converged "
             "FROM iterations i JOIN trials t ON t.trial_id = i.trial_id WHERE t.study_id = ? AND t.status = 'done'",
             (sid,)):
         k, j = pos[tid], it - 1
         hf[k, j] += plaus
         fails[k, j] = pf
+        paths[k, j], places[k, j] = pp, ps
+        last[k] = max(last[k], it)
         in_high[k, j] = fid == tops[tid]
         conv[k, j] = bool(cv)
     for tid, it, fid, n in c.execute(
@@ -112,6 +121,11 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
             hf_search[pos[tid], it - 1] = n
         else:
             lf[pos[tid], it - 1] += n
+    # A trial its HF budget ended early keeps its final counts for the iterations it did not run.
+    for k in np.flatnonzero((last < n_iter) & (last > 0)):
+        j = last[k]
+        for curve in (hf, hf_search, lf, fails, paths, places):  # not in_high, converged: it did not settle
+            curve[k, j:] = curve[k, j - 1]
     ends: dict[int, set] = {tid: set() for tid in ids}
     for tid, steps in c.execute(
             "SELECT f.trial_id, f.steps FROM failures f JOIN trials t ON t.trial_id = f.trial_id "
@@ -129,7 +143,7 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
     for key, tids in groups.items():
         rows = [pos[i] for i in tids]
         arms[key] = Arm(key[0], key[1], np.array([by_id[i]["trial_index"] for i in tids]), hf[rows], hf_search[rows], lf[rows],
-                        fails[rows], in_high[rows], conv[rows], col(tids, "first_failure_high_fidelity_samples"),
+                        fails[rows], paths[rows], places[rows], in_high[rows], conv[rows], col(tids, "first_failure_high_fidelity_samples"),
                         col(tids, "first_failure_wall_s"), col(tids, "first_failure_iteration"),
                         col(tids, "wall_time_s"), np.array([len(ends[i]) for i in tids], dtype=float))
     status = db.trial_status(sid)

@@ -4,8 +4,10 @@ Tables (``SCHEMA``): ``studies`` (effective config, versions, seed), ``runs`` (e
 invocation of a study, for the record), ``trials`` (one row per trial: algorithm, R_inc,
 trial index, initial state, seed, status and a summary), ``iterations`` and
 ``iteration_samples`` (the per-iteration log: cumulative samples per fidelity, failures,
-distinct and plausible failure scenarios, fidelity in use) and ``failures`` (every distinct
-failure scenario with its steps).
+distinct and plausible failure scenarios, the plausible ones' distinct state paths and
+failure states, fidelity in use) and ``failures`` (every distinct failure scenario with its
+steps). Schema 2 (issue 9) added the diversity counts, ``stopped_on``, ``hf_budget`` and
+``unchecked``; a schema-1 database is refused with a message saying so.
 
 Consistency under a kill: a trial's row turns ``done`` in the same transaction that
 inserts all its iterations and failures, so a trial is either complete or has no child
@@ -29,10 +31,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step
+from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, diversity
 from mfrl.protocol.errors import MfrlError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (
@@ -76,12 +78,16 @@ CREATE TABLE IF NOT EXISTS trials (
     plausibility_samples INTEGER,
     high_fidelity_samples INTEGER,      -- search samples of the highest fidelity + plausibility samples
     distinct_failures INTEGER,
-    plausible_failures INTEGER,
+    plausible_failures INTEGER,         -- distinct plausible (s, a, s') sequences
+    plausible_paths INTEGER,            -- distinct state paths among them
+    plausible_failure_states INTEGER,   -- distinct failure states among them
     first_failure_high_fidelity_samples INTEGER,
     first_failure_iteration INTEGER,
     first_failure_wall_s REAL,
     wall_time_s   REAL,
     stopped_early INTEGER,
+    stopped_on    TEXT,                 -- iterations | hf_budget | signal | error
+    hf_budget     INTEGER,              -- NULL: no HF budget
     error         TEXT,
     finished_at   TEXT,
     UNIQUE (study_id, trial_key)
@@ -93,6 +99,8 @@ CREATE TABLE IF NOT EXISTS iterations (
     failures   INTEGER NOT NULL,        -- iterations so far that ended in a failure
     distinct_failures  INTEGER NOT NULL,
     plausible_failures INTEGER NOT NULL,
+    plausible_paths    INTEGER NOT NULL,
+    plausible_failure_states INTEGER NOT NULL,
     fidelity   TEXT NOT NULL,           -- fidelity in use at the end of the iteration
     converged  INTEGER NOT NULL,
     failed     INTEGER NOT NULL,
@@ -114,6 +122,7 @@ CREATE TABLE IF NOT EXISTS failures (
     length    INTEGER NOT NULL,
     fidelities TEXT NOT NULL,           -- JSON list of the fidelities its steps came from
     implausible_steps TEXT NOT NULL,    -- JSON list of step indices
+    unchecked INTEGER NOT NULL,         -- the HF budget cut its plausibility check
     steps     TEXT NOT NULL,            -- JSON [[state], action, [next_state], reward, fidelity, failure]
     PRIMARY KEY (trial_id, scenario)
 ) WITHOUT ROWID;
@@ -289,35 +298,40 @@ class StudyDB:
     def write_trial(self, study_id: int, key: str, result: SearchResult, run_id: int | None = None) -> None:
         """Store a finished trial: its metrics, its failures and status 'done', in one transaction."""
         high = result.fidelities[-1]
+        plausible = diversity(result.plausible_failures)
         with self.transaction() as c:
             tid = self._trial_id(c, study_id, key)
             for table in _CHILD_TABLES:  # nothing should be there; never count a trial twice
                 c.execute(f"DELETE FROM {table} WHERE trial_id = ?", (tid,))
             c.executemany(
-                "INSERT INTO iterations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO iterations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(tid, r.iteration, r.plausibility_samples, r.failures, r.distinct_failures, r.plausible_failures,
-                  r.fidelity, int(r.converged), int(r.failed)) for r in result.log])
+                  r.plausible_paths, r.plausible_failure_states, r.fidelity, int(r.converged), int(r.failed))
+                 for r in result.log])
             c.executemany(
                 "INSERT INTO iteration_samples VALUES (?, ?, ?, ?)",
                 [(tid, r.iteration, name, n) for r in result.log for name, n in r.samples.items()])
             c.executemany(
-                "INSERT INTO failures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO failures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(tid, i, f.first_found_at_iteration, f.times_found, int(f.plausible), len(f.steps),
                   json.dumps(sorted({s.fidelity for s in f.steps})), json.dumps(list(f.implausible_steps)),
+                  int(f.unchecked),
                   json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure]
                               for s in f.steps]))
                  for i, f in enumerate(result.failures)])
             c.execute("""
                 UPDATE trials SET status = 'done', run_id = ?, fidelities = ?, iterations = ?, samples = ?,
                     plausibility_samples = ?, high_fidelity_samples = ?, distinct_failures = ?, plausible_failures = ?,
+                    plausible_paths = ?, plausible_failure_states = ?,
                     first_failure_high_fidelity_samples = ?, first_failure_iteration = ?, first_failure_wall_s = ?,
-                    wall_time_s = ?, stopped_early = ?, error = NULL, finished_at = ?
+                    wall_time_s = ?, stopped_early = ?, stopped_on = ?, hf_budget = ?, error = NULL, finished_at = ?
                 WHERE trial_id = ?""",
                 (run_id, json.dumps(result.fidelities), result.iterations, json.dumps(result.samples),
                  result.plausibility_samples, result.samples[high] + result.plausibility_samples,
-                 len(result.failures), len(result.plausible_failures), result.first_failure_high_fidelity_samples,
+                 len(result.failures), plausible["sequences"], plausible["paths"], plausible["failure_states"],
+                 result.first_failure_high_fidelity_samples,
                  result.first_failure_iteration, result.first_failure_wall_s, result.wall_time_s,
-                 int(result.stopped_early), now(), tid))
+                 int(result.stopped_early), result.stopped_on, result.hf_budget, now(), tid))
 
     def mark_failed(self, study_id: int, key: str, error: str, run_id: int | None = None) -> None:
         with self.transaction() as c:
@@ -331,7 +345,7 @@ class StudyDB:
         row = c.execute("""
             SELECT trial_id, algorithm, iterations, seed, initial_state, fidelities, samples, plausibility_samples,
                    first_failure_high_fidelity_samples, first_failure_iteration, first_failure_wall_s,
-                   wall_time_s, stopped_early, status
+                   wall_time_s, stopped_early, status, stopped_on, hf_budget
             FROM trials WHERE study_id = ? AND trial_key = ?""", (study_id, key)).fetchone()
         if row is None:
             raise DatabaseError(f"study {study_id} has no trial {key!r}")
@@ -345,23 +359,26 @@ class StudyDB:
         fidelities = json.loads(row[5])
         log = [IterationRecord(iteration=r[0], samples={f: samples[r[0]][f] for f in fidelities if f in samples[r[0]]},
                                plausibility_samples=r[1], failures=r[2], distinct_failures=r[3],
-                               plausible_failures=r[4], fidelity=r[5], converged=bool(r[6]), failed=bool(r[7]))
+                               plausible_failures=r[4], fidelity=r[5], converged=bool(r[6]), failed=bool(r[7]),
+                               plausible_paths=r[8], plausible_failure_states=r[9])
                for r in c.execute("SELECT iteration, plausibility_samples, failures, distinct_failures, "
-                                  "plausible_failures, fidelity, converged, failed FROM iterations WHERE trial_id = ? "
+                                  "plausible_failures, fidelity, converged, failed, plausible_paths, "
+                                  "plausible_failure_states FROM iterations WHERE trial_id = ? "
                                   "ORDER BY iteration", (tid,))]
         failures = []
-        for first, times, plausible, implausible, steps in c.execute(
-                "SELECT first_found_at_iteration, times_found, plausible, implausible_steps, steps FROM failures "
-                "WHERE trial_id = ? ORDER BY scenario", (tid,)):
+        for first, times, plausible, implausible, unchecked, steps in c.execute(
+                "SELECT first_found_at_iteration, times_found, plausible, implausible_steps, unchecked, steps "
+                "FROM failures WHERE trial_id = ? ORDER BY scenario", (tid,)):
             failures.append(FailureScenario(
                 steps=[Step(tuple(s), a, tuple(sn), r, fid, bool(fail)) for s, a, sn, r, fid, fail in json.loads(steps)],
                 first_found_at_iteration=first, plausible=bool(plausible), times_found=times,
-                implausible_steps=json.loads(implausible)))
+                implausible_steps=json.loads(implausible), unchecked=bool(unchecked)))
         return SearchResult(
             algorithm=row[1], iterations=row[2], seed=row[3], initial_state=tuple(json.loads(row[4])),
             fidelities=fidelities, samples=json.loads(row[6]), plausibility_samples=row[7], failures=failures,
             first_failure_high_fidelity_samples=row[8], first_failure_iteration=row[9], log=log,
-            first_failure_wall_s=row[10], wall_time_s=row[11], stopped_early=bool(row[12]))
+            first_failure_wall_s=row[10], wall_time_s=row[11], stopped_early=bool(row[12]), stopped_on=row[14],
+            hf_budget=row[15])
 
     def trials(self, study_id: int, status: str | None = None) -> list[dict[str, Any]]:
         sql = "SELECT * FROM trials WHERE study_id = ?" + (" AND status = ?" if status else "") + " ORDER BY trial_id"

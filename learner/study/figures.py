@@ -86,10 +86,11 @@ def figures(st: Study, out: Path) -> dict[str, Path]:
     if not compare:
         rs = sorted({r for a, r in st.arms if r is not None})
         compare = sorted({rs[0], rs[-1]}) if rs else []
-    algs_all = [a for a in ("mf", "sf", "unidirectional", "random") if any(k[0] == a for k in st.arms)]
+    algs_all = [a for a in ("mf", "sf", "unidirectional", "random", "cross-entropy") if any(k[0] == a for k in st.arms)]
     if algs_all and (compare or "random" in algs_all):
         cols = compare or [None]
-        style = {"mf": ("C0", "-"), "sf": ("C3", "-"), "unidirectional": ("C2", "--"), "random": ("C7", ":")}
+        style = {"mf": ("C0", "-"), "sf": ("C3", "-"), "unidirectional": ("C2", "--"), "random": ("C7", ":"),
+                 "cross-entropy": ("C1", "-.")}
         metrics = [("hf", "high-fidelity samples"), ("failures", "plausible failure scenarios"),
                    ("efficiency", "failures per high-fidelity sample")]
         fig, axes = plt.subplots(len(metrics), len(cols), figsize=(5.2 * len(cols), 3.2 * len(metrics)),

@@ -17,7 +17,10 @@ Definitions (the same for every algorithm):
   plus plausibility-check samples (both cost a high-fidelity simulation);
 * low-fidelity samples: search samples of every lower fidelity;
 * failures: distinct failure scenarios found so far that passed the plausibility check in
-  the highest fidelity (``plausible_failures`` of the per-iteration log);
+  the highest fidelity (``plausible_failures`` of the per-iteration log), counted three
+  ways: distinct (s, a, s') sequences (the paper's scenario, and what "failures" means in
+  the claims unless a claim says otherwise), distinct state paths (actions aside) and
+  distinct failure states (where the failure happened);
 * failures per high-fidelity sample: per trial, failures / high-fidelity samples, then the
   mean over trials (undefined, and left out, where a trial has no high-fidelity sample);
 * settled (the paper's "converged" / "optimal high-fidelity policy found"): a trial is
@@ -53,11 +56,13 @@ def baseline_paragraph(st: Study) -> str:
     rows = []
     for r in (0.0, 5.0):
         bits = []
-        for alg in ("mf", "sf", "unidirectional", "random"):
+        for alg in ("mf", "sf", "unidirectional", "random", "cross-entropy"):
             arm = st.arm(alg, r)
             if arm is None:
                 continue
-            bits.append(f"{arm.label} {mean_ci(at(arm.failures, n_it)).format()} failures with "
+            bits.append(f"{arm.label} {mean_ci(at(arm.failures, n_it)).format()} failures "
+                        f"({mean_ci(at(arm.paths, n_it)).format()} state paths, "
+                        f"{mean_ci(at(arm.places, n_it)).format()} failure states) with "
                         f"{mean_ci(at(arm.hf, n_it)).format()} high-fidelity samples")
         if bits:
             rows.append(f"At R_inc = {r:g} after {n_it} iterations: " + "; ".join(bits) + ".")
@@ -94,7 +99,9 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
              + ". Versions: " + ", ".join(f"{k} {v}" for k, v in st.row.versions.items() if k != "platform")
              + f"; {st.row.versions.get('platform', platform.platform())}.", "",
              "Definitions: high-fidelity samples count every call to the highest fidelity (search and "
-             "plausibility checks); failures are distinct failure scenarios that passed the plausibility check; "
+             "plausibility checks); failures are distinct failure scenarios that passed the plausibility check, "
+             "counted as (s, a, s') sequences (the paper's scenario; every claim below uses this count), as state "
+             "paths (the states visited, actions aside) and as failure states (where the failure happened); "
              "failures per high-fidelity sample are per-trial ratios averaged over trials; intervals are 95% "
              "Student-t intervals over trials. Initial states are drawn per trial index (uniform, with the "
              "grid world's rejection rule) and shared by all algorithms and R_inc values of that index, and so are "

@@ -49,6 +49,7 @@ from mfrl.learner.campaign.config import (
     FidelityConfig,
     load_toml,
     parse_struct,
+    with_profile,
 )
 from mfrl.learner.results import SearchResult, versions
 from mfrl.learner.seeding import derived_seed
@@ -66,7 +67,8 @@ class StudySettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_
     name: str = "study"
     seed: int = 0
     trials: int = 25  # Monte Carlo trials per (algorithm, R_inc)
-    iterations: int = 1000  # search iterations per trial
+    iterations: int = 1000  # search iterations per trial (with hf_budget: the most per trial)
+    hf_budget: int | None = None  # most fidelity-D samples per trial, search and plausibility together
     r_inc: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.25, 1.0, 2.0, 5.0])  # sf, mf, unidirectional
     algorithms: list[Algorithm] = msgspec.field(default_factory=lambda: ["sf", "mf", "unidirectional", "random"])
     high_fidelity_delay_s: float = 0.0  # wall-time cost of one high-fidelity sample (CostlySimulator)
@@ -77,6 +79,7 @@ class StudySettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_
             (self.seed >= 0, f"seed must be non-negative, got {self.seed}"),
             (self.trials >= 1, f"trials must be at least 1, got {self.trials}"),
             (self.iterations >= 1, f"iterations must be at least 1, got {self.iterations}"),
+            (self.hf_budget is None or self.hf_budget >= 0, f"hf_budget must be non-negative, got {self.hf_budget}"),
             (bool(self.algorithms), "algorithms must not be empty"),
             (len(set(self.algorithms)) == len(self.algorithms), f"algorithms repeat: {self.algorithms}"),
             (all(r >= 0 for r in self.r_inc), f"r_inc values must be non-negative, got {self.r_inc}"),
@@ -125,11 +128,11 @@ class StudyConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_on
 
 
 def parse_study_config(data: dict[str, Any], source: str = "<study config>") -> StudyConfig:
-    return parse_struct(data, StudyConfig, source)
+    return parse_struct(with_profile(data), StudyConfig, source)
 
 
 def load_study_config(path: str | Path) -> StudyConfig:
-    return load_toml(path, StudyConfig, "study config")
+    return load_toml(path, StudyConfig, "study config", transform=with_profile)
 
 
 def with_study_overrides(cfg: StudyConfig, **overrides: Any) -> StudyConfig:
@@ -191,7 +194,7 @@ def campaign_for(cfg: StudyConfig, spec: TrialSpec) -> CampaignConfig:
     """The single campaign this trial is (``mfrl-learner run`` of it gives the same result)."""
     learner = msgspec.structs.replace(cfg.learner, r_inc=spec.r_inc or 0.0)
     return CampaignConfig(fidelities=cfg.fidelities, algorithm=spec.algorithm, iterations=cfg.study.iterations,
-                          seed=spec.seed, initial_state=list(spec.initial_state), rho=cfg.rho, learner=learner)
+                          hf_budget=cfg.study.hf_budget, seed=spec.seed, initial_state=list(spec.initial_state), rho=cfg.rho, learner=learner)
 
 
 def run_trial(cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
@@ -203,7 +206,7 @@ def run_trial(cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
 
         sims[-1] = CostlySimulator(sims[-1], cfg.study.high_fidelity_delay_s)
     learner = make_learner(campaign, sims)
-    return learner.search(tuple(spec.initial_state), campaign.iterations)
+    return learner.search(tuple(spec.initial_state), campaign.iteration_limit)
 
 
 # -- the runner ---------------------------------------------------------------------------

@@ -12,7 +12,10 @@ TABLE_ITERATIONS = (10, 50, 100, 500, 1000)
 # -- tables and report --------------------------------------------------------------------
 
 METRICS = (("high-fidelity samples", "hf"), ("low-fidelity samples", "lf"), ("high/low sample ratio", "hf_lf_ratio"),
-           ("plausible failure scenarios", "failures"), ("failures per high-fidelity sample", "efficiency"))
+           ("plausible failure scenarios", "failures"),
+           ("plausible failures: distinct state paths", "paths"),
+           ("plausible failures: distinct failure states", "places"),
+           ("failures per high-fidelity sample", "efficiency"))
 
 
 def _metric(arm: Arm, metric: str) -> np.ndarray:
@@ -20,7 +23,7 @@ def _metric(arm: Arm, metric: str) -> np.ndarray:
 
 
 def arm_order(st: Study) -> list[Arm]:
-    order = {"sf": 0, "mf": 1, "unidirectional": 2, "random": 3}
+    order = {"sf": 0, "mf": 1, "unidirectional": 2, "random": 3, "cross-entropy": 4}
     return [st.arms[k] for k in sorted(st.arms, key=lambda k: (order.get(k[0], 9), k[1] or 0.0))]
 
 
@@ -34,7 +37,7 @@ def metric_table(st: Study, metric: str, arms: list[Arm] | None = None) -> str:
     head = "| algorithm | R_inc | n | " + " | ".join(f"it {i}" for i in its) + " |"
     lines = [head, "|" + " --- |" * (3 + len(its))]
     for arm in arms or arm_order(st):
-        if metric in ("lf", "hf_lf_ratio") and arm.algorithm in ("sf", "random"):
+        if metric in ("lf", "hf_lf_ratio") and arm.algorithm in ("sf", "random", "cross-entropy"):
             continue
         values = _metric(arm, metric)
         cells = [mean_ci(at(values, i)).format() for i in its]
