@@ -35,3 +35,36 @@ class Chain:
         reward = float(self.rewards.get(state[0], [0.0] * self.n_actions)[action])
         failure = self.failure_at is not None and t == self.failure_at
         return Transition((t,), reward, terminal=failure or t >= self.end, failure=failure)
+
+
+class Scripted:
+    """A fidelity given as a table: ``table[(t, a)]`` is a list of outcomes ``(next t, reward)``
+    or ``(next t, reward, "end" | "fail")``; the k-th call of a pair (search and
+    plausibility calls alike) returns outcome k modulo the list's length, so every run
+    can be traced by hand. States are (t,). Unlisted pairs are refused. Records every call.
+    """
+
+    def __init__(self, fidelity: str, table: dict, n_actions: int = 2, reward_max: float = 10.0,
+                 reward_min: float = 0.0) -> None:
+        self.fidelity, self.table, self.n_actions = fidelity, table, n_actions
+        self.reward_min, self.reward_max = reward_min, reward_max
+        self.calls: list[tuple[State, int]] = []
+        self._count: dict[tuple[int, int], int] = {}
+
+    def info(self) -> SimulatorInfo:
+        return SimulatorInfo("scripted", self.fidelity, StateSpace(("t",), (0,), (999,)), self.n_actions,
+                             self.reward_min, self.reward_max)
+
+    def reset(self, seed: int) -> State:
+        return (0,)
+
+    def sample(self, state: State, action: int, seed: int) -> Transition:
+        key = (state[0], action)
+        if key not in self.table:
+            raise InvalidRequest(f"scripted {self.fidelity}: no outcome for {key}")
+        self.calls.append((state, action))
+        k = self._count[key] = self._count.get(key, 0) + 1
+        outcomes = self.table[key]
+        nxt, reward, *flag = outcomes[(k - 1) % len(outcomes)]
+        failure = flag == ["fail"]
+        return Transition((nxt,), float(reward), terminal=failure or flag == ["end"], failure=failure)
