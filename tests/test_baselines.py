@@ -62,8 +62,12 @@ def test_every_algorithm_counts_every_simulator_call_the_same_way(algorithm, r_i
     for a, b in zip(result.log, result.log[1:]):
         assert all(b.samples[k] >= a.samples[k] for k in a.samples)
         assert b.distinct_failures >= a.distinct_failures
-    if result.first_failure_high_fidelity_samples is not None:
-        assert result.first_failure_high_fidelity_samples <= high.calls
+    # the first plausible failure, read off the log: the first iteration that ends with one;
+    # no sample is drawn between the check that finds it and that iteration's log line
+    first = next(r for r in result.log if r.plausible_failures)
+    assert result.first_failure_iteration == first.iteration
+    assert result.first_failure_high_fidelity_samples == first.samples["high"] + first.plausibility_samples
+    assert first.failures >= 1 and all(r.plausible_failures == 0 for r in result.log[: first.iteration - 1])
 
 
 def test_random_search_acts_uniformly_in_high_fidelity_and_learns_nothing():

@@ -48,7 +48,7 @@ def test_fidelities_that_differ_by_more_than_beta_fall_back_to_r_max():
     q1, unknown, rows = unknown_values_at_high(l)
     assert not l.in_fidelity[1] and l.gap[1] > 1.0
     assert unknown.any()
-    np.testing.assert_allclose(q1[unknown], l.v_max)
+    np.testing.assert_allclose(q1[unknown], 1000.0)  # R_max / (1 - gamma) = 50 / 0.05
     # the same learner with a loose beta stays in fidelity
     l2 = learner(high_reward=50.0, beta=5000.0)
     run_until_high_knows_something(l2)
@@ -83,14 +83,19 @@ def test_a_non_identity_rho_is_used_for_the_heuristic_and_grows_the_state_index(
     low, high = Chain("low", end=60, size=400), Chain("high", end=60, size=400)
     settings = LearnerSettings(epsilon=1.0, delta=0.5, m_known=2, m_unknown=2, t_max=60)
     l = MFRLFalsify([low, high], ["low", "high"], settings, seed=0, rho=rho)
-    result = l.search((0,), 20)
-    assert len(l.K.states) > 64 and result.iterations == 20
+    # two iterations: low learns the chain; high learns a few pairs and leaves most unknown
+    result = l.search((0,), 2)
+    assert len(l.K.states) > 64 and result.iterations == 2
     q1 = l.plan(1)
     rows = len(l.K.states)
     high_states = [i for i, s in enumerate(l.K.states.states) if s[0] < 200]
     unknown = [(i, a) for i in high_states for a in range(l.A) if l.K.source(1)[i, a] < 0]
     assert unknown
+    # low never visits the coarse states: Q0 there is R_max / (1 - gamma) = 1 / 0.05 = 20,
+    # so each unknown high pair is worth 20 + beta = 1270 - and not Q0 of the high state
+    # itself, which low did visit and values lower (reward 0 along the chain)
     for i, a in unknown:
-        j = l.K.states.get(rho(1, l.K.states.states[i]))
-        assert q1[i, a] == pytest.approx(l.Q[0][j, a] + l.beta[0])
-    assert q1.shape[0] >= rows
+        assert q1[i, a] == pytest.approx(1270.0)
+    visited = [i for i, a in unknown if l.K.levels[0].count[i].any()]
+    assert visited and all(l.Q[0][i, 0] < 20.0 for i in visited)
+    assert rows <= 128 and q1.shape == (128, 1)  # grown once: 64 -> 128 rows

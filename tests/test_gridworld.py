@@ -115,3 +115,71 @@ def test_conformance_checker_catches_a_stateful_simulator():
 
     report = check_simulator(Stateful())
     assert not report.ok and any("different transitions" in p for p in report.problems)
+
+
+# Known answers of the generator, from a 12-line C program (Vigna's splitmix64: add
+# 0x9E3779B97F4A7C15, then the two xor-shift-multiply rounds and a final xor-shift; the
+# grid world chains it, x_{k+1} = splitmix64(x_k)):
+#   seed 0: 16294208416658607535 12035550249420947055 2558736989570252433
+#   seed 7: 7191089600892374487 13309476754707697221 11241344834629033336
+#   seed 2^64 - 1: 16490336266968443936 6755974106381971767 18159682518515982810
+#   uniforms of seed 7: (7191089600892374487 >> 11) / 2^53 = 3511274219185729 / 2^53, then
+#   6498767946634617 / 2^53, i.e. 0.38982974839127149 and 0.72150818060497024.
+SPLITMIX = {0: [16294208416658607535, 12035550249420947055, 2558736989570252433],
+            7: [7191089600892374487, 13309476754707697221, 11241344834629033336],
+            2**64 - 1: [16490336266968443936, 6755974106381971767, 18159682518515982810]}
+
+
+def test_splitmix64_gives_the_published_outputs():
+    from mfrl.services.gridworld import splitmix64, uniforms
+    for seed, outputs in SPLITMIX.items():
+        x, got = seed, []
+        for _ in range(3):
+            x = splitmix64(x)
+            got.append(x)
+        assert got == outputs, seed
+    assert uniforms(7, 2) == [3511274219185729 / 2**53, 6498767946634617 / 2**53]
+    assert uniforms(7 + 2**64, 1) == uniforms(7, 1)  # seeds are taken modulo 2^64
+
+
+def test_puddles_use_the_first_uniform_for_the_sut_and_the_second_for_the_adversary():
+    # seed 7 draws u_sut = 0.390, u_adv = 0.722. Both agents in puddles: SUT (1, 1) heads
+    # N to (1, 2), the adversary (2, 2) moves N to (2, 3); a puddle lets a move through
+    # when u < puddle_success.
+    for success, nxt, reward in ((0.2, (1, 1, 2, 2), -2.0 - 5.0),   # both stay
+                                 (0.5, (1, 2, 2, 2), -1.0 - 5.0),   # only the SUT moves
+                                 (0.8, (1, 2, 2, 3), -2.0)):        # both move
+        t = GridWorld("high", puddle_success=success).sample((1, 1, 2, 2), N, 7)
+        assert (t.next_state, t.reward, t.terminal) == (nxt, reward, False), success
+
+
+def test_random_start_of_seed_0_is_the_third_draw():
+    # draws of seed 0 mod 256 = 175, 111, 145: (3, 3, 2, 2) and (3, 3, 2, 1) have the SUT
+    # at its goal (rejected), (1, 0, 1, 2) is admissible
+    assert GridWorld("high").reset(0) == (1, 0, 1, 2)
+
+
+def test_adjacent_is_not_a_failure_and_the_goal_ends_the_episode():
+    g = GridWorld("low")
+    for adjacent in ((0, 0, 1, 0), (0, 0, 0, 1), (2, 3, 3, 3), (3, 2, 3, 3)):
+        assert not g.is_failure(adjacent) and not g.is_terminal(adjacent), adjacent
+    assert g.is_failure((1, 2, 1, 2)) and g.is_terminal((1, 2, 1, 2))
+    assert g.is_terminal((3, 3, 2, 3)) and not g.is_failure((3, 3, 2, 3))
+    # SUT (3, 2) steps N onto its goal, the adversary next to it stays: terminal, not a failure;
+    # distance |3-2| + |3-2| = 2, adversary in the puddle (2, 2): -2 - 5 - 25
+    t = g.sample((3, 2, 2, 2), STAY, 0)
+    assert (t.next_state, t.reward, t.terminal, t.failure) == ((3, 3, 2, 2), -32.0, True, False)
+    # the adversary next to the SUT blocks its way: SUT (0, 0) cannot go E into (1, 0), goes N;
+    # the adversary moves W into (0, 0), which the SUT just left: they do not meet
+    t = g.sample((0, 0, 1, 0), W, 0)
+    assert (t.next_state, t.reward, t.failure, t.terminal) == ((0, 1, 0, 0), -1.0, False, False)
+    # the adversary steps where the SUT goes: a failure
+    t = g.sample((0, 0, 1, 1), W, 0)
+    assert t.next_state == (0, 1, 0, 1) and t.failure and t.terminal
+
+
+def test_distance_weight_scales_the_distance_term_and_the_bounds():
+    g = GridWorld("low", distance_weight=2.5)
+    t = g.sample((0, 0, 3, 0), STAY, 0)  # distance 4 after the SUT's move N
+    assert t.reward == -10.0
+    assert g.info().reward_min == -2.5 * 6 - 5.0 - 25.0 and g.info().reward_max == 50.0

@@ -53,3 +53,34 @@ def test_knowledge_base_passes_knowledge_down_and_grows():
     assert src[5, 0] == 1 and src[7, 1] == 0 and src[0, 0] == -1
     assert kb.source(1)[7, 1] == -1
     assert kb.shaping.shape[0] == kb.capacity and not kb.shaping.any()
+
+
+def test_growing_past_the_first_capacity_keeps_every_row():
+    kb = KnowledgeBase(n_fidelities=2, n_actions=2, m=3)
+    for i in range(64):
+        kb.index((i,))
+    kb.levels[0].update(63, 1, 0, -2.0, False)  # the last row of the first 64
+    kb.levels[1].update(0, 0, 63, 4.0, True)
+    kb.shaping[63, 1] = -0.5
+    assert kb.capacity == 64
+    assert kb.index((64,)) == 64 and kb.capacity == 128  # doubled once
+    for k in kb.levels:
+        assert k.count.shape == (128, 2) and k.reward_sum.shape == (128, 2)
+    assert kb.levels[0].count[63, 1] == 1 and kb.levels[0].reward_sum[63, 1] == -2.0
+    assert kb.levels[1].count[0, 0] == 1 and kb.levels[1].reward_sum[0, 0] == 4.0
+    assert kb.shaping[63, 1] == -0.5 and kb.shaping[64:].sum() == 0.0
+    assert kb.levels[0].count[64:].sum() == 0
+    assert kb.levels[1].t_hat(0, 0) == {(63, True): 1.0}
+
+
+def test_outcome_slots_grow_past_their_first_capacity():
+    k = Knowledge(n_actions=1, m=1000)
+    for j in range(130):  # 130 distinct outcomes of one pair: slots grow 64 -> 128 -> 256
+        k.update(0, 0, j, float(j), j % 2 == 0)
+    assert k.n_outcomes == 130 and k.out_pair.shape[0] == 256
+    pair, nxt, term, count = k.outcomes()
+    assert list(nxt) == list(range(130)) and list(term) == [j % 2 == 0 for j in range(130)]
+    assert count.tolist() == [1] * 130 and pair.tolist() == [0] * 130
+    assert k.t_hat(0, 0)[(63, False)] == 1 / 130 and k.t_hat(0, 0)[(64, True)] == 1 / 130
+    assert k.r_hat(1)[0, 0] == sum(range(130)) / 130
+    assert k.observed(0, 0, 129) and not k.observed(0, 0, 130)

@@ -94,6 +94,9 @@ def test_warm_start_reaches_the_same_fixed_point_in_fewer_sweeps():
 
 
 def test_marginal_is_best_minus_second_best():
-    assert marginal(np.array([1.0, 5.0, 3.0])) == pytest.approx(2.0)
+    # best - second = 1, second - lowest = 3, best - lowest = 4: only the first is right
+    assert marginal(np.array([1.0, 5.0, 4.0])) == pytest.approx(1.0)
+    assert marginal(np.array([4.0, 1.0, 5.0])) == pytest.approx(1.0)
+    assert marginal(np.array([-3.0, -1.0, -2.0])) == pytest.approx(1.0)
     assert marginal(np.array([4.0, 4.0])) == 0.0
     assert marginal(np.array([7.0])) == 0.0

@@ -1,8 +1,11 @@
 """isPlausible: a failure relying on a transition the high fidelity cannot make is rejected."""
+import numpy as np
+
 from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.plausibility import PlausibilityChecker
 from mfrl.learner.results import Step
+from mfrl.learner.seeding import derived_seed
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.simulator import SimulatorInfo, StateSpace, Transition
 from mfrl.services.gridworld import uniforms
@@ -66,17 +69,50 @@ def test_steps_sampled_or_observed_in_high_fidelity_cost_no_samples():
     assert check.samples == 0 and high.calls == 0
 
 
+class Rare(Teleport):
+    """High fidelity whose action 0 at t = 1 reaches 2 on its 4th call only (else stays);
+    records the seeds it is asked with."""
+
+    def __init__(self):
+        super().__init__("high")
+        self.seeds, self.rare_calls = [], 0
+
+    def sample(self, state, action, seed):
+        self.seeds.append(seed)
+        if state == (1,) and action == 0:
+            self.rare_calls += 1
+            nxt = 2 if self.rare_calls == 4 else 1
+            return Transition((nxt,), 0.0, terminal=False, failure=False)
+        return super().sample(state, action, seed)
+
+
 def test_rare_stochastic_transition_is_found_and_verdicts_are_cached():
-    high = Teleport("high", coin=True)
+    high = Rare()
     check, _ = checker(high)
     step = Step((1,), 0, (2,), 0.0, "low")
     assert check.check([step]) == []
-    used = check.samples
-    assert 1 <= used <= 20
-    assert check.check([step]) == [] and check.samples == used  # cached draws: no new samples
-    # a verdict does not depend on when it is asked: a fresh checker gives the same answer
-    check2, _ = checker(Teleport("high", coin=True))
-    assert check2.check([step]) == [] and check2.samples == used
+    assert check.samples == 4  # draws 1, 1, 1, then 2
+    assert check.check([step]) == [] and check.samples == 4  # cached draws: no new samples
+    # the same pair with another next state reuses the draws: (1) was drawn, (3) never is
+    assert check.check([Step((1,), 0, (1,), 0.0, "low")]) == [] and check.samples == 4
+    assert check.check([Step((1,), 0, (3,), 0.0, "low")]) == [0] and check.samples == 20
+    # seeds depend on (run seed, state, action, draw number) only: the k-th draw of (1, 0)
+    # has the seed derived from (7, plausibility, zigzag(1) = 2, 0, k), whatever was asked before
+    assert high.seeds[:4] == [derived_seed(7, "plausibility", 2, 0, k) for k in range(4)]
+    assert len(set(high.seeds)) == 20
+    other = Rare()
+    check2, _ = checker(other)
+    assert check2.check([Step((0,), 0, (1,), 0.0, "low"), step]) == [] and check2.samples == 5
+    assert other.seeds == [derived_seed(7, "plausibility", 0, 0, 0)] + high.seeds[:4]
+
+
+def test_plausibility_seeds_are_fixed_numbers():
+    """derived_seed is numpy's SeedSequence([seed, stream, *key]) state word 0, shifted right once;
+    these are its outputs (a change of derivation changes every remote run's results)."""
+    words = [int(x) for x in np.random.SeedSequence([7, 2, 2, 0, 0]).generate_state(2, dtype=np.uint64)]
+    assert derived_seed(7, "plausibility", 2, 0, 0) == words[0] >> 1
+    assert derived_seed(7, "plausibility", 2, 0, 0) != derived_seed(7, "plausibility", 2, 0, 1)
+    assert derived_seed(7, "plausibility", 2, 0, 0) != derived_seed(7, "search", 2, 0, 0)
 
 
 def test_mf_search_keeps_genuine_failures_and_rejects_low_fidelity_artefacts():
@@ -88,5 +124,11 @@ def test_mf_search_keeps_genuine_failures_and_rejects_low_fidelity_artefacts():
     assert verdicts[((0, 1, 9),)] is False
     genuine = [k for k, ok in verdicts.items() if k[-1][2] == 3]
     assert genuine and all(verdicts[k] for k in genuine)
-    assert result.first_failure_high_fidelity_samples is not None
+    # iteration 1 (by hand): all pairs unknown, Q0 = R_max / (1 - gamma) = 200 everywhere,
+    # ties go to action 0: low walks 0 -> 1 -> 2 -> 3, a failure; checking it costs one
+    # high-fidelity sample per step, all plausible: found at iteration 1 after 3 samples
+    assert result.first_failure_iteration == 1
+    assert result.first_failure_high_fidelity_samples == 3
+    first = min(result.failures, key=lambda f: f.first_found_at_iteration)
+    assert [(s.state[0], s.action, s.next_state[0]) for s in first.steps] == [(0, 0, 1), (1, 0, 2), (2, 0, 3)]
     assert result.plausibility_samples == learner.plausibility.samples > 0

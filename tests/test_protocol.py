@@ -10,6 +10,7 @@ import struct
 from pathlib import Path
 
 import msgpack
+import zenoh
 import numpy as np
 import pytest
 
@@ -409,7 +410,11 @@ def test_peers_listen_only_where_told() -> None:
     assert _get(zenoh_config(_parse("--connect", "tcp/127.0.0.1:7447")), "listen/endpoints") == []
     assert _get(zenoh_config(_parse("--mode", "client")), "listen/endpoints") == []
     router = _get(zenoh_config(_parse("--mode", "router")), "listen/endpoints")
-    assert router != []  # Zenoh's router default
+    # a router keeps Zenoh's own default (listening on 7447), which an empty list would not
+    default = zenoh.Config()
+    default.insert_json5("mode", '"router"')
+    assert router == json.loads(default.get_json("listen/endpoints"))
+    assert any(":7447" in e for e in router["router"])
 
 
 def test_command_line_overrides_the_config_file(tmp_path) -> None:

@@ -12,6 +12,8 @@ import pytest
 import study_faults
 from mfrl.learner.campaign.build import build_simulators, run_campaign
 from mfrl.learner.campaign.cli import main
+from mfrl.learner.study.claims import claims
+from mfrl.learner.study.data import load_study
 from mfrl.learner.study.db import StudyDB
 from mfrl.learner.study.runner import (campaign_for, enumerate_trials, load_study_config, parse_study_config, run_study,
                                 run_trial, with_study_overrides)
@@ -330,10 +332,15 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
         assert data.startswith(PNG) and len(data) > 5000
     text = (out / "report.md").read_text()
     assert "3 trials per algorithm and R_inc, 30 search iterations" in text
+    # each claim's heading carries the verdict its criterion gives on this study's data
+    with StudyDB(db) as d:
+        judged = {c.title: c.verdict for c in claims(load_study(d, 1))}
     for title in ("High/low sample ratio", "High-fidelity samples, SF vs MF", "Failures per high-fidelity sample",
                   "More failures with the marginal update"):
         line = next(l for l in text.splitlines() if l.startswith(f"### {title}"))
-        assert line.rsplit(": ", 1)[1] in ("reproduced", "partly reproduced", "not reproduced")
+        (full,) = [t for t in judged if t.startswith(title)]
+        assert line.rsplit(": ", 1)[1] == judged[full]
+        assert judged[full] in ("reproduced", "partly reproduced", "not reproduced")  # measured, not "not measured"
     assert "| it 10 | it 30 |" in text and "| random search | - | 3 |" in text
     assert "Time to the first plausible failure" in text
     for name in names:

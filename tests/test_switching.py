@@ -51,17 +51,8 @@ def test_switching_follows_the_rules_step_by_step():
     assert learner.samples == [3 + 3 + 2, 2 + 4 + 6]  # per iteration: low 3, 3, 2, 0; high 0, 2, 4, 6
 
 
-def test_no_move_down_without_change_d():
-    # Same fake, but make high start with change_d cleared and m_u high: it must not go down.
-    learner, low, high = make()
-    run_iteration(learner, low, high)
-    learner._switch(1)
-    learner.change_d, learner.m_u = False, 5
-    steps = run_iteration(learner, low, high)
-    # first pair (0) is unknown in high: sampled there; it becomes known -> change_d set;
-    # from then on the move-down test may fire only where low does not know the pair (t >= 3).
-    assert steps[0] == ("high", 0)
-    assert steps == [("high", 0), ("high", 1), ("high", 2), ("low", 3)]
+# change_d: test_mf_scenarios.test_no_move_down_until_a_pair_became_known_at_the_current_fidelity
+# (with m = 2, where an unknown sample does not make its pair known, so change_d can stay false).
 
 
 def test_single_fidelity_never_switches():

@@ -1,0 +1,44 @@
+"""LearnerSettings: the paper's defaults, and every bound checked with a message naming it."""
+import msgspec
+import pytest
+
+from mfrl.learner.planner import PlannerSettings
+from mfrl.learner.settings import LearnerSettings
+
+
+def test_defaults_are_the_papers():
+    s = LearnerSettings()
+    assert (s.gamma, s.epsilon, s.delta, s.beta, s.m_known, s.m_unknown, s.t_max, s.r_inc) == (
+        0.95, 0.25, 0.5, 1250.0, 10, 5, 20, 0.0)
+    assert (s.plausibility_samples, s.fidelity_check, s.convergence, s.vi_tolerance, s.vi_max_sweeps) == (
+        20, True, "met", 1e-6, 10_000)
+    assert PlannerSettings() == PlannerSettings(gamma=0.95, tolerance=1e-6, max_sweeps=10_000)
+
+
+@pytest.mark.parametrize("field, bad, good", [
+    ("gamma", 0.0, 0.01), ("gamma", 1.0, 0.99), ("epsilon", 0.0, 0.01), ("delta", 0.0, 0.01),
+    ("delta", 1.0, 0.99), ("m_known", 0, 1), ("m_unknown", 0, 1), ("t_max", 0, 1), ("r_inc", -0.5, 0.0),
+    ("plausibility_samples", 0, 1), ("vi_tolerance", 0.0, 1e-12), ("vi_max_sweeps", 0, 1),
+])
+def test_each_bound_is_checked_at_its_edge(field, bad, good):
+    with pytest.raises(ValueError, match=rf"^{field} must be .*, got {bad}$"):
+        LearnerSettings(**{field: bad})
+    assert getattr(LearnerSettings(**{field: good}), field) == good
+
+
+def test_unknown_fields_are_rejected_and_settings_are_frozen():
+    with pytest.raises(TypeError):
+        LearnerSettings(gama=0.9)
+    with pytest.raises(msgspec.ValidationError, match="gama"):
+        msgspec.convert({"gama": 0.9}, LearnerSettings)
+    with pytest.raises(AttributeError):
+        LearnerSettings().gamma = 0.5  # type: ignore[misc]
+
+
+def test_betas_one_value_or_one_per_neighbouring_pair():
+    assert LearnerSettings(beta=3.0).betas(3) == [3.0, 3.0]
+    assert LearnerSettings(beta=3.0).betas(1) == []
+    assert LearnerSettings(beta=[1, 2]).betas(3) == [1.0, 2.0]
+    assert all(type(b) is float for b in LearnerSettings(beta=[1, 2]).betas(3))
+    with pytest.raises(ValueError, match="beta lists 2 values; 2 fidelities need 1"):
+        LearnerSettings(beta=[1.0, 2.0]).betas(2)
