@@ -101,9 +101,16 @@ def test_daemon_announces_publishes_answers_status_and_stops_cleanly(start_servi
     result = json.loads(out.read_text())
     assert result["stopped_early"] and 20 < result["iterations"] < 100000
     assert result["error"] is None
-    time.sleep(0.5)
+    # the last status and the token's withdrawal travel asynchronously: wait for them (up to 30 s)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (seen[-1].state != "stopped" or alive_learners(session)):
+        time.sleep(0.1)
     assert seen[-1].state == "stopped" and seen[-1].iteration == result["iterations"]
-    assert not [r for r in session.liveliness().get(keys.learner_alive_pattern(), timeout=2) if r.ok is not None]
+    assert not alive_learners(session)
+
+
+def alive_learners(session) -> list:
+    return [r for r in session.liveliness().get(keys.learner_alive_pattern(), timeout=2) if r.ok is not None]
 
 
 def test_absent_simulator_is_a_typed_error_naming_it(tmp_path):
@@ -206,9 +213,20 @@ def test_demo_runs_the_embedded_default_and_leaves_no_process(tmp_path):
     same_search(result, in_process(150))
     from procs import marked_pids
 
-    time.sleep(0.5)
-    leftovers = [pid for pid in marked_pids() if "mfrl.services" in open(f"/proc/{pid}/cmdline").read()]
-    assert not leftovers
+    def leftovers() -> list[int]:
+        out = []
+        for pid in marked_pids():
+            try:
+                if "mfrl.services" in open(f"/proc/{pid}/cmdline").read():
+                    out.append(pid)
+            except FileNotFoundError:  # exited meanwhile
+                pass
+        return out
+
+    deadline = time.monotonic() + 15  # services stopped by the demo may take a moment to be reaped
+    while leftovers() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not leftovers()
 
 
 @pytest.mark.parametrize("missing", ["name", "fidelity"])

@@ -146,14 +146,18 @@ def test_killed_simulator_is_unavailable_and_named(start_service, zenoh_session)
 def test_frozen_simulator_times_out_and_is_named(start_service, zenoh_session) -> None:
     service = start_service("gridworld", "--fidelity", "high", "--instance", "frozen")
     session = zenoh_session(service.endpoint)
-    remote = RemoteSimulator(session, "gridworld", "high", timeout=1.0)
+    # a generous timeout while the service is alive (a loaded machine may be slow to answer),
+    # a short one only for the query the frozen service cannot answer
+    remote = RemoteSimulator(session, "gridworld", "high", timeout=30.0)
     expected = GridWorld("high").sample((0, 0, 3, 3), 1, 7)
     assert remote.sample((0, 0, 3, 3), 1, 7) == expected
     service.freeze()
     try:
+        remote.timeout = 1.0
         with pytest.raises(SimulatorTimeout, match=r"simulator gridworld/high/frozen: no reply to 'sample' within 1 s"):
             remote.sample((0, 0, 3, 3), 1, 7)
     finally:
+        remote.timeout = 30.0
         service.thaw()
     # once thawed it answers again, correctly (the late reply of the timed-out query is not mixed in)
     assert remote.sample((0, 0, 3, 3), 2, 8) == GridWorld("high").sample((0, 0, 3, 3), 2, 8)
