@@ -13,6 +13,7 @@ from fakes import Chain, Scripted
 
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.planner import greedy
+from mfrl.learner.results import Step
 from mfrl.learner.settings import LearnerSettings
 
 T = 99  # the terminal state of the planning scenarios
@@ -234,7 +235,8 @@ def test_the_move_down_test_asks_the_lower_fidelity_about_rho_of_the_state():
     assert state(learner) == (1, 0, 1, True)
 
 
-def test_no_move_down_until_a_pair_became_known_at_the_current_fidelity():
+@pytest.mark.parametrize("convergence", ["met", "end"])
+def test_no_move_down_until_a_pair_became_known_at_the_current_fidelity(convergence):
     """change_d gates the move down. m = 2 (epsilon 0.7: ceil(ln 4 / 0.98) = 2),
     m_known = 1, m_unknown = 2; lo ends at 2, hi at 6.
 
@@ -245,16 +247,56 @@ def test_no_move_down_until_a_pair_became_known_at_the_current_fidelity():
        is false: no move down (without the change_d condition: down at 3).
     4: hi 0 (m_u 6), hi 1 becomes known: change_d; at 2, m_u 7 >= 2, lo does not know
        2 -> down to lo, which samples 2 (m_u 1) and ends.
+    Converged ("met": every pair known when met): never - each trajectory meets an
+    unknown pair. At the end ("end", each pair known at the fidelity that sampled it):
+    only 2 (lo 0 and 1 were learned during it); in 3 hi 1 .. 5, in 4 hi 0 and lo 2 have
+    one sample each. Switching does not depend on the convergence test.
     """
     lo, hi = Chain("lo", end=2), Chain("hi", end=6)
-    settings = LearnerSettings(epsilon=0.7, delta=0.5, m_known=1, m_unknown=2, t_max=50)
+    settings = LearnerSettings(epsilon=0.7, delta=0.5, m_known=1, m_unknown=2, t_max=50, convergence=convergence)
     learner = MFRLFalsify([lo, hi], None, settings, seed=0)
     assert learner.m == 2
-    assert run(learner, (lo, hi)) == [("lo", 0), ("lo", 1)]
+    converged = []
+
+    def step():
+        traj = learner.evaluate_state((0,))
+        converged.append(traj.converged)
+        return [(st.fidelity, st.state[0]) for st in traj.steps]
+
+    assert step() == [("lo", 0), ("lo", 1)]
     assert state(learner) == (0, 0, 2, False)
-    assert run(learner, (lo, hi)) == [("lo", 0), ("lo", 1)]
+    assert step() == [("lo", 0), ("lo", 1)]
     assert state(learner) == (0, 0, 4, True)
-    assert run(learner, (lo, hi)) == [("lo", 0)] + [("hi", t) for t in range(1, 6)]
+    assert step() == [("lo", 0)] + [("hi", t) for t in range(1, 6)]
     assert state(learner) == (1, 0, 5, False)
-    assert run(learner, (lo, hi)) == [("hi", 0), ("hi", 1), ("lo", 2)]
+    assert step() == [("hi", 0), ("hi", 1), ("lo", 2)]
     assert state(learner) == (0, 0, 1, True)
+    assert converged == ([False, False, False, False] if convergence == "met" else [False, True, False, False])
+
+
+def test_the_marginal_update_reads_the_current_fidelitys_q():
+    """At high fidelity, the pair to lower is the one with the widest gap in Q1, not Q0.
+
+    Low: (0, a) -> T r (5, 0), (1, a) -> T r (1, 0): Q0 gaps 5 at 0, 1 at 1.
+    High (planned after): (0, a) -> T r (1, 0), (1, a) -> T r (4, 0): Q1 gaps 1 and 4.
+    marginalUpdate on a trajectory through 0 and 1 (action 0) at high lowers (1, 0) by
+    R_inc = 1 and replans: Q1(1, 0) = 4 - 1 = 3.
+    """
+    learner = planning_learner()
+    learner.settings = LearnerSettings(epsilon=1.0, delta=0.5, gamma=0.5, beta=2.0, r_inc=1.0)
+    rows(learner, 0, 1, T)
+    for s, r in ((0, 5.0), (1, 1.0)):
+        teach(learner, 0, s, 0, T, r)
+        teach(learner, 0, s, 1, T, 0.0)
+    learner.Q[0] = learner.plan(0)
+    for s, r in ((0, 1.0), (1, 4.0)):
+        teach(learner, 1, s, 0, T, r)
+        teach(learner, 1, s, 1, T, 0.0)
+    learner.Q[1] = learner.plan(1)
+    learner._switch(1)
+    np.testing.assert_allclose(learner.Q[1][:2], [[1, 0], [4, 0]], atol=1e-6)
+    f = [Step((0,), 0, (1,), 1.0, "hi"), Step((1,), 0, (T,), 4.0, "hi")]
+    assert learner.marginal_update(f) == ((1,), 0)
+    assert learner.K.shaping[1, 0] == -1.0 and learner.K.shaping.sum() == -1.0
+    np.testing.assert_allclose(learner.Q[1][:2], [[1, 0], [3, 0]], atol=1e-6)
+    np.testing.assert_allclose(learner.Q[0][:2], [[5, 0], [1, 0]], atol=1e-6)  # Q0 not replanned
