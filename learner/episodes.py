@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from mfrl.learner.plausibility import BudgetExhausted
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
 from mfrl.protocol.simulator import AnySimulator, State, Transition, is_episodic
@@ -70,8 +71,10 @@ class Episodes:
         self.history.append((a, seed))
         return t
 
-    def replay(self, d: int, learn: Learn) -> tuple[list[Step], State, bool, bool]:
-        """Begin fidelity d's episode and take the trajectory's actions and seeds again.
+    def replay(self, d: int, learn: Learn, check: Callable[[int], None] = lambda d: None
+               ) -> tuple[list[Step], State, bool, bool]:
+        """Begin fidelity d's episode and take the trajectory's actions and seeds again
+        (``check(d)`` before each step may refuse it: the learner's HF budget).
 
         Returns the replayed steps, the state it lands in, whether a replayed step was
         terminal (the trajectory then ends there) and whether one met an unknown pair.
@@ -80,6 +83,7 @@ class Episodes:
         steps: list[Step] = []
         terminal = met_unknown = False
         for i, (a, z) in enumerate(self.history):
+            check(d)
             t = self.sims[d].step(a, z)  # type: ignore[union-attr]
             self._taken[d] = i + 1
             step, known = learn(d, s, a, z, t)
@@ -110,11 +114,15 @@ class ReplayPlausibility:
     other is replayed from the start, up to ``max_tries`` times with seeds derived from
     (run seed, actions, try, step); it is plausible as soon as a replay ends in a failure.
     The verdict depends on the scenario only, never on when it is checked, and is final
-    (``recheck`` changes nothing). An implausible scenario reports its last step.
+    (``recheck`` changes nothing). An implausible scenario reports its last step. Before
+    every step the checker asks ``may_sample`` (the learner's HF budget); when it says no,
+    the check raises ``BudgetExhausted`` (``judge``: the scenario is left unchecked).
     """
 
-    def __init__(self, sim: AnySimulator, fidelity: str, episodes: Episodes, max_tries: int, seed: int) -> None:
+    def __init__(self, sim: AnySimulator, fidelity: str, episodes: Episodes, max_tries: int, seed: int,
+                 may_sample: Callable[[], bool] = lambda: True) -> None:
         self.sim = sim
+        self.may_sample = may_sample
         self.fidelity = fidelity
         self.episodes = episodes
         self.max_tries = max_tries
@@ -130,6 +138,8 @@ class ReplayPlausibility:
             self.sim.begin(self.episodes.start_state, self.episodes.reset_seed)  # type: ignore[union-attr]
             try:
                 for i, a in enumerate(actions):
+                    if not self.may_sample():
+                        raise BudgetExhausted
                     t = self.sim.step(a, derived_seed(self.seed, "plausibility", len(actions), *actions, k, i))  # type: ignore[union-attr]
                     self.samples += 1
                     if t.failure:
@@ -140,6 +150,13 @@ class ReplayPlausibility:
                 if callable(end):
                     end()
         return [len(steps) - 1]
+
+    def judge(self, steps: list[Step]) -> tuple[list[int], bool]:
+        """Like ``check``; a check the budget cuts leaves the scenario undecided: ([last step], True)."""
+        try:
+            return self.check(steps), False
+        except BudgetExhausted:
+            return [len(steps) - 1], True
 
     def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
         return implausible

@@ -221,6 +221,7 @@ class InfoReply(_Message, tag="info_reply"):
     reward_max: float
     action_names: tuple[str, ...] = ()
     description: str = ""
+    deterministic: bool = False  # every seed gives the same transition (optional; old services leave it out)
     kind: Literal["generative", "episodic"] = GENERATIVE
     discretization: dict[str, Any] | None = None
 
@@ -237,6 +238,7 @@ class InfoReply(_Message, tag="info_reply"):
                    state_space=StateSpaceMsg(tuple(ss.names), tuple(ss.low), tuple(ss.high)),
                    n_actions=info.n_actions, reward_min=float(info.reward_min), reward_max=float(info.reward_max),
                    action_names=tuple(info.action_names), description=info.description,
+                   deterministic=bool(info.deterministic),
                    kind=info.kind, discretization=info.discretization)  # type: ignore[arg-type]
 
     def to_info(self) -> SimulatorInfo:
@@ -245,6 +247,7 @@ class InfoReply(_Message, tag="info_reply"):
                              state_space=StateSpace(ss.names, ss.low, ss.high), n_actions=self.n_actions,
                              reward_min=self.reward_min, reward_max=self.reward_max,
                              action_names=self.action_names, description=self.description,
+                             deterministic=self.deterministic,
                              kind=self.kind, discretization=self.discretization)
 
 

@@ -71,6 +71,7 @@ class SimulatorInfo:
     reward_max: float
     action_names: tuple[str, ...] = ()
     description: str = ""
+    deterministic: bool = False  # the same (state, action) gives the same transition for every seed
     kind: str = GENERATIVE  # one of KINDS: which Protocol the simulator implements
     # how observations become states, when they are not ints already (plain data, e.g.
     # {"method": "bins", "low": [...], "high": [...], "bins": [...], "out_of_range": "clip"})

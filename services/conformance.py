@@ -9,7 +9,10 @@ states and is a function of its seed; ``sample`` called after ``reset`` accepts 
 action in range, returns valid transitions, is a function of (state, action, seed) alone
 (no hidden state carried between calls, so calls may come in any order); rejects an
 out-of-range action and an invalid state with ``InvalidRequest``; a failure is terminal;
-rewards lie within the announced bounds.
+rewards lie within the announced bounds; and a simulator whose ``info`` says
+``deterministic`` gives the same transition for different seeds (``DETERMINISM_SEEDS`` seeds
+per pair, on every start and its successors) - a false claim would make the learner trust
+a single sample.
 
 An episodic simulator (``info().kind == "episodic"``) is checked through episodes: begin
 gives a valid state and is a function of its seed; the same begin seed and the same
@@ -25,7 +28,9 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from mfrl.protocol.errors import InvalidRequest
-from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, Transition
+from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition
+
+DETERMINISM_SEEDS = 8  # different seeds tried per (state, action) when info says deterministic
 
 
 @dataclass
@@ -62,6 +67,23 @@ def _transition_problems(info: SimulatorInfo, t: object, where: str) -> list[str
     return out
 
 
+def _outcome(t: Transition) -> tuple:
+    """What a deterministic simulator must repeat for any seed (info aside)."""
+    return (t.next_state, t.reward, t.terminal, t.failure)
+
+
+def determinism_problem(sim: Simulator, s: State, a: int, seed: int) -> str | None:
+    """A description of two seeds giving (s, a) different transitions, or None."""
+    first = _outcome(sim.sample(s, a, seed))
+    for k in range(1, DETERMINISM_SEEDS):
+        z = seed + 7919 * k
+        other = _outcome(sim.sample(s, a, z))
+        if other != first:
+            return (f"info says deterministic, but sample({s}, {a}, seed) differs between seeds {seed} and {z}: "
+                    f"{first} vs {other}")
+    return None
+
+
 def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> ConformanceReport:
     """Run the conformance checks; collect every problem rather than stop at the first."""
     report = ConformanceReport(simulator=type(sim).__name__)
@@ -90,6 +112,7 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
     if not check(isinstance(sim, Simulator), "does not implement info(), reset(seed), sample(state, action, seed)"):
         return report
 
+    determinism_failed = False
     for k in range(n_starts):
         z = seed + k
         s = sim.reset(z)
@@ -112,6 +135,12 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
             if not t1.terminal:
                 t3 = sim.sample(t1.next_state, a, 3 + k)
                 p.extend(_transition_problems(info, t3, f"sample({t1.next_state}, {a}, 3)"))
+            if info.deterministic and not determinism_failed:
+                for state in (s, *(() if t1.terminal else (t1.next_state,))):
+                    problem = determinism_problem(sim, state, a, 1000 * k + a)
+                    if not check(problem is None, problem or ""):
+                        determinism_failed = True  # one counterexample says it; do not repeat it
+                        break
 
     s0 = sim.reset(seed)
     for bad_action in (-1, info.n_actions):
