@@ -197,6 +197,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
             raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
         from mfrl.services.episodic import EpisodicView
 
+        if sim.info().episodic:
+            raise ConfigError("--episodic: this simulator is episodic already")
         sim = EpisodicView(sim)  # type: ignore[arg-type]
     episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
     service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)

@@ -41,7 +41,7 @@ import numpy as np
 
 from mfrl.protocol.errors import ConfigError, InvalidRequest
 from mfrl.protocol.simulator import EPISODIC, GENERATIVE, SimulatorInfo, State, StateSpace, Transition
-from mfrl.services.discretize import Discretizer
+from mfrl.services.discretize import Discretizer, parse_discretization
 
 MODES = ("episodic", "set-state", "auto")
 # environments whose observation is their whole state (no hidden variable), with the
@@ -152,9 +152,11 @@ class GymSimulator:
         reward_scale: float = 1.0,
         reward_range: tuple[float, float] | None = None,
         action_names: tuple[str, ...] | None = None,
-        wrapper: Callable[[Any], Any] | None = None,
-        discretize: Discretizer | None = None,
+        wrapper: Callable[[Any], Any] | str | None = None,
+        discretize: Discretizer | str | None = None,
     ) -> None:
+        """``wrapper`` and ``discretize`` may also be given as their command-line strings
+        (``module:function``; ``LOW:HIGH:BINS,...``), as a campaign config does."""
         try:
             import gymnasium as gym
             from gymnasium import spaces
@@ -163,6 +165,12 @@ class GymSimulator:
             raise ConfigError("serving a Gymnasium environment needs gymnasium: pip install 'mfrl-falsify[gym]'") from e
         if mode not in MODES:
             raise ConfigError(f"gym mode must be one of {MODES}, got {mode!r}")
+        if isinstance(wrapper, str):
+            from mfrl.services.loader import load_callable
+
+            wrapper = load_callable(wrapper, "wrapper")
+        if isinstance(discretize, str):
+            discretize = parse_discretization(discretize)
         self._args = dict(env_id=env_id, env_kwargs=env_kwargs, name=name, fidelity=fidelity, state_attr=state_attr,
                           failure=failure, failure_reward=failure_reward, reward_scale=reward_scale,
                           reward_range=reward_range, action_names=action_names, wrapper=wrapper, discretize=discretize)

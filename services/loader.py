@@ -5,7 +5,7 @@ import importlib
 from typing import Any, Callable
 
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import EPISODIC, AnySimulator, EpisodicSimulator, Simulator
 
 
 def _gridworld(**options: Any) -> Simulator:
@@ -23,7 +23,7 @@ def _gym(**options: Any) -> Simulator:
 BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym}
 
 
-def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
+def load_simulator(spec: str, options: dict[str, Any] | None = None) -> AnySimulator:
     """``spec`` is a built-in name (``gridworld``, ``gym``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
@@ -44,9 +44,19 @@ def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulato
         sim = factory(**options)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"simulator {spec!r} rejected its options {options}: {e}") from e
+    if isinstance(sim, EpisodicSimulator) and _kind(sim) == EPISODIC:
+        return sim
     if not isinstance(sim, Simulator):
-        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)")
+        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed) "
+                          "(or, with info().kind == 'episodic', info(), begin(initial_state, seed), step(action, seed))")
     return sim
+
+
+def _kind(sim: Any) -> str | None:
+    try:
+        return sim.info().kind
+    except Exception:  # noqa: BLE001 - a broken info() is reported by whoever uses it
+        return None
 
 
 def load_callable(spec: str, what: str) -> Callable[..., Any]:

@@ -298,3 +298,13 @@ def test_the_episodic_worked_example_of_protocol_md_is_what_the_code_sends() -> 
     ok, error = svc.handle("step", step)
     assert not ok and m.decode_reply(error).code == "unknown_episode"
     assert m.decode_reply(error).message in example.replace("5d41...c592", eid).replace("\n", " ")
+
+
+def test_the_hf_budget_holds_for_episode_replays_and_plausibility_replays() -> None:
+    s = LearnerSettings(beta=1.0, m_known=3, t_max=10, epsilon=0.9, delta=0.9)
+    for budget in (7, 40):
+        low, high = Line("low"), Line("high")
+        result = MFRLFalsify([low, high], ["low", "high"], s, seed=1, hf_budget=budget).search((0,), 400)
+        hf = result.samples["high"] + result.plausibility_samples
+        assert hf == len(high.steps) <= budget  # every high step counted, none beyond the budget
+        assert result.stopped_on == "hf_budget"

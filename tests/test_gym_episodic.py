@@ -154,6 +154,9 @@ def test_a_continuous_environment_is_served_through_a_declared_discretisation() 
     info = sim.info()
     assert info.kind == "episodic" and info.discretization == bins.describe()
     assert info.state_space == bins.state_space
+    as_text = GymSimulator("MountainCar-v0", failure=FailurePredicate(terminal_reward_below=10.0),
+                           reward_range=(-1, 0), discretize="-1.2:0.6:9,-0.07:0.07:7")  # as a campaign config says it
+    assert as_text.info().discretization == bins.describe()
     assert check_simulator(sim, n_starts=5).ok
     # the cell of the first observation is the cell of the environment's reset observation
     obs, _ = gym.make("MountainCar-v0").reset(seed=4)
