@@ -160,7 +160,8 @@ def test_random_start_of_seed_0_is_the_third_draw():
 
 
 def test_adjacent_is_not_a_failure_and_the_goal_ends_the_episode():
-    g = GridWorld("low")
+    # without the dead-end terminal: (0, 1, 0, 0) below is a dead end (tests/test_dead_end.py)
+    g = GridWorld("low", dead_end_terminal=False)
     for adjacent in ((0, 0, 1, 0), (0, 0, 0, 1), (2, 3, 3, 3), (3, 2, 3, 3)):
         assert not g.is_failure(adjacent) and not g.is_terminal(adjacent), adjacent
     assert g.is_failure((1, 2, 1, 2)) and g.is_terminal((1, 2, 1, 2))

@@ -25,10 +25,14 @@ def search(high_script, n):
     return learner.search((0,), n), hi
 
 
-def record(i, lo, hi, plaus, failures, distinct, plausible, fidelity, failed):
+def record(i, lo, hi, plaus, failures, distinct, plausible, fidelity, failed, paths=None, places=None):
+    """paths, places: the plausible failures' distinct state paths and failure states (default: as many
+    as plausible failures, each scenario here ending its own path in its own state)."""
     return IterationRecord(iteration=i, samples={"lo": lo, "hi": hi}, plausibility_samples=plaus,
                            failures=failures, distinct_failures=distinct, plausible_failures=plausible,
-                           fidelity=fidelity, converged=False, failed=failed)
+                           fidelity=fidelity, converged=False, failed=failed,
+                           plausible_paths=plausible if paths is None else paths,
+                           plausible_failure_states=plausible if places is None else places)
 
 
 def path(f):
@@ -63,7 +67,7 @@ def test_first_plausible_failure_is_counted_after_an_implausible_one():
     assert (d["high_fidelity_samples_total"], d["n_failures"], d["n_plausible_failures"], d["iterations"]) == (3, 2, 1, 2)
     assert d["failures"][1] == {
         "plausible": True, "first_found_at_iteration": 2, "times_found": 1, "implausible_steps": [],
-        "fidelities": ["hi", "lo"],
+        "unchecked": False, "fidelities": ["hi", "lo"],
         "steps": [{"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "lo"},
                   {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi"}]}
     assert "log" not in d and len(result.to_dict()["log"]) == 2
