@@ -123,7 +123,7 @@ class MFRLFalsify:
         self.choose = ActionChoice(s.temperature, seed)  # greedy at temperature 0 (Alg. 1)
         self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
                                                 self.K.states, s.plausibility_samples, seed,
-                                                deterministic=s.trust_deterministic and infos[-1].deterministic,
+                                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
                                                 may_sample=self.hf_sample_allowed)
         self.replans = 0
         self.plan_seconds: list[float] = []
@@ -266,19 +266,6 @@ class MFRLFalsify:
         """May one more fidelity-D sample be taken within the HF budget?"""
         return self.hf_budget is None or self.high_fidelity_samples < self.hf_budget
 
-    def thresholds(self, infos: list, known_samples: list[int | None] | None) -> list[int]:
-        """The known threshold of each fidelity: configured, 1 if trusted deterministic, else m."""
-        given = list(known_samples) if known_samples is not None else [None] * self.D
-        if len(given) != self.D:
-            raise ValueError(f"known_samples lists {len(given)} values for {self.D} fidelities")
-        out = []
-        for k, info in zip(given, infos):
-            if k is not None and k < 1:
-                raise ValueError(f"known_samples must be at least 1, got {k}")
-            deterministic = self.settings.trust_deterministic and getattr(info, "deterministic", False)
-            out.append(k if k is not None else 1 if deterministic else self.m)
-        return out
-
     def _switch(self, d: int) -> None:
         self.d = d
         self.m_k = self.m_u = 0
@@ -401,6 +388,19 @@ class MFRLFalsify:
         return self.K.states.states[target[0]], target[1]
 
     # -- accounting and helpers --------------------------------------------------------
+
+    def thresholds(self, infos: list, known_samples: list[int | None] | None) -> list[int]:
+        """The known threshold of each fidelity: configured, 1 if trusted deterministic, else m."""
+        given = list(known_samples) if known_samples is not None else [None] * self.D
+        if len(given) != self.D:
+            raise ValueError(f"known_samples lists {len(given)} values for {self.D} fidelities")
+        out = []
+        for k, info in zip(given, infos):
+            if k is not None and k < 1:
+                raise ValueError(f"known_samples must be at least 1, got {k}")
+            deterministic = self.settings.trust_deterministic and getattr(info, "deterministic", False)
+            out.append(k if k is not None else 1 if deterministic else self.m)
+        return out
 
     @property
     def high_fidelity_samples(self) -> int:

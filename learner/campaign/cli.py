@@ -56,7 +56,7 @@ def summary(result: SearchResult, json_path: str | None) -> str:
 def _progress(cfg: CampaignConfig, enabled: bool):
     from tqdm import tqdm
 
-    bar = tqdm(total=cfg.iterations, disable=not enabled, unit="it", desc=cfg.algorithm.upper(),
+    bar = tqdm(total=cfg.iteration_limit, disable=not enabled, unit="it", desc=cfg.algorithm.upper(),
                dynamic_ncols=True, file=sys.stderr)
 
     def update(record) -> None:

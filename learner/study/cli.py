@@ -20,7 +20,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     )
 
     cfg = with_study_overrides(load_study_config(args.config), trials=args.trials, iterations=args.iterations,
-                               high_fidelity_delay_s=args.hf_delay, workers=args.workers)
+                               high_fidelity_delay_s=args.hf_delay, workers=args.workers, hf_budget=args.hf_budget)
     s = cfg.study
     try:
         run = run_study(cfg, args.db, progress=not args.quiet)
@@ -96,6 +96,8 @@ def add_study_commands(sub: argparse._SubParsersAction) -> None:
     exp.add_argument("--hf-delay", type=float, dest="hf_delay", metavar="SECONDS",
                      help="wall-time cost of each high-fidelity sample (overrides [study] high_fidelity_delay_s)")
     exp.add_argument("--workers", type=int, help="worker processes (0: one per core)")
+    exp.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
+                     help="most highest-fidelity samples per trial (overrides [study] hf_budget)")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     exp.set_defaults(func=cmd_experiment)
 

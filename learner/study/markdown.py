@@ -90,12 +90,15 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
     lines = [f"# Monte Carlo study report: {st.row.name} (study {st.row.study_id})", "",
              f"{s['trials']} trials per algorithm and R_inc, {s['iterations']} search iterations, study seed "
              f"{st.row.seed}, R_inc in {s['r_inc']}, algorithms {', '.join(s['algorithms'])}, high-fidelity "
-             f"delay {s['high_fidelity_delay_s']} s per sample. {n_done} trials done"
+             f"delay {s['high_fidelity_delay_s']} s per sample"
+             + (f", high-fidelity budget {s['hf_budget']} samples per trial" if s.get("hf_budget") is not None else "")
+             + f". {n_done} trials done"
              + (f", {st.pending} pending, {st.failed} failed (the report uses the done ones only)"
                 if st.pending or st.failed else "")
              + f"; {len(st.runs)} run(s), {sum(wall):.1f} s of wall time in total. Learner: "
              + ", ".join(f"{k} = {v}" for k, v in cfg["learner"].items() if k in
-                         ("gamma", "epsilon", "delta", "beta", "m_known", "m_unknown", "t_max", "plausibility_samples"))
+                         ("profile", "gamma", "epsilon", "delta", "beta", "m_known", "m_unknown", "t_max",
+                          "plausibility_samples", "temperature", "r_inc_max", "optimism", "trust_deterministic"))
              + ". Versions: " + ", ".join(f"{k} {v}" for k, v in st.row.versions.items() if k != "platform")
              + f"; {st.row.versions.get('platform', platform.platform())}.", "",
              "Definitions: high-fidelity samples count every call to the highest fidelity (search and "
