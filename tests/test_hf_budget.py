@@ -103,3 +103,14 @@ def test_command_line_hf_budget(tmp_path, capsys):
     result = json.loads(out.read_text())
     assert result["stopped_on"] == "hf_budget" and result["high_fidelity_samples_total"] == 55
     assert "stopped on the HF budget of 55" in capsys.readouterr().out
+
+
+def test_a_study_passes_its_budget_to_every_trial():
+    from mfrl.learner.study.runner import campaign_for, enumerate_trials, parse_study_config, run_trial
+
+    cfg = parse_study_config({"study": {"trials": 1, "iterations": 500, "hf_budget": 90, "r_inc": [0.0],
+                                        "algorithms": ["mf", "cross-entropy"]}, "fidelities": FIDELITIES})
+    for spec in enumerate_trials(cfg):
+        assert campaign_for(cfg, spec).hf_budget == 90
+        r = run_trial(cfg, spec)
+        assert r.stopped_on == "hf_budget" and r.samples["high"] + r.plausibility_samples == 90
