@@ -211,6 +211,10 @@ def test_three_fidelities_switch_up_down_by_one_level_and_accumulate_the_unknown
     assert run(learner, sims) == [("lo", 0), ("lo", 1), ("mid", 2), ("mid", 3), ("hi", 4), ("hi", 5), ("mid", 6)]
     assert state(learner) == (1, 0, 1, True)
     assert learner.samples == [8, 5, 2]
+    # plans: 1: plan(0) x 3 (lo learned 0, 1, 2); 2: plan(1) up, x 2 (mid learned 2, 3), plan(0)
+    # down, plan(0) (lo learned 4); 3: plan(1) up, plan(2) up, x 2 (hi learned 4, 5), plan(1)
+    # down, plan(1) (mid learned 6): 3 + 5 + 6
+    assert learner.replans == 14 and len(learner.plan_seconds) == 14
 
     assert [s[0] for s in learner.K.states.states] == list(range(8))
     np.testing.assert_allclose(learner.Q[0][:8, 0], [0, 0, 0, 0, 0, 2, 2, 2], atol=1e-6)
@@ -300,3 +304,20 @@ def test_the_marginal_update_reads_the_current_fidelitys_q():
     assert learner.K.shaping[1, 0] == -1.0 and learner.K.shaping.sum() == -1.0
     np.testing.assert_allclose(learner.Q[1][:2], [[1, 0], [3, 0]], atol=1e-6)
     np.testing.assert_allclose(learner.Q[0][:2], [[5, 0], [1, 0]], atol=1e-6)  # Q0 not replanned
+
+
+def test_value_iteration_cut_short_is_counted_and_warned_about_once():
+    """vi_max_sweeps = 1 on the chain 0 -> 1 -> 2 -> 3 (terminal), gamma 0.95, R_max 1: each
+    plan starts the newly known pair at its old value 20 and one sweep moves it (to 19, 19,
+    then 0): all three plans stop unconverged; one warning."""
+    import warnings
+
+    sim = Chain("only", end=3)
+    learner = MFRLFalsify([sim], None, LearnerSettings(epsilon=1.0, delta=0.5, vi_max_sweeps=1), seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        learner.evaluate_state((0,))
+    assert learner.replans == 3 and learner.vi_unconverged == 3
+    messages = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(messages) == 1 and messages[0].startswith("value iteration stopped after 1 sweeps with residual 1 ")
+    assert "raise vi_max_sweeps" in messages[0]
