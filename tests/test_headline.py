@@ -12,6 +12,7 @@ from fakes import Chain, Scripted
 from mfrl.learner.baselines import RandomSearch, UnidirectionalMF
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.results import IterationRecord
+from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 
 SETTINGS = LearnerSettings(epsilon=1.0, delta=0.5, m_known=1, m_unknown=2, plausibility_samples=1)
@@ -65,11 +66,13 @@ def test_first_plausible_failure_is_counted_after_an_implausible_one():
     assert result.log == [record(1, 2, 0, 2, 1, 1, 0, "lo", True), record(2, 3, 1, 2, 2, 2, 1, "hi", True)]
     d = result.to_dict(with_log=False)
     assert (d["high_fidelity_samples_total"], d["n_failures"], d["n_plausible_failures"], d["iterations"]) == (3, 2, 1, 2)
+    seeds = SeedStream(0, "search")
+    z = [seeds.next() for _ in range(4)]  # lo, lo (iteration 1), lo, hi (iteration 2)
     assert d["failures"][1] == {
         "plausible": True, "first_found_at_iteration": 2, "times_found": 1, "implausible_steps": [],
         "unchecked": False, "fidelities": ["hi", "lo"],
-        "steps": [{"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "lo"},
-                  {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi"}]}
+        "steps": [{"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "lo", "seed": z[2]},
+                  {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi", "seed": z[3]}]}
     assert "log" not in d and len(result.to_dict()["log"]) == 2
     assert result.to_dict()["log"][1] == asdict(result.log[1])
 

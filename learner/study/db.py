@@ -123,7 +123,7 @@ CREATE TABLE IF NOT EXISTS failures (
     fidelities TEXT NOT NULL,           -- JSON list of the fidelities its steps came from
     implausible_steps TEXT NOT NULL,    -- JSON list of step indices
     unchecked INTEGER NOT NULL,         -- the HF budget cut its plausibility check
-    steps     TEXT NOT NULL,            -- JSON [[state], action, [next_state], reward, fidelity, failure]
+    steps     TEXT NOT NULL,            -- JSON [[state], action, [next_state], reward, fidelity, failure, seed]
     PRIMARY KEY (trial_id, scenario)
 ) WITHOUT ROWID;
 """
@@ -316,7 +316,7 @@ class StudyDB:
                 [(tid, i, f.first_found_at_iteration, f.times_found, int(f.plausible), len(f.steps),
                   json.dumps(sorted({s.fidelity for s in f.steps})), json.dumps(list(f.implausible_steps)),
                   int(f.unchecked),
-                  json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure]
+                  json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure, s.seed]
                               for s in f.steps]))
                  for i, f in enumerate(result.failures)])
             c.execute("""
@@ -370,7 +370,8 @@ class StudyDB:
                 "SELECT first_found_at_iteration, times_found, plausible, implausible_steps, unchecked, steps "
                 "FROM failures WHERE trial_id = ? ORDER BY scenario", (tid,)):
             failures.append(FailureScenario(
-                steps=[Step(tuple(s), a, tuple(sn), r, fid, bool(fail)) for s, a, sn, r, fid, fail in json.loads(steps)],
+                steps=[Step(tuple(s), a, tuple(sn), r, fid, bool(fail), *seed)  # (rows before seeds: none)
+                       for s, a, sn, r, fid, fail, *seed in json.loads(steps)],
                 first_found_at_iteration=first, plausible=bool(plausible), times_found=times,
                 implausible_steps=json.loads(implausible), unchecked=bool(unchecked)))
         return SearchResult(
