@@ -49,3 +49,17 @@ def test_a_real_failure_stays_a_failure():
 def test_mfrl_sim_serve_gridworld_has_the_option(flag, expected):
     args = build_parser().parse_args(["serve", "gridworld", "--fidelity", "low", *flag])
     assert build_simulator(args).params.dead_end_terminal is expected
+
+
+def test_the_services_declare_and_keep_it_across_the_wire(start_service, zenoh_session):
+    from mfrl.protocol.client import RemoteSimulator
+
+    on = start_service("gridworld", "--fidelity", "low", "--instance", "de-on")
+    off = start_service("gridworld", "--fidelity", "low", "--no-dead-end-terminal", "--name", "grid-open",
+                        "--instance", "de-off")
+    session = zenoh_session(on.endpoint, off.endpoint)
+    with_dead_ends = RemoteSimulator(session, "gridworld", "low")
+    without = RemoteSimulator(session, "grid-open", "low")
+    assert with_dead_ends.info().deterministic and without.info().deterministic
+    assert with_dead_ends.sample((1, 0, 0, 0), STAY, 0).terminal
+    assert not without.sample((1, 0, 0, 0), STAY, 0).terminal

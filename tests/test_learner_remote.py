@@ -133,7 +133,7 @@ def wait_for_iteration(session, instance: str, n: int, sp) -> None:
 def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_session, tmp_path):
     low, high = gridworld_services(start_service)
     learner_ep, out = endpoint(free_port()), tmp_path / "survived.json"
-    sp = learner("run", str(REMOTE), "--iterations", "300", "--instance", "t-survivor", "--listen", learner_ep,
+    sp = learner("run", str(REMOTE), "--iterations", "3000", "--instance", "t-survivor", "--listen", learner_ep,
                  "--json", str(out), connect=[low.endpoint, high.endpoint])
     session = zenoh_session(learner_ep)
     wait_for_iteration(session, "t-survivor", 30, sp)
@@ -145,7 +145,7 @@ def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_ses
     assert finish(sp) == 0, sp.text
     assert "retrying" in sp.text and "answers again" in sp.text
     result = json.loads(out.read_text())
-    same_search(result, in_process(300))  # not one sample lost or changed
+    same_search(result, in_process(3000))  # not one sample lost or changed (3000: the run outlasts the crash)
     assert restarted.proc.poll() is None
 
 
