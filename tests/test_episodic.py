@@ -308,3 +308,18 @@ def test_the_hf_budget_holds_for_episode_replays_and_plausibility_replays() -> N
         hf = result.samples["high"] + result.plausibility_samples
         assert hf == len(high.steps) <= budget  # every high step counted, none beyond the budget
         assert result.stopped_on == "hf_budget"
+
+
+def test_random_search_and_unidirectional_step_episodes() -> None:
+    from mfrl.learner.baselines import RandomSearch, UnidirectionalMF
+
+    high = Line("high")
+    result = RandomSearch(high, "high", LearnerSettings(t_max=10), seed=2).search((0,), 30)
+    assert result.samples == {"high": len(high.steps)} and result.plausibility_samples == 0
+    assert sum(c[0] == "begin" for c in high.calls) == 30  # one episode per trajectory
+    assert result.failures and all(fs.plausible for fs in result.failures)
+    low, high = Line("low"), Line("high")
+    s = LearnerSettings(beta=1.0, m_known=3, t_max=10, epsilon=0.9, delta=0.9)
+    result = UnidirectionalMF([low, high], ["low", "high"], s, seed=1).search((0,), 60)
+    assert result.samples == {"low": len(low.steps), "high": len(high.steps) - result.plausibility_samples}
+    assert result.samples["high"] > 0

@@ -173,3 +173,22 @@ remote = { name = "corridor", fidelity = "high" }
     result = json.loads(out.read_text())
     assert result["n_plausible_failures"] > 0 and result["samples"]["low"] > 0
     assert result["samples"]["high"] + result["plausibility_samples"] > 0
+
+
+def test_a_mixed_campaign_over_the_wire_gives_the_in_process_result(start_service, zenoh_session) -> None:
+    """Generative low grid world, episodic high one (mfrl-sim serve --episodic): as in-process."""
+    from mfrl.learner.settings import LearnerSettings
+    from mfrl.services.episodic import EpisodicView
+    from mfrl.services.gridworld import GridWorld
+
+    low = start_service("gridworld", "--fidelity", "low", "--instance", "m-low")
+    high = start_service("gridworld", "--fidelity", "high", "--instance", "m-high", "--episodic")
+    session = zenoh_session(low.endpoint, high.endpoint)
+    remote = [RemoteSimulator(session, "gridworld", f) for f in ("low", "high")]
+    assert [r.info().kind for r in remote] == ["generative", "episodic"]
+    settings = LearnerSettings(r_inc=5.0)
+    over_the_wire = MFRLFalsify(remote, ["low", "high"], settings, seed=0).search((0, 0, 3, 0), 1000)
+    local = MFRLFalsify([GridWorld("low"), EpisodicView(GridWorld("high"))], ["low", "high"], settings,
+                        seed=0).search((0, 0, 3, 0), 1000)
+    assert over_the_wire.samples["high"] > 0 and over_the_wire.plausibility_samples > 0
+    assert over_the_wire.comparable() == local.comparable()
