@@ -144,22 +144,23 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
 
     s0 = sim.reset(seed)
     for bad_action in (-1, info.n_actions):
-        try:
-            sim.sample(s0, bad_action, 0)
-            check(False, f"sample accepted the out-of-range action {bad_action} (must raise InvalidRequest)")
-        except InvalidRequest:
-            check(True, "")
-        except Exception as e:  # noqa: BLE001 - any other exception is the problem reported
-            check(False, f"out-of-range action {bad_action} raised {type(e).__name__}, expected InvalidRequest")
+        _refused(check, lambda: sim.sample(s0, bad_action, 0), f"sample accepted the out-of-range action {bad_action}",
+                 f"out-of-range action {bad_action}")
     bad_state = tuple(h + 1 for h in info.state_space.high)
+    _refused(check, lambda: sim.sample(bad_state, 0, 0), f"sample accepted the invalid state {bad_state}",
+             f"invalid state {bad_state}")
+    return report
+
+
+def _refused(check: Callable[[bool, str], bool], call: Callable[[], Any], accepted: str, what: str) -> None:
+    """Check that ``call()`` raises InvalidRequest (any other outcome is the problem reported)."""
     try:
-        sim.sample(bad_state, 0, 0)
-        check(False, f"sample accepted the invalid state {bad_state} (must raise InvalidRequest)")
+        call()
+        check(False, f"{accepted} (must raise InvalidRequest)")
     except InvalidRequest:
         check(True, "")
-    except Exception as e:  # noqa: BLE001
-        check(False, f"invalid state {bad_state} raised {type(e).__name__}, expected InvalidRequest")
-    return report
+    except Exception as e:  # noqa: BLE001 - any other exception is the problem reported
+        check(False, f"{what} raised {type(e).__name__}, expected InvalidRequest")
 
 
 def _run_episode(sim: EpisodicSimulator, z: int, plan: list[tuple[int, int]]) -> tuple[Any, list[Transition]]:
@@ -196,21 +197,11 @@ def _check_episodes(sim: EpisodicSimulator, info: SimulatorInfo, check: Callable
             check(True, "")
     for bad_action in (-1, info.n_actions):
         sim.begin(None, seed)
-        try:
-            sim.step(bad_action, 0)
-            check(False, f"step accepted the out-of-range action {bad_action} (must raise InvalidRequest)")
-        except InvalidRequest:
-            check(True, "")
-        except Exception as e:  # noqa: BLE001 - any other exception is the problem reported
-            check(False, f"out-of-range action {bad_action} raised {type(e).__name__}, expected InvalidRequest")
+        _refused(check, lambda: sim.step(bad_action, 0), f"step accepted the out-of-range action {bad_action}",
+                 f"out-of-range action {bad_action}")
     bad_state = tuple(h + 1 for h in info.state_space.high)
-    try:
-        sim.begin(bad_state, seed)
-        check(False, f"begin accepted the invalid initial state {bad_state} (must raise InvalidRequest)")
-    except InvalidRequest:
-        check(True, "")
-    except Exception as e:  # noqa: BLE001
-        check(False, f"invalid initial state {bad_state} raised {type(e).__name__}, expected InvalidRequest")
+    _refused(check, lambda: sim.begin(bad_state, seed), f"begin accepted the invalid initial state {bad_state}",
+             f"invalid initial state {bad_state}")
     end = getattr(sim, "end", None)
     if callable(end):
         end()

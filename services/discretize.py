@@ -16,7 +16,6 @@ one from the command line (``--discretize``).
 """
 from __future__ import annotations
 
-import importlib
 import math
 import re
 from typing import Any, Protocol, runtime_checkable
@@ -113,13 +112,9 @@ def parse_discretization(text: str) -> Discretizer:
     if any(c.isdigit() for c in text.split(":")[0][:1]) or text.strip().startswith("-"):
         bad = [p for p, m in zip(parts, matches) if not m]
         raise ConfigError(f"--discretize {text!r}: {bad[0]!r} is not LOW:HIGH:BINS (e.g. -1.2:0.6:12)")
-    module_name, sep, attr = text.partition(":")
-    if not sep or not module_name or not attr:
-        raise ConfigError(f"--discretize {text!r}: expected LOW:HIGH:BINS,... or module:function")
-    try:
-        fn = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as e:
-        raise ConfigError(f"--discretize {text!r} cannot be loaded: {e}") from None
+    from mfrl.services.loader import load_attribute
+
+    fn = load_attribute(text, "--discretize (LOW:HIGH:BINS,... or MODULE:FUNCTION)")
     if isinstance(fn, Discretizer):
         return fn  # a ready discretizer object
     return FunctionDiscretizer(fn, text)

@@ -59,15 +59,20 @@ def _kind(sim: Any) -> str | None:
         return None
 
 
-def load_callable(spec: str, what: str) -> Callable[..., Any]:
-    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
+def load_attribute(spec: str, what: str) -> Any:
+    """What ``module:attribute`` names; ConfigError (naming ``what``) if it cannot be loaded."""
     module_name, sep, attr = spec.partition(":")
     if not sep or not module_name or not attr:
         raise ConfigError(f"{what} must be MODULE:FUNCTION, got {spec!r}")
     try:
-        fn = getattr(importlib.import_module(module_name), attr)
+        return getattr(importlib.import_module(module_name), attr)
     except (ImportError, AttributeError) as e:
         raise ConfigError(f"{what} {spec!r} cannot be loaded: {e}") from None
+
+
+def load_callable(spec: str, what: str) -> Callable[..., Any]:
+    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
+    fn = load_attribute(spec, what)
     if not callable(fn):
         raise ConfigError(f"{what} {spec!r} is not callable")
     return fn

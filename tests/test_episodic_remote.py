@@ -12,7 +12,7 @@ import time
 
 import pytest
 from procs import REPO, endpoint, free_port, mfrl_sim_command
-from test_learner_remote import finish, learner
+from test_learner_remote import CORRIDOR_MF, finish, learner
 
 from mfrl.learner.campaign.build import build_simulators, run_campaign
 from mfrl.learner.campaign.config import load_config, with_overrides
@@ -155,18 +155,7 @@ def test_episodic_service_written_from_the_protocol_document_conforms_and_is_fal
     with pytest.raises(UnsupportedOperation, match="episodic"):
         remote.sample((3,), 0, 0)
     cfg = tmp_path / "corridor.toml"
-    cfg.write_text('''algorithm = "mf"
-iterations = 200
-seed = 4
-[learner]
-r_inc = 1.0
-[[fidelities]]
-name = "low"
-remote = { name = "corridor", fidelity = "low" }
-[[fidelities]]
-name = "high"
-remote = { name = "corridor", fidelity = "high" }
-''')
+    cfg.write_text(CORRIDOR_MF)
     out = tmp_path / "corridor.json"
     sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
     assert finish(sp) == 0, sp.text

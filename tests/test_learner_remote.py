@@ -180,11 +180,7 @@ def test_dead_simulator_ends_the_search_keeping_its_failures(start_service, zeno
     assert "gridworld/low" in sp.text
 
 
-def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
-    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
-    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
-    cfg = tmp_path / "corridor.toml"
-    cfg.write_text('''algorithm = "mf"
+CORRIDOR_MF = '''algorithm = "mf"
 iterations = 200
 seed = 4
 [learner]
@@ -195,7 +191,14 @@ remote = { name = "corridor", fidelity = "low" }
 [[fidelities]]
 name = "high"
 remote = { name = "corridor", fidelity = "high" }
-''')
+'''  # MF over the two fidelities of tests/foreign_sim (either kind)
+
+
+def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
+    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
+    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
+    cfg = tmp_path / "corridor.toml"
+    cfg.write_text(CORRIDOR_MF)
     out = tmp_path / "corridor.json"
     sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
     assert finish(sp) == 0, sp.text
