@@ -197,3 +197,20 @@ def test_failure_states_of_several_components() -> None:
     # one-component states keep their short form: "5,7" is the two states 5 and 7
     lake = GymSimulator("FrozenLake-v1", {"is_slippery": False}, failure=FailurePredicate(states=((5, 7),)))
     assert lake.failure.states == ((5,), (7,))
+
+
+@pytest.mark.parametrize("algorithm", ["sf", "mf", "random"])
+def test_episodic_gymnasium_fidelities_run_every_iteration_from_initial_state(algorithm: str) -> None:
+    """The old replay mode stopped SF after 0 iterations and failed MF's first low sample."""
+    from mfrl.learner.campaign.build import build_simulators, run_campaign
+    from mfrl.learner.campaign.config import load_config, with_overrides
+    from procs import REPO
+
+    cfg = with_overrides(load_config(REPO / "examples" / "frozenlake" / "frozenlake-mf.toml"), iterations=60)
+    cfg = with_overrides(cfg, algorithm=algorithm)
+    sims = build_simulators(cfg)
+    assert all(sim.info().kind == "episodic" for sim in sims)
+    result = run_campaign(cfg, sims)
+    assert (result.iterations, result.error, result.initial_state) == (60, None, (0,))
+    assert result.failures and all(fs.steps[0].state == (0,) for fs in result.failures)
+    assert result.versions["gymnasium"] == gym.__version__
