@@ -323,3 +323,26 @@ def test_random_search_and_unidirectional_step_episodes() -> None:
     result = UnidirectionalMF([low, high], ["low", "high"], s, seed=1).search((0,), 60)
     assert result.samples == {"low": len(low.steps), "high": len(high.steps) - result.plausibility_samples}
     assert result.samples["high"] > 0
+
+
+def test_the_conformance_checker_catches_episodes_that_do_not_follow_their_seeds() -> None:
+    from mfrl.services.conformance import check_simulator
+
+    assert check_simulator(Line("high")).ok
+
+    class Drifting(Line):  # its randomness carries over from one episode to the next
+        calls_made = 0
+
+        def step(self, action: int, seed: int) -> Transition:
+            Drifting.calls_made += 1
+            return super().step(action, seed + Drifting.calls_made)
+
+    report = check_simulator(Drifting("high"), n_starts=3)
+    assert not report.ok and any("gave different transitions" in p for p in report.problems)
+
+    class Lenient(Line):  # accepts any action
+        def step(self, action: int, seed: int) -> Transition:
+            return super().step(min(max(action, 0), 1), seed)
+
+    report = check_simulator(Lenient("high"), n_starts=2)
+    assert any("step accepted the out-of-range action -1" in p for p in report.problems)
