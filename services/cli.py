@@ -23,7 +23,7 @@ from typing import Any
 
 from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
 PROG = "mfrl-sim"
@@ -85,6 +85,8 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gym", metavar="ENV_ID", help="a Gymnasium environment id (needs mfrl-falsify[gym])")
     parser.add_argument("--fidelity", help="fidelity name (gridworld: low or high, which also selects its "
                                            "dynamics; default: the simulator's own)")
+    parser.add_argument("--episodic", action="store_true",
+                        help="see a generative simulator (gridworld, --plugin) as an episodic one: begin/step only")
     parser.add_argument("--failure-reward", type=float, default=None,
                         help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
     g = parser.add_argument_group("gridworld")
@@ -129,8 +131,21 @@ def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
     return ["--" + n.replace("_", "-") for n in names if getattr(args, n, None) is not None]
 
 
-def build_simulator(args: argparse.Namespace) -> Simulator:
-    """The simulator the options describe; ConfigError names what is wrong."""
+def build_simulator(args: argparse.Namespace) -> AnySimulator:
+    """The simulator the options describe (seen episodic with --episodic); ConfigError names what is wrong."""
+    sim = _build_simulator(args)
+    if not getattr(args, "episodic", False):
+        return sim
+    if not args.builtin and not args.plugin:
+        raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
+    if sim.info().episodic:
+        raise ConfigError("--episodic: this simulator is episodic already")
+    from mfrl.services.episodic import EpisodicView
+
+    return EpisodicView(sim)  # type: ignore[arg-type]
+
+
+def _build_simulator(args: argparse.Namespace) -> AnySimulator:
     from mfrl.services.loader import load_simulator
 
     kinds = [k for k, v in (("gridworld", args.builtin), ("--plugin", args.plugin), ("--gym", args.gym)) if v]
@@ -185,21 +200,13 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
 def cmd_serve(args: argparse.Namespace) -> int:
     from mfrl.protocol.server import SimulatorService, print_ready, run_service
 
+    from mfrl.protocol.server import EpisodeTable
+
     sim = build_simulator(args)
     if args.name is not None:
         keys.check_chunk(args.name, "--name")
     if args.instance is not None:
         keys.check_chunk(args.instance, "--instance")
-    from mfrl.protocol.server import EpisodeTable
-
-    if args.episodic:
-        if not args.builtin and not args.plugin:
-            raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
-        from mfrl.services.episodic import EpisodicView
-
-        if sim.info().episodic:
-            raise ConfigError("--episodic: this simulator is episodic already")
-        sim = EpisodicView(sim)  # type: ignore[arg-type]
     episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
     service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
@@ -278,8 +285,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
-    p.add_argument("--episodic", action="store_true",
-                   help="serve a generative simulator as an episodic one (begin/step only)")
     p.add_argument("--max-episodes", type=int, default=64, metavar="N",
                    help="episodic: most open episodes at once (default 64)")
     p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",

@@ -214,3 +214,14 @@ def test_episodic_gymnasium_fidelities_run_every_iteration_from_initial_state(al
     assert (result.iterations, result.error, result.initial_state) == (60, None, (0,))
     assert result.failures and all(fs.steps[0].state == (0,) for fs in result.failures)
     assert result.versions["gymnasium"] == gym.__version__
+
+
+def test_mfrl_sim_sees_a_generative_simulator_episodic_on_request() -> None:
+    def check(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "mfrl.services.cli", "check", *args, "--starts", "3"],
+                              capture_output=True, text=True, timeout=300)
+
+    out = check("gridworld", "--fidelity", "high", "--episodic")
+    assert out.returncode == 0 and "gridworld/high" in out.stdout and "0 problems" in out.stdout, out
+    out = check("--gym", "FrozenLake-v1", "--episodic")
+    assert out.returncode == 2 and "episodic already" in out.stderr, out
