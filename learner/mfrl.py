@@ -239,7 +239,7 @@ class MFRLFalsify:
                 self.Q[d - 1] = self.plan(d - 1)
                 self._switch(d - 1)
                 if self.episodes.needs_replay(d - 1):  # episodic d-1: replay the trajectory there
-                    if self.settings.episodic_switch == "end":
+                    if self.settings.episodic_switch == "end" and f:  # (nothing to carry over: begin there)
                         break
                     s, si, terminal, unknown = self._replay(d - 1, f)
                     met_unknown |= unknown
@@ -259,7 +259,7 @@ class MFRLFalsify:
                 self._switch(d + 1)
                 self.change_d = False
                 if self.episodes.needs_replay(d + 1):  # episodic d+1: replay the trajectory there
-                    if self.settings.episodic_switch == "end":
+                    if self.settings.episodic_switch == "end" and f:  # (nothing to carry over: begin there)
                         break
                     s, si, terminal, unknown = self._replay(d + 1, f)
                     met_unknown |= unknown
