@@ -24,17 +24,17 @@ from typing import Any
 
 from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
 PROG = "mfrl-sim"
 
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
-                     "goal_penalty", "initial_state", "horizon")
+                     "goal_penalty", "initial_state", "horizon", "dead_end_terminal")
 HIGHWAY_OPTIONS = ("lanes", "traffic", "cut_in_headway_s")
-GYM_OPTIONS = ("gym_kwargs", "gym_mode", "state_attr", "failure_terminal_reward_below", "failure_reward_below",
-               "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
+GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "discretize", "state_attr", "failure_terminal_reward_below",
+               "failure_reward_below", "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
 
 # -- option parsing helpers ------------------------------------------------------------------
@@ -60,6 +60,14 @@ def _cells(text: str) -> tuple[tuple[int, int], ...]:
     return tuple(_cell(c) for c in text.replace(";", " ").split())
 
 
+def _state_groups(text: str) -> tuple[tuple[int, ...], ...]:
+    """``"1,2 3,4"`` (states apart by spaces or ';', components by ','): a tuple of states."""
+    groups = tuple(_ints(g) for g in text.replace(";", " ").split())
+    if not groups or not all(groups):
+        raise argparse.ArgumentTypeError(f"expected states as comma-separated ints, apart by spaces, got {text!r}")
+    return groups
+
+
 def _json_object(text: str) -> dict[str, Any]:
     try:
         value = json.loads(text)
@@ -79,6 +87,8 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--gym", metavar="ENV_ID", help="a Gymnasium environment id (needs mfrl-falsify[gym])")
     parser.add_argument("--fidelity", help="fidelity name (gridworld: low or high, which also selects its "
                                            "dynamics; default: the simulator's own)")
+    parser.add_argument("--episodic", action="store_true",
+                        help="see a generative simulator (gridworld, --plugin) as an episodic one: begin/step only")
     parser.add_argument("--failure-reward", type=float, default=None,
                         help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
     g = parser.add_argument_group("gridworld")
@@ -91,7 +101,11 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--goal-penalty", type=float)
     g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY",
                    help="the initial state (gridworld: SX,SY,AX,AY; highway: a cell, see mfrl.services.highway)")
-    g.add_argument("--horizon", type=int)
+    g.add_argument("--horizon", type=int, help="steps within which a failure must be reachable: for random "
+                   "starts and the dead-end terminal (default 20)")
+    g.add_argument("--dead-end-terminal", action=argparse.BooleanOptionalAction, default=None,
+                   help="end a trajectory in a state from which no failure is reachable within --horizon "
+                   "(the paper's third terminal; default on)")
     g = parser.add_argument_group("highway (highway-env; needs mfrl-falsify[highway])")
     g.add_argument("--lanes", type=int, help="lanes of the highway (default 3)")
     g.add_argument("--traffic", type=int, help="traffic cars besides the ego and the adversary (default 4)")
@@ -99,14 +113,23 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
                    help="a cut-in with a time headway below S seconds puts the cutting car at fault (default 1)")
     g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
-    g.add_argument("--gym-mode", choices=["auto", "set-state", "replay"], default=None,
-                   help="how sample() puts the environment in a state (default auto: set-state if possible)")
+    g.add_argument("--gym-mode", choices=["episodic", "set-state", "auto"], default=None,
+                   help="episodic (default): begin/step the wrapped environment; set-state: sample any state by "
+                        "setting the unwrapped env's state attribute (toy-text only; mfrl-sim check reports hidden "
+                        "state); auto: set-state for the environments known to keep no hidden state")
+    g.add_argument("--gym-wrapper", metavar="MODULE:FUNCTION", help="a function env -> wrapped env, applied after "
+                                                                    "gym.make (presets then do not apply)")
+    g.add_argument("--discretize", metavar="LOW:HIGH:BINS,...|MODULE:FUNCTION",
+                   help="map continuous observations to cells: one LOW:HIGH:BINS per dimension (out-of-range "
+                        "values are clipped), or a function with a state_space attribute")
     g.add_argument("--state-attr", default=None, help="unwrapped attribute holding the state (default s)")
     g.add_argument("--failure-terminal-reward-below", type=float, metavar="X",
                    help="failure: the episode ends with a reward below X (FrozenLake hole: 0.5)")
     g.add_argument("--failure-reward-below", type=float, metavar="X", help="failure: any reward below X")
     g.add_argument("--failure-info-key", metavar="KEY", help="failure: the step's info[KEY] is true")
-    g.add_argument("--failure-states", type=_ints, metavar="S,S,...", help="failure: next observation in this set")
+    g.add_argument("--failure-states", type=_state_groups, metavar='"S S ..."',
+                   help="failure: the next state is one of these; one-component states as 3,5,7, "
+                        "others as components joined by ',' and states apart: \"1,2 3,4\"")
     g.add_argument("--reward-scale", type=float, help="multiply the env's reward (e.g. -1), default 1")
     g.add_argument("--reward-min", type=float, help="lowest env reward (if the env does not say)")
     g.add_argument("--reward-max", type=float, help="highest env reward (if the env does not say)")
@@ -116,8 +139,21 @@ def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
     return ["--" + n.replace("_", "-") for n in names if getattr(args, n, None) is not None]
 
 
-def build_simulator(args: argparse.Namespace) -> Simulator:
-    """The simulator the options describe; ConfigError names what is wrong."""
+def build_simulator(args: argparse.Namespace) -> AnySimulator:
+    """The simulator the options describe (seen episodic with --episodic); ConfigError names what is wrong."""
+    sim = _build_simulator(args)
+    if not getattr(args, "episodic", False):
+        return sim
+    if not args.builtin and not args.plugin:
+        raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
+    if sim.info().episodic:
+        raise ConfigError("--episodic: this simulator is episodic already")
+    from mfrl.services.episodic import EpisodicView
+
+    return EpisodicView(sim)  # type: ignore[arg-type]
+
+
+def _build_simulator(args: argparse.Namespace) -> AnySimulator:
     from mfrl.services.loader import load_simulator
 
     kinds = [k for k, v in ((args.builtin, args.builtin), ("--plugin", args.plugin), ("--gym", args.gym)) if v]
@@ -157,12 +193,20 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
 
     if (args.reward_min is None) != (args.reward_max is None):
         raise ConfigError("give both --reward-min and --reward-max, or neither")
+    from mfrl.services.discretize import parse_discretization
+
     failure = FailurePredicate(terminal_reward_below=args.failure_terminal_reward_below,
                                reward_below=args.failure_reward_below, info_key=args.failure_info_key,
                                states=args.failure_states or ())
+    wrapper = None
+    if args.gym_wrapper is not None:
+        from mfrl.services.loader import load_callable
+
+        wrapper = load_callable(args.gym_wrapper, "--gym-wrapper")
     return load_simulator("gym", {
         "env_id": args.gym, "env_kwargs": args.gym_kwargs or {}, "name": args.name,
-        "fidelity": args.fidelity or "default", "mode": args.gym_mode or "auto", "state_attr": args.state_attr or "s",
+        "fidelity": args.fidelity or "default", "mode": args.gym_mode or "episodic", "state_attr": args.state_attr or "s",
+        "wrapper": wrapper, "discretize": None if args.discretize is None else parse_discretization(args.discretize),
         "failure": failure, "failure_reward": args.failure_reward,
         "reward_scale": 1.0 if args.reward_scale is None else args.reward_scale,
         "reward_range": None if args.reward_min is None else (args.reward_min, args.reward_max),
@@ -174,12 +218,15 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
 def cmd_serve(args: argparse.Namespace) -> int:
     from mfrl.protocol.server import SimulatorService, print_ready, run_service
 
+    from mfrl.protocol.server import EpisodeTable
+
     sim = build_simulator(args)
     if args.name is not None:
         keys.check_chunk(args.name, "--name")
     if args.instance is not None:
         keys.check_chunk(args.instance, "--instance")
-    service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance)
+    episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
+    service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
@@ -225,7 +272,14 @@ def cmd_check(args: argparse.Namespace) -> int:
                                   timeout=args.timeout)
             report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
     else:
-        report = check_simulator(build_simulator(args), n_starts=args.starts, seed=args.seed)
+        sim = build_simulator(args)
+        report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
+        from mfrl.services.gym_adapter import GymSimulator
+
+        if isinstance(sim, GymSimulator):  # does set-state agree with episodes?
+            checks, problems = sim.hidden_state_problems(episodes=args.starts, seed=args.seed)
+            report.checks += checks
+            report.problems.extend(problems)
     print(report)
     return 0 if report.ok else 1
 
@@ -249,6 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
+    p.add_argument("--max-episodes", type=int, default=64, metavar="N",
+                   help="episodic: most open episodes at once (default 64)")
+    p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
+                   help="episodic: forget an episode idle this long (default 300)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_serve)
 

@@ -10,9 +10,9 @@ slower; one decision per simulated second). A few other cars (traffic) drive by 
 * side by side (longitudinal offset under half a car length): whoever is changing lanes
   is at fault (both, if both are);
 * otherwise the rear car is at fault (it hit the other from behind), unless the front
-  car cut in with no gap: it started its lane change into the rear car's lane with a time
-  headway (gap / rear speed) below ``cut_in_headway_s`` (default 1 s), in which case the
-  front car is at fault.
+  car cut in with no gap: within the last 3 s it started a lane change into the rear
+  car's lane with a time headway (gap / rear speed) below ``cut_in_headway_s`` (default
+  1 s), in which case the front car is at fault.
 
 So an adversary that rams the ego from behind, or cuts in front of it with no room to
 react, is not a failure of the ego (a collision it causes ends the episode with
@@ -31,28 +31,28 @@ afresh every step from the step's seed, and traffic placement jittered from the
 episode's seed. All randomness comes from the seeds.
 
 highway-env cannot be put into an arbitrary scene mid-episode, so this simulator is
-*episodic*: ``begin(initial_state, seed)`` builds the scene of an initial cell (the cell
-centre; traffic at fixed or seeded slots), ``step(episode, action, seed)`` advances it
-one decision. ``EpisodeReplay`` (services/episode_replay.py) serves it to today's
-generative learner. Needs ``pip install 'mfrl-falsify[highway]'``.
+*episodic* (``info().kind == "episodic"``): ``begin(initial_state, seed)`` builds the
+scene of an initial cell (the cell centre; traffic at fixed or seeded slots) and
+``step(action, seed)`` advances it one decision; the learner replays trajectories at a
+fidelity switch (learner/episodes.py). Needs ``pip install 'mfrl-falsify[highway]'``.
 """
 from __future__ import annotations
 
-import itertools
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
 from mfrl.protocol.errors import ConfigError, InvalidRequest
-from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
+from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, Transition
 
 FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
 SIMULATION_HZ = {"low": 5, "high": 15}
 CAR_LENGTH = 5.0  # highway-env's Vehicle.LENGTH [m]
+CUT_IN_WINDOW_S = 3.0  # a lane change into a lane counts as a cut-in there for this long (a change takes 2-3 s)
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,8 @@ def at_fault(ego: dict[str, float], other: dict[str, float], cut_in_headway_s: f
 
     Each record has ``x`` (longitudinal position), ``changing`` (1 while a lane change is
     in progress) and ``cut_in_headway`` (the time headway, in seconds, that the car behind
-    it in its target lane had when this car's latest lane change started; ``inf`` if none).
+    it had when this car's latest lane change into the *other* car's lane began, if that
+    was less than ``CUT_IN_WINDOW_S`` ago; ``inf`` otherwise).
     """
     dx = other["x"] - ego["x"]
     if abs(dx) < CAR_LENGTH / 2:  # side by side: the lane changer(s) at fault
@@ -99,20 +100,11 @@ def at_fault(ego: dict[str, float], other: dict[str, float], cut_in_headway_s: f
             return True, True
         return ego_f, other_f
     front, rear = (other, ego) if dx > 0 else (ego, other)
-    cut_in = bool(front["changing"]) and front["cut_in_headway"] < cut_in_headway_s
+    cut_in = front["cut_in_headway"] < cut_in_headway_s
     front_at_fault = cut_in
     ego_is_front = dx <= 0
     ego_f = front_at_fault if ego_is_front else not front_at_fault
     return ego_f, not ego_f
-
-
-@dataclass
-class _Episode:
-    env: Any
-    fidelity: str
-    steps: int = 0
-    done: bool = False
-    frames: list[np.ndarray] = field(default_factory=list)
 
 
 def _require_highway_env() -> None:
@@ -139,6 +131,8 @@ def _make_env_class():
             self.changing: dict[int, float] = {}  # id(vehicle) -> cut-in headway of its current lane change
             self._touching: set[tuple[int, int]] = set()
             self._targets: dict[int, Any] = {}  # id(vehicle) -> target lane of the lane change recorded
+            self.cut_ins: dict[int, dict[Any, tuple[float, float]]] = {}  # id -> lane -> (start time, headway)
+            self.time = 0.0
 
         def _lane_change_starts(self) -> None:
             for v in self.vehicles:
@@ -152,6 +146,7 @@ def _make_env_class():
                         headway = max(gap, 0.0) / max(rear.speed, 0.1)
                     self.changing[id(v)] = headway
                     self._targets[id(v)] = target
+                    self.cut_ins.setdefault(id(v), {})[target] = (self.time, headway)
                 elif target == v.lane_index and id(v) in self.changing and self._settled(v):
                     del self.changing[id(v)]
                     self._targets.pop(id(v), None)
@@ -160,11 +155,16 @@ def _make_env_class():
             lane = self.network.get_lane(v.lane_index)
             return abs(lane.local_coordinates(v.position)[1]) < 0.5
 
-        def record(self, v: Any) -> dict[str, float]:
+        def record(self, v: Any, other: Any) -> dict[str, float]:
+            """v at contact with other: position, lane change in progress, and the headway of v's
+            latest lane change into other's lane if it began within CUT_IN_WINDOW_S."""
+            started, headway = self.cut_ins.get(id(v), {}).get(other.lane_index, (-math.inf, math.inf))
+            recent = self.time - started <= CUT_IN_WINDOW_S
             return {"x": float(v.position[0]), "changing": float(id(v) in self.changing),
-                    "cut_in_headway": self.changing.get(id(v), math.inf)}
+                    "cut_in_headway": headway if recent else math.inf}
 
         def step(self, dt: float) -> None:
+            self.time += dt
             self._lane_change_starts()
             for vehicle in self.vehicles:
                 vehicle.step(dt)
@@ -177,7 +177,7 @@ def _make_env_class():
                     pair = (id(vehicle), id(other))
                     if pair not in self._touching:
                         self._touching.add(pair)
-                        self.contacts.append((vehicle, other, self.record(vehicle), self.record(other)))
+                        self.contacts.append((vehicle, other, self.record(vehicle, other), self.record(other, vehicle)))
                     vehicle.handle_collisions(other, dt)
 
     class FalsificationHighway(HighwayEnv):
@@ -236,8 +236,7 @@ class HighwayScenario:
     def __init__(self, fidelity: str = "high", lanes: int = 3, traffic: int = 4,
                  initial_state: Sequence[int] | None = None, failure_reward: float = 50.0,
                  distance_weight: float = 0.1, ram_penalty: float = -10.0, cut_in_headway_s: float = 1.0,
-                 traffic_speed_noise: float = 3.0, simulation_hz: int | None = None,
-                 max_episodes: int = 64) -> None:
+                 traffic_speed_noise: float = 3.0, simulation_hz: int | None = None) -> None:
         _require_highway_env()
         if fidelity not in FIDELITIES:
             raise ValueError(f"highway fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -254,15 +253,14 @@ class HighwayScenario:
         self.cut_in_headway_s = float(cut_in_headway_s)
         self.traffic_speed_noise = float(traffic_speed_noise) if fidelity == "high" else 0.0
         self.simulation_hz = int(simulation_hz or SIMULATION_HZ[fidelity])
-        self.max_episodes = int(max_episodes)
         self.dims = state_dimensions(self.lanes)
         self._space = StateSpace(tuple(d.name for d in self.dims), (0,) * len(self.dims),
                                  tuple(d.bins - 1 for d in self.dims))
         default = (self.lanes - 1, 0, self.dims[2].cell(-7.0), self.dims[3].cell(2.0), self.dims[4].cell(25.0))
         self.initial_state: State = tuple(int(v) for v in (initial_state if initial_state is not None else default))
         self.check_initial(self.initial_state)
-        self._episodes: dict[int, _Episode] = {}
-        self._ids = itertools.count(1)
+        self._env: Any = None  # the open episode's environment
+        self._done = False
 
     # -- what it is -----------------------------------------------------------------
 
@@ -271,6 +269,10 @@ class HighwayScenario:
         return SimulatorInfo(
             name="highway", fidelity=self.fidelity, state_space=self._space, n_actions=len(ACTION_NAMES),
             reward_min=float(worst), reward_max=max(self.failure_reward, 0.0), action_names=ACTION_NAMES,
+            kind=EPISODIC, deterministic=self.fidelity == "low",
+            discretization={"method": "bins", "names": [d.name for d in self.dims], "low": [d.low for d in self.dims],
+                            "high": [d.high for d in self.dims], "bins": [d.bins for d in self.dims],
+                            "out_of_range": "clip"},
             description=(f"highway-env {self.lanes} lanes, {self.n_traffic} traffic cars, {self.simulation_hz} Hz, "
                          f"{'stochastic' if self.fidelity == 'high' else 'deterministic'} traffic; adversary vs "
                          f"IDM/MOBIL ego; cells: " + ", ".join(f"{d.name} {d.bins} bins in [{d.low}, {d.high}]"
@@ -285,43 +287,36 @@ class HighwayScenario:
             raise InvalidRequest(f"highway: state {state!r} starts the adversary within {2 * CAR_LENGTH:g} m of "
                                  "the ego in its lane; choose another initial state")
 
-    def reset(self, seed: int) -> State:
-        return self.initial_state
+    # -- the episode (protocol EpisodicSimulator) -------------------------------------
 
-    # -- episodes ---------------------------------------------------------------------
-
-    def begin(self, initial_state: State, seed: int) -> tuple[int, State]:
-        """Start an episode in the scene of ``initial_state``; returns (episode id, first state)."""
-        state = tuple(initial_state)
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        """Start an episode in the scene of ``initial_state`` (None: the configured one); its first state."""
+        state = self.initial_state if initial_state is None else tuple(initial_state)
         self.check_initial(state)
-        if len(self._episodes) >= self.max_episodes:
-            self.end(min(self._episodes))  # oldest first: a forgetful client leaks nothing
-        env = self._make_env(self._scene(state, seed))
-        ep = next(self._ids)
-        self._episodes[ep] = _Episode(env, self.fidelity)
-        return ep, self.observe(env.unwrapped)
+        self.end()
+        self._env = self._make_env(self._scene(state, seed))
+        self._done = False
+        return self.observe(self._env.unwrapped)
 
-    def step(self, episode: int, action: int, seed: int) -> Transition:
-        ep = self._episodes.get(episode)
-        if ep is None:
-            raise InvalidRequest(f"highway: no open episode {episode!r}")
+    def step(self, action: int, seed: int) -> Transition:
+        if self._env is None:
+            raise InvalidRequest("highway: no open episode (call begin first)")
         if type(action) is not int or not 0 <= action < len(ACTION_NAMES):
             raise InvalidRequest(f"highway: action {action!r} is not an int in [0, {len(ACTION_NAMES) - 1}]")
-        if ep.done:
-            raise InvalidRequest(f"highway: episode {episode} has ended (terminal step reached)")
-        env = ep.env.unwrapped
+        if self._done:
+            raise InvalidRequest("highway: the episode has ended (terminal step reached); begin a new one")
+        env = self._env.unwrapped
         self._perturb_traffic(env, seed)
         env.road.contacts.clear()
         env.step(action)
-        ep.steps += 1
         t = self._outcome(env)
-        ep.done = t.terminal
+        self._done = t.terminal
         return t
 
-    def end(self, episode: int) -> None:
-        ep = self._episodes.pop(episode, None)
-        if ep is not None:
-            ep.env.close()
+    def end(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
 
     # -- the scenario ----------------------------------------------------------------
 
@@ -406,7 +401,8 @@ class HighwayScenario:
                         path: str) -> dict[str, Any]:
         """Replay ``steps`` ((action, seed) pairs) from ``initial_state`` and save a strip of frames as PNG."""
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-        env = self._make_env(self._scene(tuple(initial_state), begin_seed), render=True)
+        start = self.initial_state if initial_state is None else tuple(initial_state)
+        env = self._make_env(self._scene(start, begin_seed), render=True)
         u = env.unwrapped
         frames, transitions = [self._frame(env)], []
         for action, seed in steps:

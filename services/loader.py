@@ -5,7 +5,7 @@ import importlib
 from typing import Any, Callable
 
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import EPISODIC, AnySimulator, EpisodicSimulator, Simulator
 
 
 def _gridworld(**options: Any) -> Simulator:
@@ -21,16 +21,15 @@ def _gym(**options: Any) -> Simulator:
 
 
 def _highway(**options: Any) -> Simulator:
-    from mfrl.services.episode_replay import EpisodeReplay
     from mfrl.services.highway import HighwayScenario
 
-    return EpisodeReplay(HighwayScenario(**options))  # type: ignore[return-value]
+    return HighwayScenario(**options)  # type: ignore[return-value]
 
 
 BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym, "highway": _highway}
 
 
-def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
+def load_simulator(spec: str, options: dict[str, Any] | None = None) -> AnySimulator:
     """``spec`` is a built-in name (``gridworld``, ``gym``, ``highway``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
@@ -51,6 +50,35 @@ def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulato
         sim = factory(**options)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"simulator {spec!r} rejected its options {options}: {e}") from e
+    if isinstance(sim, EpisodicSimulator) and _kind(sim) == EPISODIC:
+        return sim
     if not isinstance(sim, Simulator):
-        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)")
+        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed) "
+                          "(or, with info().kind == 'episodic', info(), begin(initial_state, seed), step(action, seed))")
     return sim
+
+
+def _kind(sim: Any) -> str | None:
+    try:
+        return sim.info().kind
+    except Exception:  # noqa: BLE001 - a broken info() is reported by whoever uses it
+        return None
+
+
+def load_attribute(spec: str, what: str) -> Any:
+    """What ``module:attribute`` names; ConfigError (naming ``what``) if it cannot be loaded."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ConfigError(f"{what} must be MODULE:FUNCTION, got {spec!r}")
+    try:
+        return getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{what} {spec!r} cannot be loaded: {e}") from None
+
+
+def load_callable(spec: str, what: str) -> Callable[..., Any]:
+    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
+    fn = load_attribute(spec, what)
+    if not callable(fn):
+        raise ConfigError(f"{what} {spec!r} is not callable")
+    return fn

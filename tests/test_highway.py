@@ -58,13 +58,13 @@ def test_side_by_side_the_lane_changer_is_at_fault():
 # -- scripted collisions in the simulator ----------------------------------------------------
 
 def run(sim, state, actions, seed=0):
-    ep, s = sim.begin(state, seed)
+    sim.begin(state, seed)
     out = []
     for k, a in enumerate(actions):
-        out.append(sim.step(ep, a, seed * 1000 + k))
+        out.append(sim.step(a, seed * 1000 + k))
         if out[-1].terminal:
             break
-    sim.end(ep)
+    sim.end()
     return out
 
 
@@ -94,7 +94,7 @@ def test_ego_changing_lanes_into_the_adversary_is_a_failure():
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario("low")
-    last = run(sim, sim.reset(0), [S, R, R])[-1]  # the ego overtakes its slow leader into the adversary's lane
+    last = run(sim, sim.initial_state, [S, R, R])[-1]  # the ego overtakes its slow leader into the adversary's lane
     assert last.failure and last.terminal
     assert last.info["collision"] == "adversary" and last.info["ego_at_fault"] is True
     assert last.reward == sim.failure_reward
@@ -116,9 +116,9 @@ def test_same_seeds_same_episode_and_high_fidelity_draws_from_them():
 
     sim = HighwayScenario("high")
     actions = [F, I, L, I, S, I, R, I]
-    a = [t.next_state for t in run(sim, sim.reset(0), actions, seed=3)]
-    assert a == [t.next_state for t in run(sim, sim.reset(0), actions, seed=3)]
-    others = {tuple(t.next_state for t in run(sim, sim.reset(0), actions, seed=z)) for z in range(4, 12)}
+    a = [t.next_state for t in run(sim, sim.initial_state, actions, seed=3)]
+    assert a == [t.next_state for t in run(sim, sim.initial_state, actions, seed=3)]
+    others = {tuple(t.next_state for t in run(sim, sim.initial_state, actions, seed=z)) for z in range(4, 12)}
     assert len(others | {tuple(a)}) > 1  # the traffic's behaviour comes from the seeds
 
 
@@ -128,7 +128,7 @@ def test_low_fidelity_is_deterministic_whatever_the_seeds():
 
     sim = HighwayScenario("low")
     actions = [F, I, L, I, S, I, R, I]
-    runs = {tuple(t.next_state for t in run(sim, sim.reset(0), actions, seed=z)) for z in range(4)}
+    runs = {tuple(t.next_state for t in run(sim, sim.initial_state, actions, seed=z)) for z in range(4)}
     assert len(runs) == 1
 
 
@@ -141,44 +141,11 @@ def test_bad_requests_name_the_problem():
     with pytest.raises(InvalidRequest, match="within 10 m"):
         sim.begin((1, 1, 8, 2, 2), 0)  # the two cars overlapping at the start
     with pytest.raises(InvalidRequest, match="no open episode"):
-        sim.step(12345, 0, 0)
-    ep, _ = sim.begin(sim.reset(0), 0)
+        sim.step(0, 0)
+    sim.begin(None, 0)
     with pytest.raises(InvalidRequest, match="action 7"):
-        sim.step(ep, 7, 0)
-    sim.end(ep)
-
-
-@needs_highway
-def test_open_episodes_are_bounded():
-    from mfrl.services.highway import HighwayScenario
-
-    sim = HighwayScenario("low", max_episodes=3)
-    eps = [sim.begin(sim.reset(0), z)[0] for z in range(5)]
-    assert len(sim._episodes) == 3 and eps[0] not in sim._episodes and eps[-1] in sim._episodes
-
-
-@needs_highway
-def test_facade_trajectory_is_one_episode():
-    """Sampling along a trajectory through EpisodeReplay gives the same steps as one episode."""
-    from mfrl.services.episode_replay import EpisodeReplay, begin_seed
-    from mfrl.services.highway import HighwayScenario
-
-    facade, core = EpisodeReplay(HighwayScenario("high")), HighwayScenario("high")
-    s0, actions = facade.reset(0), [F, I, L, I, S, I, R, I]
-    state, got = s0, []
-    for k, a in enumerate(actions):
-        t = facade.sample(state, a, 100 + k)
-        got.append(t.next_state)
-        state = t.next_state
-        if t.terminal:
-            break
-    ep, _ = core.begin(s0, begin_seed(s0))
-    want = [core.step(ep, a, 100 + k).next_state for k, a in enumerate(actions[:len(got)])]
-    assert got == want
-    assert facade.replayed_steps == 0
-    # a state asked for again off the live path is answered by replaying its path
-    again = facade.sample(s0, F, 100)
-    assert again.next_state == got[0]
+        sim.step(7, 0)
+    sim.end()
 
 
 # -- replay and scenario files ---------------------------------------------------------------
@@ -188,7 +155,7 @@ def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     from mfrl.services.highway import HighwayScenario
 
-    s0 = list(HighwayScenario("low").reset(0))
+    s0 = list(HighwayScenario("low").initial_state)
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
                            steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([S, R, R])])
     path = tmp_path / "failure.json"

@@ -101,9 +101,16 @@ def test_daemon_announces_publishes_answers_status_and_stops_cleanly(start_servi
     result = json.loads(out.read_text())
     assert result["stopped_early"] and 20 < result["iterations"] < 100000
     assert result["error"] is None
-    time.sleep(0.5)
+    # the last status and the token's withdrawal travel asynchronously: wait for them (up to 30 s)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and (seen[-1].state != "stopped" or alive_learners(session)):
+        time.sleep(0.1)
     assert seen[-1].state == "stopped" and seen[-1].iteration == result["iterations"]
-    assert not [r for r in session.liveliness().get(keys.learner_alive_pattern(), timeout=2) if r.ok is not None]
+    assert not alive_learners(session)
+
+
+def alive_learners(session) -> list:
+    return [r for r in session.liveliness().get(keys.learner_alive_pattern(), timeout=2) if r.ok is not None]
 
 
 def test_absent_simulator_is_a_typed_error_naming_it(tmp_path):
@@ -126,7 +133,7 @@ def wait_for_iteration(session, instance: str, n: int, sp) -> None:
 def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_session, tmp_path):
     low, high = gridworld_services(start_service)
     learner_ep, out = endpoint(free_port()), tmp_path / "survived.json"
-    sp = learner("run", str(REMOTE), "--iterations", "300", "--instance", "t-survivor", "--listen", learner_ep,
+    sp = learner("run", str(REMOTE), "--iterations", "3000", "--instance", "t-survivor", "--listen", learner_ep,
                  "--json", str(out), connect=[low.endpoint, high.endpoint])
     session = zenoh_session(learner_ep)
     wait_for_iteration(session, "t-survivor", 30, sp)
@@ -138,7 +145,7 @@ def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_ses
     assert finish(sp) == 0, sp.text
     assert "retrying" in sp.text and "answers again" in sp.text
     result = json.loads(out.read_text())
-    same_search(result, in_process(300))  # not one sample lost or changed
+    same_search(result, in_process(3000))  # not one sample lost or changed (3000: the run outlasts the crash)
     assert restarted.proc.poll() is None
 
 
@@ -173,11 +180,7 @@ def test_dead_simulator_ends_the_search_keeping_its_failures(start_service, zeno
     assert "gridworld/low" in sp.text
 
 
-def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
-    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
-    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
-    cfg = tmp_path / "corridor.toml"
-    cfg.write_text('''algorithm = "mf"
+CORRIDOR_MF = '''algorithm = "mf"
 iterations = 200
 seed = 4
 [learner]
@@ -188,7 +191,14 @@ remote = { name = "corridor", fidelity = "low" }
 [[fidelities]]
 name = "high"
 remote = { name = "corridor", fidelity = "high" }
-''')
+'''  # MF over the two fidelities of tests/foreign_sim (either kind)
+
+
+def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
+    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
+    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
+    cfg = tmp_path / "corridor.toml"
+    cfg.write_text(CORRIDOR_MF)
     out = tmp_path / "corridor.json"
     sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
     assert finish(sp) == 0, sp.text
@@ -206,9 +216,20 @@ def test_demo_runs_the_embedded_default_and_leaves_no_process(tmp_path):
     same_search(result, in_process(150))
     from procs import marked_pids
 
-    time.sleep(0.5)
-    leftovers = [pid for pid in marked_pids() if "mfrl.services" in open(f"/proc/{pid}/cmdline").read()]
-    assert not leftovers
+    def leftovers() -> list[int]:
+        out = []
+        for pid in marked_pids():
+            try:
+                if "mfrl.services" in open(f"/proc/{pid}/cmdline").read():
+                    out.append(pid)
+            except FileNotFoundError:  # exited meanwhile
+                pass
+        return out
+
+    deadline = time.monotonic() + 15  # services stopped by the demo may take a moment to be reaped
+    while leftovers() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not leftovers()
 
 
 @pytest.mark.parametrize("missing", ["name", "fidelity"])

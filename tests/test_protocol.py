@@ -10,6 +10,7 @@ import struct
 from pathlib import Path
 
 import msgpack
+import zenoh
 import numpy as np
 import pytest
 
@@ -32,7 +33,7 @@ def test_sim_keys_follow_the_documented_scheme() -> None:
     assert keys.parse_sim_alive_key("mfrl/v1/alive/learner/x") is None
     assert keys.parse_sim_alive_key("mfrl/v1/alive/sim/a/b") is None
     with pytest.raises(ValueError, match="unknown operation"):
-        keys.sim_key(sim, "step")
+        keys.sim_key(sim, "jump")
 
 
 def test_learner_keys() -> None:
@@ -166,8 +167,8 @@ def test_missing_version_or_type_is_rejected() -> None:
         m.decode_request(msgpack.packb(_sample(v=_DROP)))
     with pytest.raises(ProtocolError, match="no field 'type'"):
         m.decode_request(msgpack.packb(_sample(type=_DROP)))
-    with pytest.raises(ProtocolError, match="unknown request type 'step'"):
-        m.decode_request(msgpack.packb(_sample(type="step")))
+    with pytest.raises(ProtocolError, match="unknown request type 'jump'"):
+        m.decode_request(msgpack.packb(_sample(type="jump")))
     with pytest.raises(ProtocolError, match="unknown request type 'sample_reply'"):
         m.decode_request(msgpack.packb(_sample(type="sample_reply")))
 
@@ -409,7 +410,11 @@ def test_peers_listen_only_where_told() -> None:
     assert _get(zenoh_config(_parse("--connect", "tcp/127.0.0.1:7447")), "listen/endpoints") == []
     assert _get(zenoh_config(_parse("--mode", "client")), "listen/endpoints") == []
     router = _get(zenoh_config(_parse("--mode", "router")), "listen/endpoints")
-    assert router != []  # Zenoh's router default
+    # a router keeps Zenoh's own default (listening on 7447), which an empty list would not
+    default = zenoh.Config()
+    default.insert_json5("mode", '"router"')
+    assert router == json.loads(default.get_json("listen/endpoints"))
+    assert any(":7447" in e for e in router["router"])
 
 
 def test_command_line_overrides_the_config_file(tmp_path) -> None:

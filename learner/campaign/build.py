@@ -12,7 +12,7 @@ from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.services.loader import load_simulator
 
 
@@ -69,19 +69,30 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
         return state
     from mfrl.learner.seeding import derived_seed
 
-    return tuple(sims[-1].reset(derived_seed(cfg.seed, "reset")))
+    z, hf = derived_seed(cfg.seed, "reset"), sims[-1]
+    if is_episodic(hf):  # where the highest fidelity's reset puts an episode (every episode begins alike)
+        state = tuple(hf.begin(None, z))  # type: ignore[union-attr]
+        end = getattr(hf, "end", None)
+        if callable(end):
+            end()
+        return state
+    return tuple(hf.reset(z))  # type: ignore[union-attr]
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest (baselines: see baselines.py)."""
-    names = [f.name for f in cfg.fidelities]
-    if cfg.algorithm in ("random", "unidirectional"):
+    names, known = [f.name for f in cfg.fidelities], cfg.known_samples()
+    if cfg.algorithm in ("random", "cross-entropy", "unidirectional"):
         from mfrl.learner.baselines import make_baseline
 
-        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
+        learner = make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
+                                known_samples=known, hf_budget=cfg.hf_budget)
+        learner.begin_from_state = cfg.initial_state is not None
+        return learner
     if cfg.algorithm == "sf":
-        sims, names = sims[-1:], names[-1:]
-    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+        sims, names, known = sims[-1:], names[-1:], known[-1:]
+    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
+                       known_samples=known, hf_budget=cfg.hf_budget, begin_from_state=cfg.initial_state is not None)
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
@@ -90,7 +101,7 @@ def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
     """Run cfg's search on ``sims``; the result records the config and versions."""
     s0 = initial_state(cfg, sims)
     learner = make_learner(cfg, sims)
-    result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop)
+    result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop)
     result.config = cfg.to_dict()
     result.versions = versions()
     return result

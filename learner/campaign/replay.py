@@ -4,7 +4,7 @@ The failure comes from a campaign's JSON result (``--failure K``, counting from 
 a scenario file (learner/campaign/scenario.py). It is re-run in one fidelity (default: the
 highest) as one episode from its initial state: each step's action with the seed the
 campaign sampled it with, each from the state the previous step *reached* in this re-run
-(not the state recorded). A simulator that can draw itself (``render_scenario``, e.g.
+(not the state recorded); an episodic one begins with the run's reset seed. A simulator that can draw itself (``render_scenario``, e.g.
 highway-env's frames or the grid world's paths) saves a picture.
 """
 from __future__ import annotations
@@ -14,7 +14,8 @@ from typing import Any
 
 from mfrl.learner.campaign.scenario import Scenario, ScenarioStep
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import State, Transition
+from mfrl.learner.seeding import derived_seed
+from mfrl.protocol.simulator import State, Transition, is_episodic
 from mfrl.services.loader import BUILTINS, load_simulator
 
 
@@ -64,45 +65,36 @@ def scenario_from_result(result: dict[str, Any], k: int, fidelity: str | None = 
     steps = failures[k - 1]["steps"]
     if any(s.get("seed") is None for s in steps):
         raise ConfigError(f"{origin}: its steps carry no seeds (written before replay existed); rerun the campaign")
-    return Scenario(simulator=spec, options=options, fidelity=fidelity, initial_state=list(steps[0]["state"]),
+    start = result.get("initial_state") or steps[0]["state"]
+    # an episodic fidelity begins every episode of a run with the run's reset seed (learner/episodes.py)
+    return Scenario(simulator=spec, options=options, fidelity=fidelity, initial_state=list(start),
+                    begin_seed=derived_seed(int(result.get("seed", 0)), "reset"),
                     steps=[ScenarioStep(int(s["action"]), int(s["seed"]), list(s["state"]), list(s["next_state"]),
                                         s.get("fidelity")) for s in steps],
                     failure=True, source={"result": origin, "failure": k,
                                           "plausible": bool(failures[k - 1].get("plausible"))})
 
 
-def _episodic_core(sim: Any) -> Any | None:
-    """The episodic simulator behind ``sim`` (itself, or the one an EpisodeReplay facade serves)."""
-    for candidate in (getattr(sim, "__dict__", {}).get("sim"), sim):
-        if candidate is not None and all(hasattr(candidate, m) for m in ("begin", "step", "end")):
-            return candidate
-    return None
-
-
-def begin_seed_of(scenario: Scenario) -> int:
-    from mfrl.services.episode_replay import begin_seed
-
-    return scenario.begin_seed if scenario.begin_seed is not None else begin_seed(tuple(scenario.initial_state))
-
-
 def replay(scenario: Scenario) -> tuple[ReplayOutcome, Any]:
     """Re-run the scenario as one episode; returns the outcome and the simulator (for drawing)."""
     sim = load_simulator(scenario.simulator, scenario.options)
     state: State = tuple(scenario.initial_state)
+    episodic = is_episodic(sim)
+    if episodic:
+        state = tuple(sim.begin(state, scenario.begin_seed or 0))
     states, transitions = [state], []
-    core = _episodic_core(sim)
-    episode = core.begin(state, begin_seed_of(scenario))[0] if core is not None else None
     try:
         for step in scenario.steps:
-            t = core.step(episode, step.action, step.seed) if core is not None else sim.sample(state, step.action, step.seed)
+            t = sim.step(step.action, step.seed) if episodic else sim.sample(state, step.action, step.seed)
             transitions.append(t)
             state = t.next_state
             states.append(state)
             if t.terminal:
                 break
     finally:
-        if core is not None:
-            core.end(episode)
+        end = getattr(sim, "end", None)
+        if episodic and callable(end):
+            end()
     return ReplayOutcome(scenario, states, transitions), sim
 
 
@@ -112,7 +104,7 @@ def render(scenario: Scenario, sim: Any, path: str) -> dict[str, Any] | None:
     if draw is None:
         return None
     return draw(tuple(scenario.initial_state), [(s.action, s.seed) for s in scenario.steps],
-                begin_seed_of(scenario), path)
+                scenario.begin_seed or 0, path)
 
 
 def describe(outcome: ReplayOutcome, action_names: tuple[str, ...] = ()) -> str:
