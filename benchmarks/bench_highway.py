@@ -3,8 +3,9 @@
 
     python benchmarks/bench_highway.py [--budget 2000] [--seeds 0 1 2 3 4] [--workers 2] [--out FILE]
 
-Each trial runs ``examples/highway/highway-mf.toml`` with one algorithm and one seed until
-the high-fidelity samples (search and plausibility checks together) reach ``--budget``.
+Each trial runs ``examples/highway/highway-mf.toml`` with one algorithm and one seed with
+``hf_budget = --budget`` (high-fidelity samples: search, replays at switches and
+plausibility replays together; the learner stops within it).
 Per trial: high-fidelity samples and wall time to the first plausible failure, distinct
 plausible failures, samples per fidelity. The reference measured in the same run is the
 cost of one low- and one high-fidelity step (median over a few hundred steps of a random
@@ -27,29 +28,25 @@ CONFIG = ROOT / "examples" / "highway" / "highway-mf.toml"
 
 
 def algorithms() -> list[str]:
+    from typing import get_args
+
     from mfrl.learner.campaign import config
 
-    known = ["mf", "sf", "random"]
-    if "cross-entropy" in str(getattr(config, "Algorithm", "")):
-        known.append("cross-entropy")
-    return known
+    return [a for a in ("mf", "sf", "random", "cross-entropy") if a in get_args(config.Algorithm)]
 
 
 def trial(args: tuple[str, int, int]) -> dict[str, Any]:
     """One (algorithm, seed) trial, stopped once the high-fidelity budget is spent."""
     algorithm, seed, budget = args
-    from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner
+    from mfrl.learner.campaign.build import build_simulators, run_campaign
     from mfrl.learner.campaign.config import load_config, with_overrides
 
-    cfg = with_overrides(load_config(CONFIG), seed=seed, iterations=1_000_000, algorithm=algorithm)
-    sims = build_simulators(cfg)
-    learner = make_learner(cfg, sims)
-    s0 = initial_state(cfg, sims)
+    cfg = with_overrides(load_config(CONFIG), seed=seed, iterations=0, hf_budget=budget, algorithm=algorithm)
     start = time.perf_counter()
-    result = learner.search(s0, cfg.iterations, should_stop=lambda: learner.high_fidelity_samples >= budget)
+    result = run_campaign(cfg, build_simulators(cfg))
     return {
         "algorithm": algorithm, "seed": seed, "iterations": result.iterations,
-        "hf_samples": learner.high_fidelity_samples, "samples": result.samples,
+        "hf_samples": result.samples[result.fidelities[-1]] + result.plausibility_samples, "samples": result.samples,
         "plausibility_samples": result.plausibility_samples,
         "first_failure_hf": result.first_failure_high_fidelity_samples,
         "first_failure_wall_s": result.first_failure_wall_s,
@@ -64,14 +61,14 @@ def step_cost(fidelity: str, steps: int = 300) -> float:
 
     sim, rng, times = HighwayScenario(fidelity), random.Random(0), []
     while len(times) < steps:
-        ep, _ = sim.begin(sim.reset(0), len(times))
+        sim.begin(None, len(times))
         for _ in range(15):
             t0 = time.perf_counter()
-            t = sim.step(ep, rng.randrange(5), rng.getrandbits(63))
+            t = sim.step(rng.randrange(5), rng.getrandbits(63))
             times.append(time.perf_counter() - t0)
             if t.terminal:
                 break
-        sim.end(ep)
+        sim.end()
     return statistics.median(times)
 
 

@@ -90,14 +90,37 @@ def test_adversary_cutting_in_with_no_gap_is_not_a_failure():
 
 
 @needs_highway
-def test_ego_changing_lanes_into_the_adversary_is_a_failure():
+def test_adversary_cutting_in_ahead_of_the_braking_ego_is_not_a_failure():
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario("low")
-    last = run(sim, sim.initial_state, [S, R, R])[-1]  # the ego overtakes its slow leader into the adversary's lane
-    assert last.failure and last.terminal
-    assert last.info["collision"] == "adversary" and last.info["ego_at_fault"] is True
-    assert last.reward == sim.failure_reward
+    # from the default start: the adversary slows, then moves right twice, in front of the ego
+    last = run(sim, sim.initial_state, [S, R, R])[-1]
+    assert last.terminal and not last.failure
+    assert last.info == {"collision": "adversary", "ego_at_fault": False, "other_at_fault": True}
+
+
+@needs_highway
+def test_ego_changing_lanes_into_a_car_beside_it_is_a_failure():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low")
+    # found by random search from the default start: the ego and a traffic car change lanes side by side
+    last = run(sim, sim.initial_state, [F, L, S, I, R, R, R, F])[-1]
+    assert last.failure and last.terminal and last.reward == sim.failure_reward
+    assert last.info == {"collision": "traffic", "ego_at_fault": True, "other_at_fault": True}
+
+
+@needs_highway
+def test_the_cut_in_headway_decides_who_is_at_fault():
+    from mfrl.services.highway import HighwayScenario
+
+    # the adversary cuts in 0.5-1 s ahead of the ego and the ego hits it from behind
+    actions = [I, S, R, F, I, L, S, S, I, I, L, S, R, L]
+    strict = run(HighwayScenario("low", cut_in_headway_s=0.5), (2, 0, 6, 2, 2), actions)[-1]
+    assert strict.failure and strict.info["collision"] == "adversary" and strict.info["ego_at_fault"] is True
+    lenient = run(HighwayScenario("low", cut_in_headway_s=1.0), (2, 0, 6, 2, 2), actions)[-1]
+    assert not lenient.failure and lenient.info["collision"] == "adversary" and lenient.info["other_at_fault"] is True
 
 
 @needs_highway
@@ -157,16 +180,17 @@ def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
 
     s0 = list(HighwayScenario("low").initial_state)
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
-                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([S, R, R])])
+                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([F, L, S, I, R, R, R, F])])
     path = tmp_path / "failure.json"
     sc.write(scenario, path)
     back = sc.read(path)
     assert back == scenario
     outcome, sim = rp.replay(back)
-    assert outcome.reproduced and outcome.failed_at == 2
+    assert outcome.reproduced and outcome.failed_at == 7
     png = tmp_path / "failure.png"
     drawn = rp.render(back, sim, str(png))
-    assert drawn["frames"] == 4 and png.stat().st_size > 10_000
+    assert drawn["frames"] == 9 and png.stat().st_size > 10_000
+    assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
     # one action changed: the re-run no longer fails where it did
     changed = sc.Scenario(**{**scenario.__dict__, "steps": [sc.ScenarioStep(I, 7), *scenario.steps[1:]]})
     assert not rp.replay(changed)[0].reproduced
