@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import multiprocessing as mp
 import random
 import statistics
@@ -73,41 +74,16 @@ def step_cost(fidelity: str, steps: int = 300) -> float:
 
 
 def median_or_none(values: list[float | None]) -> float | None:
-    """The median over the trials that found a failure (None if none did)."""
-    got = [v for v in values if v is not None]
-    return statistics.median(got) if got else None
+    """The median over all trials, one that found no failure counting as worse than any (None
+    if that is the median: more than the budget)."""
+    if not values:
+        return None
+    m = statistics.median_low([math.inf if v is None else v for v in values])
+    return None if math.isinf(m) else m
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--budget", type=int, default=2000)
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    p.add_argument("--algorithms", nargs="+", default=None)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default=str(ROOT / "docs" / "results" / "highway" / "bench.json"))
-    args = p.parse_args()
-    algos = args.algorithms or algorithms()
-    if "cross-entropy" not in algos:
-        print("cross-entropy: not available on this branch (the search issue has not landed); random only")
-    cost = {f: step_cost(f) for f in ("low", "high")}
-    print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
-          f"(high/low {cost['high'] / cost['low']:.1f}x)")
-    # cheapest first, so that a run cut short still has whole algorithms
-    order = sorted(algos, key=lambda a: ("random", "cross-entropy", "mf", "sf").index(a) if a in ("random", "cross-entropy", "mf", "sf") else 9)
-    jobs = [(a, s, args.budget) for a in order for s in args.seeds]
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        rows = []
-        partial = Path(args.out).with_suffix(".partial.jsonl")
-        partial.parent.mkdir(parents=True, exist_ok=True)
-        partial.write_text("")
-        for row in pool.imap_unordered(trial, jobs):
-            rows.append(row)
-            with partial.open("a") as fh:  # every finished trial, as it finishes
-                fh.write(json.dumps(row) + "\n")
-            print(f"  {row['algorithm']:>13} seed {row['seed']}: first plausible failure after "
-                  f"{row['first_failure_hf']} HF samples ({row['first_failure_wall_s'] or float('nan'):.1f} s), "
-                  f"{row['plausible_failures']} plausible failures, samples {row['samples']}, "
-                  f"{row['wall_s']:.0f} s", flush=True)
+def table(rows: list[dict[str, Any]], algos: list[str], seeds: list[int]) -> dict[str, Any]:
+    """Print the README table (and the target check) for these trials; returns the summary."""
     rows.sort(key=lambda r: (algos.index(r["algorithm"]), r["seed"]))
     print()
     print(f"| algorithm | seeds with a plausible failure | HF samples to it, median [per seed] | wall time to it, median "
@@ -131,7 +107,47 @@ def main() -> int:
             print(f"\nMF / random, median HF samples to the first plausible failure: "
                   f"{mf['median_hf'] / rnd['median_hf']:.2f} (target <= 0.2); "
                   f"wall time: MF {mf['median_wall_s']:.1f} s vs random {rnd['median_wall_s']:.1f} s")
-        print(f"MF found a plausible failure in {mf['found']} / {len(args.seeds)} seeds (target: all)")
+        print(f"MF found a plausible failure in {mf['found']} / {len(seeds)} seeds (target: all)")
+    return summary
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--budget", type=int, default=2000)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--algorithms", nargs="+", default=None)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", default=str(ROOT / "docs" / "results" / "highway" / "bench.json"))
+    p.add_argument("--merge", nargs="+", metavar="JSON", help="print one table from the results of earlier runs")
+    args = p.parse_args()
+    if args.merge:
+        runs = [json.loads(Path(f).read_text()) for f in args.merge]
+        rows = [r for run in runs for r in run["trials"]]
+        algos = [a for a in ("mf", "sf", "random", "cross-entropy") if any(r["algorithm"] == a for r in rows)]
+        print(f"one step: low {runs[0]['step_cost_s']['low'] * 1e3:.1f} ms, high {runs[0]['step_cost_s']['high'] * 1e3:.1f} ms")
+        table(rows, algos, sorted({r["seed"] for r in rows}))
+        return 0
+    algos = args.algorithms or algorithms()
+    if "cross-entropy" not in algos:
+        print("cross-entropy: not available on this branch (the search issue has not landed); random only")
+    cost = {f: step_cost(f) for f in ("low", "high")}
+    print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
+          f"(high/low {cost['high'] / cost['low']:.1f}x)")
+    jobs = [(a, s, args.budget) for a in algos for s in args.seeds]
+    with mp.get_context("spawn").Pool(args.workers) as pool:
+        rows = []
+        partial = Path(args.out).with_suffix(".partial.jsonl")
+        partial.parent.mkdir(parents=True, exist_ok=True)
+        partial.write_text("")
+        for row in pool.imap_unordered(trial, jobs):
+            rows.append(row)
+            with partial.open("a") as fh:  # every finished trial, as it finishes
+                fh.write(json.dumps(row) + "\n")
+            print(f"  {row['algorithm']:>13} seed {row['seed']}: first plausible failure after "
+                  f"{row['first_failure_hf']} HF samples ({row['first_failure_wall_s'] or float('nan'):.1f} s), "
+                  f"{row['plausible_failures']} plausible failures, samples {row['samples']}, "
+                  f"{row['wall_s']:.0f} s", flush=True)
+    summary = table(rows, algos, args.seeds)
     from mfrl.learner.results import versions
 
     out = Path(args.out)
