@@ -128,7 +128,7 @@ def main() -> int:
         table(rows, algos, sorted({r["seed"] for r in rows}))
         return 0
     algos = args.algorithms or algorithms()
-    if "cross-entropy" not in algos:
+    if "cross-entropy" not in algorithms():
         print("cross-entropy: not available on this branch (the search issue has not landed); random only")
     cost = {f: step_cost(f) for f in ("low", "high")}
     print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
