@@ -11,6 +11,10 @@ Decisions:
 * A peer or client listens only where ``--listen`` (or the config file) says: without
   them it listens nowhere, instead of Zenoh's default of a random port on every
   interface. A router keeps Zenoh's default (``tcp/[::]:7447``) unless told otherwise.
+* Multicast scouting finds peers, but a peer that listens nowhere cannot be connected to.
+  So with ``--multicast-scouting lo`` and nothing to listen on, a peer or client listens on a
+  free port of 127.0.0.1 (the same reach as the scouting: this host). On another interface
+  it is warned about instead: which address to open there is the user's choice.
 * Options given on the command line override the same settings of the config file.
 * Connect retries start at 100 ms and back off to 500 ms, so a restarted simulator is
   reached again within about 0.3 s instead of up to 4 s with Zenoh's defaults.
@@ -22,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,7 +34,10 @@ import zenoh
 
 from mfrl.protocol.errors import ConfigError
 
+log = logging.getLogger(__name__)
+
 MODES = ("peer", "client", "router")
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
 
@@ -46,7 +54,7 @@ class ZenohOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "ZenohOptions":
-        return cls(mode=args.mode, connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
+        return cls(mode=getattr(args, "mode", None), connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
                    config_file=args.zenoh_config, multicast_scouting=args.multicast_scouting)
 
     @property
@@ -55,11 +63,15 @@ class ZenohOptions:
         return bool(self.connect or self.listen or self.config_file or self.multicast_scouting)
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the shared Zenoh options to a command's parser (mfrl-sim, mfrl-learner)."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, mode: bool = True) -> None:
+    """Add the shared Zenoh options to a command's parser (mfrl-sim, mfrl-learner).
+
+    ``mode=False`` leaves ``--mode`` out, for a command whose mode is fixed (``mfrl-sim router``).
+    """
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--mode", choices=MODES, default=None,
-                   help="Zenoh session mode (default: peer, or the config file's)")
+    if mode:
+        g.add_argument("--mode", choices=MODES, default=None,
+                       help="Zenoh session mode (default: peer, or the config file's)")
     g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
@@ -89,8 +101,14 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         settings.append(("connect/endpoints", list(options.connect)))
     if options.listen:
         settings.append(("listen/endpoints", list(options.listen)))
-    elif not options.config_file and options.mode != "router":
-        settings.append(("listen/endpoints", []))
+    elif not options.config_file and options.mode != "router" and "listen/endpoints" not in options.extra:
+        if options.multicast_scouting == "lo":
+            settings.append(("listen/endpoints", [LOOPBACK_ANY_PORT]))
+        else:
+            if options.multicast_scouting:
+                log.warning("multicast scouting is on but this session listens nowhere: peers that find it "
+                            "cannot connect to it; give --listen ENDPOINT (an address of that interface)")
+            settings.append(("listen/endpoints", []))
     if options.multicast_scouting:
         settings.append(("scouting/multicast/enabled", True))
         if isinstance(options.multicast_scouting, str) and options.multicast_scouting != "auto":
@@ -122,6 +140,8 @@ def describe(options: ZenohOptions) -> str:
         parts.append("connect " + ", ".join(options.connect))
     if options.listen:
         parts.append("listen " + ", ".join(options.listen))
+    elif options.multicast_scouting == "lo" and not options.config_file and options.mode != "router":
+        parts.append(f"listen {LOOPBACK_ANY_PORT} (a free port, for the scouting on lo)")
     if options.config_file:
         parts.append(f"config {options.config_file}")
     scouting = options.multicast_scouting

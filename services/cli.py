@@ -9,19 +9,21 @@
     mfrl-sim router                     a Zenoh router (for machines that reach each other through it)
 
 Every command takes the shared Zenoh options (--mode, --connect, --listen, --zenoh-config,
---multicast-scouting). Exit codes: 0 done, 1 failed (check found problems, simulator
-error), 2 bad options or configuration.
+--multicast-scouting). Exit codes (mfrl.protocol.commands): 0 done, 1 check found problems,
+2 bad options or configuration, 3 nothing live answered (list, check --remote) or the
+simulator failed.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
-import logging
 import sys
 from typing import Any
 
 from mfrl.protocol import keys
+from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand,
+                                    add_verbose_argument, configure_logging, exit_with)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import Simulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
@@ -75,20 +77,27 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plugin-args", type=_json_object, default=None, metavar="JSON",
                         help="keyword arguments for the plug-in, as a JSON object")
     parser.add_argument("--gym", metavar="ENV_ID", help="a Gymnasium environment id (needs mfrl-falsify[gym])")
-    parser.add_argument("--fidelity", help="fidelity name (gridworld: low or high, which also selects its "
-                                           "dynamics; default: the simulator's own)")
+    parser.add_argument("--fidelity", help="fidelity name in the keys; gridworld: required, low or high (it also "
+                                           "selects the dynamics); --plugin: default the simulator's own; "
+                                           "--gym: default 'default'")
     parser.add_argument("--failure-reward", type=float, default=None,
                         help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
-    g = parser.add_argument_group("gridworld")
-    g.add_argument("--size", type=int)
-    g.add_argument("--goal", type=_cell, metavar="X,Y")
-    g.add_argument("--puddles", type=_cells, metavar='"X,Y X,Y ..."')
-    g.add_argument("--puddle-success", type=float, metavar="P")
-    g.add_argument("--distance-weight", type=float)
-    g.add_argument("--puddle-penalty", type=float)
-    g.add_argument("--goal-penalty", type=float)
-    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY")
-    g.add_argument("--horizon", type=int)
+    g = parser.add_argument_group("gridworld (see mfrl.services.gridworld; defaults: the paper's world)")
+    g.add_argument("--size", type=int, metavar="N", help="an N x N grid (default 4)")
+    g.add_argument("--goal", type=_cell, metavar="X,Y", help="the system under test's goal cell (default 3,3)")
+    g.add_argument("--puddles", type=_cells, metavar='"X,Y X,Y ..."',
+                   help="puddle cells, or none (default: the centre 2x2 block of the 4x4 grid)")
+    g.add_argument("--puddle-success", type=float, metavar="P",
+                   help="high fidelity: chance that a move out of a puddle reaches its cell (default 0.2)")
+    g.add_argument("--distance-weight", type=float, metavar="W",
+                   help="adversary's penalty per cell of distance to the system under test (default 1)")
+    g.add_argument("--puddle-penalty", type=float, metavar="R", help="reward of the adversary in a puddle (default -5)")
+    g.add_argument("--goal-penalty", type=float, metavar="R",
+                   help="reward when the system under test reaches its goal (default -25)")
+    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY",
+                   help="the state reset() returns (default: a random start from the seed)")
+    g.add_argument("--horizon", type=int, metavar="T",
+                   help="steps within which a random start must be able to reach a failure (default 20)")
     g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
     g.add_argument("--gym-mode", choices=["auto", "set-state", "replay"], default=None,
@@ -183,12 +192,12 @@ def cmd_list(args: argparse.Namespace) -> int:
     rows.sort()
     if not rows:
         print(f"{PROG}: no live instances found ({describe(options)})", file=sys.stderr)
-        return 0
+        return EXIT_UNREACHABLE
     header = ("KIND", "NAME", "FIDELITY", "INSTANCE")
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
     for row in [header, *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
-    return 0
+    return EXIT_OK
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -204,12 +213,12 @@ def cmd_check(args: argparse.Namespace) -> int:
 
         with open_session(ZenohOptions.from_args(args)) as session:
             sim = RemoteSimulator(session, parts[0], parts[1], parts[2] if len(parts) == 3 else None,
-                                  timeout=args.timeout)
+                                  timeout=args.timeout, wait=args.timeout)
             report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
     else:
         report = check_simulator(build_simulator(args), n_starts=args.starts, seed=args.seed)
     print(report)
-    return 0 if report.ok else 1
+    return EXIT_OK if report.ok else EXIT_FAILED
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -219,57 +228,64 @@ def cmd_router(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, open_session(options):
         print(f"{PROG}: router running ({describe(options)})", flush=True)
         wait_for(stop)
-    return 0
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.")
-    parser.add_argument("--verbose", "-v", action="store_true", help="log more")
+    parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.",
+                                     epilog="Exit codes: 0 done, 1 check found problems, 2 bad options or "
+                                            "configuration, 3 nothing live answered or the simulator failed.")
+    add_verbose_argument(parser, top=True)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("serve", help="serve one simulator instance over Zenoh")
+    p = add_subcommand(sub, "serve", "serve one simulator instance over Zenoh")
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_serve)
 
-    p = sub.add_parser("list", help="list live simulator and learner instances")
+    p = add_subcommand(sub, "list", "list live simulator and learner instances (exit 3 if none answers)")
     p.add_argument("--name", help="only simulators of this name")
     p.add_argument("--fidelity", help="only simulators of this fidelity")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("check", help="run the conformance checker on a simulator")
+    p = add_subcommand(sub, "check", "run the conformance checker on a local simulator or a running service")
     add_simulator_arguments(p)
     p.add_argument("--name", help=argparse.SUPPRESS)
     p.add_argument("--remote", metavar="NAME/FIDELITY[/INSTANCE]", help="check a running service instead")
     p.add_argument("--starts", type=int, default=20, help="initial states to check from (default 20)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds per remote call (default 10)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the checker's resets and samples (default 0); a simulator must pass with any")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="--remote: seconds to wait for the service to appear, and per call (default 10)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("router", help="run a Zenoh router that clients and peers connect to")
-    add_zenoh_arguments(p)
+    p = add_subcommand(sub, "router", "run a Zenoh router that clients and peers connect to")
+    add_zenoh_arguments(p, mode=False)
     p.set_defaults(func=cmd_router)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format=f"{PROG}: %(levelname)s: %(message)s", stream=sys.stderr)
+    configure_logging(PROG, args.verbose)
     try:
         return args.func(args)
     except ConfigError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_CONFIG
     except MfrlError as e:
         print(f"{PROG}: {e.code} error: {e}", file=sys.stderr)
-        return 1
+        return EXIT_UNREACHABLE
+
+
+def main(argv: list[str] | None = None) -> int:
+    return exit_with(lambda: _main(argv))
 
 
 if __name__ == "__main__":

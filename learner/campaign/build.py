@@ -5,7 +5,6 @@ modules never read a config.
 """
 from __future__ import annotations
 
-import importlib
 from typing import Any, Callable
 
 from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
@@ -13,7 +12,7 @@ from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError
 from mfrl.protocol.simulator import Simulator, State
-from mfrl.services.loader import load_simulator
+from mfrl.services.loader import import_spec, load_simulator
 
 
 def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
@@ -47,13 +46,10 @@ def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | Non
 
 
 def load_rho(spec: str | None) -> Rho:
+    """The state map of ``rho = "module:function"`` (the current folder is importable), else the identity."""
     if spec is None:
         return identity_rho
-    module_name, _, attr = spec.partition(":")
-    try:
-        fn = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError, ValueError) as e:
-        raise ConfigError(f"rho {spec!r} cannot be loaded: {e}") from None
+    fn = import_spec(spec, "rho")
     if not callable(fn):
         raise ConfigError(f"rho {spec!r} is not callable")
     return fn

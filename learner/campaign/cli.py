@@ -1,4 +1,9 @@
-"""``mfrl-learner``: the learner's command line. It only maps options onto a config."""
+"""``mfrl-learner``: the learner's command line. It only maps options onto a config.
+
+Exit codes (mfrl.protocol.commands): 0 done (or stopped by a signal), 1 an experiment ended
+with failed trials, 2 configuration or usage (a missing optional package too), 3 no
+simulator or learner answered, or a simulator failed for good; 130 an interrupted experiment.
+"""
 from __future__ import annotations
 
 import argparse
@@ -15,11 +20,13 @@ from mfrl.learner.campaign.embedded import LocalGridWorld
 from mfrl.learner.results import SearchResult
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
+from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
+                                    configure_logging, exit_with)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 from mfrl.protocol.server import stop_on_signals
 
-EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_SIMULATOR = 0, 1, 2, 3
+PROG = "mfrl-learner"
 
 
 def write_json(result: SearchResult, path: str, with_log: bool = True) -> None:
@@ -122,23 +129,28 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
     return result
 
 
-def _overridden(path: str | Path, args: argparse.Namespace) -> CampaignConfig:
-    return with_overrides(load_config(path), seed=args.seed, iterations=args.iterations,
+def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig:
+    return with_overrides(cfg, seed=args.seed, iterations=args.iterations,
                           r_inc=args.r_inc, json=args.json)
 
 
 def _exit_code(result: SearchResult | None) -> int:
-    return EXIT_SIMULATOR if result is None or result.error else EXIT_OK
+    return EXIT_UNREACHABLE if result is None or result.error else EXIT_OK
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    return _exit_code(run_config(_overridden(args.config, args), args))
+    return _exit_code(run_config(_overridden(load_config(args.config), args), args))
+
+
+def demo_config() -> CampaignConfig:
+    """The embedded default campaign (``default.toml`` of this package)."""
+    with resources.as_file(resources.files("mfrl.learner.campaign") / "default.toml") as path:
+        return load_config(path)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The embedded default: local grid-world services on loopback, MF-RL-falsify against them."""
-    with resources.as_file(resources.files("mfrl.learner.campaign") / "default.toml") as path:
-        cfg = _overridden(path, args)
+    cfg = _overridden(demo_config(), args)
     json_path = Path(cfg.output.json or "results/demo.json")
     if args.in_process:
         cfg = with_overrides(cfg, fidelities=[{"name": f.name, "simulator": "gridworld",
@@ -186,51 +198,73 @@ def cmd_status(args: argparse.Namespace) -> int:
                       + (f", error: {st.error}" if st.error else ""))
     if not found:
         print(f"mfrl-learner: no learner answered ({describe(options)})", file=sys.stderr)
-        return EXIT_SIMULATOR
+        return EXIT_UNREACHABLE
     return EXIT_OK
 
 
-def _campaign_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seed", type=int, help="override the config's seed")
-    p.add_argument("--iterations", type=int, help="override the number of search iterations")
-    p.add_argument("--r-inc", type=float, dest="r_inc", help="override the marginal update's R_inc")
-    p.add_argument("--json", help="write the result as JSON to this path")
+def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = None) -> None:
+    """The options of a campaign: they override the config's keys, or (``demo``) the embedded campaign's."""
+    if demo is None:
+        helps = ["override the config's seed", "override the config's iterations",
+                 "override the config's [learner] r_inc (the marginal update's R_inc)",
+                 "write the result as JSON to this path (default: the config's [output] json)",
+                 "seconds to wait at start for remote simulators to appear (default: each remote's wait)"]
+    else:
+        waits = sorted({f.remote.wait for f in demo.fidelities if f.remote is not None})
+        helps = [f"the search's seed (default {demo.seed})", f"search iterations (default {demo.iterations})",
+                 f"the marginal update's R_inc (default {demo.learner.r_inc:g})",
+                 f"write the result as JSON to this path (default {demo.output.json})",
+                 f"seconds to wait at start for the services to appear (default {', '.join(f'{w:g}' for w in waits)} s)"]
+    p.add_argument("--seed", type=int, help=helps[0])
+    p.add_argument("--iterations", type=int, help=helps[1])
+    p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
+    p.add_argument("--json", metavar="PATH", help=helps[3])
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--instance", help="this learner's instance name in Zenoh keys (default HOST-PID)")
-    p.add_argument("--wait-for-simulators", type=float, default=None, metavar="S",
-                   help="seconds to wait at start for remote simulators to appear (default: the config's)")
+    p.add_argument("--wait-for-simulators", type=float, default=None, metavar="S", help=helps[4])
     add_zenoh_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="mfrl-learner", description="MF-RL-falsify: find failure scenarios "
-                                     "with few high-fidelity samples.")
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run one falsification campaign from a TOML config")
+    parser = argparse.ArgumentParser(prog=PROG, description="MF-RL-falsify: find failure scenarios "
+                                     "with few high-fidelity samples.",
+                                     epilog="Exit codes: 0 done, 1 an experiment had failed trials, 2 configuration "
+                                            "or usage, 3 no simulator or learner answered or a simulator failed, "
+                                            "130 interrupted.")
+    add_verbose_argument(parser, top=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    run = add_subcommand(sub, "run", "run one falsification campaign from a TOML config")
     run.add_argument("config", help="campaign config (TOML)")
     _campaign_options(run)
     run.set_defaults(func=cmd_run)
-    demo = sub.add_parser("demo", help="the embedded default: grid-world services on loopback and the learner")
-    _campaign_options(demo)
+    demo_cfg = demo_config()
+    demo = add_subcommand(sub, "demo", f"the embedded default: the paper's grid world as two services on loopback, "
+                                       f"and {demo_cfg.algorithm.upper()}-RL-falsify against them")
+    _campaign_options(demo, demo_cfg)
     demo.add_argument("--in-process", action="store_true", help="the same campaign with in-process simulators")
     demo.set_defaults(func=cmd_demo)
-    status = sub.add_parser("status", help="ask running learners for their progress")
+    status = add_subcommand(sub, "status", "ask running learners for their progress (exit 3 if none answers)")
     status.add_argument("--instance", help="one learner instance (default: every live learner)")
-    status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
+    status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
     add_zenoh_arguments(status)
     status.set_defaults(func=cmd_status)
     add_study_commands(sub)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure_logging(PROG, args.verbose)
     try:
         return args.func(args)
     except ConfigError as e:
-        print(f"mfrl-learner: config error: {e}", file=sys.stderr)
+        print(f"{PROG}: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     except MfrlError as e:
-        print(f"mfrl-learner: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
-        return EXIT_SIMULATOR
+        print(f"{PROG}: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return exit_with(lambda: _main(argv))

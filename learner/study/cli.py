@@ -2,14 +2,27 @@
 
 ``add_study_commands(subparsers)`` registers them on the learner's argparse subparsers;
 like the rest of the command line, they only map options onto a config or a call.
+
+What they write goes under ``results/`` (ignored by git) unless ``--out`` says otherwise:
+``report DB`` into ``results/STEM/``, ``export DB`` into ``results/STEM/csv/`` (STEM: the
+database's file name without its suffix). The committed report in ``docs/results/`` is
+written only by ``docs/regenerate-results.sh``.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+from pathlib import Path
 
-EXIT_OK, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 130
+from mfrl.protocol.commands import EXIT_CONFIG, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, add_subcommand
+
+RESULTS_DIR = Path("results")
+
+
+def default_out(db: str, *sub: str) -> Path:
+    """``results/STEM[/SUB...]`` for the database ``.../STEM.sqlite``: outputs never land in docs/."""
+    return RESULTS_DIR.joinpath(Path(db).stem, *sub)
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
@@ -39,7 +52,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if run.outcome == "interrupted":
         print("interrupted: rerun the same command to resume", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return EXIT_OK if run.outcome == "complete" else EXIT_ERROR
+    return EXIT_OK if run.outcome == "complete" else EXIT_FAILED
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -47,10 +60,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         import matplotlib  # noqa: F401
     except ImportError:
         print("mfrl-learner: report needs matplotlib: pip install 'mfrl-falsify[report]'", file=sys.stderr)
-        return EXIT_ERROR
+        return EXIT_CONFIG
     from mfrl.learner.study.markdown import write_report
 
-    out = write_report(args.db, args.out, study_id=args.study)
+    out = write_report(args.db, args.out or default_out(args.db), study_id=args.study)
     print(f"report: {out}")
     return EXIT_OK
 
@@ -81,16 +94,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     with StudyDB(args.db) as db:
         if args.study is not None:
             db.study(args.study)  # a clear error for an unknown id
-        for path in db.export_csv(args.out, args.study):
+        for path in db.export_csv(args.out or default_out(args.db, "csv"), args.study):
             print(path)
     return EXIT_OK
 
 
 def add_study_commands(sub: argparse._SubParsersAction) -> None:
     """Register experiment, report, studies and export on ``mfrl-learner``'s subparsers."""
-    exp = sub.add_parser("experiment", help="run (or resume) a Monte Carlo study into an SQLite database")
+    exp = add_subcommand(sub, "experiment", "run (or resume) a Monte Carlo study into an SQLite database")
     exp.add_argument("config", help="study config (TOML), e.g. examples/paper-study.toml")
-    exp.add_argument("--db", required=True, help="results database (SQLite; created if missing)")
+    exp.add_argument("--db", required=True, help="results database (SQLite; created if missing), e.g. "
+                                                  "results/paper-study.sqlite")
     exp.add_argument("--trials", type=int, help="trials per algorithm and R_inc (overrides [study] trials)")
     exp.add_argument("--iterations", type=int, help="search iterations per trial (overrides [study] iterations)")
     exp.add_argument("--hf-delay", type=float, dest="hf_delay", metavar="SECONDS",
@@ -99,19 +113,21 @@ def add_study_commands(sub: argparse._SubParsersAction) -> None:
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     exp.set_defaults(func=cmd_experiment)
 
-    rep = sub.add_parser("report", help="write figures (PNG) and report.md for a study")
+    rep = add_subcommand(sub, "report", "write figures (PNG) and report.md for a study (needs mfrl-falsify[report])")
     rep.add_argument("db", help="results database")
-    rep.add_argument("--out", required=True, help="directory for the figures and report.md")
+    rep.add_argument("--out", help="directory for the figures and report.md (default results/STEM/ for the "
+                                   "database STEM.sqlite)")
     rep.add_argument("--study", type=int, help="study id (default: the latest study in the database)")
     rep.set_defaults(func=cmd_report)
 
-    ls = sub.add_parser("studies", help="list the studies in a results database")
+    ls = add_subcommand(sub, "studies", "list the studies in a results database")
     ls.add_argument("db", help="results database")
     ls.add_argument("--json", action="store_true", help="print JSON, configs and versions included")
     ls.set_defaults(func=cmd_studies)
 
-    ex = sub.add_parser("export", help="export a results database's tables to CSV")
+    ex = add_subcommand(sub, "export", "export a results database's tables to CSV")
     ex.add_argument("db", help="results database")
-    ex.add_argument("--out", required=True, help="directory for one CSV per table")
+    ex.add_argument("--out", help="directory for one CSV per table (default results/STEM/csv/ for the database "
+                                  "STEM.sqlite)")
     ex.add_argument("--study", type=int, help="only this study's rows (default: every study)")
     ex.set_defaults(func=cmd_export)
