@@ -1,12 +1,12 @@
 #!/usr/bin/env python3
 """Cost of a remote simulator: per-sample latency against the raw Zenoh floor, and batch throughput.
 
-    python benchmarks/bench_remote.py [--n 3000] [--rounds 3] [--batches 200] [--floor PATH]
+    python benchmarks/bench_remote.py [--n 2000] [--rounds 5] [--batches 200]
 
 (a) The learner's remote ``sample`` (RemoteSimulator -> an ``mfrl-sim serve gridworld``
     process -> reply), sequential, per-sample median. Reference: the raw round-trip floor
-    of ``zenoh_floor.py`` (a bare echo queryable, ~100-byte msgpack), run by this command
-    in the same run. Rounds alternate floor and ours, and the ratio is the median of the
+    of ``benchmarks/zenoh_floor.py`` (a bare echo queryable in plain zenoh, ~100-byte
+    msgpack), run by this command in the same run. Rounds alternate floor and ours, and the ratio is the median of the
     per-round ratios, so that drift of a shared machine hits both sides of each ratio.
     Target: ours / floor <= 1.5.
 (b) ``sample_batch`` throughput with batches of 256, one learner and one local service.
@@ -16,14 +16,12 @@ Both use peer-to-peer TCP on 127.0.0.1 with multicast scouting off, as the floor
 For the reading, two more figures of the same run: the same remote ``sample`` against a
 service whose simulator returns one constant transition (``ConstantSimulator``: the cost
 of the protocol layer alone), and the grid world's own ``sample`` called in-process.
-The floor script is found by --floor, else $MFRL_ZENOH_FLOOR, else ../shared/tools/
-zenoh_floor.py from the repository root. This is a benchmark, never a test: it prints.
+This is a benchmark, never a test: it prints.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import signal
 import socket
@@ -39,7 +37,7 @@ from mfrl.protocol.simulator import SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 from mfrl.services.gridworld import GridWorld
 
-REPO = Path(__file__).resolve().parent.parent
+FLOOR_SCRIPT = Path(__file__).resolve().parent / "zenoh_floor.py"
 TARGET_RATIO, TARGET_THROUGHPUT, BATCH = 1.5, 20_000, 256
 
 
@@ -49,15 +47,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def floor_script(option: str | None) -> Path:
-    path = Path(option or os.environ.get("MFRL_ZENOH_FLOOR") or REPO.parent / "shared" / "tools" / "zenoh_floor.py")
-    if not path.is_file():
-        raise SystemExit(f"bench_remote: the floor script {path} does not exist (give --floor or $MFRL_ZENOH_FLOOR)")
-    return path
-
-
-def run_floor(script: Path, n: int) -> dict:
-    out = subprocess.run([sys.executable, str(script), "--n", str(n), "--port", str(free_port())],
+def run_floor(n: int) -> dict:
+    """One run of zenoh_floor.py (its own processes, a fresh port): its JSON line."""
+    out = subprocess.run([sys.executable, str(FLOOR_SCRIPT), "--n", str(n), "--port", str(free_port())],
                          capture_output=True, text=True, timeout=600, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -82,10 +74,10 @@ class ConstantSimulator:
 def start_service(port: int, *simulator: str) -> subprocess.Popen:
     script = shutil.which("mfrl-sim", path=str(Path(sys.executable).parent))
     cmd = [script] if script else [sys.executable, "-m", "mfrl.services.cli"]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).parent),
-                                                                      os.environ.get("PYTHONPATH")]))}
+    # run in this folder: the service imports --plugin bench_remote:... from its current folder
     proc = subprocess.Popen([*cmd, "serve", *simulator, "--fidelity", "high", "--instance", "bench",
-                             "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True, env=env)
+                             "--listen", f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parent)
     line = proc.stdout.readline()
     if not line.startswith("mfrl-sim: serving"):
         proc.kill()
@@ -133,9 +125,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=300)
     parser.add_argument("--rounds", type=int, default=5, help="alternating floor / ours rounds")
     parser.add_argument("--batches", type=int, default=200, help="timed batches of 256")
-    parser.add_argument("--floor", help="path of zenoh_floor.py")
     args = parser.parse_args()
-    script = floor_script(args.floor)
 
     ports = free_port(), free_port()
     services = [start_service(ports[0], "gridworld"),
@@ -149,7 +139,7 @@ def main() -> None:
             remote_constant = RemoteSimulator(session, "constant", "high", "bench", timeout=10.0)
             for r in range(args.rounds):
                 work = learner_workload(args.warmup + args.n, r)
-                floors.append(run_floor(script, args.n))
+                floors.append(run_floor(args.n))
                 ours.append(sample_median_us(remote, work, args.warmup))
                 constant.append(sample_median_us(remote_constant, work, args.warmup))
             throughput, batch_us = batch_throughput(remote, learner_workload(BATCH * 64, 99), args.batches)
@@ -189,7 +179,7 @@ def main() -> None:
     table = [headers] + [(a, b, c, d, "-" if e is None else ("yes" if e else "NO")) for a, b, c, d, e in rows]
     widths = [max(len(row[i]) for row in table) for i in range(5)]
     print(f"bench_remote: gridworld/high over tcp/127.0.0.1, {args.rounds} rounds x {args.n} samples; "
-          f"floor script {script}")
+          f"floor: benchmarks/zenoh_floor.py")
     for k, row in enumerate(table):
         print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip())
         if k == 0:

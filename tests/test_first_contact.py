@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -227,10 +228,9 @@ def test_a_service_scouting_on_lo_without_listen_is_reachable(start_service) -> 
                   "--multicast-scouting", "lo", listen=False)
     # this session listens nowhere itself, so it reaches the service only if the service listens
     with open_session(ZenohOptions(multicast_scouting="lo", extra={"listen/endpoints": []})) as session:
-        found = []
-        for _ in range(20):  # scouting finds peers within a few seconds: a bound, not a timing test
+        found, deadline = [], time.monotonic() + 30  # scouting takes a moment: a bound, not a timing test
+        while not found and time.monotonic() < deadline:
             found = [s for s in discover(session, "gridworld", "low", timeout=1.0)
                      if s.instance == f"scout-lo-{os.getpid()}"]
-            if found:
-                break
+            time.sleep(0.2)
     assert found
