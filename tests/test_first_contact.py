@@ -52,6 +52,10 @@ def plugin_folder(tmp_path) -> Path:
 
 
 def test_the_example_plugin_checks_and_runs_from_its_folder(plugin_folder) -> None:
+    # the README's plug-in section runs these very commands, from examples/plugin
+    readme = (REPO / "README.md").read_text()
+    assert "cd examples/plugin\nmfrl-sim check --plugin crossing:Crossing --plugin-args '{\"lanes\": 3}'\n" in readme
+    assert "\nmfrl-learner run crossing-mf.toml " in readme
     out = run([*mfrl_sim_command(), "check", "--plugin", "crossing:Crossing", "--plugin-args", '{"lanes": 3}'],
               cwd=plugin_folder)
     assert out.returncode == EXIT_OK, out.stderr
