@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
 from typing import Any
 
 from mfrl.protocol import keys
@@ -174,12 +175,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
-def cmd_list(args: argparse.Namespace) -> int:
-    options = ZenohOptions.from_args(args)
-    with open_session(options) as session:
-        replies = list(session.liveliness().get(keys.alive_pattern(), timeout=args.timeout))
+def _live_rows(session: Any, args: argparse.Namespace, timeout: float) -> list[tuple[str, str, str, str]]:
+    """One liveliness query: (kind, name, fidelity, instance) of every live instance the filters keep."""
     rows = []
-    for reply in replies:
+    for reply in session.liveliness().get(keys.alive_pattern(), timeout=timeout):
         if reply.ok is None:
             continue
         key = str(reply.ok.key_expr)
@@ -189,7 +188,19 @@ def cmd_list(args: argparse.Namespace) -> int:
         learner = keys.parse_learner_alive_key(key)
         if learner is not None and args.name is None and args.fidelity is None:
             rows.append(("learner", "-", "-", learner))
-    rows.sort()
+    return sorted(set(rows))
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    options = ZenohOptions.from_args(args)
+    deadline = time.monotonic() + args.timeout
+    with open_session(options) as session:
+        # Until something answers, ask again for up to --timeout: the endpoints may not be
+        # connected yet (a service started a moment ago), and then a query returns at once, empty.
+        while not (rows := _live_rows(session, args, max(0.1, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)
     if not rows:
         print(f"{PROG}: no live instances found ({describe(options)})", file=sys.stderr)
         return EXIT_UNREACHABLE
@@ -248,7 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add_subcommand(sub, "list", "list live simulator and learner instances (exit 3 if none answers)")
     p.add_argument("--name", help="only simulators of this name")
     p.add_argument("--fidelity", help="only simulators of this fidelity")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
+    p.add_argument("--timeout", type=float, default=2.0,
+                   help="seconds to wait for a first answer (default 2); a script can wait for services with it")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_list)
 

@@ -21,7 +21,7 @@ from mfrl.protocol.commands import EXIT_BROKEN_PIPE, EXIT_CONFIG, EXIT_FAILED, E
 from mfrl.protocol.errors import ConfigError
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session, zenoh_config
 from mfrl.services.cli import build_parser as sim_parser
-from procs import REPO, marked_env, mfrl_sim_command
+from procs import REPO, endpoint, free_port, marked_env, mfrl_sim_command, spawn
 from test_study import write_config
 
 PLUGIN = REPO / "examples" / "plugin"
@@ -144,6 +144,26 @@ def test_finding_nothing_live_exits_unreachable_for_both_commands() -> None:
     assert out.returncode == EXIT_UNREACHABLE and "no live instances found" in out.stderr, out
     out = run([*learner_command(), "status", "--timeout", "0.5"])
     assert out.returncode == EXIT_UNREACHABLE and "no learner answered" in out.stderr, out
+
+
+def test_list_waits_up_to_its_timeout_for_a_service_that_is_still_starting() -> None:
+    port = free_port()
+    # list starts first, while nothing listens on the port yet
+    lister = subprocess.Popen([*mfrl_sim_command(), "list", "--connect", endpoint(port), "--timeout", "60"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=plain_env())
+    try:
+        service = spawn([*mfrl_sim_command(), "serve", "gridworld", "--fidelity", "low", "--instance", "late-riser",
+                         "--listen", endpoint(port)], port)
+        try:
+            out, err = lister.communicate(timeout=90)
+        finally:
+            service.cleanup()
+    finally:
+        if lister.poll() is None:
+            lister.kill()
+            lister.wait()
+    assert lister.returncode == EXIT_OK, err
+    assert ["simulator", "gridworld", "low", "late-riser"] in [line.split() for line in out.splitlines()]
 
 
 def test_check_remote_with_nothing_live_exits_unreachable_after_its_timeout() -> None:
