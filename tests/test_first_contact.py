@@ -258,3 +258,20 @@ def test_a_service_scouting_on_lo_without_listen_is_reachable(start_service) -> 
                      if s.instance == f"scout-lo-{os.getpid()}"]
             time.sleep(0.2)
     assert found
+
+
+# -- the README's file map -----------------------------------------------------------------
+
+def test_the_readme_file_map_is_the_tree() -> None:
+    text = (REPO / "README.md").read_text()
+    block = text[text.index("protocol/             the contract"):]
+    block = block[:block.index("```")]
+    listed, folder = set(), None
+    for line in block.splitlines():
+        if m := re.match(r"^(\S+/)\s", line):
+            folder = m.group(1)
+        elif (m := re.match(r"^  (\S+)\s", line)) and folder:
+            listed.add(folder + m.group(1))
+    tree = {str(p.relative_to(REPO)) for folder in ("protocol", "services", "learner")
+            for p in (REPO / folder).rglob("*") if p.suffix in (".py", ".md", ".toml") and p.name != "__init__.py"}
+    assert tree == listed, f"in the tree only: {sorted(tree - listed)}; in the map only: {sorted(listed - tree)}"
