@@ -117,7 +117,7 @@ def test_every_simulator_option_has_help() -> None:
 def test_demo_help_speaks_of_the_demo_not_a_config() -> None:
     text = " ".join(subcommands(learner_parser())["demo"].format_help().split())
     assert "config" not in text.replace("--zenoh-config", "").replace("config file", "")
-    assert "(default 0)" in text and "(default 1000)" in text  # the embedded campaign's own values
+    assert "seed (default 0)" in text and "(default 1000" in text  # the embedded campaign's own values
 
 
 @pytest.mark.parametrize("parser, argv", [
