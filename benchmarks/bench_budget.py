@@ -1,0 +1,270 @@
+#!/usr/bin/env python3
+"""Distinct failures per high-fidelity (HF) budget: MF (paper's profile and product defaults), SF, random, cross-entropy.
+
+    python benchmarks/bench_budget.py [--seeds table|selection] [--n-seeds 10] [--workers 2]
+                                      [--domains grid-fixed,...] [--algorithms ...] [--out docs/results]
+
+Domains (all in-process simulators):
+
+* ``grid-fixed``: the paper's grid world from the examples' initial state (examples/gridworld-mf.toml);
+* ``grid-random``: the same, each seed from its own random start (``reset`` of the high fidelity);
+* ``frozenlake8x8-rare``: FrozenLake 8x8, low not slippery, high slippery, only three far
+  holes are failures (examples/frozenlake/frozenlake8x8-rare.toml);
+* ``crossing``: the three-fidelity pedestrian crossing (examples/crossing/crossing-mf.toml),
+  where only the high fidelity has the occlusion that creates some failures.
+
+Each (domain, algorithm, seed) is one run up to the largest budget (10,000 HF samples:
+search and plausibility checks together); the figures at the smaller budgets are read off
+that run's per-iteration log (the last iteration whose cumulative HF count is within the
+budget, and the failures found by then). A run also stops at ``--max-iterations`` or after
+``--max-wall`` seconds; such runs are flagged. Figures: HF samples to the first plausible
+failure (median and quartiles over seeds; a run without one counts as infinite), distinct
+failure state paths (the states visited, actions aside) and distinct failure states (where
+the failure happened) at each budget (medians over seeds), and the median wall time of a
+run. Then the issue's targets, checked for MF with the product defaults against every
+baseline (SF, random, cross-entropy), each printed PASS or FAIL with the margin.
+
+Seeds: ``table`` (the default) uses seeds 0 .. n-1, the figures the table reports;
+``selection`` uses seeds 1000 .. 1000+n-1, the seeds the product defaults were chosen on.
+The table is printed and written to ``OUT/budget.md`` (``budget-selection.md`` for the
+selection seeds). Runs go to ``--workers`` spawned worker processes.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing as mp
+import statistics
+import sys
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+BUDGETS = (1_000, 2_500, 10_000)
+SEED_SETS = {"table": 0, "selection": 1000}
+
+DOMAINS: dict[str, dict[str, Any]] = {
+    "grid-fixed": {"config": "examples/gridworld-mf.toml", "override": {}},
+    "grid-random": {"config": "examples/gridworld-mf.toml", "override": {"initial_state": None}},
+    "frozenlake8x8-rare": {"config": "examples/frozenlake/frozenlake8x8-rare.toml", "override": {}},
+    "crossing": {"config": "examples/crossing/crossing-mf.toml", "override": {}},
+}
+# Keys of a domain's [learner] table that describe the domain (its horizon and reward scale),
+# kept by every profile; the paper's profile also keeps the rest of the example's table.
+DOMAIN_KEYS = ("t_max", "beta")
+
+ALGORITHMS: dict[str, dict[str, Any]] = {
+    "MF paper": {"algorithm": "mf", "profile": "paper"},
+    "MF default": {"algorithm": "mf", "profile": "default"},
+    "SF": {"algorithm": "sf", "profile": "paper"},
+    "random": {"algorithm": "random", "profile": "paper"},
+    "cross-entropy": {"algorithm": "cross-entropy", "profile": "paper"},
+}
+BASELINES = ("SF", "random", "cross-entropy")
+
+
+def campaign_data(domain: str, algorithm: str, seed: int, extra_learner: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The campaign config (as TOML data) of one run."""
+    spec, alg = DOMAINS[domain], ALGORITHMS[algorithm]
+    data = tomllib.loads((ROOT / spec["config"]).read_text())
+    data.update(spec["override"])
+    data = {k: v for k, v in data.items() if v is not None and k != "output"}
+    learner = dict(data.get("learner", {}))
+    if alg["profile"] == "paper":
+        learner = {**learner, **paper_profile_keys()}
+    else:
+        learner = {k: v for k, v in learner.items() if k in DOMAIN_KEYS}
+    learner.update(extra_learner or {})
+    data.update(algorithm=alg["algorithm"], seed=seed, iterations=10**9, learner=learner)
+    return data
+
+
+def paper_profile_keys() -> dict[str, Any]:
+    """The [learner] keys that select the paper's profile, if this version has profiles."""
+    from mfrl.learner.settings import LearnerSettings
+
+    return {"profile": "paper"} if "profile" in LearnerSettings.__struct_fields__ else {}
+
+
+@dataclass
+class RunSummary:
+    domain: str
+    algorithm: str
+    seed: int
+    first_hf: float  # HF samples to the first plausible failure (inf: none)
+    paths: dict[int, int]  # budget -> distinct failure state paths
+    states: dict[int, int]  # budget -> distinct failure states
+    sequences: dict[int, int]  # budget -> distinct (s, a, s') sequences
+    search_samples: dict[str, int]  # per fidelity, at the largest budget
+    hf_total: int
+    iterations: int
+    wall_s: float
+    capped: str = ""  # why the run ended before the largest budget, if it did
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def run_one(task: tuple[str, str, int, dict[str, Any], int, float]) -> RunSummary:
+    """One run, in a worker process: search until the HF budget, then read off every budget."""
+    domain, algorithm, seed, extra, max_iterations, max_wall = task
+    from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner
+    from mfrl.learner.campaign.config import parse_config
+
+    cfg = parse_config(campaign_data(domain, algorithm, seed, extra), f"{domain}/{algorithm}")
+    budget = max(BUDGETS)
+    sims = build_simulators(cfg)
+    s0 = initial_state(cfg, sims)
+    learner = make_learner(cfg, sims)
+    start = time.perf_counter()
+
+    def stop() -> bool:
+        return learner.high_fidelity_samples >= budget or time.perf_counter() - start > max_wall
+
+    result = learner.search(s0, max_iterations, should_stop=stop)
+    wall = time.perf_counter() - start
+    high = result.fidelities[-1]
+    hf = [r.samples[high] + r.plausibility_samples for r in result.log]
+    plausible = [f for f in result.failures if f.plausible]
+    paths, states, seqs = {}, {}, {}
+    for b in BUDGETS:
+        last = sum(1 for h in hf if h <= b)  # iterations within budget b (hf is non-decreasing)
+        found = [f for f in plausible if f.first_found_at_iteration <= last]
+        paths[b] = len({(f.steps[0].state, *(s.next_state for s in f.steps)) for f in found})
+        states[b] = len({f.steps[-1].next_state for f in found})
+        seqs[b] = len(found)
+    first = result.first_failure_high_fidelity_samples
+    capped = ""
+    if learner.high_fidelity_samples < budget:
+        capped = "wall" if wall > max_wall else "iterations"
+    return RunSummary(domain, algorithm, seed, math.inf if first is None else float(first), paths, states, seqs,
+                      dict(result.samples), learner.high_fidelity_samples, result.iterations, wall, capped)
+
+
+def quartiles(values: list[float]) -> tuple[float, float, float]:
+    q = statistics.quantiles(values, n=4, method="inclusive") if len(values) > 1 else [values[0]] * 3
+    return q[0], statistics.median(values), q[2]
+
+
+def fmt(x: float) -> str:
+    if math.isinf(x):
+        return "none"
+    return f"{x:,.0f}" if x >= 100 or x == int(x) else f"{x:.1f}"
+
+
+def run_all(domains: list[str], algorithms: list[str], seeds: list[int], workers: int, max_iterations: int,
+            max_wall: float, extra: dict[str, dict[str, Any]] | None = None, quiet: bool = False) -> list[RunSummary]:
+    """Every (domain, algorithm, seed) run on ``workers`` spawned processes, with progress."""
+    tasks = [(d, a, s, (extra or {}).get(a, {}), max_iterations, max_wall) for d in domains for a in algorithms for s in seeds]
+    out: list[RunSummary] = []
+    start = time.perf_counter()
+    with mp.get_context("spawn").Pool(workers) as pool:
+        for i, r in enumerate(pool.imap_unordered(run_one, tasks), 1):
+            out.append(r)
+            if not quiet:
+                print(f"[{i}/{len(tasks)} {time.perf_counter() - start:5.0f} s] {r.domain} {r.algorithm} seed {r.seed}: "
+                      f"{r.iterations} it, {r.hf_total} HF, first {fmt(r.first_hf)}, paths {r.paths[max(BUDGETS)]}, "
+                      f"{r.wall_s:.1f} s{' (' + r.capped + ' cap)' if r.capped else ''}", flush=True)
+    return sorted(out, key=lambda r: (domains.index(r.domain), algorithms.index(r.algorithm), r.seed))
+
+
+def group(runs: list[RunSummary]) -> dict[tuple[str, str], list[RunSummary]]:
+    g: dict[tuple[str, str], list[RunSummary]] = {}
+    for r in runs:
+        g.setdefault((r.domain, r.algorithm), []).append(r)
+    return g
+
+
+def table(runs: list[RunSummary]) -> list[str]:
+    """The one table: a row per (domain, algorithm), medians over seeds."""
+    bs = " / ".join(f"{b // 1000 if b % 1000 == 0 else b / 1000:g}k" for b in BUDGETS)
+    lines = [f"| domain | algorithm | HF to 1st failure: median [q1, q3] | found | failure state paths {bs} "
+             f"| failure states {bs} | (s, a, s') sequences {bs} | wall time per run |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (domain, alg), rs in group(runs).items():
+        q1, med, q3 = quartiles([r.first_hf for r in rs])
+        found = sum(not math.isinf(r.first_hf) for r in rs)
+        med_of = lambda key: " / ".join(fmt(statistics.median(getattr(r, key)[b] for r in rs)) for b in BUDGETS)  # noqa: E731
+        capped = sum(bool(r.capped) for r in rs)
+        note = f" ({capped} capped)" if capped else ""
+        lines.append(f"| {domain} | {alg} | {fmt(med)} [{fmt(q1)}, {fmt(q3)}] | {found}/{len(rs)} | {med_of('paths')} "
+                     f"| {med_of('states')} | {med_of('sequences')} | {statistics.median(r.wall_s for r in rs):.1f} s{note} |")
+    return lines
+
+
+def targets(runs: list[RunSummary], mf: str = "MF default") -> list[tuple[bool, str]]:
+    """The issue's targets, for ``mf`` against every baseline present, per domain."""
+    g = group(runs)
+    out: list[tuple[bool, str]] = []
+    for domain in dict.fromkeys(r.domain for r in runs):
+        if (domain, mf) not in g:
+            continue
+        mine = g[(domain, mf)]
+        bases = [b for b in BASELINES if (domain, b) in g]
+        med = statistics.median(r.first_hf for r in mine)
+        for b in bases:
+            other = statistics.median(r.first_hf for r in g[(domain, b)])
+            ok = med <= other / 5
+            ratio = "inf" if math.isinf(other) and not math.isinf(med) else f"{med / other:.2f}" if other else "-"
+            out.append((ok, f"{domain}: {mf} median HF to first failure {fmt(med)} <= 1/5 of {b}'s {fmt(other)} "
+                            f"(ratio {ratio}, target <= 0.20)"))
+        for budget in BUDGETS:
+            mp_ = statistics.median(r.paths[budget] for r in mine)
+            best, best_alg = max((statistics.median(r.paths[budget] for r in g[(domain, b)]), b) for b in bases)
+            out.append((mp_ >= best, f"{domain}: {mf} failure state paths at {budget:,} HF {fmt(mp_)} >= best "
+                                     f"baseline's ({best_alg}) {fmt(best)} (difference {mp_ - best:+g})"))
+        fids = list(mine[0].search_samples)
+        if len(fids) > 2:
+            idle = {f: sum(r.search_samples[f] == 0 for r in mine) for f in fids}
+            ok = not any(idle.values())
+            med_s = ", ".join(f"{f} {statistics.median(r.search_samples[f] for r in mine):,.0f}" for f in fids)
+            out.append((ok, f"{domain}: every fidelity takes search samples in every seed (median {med_s}; "
+                            f"seeds with none: {idle})"))
+    return out
+
+
+def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float) -> str:
+    lines = [f"# Budgeted benchmark: distinct failures per high-fidelity budget ({seed_set} seeds)", "",
+             f"Generated by `python benchmarks/bench_budget.py --seeds {seed_set}`: seeds {seeds[0]}..{seeds[-1]} "
+             f"({len(seeds)} per cell), HF budgets {', '.join(f'{b:,}' for b in BUDGETS)} (HF = high-fidelity "
+             f"samples, search and plausibility checks together), one run per seed up to {max(BUDGETS):,} read off "
+             f"at each budget; medians over seeds. 'HF to 1st failure' counts a run without a plausible failure as "
+             f"'none' (infinite). Whole benchmark: {wall:.0f} s on 2 worker processes.", "", *table(runs), "",
+             "Targets (MF with the product defaults against every baseline, every domain):", ""]
+    lines += [f"- **{'PASS' if ok else 'FAIL'}** {text}" for ok, text in targets(runs)]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", choices=sorted(SEED_SETS), default="table")
+    ap.add_argument("--n-seeds", type=int, default=10)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--domains", default=",".join(DOMAINS))
+    ap.add_argument("--algorithms", default=",".join(ALGORITHMS))
+    ap.add_argument("--max-iterations", type=int, default=30_000)
+    ap.add_argument("--max-wall", type=float, default=240.0, help="seconds per run")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
+    args = ap.parse_args(argv)
+    domains = [d for d in args.domains.split(",") if d]
+    algorithms = [a for a in args.algorithms.split(",") if a]
+    for name, known in (("domain", DOMAINS), ("algorithm", ALGORITHMS)):
+        bad = [x for x in (domains if name == "domain" else algorithms) if x not in known]
+        if bad:
+            ap.error(f"unknown {name} {bad}; use {sorted(known)}")
+    seeds = list(range(SEED_SETS[args.seeds], SEED_SETS[args.seeds] + args.n_seeds))
+    start = time.perf_counter()
+    runs = run_all(domains, algorithms, seeds, args.workers, args.max_iterations, args.max_wall)
+    text = report(runs, seeds, args.seeds, time.perf_counter() - start)
+    print("\n" + text)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / ("budget.md" if args.seeds == "table" else f"budget-{args.seeds}.md")
+    path.write_text(text)
+    print(f"written: {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
