@@ -52,9 +52,10 @@ DOMAINS: dict[str, dict[str, Any]] = {
     "frozenlake8x8-rare": {"config": "examples/frozenlake/frozenlake8x8-rare.toml", "override": {}},
     "crossing": {"config": "examples/crossing/crossing-mf.toml", "override": {}},
 }
-# Keys of a domain's [learner] table that describe the domain (its horizon and reward scale),
-# kept by every profile; the paper's profile also keeps the rest of the example's table.
-DOMAIN_KEYS = ("t_max", "beta")
+# Keys of a domain's [learner] table that describe the domain (its horizon), kept by every
+# profile; the paper's profile keeps the whole example table (every domain's rewards are on the
+# grid world's scale, so the paper's beta and R_inc mean the same in each).
+DOMAIN_KEYS = ("t_max",)
 
 ALGORITHMS: dict[str, dict[str, Any]] = {
     "MF paper": {"algorithm": "mf", "profile": "paper"},
@@ -66,27 +67,20 @@ ALGORITHMS: dict[str, dict[str, Any]] = {
 BASELINES = ("SF", "random", "cross-entropy")
 
 
-def campaign_data(domain: str, algorithm: str, seed: int, extra_learner: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The campaign config (as TOML data) of one run."""
-    spec, alg = DOMAINS[domain], ALGORITHMS[algorithm]
+def campaign_data(domain: str, alg: dict[str, Any], seed: int) -> dict[str, Any]:
+    """The campaign config (as TOML data) of one run of algorithm spec ``alg`` (see ALGORITHMS)."""
+    spec = DOMAINS[domain]
     data = tomllib.loads((ROOT / spec["config"]).read_text())
     data.update(spec["override"])
     data = {k: v for k, v in data.items() if v is not None and k != "output"}
     learner = dict(data.get("learner", {}))
     if alg["profile"] == "paper":
-        learner = {**learner, **paper_profile_keys()}
-    else:
+        learner = {**learner, "profile": "paper"}
+    else:  # the product defaults: whatever a config gets when it says nothing
         learner = {k: v for k, v in learner.items() if k in DOMAIN_KEYS}
-    learner.update(extra_learner or {})
+    learner.update(alg.get("learner", {}))
     data.update(algorithm=alg["algorithm"], seed=seed, iterations=10**9, learner=learner)
     return data
-
-
-def paper_profile_keys() -> dict[str, Any]:
-    """The [learner] keys that select the paper's profile, if this version has profiles."""
-    from mfrl.learner.settings import LearnerSettings
-
-    return {"profile": "paper"} if "profile" in LearnerSettings.__struct_fields__ else {}
 
 
 @dataclass
@@ -106,13 +100,13 @@ class RunSummary:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def run_one(task: tuple[str, str, int, dict[str, Any], int, float]) -> RunSummary:
+def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummary:
     """One run, in a worker process: search until the HF budget, then read off every budget."""
-    domain, algorithm, seed, extra, max_iterations, max_wall = task
+    domain, algorithm, spec, seed, max_iterations, max_wall = task
     from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner
     from mfrl.learner.campaign.config import parse_config
 
-    cfg = parse_config(campaign_data(domain, algorithm, seed, extra), f"{domain}/{algorithm}")
+    cfg = parse_config(campaign_data(domain, spec, seed), f"{domain}/{algorithm}")
     budget = max(BUDGETS)
     sims = build_simulators(cfg)
     s0 = initial_state(cfg, sims)
@@ -153,10 +147,13 @@ def fmt(x: float) -> str:
     return f"{x:,.0f}" if x >= 100 or x == int(x) else f"{x:.1f}"
 
 
-def run_all(domains: list[str], algorithms: list[str], seeds: list[int], workers: int, max_iterations: int,
-            max_wall: float, extra: dict[str, dict[str, Any]] | None = None, quiet: bool = False) -> list[RunSummary]:
-    """Every (domain, algorithm, seed) run on ``workers`` spawned processes, with progress."""
-    tasks = [(d, a, s, (extra or {}).get(a, {}), max_iterations, max_wall) for d in domains for a in algorithms for s in seeds]
+def run_all(domains: list[str], algorithms: dict[str, dict[str, Any]], seeds: list[int], workers: int,
+            max_iterations: int, max_wall: float, quiet: bool = False) -> list[RunSummary]:
+    """Every (domain, algorithm, seed) run on ``workers`` spawned processes, with progress.
+
+    ``algorithms`` maps a label to its spec: ``algorithm``, ``profile`` and optional ``learner`` keys."""
+    tasks = [(d, a, spec, s, max_iterations, max_wall) for d in domains for a, spec in algorithms.items() for s in seeds]
+    order = list(algorithms)
     out: list[RunSummary] = []
     start = time.perf_counter()
     with mp.get_context("spawn").Pool(workers) as pool:
@@ -166,7 +163,7 @@ def run_all(domains: list[str], algorithms: list[str], seeds: list[int], workers
                 print(f"[{i}/{len(tasks)} {time.perf_counter() - start:5.0f} s] {r.domain} {r.algorithm} seed {r.seed}: "
                       f"{r.iterations} it, {r.hf_total} HF, first {fmt(r.first_hf)}, paths {r.paths[max(BUDGETS)]}, "
                       f"{r.wall_s:.1f} s{' (' + r.capped + ' cap)' if r.capped else ''}", flush=True)
-    return sorted(out, key=lambda r: (domains.index(r.domain), algorithms.index(r.algorithm), r.seed))
+    return sorted(out, key=lambda r: (domains.index(r.domain), order.index(r.algorithm), r.seed))
 
 
 def group(runs: list[RunSummary]) -> dict[tuple[str, str], list[RunSummary]]:
@@ -255,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown {name} {bad}; use {sorted(known)}")
     seeds = list(range(SEED_SETS[args.seeds], SEED_SETS[args.seeds] + args.n_seeds))
     start = time.perf_counter()
-    runs = run_all(domains, algorithms, seeds, args.workers, args.max_iterations, args.max_wall)
+    runs = run_all(domains, {a: ALGORITHMS[a] for a in algorithms}, seeds, args.workers, args.max_iterations, args.max_wall)
     text = report(runs, seeds, args.seeds, time.perf_counter() - start)
     print("\n" + text)
     out = Path(args.out)

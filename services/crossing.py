@@ -65,8 +65,8 @@ class CrossingParams:
     caution_range: int = 8
     occlusion_near: int = 3
     step_success: float = 0.8
-    failure_reward: float = 10.0
-    pass_penalty: float = -5.0
+    failure_reward: float = 50.0
+    pass_penalty: float = -25.0
     initial_state: tuple[int, int, int] | None = (0, 2, 0)
 
 
@@ -74,8 +74,8 @@ class Crossing:
     """One fidelity of the pedestrian crossing, as a generative model (implements ``Simulator``)."""
 
     def __init__(self, fidelity: str = "high", crosswalk: int = 14, v_max: int = 4, brake: int = 2,
-                 caution_range: int = 8, occlusion_near: int = 3, step_success: float = 0.8, failure_reward: float = 10.0,
-                 pass_penalty: float = -5.0, initial_state: tuple | list | None = (0, 2, 0)) -> None:
+                 caution_range: int = 8, occlusion_near: int = 3, step_success: float = 0.8, failure_reward: float = 50.0,
+                 pass_penalty: float = -25.0, initial_state: tuple | list | None = (0, 2, 0)) -> None:
         if fidelity not in FIDELITIES:
             raise ValueError(f"crossing fidelity must be one of {FIDELITIES}, got {fidelity!r}")
         if crosswalk < 6 or v_max < 1 or brake < 1:

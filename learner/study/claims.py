@@ -24,6 +24,11 @@ CRITERIA = {
                 "R_inc = 0 by 7.5% to 30% (within a factor 2 of 15%) with a 95% interval of the paired difference "
                 "(same initial state and seed) above 0, for SF and for MF; for MF, also at most 10% more "
                 "high-fidelity samples ('almost no extra')",
+    # Added before the study was first run with the dead-end terminal (issue 9); the four criteria above are unchanged.
+    "marginal_paths": "the R_inc = 5 claim judged again on distinct failure state paths (the states visited, actions "
+                      "aside) instead of (s, a, s') sequences, with the same thresholds as 'marginal' (7.5% to 30% more "
+                      "at the last iteration, paired 95% interval above 0, for SF and MF; MF at most 10% more "
+                      "high-fidelity samples). Reported next to the verdict on sequences, which stays the claim's verdict",
 }
 
 
