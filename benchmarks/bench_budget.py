@@ -79,7 +79,7 @@ def campaign_data(domain: str, alg: dict[str, Any], seed: int) -> dict[str, Any]
     else:  # the product defaults: whatever a config gets when it says nothing
         learner = {k: v for k, v in learner.items() if k in DOMAIN_KEYS}
     learner.update(alg.get("learner", {}))
-    data.update(algorithm=alg["algorithm"], seed=seed, iterations=10**9, learner=learner)
+    data.update(algorithm=alg["algorithm"], seed=seed, learner=learner, hf_budget=max(BUDGETS))
     return data
 
 
@@ -106,17 +106,15 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
     from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner
     from mfrl.learner.campaign.config import parse_config
 
-    cfg = parse_config(campaign_data(domain, spec, seed), f"{domain}/{algorithm}")
+    data = campaign_data(domain, spec, seed)
+    data["iterations"] = max_iterations
+    cfg = parse_config(data, f"{domain}/{algorithm}")
     budget = max(BUDGETS)
     sims = build_simulators(cfg)
     s0 = initial_state(cfg, sims)
     learner = make_learner(cfg, sims)
     start = time.perf_counter()
-
-    def stop() -> bool:
-        return learner.high_fidelity_samples >= budget or time.perf_counter() - start > max_wall
-
-    result = learner.search(s0, max_iterations, should_stop=stop)
+    result = learner.search(s0, cfg.iterations, should_stop=lambda: time.perf_counter() - start > max_wall)
     wall = time.perf_counter() - start
     high = result.fidelities[-1]
     hf = [r.samples[high] + r.plausibility_samples for r in result.log]
@@ -129,9 +127,7 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
         states[b] = len({f.steps[-1].next_state for f in found})
         seqs[b] = len(found)
     first = result.first_failure_high_fidelity_samples
-    capped = ""
-    if learner.high_fidelity_samples < budget:
-        capped = "wall" if wall > max_wall else "iterations"
+    capped = "" if result.stopped_on == "hf_budget" else "wall" if result.stopped_on == "signal" else result.stopped_on
     return RunSummary(domain, algorithm, seed, math.inf if first is None else float(first), paths, states, seqs,
                       dict(result.samples), learner.high_fidelity_samples, result.iterations, wall, capped)
 

@@ -97,14 +97,13 @@ class Crossing:
 
     def info(self) -> SimulatorInfo:
         p = self.params
-        kwargs = {"deterministic": True} if self.fidelity == "low" and _has_deterministic_field() else {}
         return SimulatorInfo(
             name="crossing", fidelity=self.fidelity, state_space=self._space, n_actions=len(ACTION_NAMES),
             reward_min=min(p.pass_penalty, 0.0), reward_max=max(p.failure_reward, 0.0), action_names=ACTION_NAMES,
             description=(f"pedestrian crossing, crosswalk at cell {p.crosswalk}, "
                          + {"low": "deterministic", "mid": "pedestrian noise",
                             "high": "pedestrian noise and an occluding van"}[self.fidelity]),
-            **kwargs)
+            deterministic=self.fidelity == "low" or (self.fidelity == "mid" and p.step_success in (0.0, 1.0)))
 
     def reset(self, seed: int) -> State:
         """The configured initial state, or one drawn uniformly from ``seed`` (car well before the crosswalk)."""
@@ -154,9 +153,3 @@ class Crossing:
         if type(action) is not int or not 0 <= action < len(ACTION_NAMES):
             raise InvalidRequest(f"crossing: action {action!r} is not an int in [0, {len(ACTION_NAMES) - 1}]")
 
-
-def _has_deterministic_field() -> bool:
-    """Whether this version of the contract has the optional ``deterministic`` info field."""
-    import dataclasses
-
-    return any(f.name == "deterministic" for f in dataclasses.fields(SimulatorInfo))

@@ -19,6 +19,7 @@ def test_every_fidelity_conforms(fidelity):
 
 def test_low_fidelity_is_deterministic_and_mid_hesitates_at_the_configured_rate():
     low, mid = Crossing("low"), Crossing("mid", step_success=0.8)
+    assert low.info().deterministic and not mid.info().deterministic
     assert {low.sample((0, 2, 0), FORWARD, seed).next_state for seed in range(300)} == {(0, 0, 1)}  # brakes from 2 to 0
     n = 20_000
     stepped = sum(mid.sample((0, 2, 0), FORWARD, seed).next_state[2] == 1 for seed in range(n))

@@ -1,0 +1,97 @@
+#!/usr/bin/env python3
+"""Choose the product defaults of MF on the selection seeds of the budgeted benchmark (never the table's).
+
+    python benchmarks/select_defaults.py [--stage 1|2] [--n-seeds 5] [--workers 2] [--base JSON]
+
+Runs MF candidates - a small grid of learner settings over the product profile - on every
+domain of ``bench_budget.py`` with the selection seeds (1000 ..), and prints, per candidate
+and domain, the median HF samples to the first plausible failure and the median distinct
+failure state paths at each budget, then a score: per domain and budget, the candidate's
+median paths divided by the best candidate's, averaged over budgets and domains. The
+chosen candidate is the best-scoring one whose median HF samples to the first failure is
+within twice the best candidate's on every domain (finding the first failure early is what
+MF is for; diversity must not buy it back).
+
+Stage 1 varies the action choice (``temperature``) and the knowledge threshold of a
+deterministic fidelity (``trust_deterministic``), with R_inc = 0 and ``optimism = "values"``;
+stage 2 takes the stage-1 choice (``--base``) and varies the marginal update (R_inc, its
+bound ``r_inc_max``) and the optimism mode.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_budget as bb  # noqa: E402
+
+
+def stage1() -> list[dict[str, Any]]:
+    return [{"temperature": t, "trust_deterministic": d, "r_inc": 0.0, "optimism": "values"}
+            for d, t in itertools.product((True, False), (0.0, 2.0, 5.0, 10.0, 20.0))]
+
+
+def stage2(base: dict[str, Any]) -> list[dict[str, Any]]:
+    marginal = ({"r_inc": 0.0, "r_inc_max": 0.0}, {"r_inc": 5.0, "r_inc_max": 0.0}, {"r_inc": 5.0, "r_inc_max": 25.0})
+    return [{**base, **m, "optimism": o} for m in marginal for o in ("values", "model")]
+
+
+def label(c: dict[str, Any]) -> str:
+    return " ".join(f"{k}={v}" for k, v in c.items())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--stage", type=int, choices=(1, 2), default=1)
+    ap.add_argument("--base", type=json.loads, default={}, help="stage 2: the stage-1 choice, as JSON")
+    ap.add_argument("--n-seeds", type=int, default=5)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--domains", default=",".join(bb.DOMAINS))
+    ap.add_argument("--max-iterations", type=int, default=30_000)
+    ap.add_argument("--max-wall", type=float, default=120.0)
+    ap.add_argument("--json", help="write the per-candidate figures here")
+    args = ap.parse_args(argv)
+    cands = stage1() if args.stage == 1 else stage2(args.base)
+    algorithms = {label(c): {"algorithm": "mf", "profile": "default", "learner": c} for c in cands}
+    domains = [d for d in args.domains.split(",") if d]
+    seeds = list(range(bb.SEED_SETS["selection"], bb.SEED_SETS["selection"] + args.n_seeds))
+    start = time.perf_counter()
+    runs = bb.run_all(domains, algorithms, seeds, args.workers, args.max_iterations, args.max_wall)
+    g = bb.group(runs)
+    first = {(d, a): statistics.median(r.first_hf for r in g[(d, a)]) for d in domains for a in algorithms}
+    paths = {(d, a, b): statistics.median(r.paths[b] for r in g[(d, a)]) for d in domains for a in algorithms for b in bb.BUDGETS}
+    score = {}
+    for a in algorithms:
+        parts = []
+        for d in domains:
+            for b in bb.BUDGETS:
+                best = max(paths[(d, x, b)] for x in algorithms)
+                parts.append(paths[(d, a, b)] / best if best else 1.0)
+        score[a] = sum(parts) / len(parts)
+    ok = {a: all(first[(d, a)] <= 2 * min(first[(d, x)] for x in algorithms) for d in domains) for a in algorithms}
+    print(f"\nselection seeds {seeds[0]}..{seeds[-1]}, {time.perf_counter() - start:.0f} s")
+    for a in sorted(algorithms, key=lambda x: -score[x]):
+        cells = "; ".join(f"{d}: first {bb.fmt(first[(d, a)])}, paths "
+                          + "/".join(bb.fmt(paths[(d, a, b)]) for b in bb.BUDGETS) for d in domains)
+        print(f"score {score[a]:.3f}{'' if ok[a] else ' (first failure > 2x best)'}  {a}\n    {cells}")
+    chosen = max((a for a in algorithms if ok[a]), key=lambda x: score[x], default=None)
+    print(f"\nchosen: {chosen}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "seeds": seeds, "chosen": chosen,
+            "candidates": {a: {"settings": algorithms[a]["learner"], "score": score[a], "first_ok": ok[a],
+                               "first": {d: first[(d, a)] if not math.isinf(first[(d, a)]) else None for d in domains},
+                               "paths": {d: [paths[(d, a, b)] for b in bb.BUDGETS] for d in domains}}
+                           for a in algorithms}}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
