@@ -287,8 +287,32 @@ def claim_marginal(st: Study) -> Claim:
     if sf is not None and sf["late_new_r0"].mean > 0:
         why.append("SF at R_inc = 0 does not stop finding new failures: it has not converged, and with puddles even "
                    "a fixed policy produces new distinct (s, a, s') sequences")
-    return Claim(title, paper, CRITERIA["marginal"], _verdict(oks), "; ".join(parts) + ".", why if not all(oks) else [],
-                 numbers)
+    paths_text, numbers["paths"] = _marginal_on_paths(st)
+    criterion = CRITERIA["marginal"] + ". Beside it, " + CRITERIA["marginal_paths"]
+    return Claim(title, paper, criterion, _verdict(oks), "; ".join(parts) + ". " + paths_text,
+                 why if not all(oks) else [], numbers)
+
+
+def _marginal_on_paths(st: Study) -> tuple[str, dict[str, Any]]:
+    """The R_inc = 5 claim on distinct failure state paths (criterion ``marginal_paths``), beside the verdict."""
+    n_it, parts, oks, numbers = st.iterations, [], [], {}
+    for alg in ("sf", "mf"):
+        r0, r5 = st.arm(alg, 0.0), st.arm(alg, 5.0)
+        if r0 is None or r5 is None:
+            continue
+        p0, p5 = at(r0.paths, n_it), at(r5.paths, n_it)
+        diff, m0 = _est(paired(r5, r0, p5, p0)), _est(p0)
+        rel = (_est(p5).mean - m0.mean) / m0.mean if m0.mean > 0 else math.nan
+        h0 = _est(at(r0.hf, n_it)).mean
+        hrel = (_est(at(r5.hf, n_it)).mean - h0) / h0 if h0 > 0 else math.nan
+        ok = bool(0.075 <= rel <= 0.30 and diff.n >= 2 and diff.low > 0 and (alg == "sf" or hrel <= 0.10))
+        oks.append(ok)
+        numbers[alg] = {"relative": rel, "difference": diff, "ok": ok}
+        parts.append(f"{alg.upper()} {100 * rel:+.1f}% (paired difference {diff.format()})")
+    if not oks:
+        return "", numbers
+    return (f"Counted as distinct failure state paths (criterion 'marginal_paths'): " + "; ".join(parts)
+            + f" - {_verdict(oks)} on that count.", numbers)
 
 
 
