@@ -32,13 +32,14 @@ selection seeds). Runs go to ``--workers`` spawned worker processes.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import multiprocessing as mp
 import statistics
 import sys
 import time
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -144,22 +145,59 @@ def fmt(x: float) -> str:
 
 
 def run_all(domains: list[str], algorithms: dict[str, dict[str, Any]], seeds: list[int], workers: int,
-            max_iterations: int, max_wall: float, quiet: bool = False) -> list[RunSummary]:
+            max_iterations: int, max_wall: float, quiet: bool = False, cache: Path | None = None) -> list[RunSummary]:
     """Every (domain, algorithm, seed) run on ``workers`` spawned processes, with progress.
 
     ``algorithms`` maps a label to its spec: ``algorithm``, ``profile`` and optional ``learner`` keys."""
     tasks = [(d, a, spec, s, max_iterations, max_wall) for d in domains for a, spec in algorithms.items() for s in seeds]
     order = list(algorithms)
-    out: list[RunSummary] = []
+    stored = load_cache(cache)
+    out = [stored[cache_key(t)] for t in tasks if cache_key(t) in stored]
+    todo = [t for t in tasks if cache_key(t) not in stored]
+    if out and not quiet:
+        print(f"{len(out)} runs from the cache {cache}, {len(todo)} to run", flush=True)
     start = time.perf_counter()
     with mp.get_context("spawn").Pool(workers) as pool:
-        for i, r in enumerate(pool.imap_unordered(run_one, tasks), 1):
+        for i, r in enumerate(pool.imap_unordered(run_one, todo), 1):
             out.append(r)
+            if cache is not None:
+                stored[cache_key((r.domain, r.algorithm, algorithms[r.algorithm], r.seed, max_iterations, max_wall))] = r
+                save_cache(cache, stored)
             if not quiet:
-                print(f"[{i}/{len(tasks)} {time.perf_counter() - start:5.0f} s] {r.domain} {r.algorithm} seed {r.seed}: "
+                print(f"[{i}/{len(todo)} {time.perf_counter() - start:5.0f} s] {r.domain} {r.algorithm} seed {r.seed}: "
                       f"{r.iterations} it, {r.hf_total} HF, first {fmt(r.first_hf)}, paths {r.paths[max(BUDGETS)]}, "
                       f"{r.wall_s:.1f} s{' (' + r.capped + ' cap)' if r.capped else ''}", flush=True)
     return sorted(out, key=lambda r: (domains.index(r.domain), order.index(r.algorithm), r.seed))
+
+
+def cache_key(task: tuple) -> str:
+    """A run's identity: domain, label, spec (with the product defaults it resolves to), seed, caps."""
+    from mfrl.learner.settings import PRODUCT
+
+    domain, label, spec, seed, max_iterations, _wall = task
+    resolved = {**spec, "product": PRODUCT} if spec.get("profile") == "default" else spec
+    return json.dumps([domain, label, resolved, seed, max_iterations], sort_keys=True)
+
+
+def load_cache(path: Path | None) -> dict[str, RunSummary]:
+    if path is None or not path.exists():
+        return {}
+    out = {}
+    for key, d in json.loads(path.read_text()).items():
+        d["first_hf"] = math.inf if d["first_hf"] is None else d["first_hf"]
+        for k in ("paths", "states", "sequences"):
+            d[k] = {int(b): v for b, v in d[k].items()}
+        out[key] = RunSummary(**d)
+    return out
+
+
+def save_cache(path: Path, runs: dict[str, RunSummary]) -> None:
+    data = {}
+    for key, r in runs.items():
+        d = asdict(r)
+        d["first_hf"] = None if math.isinf(r.first_hf) else r.first_hf
+        data[key] = d
+    path.write_text(json.dumps(data))
 
 
 def group(runs: list[RunSummary]) -> dict[tuple[str, str], list[RunSummary]]:
@@ -239,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-iterations", type=int, default=30_000)
     ap.add_argument("--max-wall", type=float, default=240.0, help="seconds per run")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="a JSON file of finished runs: reused when domain, algorithm spec, seed and caps match")
     args = ap.parse_args(argv)
     domains = [d for d in args.domains.split(",") if d]
     algorithms = [a for a in args.algorithms.split(",") if a]
@@ -248,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"unknown {name} {bad}; use {sorted(known)}")
     seeds = list(range(SEED_SETS[args.seeds], SEED_SETS[args.seeds] + args.n_seeds))
     start = time.perf_counter()
-    runs = run_all(domains, {a: ALGORITHMS[a] for a in algorithms}, seeds, args.workers, args.max_iterations, args.max_wall)
+    runs = run_all(domains, {a: ALGORITHMS[a] for a in algorithms}, seeds, args.workers, args.max_iterations,
+                   args.max_wall, cache=args.cache)
     text = report(runs, seeds, args.seeds, time.perf_counter() - start)
     print("\n" + text)
     out = Path(args.out)

@@ -15,11 +15,14 @@ import msgspec
 Profile = Literal["paper", "product"]
 
 # The product defaults, where they differ from the paper's (all other keys: the paper's).
-# Evidence so far: a deterministic fidelity's pair is exactly known after one sample.
-# The exploration keys (temperature, r_inc_max) stay at the paper's values until the
-# budgeted benchmark (benchmarks/bench_budget.py) chooses them.
+# Chosen by benchmarks/select_defaults.py on the budgeted benchmark's selection seeds
+# (1000-1004, never the table's 0-9), on all four domains (README, "Product defaults versus
+# the paper's profile"): a softmax action choice at temperature 5 gave the most distinct
+# failure state paths at every budget with the first failure as early as greedy; with it,
+# m = 12 in a deterministic fidelity beat one sample (more low-fidelity variety), and
+# R_inc = 0 beat R_inc = 5 (bounded or not) and optimism "values" beat "model".
 PRODUCT: dict[str, Any] = {
-    "trust_deterministic": True,
+    "temperature": 5.0,
 }
 
 

@@ -50,9 +50,11 @@ def test_the_paper_profile_ignores_the_claim():
     assert not l.K.levels[0].known(0, 0)
 
 
-def test_the_product_profile_trusts_it():
-    assert profile_settings("product").trust_deterministic
+def test_trusting_the_claim_is_a_setting_off_in_both_profiles():
+    # the budgeted benchmark's selection chose m = 12 in deterministic fidelities too (README, product defaults)
+    assert not profile_settings("product").trust_deterministic
     assert not profile_settings("paper").trust_deterministic
+    assert profile_settings("product", trust_deterministic=True).trust_deterministic
 
 
 def test_known_samples_overrides_both_the_claim_and_m():
@@ -79,8 +81,8 @@ def test_known_samples_from_the_config_reach_the_learner():
     assert make_learner(cfg, build_simulators(cfg)).known_samples == [4]
 
 
-def test_product_profile_config_makes_the_grid_worlds_low_fidelity_one_sample():
-    cfg = parse_config({"algorithm": "mf", "fidelities": [
+def test_trust_deterministic_in_a_config_makes_the_grid_worlds_low_fidelity_one_sample():
+    cfg = parse_config({"algorithm": "mf", "learner": {"trust_deterministic": True}, "fidelities": [
         {"name": "low", "simulator": "gridworld", "options": {"fidelity": "low"}},
         {"name": "high", "simulator": "gridworld", "options": {"fidelity": "high"}}]})
     assert cfg.learner.profile == "product"
