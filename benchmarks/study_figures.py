@@ -7,7 +7,8 @@ Per (algorithm, R_inc) arm among SF and MF at R_inc 0 and 5: trials settled (Arm
 iterations), the converged share of the last 100 trajectories, high-fidelity (HF) and
 low-fidelity samples at the last iteration, plausible failures (sequences, paths), and for MF
 the plausibility checks' share of the HF samples - the mean of per-trial ratios and the pooled
-share (all checks over all HF samples) - and the iteration of the first HF *search* sample.
+share (all checks over all HF samples) - and the iteration of the first HF *search* sample;
+then each claim's verdict (learner/study/claims.py).
 """
 from __future__ import annotations
 
@@ -49,6 +50,14 @@ def main(argv: list[str] | None = None) -> int:
                          f"first HF search sample: earliest iteration {seen[0] if seen else '-'}, median "
                          f"{np.median(seen) if seen else '-'}, never in {sum(x is None for x in first_search)} trials")
             print(line)
+    from mfrl.learner.study.claims import claims
+
+    for c in claims(st):
+        extra = ""
+        if "sf" in c.numbers and "relative" in c.numbers.get("sf", {}):
+            extra = "; ".join(f"{a.upper()} {100 * c.numbers[a]['relative']:+.1f}% (paired {c.numbers[a]['difference'].format()})"
+                              for a in ("sf", "mf") if a in c.numbers)
+        print(f"claim: {c.title}: {c.verdict}" + (f" [{extra}]" if extra else ""))
     return 0
 
 
