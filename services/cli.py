@@ -9,19 +9,22 @@
     mfrl-sim router                     a Zenoh router (for machines that reach each other through it)
 
 Every command takes the shared Zenoh options (--mode, --connect, --listen, --zenoh-config,
---multicast-scouting). Exit codes: 0 done, 1 failed (check found problems, simulator
-error), 2 bad options or configuration.
+--multicast-scouting). Exit codes (mfrl.protocol.commands): 0 done, 1 check found problems,
+2 bad options or configuration, 3 nothing live answered (list, check --remote) or the
+simulator failed.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
-import logging
 import sys
+import time
 from typing import Any
 
 from mfrl.protocol import keys
+from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand,
+                                    add_verbose_argument, configure_logging, exit_with)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
@@ -83,23 +86,29 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plugin-args", type=_json_object, default=None, metavar="JSON",
                         help="keyword arguments for the plug-in, as a JSON object")
     parser.add_argument("--gym", metavar="ENV_ID", help="a Gymnasium environment id (needs mfrl-falsify[gym])")
-    parser.add_argument("--fidelity", help="fidelity name (gridworld: low or high, which also selects its "
-                                           "dynamics; default: the simulator's own)")
+    parser.add_argument("--fidelity", help="fidelity name in the keys; gridworld: required, low or high (it also "
+                                           "selects the dynamics); --plugin: default the simulator's own; "
+                                           "--gym: default 'default'")
     parser.add_argument("--episodic", action="store_true",
                         help="see a generative simulator (gridworld, --plugin) as an episodic one: begin/step only")
     parser.add_argument("--failure-reward", type=float, default=None,
                         help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
-    g = parser.add_argument_group("gridworld")
-    g.add_argument("--size", type=int)
-    g.add_argument("--goal", type=_cell, metavar="X,Y")
-    g.add_argument("--puddles", type=_cells, metavar='"X,Y X,Y ..."')
-    g.add_argument("--puddle-success", type=float, metavar="P")
-    g.add_argument("--distance-weight", type=float)
-    g.add_argument("--puddle-penalty", type=float)
-    g.add_argument("--goal-penalty", type=float)
-    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY")
-    g.add_argument("--horizon", type=int, help="steps within which a failure must be reachable: for random "
-                   "starts and the dead-end terminal (default 20)")
+    g = parser.add_argument_group("gridworld (see mfrl.services.gridworld; defaults: the paper's world)")
+    g.add_argument("--size", type=int, metavar="N", help="an N x N grid (default 4)")
+    g.add_argument("--goal", type=_cell, metavar="X,Y", help="the system under test's goal cell (default 3,3)")
+    g.add_argument("--puddles", type=_cells, metavar='"X,Y X,Y ..."',
+                   help="puddle cells, or none (default: the centre 2x2 block of the 4x4 grid)")
+    g.add_argument("--puddle-success", type=float, metavar="P",
+                   help="high fidelity: chance that a move out of a puddle reaches its cell (default 0.2)")
+    g.add_argument("--distance-weight", type=float, metavar="W",
+                   help="adversary's penalty per cell of distance to the system under test (default 1)")
+    g.add_argument("--puddle-penalty", type=float, metavar="R", help="reward of the adversary in a puddle (default -5)")
+    g.add_argument("--goal-penalty", type=float, metavar="R",
+                   help="reward when the system under test reaches its goal (default -25)")
+    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY",
+                   help="the state reset() returns (default: a random start from the seed)")
+    g.add_argument("--horizon", type=int, metavar="T", help="steps within which a failure must be reachable: for "
+                   "random starts and the dead-end terminal (default 20)")
     g.add_argument("--dead-end-terminal", action=argparse.BooleanOptionalAction, default=None,
                    help="end a trajectory in a state from which no failure is reachable within --horizon "
                    "(the paper's third terminal; default on)")
@@ -212,12 +221,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
-def cmd_list(args: argparse.Namespace) -> int:
-    options = ZenohOptions.from_args(args)
-    with open_session(options) as session:
-        replies = list(session.liveliness().get(keys.alive_pattern(), timeout=args.timeout))
+def _live_rows(session: Any, args: argparse.Namespace, timeout: float) -> list[tuple[str, str, str, str]]:
+    """One liveliness query: (kind, name, fidelity, instance) of every live instance the filters keep."""
     rows = []
-    for reply in replies:
+    for reply in session.liveliness().get(keys.alive_pattern(), timeout=timeout):
         if reply.ok is None:
             continue
         key = str(reply.ok.key_expr)
@@ -227,15 +234,27 @@ def cmd_list(args: argparse.Namespace) -> int:
         learner = keys.parse_learner_alive_key(key)
         if learner is not None and args.name is None and args.fidelity is None:
             rows.append(("learner", "-", "-", learner))
-    rows.sort()
+    return sorted(set(rows))
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    options = ZenohOptions.from_args(args)
+    deadline = time.monotonic() + args.timeout
+    with open_session(options) as session:
+        # Until something answers, ask again for up to --timeout: the endpoints may not be
+        # connected yet (a service started a moment ago), and then a query returns at once, empty.
+        while not (rows := _live_rows(session, args, max(0.1, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)
     if not rows:
         print(f"{PROG}: no live instances found ({describe(options)})", file=sys.stderr)
-        return 0
+        return EXIT_UNREACHABLE
     header = ("KIND", "NAME", "FIDELITY", "INSTANCE")
     widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
     for row in [header, *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
-    return 0
+    return EXIT_OK
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -251,7 +270,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
         with open_session(ZenohOptions.from_args(args)) as session:
             sim = RemoteSimulator(session, parts[0], parts[1], parts[2] if len(parts) == 3 else None,
-                                  timeout=args.timeout)
+                                  timeout=args.timeout, wait=args.timeout)
             report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
     else:
         sim = build_simulator(args)
@@ -263,7 +282,7 @@ def cmd_check(args: argparse.Namespace) -> int:
             report.checks += checks
             report.problems.extend(problems)
     print(report)
-    return 0 if report.ok else 1
+    return EXIT_OK if report.ok else EXIT_FAILED
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -273,15 +292,17 @@ def cmd_router(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, open_session(options):
         print(f"{PROG}: router running ({describe(options)})", flush=True)
         wait_for(stop)
-    return 0
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.")
-    parser.add_argument("--verbose", "-v", action="store_true", help="log more")
+    parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.",
+                                     epilog="Exit codes: 0 done, 1 check found problems, 2 bad options or "
+                                            "configuration, 3 nothing live answered or the simulator failed.")
+    add_verbose_argument(parser, top=True)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("serve", help="serve one simulator instance over Zenoh")
+    p = add_subcommand(sub, "serve", "serve one simulator instance over Zenoh")
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
@@ -292,42 +313,48 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_serve)
 
-    p = sub.add_parser("list", help="list live simulator and learner instances")
+    p = add_subcommand(sub, "list", "list live simulator and learner instances (exit 3 if none answers)")
     p.add_argument("--name", help="only simulators of this name")
     p.add_argument("--fidelity", help="only simulators of this fidelity")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
+    p.add_argument("--timeout", type=float, default=2.0,
+                   help="seconds to wait for a first answer (default 2); a script can wait for services with it")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_list)
 
-    p = sub.add_parser("check", help="run the conformance checker on a simulator")
+    p = add_subcommand(sub, "check", "run the conformance checker on a local simulator or a running service")
     add_simulator_arguments(p)
     p.add_argument("--name", help=argparse.SUPPRESS)
     p.add_argument("--remote", metavar="NAME/FIDELITY[/INSTANCE]", help="check a running service instead")
     p.add_argument("--starts", type=int, default=20, help="initial states to check from (default 20)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds per remote call (default 10)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the checker's resets and samples (default 0); a simulator must pass with any")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="--remote: seconds to wait for the service to appear, and per call (default 10)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("router", help="run a Zenoh router that clients and peers connect to")
-    add_zenoh_arguments(p)
+    p = add_subcommand(sub, "router", "run a Zenoh router that clients and peers connect to")
+    add_zenoh_arguments(p, mode=False)
     p.set_defaults(func=cmd_router)
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format=f"{PROG}: %(levelname)s: %(message)s", stream=sys.stderr)
+    configure_logging(PROG, args.verbose)
     try:
         return args.func(args)
     except ConfigError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_CONFIG
     except MfrlError as e:
         print(f"{PROG}: {e.code} error: {e}", file=sys.stderr)
-        return 1
+        return EXIT_UNREACHABLE
+
+
+def main(argv: list[str] | None = None) -> int:
+    return exit_with(lambda: _main(argv))
 
 
 if __name__ == "__main__":

@@ -134,7 +134,7 @@ def test_discretisation_is_parsed_from_the_command_line_form() -> None:
                                "out_of_range": "clip"}
     with pytest.raises(ConfigError, match="not LOW:HIGH:BINS"):
         parse_discretization("-1.2:0.6:18,-0.07:0.07")
-    with pytest.raises(ConfigError, match="cannot be loaded"):
+    with pytest.raises(ConfigError, match="cannot import module .no_such_module."):
         parse_discretization("no_such_module:cells")
     with pytest.raises(ConfigError, match="state_space attribute"):
         parse_discretization("math:floor")
