@@ -260,7 +260,8 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
     add_zenoh_arguments(status)
     status.set_defaults(func=cmd_status)
-    rp = sub.add_parser("replay", help="re-run a failure's actions and seeds, show it, export it as a scenario")
+    rp = add_subcommand(sub, "replay", "re-run a failure's actions and seeds, show it, export it as a scenario "
+                                       "(exit 0 reproduced, 1 not reproduced, 2 bad input)")
     rp.add_argument("source", help="a campaign result (JSON) or a scenario file")
     rp.add_argument("--failure", type=int, default=1, metavar="K", help="which failure of the result (from 1; default 1)")
     rp.add_argument("--fidelity", help="fidelity to re-run it in (default: the highest; a scenario file: its own)")
