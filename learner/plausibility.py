@@ -12,18 +12,32 @@ Their seeds depend only on (run seed, state, action, draw number), and the draws
 per pair, so a transition's verdict does not depend on when it is checked: the final set
 equals the paper's filter at the end of search (``recheck`` applies rule 2 once more with
 D's final knowledge).
+
+``check`` draws in rounds: each round takes the next draw of every (s, a) pair of the
+scenario still short of a match, all in one ``sample_batch`` where the simulator has one
+(a pool of remote instances answers it concurrently). Each pair gets exactly the draws, with
+exactly the seeds, that checking the steps one by one would take, so the verdicts and the
+sample count are the same.
 """
 from __future__ import annotations
 
 from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, Transition
 
 
 def zigzag(x: int) -> int:
     """An int as a non-negative int, one to one (0, -1, 1, -2, ... -> 0, 1, 2, 3, ...)."""
     return 2 * x if x >= 0 else -2 * x - 1
+
+
+def sample_many(sim: Simulator, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
+    """Independent samples: one ``sample_batch`` call where ``sim`` has one, else one by one."""
+    batch = getattr(sim, "sample_batch", None)
+    if batch is not None and len(states) > 1:
+        return list(batch(states, actions, seeds))
+    return [sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
 
 
 class PlausibilityChecker:
@@ -60,7 +74,23 @@ class PlausibilityChecker:
 
     def check(self, steps: list[Step]) -> list[int]:
         """Indices of the implausible steps (empty: the scenario is plausible)."""
-        return [i for i, step in enumerate(steps) if not self.step_plausible(step)]
+        open_ = [i for i, step in enumerate(steps) if not (step.fidelity == self.fidelity or self._observed_in_d(step))]
+        while True:
+            wanted: dict[tuple[State, int], int] = {}  # pair -> number of its next draw
+            for i in open_:
+                step = steps[i]
+                draws = self._draws.setdefault((step.state, step.action), [])
+                if step.next_state not in draws and len(draws) < self.max_samples:
+                    wanted[(step.state, step.action)] = len(draws)
+            if not wanted:
+                break
+            pairs = list(wanted)
+            seeds = [derived_seed(self.seed, "plausibility", *[zigzag(x) for x in s], a, n)
+                     for (s, a), n in wanted.items()]
+            for pair, t in zip(pairs, sample_many(self.sim, [s for s, _ in pairs], [a for _, a in pairs], seeds)):
+                self._draws[pair].append(t.next_state)
+                self.samples += 1
+        return [i for i in open_ if steps[i].next_state not in self._draws[(steps[i].state, steps[i].action)]]
 
     def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
         """Re-judge implausible steps against D's current knowledge (no new samples)."""

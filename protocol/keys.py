@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from mfrl.protocol.errors import ConfigError
 
 PREFIX = "mfrl/v1"
-OPERATIONS: tuple[str, ...] = ("info", "reset", "sample", "sample_batch")
+OPERATIONS: tuple[str, ...] = ("info", "reset", "sample", "sample_batch", "stats")
 _FORBIDDEN = set("/*$#?")
 
 

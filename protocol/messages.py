@@ -281,6 +281,24 @@ class SampleBatchReply(_Message, tag="sample_batch_reply"):
             self.failure.numpy().tolist(), infos)]
 
 
+class StatsRequest(_Message, tag="stats"):
+    """Ask a service what it has served so far (no fields)."""
+
+
+NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
+NonNegFloat = Annotated[float, msgspec.Meta(ge=0)]
+
+
+class StatsReply(_Message, tag="stats_reply"):
+    """What one service instance has served since it started (``info`` and ``stats`` not counted)."""
+
+    calls: NonNegInt  # reset, sample and sample_batch queries answered (errors included)
+    samples: NonNegInt  # transitions computed (a batch counts its items)
+    errors: NonNegInt  # queries answered with an error reply
+    mean_latency_ms: NonNegFloat  # mean time from query to reply inside the service, per call
+    uptime_s: NonNegFloat
+
+
 class ErrorReply(_Message, tag="error"):
     """The request failed: ``code`` is one of the codes of mfrl.protocol.errors."""
 
@@ -288,8 +306,8 @@ class ErrorReply(_Message, tag="error"):
     message: str
 
 
-Request = Union[InfoRequest, ResetRequest, SampleRequest, SampleBatchRequest]
-Reply = Union[InfoReply, ResetReply, SampleReply, SampleBatchReply, ErrorReply]
+Request = Union[InfoRequest, ResetRequest, SampleRequest, SampleBatchRequest, StatsRequest]
+Reply = Union[InfoReply, ResetReply, SampleReply, SampleBatchReply, StatsReply, ErrorReply]
 
 # type tag -> class; converting to one class is ~10x faster than to the Union
 REQUEST_TYPES: dict[str, type] = {c.__struct_config__.tag: c for c in Request.__args__}  # type: ignore[attr-defined]

@@ -16,6 +16,7 @@ import dataclasses
 import logging
 import signal
 import threading
+import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
@@ -26,14 +27,15 @@ from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError, ProtocolError, SimulatorError
 from mfrl.protocol.messages import (InfoReply, InfoRequest, ResetReply, ResetRequest,
                                     SampleBatchReply, SampleBatchRequest, SampleReply, SampleRequest,
-                                    decode_request, encode_reply, error_reply)
+                                    StatsReply, StatsRequest, decode_request, encode_reply, error_reply)
 from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 
 log = logging.getLogger("mfrl.services")
 
 EXPECTED_REQUEST = {"info": InfoRequest, "reset": ResetRequest, "sample": SampleRequest,
-                    "sample_batch": SampleBatchRequest}
+                    "sample_batch": SampleBatchRequest, "stats": StatsRequest}
+UNCOUNTED = ("info", "stats")  # operations the served-call statistics leave out
 
 
 class SimulatorService:
@@ -51,11 +53,32 @@ class SimulatorService:
         self._info_reply = encode_reply(InfoReply.from_info(self.info))
         self._dim = self.info.state_space.dim
         self._lock = threading.Lock()
+        self._started = time.monotonic()
+        self._stats_lock = threading.Lock()
+        self.calls = self.samples = self.errors = 0
+        self.busy_s = 0.0  # summed time from query to reply of the counted calls
 
     # -- protocol ------------------------------------------------------------------------
 
     def handle(self, op: str, payload: bytes) -> tuple[bool, bytes]:
         """Answer one request: ``(True, reply)`` or ``(False, error reply)``; never raises."""
+        if op in UNCOUNTED:
+            return self._handle(op, payload)
+        start = time.perf_counter()
+        ok, reply = self._handle(op, payload)
+        with self._stats_lock:  # (queryables of different operations may answer concurrently)
+            self.busy_s += time.perf_counter() - start
+            self.calls += 1
+            self.errors += not ok
+        return ok, reply
+
+    def stats(self) -> StatsReply:
+        """What this instance has served since it started."""
+        return StatsReply(calls=self.calls, samples=self.samples, errors=self.errors,
+                          mean_latency_ms=1000 * self.busy_s / self.calls if self.calls else 0.0,
+                          uptime_s=time.monotonic() - self._started)
+
+    def _handle(self, op: str, payload: bytes) -> tuple[bool, bytes]:
         try:
             request = decode_request(payload)
             if type(request) is not EXPECTED_REQUEST[op]:
@@ -64,6 +87,8 @@ class SimulatorService:
             match request:
                 case InfoRequest():
                     return True, self._info_reply
+                case StatsRequest():
+                    return True, encode_reply(self.stats())
                 case ResetRequest(seed=seed):
                     with self._lock:
                         state = self.sim.reset(seed)
@@ -71,10 +96,12 @@ class SimulatorService:
                 case SampleRequest(state=state, action=action, seed=seed):
                     with self._lock:
                         t = self.sim.sample(state, action, seed)
+                        self.samples += 1
                     return True, self._encode(self._build(SampleReply.from_transition, self._transition(t)))
                 case SampleBatchRequest():
                     with self._lock:
                         ts = [self._sample_item(i, s, a, z) for i, (s, a, z) in enumerate(request.items())]
+                        self.samples += len(ts)
                     return True, self._encode(self._build(SampleBatchReply.from_transitions, ts, self._dim))
         except Exception as e:  # noqa: BLE001 - every failure becomes an error reply
             if not isinstance(e, MfrlError):

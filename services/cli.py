@@ -161,31 +161,47 @@ def cmd_serve(args: argparse.Namespace) -> int:
         keys.check_chunk(args.name, "--name")
     if args.instance is not None:
         keys.check_chunk(args.instance, "--instance")
+    if args.delay_ms is not None:
+        if args.delay_ms < 0:
+            raise ConfigError(f"--delay-ms must be non-negative, got {args.delay_ms:g}")
+        from mfrl.services.costly import CostlySimulator
+
+        sim = CostlySimulator(sim, args.delay_ms / 1000.0)
     service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from mfrl.protocol.pool import instance_stats
+
     options = ZenohOptions.from_args(args)
     with open_session(options) as session:
         replies = list(session.liveliness().get(keys.alive_pattern(), timeout=args.timeout))
+        sims, learners = [], []
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            key = str(reply.ok.key_expr)
+            sim = keys.parse_sim_alive_key(key)
+            if sim is not None and args.name in (None, sim.name) and args.fidelity in (None, sim.fidelity):
+                sims.append(sim)
+            learner = keys.parse_learner_alive_key(key)
+            if learner is not None and args.name is None and args.fidelity is None:
+                learners.append(learner)
+        stats = instance_stats(session, sims, timeout=args.timeout)  # served calls, mean latency
     rows = []
-    for reply in replies:
-        if reply.ok is None:
-            continue
-        key = str(reply.ok.key_expr)
-        sim = keys.parse_sim_alive_key(key)
-        if sim is not None and args.name in (None, sim.name) and args.fidelity in (None, sim.fidelity):
-            rows.append(("simulator", sim.name, sim.fidelity, sim.instance))
-        learner = keys.parse_learner_alive_key(key)
-        if learner is not None and args.name is None and args.fidelity is None:
-            rows.append(("learner", "-", "-", learner))
+    for sim in sims:
+        st = stats.get(sim)
+        calls, latency = ((str(st.calls), f"{st.mean_latency_ms:.2f}") if not isinstance(st, (str, type(None)))
+                          else ("-", "-"))
+        rows.append(("simulator", sim.name, sim.fidelity, sim.instance, calls, latency))
+    rows += [("learner", "-", "-", learner, "-", "-") for learner in learners]
     rows.sort()
     if not rows:
         print(f"{PROG}: no live instances found ({describe(options)})", file=sys.stderr)
         return 0
-    header = ("KIND", "NAME", "FIDELITY", "INSTANCE")
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
+    header = ("KIND", "NAME", "FIDELITY", "INSTANCE", "CALLS", "MEAN_MS")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
     for row in [header, *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
     return 0
@@ -231,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
+    p.add_argument("--delay-ms", type=float, default=None, metavar="MS",
+                   help="add MS milliseconds of wall time to every sample (stand in for an expensive simulator)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_serve)
 

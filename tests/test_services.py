@@ -251,8 +251,9 @@ def test_list_shows_the_live_instances(start_service) -> None:
     out = run_cli("list", *common)
     assert out.returncode == 0, out.stderr
     rows = [line.split() for line in out.stdout.splitlines()]
-    assert rows[0] == ["KIND", "NAME", "FIDELITY", "INSTANCE"]
-    assert ["simulator", "gridworld", "low", "list-a"] in rows and ["simulator", "gridworld", "high", "list-b"] in rows
+    assert rows[0] == ["KIND", "NAME", "FIDELITY", "INSTANCE", "CALLS", "MEAN_MS"]
+    assert ["simulator", "gridworld", "low", "list-a", "0", "0.00"] in rows  # nothing served yet
+    assert ["simulator", "gridworld", "high", "list-b", "0", "0.00"] in rows
     out = run_cli("list", "--fidelity", "high", *common)
     assert "list-b" in out.stdout and "list-a" not in out.stdout
 

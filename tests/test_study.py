@@ -114,9 +114,11 @@ def test_study_config_errors(tmp_path, repo):
         parse_study_config(bad)
     with pytest.raises(ConfigError, match="not in \\[learner\\]"):
         parse_study_config({**base, "learner": {**base["learner"], "r_inc": 5.0}})
-    with pytest.raises(ConfigError, match="in-process simulators only"):
-        parse_study_config({**base, "fidelities": [{"name": "high", "remote": {"name": "g", "fidelity": "high"}}],
-                            "study": {**base["study"], "algorithms": ["sf"]}})
+    remote = parse_study_config({**base, "fidelities": [{"name": "high", "remote": {"name": "g", "fidelity": "high"}}],
+                                 "study": {**base["study"], "algorithms": ["sf"]}, "zenoh": {"connect": ["tcp/1.2.3.4:5"]}})
+    assert remote.remote and "zenoh" not in remote.identity()  # where it connects is not what it computes
+    with pytest.raises(ConfigError, match="unknown config key 'zenoh.conect'"):
+        parse_study_config({**base, "zenoh": {"conect": []}})
     with pytest.raises(ConfigError, match="need at least two fidelities"):
         parse_study_config({**base, "fidelities": base["fidelities"][1:]})
     with pytest.raises(ConfigError, match="trials must be at least 1"):

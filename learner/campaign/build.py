@@ -8,7 +8,7 @@ from __future__ import annotations
 import importlib
 from typing import Any, Callable
 
-from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
+from mfrl.learner.campaign.config import CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError
@@ -16,10 +16,17 @@ from mfrl.protocol.simulator import Simulator, State
 from mfrl.services.loader import load_simulator
 
 
-def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
-    """A proxy to a live instance of ``ref`` that survives the instance's crash (see resilience)."""
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:
+    """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
+    names through a proxy that survives its crash. ``home``: the pool's first choice of instance."""
     from mfrl.protocol.client import RemoteSimulator
     from mfrl.protocol.client import RetryingSimulator
+
+    if ref.instance is None:
+        from mfrl.protocol.pool import InstancePool
+
+        return InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout,
+                            wait=ref.wait if wait is None else wait, retry_for=ref.retry_for, home=home)
 
     waits = iter([ref.wait if wait is None else wait])
 
@@ -32,18 +39,35 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) ->
     return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
 
 
-def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None) -> list[Simulator]:
+def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
+                     home: int = 0) -> list[Simulator]:
     """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
     sims: list[Simulator] = []
     for fid in cfg.fidelities:
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelity {fid.name!r} is remote: a Zenoh session is needed")
-            sims.append(remote_simulator(session, fid.remote, wait))
+            sims.append(remote_simulator(session, fid.remote, wait, home))
         else:
             assert fid.simulator is not None
             sims.append(load_simulator(fid.simulator, fid.options))
     return sims
+
+
+def close_simulators(sims: list[Simulator]) -> None:
+    """Release what remote simulators hold on their session (local ones hold nothing)."""
+    for sim in sims:
+        close = getattr(sim, "close", None)
+        if close is not None:
+            close()
+
+
+def session_options(z: ZenohConfig) -> Any:
+    """The ``ZenohOptions`` of a config's [zenoh] table (a session that listens nowhere unless told)."""
+    from mfrl.protocol.zenoh_config import ZenohOptions
+
+    return ZenohOptions(mode=z.mode, connect=tuple(z.connect), listen=tuple(z.listen), config_file=z.config_file,
+                        multicast_scouting=z.multicast_scouting)
 
 
 def load_rho(spec: str | None) -> Rho:

@@ -21,11 +21,11 @@ Algorithm = Literal["mf", "sf", "random", "unidirectional"]  # random, unidirect
 
 
 class RemoteRef(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
-    """A simulator service found on Zenoh by name and fidelity (one instance is chosen)."""
+    """A simulator service found on Zenoh by name and fidelity."""
 
     name: str
     fidelity: str
-    instance: str | None = None  # None: the first live instance, in sorted order
+    instance: str | None = None  # None: every live instance, the load spread over them (InstancePool)
     timeout: float = 10.0  # seconds to wait for one reply
     wait: float = 10.0  # seconds to wait at start for a live instance to appear
     retry_for: float = 30.0  # seconds to keep retrying a call when the instance dies (0: never)

@@ -42,11 +42,12 @@ from pathlib import Path
 from typing import Any, Callable, Literal
 
 import msgspec
-from mfrl.learner.campaign.build import build_simulators, make_learner
+from mfrl.learner.campaign.build import build_simulators, close_simulators, make_learner, session_options
 from mfrl.learner.campaign.config import (
     Algorithm,
     CampaignConfig,
     FidelityConfig,
+    ZenohConfig,
     load_toml,
     parse_struct,
 )
@@ -98,13 +99,11 @@ class StudyConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_on
     study: StudySettings = StudySettings()
     rho: str | None = None
     learner: LearnerSettings = LearnerSettings()
+    zenoh: ZenohConfig = ZenohConfig()  # the session of every worker, if a fidelity is remote
 
     def __post_init__(self) -> None:
         if not self.fidelities:
             raise ValueError("at least one [[fidelities]] entry is needed")
-        if any(f.remote is not None for f in self.fidelities):
-            raise ValueError("studies run in-process simulators only (worker processes cannot share a Zenoh "
-                             "session); use 'simulator', not 'remote'")
         if self.learner.r_inc != 0:
             raise ValueError("set R_inc in [study] r_inc (a list), not in [learner]")
         multi = [a for a in self.study.algorithms if a in ("mf", "unidirectional")]
@@ -114,10 +113,16 @@ class StudyConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_on
     def to_dict(self) -> dict[str, Any]:
         return msgspec.to_builtins(self)
 
+    @property
+    def remote(self) -> bool:
+        return any(f.remote is not None for f in self.fidelities)
+
     def identity(self) -> dict[str, Any]:
-        """What determines the study's results and timings: everything but the worker count."""
+        """What determines the study's results and timings: everything but the worker count
+        and where the Zenoh session connects."""
         d = self.to_dict()
         d["study"].pop("workers")
+        d.pop("zenoh")
         return d
 
     def config_hash(self) -> str:
@@ -176,6 +181,13 @@ def trial_seed(study_seed: int, index: int) -> int:
 
 def enumerate_trials(cfg: StudyConfig, high: Simulator | None = None) -> list[TrialSpec]:
     """Every trial of the study, index-major (an interrupted study has whole indices done)."""
+    if high is None and cfg.fidelities[-1].remote is not None:
+        with _session(cfg) as session:  # closed before any worker starts
+            sims = build_simulators(_campaign(cfg), session)
+            try:
+                return enumerate_trials(cfg, sims[-1])
+            finally:
+                close_simulators(sims)
     s = cfg.study
     high = high or load_simulator(cfg.fidelities[-1].simulator or "", cfg.fidelities[-1].options)
     out = []
@@ -191,13 +203,43 @@ def campaign_for(cfg: StudyConfig, spec: TrialSpec) -> CampaignConfig:
     """The single campaign this trial is (``mfrl-learner run`` of it gives the same result)."""
     learner = msgspec.structs.replace(cfg.learner, r_inc=spec.r_inc or 0.0)
     return CampaignConfig(fidelities=cfg.fidelities, algorithm=spec.algorithm, iterations=cfg.study.iterations,
-                          seed=spec.seed, initial_state=list(spec.initial_state), rho=cfg.rho, learner=learner)
+                          seed=spec.seed, initial_state=list(spec.initial_state), rho=cfg.rho, learner=learner,
+                          zenoh=cfg.zenoh)
+
+
+def _campaign(cfg: StudyConfig) -> CampaignConfig:
+    """A campaign of the study's fidelities (to reach the simulators outside a trial)."""
+    return CampaignConfig(fidelities=cfg.fidelities, algorithm="sf", iterations=0, zenoh=cfg.zenoh)
+
+
+def _session(cfg: StudyConfig) -> Any:
+    from mfrl.protocol.zenoh_config import open_session
+
+    return open_session(session_options(cfg.zenoh))
+
+
+_SLOT = 0  # this worker process's slot (0, 1, ...): the instance its pools try first
 
 
 def run_trial(cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
-    """Run one trial (in a worker process). The high fidelity gets the configured cost."""
+    """Run one trial (in a worker process). The high fidelity gets the configured cost.
+
+    With remote fidelities the trial opens its own Zenoh session (closed at the end of
+    the trial: a process holding a session hangs at exit) and its pools start on the
+    instance of this worker's slot, so concurrent trials start out on different instances.
+    """
     campaign = campaign_for(cfg, spec)
-    sims = build_simulators(campaign)
+    if not cfg.remote:
+        return _search(cfg, campaign, spec, build_simulators(campaign))
+    with _session(cfg) as session:
+        sims = build_simulators(campaign, session, home=_SLOT)
+        try:
+            return _search(cfg, campaign, spec, sims)
+        finally:
+            close_simulators(sims)
+
+
+def _search(cfg: StudyConfig, campaign: CampaignConfig, spec: TrialSpec, sims: list[Simulator]) -> SearchResult:
     if cfg.study.high_fidelity_delay_s > 0:
         from mfrl.services.costly import CostlySimulator
 
@@ -223,9 +265,13 @@ def _watch_parent(parent: int) -> None:
         time.sleep(0.5)
 
 
-def _worker_init(parent: int) -> None:
+def _worker_init(parent: int, slots: Any = None) -> None:
+    global _SLOT
     # Ctrl-C reaches the whole process group: the main process alone decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if slots is not None:  # a shared counter: worker k gets slot k
+        with slots.get_lock():
+            _SLOT, slots.value = slots.value, slots.value + 1
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
@@ -305,8 +351,9 @@ def _run_pool(cfg: StudyConfig, todo: list[TrialSpec], db: StudyDB, run: StudyRu
 
     bar = tqdm(total=run.total, initial=run.already_done, unit="trial", desc=cfg.study.name, disable=not progress,
                dynamic_ncols=True, file=sys.stderr)
-    pool = ProcessPoolExecutor(n_workers, mp_context=get_context("spawn"), initializer=_worker_init,
-                               initargs=(os.getpid(),))
+    ctx = get_context("spawn")
+    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(os.getpid(), ctx.Value("i", 0)))
     pending: dict[Future, TrialSpec] = {pool.submit(trial_fn, cfg, s): s for s in todo}
     broken = False
     try:

@@ -1,0 +1,231 @@
+"""Load spreading over real `mfrl-sim serve` processes: InstancePool, stats, --delay-ms, remote studies."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from procs import REPO
+
+from mfrl.learner.plausibility import PlausibilityChecker
+from mfrl.learner.knowledge import KnowledgeBase
+from mfrl.learner.results import Step
+from mfrl.learner.study.runner import enumerate_trials, load_study_config, run_study, run_trial
+from mfrl.learner.study.db import StudyDB
+from mfrl.protocol.keys import SimInstance
+from mfrl.protocol.messages import StatsReply
+from mfrl.protocol.pool import InstancePool, instance_stats
+from mfrl.services.gridworld import GridWorld
+
+HIGH = GridWorld("high")
+STATES = [(x, y, ax, ay) for x in range(4) for y in range(4) for ax in range(4) for ay in range(2)]
+
+
+def highs(start_service, n: int, *extra: str):
+    return [start_service("gridworld", "--fidelity", "high", "--instance", f"h{i}", *extra) for i in range(n)]
+
+
+def served(session, n: int) -> dict[str, StatsReply]:
+    stats = instance_stats(session, [SimInstance("gridworld", "high", f"h{i}") for i in range(n)], timeout=5)
+    assert all(isinstance(v, StatsReply) for v in stats.values()), stats
+    return {ref.instance: st for ref, st in stats.items()}
+
+
+def test_a_batch_is_split_over_every_instance_and_equals_the_local_results(start_service, zenoh_session):
+    services = highs(start_service, 3)
+    session = zenoh_session(*[s.endpoint for s in services])
+    pool = InstancePool(session, "gridworld", "high", wait=10)
+    try:
+        deadline = time.monotonic() + 10
+        while len(pool.instances()) < 3 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert [r.instance for r in pool.instances()] == ["h0", "h1", "h2"]
+        seeds = list(range(1000, 1000 + len(STATES)))
+        actions = [i % 5 for i in range(len(STATES))]
+        got = pool.sample_batch(STATES, actions, seeds)
+        assert got == [HIGH.sample(s, a, z) for s, a, z in zip(STATES, actions, seeds)]
+        stats = served(session, 3)
+        assert sorted(stats[f"h{i}"].samples for i in range(3)) == [42, 43, 43]  # 128 items in three parts
+    finally:
+        pool.close()
+
+
+def test_concurrent_callers_use_different_instances(start_service, zenoh_session):
+    services = highs(start_service, 2, "--delay-ms", "20")
+    session = zenoh_session(*[s.endpoint for s in services])
+    pool = InstancePool(session, "gridworld", "high", wait=10)
+    results: dict[int, list] = {}
+
+    def caller(k: int) -> None:
+        results[k] = [pool.sample(STATES[i], 1, 7 * i + k) for i in range(15)]
+
+    try:
+        while len(pool.instances()) < 2:
+            time.sleep(0.05)
+        threads = [threading.Thread(target=caller, args=(k,)) for k in range(2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for k in range(2):
+            assert results[k] == [HIGH.sample(STATES[i], 1, 7 * i + k) for i in range(15)]
+        stats = served(session, 2)
+        assert stats["h0"].calls >= 5 and stats["h1"].calls >= 5, stats
+        assert stats["h0"].calls + stats["h1"].calls == 30
+        assert stats["h0"].mean_latency_ms >= 20  # --delay-ms is spent inside the service
+    finally:
+        pool.close()
+
+
+def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service, zenoh_session):
+    services = highs(start_service, 2)
+    session = zenoh_session(*[s.endpoint for s in services])
+    pool = InstancePool(session, "gridworld", "high", wait=10, home=0, backoff_s=0.2, max_backoff_s=0.5)
+    try:
+        while len(pool.instances()) < 2:
+            time.sleep(0.05)
+        assert pool.sample(STATES[3], 2, 9) == HIGH.sample(STATES[3], 2, 9)
+        assert pool.stats().calls.get("h0", 0) >= 1  # home 0: the first instance takes sequential calls
+        services[0].proc.kill()
+        services[0].proc.wait()
+        got = [pool.sample(s, 3, 11) for s in STATES[:40]]  # no call fails: h1 answers them
+        assert got == [HIGH.sample(s, 3, 11) for s in STATES[:40]]
+        assert pool.stats().calls["h1"] >= 40
+        port = int(services[0].endpoint.rsplit(":", 1)[1])
+        from procs import endpoint
+
+        start_service("gridworld", "--fidelity", "high", "--instance", "h0", "--listen", endpoint(port), listen=False)
+        deadline = time.monotonic() + 20
+        while "h0" not in [r.instance for r in pool.instances()]:
+            assert time.monotonic() < deadline, "the restarted instance never came back to the pool"
+            time.sleep(0.1)
+        before = pool.stats().calls["h0"]
+        for s in STATES[:10]:
+            pool.sample(s, 0, 5)
+        assert pool.stats().calls["h0"] > before  # back home
+    finally:
+        pool.close()
+
+
+def test_a_frozen_instance_times_out_and_the_call_goes_elsewhere(start_service, zenoh_session):
+    services = highs(start_service, 2)
+    session = zenoh_session(*[s.endpoint for s in services])
+    pool = InstancePool(session, "gridworld", "high", wait=10, timeout=1.0, home=0, backoff_s=5.0)
+    try:
+        while len(pool.instances()) < 2:
+            time.sleep(0.05)
+        pool.sample(STATES[0], 0, 1)
+        services[0].freeze()
+        assert [pool.sample(s, 4, 2) for s in STATES[:5]] == [HIGH.sample(s, 4, 2) for s in STATES[:5]]
+        assert pool.stats().failures["h0"] == 1  # set aside after one timeout, not retried at once
+    finally:
+        services[0].thaw()
+        pool.close()
+
+
+def test_mfrl_sim_list_shows_served_calls_and_mean_latency(start_service, zenoh_session):
+    services = highs(start_service, 2)
+    session = zenoh_session(*[s.endpoint for s in services])
+    pool = InstancePool(session, "gridworld", "high", wait=10, home=1)
+    try:
+        while len(pool.instances()) < 2:
+            time.sleep(0.05)
+        for s in STATES[:7]:
+            pool.sample(s, 1, 3)  # home 1: all seven go to h1
+    finally:
+        pool.close()
+    cmd = [sys.executable, "-m", "mfrl.services.cli", "list"] + sum((["--connect", s.endpoint] for s in services), [])
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert p.returncode == 0, p.stderr
+    rows = {line.split()[3]: line.split() for line in p.stdout.splitlines()[1:]}
+    assert p.stdout.split()[:6] == ["KIND", "NAME", "FIDELITY", "INSTANCE", "CALLS", "MEAN_MS"]
+    assert rows["h1"][4] == "7" and rows["h0"][4] == "0", p.stdout
+    assert float(rows["h1"][5]) > 0
+
+
+def test_plausibility_rounds_draw_what_one_by_one_checks_draw():
+    """check() batches draws across steps; verdicts, counts and draws equal step-by-step checks."""
+    steps = [Step((0, 0, 3, 0), a, HIGH.sample((0, 0, 3, 0), a, 100 + a).next_state, -1.0, "low", False)
+             for a in range(5)]
+    steps += [Step((0, 0, 3, 0), 2, (3, 3, 0, 0), -1.0, "low", False),  # impossible: never drawn
+              Step((1, 1, 2, 2), 0, (1, 2, 2, 1), -1.0, "low", False), Step((0, 0, 3, 0), 2, steps[2].next_state, -1.0,
+                                                                             "low", False)]
+
+    class Counting:
+        def __init__(self):
+            self.batches = []
+
+        def info(self):
+            return HIGH.info()
+
+        def sample(self, s, a, z):
+            return HIGH.sample(s, a, z)
+
+        def sample_batch(self, ss, aa, zz):
+            self.batches.append(len(ss))
+            return [HIGH.sample(s, a, z) for s, a, z in zip(ss, aa, zz)]
+
+    def checker(sim):
+        k = KnowledgeBase(1, 5, 10)
+        return PlausibilityChecker(sim, "high", k.levels[0], k.states, max_samples=30, seed=4)
+
+    rounds = checker(Counting())
+    bad = rounds.check(steps)
+    one_by_one = checker(HIGH)
+    assert bad == [i for i, st in enumerate(steps) if not one_by_one.step_plausible(st)]
+    assert 5 in bad and rounds.samples == one_by_one.samples and rounds._draws == one_by_one._draws
+    assert any(n > 1 for n in rounds.sim.batches)  # several pairs per round went out together
+
+
+STUDY = """
+[study]
+name = "remote"
+seed = 5
+trials = 2
+iterations = 40
+r_inc = [0.0, 5.0]
+algorithms = ["sf", "mf"]
+workers = 2
+
+[learner]
+m_known = 10
+t_max = 20
+
+[[fidelities]]
+name = "low"
+{low}
+
+[[fidelities]]
+name = "high"
+{high}
+"""
+
+
+def test_a_study_over_remote_instances_equals_the_in_process_study(start_service, tmp_path):
+    low = start_service("gridworld", "--fidelity", "low", "--instance", "l0")
+    services = highs(start_service, 2)
+    remote_toml = STUDY.format(low='remote = { name = "gridworld", fidelity = "low" }',
+                               high='remote = { name = "gridworld", fidelity = "high" }')
+    remote_toml += "\n[zenoh]\nconnect = [" + ", ".join(f'"{s.endpoint}"' for s in [low, *services]) + "]\n"
+    local_toml = STUDY.format(low='simulator = "gridworld"\noptions = { fidelity = "low" }',
+                              high='simulator = "gridworld"\noptions = { fidelity = "high" }')
+    (tmp_path / "remote.toml").write_text(remote_toml)
+    (tmp_path / "local.toml").write_text(local_toml)
+    remote_cfg, local_cfg = load_study_config(tmp_path / "remote.toml"), load_study_config(tmp_path / "local.toml")
+    specs = enumerate_trials(remote_cfg)
+    assert specs == enumerate_trials(local_cfg)  # the initial states came through the services
+    run = run_study(remote_cfg, tmp_path / "remote.sqlite", progress=False)
+    assert run.outcome == "complete" and run.done == len(specs) == 8, run
+    with StudyDB(tmp_path / "remote.sqlite") as db:
+        for spec in specs:
+            got = db.read_trial(run.study_id, spec.key).comparable()
+            want = run_trial(local_cfg, spec).to_dict()
+            for key in ("samples", "plausibility_samples", "failures", "log", "initial_state", "seed"):
+                assert got[key] == want[key], (spec.key, key)
+    session_stats = subprocess.run([sys.executable, "-m", "mfrl.services.cli", "list", "--fidelity", "high",
+                                    *sum((["--connect", s.endpoint] for s in services), [])],
+                                   capture_output=True, text=True, timeout=60, cwd=REPO).stdout
+    calls = [int(line.split()[4]) for line in session_stats.splitlines()[1:]]
+    assert len(calls) == 2 and min(calls) > 0, session_stats  # both workers' trials used both instances
