@@ -219,24 +219,56 @@ def _session(cfg: StudyConfig) -> Any:
 
 
 _SLOT = 0  # this worker process's slot (0, 1, ...): the instance its pools try first
+_IN_WORKER = False
+_SESSION: tuple[Any, Any] | None = None  # (options, session): a worker's session, kept between trials
+
+
+def _close_worker_session() -> None:
+    global _SESSION
+    if _SESSION is not None:
+        _SESSION[1].close()
+        _SESSION = None
+
+
+def _worker_session(cfg: StudyConfig) -> Any:
+    """The worker's own Zenoh session (one per process, reused by its trials: opening one
+    can take half a second). It is closed by a multiprocessing finaliser when the worker
+    ends, before the interpreter waits for Zenoh's threads (a session left open hangs there)."""
+    global _SESSION
+    from multiprocessing import util
+
+    options = session_options(cfg.zenoh)
+    if _SESSION is not None and _SESSION[0] == options:
+        return _SESSION[1]
+    if _SESSION is None:
+        util.Finalize(None, _close_worker_session, exitpriority=100)
+    _close_worker_session()
+    _SESSION = (options, _session(cfg))
+    return _SESSION[1]
 
 
 def run_trial(cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
     """Run one trial (in a worker process). The high fidelity gets the configured cost.
 
-    With remote fidelities the trial opens its own Zenoh session (closed at the end of
-    the trial: a process holding a session hangs at exit) and its pools start on the
+    With remote fidelities each worker process has its own Zenoh session (called in the
+    main process, the trial opens and closes one), and the trial's pools start on the
     instance of this worker's slot, so concurrent trials start out on different instances.
     """
     campaign = campaign_for(cfg, spec)
     if not cfg.remote:
         return _search(cfg, campaign, spec, build_simulators(campaign))
+    if _IN_WORKER:
+        return _remote_search(cfg, campaign, spec, _worker_session(cfg))
     with _session(cfg) as session:
-        sims = build_simulators(campaign, session, home=_SLOT)
-        try:
-            return _search(cfg, campaign, spec, sims)
-        finally:
-            close_simulators(sims)
+        return _remote_search(cfg, campaign, spec, session)
+
+
+def _remote_search(cfg: StudyConfig, campaign: CampaignConfig, spec: TrialSpec, session: Any) -> SearchResult:
+    sims = build_simulators(campaign, session, home=_SLOT)
+    try:
+        return _search(cfg, campaign, spec, sims)
+    finally:
+        close_simulators(sims)
 
 
 def _search(cfg: StudyConfig, campaign: CampaignConfig, spec: TrialSpec, sims: list[Simulator]) -> SearchResult:
@@ -266,7 +298,8 @@ def _watch_parent(parent: int) -> None:
 
 
 def _worker_init(parent: int, slots: Any = None) -> None:
-    global _SLOT
+    global _SLOT, _IN_WORKER
+    _IN_WORKER = True
     # Ctrl-C reaches the whole process group: the main process alone decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if slots is not None:  # a shared counter: worker k gets slot k

@@ -1,0 +1,141 @@
+#!/usr/bin/env python3
+"""Scaling: a study against N high-fidelity service instances that cost 20 ms per sample.
+
+    python benchmarks/bench_scale.py [--instances 1,2,4,8] [--workers 8] [--trials 32] [--iterations 6]
+
+For each N, N ``mfrl-sim serve gridworld --fidelity high --delay-ms 20`` processes serve
+the high fidelity (a name of their own per N, so one N's instances never serve another's
+study), and the same trials of a study (SF, the high fidelity only, so every sample of a
+trial costs the 20 ms; ``[zenoh] connect`` to the N services) run in one pool of
+``--workers`` warm worker processes, each trial in its own Zenoh session, exactly as
+``mfrl-learner experiment`` runs them (``runner.run_trial`` with the worker slots). The
+figures: high-fidelity samples per second (samples of all trials / wall time of the N's
+trials, each worker's session opened before the clock starts) and trials per minute,
+against N. Reference: N = 1 in the same run. Target: at
+least 0.8 x N times the one-instance throughput, up to N = 8 (the delay is sleep, so two
+cores do not limit it). Every trial's result must equal the in-process trial's; the
+services' own counts (the ``stats`` operation) show how the samples were spread.
+Exit status 1 if a target or an equality fails. This is a benchmark, never a test.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+from mfrl.learner.campaign.embedded import free_loopback_port
+from mfrl.learner.study.runner import _worker_init, enumerate_trials, parse_study_config, run_trial
+from mfrl.protocol.keys import SimInstance
+from mfrl.protocol.pool import instance_stats
+from mfrl.protocol.zenoh_config import ZenohOptions, open_session
+
+REPO = Path(__file__).resolve().parent.parent
+DELAY_MS = 20.0
+TARGET = 0.8
+
+
+def study(name: str, endpoints: list[str], trials: int, iterations: int) -> dict:
+    high = {"name": "high", "remote": {"name": name, "fidelity": "high", "wait": 30.0}} if endpoints else \
+        {"name": "high", "simulator": "gridworld", "options": {"fidelity": "high"}}
+    return {"study": {"name": name, "seed": 3, "trials": trials, "iterations": iterations, "r_inc": [0.0],
+                      "algorithms": ["sf"]},
+            "fidelities": [{"name": "low", "simulator": "gridworld", "options": {"fidelity": "low"}}, high],
+            "zenoh": {"connect": endpoints}}
+
+
+def warm(cfg, seconds: float) -> None:
+    """Open this worker's session for ``cfg`` before the clock starts (opening one can take 0.5 s)."""
+    from mfrl.learner.study import runner
+
+    runner._worker_session(cfg)
+    time.sleep(seconds)
+
+
+def start_services(name: str, n: int) -> tuple[list[subprocess.Popen], list[str]]:
+    procs, endpoints = [], []
+    for i in range(n):
+        ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+        cmd = [sys.executable, "-m", "mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--name", name,
+               "--instance", f"{name}-{i}", "--delay-ms", f"{DELAY_MS:g}", "--listen", ep]
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+        endpoints.append(ep)
+    for p in procs:
+        line = p.stdout.readline()
+        if not line.startswith("mfrl-sim: serving"):
+            raise SystemExit(f"bench_scale: a service did not start: {line}{p.stdout.read()}")
+    return procs, endpoints
+
+
+def stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--instances", default="1,2,4,8")
+    ap.add_argument("--workers", type=int, default=8)
+    ap.add_argument("--trials", type=int, default=32)
+    ap.add_argument("--iterations", type=int, default=6)
+    args = ap.parse_args()
+    ns = [int(x) for x in args.instances.split(",")]
+
+    local = parse_study_config(study("local", [], args.trials, args.iterations))
+    specs = enumerate_trials(local)
+    expected = {s.key: run_trial(local, s).comparable() for s in specs}
+    hf_per_run = sum(r["samples"]["high"] for r in expected.values())
+    print(f"bench_scale: {len(specs)} SF trials of {args.iterations} iterations, {hf_per_run} high-fidelity samples "
+          f"per run at {DELAY_MS:g} ms each; {args.workers} warm worker processes; {os.cpu_count()} cores")
+
+    ctx = get_context("spawn")
+    rows, ok = [], True
+    with ProcessPoolExecutor(args.workers, mp_context=ctx, initializer=_worker_init,
+                             initargs=(os.getpid(), ctx.Value("i", 0))) as pool:
+        list(pool.map(time.sleep, [0.5] * args.workers))  # start (and import) every worker first
+        for n in ns:
+            name = f"scale{n}"
+            procs, endpoints = start_services(name, n)
+            try:
+                cfg = parse_study_config(study(name, endpoints, args.trials, args.iterations))
+                list(pool.map(warm, [cfg] * args.workers, [1.0] * args.workers))  # one per worker
+                start = time.perf_counter()
+                results = list(pool.map(run_trial, [cfg] * len(specs), specs))
+                wall = time.perf_counter() - start
+                with open_session(ZenohOptions(connect=tuple(endpoints))) as session:
+                    stats = instance_stats(session, [SimInstance(name, "high", f"{name}-{i}") for i in range(n)], 5)
+            finally:
+                stop(procs)
+            same = all(r.comparable() | {"config": None, "versions": None} ==
+                       expected[s.key] | {"config": None, "versions": None} for r, s in zip(results, specs))
+            ok &= same
+            hf = sum(r.samples["high"] for r in results)
+            spread = [getattr(stats[k], "samples", "?") for k in sorted(stats, key=str)]
+            rows.append((n, hf / wall, 60 * len(specs) / wall, wall, same, spread))
+            print(f"  N={n}: {wall:.1f} s, {hf / wall:.1f} HF samples/s, samples per instance {spread}, "
+                  f"results {'equal' if same else 'DIFFER'}", flush=True)
+
+    base = rows[0][1]
+    print("\n| instances | HF samples/s | trials/min | speed-up | target (0.8 N) | met |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for n, rate, tpm, wall, same, spread in rows:
+        speedup = rate / base
+        met = speedup >= TARGET * n / rows[0][0]
+        ok &= met
+        print(f"| {n} | {rate:.1f} | {tpm:.1f} | {speedup:.2f}x | {TARGET * n / rows[0][0]:.1f}x | "
+              f"{'yes' if met else 'NO'} |")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
