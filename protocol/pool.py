@@ -110,7 +110,7 @@ class InstancePool:
                 if member is None:
                     self._members[ref.instance] = _Member(ref)
                 else:  # back (restarted): give it a fresh chance
-                    member.alive, member.down_until, member.backoff = True, 0.0, 0.0
+                    member.alive, member.down_until, member.backoff, member.latency = True, 0.0, 0.0, None
             elif member is not None:
                 member.alive = False
             self._changed.notify_all()
@@ -227,9 +227,10 @@ class InstancePool:
                 with self._changed:
                     self._changed.wait(min(left, 0.1))
                 continue
-            start = time.perf_counter()
             try:
-                result = getattr(self._proxy(m), op)(*args)
+                proxy = self._proxy(m)  # (its first use asks for info: not part of the latency)
+                start = time.perf_counter()
+                result = getattr(proxy, op)(*args)
             except ProtocolError as e:
                 if m.excluded is None:
                     self._release(m, None)

@@ -104,7 +104,7 @@ def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service
         before = pool.stats().calls["h0"]
         for s in STATES[:10]:
             pool.sample(s, 0, 5)
-        assert pool.stats().calls["h0"] > before  # back home
+        assert pool.stats().calls["h0"] > before, (pool.stats(), pool._members)  # back home
     finally:
         pool.close()
 
