@@ -1,15 +1,19 @@
 # A complete MF-RL-falsify deployment: a Zenoh router, one container per simulator
-# fidelity, and the learner daemon, all talking through the router.
+# fidelity (the high fidelity scaled to two instances: the learner spreads its calls over
+# both), and the learner, all talking through the router.
 #
 #   docker compose -p mfrl-falsify -f docker/compose.yaml up --build --abort-on-container-exit learner
+#   (docker-compose 1.x ignores deploy.replicas: add --scale sim-high=2)
 #
-# The result lands in ./results/ on the host. Swap `sim-high` for your own high-fidelity
+# The result lands in ./results/ on the host (MFRL_RESULTS overrides; the container user has
+# uid 1000 and must be able to write there). Swap `sim-high` for your own high-fidelity
 # simulator service (any language; see protocol/PROTOCOL.md): nothing else changes.
+# Without access to the eclipse/zenoh image, add -f docker/compose.router-local.yaml.
 x-mfrl: &mfrl
   build:
     context: ..
     dockerfile: docker/Dockerfile
-  image: mfrl-falsify:latest
+  image: ${MFRL_IMAGE:-mfrl-falsify:latest}
   depends_on:
     - router
   restart: on-failure
@@ -21,16 +25,18 @@ services:
     volumes:
       - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
     ports:
-      - "127.0.0.1:7447:7447"   # reach it from the host only
+      - "127.0.0.1:${MFRL_ROUTER_PORT:-7447}:7447"   # reach it from the host only
 
   sim-low:
     <<: *mfrl
     command: ["mfrl-sim", "serve", "gridworld", "--fidelity", "low", "--instance", "docker-low",
               "--mode", "client", "--connect", "tcp/router:7447"]
 
-  sim-high:
+  sim-high:   # every replica is its own instance (the default instance id is HOST-PID)
     <<: *mfrl
-    command: ["mfrl-sim", "serve", "gridworld", "--fidelity", "high", "--instance", "docker-high",
+    deploy:
+      replicas: 2
+    command: ["mfrl-sim", "serve", "gridworld", "--fidelity", "high",
               "--mode", "client", "--connect", "tcp/router:7447"]
 
   learner:
@@ -44,4 +50,4 @@ services:
               "--mode", "client", "--connect", "tcp/router:7447",
               "--wait-for-simulators", "60", "--json", "/results/gridworld-mf-remote.json"]
     volumes:
-      - ../results:/results
+      - ${MFRL_RESULTS:-../results}:/results

@@ -5,6 +5,9 @@
     mfrl/v1/learner/{instance}/progress              a learner daemon's publications
     mfrl/v1/learner/{instance}/status                its status queryable
     mfrl/v1/alive/learner/{instance}                 its liveliness token
+    mfrl/v1/learnerd/{daemon}/{op}                   a campaign daemon's queryables (DAEMON_OPERATIONS)
+    mfrl/v1/learnerd/{daemon}/progress               its queue, published on every change
+    mfrl/v1/alive/learnerd/{daemon}                  its liveliness token
 
 ``op`` is one of ``OPERATIONS``. Every instance has keys of its own: two queryables on one
 key would both receive (and both step) every query, so instances are told apart by key
@@ -134,5 +137,35 @@ def parse_learner_alive_key(key: str) -> str | None:
     instance = key[len(head):]
     try:
         return check_chunk(instance, "learner instance")
+    except ConfigError:
+        return None
+
+
+DAEMON_OPERATIONS: tuple[str, ...] = ("submit", "status", "result", "cancel")
+
+
+def daemon_key(daemon: str, op: str) -> str:
+    """Key of a campaign daemon's queryable for ``op`` (or its ``progress`` publication)."""
+    if op not in DAEMON_OPERATIONS + ("progress",):
+        raise ValueError(f"unknown daemon operation {op!r}; expected one of {DAEMON_OPERATIONS}")
+    return f"{PREFIX}/learnerd/{check_chunk(daemon, 'daemon instance')}/{op}"
+
+
+def daemon_alive_key(daemon: str) -> str:
+    """Key of the liveliness token a campaign daemon declares while it runs."""
+    return f"{PREFIX}/alive/learnerd/{check_chunk(daemon, 'daemon instance')}"
+
+
+def daemon_alive_pattern() -> str:
+    return f"{PREFIX}/alive/learnerd/*"
+
+
+def parse_daemon_alive_key(key: str) -> str | None:
+    """The daemon a liveliness key names, or None if ``key`` is not one."""
+    head = f"{PREFIX}/alive/learnerd/"
+    if not key.startswith(head) or "/" in key[len(head):]:
+        return None
+    try:
+        return check_chunk(key[len(head):], "daemon instance")
     except ConfigError:
         return None

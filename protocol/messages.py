@@ -428,3 +428,61 @@ def encode_learner_status(msg: LearnerStatus) -> bytes:
 
 def decode_learner_status(payload: bytes) -> LearnerStatus:
     return _decode(payload, LEARNER_TYPES, "learner status")  # type: ignore[return-value]
+
+
+# -- the campaign daemon (mfrl-learner daemon; keys.daemon_key) ---------------------------------
+
+CampaignId = Annotated[str, msgspec.Meta(pattern="^[0-9a-z-]{1,64}$")]
+CampaignState = Annotated[str, msgspec.Meta(pattern="^(queued|running|done|failed|cancelled)$")]
+
+
+class CampaignSubmit(_Message, tag="campaign_submit"):
+    """A whole campaign config (the TOML file's tables as a map), never code."""
+
+    config: dict[str, Any]
+
+
+class CampaignQuery(_Message, tag="campaign_query"):
+    """Which campaign a ``status``, ``result`` or ``cancel`` query is about (None: every one)."""
+
+    id: CampaignId | None = None
+
+
+class CampaignInfo(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True, gc=False):
+    """One campaign as the daemon's queue holds it."""
+
+    id: CampaignId
+    state: CampaignState
+    algorithm: NonEmptyStr
+    iterations: NonNegInt
+    seed: NonNegInt
+    submitted: str  # ISO 8601, UTC
+    attempts: NonNegInt  # times it was started (a restart of the daemon starts it again)
+    error: str | None = None
+    iteration: NonNegInt | None = None  # a running campaign's last published iteration
+
+
+class CampaignList(_Message, tag="campaign_list"):
+    """The daemon's answer to ``submit``, ``status`` and ``cancel``: the campaigns concerned."""
+
+    daemon: NonEmptyStr
+    campaigns: list[CampaignInfo]
+
+
+class CampaignResult(_Message, tag="campaign_result"):
+    """A finished campaign's result: the JSON text ``mfrl-learner run --json`` writes."""
+
+    campaign: CampaignInfo
+    json: str | None = None
+
+
+DAEMON_TYPES: dict[str, type] = {c.__struct_config__.tag: c for c in
+                                 (CampaignSubmit, CampaignQuery, CampaignList, CampaignResult, ErrorReply)}
+
+
+def encode_daemon(msg: msgspec.Struct) -> bytes:
+    return _encode(msg)
+
+
+def decode_daemon(payload: bytes) -> msgspec.Struct:
+    return _decode(payload, DAEMON_TYPES, "daemon message")

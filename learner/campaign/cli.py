@@ -11,8 +11,9 @@ from typing import Sequence
 from mfrl.learner.campaign.build import build_simulators, run_campaign
 from mfrl.learner.campaign.config import CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
-from mfrl.learner.campaign.embedded import LocalGridWorld
+from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
 from mfrl.learner.results import SearchResult
+from mfrl.learner.campaign.daemon_cli import add_daemon_commands, print_daemon_status
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
 from mfrl.protocol.errors import ConfigError, MfrlError
@@ -71,12 +72,20 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
     cli = ZenohOptions.from_args(args)
     listen = cli.listen or tuple(z.listen)
     config_file = cli.config_file or z.config_file
-    extra = {}
     if not listen and not config_file:
-        extra["listen/endpoints"] = ["tcp/127.0.0.1:0"]  # reachable from this host only, any free port
+        listen = (f"tcp/127.0.0.1:{free_loopback_port()}",)  # this host only; a port we can print
     return ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect), listen=listen,
-                        config_file=config_file, multicast_scouting=cli.multicast_scouting or z.multicast_scouting,
-                        extra=extra)
+                        config_file=config_file, multicast_scouting=cli.multicast_scouting or z.multicast_scouting)
+
+
+def reach(options: ZenohOptions) -> str:
+    """The ``--connect`` options that reach this session from another command, as printed for users:
+    its listen endpoints (an unspecified address becomes this host's name), else where it connects."""
+    import socket
+
+    eps = [ep.replace("0.0.0.0", socket.gethostname()).replace("[::]", socket.gethostname())
+           for ep in options.listen] or list(options.connect)
+    return " ".join(f"--connect {ep}" for ep in eps)
 
 
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
@@ -103,7 +112,7 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
         with daemon:
             if not args.quiet:
                 print(f"mfrl-learner: learner {instance} running ({describe(options)}); "
-                      f"status: mfrl-learner status --instance {instance}", file=sys.stderr)
+                      f"status: mfrl-learner status --instance {instance} {reach(options)}", file=sys.stderr)
             bar, update = _progress(cfg, enabled=not args.quiet)
             try:
                 result = run_campaign(cfg, sims, should_stop=stop.is_set,
@@ -184,6 +193,8 @@ def cmd_status(args: argparse.Namespace) -> int:
                       f"fidelity {st.fidelity}, samples " + ", ".join(f"{k} {v}" for k, v in st.samples.items())
                       + f", failures {st.failures} ({st.plausible_failures} plausible), {st.elapsed_s:.1f} s"
                       + (f", error: {st.error}" if st.error else ""))
+        if not args.instance:
+            found += print_daemon_status(session, args.timeout)
     if not found:
         print(f"mfrl-learner: no learner answered ({describe(options)})", file=sys.stderr)
         return EXIT_SIMULATOR
@@ -219,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     add_zenoh_arguments(status)
     status.set_defaults(func=cmd_status)
+    add_daemon_commands(sub)
     add_study_commands(sub)
     return parser
 

@@ -1,0 +1,146 @@
+#!/usr/bin/env bash
+# Build and run the Docker deployment for real, check its result, tear everything down.
+#
+#   docker/smoke-test.sh            (from anywhere; needs root or a running Docker engine)
+#
+# 1. A Docker engine: the running one, else `dockerd` started here as root (its pid is
+#    recorded and it is stopped by that pid at the end). None to be had: exit 77.
+# 2. The base image: $BASE_IMAGE (default python:3.11-slim) if present or pullable, else
+#    made here: debootstrap of Debian bookworm with python3, python3-venv, python3-pip piped
+#    into `docker import` (about a minute).
+# 3. The project image, built with host networking and the host's CA bundle for pip.
+# 4. docker/compose.yaml: the router (eclipse/zenoh if it can be pulled, else the project's
+#    `mfrl-sim router` via docker/compose.router-local.yaml), sim-low, two sim-high replicas,
+#    the learner; waits for the learner's result.
+# 5. The result must equal the in-process run of examples/gridworld-mf.toml (same seed).
+# Everything it made (containers, network, images, the base rootfs, dockerd) is removed at
+# the end, whatever happened. Exit 0 only if all of that held.
+set -euo pipefail
+
+REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$REPO"
+PYTHON="${PYTHON:-$(command -v python3)}"
+[ -x "$REPO/.venv/bin/python" ] && PYTHON="${PYTHON_OVERRIDE:-$REPO/.venv/bin/python}"
+TAG="smoke-$$"
+PROJECT="mfrl-smoke-$$"
+IMAGE="mfrl-falsify:$TAG"
+LOCAL_BASE="mfrl-base:bookworm-$TAG"
+WORK="$(mktemp -d /tmp/mfrl-smoke.XXXXXX)"
+DOCKERD_PID=""
+MADE_BASE=""
+COMPOSE_FILES=(-f docker/compose.yaml)
+START=$(date +%s)
+
+log() { echo "smoke-test [$(( $(date +%s) - START )) s]: $*" >&2; }
+
+if command -v docker-compose >/dev/null 2>&1; then COMPOSE=(docker-compose)
+elif docker compose version >/dev/null 2>&1; then COMPOSE=(docker compose)
+else COMPOSE=(); fi
+
+cleanup() {
+    local rc=$?
+    set +e
+    if [ ${#COMPOSE[@]} -gt 0 ] && [ -n "${COMPOSE_UP:-}" ]; then
+        MFRL_IMAGE="$IMAGE" MFRL_RESULTS="$WORK/results" MFRL_ROUTER_PORT="${ROUTER_PORT:-7447}" \
+            "${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}" down --volumes --remove-orphans >/dev/null 2>&1
+    fi
+    if [ -n "${IMAGE_BUILT:-}" ]; then docker rmi -f "$IMAGE" >/dev/null 2>&1; fi
+    if [ -n "$MADE_BASE" ]; then docker rmi -f "$LOCAL_BASE" >/dev/null 2>&1; fi
+    docker image prune -f --filter "label=mfrl-smoke=$TAG" >/dev/null 2>&1
+    rm -f "$REPO/docker/certs/host-ca.crt"
+    rm -rf "$WORK"
+    if [ -n "$DOCKERD_PID" ]; then
+        kill "$DOCKERD_PID" 2>/dev/null
+        for _ in $(seq 1 30); do kill -0 "$DOCKERD_PID" 2>/dev/null || break; sleep 1; done
+        kill -9 "$DOCKERD_PID" 2>/dev/null
+        log "stopped dockerd (pid $DOCKERD_PID)"
+    fi
+    log "done, exit $rc"
+    exit $rc
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+# -- 1. a Docker engine -----------------------------------------------------------------
+if ! command -v docker >/dev/null 2>&1; then
+    echo "smoke-test: no docker command (install docker.io); skipped" >&2; exit 77
+fi
+if ! docker info >/dev/null 2>&1; then
+    if [ "$(id -u)" != 0 ] || ! command -v dockerd >/dev/null 2>&1; then
+        echo "smoke-test: no Docker engine is running and none can be started here (needs root and dockerd); skipped" >&2
+        exit 77
+    fi
+    dockerd >"$WORK/dockerd.log" 2>&1 &
+    DOCKERD_PID=$!
+    log "started dockerd, pid $DOCKERD_PID (log $WORK/dockerd.log)"
+    for _ in $(seq 1 60); do docker info >/dev/null 2>&1 && break; sleep 1; done
+    if ! docker info >/dev/null 2>&1; then
+        echo "smoke-test: dockerd did not come up:" >&2; tail -20 "$WORK/dockerd.log" >&2; exit 77
+    fi
+fi
+if [ ${#COMPOSE[@]} -eq 0 ]; then
+    echo "smoke-test: neither docker-compose nor the docker compose plugin is installed; skipped" >&2; exit 77
+fi
+
+# -- 2. the base image ------------------------------------------------------------------
+BASE_IMAGE="${BASE_IMAGE:-python:3.11-slim}"
+if docker image inspect "$BASE_IMAGE" >/dev/null 2>&1 || timeout 60 docker pull "$BASE_IMAGE" >/dev/null 2>&1; then
+    log "base image $BASE_IMAGE"
+else
+    command -v debootstrap >/dev/null 2>&1 || { echo "smoke-test: $BASE_IMAGE cannot be pulled and debootstrap is missing (apt-get install debootstrap)" >&2; exit 1; }
+    log "$BASE_IMAGE cannot be pulled: debootstrap of Debian bookworm"
+    debootstrap --variant=minbase --include=python3,python3-venv,python3-pip,ca-certificates \
+        bookworm "$WORK/rootfs" http://deb.debian.org/debian >"$WORK/debootstrap.log" 2>&1 \
+        || { tail -20 "$WORK/debootstrap.log" >&2; exit 1; }
+    tar -C "$WORK/rootfs" -c . | docker import - "$LOCAL_BASE" >/dev/null
+    MADE_BASE=1
+    rm -rf "$WORK/rootfs"
+    BASE_IMAGE="$LOCAL_BASE"
+    log "base image $BASE_IMAGE made"
+fi
+
+# -- 3. the project image ---------------------------------------------------------------
+cp /etc/ssl/certs/ca-certificates.crt "$REPO/docker/certs/host-ca.crt" 2>/dev/null || true
+IMAGE_BUILT=1
+docker build --network host --label "mfrl-smoke=$TAG" --build-arg "BASE_IMAGE=$BASE_IMAGE" \
+    -f docker/Dockerfile -t "$IMAGE" . >"$WORK/build.log" 2>&1 || { tail -30 "$WORK/build.log" >&2; exit 1; }
+rm -f "$REPO/docker/certs/host-ca.crt"
+log "built $IMAGE"
+
+# -- 4. the deployment ------------------------------------------------------------------
+if ! timeout 60 docker pull eclipse/zenoh:1.10.2 >/dev/null 2>&1; then
+    COMPOSE_FILES+=(-f docker/compose.router-local.yaml)
+    log "eclipse/zenoh cannot be pulled: the router is the project's mfrl-sim router"
+fi
+mkdir -p "$WORK/results" && chmod 777 "$WORK/results"
+ROUTER_PORT=$("$PYTHON" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+export MFRL_IMAGE="$IMAGE" MFRL_RESULTS="$WORK/results" MFRL_ROUTER_PORT="$ROUTER_PORT"
+COMPOSE_UP=1
+log "compose up (${COMPOSE_FILES[*]}, sim-high x2)"
+set +e
+timeout 600 "${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}" up --no-build --scale sim-high=2 \
+    --exit-code-from learner >"$WORK/compose.log" 2>&1
+LEARNER_RC=$?
+set -e
+HIGH_CONTAINERS=$(docker ps -a --filter "label=com.docker.compose.project=$PROJECT" \
+    --filter "label=com.docker.compose.service=sim-high" -q | wc -l)
+if [ "$LEARNER_RC" != 0 ] || [ ! -s "$WORK/results/gridworld-mf-remote.json" ]; then
+    echo "smoke-test: the learner exited with $LEARNER_RC; compose log:" >&2; tail -40 "$WORK/compose.log" >&2; exit 1
+fi
+log "learner finished; $HIGH_CONTAINERS sim-high containers"
+[ "$HIGH_CONTAINERS" = 2 ] || { echo "smoke-test: expected 2 sim-high replicas, found $HIGH_CONTAINERS" >&2; exit 1; }
+
+# -- 5. the same result as in-process ----------------------------------------------------
+"$PYTHON" -m mfrl.learner run examples/gridworld-mf.toml --quiet --json "$WORK/local.json" >/dev/null
+"$PYTHON" - "$WORK/results/gridworld-mf-remote.json" "$WORK/local.json" <<'EOF'
+import json, sys
+remote, local = (json.load(open(p)) for p in sys.argv[1:3])
+keys = ("samples", "plausibility_samples", "failures", "first_failure_high_fidelity_samples",
+        "first_failure_iteration", "initial_state", "log", "iterations", "seed")
+bad = [k for k in keys if remote[k] != local[k]]
+if bad:
+    sys.exit(f"smoke-test: the Docker result differs from the in-process run in {bad}")
+print(f"smoke-test: the Docker result equals the in-process run ({remote['iterations']} iterations, "
+      f"samples {remote['samples']}, {remote['n_plausible_failures']} plausible failures)")
+EOF
+log "all checks held"

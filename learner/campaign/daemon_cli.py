@@ -1,0 +1,228 @@
+"""``mfrl-learner daemon | submit | result | cancel``: the campaign daemon and its clients.
+
+    mfrl-learner daemon [--db PATH] [--name NAME] [--parallel N] [--allow-module MOD ...] [zenoh options]
+    mfrl-learner submit CONFIG.toml [--daemon NAME] [zenoh options]      prints the campaign id alone
+    mfrl-learner status [zenoh options]                                 daemons' queues and running learners
+    mfrl-learner result ID --json PATH [zenoh options]                  exit codes: RESULT_EXIT
+    mfrl-learner cancel ID [zenoh options]
+
+Clients find daemons by their liveliness tokens; with several daemons, ``--daemon`` picks
+one (``submit`` needs it then; the others ask every daemon and use the one that knows the id).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from mfrl.protocol import keys
+from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
+from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
+                                    ErrorReply, decode_daemon, encode_daemon)
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
+
+# exit codes of `mfrl-learner result`
+EXIT_DONE, EXIT_NO_DAEMON, EXIT_FAILED, EXIT_PENDING, EXIT_CANCELLED = 0, 1, 3, 4, 5
+RESULT_EXIT = {"done": EXIT_DONE, "failed": EXIT_FAILED, "queued": EXIT_PENDING, "running": EXIT_PENDING,
+               "cancelled": EXIT_CANCELLED}
+
+
+def daemons(session: Any, timeout: float) -> list[str]:
+    """The live campaign daemons, sorted."""
+    return sorted({d for r in session.liveliness().get(keys.daemon_alive_pattern(), timeout=timeout)
+                   if r.ok is not None and (d := keys.parse_daemon_alive_key(str(r.ok.key_expr)))})
+
+
+def ask(session: Any, daemon: str, op: str, request: Any, timeout: float) -> Any:
+    """One query to one daemon; an error reply is raised as its typed error."""
+    for reply in session.get(keys.daemon_key(daemon, op), payload=encode_daemon(request), timeout=timeout):
+        raw = reply.ok.payload.to_bytes() if reply.ok is not None else reply.err.payload.to_bytes()
+        if raw == b"Timeout":
+            break
+        message = decode_daemon(raw)
+        if isinstance(message, ErrorReply):
+            raise error_from_code(message.code, f"daemon {daemon}: {message.message}")
+        return message
+    raise SimulatorUnavailable(f"daemon {daemon} did not answer {op!r} within {timeout:g} s")
+
+
+def _pick(session: Any, args: argparse.Namespace) -> list[str]:
+    found = [args.daemon] if args.daemon else daemons(session, args.timeout)
+    if not found:
+        raise SimulatorUnavailable(f"no campaign daemon answered ({describe(ZenohOptions.from_args(args))}); "
+                                   "start one with `mfrl-learner daemon` and give its endpoint with --connect")
+    return found
+
+
+def _by_id(session: Any, args: argparse.Namespace, op: str) -> Any:
+    """Ask every daemon (or --daemon) about args.id; the answer of the one that knows it."""
+    last: Exception | None = None
+    for daemon in _pick(session, args):
+        try:
+            return ask(session, daemon, op, CampaignQuery(id=args.id), args.timeout)
+        except MfrlError as e:
+            last = e
+    assert last is not None
+    raise last
+
+
+def hint(args: argparse.Namespace) -> str:
+    """The zenoh options of this command, to print in commands for the user to run."""
+    parts = [f"--connect {ep}" for ep in args.connect]
+    if args.mode:
+        parts.insert(0, f"--mode {args.mode}")
+    if args.zenoh_config:
+        parts.append(f"--zenoh-config {args.zenoh_config}")
+    return " ".join(parts)
+
+
+def format_campaign(c: CampaignInfo, daemon: str) -> str:
+    line = (f"{c.id}: {c.state}, {c.algorithm.upper()} {c.iterations} iterations, seed {c.seed}, "
+            f"submitted {c.submitted} to {daemon}")
+    if c.iteration is not None:
+        line += f", iteration {c.iteration}/{c.iterations}"
+    if c.attempts > 1:
+        line += f", started {c.attempts} times"
+    if c.error:
+        line += f", error: {c.error.splitlines()[-1] if c.error.strip() else c.error}"
+    return line
+
+
+# -- commands -----------------------------------------------------------------------------
+
+def cmd_daemon(args: argparse.Namespace) -> int:
+    import logging
+
+    from mfrl.learner.campaign.cli import free_loopback_port, reach
+    from mfrl.learner.campaign.queue import CampaignQueue
+    from mfrl.learner.campaign.service import CampaignService
+    from mfrl.protocol.server import stop_on_signals
+
+    logging.basicConfig(level=logging.INFO, format="mfrl-learner daemon: %(message)s", stream=sys.stderr)
+    options = ZenohOptions.from_args(args)
+    if not options.listen and not options.config_file:
+        options = ZenohOptions(mode=options.mode, connect=options.connect, multicast_scouting=options.multicast_scouting,
+                               listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
+    name = args.name or keys.default_instance()
+    db = Path(args.db)
+    queue = CampaignQueue(db)
+    # the children connect to this daemon (it hears their progress) and to where it connects
+    own = [ep.replace("0.0.0.0", "127.0.0.1").replace("[::]", "127.0.0.1") for ep in options.listen]
+    child_args: list[str] = []
+    for ep in [*own, *options.connect]:
+        child_args += ["--connect", ep]
+    if options.mode and options.mode != "router":
+        child_args += ["--mode", options.mode]
+    try:
+        with stop_on_signals() as stop, open_session(options) as session:
+            service = CampaignService(session, name, queue, db.with_name(db.name + ".d"), parallel=args.parallel,
+                                      allow_modules=set(args.allow_module), child_args=child_args)
+            with service:
+                print(f"mfrl-learner daemon {name}: ready ({describe(options)}; queue {db})", flush=True)
+                print(f"  submit: mfrl-learner submit CONFIG.toml {reach(options)}\n"
+                      f"  status: mfrl-learner status {reach(options)}", flush=True)
+                service.run(stop)
+    finally:
+        queue.close()
+    return 0
+
+
+def cmd_submit(args: argparse.Namespace) -> int:
+    from mfrl.learner.campaign.config import load_config
+
+    load_config(args.config)  # validated here (errors name the file's keys), and again by the daemon
+    try:
+        data = tomllib.loads(Path(args.config).read_text())
+    except OSError as e:
+        raise ConfigError(f"cannot read {args.config}: {e}") from None
+    options = ZenohOptions.from_args(args)
+    with open_session(options) as session:
+        found = _pick(session, args)
+        if len(found) > 1:
+            raise ConfigError(f"several campaign daemons are live ({', '.join(found)}): choose one with --daemon")
+        answer = ask(session, found[0], "submit", CampaignSubmit(config=data), args.timeout)
+    assert isinstance(answer, CampaignList)
+    cid = answer.campaigns[0].id
+    print(cid)
+    print(f"mfrl-learner: campaign {cid} queued on daemon {answer.daemon}; status: mfrl-learner status {hint(args)}; "
+          f"result: mfrl-learner result {cid} --json RESULT.json {hint(args)}".replace("  ", " "), file=sys.stderr)
+    return 0
+
+
+def cmd_result(args: argparse.Namespace) -> int:
+    try:
+        with open_session(ZenohOptions.from_args(args)) as session:
+            answer = _by_id(session, args, "result")
+    except (SimulatorUnavailable, InvalidRequest) as e:
+        print(f"mfrl-learner: {e}", file=sys.stderr)
+        return EXIT_NO_DAEMON
+    assert isinstance(answer, CampaignResult)
+    c = answer.campaign
+    code = RESULT_EXIT[c.state]
+    if c.state in ("done", "failed") and answer.json is not None:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(answer.json)
+        tmp.replace(out)
+        print(f"mfrl-learner: campaign {c.id} {c.state}; result written to {out}", file=sys.stderr)
+    else:
+        print(f"mfrl-learner: campaign {c.id} is {c.state}" + (f": {c.error}" if c.error else "")
+              + ("; ask again later" if code == EXIT_PENDING else ""), file=sys.stderr)
+    return code
+
+
+def cmd_cancel(args: argparse.Namespace) -> int:
+    with open_session(ZenohOptions.from_args(args)) as session:
+        answer = _by_id(session, args, "cancel")
+    c = answer.campaigns[0]
+    print(f"mfrl-learner: campaign {c.id} is {c.state}"
+          + (" (it stops after its current iteration)" if c.state == "running" else ""), file=sys.stderr)
+    return 0
+
+
+def print_daemon_status(session: Any, timeout: float) -> int:
+    """``mfrl-learner status``'s part: every daemon's queue; returns how many daemons answered."""
+    n = 0
+    for daemon in daemons(session, timeout):
+        try:
+            answer = ask(session, daemon, "status", CampaignQuery(), timeout)
+        except MfrlError as e:
+            print(f"daemon {daemon}: {e}", file=sys.stderr)
+            continue
+        n += 1
+        print(f"daemon {daemon}: {len(answer.campaigns)} campaigns")
+        for c in answer.campaigns:
+            print("  " + format_campaign(c, daemon))
+    return n
+
+
+def add_daemon_commands(sub: Any) -> None:
+    p = sub.add_parser("daemon", help="a long-lived learner service: queue and run submitted campaigns")
+    p.add_argument("--db", default="learnerd.sqlite", help="the queue and results (SQLite; default learnerd.sqlite)")
+    p.add_argument("--name", help="this daemon's name in Zenoh keys (default HOST-PID)")
+    p.add_argument("--parallel", type=int, default=1, metavar="N", help="campaigns run at once (default 1)")
+    p.add_argument("--allow-module", action="append", default=[], metavar="MODULE",
+                   help="accept configs that import Python code from MODULE (repeatable; default: none)")
+    add_zenoh_arguments(p)
+    p.set_defaults(func=cmd_daemon)
+
+    def client(name: str, help_: str, func: Any, with_id: bool = True) -> argparse.ArgumentParser:
+        c = sub.add_parser(name, help=help_)
+        if with_id:
+            c.add_argument("id", help="the campaign id `submit` printed")
+        c.add_argument("--daemon", help="the daemon's name (default: any live daemon)")
+        c.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers (default 5)")
+        add_zenoh_arguments(c)
+        c.set_defaults(func=func)
+        return c
+
+    s = client("submit", "hand a campaign config to a learner daemon (prints its id)", cmd_submit, with_id=False)
+    s.add_argument("config", help="campaign config (TOML)")
+    r = client("result", f"write a campaign's result JSON (exit {EXIT_DONE}: written, {EXIT_PENDING}: queued or "
+                         f"running, {EXIT_FAILED}: failed, {EXIT_CANCELLED}: cancelled, {EXIT_NO_DAEMON}: "
+                         "no daemon knows it)", cmd_result)
+    r.add_argument("--json", required=True, metavar="PATH", help="where to write the result")
+    client("cancel", "cancel a queued or running campaign", cmd_cancel)
