@@ -19,7 +19,7 @@ set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
-PYTHON="${PYTHON:-$(command -v python3)}"
+PYTHON="${PYTHON:-$(command -v python3 || echo python3)}"
 [ -x "$REPO/.venv/bin/python" ] && PYTHON="${PYTHON_OVERRIDE:-$REPO/.venv/bin/python}"
 TAG="smoke-$$"
 PROJECT="mfrl-smoke-$$"
@@ -117,18 +117,23 @@ ROUTER_PORT=$("$PYTHON" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1
 export MFRL_IMAGE="$IMAGE" MFRL_RESULTS="$WORK/results" MFRL_ROUTER_PORT="$ROUTER_PORT"
 COMPOSE_UP=1
 log "compose up (${COMPOSE_FILES[*]}, sim-high x2)"
+C=("${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}")
+"${C[@]}" up -d --no-build --scale sim-high=2 >"$WORK/compose.log" 2>&1 || { tail -30 "$WORK/compose.log" >&2; exit 1; }
+LEARNER_ID=$("${C[@]}" ps -q learner)
 set +e
-timeout 600 "${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}" up --no-build --scale sim-high=2 \
-    --exit-code-from learner >"$WORK/compose.log" 2>&1
-LEARNER_RC=$?
+LEARNER_RC=$(timeout 600 docker wait "$LEARNER_ID")
 set -e
-HIGH_CONTAINERS=$(docker ps -a --filter "label=com.docker.compose.project=$PROJECT" \
-    --filter "label=com.docker.compose.service=sim-high" -q | wc -l)
-if [ "$LEARNER_RC" != 0 ] || [ ! -s "$WORK/results/gridworld-mf-remote.json" ]; then
-    echo "smoke-test: the learner exited with $LEARNER_RC; compose log:" >&2; tail -40 "$WORK/compose.log" >&2; exit 1
+"${C[@]}" logs --no-color >>"$WORK/compose.log" 2>&1 || true
+if [ "${LEARNER_RC:-timeout}" != 0 ] || [ ! -s "$WORK/results/gridworld-mf-remote.json" ]; then
+    echo "smoke-test: the learner exited with ${LEARNER_RC:-timeout}; compose log:" >&2; tail -40 "$WORK/compose.log" >&2; exit 1
 fi
-log "learner finished; $HIGH_CONTAINERS sim-high containers"
-[ "$HIGH_CONTAINERS" = 2 ] || { echo "smoke-test: expected 2 sim-high replicas, found $HIGH_CONTAINERS" >&2; exit 1; }
+log "learner finished"
+# the two high-fidelity replicas, as the learner saw them (served calls, mean latency)
+"${C[@]}" run --rm --no-deps -T learner mfrl-sim list --fidelity high --mode client --connect tcp/router:7447 \
+    >"$WORK/list.txt" 2>&1 || true
+cat "$WORK/list.txt" >&2
+HIGH_ROWS=$(grep -c '^simulator  *gridworld  *high' "$WORK/list.txt" || true)
+[ "$HIGH_ROWS" = 2 ] || { echo "smoke-test: expected 2 live sim-high replicas, found $HIGH_ROWS" >&2; exit 1; }
 
 # -- 5. the same result as in-process ----------------------------------------------------
 "$PYTHON" -m mfrl.learner run examples/gridworld-mf.toml --quiet --json "$WORK/local.json" >/dev/null

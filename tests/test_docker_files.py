@@ -24,7 +24,7 @@ def compose():
 def test_compose_commands_parse_and_name_existing_files(compose):
     services = compose["services"]
     assert {"router", "sim-low", "sim-high", "learner"} <= set(services)
-    ours = {name: s for name, s in services.items() if s.get("image", "").startswith("mfrl-falsify")}
+    ours = {name: s for name, s in services.items() if s.get("image", "") == "${MFRL_IMAGE:-mfrl-falsify:latest}"}
     assert len(ours) == 3
     for name, service in ours.items():
         prog, *args = service["command"]
@@ -52,3 +52,36 @@ def test_dockerfile_copies_every_package_folder():
     assert {"pyproject.toml", "README.md", "protocol", "services", "learner", "examples"} <= copied
     for src in copied:
         assert (REPO / src).exists(), src
+
+
+def test_the_high_fidelity_is_scaled_and_every_replica_is_its_own_instance(compose):
+    high = compose["services"]["sim-high"]
+    assert high["deploy"]["replicas"] == 2
+    assert "--instance" not in high["command"]  # each replica: HOST-PID, the container's own host name
+
+
+def test_the_local_router_override_runs_our_router_from_the_project_image(compose):
+    override = yaml.safe_load((DOCKER / "compose.router-local.yaml").read_text())["services"]["router"]
+    assert override["image"] == compose["services"]["sim-low"]["image"]
+    prog, *args = override["command"]
+    ns = sim_parser().parse_args(args)
+    assert prog == "mfrl-sim" and ns.command == "router" and ns.listen == ["tcp/0.0.0.0:7447"]
+
+
+def test_the_dockerfile_takes_its_base_image_as_a_build_argument():
+    lines = [line for line in (DOCKER / "Dockerfile").read_text().splitlines() if line and not line.startswith("#")]
+    assert lines[0].startswith("ARG BASE_IMAGE=") and lines[1] == "FROM ${BASE_IMAGE}"
+
+
+def test_the_smoke_test_exits_77_without_a_docker_engine(tmp_path):
+    import os
+    import shutil
+    import subprocess
+
+    bin_ = tmp_path / "bin"
+    bin_.mkdir()
+    for tool in ("bash", "dirname", "mktemp", "date", "rm", "id", "seq", "sleep"):
+        os.symlink(shutil.which(tool), bin_ / tool)
+    p = subprocess.run([str(bin_ / "bash"), str(DOCKER / "smoke-test.sh")], capture_output=True, text=True,
+                       env={"PATH": str(bin_)}, timeout=60)
+    assert p.returncode == 77 and "no docker command" in p.stderr, p.stderr

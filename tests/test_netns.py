@@ -1,0 +1,137 @@
+"""Many hosts on one machine: a campaign across Linux network namespaces, one host killed mid-run.
+
+Five namespaces - a router, the low-fidelity host, two high-fidelity hosts, the learner -
+joined by veth pairs to a bridge in the router's namespace, with addresses 10.77.0.0/24
+that exist inside those namespaces only (every process binds or connects to them; nothing
+is routed outside). The router is ``mfrl-sim router``; the services and the learner are
+Zenoh clients of it. The learner runs the remote grid-world campaign; once it is under
+way the high-fidelity host it uses is SIGKILLed; the other takes over, and the result
+must equal the in-process run. Every namespace is deleted by name at the end (their veths
+go with them), whatever happened. Skipped, with the reason, where namespaces cannot be
+made (not root, no ``ip``, no permission).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+from procs import REPO, spawn
+
+from test_learner_remote import finish, in_process, same_search
+
+SUBNET = "10.77.0"
+ROUTER = f"tcp/{SUBNET}.1:7447"
+HOSTS = ("rt", "low", "h1", "h2", "ln")  # router, low fidelity, two high fidelities, learner
+ITERATIONS = 1500
+
+
+def ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=30)
+
+
+def unavailable() -> str | None:
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no ip command (iproute2)"
+    probe = f"mfrl-probe-{os.getpid()}"
+    p = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    if p.returncode != 0:
+        return f"cannot create a network namespace: {p.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    return None
+
+
+@pytest.fixture
+def namespaces():
+    reason = unavailable()
+    if reason:
+        pytest.skip(reason)
+    names = {h: f"mfrl{os.getpid()}-{h}" for h in HOSTS}
+    made: list[str] = []
+    try:
+        for h, ns in names.items():
+            ip("netns", "add", ns)
+            made.append(ns)
+            ip("-n", ns, "link", "set", "lo", "up")
+        rt = names["rt"]
+        ip("-n", rt, "link", "add", "br0", "type", "bridge")
+        ip("-n", rt, "addr", "add", f"{SUBNET}.1/24", "dev", "br0")
+        ip("-n", rt, "link", "set", "br0", "up")
+        for k, h in enumerate(HOSTS[1:], start=2):
+            ns, port = names[h], f"p-{h}"
+            # both ends are made inside the namespaces: nothing appears in the test's own
+            ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", port, "netns", rt)
+            ip("-n", ns, "addr", "add", f"{SUBNET}.{k}/24", "dev", "eth0")
+            ip("-n", ns, "link", "set", "eth0", "up")
+            ip("-n", rt, "link", "set", port, "master", "br0")
+            ip("-n", rt, "link", "set", port, "up")
+        yield names
+    finally:
+        for ns in made:
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+        assert not [ns for ns in made if ns in left], f"namespaces left behind: {left}"
+
+
+def in_ns(ns: str, *cmd: str) -> list[str]:
+    return ["ip", "netns", "exec", ns, *cmd]
+
+
+def py(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", module, *args]
+
+
+def test_a_campaign_across_five_hosts_survives_losing_a_high_fidelity_host(namespaces, tmp_path):
+    ns = namespaces
+    client = ("--mode", "client", "--connect", ROUTER)
+    started = []
+
+    def start(host: str, *cmd: str, ready: str | None = "mfrl-sim: "):
+        sp = spawn(in_ns(ns[host], *cmd))
+        started.append(sp)
+        if ready:
+            sp.wait_for_line(ready)
+        return sp
+
+    try:
+        start("rt", *py("mfrl.services.cli", "router", "--listen", ROUTER))
+        start("low", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "low", "--instance", "n-low", *client))
+        h1 = start("h1", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--instance", "n-h1",
+                             *client))
+        start("h2", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--instance", "n-h2", *client))
+        out = tmp_path / "netns.json"
+        learner = start("ln", *py("mfrl.learner", "run", str(REPO / "examples" / "gridworld-mf-remote.toml"),
+                                  "--iterations", str(ITERATIONS), "--instance", "n-learner", "--quiet",
+                                  "--wait-for-simulators", "60", "--json", str(out), *client), ready=None)
+
+        def listing() -> dict[str, list[str]]:
+            p = subprocess.run(in_ns(ns["low"], *py("mfrl.services.cli", "list", "--timeout", "3", *client)),
+                               capture_output=True, text=True, timeout=60, cwd=REPO)
+            return {row[3]: row for row in (line.split() for line in p.stdout.splitlines()[1:])}
+
+        deadline = time.monotonic() + 120
+        while True:  # until the learner is well into its search on n-h1 (its first choice)
+            assert learner.proc.poll() is None, learner.text
+            assert time.monotonic() < deadline, "the learner never got going"
+            rows = listing()
+            if "n-h1" in rows and rows["n-h1"][4] != "-" and int(rows["n-h1"][4]) >= 50:
+                break
+            time.sleep(0.3)
+        assert "n-learner" in rows and rows["n-h2"][1:3] == ["gridworld", "high"]  # every host reached the router
+        h1.proc.kill()  # the high-fidelity host dies mid-run
+        h1.proc.wait()
+        assert finish(learner, 300) == 0, learner.text
+        result = json.loads(out.read_text())
+        rows = listing()
+        assert "n-h1" not in rows and int(rows["n-h2"][4]) > 0, rows  # n-h2 took over
+        assert result["iterations"] == ITERATIONS and result["error"] is None
+        same_search(result, in_process(ITERATIONS))  # as if nothing had happened
+    finally:
+        for sp in reversed(started):
+            sp.cleanup()
