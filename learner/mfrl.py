@@ -27,6 +27,7 @@ Decisions where the paper is silent (see README, "Decisions"):
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 import warnings
 from dataclasses import dataclass
@@ -40,8 +41,11 @@ from mfrl.learner.plausibility import PlausibilityChecker
 from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol import exits
 from mfrl.protocol.errors import MfrlError
 from mfrl.protocol.simulator import Simulator, State
+
+logger = logging.getLogger("mfrl.learner")
 
 Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
 
@@ -119,27 +123,32 @@ class MFRLFalsify:
         first_wall: float | None = None
         stopped = False
         error: str | None = None
+        error_code: str | None = None
         for i in range(1, n + 1):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
             try:
                 f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
-            except MfrlError as e:
-                # A simulator died, refused or answered garbage: stop, keeping what was found.
-                error, stopped = f"{type(e).__name__} [{e.code}]: {e}", True
+                if f.failed:
+                    failed_iterations += 1
+                    key = scenario_key(f.steps)
+                    if key in failures:
+                        failures[key].times_found += 1
+                    else:
+                        # kept unchecked if the check fails (a simulator error ends the search)
+                        failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
+                        bad = self.plausibility.check(f.steps)
+                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
+                        if not bad and first_hf is None:
+                            first_hf, first_iter = self.high_fidelity_samples, i
+                            first_wall = time.perf_counter() - start
+            except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
+                # A simulator died, refused or answered garbage, or planning failed: stop here.
+                if not isinstance(e, MfrlError):
+                    logger.error("iteration %d failed with an internal error", i, exc_info=e)
+                error, error_code, stopped = f"{type(e).__name__} [{exits.error_code(e)}]: {e}", exits.error_code(e), True
                 break
-            if f.failed:
-                failed_iterations += 1
-                key = scenario_key(f.steps)
-                if key in failures:
-                    failures[key].times_found += 1
-                else:
-                    bad = self.plausibility.check(f.steps)
-                    failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
-                    if not bad and first_hf is None:
-                        first_hf, first_iter = self.high_fidelity_samples, i
-                        first_wall = time.perf_counter() - start
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
                 failures=failed_iterations, distinct_failures=len(failures),
@@ -150,7 +159,7 @@ class MFRLFalsify:
                 on_iteration(record)
         # The paper filters at the end of search: re-judge against D's final knowledge.
         for fs in failures.values():
-            if not fs.plausible:
+            if fs.checked and not fs.plausible:
                 fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
                 fs.plausible = not fs.implausible_steps
                 if fs.plausible and first_hf is None:
@@ -161,7 +170,8 @@ class MFRLFalsify:
             fidelities=list(self.names), samples=self.sample_counts(),
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
             first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
-            wall_time_s=time.perf_counter() - start, stopped_early=stopped, error=error)
+            wall_time_s=time.perf_counter() - start, stopped_early=stopped, error=error,
+            error_code=error_code)
 
     # -- evaluateState(s) ---------------------------------------------------------------
 

@@ -31,6 +31,7 @@ class FailureScenario:
     plausible: bool
     times_found: int = 1
     implausible_steps: list[int] = field(default_factory=list)
+    checked: bool = True  # False: the search stopped (an error) while checking it; plausible unknown
 
     @property
     def key(self) -> tuple:
@@ -42,6 +43,7 @@ class FailureScenario:
             "first_found_at_iteration": self.first_found_at_iteration,
             "times_found": self.times_found,
             "implausible_steps": list(self.implausible_steps),
+            "checked": self.checked,
             "fidelities": sorted({s.fidelity for s in self.steps}),
             "steps": [
                 {"state": list(s.state), "action": s.action, "next_state": list(s.next_state),
@@ -89,7 +91,8 @@ class SearchResult:
     versions: dict[str, str] = field(default_factory=dict)
     wall_time_s: float = 0.0
     stopped_early: bool = False
-    error: str | None = None  # why the search stopped early, if a simulator failed
+    error: str | None = None  # why the search stopped early, if something failed
+    error_code: str | None = None  # that error's code (mfrl.protocol.errors; sets the exit code)
 
     @property
     def plausible_failures(self) -> list[FailureScenario]:
@@ -113,6 +116,7 @@ class SearchResult:
             "failures": [f.to_dict() for f in self.failures],
             "stopped_early": self.stopped_early,
             "error": self.error,
+            "error_code": self.error_code,
             "wall_time_s": round(self.wall_time_s, 4),
             "config": self.config,
             "versions": self.versions,

@@ -23,9 +23,17 @@ class MfrlError(Exception):
 
 
 class ConfigError(MfrlError):
-    """A configuration file or option is wrong (unknown key, wrong type, bad value)."""
+    """A configuration file or option is wrong (unknown key, wrong type, bad value).
+
+    ``key`` is the config key (or part of one) the error is about, if the raiser knows it:
+    the campaign prefixes it with where that part sits (``fidelities[1].options``).
+    """
 
     code = "config"
+
+    def __init__(self, message: str, *, code: str | None = None, key: str | None = None) -> None:
+        super().__init__(message, code=code)
+        self.key = key
 
 
 class SimulatorError(MfrlError):

@@ -9,8 +9,8 @@
     mfrl-sim router                     a Zenoh router (for machines that reach each other through it)
 
 Every command takes the shared Zenoh options (--mode, --connect, --listen, --zenoh-config,
---multicast-scouting). Exit codes: 0 done, 1 failed (check found problems, simulator
-error), 2 bad options or configuration.
+--multicast-scouting). Exit codes (mfrl.protocol.exits): 0 done, 1 check found problems,
+2 bad options or configuration, 3 simulator error.
 """
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ import logging
 import sys
 from typing import Any
 
-from mfrl.protocol import keys
+from mfrl.protocol import exits, keys
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import Simulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
@@ -209,7 +209,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     else:
         report = check_simulator(build_simulator(args), n_starts=args.starts, seed=args.seed)
     print(report)
-    return 0 if report.ok else 1
+    return exits.EXIT_OK if report.ok else exits.EXIT_PROBLEMS
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -266,10 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
-        return 2
+        return exits.exit_code(e)
     except MfrlError as e:
         print(f"{PROG}: {e.code} error: {e}", file=sys.stderr)
-        return 1
+        return exits.exit_code(e)
 
 
 if __name__ == "__main__":

@@ -32,18 +32,25 @@ def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulato
         module_name, _, attr = spec.partition(":")
         try:
             module = importlib.import_module(module_name)
-        except ImportError as e:
-            raise ConfigError(f"simulator plug-in {spec!r}: cannot import module {module_name!r}: {e}") from e
+        except Exception as e:  # noqa: BLE001 - an import runs the module: anything can fail
+            raise ConfigError(f"simulator plug-in {spec!r}: cannot import module {module_name!r}: "
+                              f"{type(e).__name__}: {e}", key="simulator") from e
         try:
             factory = getattr(module, attr)
         except AttributeError as e:
-            raise ConfigError(f"simulator plug-in {spec!r}: module {module_name!r} has no attribute {attr!r}") from e
+            raise ConfigError(f"simulator plug-in {spec!r}: module {module_name!r} has no attribute {attr!r}",
+                              key="simulator") from e
     else:
-        raise ConfigError(f"unknown simulator {spec!r}: use one of {sorted(BUILTINS)} or 'package.module:Class'")
+        raise ConfigError(f"unknown simulator {spec!r}: use one of {sorted(BUILTINS)} or 'package.module:Class'",
+                          key="simulator")
     try:
         sim = factory(**options)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"simulator {spec!r} rejected its options {options}: {e}") from e
+    except ConfigError as e:  # the simulator's own check of its options
+        raise ConfigError(f"simulator {spec!r} rejected its options: {e}", key=e.key or "options") from e
+    except Exception as e:  # noqa: BLE001 - a constructor that fails on its options is a config problem
+        raise ConfigError(f"simulator {spec!r} rejected its options {options}: {type(e).__name__}: {e}",
+                          key="options") from e
     if not isinstance(sim, Simulator):
-        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)")
+        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)",
+                          key="simulator")
     return sim

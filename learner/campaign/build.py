@@ -11,7 +11,8 @@ from typing import Any, Callable
 from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
-from mfrl.protocol.errors import ConfigError
+from mfrl.protocol import exits
+from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import Simulator, State
 from mfrl.services.loader import load_simulator
 
@@ -35,14 +36,18 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) ->
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None) -> list[Simulator]:
     """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
     sims: list[Simulator] = []
-    for fid in cfg.fidelities:
+    for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
-                raise ConfigError(f"fidelity {fid.name!r} is remote: a Zenoh session is needed")
+                raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
             sims.append(remote_simulator(session, fid.remote, wait))
         else:
             assert fid.simulator is not None
-            sims.append(load_simulator(fid.simulator, fid.options))
+            try:
+                sims.append(load_simulator(fid.simulator, fid.options))
+            except ConfigError as e:
+                key = f"fidelities[{i}].{e.key or 'simulator'}"
+                raise ConfigError(f"{key} (fidelity {fid.name!r}): {e}", key=key) from e
     return sims
 
 
@@ -81,15 +86,41 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
         return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
     if cfg.algorithm == "sf":
         sims, names = sims[-1:], names[-1:]
-    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+    try:
+        return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+    except ValueError as e:  # settings that fit no simulator (beta of the wrong length, unlike actions)
+        raise ConfigError(f"learner: {e}", key="learner") from e
+
+
+def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
+    """The result of a campaign that failed before its search began: no failures, the error."""
+    names = [f.name for f in cfg.fidelities]
+    if cfg.algorithm in ("sf", "random"):
+        names = names[-1:]
+    code = exits.error_code(error)
+    return SearchResult(
+        algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
+        fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
+        first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
+        config=cfg.to_dict(), versions=versions(), stopped_early=True,
+        error=f"{type(error).__name__} [{code}]: {error}", error_code=code)
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
                  on_iteration: Callable[[IterationRecord], None] | None = None,
                  should_stop: Callable[[], bool] | None = None) -> SearchResult:
-    """Run cfg's search on ``sims``; the result records the config and versions."""
-    s0 = initial_state(cfg, sims)
-    learner = make_learner(cfg, sims)
+    """Run cfg's search on ``sims``; the result records the config and versions.
+
+    A simulator error before the search (the handshake, reset) gives a result holding only
+    that error (a ConfigError is raised); errors during the search keep what was found.
+    """
+    try:
+        s0 = initial_state(cfg, sims)
+        learner = make_learner(cfg, sims)
+    except ConfigError:
+        raise
+    except MfrlError as e:
+        return failed_result(cfg, e)
     result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop)
     result.config = cfg.to_dict()
     result.versions = versions()

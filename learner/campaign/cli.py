@@ -4,22 +4,22 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
-from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.build import build_simulators, failed_result, run_campaign
 from mfrl.learner.campaign.config import CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld
 from mfrl.learner.results import SearchResult
 from mfrl.learner.study.cli import add_study_commands
-from mfrl.protocol import keys
+from mfrl.protocol import exits, keys
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 from mfrl.protocol.server import stop_on_signals
 
-EXIT_OK, EXIT_ERROR, EXIT_CONFIG, EXIT_SIMULATOR = 0, 1, 2, 3
 
 
 def write_json(result: SearchResult, path: str, with_log: bool = True) -> None:
@@ -84,20 +84,34 @@ def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     return names[-1:] if cfg.algorithm in ("sf", "random") else names
 
 
-def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | None:
+def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     """Run a campaign as the learner daemon: a Zenoh session, liveliness, progress, status.
 
-    SIGINT / SIGTERM stop the search after the current iteration; what was found so far is
-    written all the same. Returns None if the simulators could not be reached at all.
+    Every way out writes the result (``output.json``) and the summary: done, stopped by
+    SIGINT / SIGTERM after the current iteration (what was found so far), or failed - a
+    simulator, a plug-in, a setting - with the error in the result and everything found up
+    to it. The exit code follows the result's ``error_code`` (mfrl.protocol.exits).
     """
+    try:
+        result = _run_daemon(cfg, args)
+    except Exception as e:  # noqa: BLE001 - the result is written whatever went wrong
+        if not isinstance(e, MfrlError):
+            traceback.print_exc()
+        result = failed_result(cfg, e)
+    if cfg.output.json:
+        write_json(result, cfg.output.json, with_log=cfg.output.log)
+    print(summary(result, cfg.output.json))
+    if result.error:
+        what = "configuration error" if result.error_code == ConfigError.code else "search stopped"
+        print(f"mfrl-learner: {what}: {result.error}", file=sys.stderr)
+    return result
+
+
+def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     options = zenoh_options(cfg, args)
     instance = args.instance or keys.default_instance()
     with stop_on_signals() as stop, open_session(options) as session:
-        try:
-            sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
-        except MfrlError as e:
-            print(f"mfrl-learner: cannot start: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
-            return None
+        sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
         daemon = LearnerDaemon(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
                                seed=cfg.seed, fidelities=campaign_fidelities(cfg))
         with daemon:
@@ -114,11 +128,6 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
             finally:
                 bar.close()
             daemon.finish(result)
-    if cfg.output.json:
-        write_json(result, cfg.output.json, with_log=cfg.output.log)
-    print(summary(result, cfg.output.json))
-    if result.error:
-        print(f"mfrl-learner: search stopped: {result.error}", file=sys.stderr)
     return result
 
 
@@ -127,8 +136,8 @@ def _overridden(path: str | Path, args: argparse.Namespace) -> CampaignConfig:
                           r_inc=args.r_inc, json=args.json)
 
 
-def _exit_code(result: SearchResult | None) -> int:
-    return EXIT_SIMULATOR if result is None or result.error else EXIT_OK
+def _exit_code(result: SearchResult) -> int:
+    return exits.exit_code_of_code(result.error_code)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -186,8 +195,8 @@ def cmd_status(args: argparse.Namespace) -> int:
                       + (f", error: {st.error}" if st.error else ""))
     if not found:
         print(f"mfrl-learner: no learner answered ({describe(options)})", file=sys.stderr)
-        return EXIT_SIMULATOR
-    return EXIT_OK
+        return exits.EXIT_SIMULATOR
+    return exits.EXIT_OK
 
 
 def _campaign_options(p: argparse.ArgumentParser) -> None:
@@ -230,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args)
     except ConfigError as e:
         print(f"mfrl-learner: config error: {e}", file=sys.stderr)
-        return EXIT_CONFIG
+        return exits.exit_code(e)
     except MfrlError as e:
         print(f"mfrl-learner: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
-        return EXIT_SIMULATOR
+        return exits.exit_code(e)
