@@ -32,8 +32,17 @@ from mfrl.protocol.errors import InvalidRequest, MfrlError, ProtocolError, Simul
 from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
 
 PROTOCOL_VERSION = 1
-MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # any message, request or reply
+
+# -- the decoding limits: every message, request or reply, is held to all of them ------------
+# A violation is a ProtocolError whose message names the limit (e.g. "MAX_DEPTH = 32").
+MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # bytes of any one message
+MAX_DEPTH = 32  # nesting of arrays and maps inside a message (an ``info`` is plain data, not a tree)
 MAX_BATCH = 16_384  # items of one sample_batch request
+MAX_ARRAY_DIM = 2**20  # any dimension of a batch array (states have up to this many components)
+MAX_STATE_DIM = 4096  # components of one state
+# Strings must be valid UTF-8 (msgpack's str type); binary data travels as bin.
+LIMITS: dict[str, int] = {"MAX_PAYLOAD_BYTES": MAX_PAYLOAD_BYTES, "MAX_DEPTH": MAX_DEPTH, "MAX_BATCH": MAX_BATCH,
+                          "MAX_ARRAY_DIM": MAX_ARRAY_DIM, "MAX_STATE_DIM": MAX_STATE_DIM}
 
 Int64 = Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]
 Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
@@ -47,22 +56,25 @@ _ITEMSIZE = {INT64: 8, FLOAT64: 8, BOOL: 1}
 _SCALARS = (type(None), bool, int, float, str, bytes)
 
 
-def check_plain(value: Any, where: str) -> None:
+def check_plain(value: Any, where: str, depth: int = 1) -> None:
     """Raise ValueError unless ``value`` is plain msgpack: nil, bool, int, float, str, bin,
-    array, or map with str keys (an ``info`` travels as such; tuples come back as lists)."""
+    array, or map with str keys (an ``info`` travels as such; tuples come back as lists),
+    nested at most ``MAX_DEPTH`` deep in the message (the message itself is level 1)."""
     if type(value) in _SCALARS or isinstance(value, _SCALARS):
         return
     if type(value) is dict and all(type(k) is str and type(v) in _SCALARS for k, v in value.items()):
         return  # a flat map of scalars, the usual info
+    if depth >= MAX_DEPTH:
+        raise ValueError(f"{where} is nested deeper than the limit MAX_DEPTH = {MAX_DEPTH}")
     if isinstance(value, (list, tuple)):
         for i, item in enumerate(value):
-            check_plain(item, f"{where}[{i}]")
+            check_plain(item, f"{where}[{i}]", depth + 1)
         return
     if isinstance(value, dict):
         for k, item in value.items():
             if not isinstance(k, str):
                 raise ValueError(f"{where} has a map key {k!r} that is not a str")
-            check_plain(item, f"{where}.{k}")
+            check_plain(item, f"{where}.{k}", depth + 1)
         return
     raise ValueError(f"{where} holds a {type(value).__name__}, not a plain msgpack value")
 
@@ -75,6 +87,9 @@ class Array(msgspec.Struct, forbid_unknown_fields=True, frozen=True, gc=False):
     data: bytes
 
     def __post_init__(self) -> None:
+        if len(self.shape) > 2 or any(n > MAX_ARRAY_DIM for n in self.shape):
+            raise ValueError(f"array shape {list(self.shape)} exceeds the limits: at most 2 dimensions of at most "
+                             f"MAX_ARRAY_DIM = {MAX_ARRAY_DIM}")
         if self.dtype not in _ITEMSIZE:
             raise ValueError(f"dtype {self.dtype!r} is not allowed (allowed: {sorted(_ITEMSIZE)})")
         expected = math.prod(self.shape) * _ITEMSIZE[self.dtype]
@@ -113,8 +128,11 @@ class ResetRequest(_Message, tag="reset"):
     seed: Seed
 
 
+StateTuple = Annotated[tuple[Int64, ...], msgspec.Meta(max_length=MAX_STATE_DIM)]
+
+
 class SampleRequest(_Message, tag="sample"):
-    state: tuple[Int64, ...]
+    state: StateTuple
     action: Int64
     seed: Seed
 
@@ -219,11 +237,11 @@ class InfoReply(_Message, tag="info_reply"):
 
 
 class ResetReply(_Message, tag="reset_reply"):
-    state: tuple[Int64, ...]
+    state: StateTuple
 
 
 class SampleReply(_Message, tag="sample_reply"):
-    next_state: tuple[Int64, ...]
+    next_state: StateTuple
     reward: float
     terminal: bool
     failure: bool
@@ -339,22 +357,23 @@ def _encode(msg: msgspec.Struct) -> bytes:
     except (TypeError, ValueError, OverflowError) as e:
         raise ProtocolError(f"cannot encode a {type(msg).__name__}: {e}") from e
     if len(data) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"a {type(msg).__name__} of {len(data)} bytes exceeds the maximum of "
+        raise ProtocolError(f"a {type(msg).__name__} of {len(data)} bytes exceeds the limit MAX_PAYLOAD_BYTES = "
                             f"{MAX_PAYLOAD_BYTES} bytes (send smaller batches)")
     return data
 
 
 def _decode(payload: bytes, types: dict[str, type], what: str) -> msgspec.Struct:
     if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"{what} of {len(payload)} bytes exceeds the maximum of {MAX_PAYLOAD_BYTES} bytes")
+        raise ProtocolError(f"{what} of {len(payload)} bytes exceeds the limit MAX_PAYLOAD_BYTES = "
+                            f"{MAX_PAYLOAD_BYTES} bytes")
     if not payload:
         raise ProtocolError(f"{what} is empty (expected a msgpack map)")
     try:
         envelope = _ENVELOPE.decode(payload)
     except msgspec.ValidationError as e:  # (a subclass of DecodeError)
         raise ProtocolError(f"{what} must be a msgpack map with str keys: {e}") from None
-    except msgspec.DecodeError as e:
-        raise ProtocolError(f"{what} is not valid msgpack: {e}") from None
+    except (msgspec.DecodeError, RecursionError, ValueError, MemoryError) as e:
+        raise _undecodable(what, e) from None
     kind, v = envelope.type, envelope.v
     if kind != "error":  # error replies are readable at any version
         if v is msgspec.UNSET:
@@ -370,6 +389,22 @@ def _decode(payload: bytes, types: dict[str, type], what: str) -> msgspec.Struct
         return _decoder(types[kind]).decode(payload)
     except msgspec.ValidationError as e:
         raise ProtocolError(f"malformed {what}: {e}") from None
+    except (msgspec.DecodeError, RecursionError, ValueError, MemoryError) as e:
+        raise _undecodable(what, e) from None
+
+
+def _undecodable(what: str, e: BaseException) -> ProtocolError:
+    """The protocol error for bytes the decoder cannot read; it names the limit broken."""
+    text = str(e)
+    if isinstance(e, RecursionError):
+        return ProtocolError(f"{what} is nested deeper than the decoder allows (limit MAX_DEPTH = {MAX_DEPTH})")
+    if "UTF-8" in text:
+        return ProtocolError(f"{what} holds a string that is not valid UTF-8 (msgpack str must be UTF-8; "
+                             "send binary data as bin)")
+    if isinstance(e, MemoryError) or "too big" in text or "too large" in text:
+        return ProtocolError(f"{what} declares a size beyond the limits (MAX_PAYLOAD_BYTES = {MAX_PAYLOAD_BYTES}): "
+                             f"{text}")
+    return ProtocolError(f"{what} is not valid msgpack: {text}")
 
 
 def error_reply(err: BaseException) -> bytes:

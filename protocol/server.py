@@ -16,6 +16,7 @@ import dataclasses
 import logging
 import signal
 import threading
+import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
@@ -36,6 +37,39 @@ EXPECTED_REQUEST = {"info": InfoRequest, "reset": ResetRequest, "sample": Sample
                     "sample_batch": SampleBatchRequest}
 
 
+class RateLimitedLog:
+    """Warnings of one kind at most once per ``interval`` seconds; the next says how many were
+    suppressed, so a client sending bad queries in a loop cannot grow the log without bound."""
+
+    def __init__(self, logger: logging.Logger, interval: float = 10.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.logger, self.interval, self.clock = logger, interval, clock
+        self._last: dict[str, tuple[float, int]] = {}  # kind -> (time logged, suppressed since)
+        self._guard = threading.Lock()
+
+    def warning(self, kind: str, message: str, *args: Any) -> bool:
+        """Log ``message % args`` unless one of ``kind`` was logged within ``interval``; True if logged."""
+        now = self.clock()
+        with self._guard:
+            last, suppressed = self._last.get(kind, (None, 0))
+            if last is not None and now - last < self.interval:
+                self._last[kind] = (last, suppressed + 1)
+                return False
+            self._last[kind] = (now, 0)
+        if suppressed:
+            message += f" ({suppressed} more like it suppressed in the last {now - last:.0f} s)"
+        self.logger.warning(message, *args)
+        return True
+
+    def flush(self) -> None:
+        """Report what is still suppressed (at stop)."""
+        with self._guard:
+            pending = [(kind, n) for kind, (_, n) in self._last.items() if n]
+            self._last.clear()
+        for kind, n in pending:
+            self.logger.warning("%d more warnings of kind %s were suppressed", n, kind)
+
+
 class SimulatorService:
     """The protocol side of one simulator instance: request bytes in, reply bytes out."""
 
@@ -51,6 +85,7 @@ class SimulatorService:
         self._info_reply = encode_reply(InfoReply.from_info(self.info))
         self._dim = self.info.state_space.dim
         self._lock = threading.Lock()
+        self.warnings = RateLimitedLog(log)
 
     # -- protocol ------------------------------------------------------------------------
 
@@ -77,8 +112,11 @@ class SimulatorService:
                         ts = [self._sample_item(i, s, a, z) for i, (s, a, z) in enumerate(request.items())]
                     return True, self._encode(self._build(SampleBatchReply.from_transitions, ts, self._dim))
         except Exception as e:  # noqa: BLE001 - every failure becomes an error reply
-            if not isinstance(e, MfrlError):
-                log.warning("%s: %s raised %s: %s", self.ref, op, type(e).__name__, e)
+            if isinstance(e, ProtocolError):  # a client's fault, but worth knowing about (rate-limited)
+                self.warnings.warning(f"protocol:{op}", "%s: refused a malformed %s request: %s", self.ref, op, e)
+            elif not isinstance(e, MfrlError):
+                self.warnings.warning(f"{op}:{type(e).__name__}", "%s: %s raised %s: %s", self.ref, op,
+                                      type(e).__name__, e)
             return False, error_reply(e)
         raise AssertionError("unreachable")  # pragma: no cover
 
@@ -169,6 +207,7 @@ class SimulatorService:
             token.undeclare()  # first, so no new client picks this instance while it goes
             for q in queryables:
                 q.undeclare()
+            self.warnings.flush()
 
 
 @contextmanager

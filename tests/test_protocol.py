@@ -191,11 +191,11 @@ def test_a_message_must_be_a_map(obj) -> None:
 
 
 def test_oversize_payloads_are_rejected_unread() -> None:
-    with pytest.raises(ProtocolError, match="exceeds the maximum of 16777216 bytes"):
+    with pytest.raises(ProtocolError, match="exceeds the limit MAX_PAYLOAD_BYTES = 16777216 bytes"):
         m.decode_request(b"\x00" * (m.MAX_PAYLOAD_BYTES + 1))
     big = m.SampleReply(next_state=(1,), reward=0.0, terminal=False, failure=False,
                         info={"blob": b"x" * m.MAX_PAYLOAD_BYTES})
-    with pytest.raises(ProtocolError, match="exceeds the maximum"):
+    with pytest.raises(ProtocolError, match="exceeds the limit MAX_PAYLOAD_BYTES"):
         m.encode_reply(big)
 
 
