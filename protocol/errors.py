@@ -48,6 +48,18 @@ class InvalidRequest(SimulatorError):
     code = "invalid_request"
 
 
+class InvalidReply(SimulatorError):
+    """A simulator's result breaks its own ``info`` (state out of bounds, reward beyond the
+    announced range, a failure that is not terminal, wrong types); ``field``, ``value`` say which."""
+
+    code = "invalid_reply"
+
+    def __init__(self, message: str, *, code: str | None = None, field: str | None = None,
+                 value: object = None) -> None:
+        super().__init__(message, code=code)
+        self.field, self.value = field, value
+
+
 class ProtocolError(MfrlError):
     """A message is malformed, of an unknown version, or otherwise not ours."""
 
@@ -68,7 +80,7 @@ class SimulatorTimeout(SimulatorUnavailable):
 
 ERRORS_BY_CODE: dict[str, type[MfrlError]] = {
     cls.code: cls
-    for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, ProtocolError,
+    for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, InvalidReply, ProtocolError,
                 SimulatorUnavailable, SimulatorTimeout)
 }
 

@@ -9,15 +9,18 @@ states and is a function of its seed; ``sample`` called after ``reset`` accepts 
 action in range, returns valid transitions, is a function of (state, action, seed) alone
 (no hidden state carried between calls, so calls may come in any order); rejects an
 out-of-range action and an invalid state with ``InvalidRequest``; a failure is terminal;
-rewards lie within the announced bounds.
+rewards lie within the announced bounds; ``sample_batch`` (if there is one: every remote
+service has it) gives, item by item, what ``sample`` gives. What a valid transition is comes
+from mfrl.protocol.validation, the same definition the learner applies to every reply.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 from mfrl.protocol.errors import InvalidRequest
-from mfrl.protocol.simulator import Simulator, SimulatorInfo, Transition
+from mfrl.protocol.simulator import Simulator, SimulatorInfo
+from mfrl.protocol.validation import transition_problems
 
 
 @dataclass
@@ -36,22 +39,7 @@ class ConformanceReport:
 
 
 def _transition_problems(info: SimulatorInfo, t: object, where: str) -> list[str]:
-    if not isinstance(t, Transition):
-        return [f"{where}: sample returned {type(t).__name__}, expected Transition"]
-    out = []
-    if not info.state_space.contains(t.next_state):
-        out.append(f"{where}: next_state {t.next_state!r} is not a valid state (tuple of ints within the state space)")
-    if not isinstance(t.reward, float) or not math.isfinite(t.reward):
-        out.append(f"{where}: reward {t.reward!r} is not a finite float")
-    elif not info.reward_min - 1e-9 <= t.reward <= info.reward_max + 1e-9:
-        out.append(f"{where}: reward {t.reward} outside the announced bounds [{info.reward_min}, {info.reward_max}]")
-    if type(t.terminal) is not bool or type(t.failure) is not bool:
-        out.append(f"{where}: terminal and failure must be bools")
-    elif t.failure and not t.terminal:
-        out.append(f"{where}: a failure must be terminal")
-    if not isinstance(t.info, dict) or not all(isinstance(k, str) for k in t.info):
-        out.append(f"{where}: info must be a dict with str keys")
-    return out
+    return [f"{where}: {p}" for p in transition_problems(info, t)]
 
 
 def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> ConformanceReport:
@@ -100,6 +88,8 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
                 t3 = sim.sample(t1.next_state, a, 3 + k)
                 p.extend(_transition_problems(info, t3, f"sample({t1.next_state}, {a}, 3)"))
 
+    _check_batch(sim, info, seed, n_starts, check, p)
+
     s0 = sim.reset(seed)
     for bad_action in (-1, info.n_actions):
         try:
@@ -118,3 +108,35 @@ def check_simulator(sim: Simulator, *, n_starts: int = 20, seed: int = 0) -> Con
     except Exception as e:  # noqa: BLE001
         check(False, f"invalid state {bad_state} raised {type(e).__name__}, expected InvalidRequest")
     return report
+
+
+def _check_batch(sim: Simulator, info: SimulatorInfo, seed: int, n_starts: int,
+                 check: Callable[[bool, str], bool], p: list[str]) -> None:
+    """``sample_batch``, if the simulator has it, gives what ``sample`` gives, item by item, in order."""
+    batch = getattr(sim, "sample_batch", None)
+    if batch is None:
+        return
+    states = [sim.reset(seed + k) for k in range(min(n_starts, 8))]
+    states = [s for s in states if info.state_space.contains(s)]
+    items = [(s, a, 5000 + 97 * i + a) for i, s in enumerate(states) for a in range(info.n_actions)]
+    if not items:
+        return
+    try:
+        got = batch([s for s, _, _ in items], [a for _, a, _ in items], [z for _, _, z in items])
+    except Exception as e:  # noqa: BLE001 - any exception is the problem reported
+        check(False, f"sample_batch of {len(items)} items raised {type(e).__name__}: {e}")
+        return
+    if not check(isinstance(got, list) and len(got) == len(items),
+                 f"sample_batch of {len(items)} items returned {type(got).__name__} of length "
+                 f"{len(got) if hasattr(got, '__len__') else '?'}"):
+        return
+    for i, ((s, a, z), t) in enumerate(zip(items, got)):
+        problems = _transition_problems(info, t, f"sample_batch item {i} ({s}, {a}, {z})")
+        report_ok = check(not problems, "; ".join(problems))
+        if report_ok:
+            check(t == sim.sample(s, a, z), f"sample_batch item {i} differs from sample({s}, {a}, {z}) with the same seed")
+    try:
+        empty = batch([], [], [])
+        check(empty == [], f"sample_batch of no items returned {empty!r}, expected []")
+    except Exception as e:  # noqa: BLE001
+        check(False, f"sample_batch of no items raised {type(e).__name__}: {e}")

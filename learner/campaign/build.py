@@ -14,6 +14,7 @@ from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol import exits
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.validation import ValidatedSimulator
 from mfrl.services.loader import load_simulator
 
 
@@ -34,20 +35,23 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) ->
 
 
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None) -> list[Simulator]:
-    """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
+    """One simulator per configured fidelity, lowest first (remote ones need ``session``), each
+    wrapped so that a result that breaks its own ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
     for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
-            sims.append(remote_simulator(session, fid.remote, wait))
+            sim = remote_simulator(session, fid.remote, wait)
         else:
             assert fid.simulator is not None
             try:
-                sims.append(load_simulator(fid.simulator, fid.options))
+                sim = load_simulator(fid.simulator, fid.options)
             except ConfigError as e:
                 key = f"fidelities[{i}].{e.key or 'simulator'}"
                 raise ConfigError(f"{key} (fidelity {fid.name!r}): {e}", key=key) from e
+        # every result is checked against the simulator's info before the learner sees it
+        sims.append(ValidatedSimulator(sim))
     return sims
 
 

@@ -192,6 +192,12 @@ def main() -> None:
     parser.add_argument("--name", default="corridor")
     parser.add_argument("--fidelity", choices=["low", "high"], default="high")
     parser.add_argument("--instance", default=f"foreign-{os.getpid()}")
+    # faults for the tests: a batch that always fails; an operation whose handler dies without a reply
+    parser.add_argument("--fail-batch", action="store_true", help="answer every sample_batch with an error")
+    parser.add_argument("--silent", action="append", default=[], metavar="OP",
+                        help="never answer OP (its handler raises, as a careless service's would)")
+    parser.add_argument("--hostile-info", action="store_true",
+                        help="every sample reply's info is nested 2,000 deep (a hostile or buggy service)")
     args = parser.parse_args()
 
     conf = zenoh.Config()
@@ -208,11 +214,20 @@ def main() -> None:
 
     def callback(op: str):
         def on_query(query: zenoh.Query) -> None:
+            if op in args.silent:
+                return  # the fault under test: no reply at all
             try:  # every query gets a reply: an exception here would look like "no simulator"
                 payload = query.payload.to_bytes() if query.payload is not None else b""
+                if op == "sample_batch" and args.fail_batch:
+                    raise Reject("simulator", "this service's batches always fail (--fail-batch)")
                 with lock:
                     reply = handle(args.fidelity, args.name, op, payload)
-                query.reply(f"{base}/{op}", msgpack.packb(reply))
+                data = msgpack.packb(reply)
+                if args.hostile_info and op == "sample":  # too deep for msgpack.packb: written by hand
+                    reply.pop("info")
+                    data = bytes([0x80 + len(reply) + 1]) + msgpack.packb(reply)[1:] + b"\xa4info" + \
+                        b"\x81\xa1a" * 2000 + b"\xc0"
+                query.reply(f"{base}/{op}", data)
             except Reject as e:
                 query.reply_err(msgpack.packb({"type": "error", "v": VERSION, "code": e.code, "message": str(e)}))
             except Exception as e:  # noqa: BLE001

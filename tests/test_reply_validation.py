@@ -1,0 +1,145 @@
+"""The learner trusts no reply: every transition is checked against the simulator's info.
+
+A violation is an ``InvalidReply`` naming the simulator, the field and the value, raised
+before the transition enters the knowledge; `mfrl-sim check` exercises sample_batch too.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import pytest
+from procs import mfrl_sim_command
+
+from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.config import parse_config
+from mfrl.protocol.errors import InvalidReply
+from mfrl.protocol.simulator import Transition
+from mfrl.protocol.validation import ValidatedSimulator, transition_problems
+from mfrl.services.conformance import check_simulator
+from mfrl.services.gridworld import GridWorld
+
+S0 = (0, 0, 3, 0)
+
+
+class Lying(GridWorld):
+    """The grid world, with one field of every ``sample`` result replaced."""
+
+    def __init__(self, fidelity: str = "high", **change) -> None:
+        super().__init__(fidelity)
+        self.change = change
+
+    def sample(self, state, action, seed):
+        return dataclasses.replace(super().sample(state, action, seed), **self.change)
+
+
+@pytest.mark.parametrize("change,field,value", [
+    ({"reward": 500.0}, "reward", 500.0),  # declared maximum is 50
+    ({"reward": float("nan")}, "reward", "nan"),
+    ({"reward": 1}, "reward", 1),  # an int, not a float
+    ({"failure": True, "terminal": False}, "terminal", False),
+    ({"next_state": (0, 0, 3, 9)}, "next_state", (0, 0, 3, 9)),  # out of bounds
+    ({"next_state": (0, 0, 3)}, "next_state", (0, 0, 3)),  # wrong length
+    ({"next_state": (0, 0, 3, 0.5)}, "next_state", (0, 0, 3, 0.5)),  # wrong type
+    ({"terminal": 1}, "terminal", 1),
+    ({"info": {1: "x"}}, "info", {1: "x"}),
+])
+def test_every_kind_of_bad_transition_is_a_typed_error_naming_simulator_field_and_value(change, field, value):
+    sim = ValidatedSimulator(Lying(**change))
+    with pytest.raises(InvalidReply) as e:
+        sim.sample(S0, 1, 7)
+    assert e.value.field == field
+    assert str(value) in str(e.value.value) or e.value.value == value
+    assert "simulator gridworld/high" in str(e.value) and field in str(e.value)
+    assert e.value.code == "invalid_reply"
+
+
+def test_a_good_transition_passes_unchanged_and_reset_is_checked():
+    sim = ValidatedSimulator(GridWorld("high"))
+    assert sim.sample(S0, 1, 7) == GridWorld("high").sample(S0, 1, 7)
+    assert sim.sample_batch([S0, S0], [0, 1], [1, 2]) == [GridWorld("high").sample(S0, a, z) for a, z in [(0, 1), (1, 2)]]
+
+    class BadReset(GridWorld):
+        def reset(self, seed):
+            return (9, 9, 9, 9)
+
+    with pytest.raises(InvalidReply, match=r"reset\(3\) returned state = \(9, 9, 9, 9\)"):
+        ValidatedSimulator(BadReset("high")).reset(3)
+
+
+def test_conformance_and_learner_share_one_definition():
+    info = GridWorld("high").info()
+    bad = Transition((0, 0, 3, 0), 500.0, False, True)
+    problems = {p.field for p in transition_problems(info, bad)}
+    assert problems == {"reward", "terminal"}
+    report = check_simulator(Lying(reward=500.0), n_starts=2)
+    assert not report.ok and any("reward = 500.0" in p for p in report.problems)
+
+
+def campaign(high_spec: str, iterations: int = 300) -> dict:
+    return {"algorithm": "mf", "iterations": iterations, "initial_state": list(S0),
+            "fidelities": [{"name": "low", "simulator": "gridworld", "options": {"fidelity": "low"}},
+                           {"name": "high", "simulator": high_spec}]}
+
+
+def test_a_failure_reported_as_not_terminal_stops_the_campaign_naming_the_simulator(tmp_path, monkeypatch):
+    (tmp_path / "liar_plugin.py").write_text(
+        "import dataclasses\nfrom mfrl.services.gridworld import GridWorld\n"
+        "class Liar(GridWorld):\n"
+        "    def __init__(self):\n        super().__init__('high')\n"
+        "    def sample(self, state, action, seed):\n"
+        "        t = super().sample(state, action, seed)\n"
+        "        return dataclasses.replace(t, terminal=False) if t.failure else t\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cfg = parse_config(campaign("liar_plugin:Liar", iterations=1000))
+    result = run_campaign(cfg, build_simulators(cfg))
+    assert result.error_code == "invalid_reply" and result.stopped_early
+    assert "simulator gridworld/high" in result.error and "terminal = False" in result.error
+    # without the guard the search runs on, reporting no failure in high at all
+    unguarded = run_campaign(cfg, [s.sim for s in build_simulators(cfg)])
+    assert unguarded.error is None
+
+
+def test_a_low_fidelity_out_of_bounds_state_is_blamed_on_low_not_on_high():
+    low = ValidatedSimulator(Lying("low", next_state=(0, 0, 3, 7)))
+    high = ValidatedSimulator(GridWorld("high"))
+    cfg = parse_config(campaign("gridworld"))
+    result = run_campaign(cfg, [low, high])
+    assert result.error_code == "invalid_reply" and "simulator gridworld/low" in result.error
+    assert "next_state = (0, 0, 3, 7)" in result.error and "component adv_y = 7 is outside [0, 3]" in result.error
+    assert result.samples["low"] == 0  # rejected before it entered the knowledge
+
+
+def test_check_exercises_sample_batch_of_a_remote_service(start_foreign_sim, start_service):
+    broken = start_foreign_sim("--fail-batch", "--instance", "nobatch")
+    p = subprocess.run([*mfrl_sim_command(), "check", "--remote", "corridor/high/nobatch", "--connect",
+                        broken.endpoint, "--starts", "3"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "sample_batch" in p.stdout and "always fail" in p.stdout
+    good = start_foreign_sim("--instance", "withbatch")
+    p = subprocess.run([*mfrl_sim_command(), "check", "--remote", "corridor/high/withbatch", "--connect",
+                        good.endpoint, "--starts", "3"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+CORRIDOR = '''algorithm = "sf"
+iterations = 50
+[[fidelities]]
+name = "high"
+remote = { name = "corridor", fidelity = "high", retry_for = 0 }
+'''
+
+
+def test_a_hostile_reply_ends_the_run_with_exit_3_a_protocol_error_and_the_json(start_foreign_sim, tmp_path):
+    hostile = start_foreign_sim("--hostile-info", "--instance", "hostile")
+    cfg = tmp_path / "corridor.toml"
+    cfg.write_text(CORRIDOR)
+    out = tmp_path / "out.json"
+    p = subprocess.run([sys.executable, "-m", "mfrl.learner", "run", str(cfg), "--json", str(out), "--quiet",
+                        "--connect", hostile.endpoint], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 3, p.stderr
+    assert "Traceback" not in p.stderr and "MAX_DEPTH" in p.stderr
+    d = json.loads(out.read_text())
+    assert d["error_code"] == "protocol" and "corridor/high/hostile" in d["error"]
