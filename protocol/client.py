@@ -6,6 +6,8 @@ every sample passed along, a run gives the same results locally and remotely. Fa
 become the project's typed errors, each naming the simulator instance:
 
 * no live instance, or an instance that died (empty reply) -> ``SimulatorUnavailable``
+  (with a hint when this session reached no peer at all: refused or unreachable)
+* no reply while the instance's liveliness token is up       -> ``SimulatorSilent``
 * no reply within ``timeout`` (frozen or overloaded)       -> ``SimulatorTimeout``
 * an error reply                                           -> the class of its code
   (``error_from_code``), with ``remote_code`` and ``remote_message`` attributes
@@ -26,7 +28,7 @@ from typing import Any, Callable
 import zenoh
 
 from mfrl.protocol import keys
-from mfrl.protocol.errors import (InvalidRequest, ProtocolError, SimulatorTimeout,
+from mfrl.protocol.errors import (InvalidRequest, ProtocolError, SimulatorError, SimulatorSilent, SimulatorTimeout,
                                   SimulatorUnavailable, error_from_code)
 from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import (MAX_BATCH, ErrorReply, InfoReply, InfoRequest, Reply, ResetReply,
@@ -53,6 +55,19 @@ def discover(session: zenoh.Session, name: str | None = None, fidelity: str | No
             if sim is not None:
                 found.add(sim)
     return sorted(found)
+
+
+def connection_hint(session: zenoh.Session) -> str:
+    """A hint for "nothing answers": if this session reached no peer or router at all, the
+    endpoints are wrong or the other side refuses the connection."""
+    try:
+        connected = any(True for _ in session.info.peers_zid()) or any(True for _ in session.info.routers_zid())
+    except zenoh.ZError:
+        return ""
+    if connected:
+        return ""
+    return ("; this session is connected to no peer or router: check the --connect/--listen endpoints, and "
+            "whether the service may be refusing the connection (credentials, TLS, access list)")
 
 
 class RemoteSimulator:
@@ -90,7 +105,9 @@ class RemoteSimulator:
                 raise SimulatorUnavailable(
                     f"simulator {name}/{fidelity}: no live instance (no liveliness token on "
                     f"{keys.sim_alive_pattern(name, fidelity)} after {wait:g} s); start one with "
-                    f"`mfrl-sim serve ...` and check the --connect/--listen endpoints")
+                    f"`mfrl-sim serve ...` and check the --connect/--listen endpoints"
+                    + (connection_hint(session) or "; if it runs, the service may be refusing this learner "
+                       "(credentials, TLS, access list)"))
             time.sleep(0.05)
 
     def __repr__(self) -> str:
@@ -154,8 +171,7 @@ class RemoteSimulator:
         try:
             reply = self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE).recv()
         except zenoh.ZError:  # the reply channel closed without a reply: nobody answered
-            raise SimulatorUnavailable(f"simulator {self.ref} did not answer {op!r}: no live instance on "
-                                       f"{key} (not started, killed, or unreachable)") from None
+            raise self._no_reply(op) from None
         sample = reply.ok  # (each attribute access builds a new Python object: read it once)
         if sample is not None:
             message = self._decode(sample.payload.to_bytes(), op)
@@ -177,6 +193,20 @@ class RemoteSimulator:
             raise ProtocolError(f"simulator {self.ref}: expected a {expected.__name__} to {op!r}, "
                                 f"got a {type(message).__name__}")
         return message
+
+    def _no_reply(self, op: str) -> SimulatorError:
+        """Why a query got no reply: a dead instance, or a live one whose handler stayed silent."""
+        alive = any(r.ok is not None for r in
+                    self.session.liveliness().get(keys.sim_alive_key(self.ref), timeout=min(self.timeout, 1.0)))
+        if alive:
+            return SimulatorSilent(
+                f"simulator {self.ref} is alive (its liveliness token is up) but gave no reply to {op!r}: its query "
+                "handler most likely raised an exception without answering - a service must answer every failure "
+                "with an error reply (PROTOCOL.md); see the service's log. (An access-control rule that denies "
+                "this query looks the same.)")
+        return SimulatorUnavailable(f"simulator {self.ref} did not answer {op!r}: no live instance on "
+                                    f"{keys.sim_key(self.ref, op)} (not started, killed, or unreachable)"
+                                    + connection_hint(self.session))
 
     def _decode(self, raw: bytes, op: str) -> Reply:
         try:

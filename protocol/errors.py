@@ -72,6 +72,14 @@ class SimulatorUnavailable(SimulatorError):
     code = "unavailable"
 
 
+class SimulatorSilent(SimulatorError):
+    """A live instance (its liveliness token is up) gave no reply at all: its query handler most
+    likely raised without answering (or an access-control rule dropped the query). Not retried:
+    the same query would meet the same fault."""
+
+    code = "no_reply"
+
+
 class SimulatorTimeout(SimulatorUnavailable):
     """The simulator did not reply within the timeout."""
 
@@ -81,7 +89,7 @@ class SimulatorTimeout(SimulatorUnavailable):
 ERRORS_BY_CODE: dict[str, type[MfrlError]] = {
     cls.code: cls
     for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, InvalidReply, ProtocolError,
-                SimulatorUnavailable, SimulatorTimeout)
+                SimulatorUnavailable, SimulatorSilent, SimulatorTimeout)
 }
 
 
