@@ -8,9 +8,11 @@ Decisions:
 * Multicast scouting is OFF unless ``--multicast-scouting IFACE`` asks for it (``lo`` keeps it
   on this host, ``auto`` lets Zenoh pick interfaces). This also overrides what a config file
   says, so a stray file never turns discovery on over a real network.
-* A peer or client listens only where ``--listen`` (or the config file) says: without
-  them it listens nowhere, instead of Zenoh's default of a random port on every
-  interface. A router keeps Zenoh's default (``tcp/[::]:7447``) unless told otherwise.
+* Secure by default: a peer or client listens only where ``--listen`` or the config file's
+  ``listen`` says; without them it listens nowhere (or on ``default_listen``, loopback
+  addresses the command chooses), instead of Zenoh's default of a random port on every
+  interface - also when a config file without ``listen`` is given. A router listens on
+  ``tcp/127.0.0.1:7447`` unless told otherwise (Zenoh's default is every interface).
 * Options given on the command line override the same settings of the config file.
 * Connect retries start at 100 ms and back off to 500 ms, so a restarted simulator is
   reached again within about 0.3 s instead of up to 4 s with Zenoh's defaults.
@@ -30,6 +32,7 @@ import zenoh
 from mfrl.protocol.errors import ConfigError
 
 MODES = ("peer", "client", "router")
+ROUTER_LISTEN = ("tcp/127.0.0.1:7447",)  # a router's default: loopback only
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
 
@@ -42,6 +45,7 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     multicast_scouting: str | bool | None = None  # interface name, "auto" (or True), None/False: off
+    default_listen: tuple[str, ...] = ()  # where a peer or client listens if neither option nor file says
     extra: dict[str, Any] = field(default_factory=dict)  # more json5 paths -> values, set last
 
     @classmethod
@@ -89,8 +93,11 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         settings.append(("connect/endpoints", list(options.connect)))
     if options.listen:
         settings.append(("listen/endpoints", list(options.listen)))
-    elif not options.config_file and options.mode != "router":
-        settings.append(("listen/endpoints", []))
+    elif not _file_sets_listen(conf):
+        # secure by default: nowhere (a peer, a client) or loopback only (a router), with or
+        # without a config file - only an explicit --listen or `listen` in the file goes wider
+        mode = options.mode or _file_mode(conf)
+        settings.append(("listen/endpoints", list(ROUTER_LISTEN if mode == "router" else options.default_listen)))
     if options.multicast_scouting:
         settings.append(("scouting/multicast/enabled", True))
         if isinstance(options.multicast_scouting, str) and options.multicast_scouting != "auto":
@@ -104,6 +111,19 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         except Exception as e:  # noqa: BLE001
             raise ConfigError(f"invalid Zenoh setting {path} = {value!r}: {e}") from e
     return conf
+
+
+_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")  # Zenoh's per-mode default
+
+
+def _file_sets_listen(conf: zenoh.Config) -> bool:
+    """Whether the config file chose listen endpoints (anything but Zenoh's own default)."""
+    return conf.get_json("listen/endpoints") != _DEFAULT_LISTEN
+
+
+def _file_mode(conf: zenoh.Config) -> str:
+    mode = json.loads(conf.get_json("mode") or "null")
+    return mode if isinstance(mode, str) else "peer"
 
 
 def open_session(options: ZenohOptions) -> zenoh.Session:

@@ -71,12 +71,10 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
     cli = ZenohOptions.from_args(args)
     listen = cli.listen or tuple(z.listen)
     config_file = cli.config_file or z.config_file
-    extra = {}
-    if not listen and not config_file:
-        extra["listen/endpoints"] = ["tcp/127.0.0.1:0"]  # reachable from this host only, any free port
+    # without --listen or a `listen` in the Zenoh config file: this host only, any free port
     return ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect), listen=listen,
                         config_file=config_file, multicast_scouting=cli.multicast_scouting or z.multicast_scouting,
-                        extra=extra)
+                        default_listen=("tcp/127.0.0.1:0",))
 
 
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
