@@ -41,7 +41,7 @@ from mfrl.learner.plausibility import PlausibilityChecker
 from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
-from mfrl.protocol import exits
+from mfrl.protocol import errors
 from mfrl.protocol.errors import MfrlError
 from mfrl.protocol.simulator import Simulator, State
 
@@ -147,7 +147,8 @@ class MFRLFalsify:
                 # A simulator died, refused or answered garbage, or planning failed: stop here.
                 if not isinstance(e, MfrlError):
                     logger.error("iteration %d failed with an internal error", i, exc_info=e)
-                error, error_code, stopped = f"{type(e).__name__} [{exits.error_code(e)}]: {e}", exits.error_code(e), True
+                error_code = errors.error_code(e)
+                error, stopped = f"{type(e).__name__} [{error_code}]: {e}", True
                 break
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,

@@ -97,3 +97,8 @@ def error_from_code(code: str, message: str) -> MfrlError:
     """Rebuild the error class registered for ``code`` (unknown codes keep their code)."""
     cls = ERRORS_BY_CODE.get(code, MfrlError)
     return cls(message, code=code)
+
+
+def error_code(error: BaseException) -> str:
+    """The error code of any exception (``internal`` for anything not ours)."""
+    return error.code if isinstance(error, MfrlError) else MfrlError.code

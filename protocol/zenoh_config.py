@@ -13,6 +13,10 @@ Decisions:
   addresses the command chooses), instead of Zenoh's default of a random port on every
   interface - also when a config file without ``listen`` is given. A router listens on
   ``tcp/127.0.0.1:7447`` unless told otherwise (Zenoh's default is every interface).
+* Multicast scouting finds peers, but a peer that listens nowhere cannot be connected to.
+  So with ``--multicast-scouting lo`` and nothing to listen on, a peer or client listens on a
+  free port of 127.0.0.1 (the same reach as the scouting: this host). On another interface
+  it is warned about instead: which address to open there is the user's choice.
 * Options given on the command line override the same settings of the config file.
 * Connect retries start at 100 ms and back off to 500 ms, so a restarted simulator is
   reached again within about 0.3 s instead of up to 4 s with Zenoh's defaults.
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,8 +36,11 @@ import zenoh
 
 from mfrl.protocol.errors import ConfigError
 
+log = logging.getLogger(__name__)
+
 MODES = ("peer", "client", "router")
 ROUTER_LISTEN = ("tcp/127.0.0.1:7447",)  # a router's default: loopback only
+LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
 
@@ -50,7 +58,7 @@ class ZenohOptions:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "ZenohOptions":
-        return cls(mode=args.mode, connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
+        return cls(mode=getattr(args, "mode", None), connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
                    config_file=args.zenoh_config, multicast_scouting=args.multicast_scouting)
 
     @property
@@ -59,11 +67,15 @@ class ZenohOptions:
         return bool(self.connect or self.listen or self.config_file or self.multicast_scouting)
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the shared Zenoh options to a command's parser (mfrl-sim, mfrl-learner)."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, mode: bool = True) -> None:
+    """Add the shared Zenoh options to a command's parser (mfrl-sim, mfrl-learner).
+
+    ``mode=False`` leaves ``--mode`` out, for a command whose mode is fixed (``mfrl-sim router``).
+    """
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--mode", choices=MODES, default=None,
-                   help="Zenoh session mode (default: peer, or the config file's)")
+    if mode:
+        g.add_argument("--mode", choices=MODES, default=None,
+                       help="Zenoh session mode (default: peer, or the config file's)")
     g.add_argument("--connect", "-e", action="append", default=[], metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--listen", "-l", action="append", default=[], metavar="ENDPOINT",
@@ -97,7 +109,18 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         # secure by default: nowhere (a peer, a client) or loopback only (a router), with or
         # without a config file - only an explicit --listen or `listen` in the file goes wider
         mode = options.mode or _file_mode(conf)
-        settings.append(("listen/endpoints", list(ROUTER_LISTEN if mode == "router" else options.default_listen)))
+        if mode == "router":
+            listen = list(ROUTER_LISTEN)
+        elif options.default_listen:
+            listen = list(options.default_listen)
+        elif options.multicast_scouting == "lo":
+            listen = [LOOPBACK_ANY_PORT]
+        else:
+            if options.multicast_scouting:
+                log.warning("multicast scouting is on but this session listens nowhere: peers that find it "
+                            "cannot connect to it; give --listen ENDPOINT (an address of that interface)")
+            listen = []
+        settings.append(("listen/endpoints", listen))
     if options.multicast_scouting:
         settings.append(("scouting/multicast/enabled", True))
         if isinstance(options.multicast_scouting, str) and options.multicast_scouting != "auto":
@@ -142,6 +165,8 @@ def describe(options: ZenohOptions) -> str:
         parts.append("connect " + ", ".join(options.connect))
     if options.listen:
         parts.append("listen " + ", ".join(options.listen))
+    elif options.multicast_scouting == "lo" and not options.config_file and options.mode != "router":
+        parts.append(f"listen {LOOPBACK_ANY_PORT} (a free port, for the scouting on lo)")
     if options.config_file:
         parts.append(f"config {options.config_file}")
     scouting = options.multicast_scouting

@@ -1,6 +1,6 @@
 """Every way out of `mfrl-learner run` writes the result and exits with the documented code.
 
-The codes come from one mapping (mfrl.protocol.exits); configuration errors - of the file,
+The codes come from one mapping (mfrl.protocol.commands); configuration errors - of the file,
 a plug-in, a plug-in's or Gymnasium's options - exit 2 naming the config key, never 3.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.settings import LearnerSettings
-from mfrl.protocol import exits
+from mfrl.protocol import commands as exits
 from mfrl.protocol.errors import (ConfigError, InvalidRequest, MfrlError, ProtocolError, SimulatorError,
                                   SimulatorTimeout, SimulatorUnavailable)
 from mfrl.services.gridworld import GridWorld
@@ -41,7 +41,7 @@ def test_one_mapping_gives_every_error_its_documented_code():
         assert exits.exit_code(e) == 3, e
     assert exits.exit_code(RuntimeError("bug")) == 1
     assert exits.exit_code_of_code("config") == 2 and exits.exit_code_of_code("timeout") == 3
-    assert set(exits.EXIT_CODES) == {0, 1, 2, 3}
+    assert set(exits.EXIT_CODES) == {0, 1, 2, 3, 130, 141}
 
 
 def test_simulator_error_inside_a_plausibility_check_keeps_the_failure_found():

@@ -5,17 +5,15 @@ modules never read a config.
 """
 from __future__ import annotations
 
-import importlib
 from typing import Any, Callable
 
 from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
-from mfrl.protocol import exits
-from mfrl.protocol.errors import ConfigError, MfrlError
+from mfrl.protocol.errors import ConfigError, MfrlError, error_code
 from mfrl.protocol.simulator import Simulator, State
 from mfrl.protocol.validation import ValidatedSimulator
-from mfrl.services.loader import load_simulator
+from mfrl.services.loader import import_spec, load_simulator
 
 
 def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
@@ -56,13 +54,10 @@ def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | Non
 
 
 def load_rho(spec: str | None) -> Rho:
+    """The state map of ``rho = "module:function"`` (the current folder is importable), else the identity."""
     if spec is None:
         return identity_rho
-    module_name, _, attr = spec.partition(":")
-    try:
-        fn = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError, ValueError) as e:
-        raise ConfigError(f"rho {spec!r} cannot be loaded: {e}") from None
+    fn = import_spec(spec, "rho")
     if not callable(fn):
         raise ConfigError(f"rho {spec!r} is not callable")
     return fn
@@ -101,7 +96,7 @@ def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
     names = [f.name for f in cfg.fidelities]
     if cfg.algorithm in ("sf", "random"):
         names = names[-1:]
-    code = exits.error_code(error)
+    code = error_code(error)
     return SearchResult(
         algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
         fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
