@@ -23,9 +23,17 @@ class MfrlError(Exception):
 
 
 class ConfigError(MfrlError):
-    """A configuration file or option is wrong (unknown key, wrong type, bad value)."""
+    """A configuration file or option is wrong (unknown key, wrong type, bad value).
+
+    ``key`` is the config key (or part of one) the error is about, if the raiser knows it:
+    the campaign prefixes it with where that part sits (``fidelities[1].options``).
+    """
 
     code = "config"
+
+    def __init__(self, message: str, *, code: str | None = None, key: str | None = None) -> None:
+        super().__init__(message, code=code)
+        self.key = key
 
 
 class SimulatorError(MfrlError):
@@ -40,6 +48,18 @@ class InvalidRequest(SimulatorError):
     code = "invalid_request"
 
 
+class InvalidReply(SimulatorError):
+    """A simulator's result breaks its own ``info`` (state out of bounds, reward beyond the
+    announced range, a failure that is not terminal, wrong types); ``field``, ``value`` say which."""
+
+    code = "invalid_reply"
+
+    def __init__(self, message: str, *, code: str | None = None, field: str | None = None,
+                 value: object = None) -> None:
+        super().__init__(message, code=code)
+        self.field, self.value = field, value
+
+
 class ProtocolError(MfrlError):
     """A message is malformed, of an unknown version, or otherwise not ours."""
 
@@ -52,6 +72,14 @@ class SimulatorUnavailable(SimulatorError):
     code = "unavailable"
 
 
+class SimulatorSilent(SimulatorError):
+    """A live instance (its liveliness token is up) gave no reply at all: its query handler most
+    likely raised without answering (or an access-control rule dropped the query). Not retried:
+    the same query would meet the same fault."""
+
+    code = "no_reply"
+
+
 class SimulatorTimeout(SimulatorUnavailable):
     """The simulator did not reply within the timeout."""
 
@@ -60,8 +88,8 @@ class SimulatorTimeout(SimulatorUnavailable):
 
 ERRORS_BY_CODE: dict[str, type[MfrlError]] = {
     cls.code: cls
-    for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, ProtocolError,
-                SimulatorUnavailable, SimulatorTimeout)
+    for cls in (MfrlError, ConfigError, SimulatorError, InvalidRequest, InvalidReply, ProtocolError,
+                SimulatorUnavailable, SimulatorSilent, SimulatorTimeout)
 }
 
 
@@ -69,3 +97,8 @@ def error_from_code(code: str, message: str) -> MfrlError:
     """Rebuild the error class registered for ``code`` (unknown codes keep their code)."""
     cls = ERRORS_BY_CODE.get(code, MfrlError)
     return cls(message, code=code)
+
+
+def error_code(error: BaseException) -> str:
+    """The error code of any exception (``internal`` for anything not ours)."""
+    return error.code if isinstance(error, MfrlError) else MfrlError.code

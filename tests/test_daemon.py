@@ -65,7 +65,7 @@ def test_submit_queue_status_result_and_the_printed_commands_work(start_service,
         printed = [line for line in daemon.output if "status: mfrl-learner status" in line]
         assert printed, daemon.text
         status_cmd = shlex.split(printed[0].split("status: ", 1)[1])
-        first, second = submit(config(tmp_path, 250), ep), submit(config(tmp_path, 120, "d.toml"), ep)
+        first, second = submit(config(tmp_path, 1500), ep), submit(config(tmp_path, 120, "d.toml"), ep)
         p = cli("result", second, "--json", str(tmp_path / "early.json"), "--connect", ep)
         assert p.returncode == EXIT_PENDING and "queued" in p.stderr  # one at a time: the second waits
         assert not (tmp_path / "early.json").exists()
@@ -73,7 +73,7 @@ def test_submit_queue_status_result_and_the_printed_commands_work(start_service,
         assert p.returncode == 0 and f"{first}: " in p.stdout and f"{second}: queued" in p.stdout, p.stdout + p.stderr
         assert wait_result(first, ep, tmp_path / "first.json") == 0
         assert wait_result(second, ep, tmp_path / "second.json") == 0
-        same_search(json.loads((tmp_path / "first.json").read_text()), in_process(250))
+        same_search(json.loads((tmp_path / "first.json").read_text()), in_process(1500))
         same_search(json.loads((tmp_path / "second.json").read_text()), in_process(120))
         p = cli("result", "0123456789ab", "--json", str(tmp_path / "x.json"), "--connect", ep)
         assert p.returncode == EXIT_NO_DAEMON and "no campaign '0123456789ab'" in p.stderr

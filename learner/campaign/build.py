@@ -5,15 +5,15 @@ modules never read a config.
 """
 from __future__ import annotations
 
-import importlib
 from typing import Any, Callable
 
 from mfrl.learner.campaign.config import CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
-from mfrl.protocol.errors import ConfigError
+from mfrl.protocol.errors import ConfigError, MfrlError, error_code
 from mfrl.protocol.simulator import Simulator, State
-from mfrl.services.loader import load_simulator
+from mfrl.protocol.validation import ValidatedSimulator
+from mfrl.services.loader import import_spec, load_simulator
 
 
 def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:
@@ -41,16 +41,23 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
 
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
                      home: int = 0) -> list[Simulator]:
-    """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
+    """One simulator per configured fidelity, lowest first (remote ones need ``session``), each
+    wrapped so that a result that breaks its own ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
-    for fid in cfg.fidelities:
+    for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
-                raise ConfigError(f"fidelity {fid.name!r} is remote: a Zenoh session is needed")
-            sims.append(remote_simulator(session, fid.remote, wait, home))
+                raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
+            sim = remote_simulator(session, fid.remote, wait, home)
         else:
             assert fid.simulator is not None
-            sims.append(load_simulator(fid.simulator, fid.options))
+            try:
+                sim = load_simulator(fid.simulator, fid.options)
+            except ConfigError as e:
+                key = f"fidelities[{i}].{e.key or 'simulator'}"
+                raise ConfigError(f"{key} (fidelity {fid.name!r}): {e}", key=key) from e
+        # every result is checked against the simulator's info before the learner sees it
+        sims.append(ValidatedSimulator(sim))
     return sims
 
 
@@ -71,13 +78,10 @@ def session_options(z: ZenohConfig) -> Any:
 
 
 def load_rho(spec: str | None) -> Rho:
+    """The state map of ``rho = "module:function"`` (the current folder is importable), else the identity."""
     if spec is None:
         return identity_rho
-    module_name, _, attr = spec.partition(":")
-    try:
-        fn = getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError, ValueError) as e:
-        raise ConfigError(f"rho {spec!r} cannot be loaded: {e}") from None
+    fn = import_spec(spec, "rho")
     if not callable(fn):
         raise ConfigError(f"rho {spec!r} is not callable")
     return fn
@@ -105,15 +109,41 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
         return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
     if cfg.algorithm == "sf":
         sims, names = sims[-1:], names[-1:]
-    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+    try:
+        return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+    except ValueError as e:  # settings that fit no simulator (beta of the wrong length, unlike actions)
+        raise ConfigError(f"learner: {e}", key="learner") from e
+
+
+def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
+    """The result of a campaign that failed before its search began: no failures, the error."""
+    names = [f.name for f in cfg.fidelities]
+    if cfg.algorithm in ("sf", "random"):
+        names = names[-1:]
+    code = error_code(error)
+    return SearchResult(
+        algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
+        fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
+        first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
+        config=cfg.to_dict(), versions=versions(), stopped_early=True,
+        error=f"{type(error).__name__} [{code}]: {error}", error_code=code)
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
                  on_iteration: Callable[[IterationRecord], None] | None = None,
                  should_stop: Callable[[], bool] | None = None) -> SearchResult:
-    """Run cfg's search on ``sims``; the result records the config and versions."""
-    s0 = initial_state(cfg, sims)
-    learner = make_learner(cfg, sims)
+    """Run cfg's search on ``sims``; the result records the config and versions.
+
+    A simulator error before the search (the handshake, reset) gives a result holding only
+    that error (a ConfigError is raised); errors during the search keep what was found.
+    """
+    try:
+        s0 = initial_state(cfg, sims)
+        learner = make_learner(cfg, sims)
+    except ConfigError:
+        raise
+    except MfrlError as e:
+        return failed_result(cfg, e)
     result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop)
     result.config = cfg.to_dict()
     result.versions = versions()

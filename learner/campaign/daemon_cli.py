@@ -18,13 +18,15 @@ from pathlib import Path
 from typing import Any
 
 from mfrl.protocol import keys
+from mfrl.protocol.commands import EXIT_CANCELLED, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
 from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
                                     ErrorReply, decode_daemon, encode_daemon)
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
-# exit codes of `mfrl-learner result`
-EXIT_DONE, EXIT_NO_DAEMON, EXIT_FAILED, EXIT_PENDING, EXIT_CANCELLED = 0, 1, 3, 4, 5
+# exit codes of `mfrl-learner result` (protocol/commands.py): written, the campaign failed (its JSON
+# is written if it has one), no daemon knows the campaign, not finished yet, cancelled
+EXIT_DONE, EXIT_NO_DAEMON = EXIT_OK, EXIT_UNREACHABLE
 RESULT_EXIT = {"done": EXIT_DONE, "failed": EXIT_FAILED, "queued": EXIT_PENDING, "running": EXIT_PENDING,
                "cancelled": EXIT_CANCELLED}
 

@@ -17,7 +17,8 @@ import threading
 import time
 from pathlib import Path
 
-from mfrl.learner.campaign.cli import EXIT_CONFIG, _exit_code, run_config
+from mfrl.learner.campaign.cli import _exit_code, run_config
+from mfrl.protocol.commands import EXIT_CONFIG
 from mfrl.learner.campaign.config import parse_config, with_overrides
 from mfrl.protocol.errors import ConfigError
 from mfrl.protocol.zenoh_config import add_zenoh_arguments
