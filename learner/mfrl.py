@@ -10,6 +10,8 @@ Read this next to Algorithm 1. Fidelities are indexed 0 .. D-1 here (the paper's
                         Q_{d-1}(rho(s), a) + beta_{d-1}, or R_max / (1 - gamma) at d = 0)
     marginal_update(f)  on a converged trajectory, lower the reward of the pair with the
                         largest best-versus-second-best gap by R_inc, and replan
+    draw(d, s, a)       one sample of fidelity d, counted; refused (BudgetExhausted) when a
+                        fidelity-D sample would exceed the HF budget
 
 Decisions where the paper is silent (see README, "Decisions"):
 
@@ -23,6 +25,20 @@ Decisions where the paper is silent (see README, "Decisions"):
 * m_k, m_u, change_d and d persist across trajectories (the paper initialises them once).
 * A trajectory is converged when each of its pairs is known at the fidelity it was sampled
   in. The shaping term of the marginal update is one table shared by all fidelities.
+* The known threshold is per fidelity: ``known_samples[d]`` if given, else 1 for a fidelity
+  whose info says deterministic (when ``trust_deterministic``), else m(epsilon, delta).
+* HF budget: before every sample of fidelity D (search or plausibility) the learner checks
+  that it stays within ``hf_budget``; a trajectory the budget cuts is dropped (it cannot be a
+  failure: its last step was never sampled), a plausibility check it cuts leaves the
+  scenario unchecked. The search stops once the budget is spent.
+* Beyond the paper (settings; the paper's values reproduce it bit for bit): the action
+  choice may be a softmax over Q_d (``exploration``), the marginal update may be bounded
+  per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
+  model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
+  held at fixed optimistic values.
+* An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
+  episode; at a switch into one in mid-trajectory the trajectory is replayed there from
+  its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
 """
 from __future__ import annotations
 
@@ -35,15 +51,18 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.episodes import Episodes, ReplayPlausibility
+from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
-from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
-from mfrl.learner.plausibility import PlausibilityChecker
-from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, scenario_key
+from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, marginal, value_iteration
+from mfrl.learner.plausibility import BudgetExhausted, PlausibilityChecker
+from mfrl.learner.results import (FailureScenario, IterationRecord, SearchResult, Step, failure_state, path_key,
+                                  scenario_key)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol import errors
 from mfrl.protocol.errors import MfrlError
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import AnySimulator, State, Transition
 
 logger = logging.getLogger("mfrl.learner")
 
@@ -67,9 +86,10 @@ class Trajectory:
 class MFRLFalsify:
     """The learner. ``simulators`` run from the lowest fidelity to the highest (D)."""
 
-    def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
+    def __init__(self, simulators: list[AnySimulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
-                 algorithm: str | None = None) -> None:
+                 algorithm: str | None = None, known_samples: list[int | None] | None = None,
+                 hf_budget: int | None = None, begin_from_state: bool = True) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -92,9 +112,13 @@ class MFRLFalsify:
         self.r_max = max(i.reward_max for i in infos)
         self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
         self.m = known_threshold(s.epsilon, s.delta)
+        self.known_samples = self.thresholds(infos, known_samples)
+        if hf_budget is not None and hf_budget < 0:
+            raise ValueError(f"hf_budget must be non-negative, got {hf_budget}")
+        self.hf_budget = hf_budget
 
         # initialize: K, Q_d, change_d = false, d = 1, m_k = m_u = 0
-        self.K = KnowledgeBase(self.D, self.A, self.m)
+        self.K = KnowledgeBase(self.D, self.A, self.known_samples)
         self.in_fidelity = [True] * self.D  # per d > 0: d and d-1 in fidelity (Delta <= beta_{d-1})
         self.gap = [0.0] * self.D  # per d > 0: the last Delta measured
         self.Q = [np.full((self.K.capacity, self.A), self._unknown_fill(d)) for d in range(self.D)]
@@ -104,32 +128,57 @@ class MFRLFalsify:
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
-        self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
-                                                self.K.states, s.plausibility_samples, seed)
+        self.choose = ActionChoice(s.temperature, seed)  # greedy at temperature 0 (Alg. 1)
+        # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
+        # the simulator's own reset puts them
+        self.episodes = Episodes(simulators, seed)
+        self.begin_from_state = begin_from_state
+        self.last_seed: int | None = None  # the seed of the last search sample
+        self.plausibility: PlausibilityChecker | ReplayPlausibility = (
+            ReplayPlausibility(simulators[-1], self.names[-1], self.episodes, s.plausibility_samples, seed,
+                               may_sample=self.hf_sample_allowed)
+            if self.episodes.episodic[-1] else
+            PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
+                                s.plausibility_samples, seed,
+                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
+                                may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left))
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
 
     # -- search(s, n) -------------------------------------------------------------------
 
-    def search(self, s0: State, n: int, on_iteration: Callable[[IterationRecord], None] | None = None,
+    def search(self, s0: State, n: int | None, on_iteration: Callable[[IterationRecord], None] | None = None,
                should_stop: Callable[[], bool] | None = None) -> SearchResult:
+        """Run up to n trajectories from s0 (n None: no limit, until the HF budget is spent)."""
+        if n is None and self.hf_budget is None:
+            raise ValueError("a search without an iteration limit needs an HF budget")
         start = time.perf_counter()
         failures: dict[tuple, FailureScenario] = {}
+        paths: set[tuple] = set()  # state paths and failure states of the plausible failures
+        places: set[State] = set()
         log: list[IterationRecord] = []
         failed_iterations = 0
         first_hf: int | None = None
         first_iter: int | None = None
         first_wall: float | None = None
-        stopped = False
+        stopped_on = "iterations"
         error: str | None = None
         error_code: str | None = None
-        for i in range(1, n + 1):
+        i = 0
+        self.episodes.start_state = s0 if self.begin_from_state else None
+        while n is None or i < n:
+            if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
+                stopped_on = "hf_budget"
+                break
             if should_stop is not None and should_stop():
-                stopped = True
+                stopped_on = "signal"
                 break
             try:
-                f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+                # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
+                f = self.evaluate_state(self.episodes.start(self.d, s0))
+                self.episodes.finish()
+                i += 1
                 if f.failed:
                     failed_iterations += 1
                     key = scenario_key(f.steps)
@@ -138,26 +187,38 @@ class MFRLFalsify:
                     else:
                         # kept unchecked if the check fails (a simulator error ends the search)
                         failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
-                        bad = self.plausibility.check(f.steps)
-                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
+                        bad, cut = self.plausibility.judge(f.steps)
+                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad,
+                                                        unchecked=cut)
+                        if not bad:
+                            paths.add(path_key(f.steps))
+                            places.add(failure_state(f.steps))
                         if not bad and first_hf is None:
                             first_hf, first_iter = self.high_fidelity_samples, i
                             first_wall = time.perf_counter() - start
+            except BudgetExhausted:
+                stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
+                break
             except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
                 # A simulator died, refused or answered garbage, or planning failed: stop here.
                 if not isinstance(e, MfrlError):
                     logger.error("iteration %d failed with an internal error", i, exc_info=e)
                 error_code = errors.error_code(e)
-                error, stopped = f"{type(e).__name__} [{error_code}]: {e}", True
+                error, stopped_on = f"{type(e).__name__} [{error_code}]: {e}", "error"
                 break
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
                 failures=failed_iterations, distinct_failures=len(failures),
                 plausible_failures=sum(x.plausible for x in failures.values()),
-                fidelity=self.names[self.d], converged=f.converged, failed=f.failed)
+                fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
+                plausible_paths=len(paths), plausible_failure_states=len(places))
             log.append(record)
             if on_iteration is not None:
                 on_iteration(record)
+        try:
+            self.episodes.finish()  # (after a stop: free what a live service still holds)
+        except MfrlError:
+            pass
         # The paper filters at the end of search: re-judge against D's final knowledge.
         for fs in failures.values():
             if fs.checked and not fs.plausible:
@@ -171,8 +232,8 @@ class MFRLFalsify:
             fidelities=list(self.names), samples=self.sample_counts(),
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
             first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
-            wall_time_s=time.perf_counter() - start, stopped_early=stopped, error=error,
-            error_code=error_code)
+            wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
+            error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
 
     # -- evaluateState(s) ---------------------------------------------------------------
 
@@ -183,11 +244,16 @@ class MFRLFalsify:
         terminal = met_unknown = False
         while not terminal and len(f) < t_max:
             d = self.d
-            a = greedy(self._q(d)[si])
+            a = self.choose(self._q(d)[si])  # argmax_a Q_d(s, a); a softmax at temperature > 0
             if (d > 0 and self.change_d and self.m_u >= self.settings.m_unknown
                     and not K.known_at(d - 1, K.index(self.rho(d, s)), a)):
                 self.Q[d - 1] = self.plan(d - 1)
                 self._switch(d - 1)
+                if self.episodes.needs_replay(d - 1):  # episodic d-1: replay the trajectory there
+                    if self.settings.episodic_switch == "end":
+                        break
+                    s, si, terminal, unknown = self._replay(d - 1, f)
+                    met_unknown |= unknown
                 continue
 
             step, sn, terminal, known = self.sample_and_learn(d, s, si, a)
@@ -203,6 +269,11 @@ class MFRLFalsify:
                 self.Q[d + 1] = self.plan(d + 1)
                 self._switch(d + 1)
                 self.change_d = False
+                if self.episodes.needs_replay(d + 1):  # episodic d+1: replay the trajectory there
+                    if self.settings.episodic_switch == "end":
+                        break
+                    s, si, terminal, unknown = self._replay(d + 1, f)
+                    met_unknown |= unknown
 
         converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
@@ -215,15 +286,50 @@ class MFRLFalsify:
         Returns the step, the next state's index, whether the step was terminal, and
         whether (s, a) was known at d when met.
         """
+        known = self.K.known_at(d, si, a)
+        return self.learn(d, s, si, a, known, self.draw(d, s, a))
+
+    def learn(self, d: int, s: State, si: int, a: int, known: bool, t: Transition) -> tuple[Step, int, bool, bool]:
+        """Update K_d from the sample t of (s, a) if the pair was unknown; replan once it is known."""
         K = self.K
-        known = K.known_at(d, si, a)
-        t = self.sims[d].sample(s, a, self.search_seeds.next())
-        self.samples[d] += 1
         sn = K.index(t.next_state)
         if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed), sn, t.terminal, known
+
+    def draw(self, d: int, s: State, a: int) -> Transition:
+        """One search sample of fidelity d (a step of its episode if episodic), counted; refused
+        when it would exceed the HF budget. Its seed is ``last_seed``."""
+        self.check_budget(d)
+        self.last_seed = z = self.search_seeds.next()
+        t = self.episodes.step(d, s, a, z)
+        self.samples[d] += 1
+        return t
+
+    def check_budget(self, d: int) -> None:
+        """Raise BudgetExhausted if one more sample of fidelity d would exceed the HF budget."""
+        if d == self.D - 1 and not self.hf_sample_allowed():
+            raise BudgetExhausted
+
+    def _replay(self, d: int, f: list[Step]) -> tuple[State, int, bool, bool]:
+        """Replay the trajectory in episodic fidelity d; f becomes d's episode (learner/episodes.py)."""
+        def learn(d: int, s: State, a: int, z: int, t: Transition) -> tuple[Step, bool]:
+            self.samples[d] += 1
+            self.last_seed, si = z, self.K.index(s)
+            step, _, _, known = self.learn(d, s, si, a, self.K.known_at(d, si, a), t)
+            return step, known
+
+        f[:], s, terminal, met_unknown = self.episodes.replay(d, learn, self.check_budget)
+        return s, self.K.index(s), terminal, met_unknown
+
+    def hf_budget_left(self) -> float:
+        """How many more fidelity-D samples the HF budget allows (inf: no budget)."""
+        return float("inf") if self.hf_budget is None else self.hf_budget - self.high_fidelity_samples
+
+    def hf_sample_allowed(self) -> bool:
+        """May one more fidelity-D sample be taken within the HF budget?"""
+        return self.hf_budget is None or self.high_fidelity_samples < self.hf_budget
 
     def _switch(self, d: int) -> None:
         self.d = d
@@ -250,7 +356,8 @@ class MFRLFalsify:
         if d > 0 and self.settings.fidelity_check:
             self.gap[d] = self.fidelity_gap(model, lower)
             self.in_fidelity[d] = self.gap[d] <= self.beta[d - 1]
-        result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower)), self.Q[d])
+        result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower),
+                                                 **self.initial_model(d, model)), self.Q[d])
         self.replans += 1
         self.plan_seconds.append(time.perf_counter() - start)
         return self._padded(result.q, self._unknown_fill(d))
@@ -296,6 +403,13 @@ class MFRLFalsify:
             return np.full(lower.shape, self.v_max)
         return lower + self.beta[d - 1]
 
+    def initial_model(self, d: int, model: PlanningModel) -> dict:
+        """optimism = "model": where unknown pairs would take R_max / (1 - gamma), they take the
+        paper's initial model instead - reward R_max, uniform transitions over S-hat."""
+        if self.settings.optimism != "model" or (d > 0 and self.in_fidelity[d]):
+            return {}
+        return {"uniform": ~model.known, "uniform_reward": self.r_max}
+
     def fidelity_gap(self, model: PlanningModel, lower: np.ndarray) -> float:
         """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none).
 
@@ -315,21 +429,43 @@ class MFRLFalsify:
     # -- marginalUpdate(f) --------------------------------------------------------------
 
     def marginal_update(self, f: list[Step]) -> tuple[State, int] | None:
-        """Lower R(t) by R_inc for the step t of f with the largest marginal; replan Q_d."""
+        """Lower R(t) by R_inc for the step t of f with the largest marginal; replan Q_d.
+
+        With ``r_inc_max`` > 0 no pair's total shaping goes below -r_inc_max: a pair at its
+        bound is passed over for the next-largest marginal, and with every pair of f at its
+        bound nothing changes.
+        """
         q = self._q(self.d)
+        bound = self.settings.r_inc_max
         m_max, target = 0.0, None
         for st in f:
             si = self.K.states.get(st.state)
             m = marginal(q[si])
-            if m > m_max:
+            if m > m_max and (bound == 0 or self.K.shaping[si, st.action] > -bound):
                 m_max, target = m, (si, st.action)
         if target is None:
             return None
-        self.K.shaping[target] -= self.settings.r_inc
+        if bound == 0:
+            self.K.shaping[target] -= self.settings.r_inc
+        else:
+            self.K.shaping[target] = max(self.K.shaping[target] - self.settings.r_inc, -bound)
         self.Q[self.d] = self.plan(self.d)
         return self.K.states.states[target[0]], target[1]
 
     # -- accounting and helpers --------------------------------------------------------
+
+    def thresholds(self, infos: list, known_samples: list[int | None] | None) -> list[int]:
+        """The known threshold of each fidelity: configured, 1 if trusted deterministic, else m."""
+        given = list(known_samples) if known_samples is not None else [None] * self.D
+        if len(given) != self.D:
+            raise ValueError(f"known_samples lists {len(given)} values for {self.D} fidelities")
+        out = []
+        for k, info in zip(given, infos):
+            if k is not None and k < 1:
+                raise ValueError(f"known_samples must be at least 1, got {k}")
+            deterministic = self.settings.trust_deterministic and getattr(info, "deterministic", False)
+            out.append(k if k is not None else 1 if deterministic else self.m)
+        return out
 
     @property
     def high_fidelity_samples(self) -> int:

@@ -9,7 +9,9 @@
     mfrl/v1/learnerd/{daemon}/progress               its queue, published on every change
     mfrl/v1/alive/learnerd/{daemon}                  its liveliness token
 
-``op`` is one of ``OPERATIONS``. Every instance has keys of its own: two queryables on one
+``op`` is one of ``OPERATIONS``: ``info``, the generative ones (reset, sample,
+sample_batch) and the episodic ones (begin, step, end); a service declares all of them
+and answers those of the other kind with an ``unsupported`` error. Every instance has keys of its own: two queryables on one
 key would both receive (and both step) every query, so instances are told apart by key
 and announced by liveliness, and a client picks one explicitly.
 """
@@ -22,7 +24,9 @@ from dataclasses import dataclass
 from mfrl.protocol.errors import ConfigError
 
 PREFIX = "mfrl/v1"
-OPERATIONS: tuple[str, ...] = ("info", "reset", "sample", "sample_batch", "stats")
+GENERATIVE_OPERATIONS: tuple[str, ...] = ("reset", "sample", "sample_batch")
+EPISODIC_OPERATIONS: tuple[str, ...] = ("begin", "step", "end")
+OPERATIONS: tuple[str, ...] = ("info", *GENERATIVE_OPERATIONS, *EPISODIC_OPERATIONS, "stats")
 _FORBIDDEN = set("/*$#?")
 
 

@@ -12,7 +12,7 @@ import sys
 from typing import Any, Callable
 
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import EPISODIC, AnySimulator, EpisodicSimulator, Simulator
 
 
 def _gridworld(**options: Any) -> Simulator:
@@ -53,7 +53,7 @@ def import_spec(spec: str, what: str) -> Any:
         raise ConfigError(f"{what} {spec!r}: module {module_name!r} has no attribute {attr!r}") from e
 
 
-def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
+def load_simulator(spec: str, options: dict[str, Any] | None = None) -> AnySimulator:
     """``spec`` is a built-in name (``gridworld``, ``gym``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
@@ -73,7 +73,31 @@ def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulato
     except Exception as e:  # noqa: BLE001 - a constructor that fails on its options is a config problem
         raise ConfigError(f"simulator {spec!r} rejected its options {options}: {type(e).__name__}: {e}",
                           key="options") from e
+    if isinstance(sim, EpisodicSimulator) and _kind(sim) == EPISODIC:
+        return sim
     if not isinstance(sim, Simulator):
-        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)",
+        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed) "
+                          "(or, with info().kind == 'episodic', info(), begin(initial_state, seed), step(action, seed))",
                           key="simulator")
     return sim
+
+
+def _kind(sim: Any) -> str | None:
+    try:
+        return sim.info().kind
+    except Exception:  # noqa: BLE001 - a broken info() is reported by whoever uses it
+        return None
+
+
+def load_callable(spec: str, what: str) -> Callable[..., Any]:
+    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ConfigError(f"{what} must be MODULE:FUNCTION, got {spec!r}")
+    try:
+        fn = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"{what} {spec!r} cannot be loaded: {e}") from None
+    if not callable(fn):
+        raise ConfigError(f"{what} {spec!r} is not callable")
+    return fn

@@ -77,6 +77,7 @@ def test_submit_queue_status_result_and_the_printed_commands_work(start_service,
         same_search(json.loads((tmp_path / "second.json").read_text()), in_process(120))
         p = cli("result", "0123456789ab", "--json", str(tmp_path / "x.json"), "--connect", ep)
         assert p.returncode == EXIT_NO_DAEMON and "no campaign '0123456789ab'" in p.stderr
+        bad_input_is_answered_and_the_daemon_keeps_working(ep, first)
     finally:
         daemon.proc.send_signal(signal.SIGTERM)
         assert finish(daemon, 30) == 0, daemon.text
@@ -177,3 +178,26 @@ def test_the_status_command_a_learner_prints_works_as_printed(start_service, tmp
     finally:
         sp.proc.send_signal(signal.SIGTERM)
         finish(sp, 30)
+
+
+def bad_input_is_answered_and_the_daemon_keeps_working(ep: str, known: str) -> None:
+    from mfrl.protocol import keys
+    from mfrl.protocol.messages import (CampaignList, CampaignQuery, CampaignSubmit, ErrorReply, decode_daemon,
+                                        encode_daemon)
+    from mfrl.protocol.zenoh_config import ZenohOptions, open_session
+
+    with open_session(ZenohOptions(connect=(ep,))) as session:
+        def ask(op: str, payload: bytes):
+            replies = list(session.get(keys.daemon_key("d-test", op), payload=payload, timeout=10))
+            assert len(replies) == 1
+            r = replies[0]
+            return decode_daemon((r.ok or r.err).payload.to_bytes())
+
+        garbage = ask("submit", b"\xc1 not msgpack")
+        assert isinstance(garbage, ErrorReply) and garbage.code == "protocol"
+        wrong = ask("submit", encode_daemon(CampaignQuery(id=known)))
+        assert isinstance(wrong, ErrorReply) and "takes a campaign_submit" in wrong.message
+        typo = ask("submit", encode_daemon(CampaignSubmit(config={"fidelities": [], "iteratons": 3})))
+        assert isinstance(typo, ErrorReply) and typo.code == "config" and "iteratons" in typo.message
+        still = ask("status", encode_daemon(CampaignQuery(id=known)))
+        assert isinstance(still, CampaignList) and still.campaigns[0].state == "done"
