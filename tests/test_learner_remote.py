@@ -133,7 +133,7 @@ def wait_for_iteration(session, instance: str, n: int, sp) -> None:
 def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_session, tmp_path):
     low, high = gridworld_services(start_service)
     learner_ep, out = endpoint(free_port()), tmp_path / "survived.json"
-    sp = learner("run", str(REMOTE), "--iterations", "300", "--instance", "t-survivor", "--listen", learner_ep,
+    sp = learner("run", str(REMOTE), "--iterations", "3000", "--instance", "t-survivor", "--listen", learner_ep,
                  "--json", str(out), connect=[low.endpoint, high.endpoint])
     session = zenoh_session(learner_ep)
     wait_for_iteration(session, "t-survivor", 30, sp)
@@ -145,7 +145,7 @@ def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_ses
     assert finish(sp) == 0, sp.text
     assert "retrying" in sp.text and "answers again" in sp.text
     result = json.loads(out.read_text())
-    same_search(result, in_process(300))  # not one sample lost or changed
+    same_search(result, in_process(3000))  # not one sample lost or changed (3000: the run outlasts the crash)
     assert restarted.proc.poll() is None
 
 
@@ -180,11 +180,7 @@ def test_dead_simulator_ends_the_search_keeping_its_failures(start_service, zeno
     assert "gridworld/low" in sp.text
 
 
-def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
-    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
-    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
-    cfg = tmp_path / "corridor.toml"
-    cfg.write_text('''algorithm = "mf"
+CORRIDOR_MF = '''algorithm = "mf"
 iterations = 200
 seed = 4
 [learner]
@@ -195,7 +191,14 @@ remote = { name = "corridor", fidelity = "low" }
 [[fidelities]]
 name = "high"
 remote = { name = "corridor", fidelity = "high" }
-''')
+'''  # MF over the two fidelities of tests/foreign_sim (either kind)
+
+
+def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
+    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
+    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
+    cfg = tmp_path / "corridor.toml"
+    cfg.write_text(CORRIDOR_MF)
     out = tmp_path / "corridor.json"
     sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
     assert finish(sp) == 0, sp.text
