@@ -35,7 +35,7 @@ from typing import Any, Callable
 import zenoh
 
 from mfrl.protocol import keys
-from mfrl.protocol.client import RemoteSimulator
+from mfrl.protocol.client import RemoteSimulator, connection_hint
 from mfrl.protocol.errors import InvalidRequest, ProtocolError, SimulatorTimeout, SimulatorUnavailable
 from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import ErrorReply, StatsReply, StatsRequest, decode_reply, encode_request
@@ -142,7 +142,9 @@ class InstancePool:
                     raise SimulatorUnavailable(
                         f"simulator {self.name}/{self.fidelity}: no live instance {when} (no liveliness token on "
                         f"{keys.sim_alive_pattern(self.name, self.fidelity)} after {wait:g} s); start one with "
-                        "`mfrl-sim serve ...` and check the --connect/--listen endpoints")
+                        "`mfrl-sim serve ...` and check the --connect/--listen endpoints"
+                        + (connection_hint(self.session) or "; if it runs, the service may be refusing this learner "
+                           "(credentials, TLS, access list)"))
                 self._changed.wait(min(left, 0.1))
 
     # -- choosing an instance ----------------------------------------------------------------

@@ -41,7 +41,7 @@ def test_one_mapping_gives_every_error_its_documented_code():
         assert exits.exit_code(e) == 3, e
     assert exits.exit_code(RuntimeError("bug")) == 1
     assert exits.exit_code_of_code("config") == 2 and exits.exit_code_of_code("timeout") == 3
-    assert set(exits.EXIT_CODES) == {0, 1, 2, 3, 130, 141}
+    assert set(exits.EXIT_CODES) == {0, 1, 2, 3, 4, 5, 130, 141}  # 4, 5: `mfrl-learner result` only
 
 
 def test_simulator_error_inside_a_plausibility_check_keeps_the_failure_found():

@@ -146,7 +146,7 @@ def test_mfrl_sim_list_shows_served_calls_and_mean_latency(start_service, zenoh_
 
 
 def test_plausibility_rounds_draw_what_one_by_one_checks_draw():
-    """check() batches draws across steps; verdicts, counts and draws equal step-by-step checks."""
+    """judge() batches draws across steps; verdicts, counts and draws equal step-by-step checks."""
     steps = [Step((0, 0, 3, 0), a, HIGH.sample((0, 0, 3, 0), a, 100 + a).next_state, -1.0, "low", False)
              for a in range(5)]
     steps += [Step((0, 0, 3, 0), 2, (3, 3, 0, 0), -1.0, "low", False),  # impossible: never drawn
@@ -172,9 +172,9 @@ def test_plausibility_rounds_draw_what_one_by_one_checks_draw():
         return PlausibilityChecker(sim, "high", k.levels[0], k.states, max_samples=30, seed=4)
 
     rounds = checker(Counting())
-    bad = rounds.check(steps)
+    bad, cut = rounds.judge(steps)
     one_by_one = checker(HIGH)
-    assert bad == [i for i, st in enumerate(steps) if not one_by_one.step_plausible(st)]
+    assert not cut and bad == [i for i, st in enumerate(steps) if not one_by_one.step_plausible(st)]
     assert 5 in bad and rounds.samples == one_by_one.samples and rounds._draws == one_by_one._draws
     assert any(n > 1 for n in rounds.sim.batches)  # several pairs per round went out together
 

@@ -22,13 +22,18 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
     from mfrl.protocol.client import RemoteSimulator
     from mfrl.protocol.client import RetryingSimulator
 
+    waits = iter([ref.wait if wait is None else wait])
     if ref.instance is None:
         from mfrl.protocol.pool import InstancePool
 
-        return InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout,
-                            wait=ref.wait if wait is None else wait, retry_for=ref.retry_for, home=home)
+        pool = InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout, wait=next(waits),
+                            retry_for=ref.retry_for, home=home)
+        if not pool.info().episodic:
+            return pool
+        # an open episode lives on one instance: episodic fidelities use one at a time (and
+        # replay the episode on another when it dies)
+        pool.close()
 
-    waits = iter([ref.wait if wait is None else wait])
 
     def connect() -> Simulator:
         # The first connection waits for an instance to appear; a reconnect looks briefly

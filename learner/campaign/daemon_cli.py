@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any
 
 from mfrl.protocol import keys
-from mfrl.protocol.commands import EXIT_CANCELLED, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE
+from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE,
+                                    add_subcommand)
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
 from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
                                     ErrorReply, decode_daemon, encode_daemon)
@@ -202,7 +203,7 @@ def print_daemon_status(session: Any, timeout: float) -> int:
 
 
 def add_daemon_commands(sub: Any) -> None:
-    p = sub.add_parser("daemon", help="a long-lived learner service: queue and run submitted campaigns")
+    p = add_subcommand(sub, "daemon", "a long-lived learner service: queue and run submitted campaigns")
     p.add_argument("--db", default="learnerd.sqlite", help="the queue and results (SQLite; default learnerd.sqlite)")
     p.add_argument("--name", help="this daemon's name in Zenoh keys (default HOST-PID)")
     p.add_argument("--parallel", type=int, default=1, metavar="N", help="campaigns run at once (default 1)")
@@ -212,7 +213,7 @@ def add_daemon_commands(sub: Any) -> None:
     p.set_defaults(func=cmd_daemon)
 
     def client(name: str, help_: str, func: Any, with_id: bool = True) -> argparse.ArgumentParser:
-        c = sub.add_parser(name, help=help_)
+        c = add_subcommand(sub, name, help_)
         if with_id:
             c.add_argument("id", help="the campaign id `submit` printed")
         c.add_argument("--daemon", help="the daemon's name (default: any live daemon)")

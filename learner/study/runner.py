@@ -212,7 +212,7 @@ def campaign_for(cfg: StudyConfig, spec: TrialSpec) -> CampaignConfig:
 
 def _campaign(cfg: StudyConfig) -> CampaignConfig:
     """A campaign of the study's fidelities (to reach the simulators outside a trial)."""
-    return CampaignConfig(fidelities=cfg.fidelities, algorithm="sf", iterations=0, zenoh=cfg.zenoh)
+    return CampaignConfig(fidelities=cfg.fidelities, algorithm="sf", iterations=1, zenoh=cfg.zenoh)
 
 
 def _session(cfg: StudyConfig) -> Any:
