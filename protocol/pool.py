@@ -10,7 +10,8 @@ uses that to keep every instance busy:
   trying instances in order from ``home``: callers in different processes given different
   ``home`` values (a study's worker slots) start out on different instances;
 * an instance is *slow* when its recent latency (an exponential average of this pool's
-  calls) is more than ``slow_factor`` times the best instance's; the gap decays with time
+  calls, once it has answered ``MIN_CALLS``) is more than ``slow_factor`` times the best
+  instance's; the gap decays with time
   unused (``forget_s``), so a slow instance is skipped and retried later;
 * a *dead* instance (no reply, or no reply in time) is set aside for a back-off that
   doubles from ``backoff_s`` up to ``max_backoff_s``, and the call is repeated at once on
@@ -35,13 +36,14 @@ from typing import Any, Callable
 import zenoh
 
 from mfrl.protocol import keys
-from mfrl.protocol.client import RemoteSimulator, connection_hint
+from mfrl.protocol.client import RemoteSimulator, connection_hint, discover
 from mfrl.protocol.errors import InvalidRequest, ProtocolError, SimulatorTimeout, SimulatorUnavailable
 from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import ErrorReply, StatsReply, StatsRequest, decode_reply, encode_request
 from mfrl.protocol.simulator import SimulatorInfo, State, Transition
 
 log = logging.getLogger("mfrl.pool")
+MIN_CALLS = 3  # calls an instance must have answered before its latency can make it "slow"
 
 
 @dataclass
@@ -93,6 +95,12 @@ class InstancePool:
         self._executor: ThreadPoolExecutor | None = None
         self._subscriber = session.liveliness().declare_subscriber(
             keys.sim_alive_pattern(name, fidelity), self._on_token, history=True)
+        # the subscriber's history comes in over a while; one liveliness get has the whole list now,
+        # so the first calls already know every instance (and go to their home)
+        for ref in discover(session, name, fidelity, timeout=min(2.0, max(wait, 0.1))):
+            with self._changed:
+                self._members.setdefault(ref.instance, _Member(ref))
+                self._changed.notify_all()
         self._wait_for_member(wait, "at start")
 
     def __repr__(self) -> str:
@@ -161,9 +169,10 @@ class InstancePool:
         usable = [m for m in self._usable(now) if m.ref.instance not in exclude]
         if not usable:
             return None
-        known = [m.latency for m in usable if m.latency is not None]
+        known = [m.latency for m in usable if m.latency is not None and m.calls >= MIN_CALLS]
         best = min(known) if known else 0.0
-        fast = [m for m in usable if self._effective_latency(m, best, now) <= self.slow_factor * best + 1e-3]
+        fast = [m for m in usable if m.calls < MIN_CALLS or  # one slow first call says little
+                self._effective_latency(m, best, now) <= self.slow_factor * best + 1e-3]
         idle = [m for m in fast if m.inflight == 0]
         chosen = idle[0] if idle else min(fast or usable, key=lambda m: m.inflight)
         chosen.inflight += 1

@@ -229,3 +229,37 @@ def test_a_study_over_remote_instances_equals_the_in_process_study(start_service
                                    capture_output=True, text=True, timeout=60, cwd=REPO).stdout
     calls = [int(line.split()[4]) for line in session_stats.splitlines()[1:]]
     assert len(calls) == 2 and min(calls) > 0, session_stats  # both workers' trials used both instances
+
+
+def test_where_the_hf_budget_could_cut_a_check_it_goes_step_by_step():
+    """With a budget smaller than the check's most draws, the cut falls where step-by-step puts it."""
+    steps = [Step((0, 0, 3, 0), 2, (3, 3, 0, 0), -1.0, "low", False), Step((1, 1, 2, 2), 0, (3, 3, 0, 0), -1.0, "low",
+                                                                          False)]
+
+    class Batching:
+        batches: list[int] = []
+
+        def info(self):
+            return HIGH.info()
+
+        def sample(self, s, a, z):
+            return HIGH.sample(s, a, z)
+
+        def sample_batch(self, ss, aa, zz):
+            self.batches.append(len(ss))
+            return [HIGH.sample(s, a, z) for s, a, z in zip(ss, aa, zz)]
+
+    def checker(sim, budget: int):
+        k = KnowledgeBase(1, 5, 10)
+        c = PlausibilityChecker(sim, "high", k.levels[0], k.states, max_samples=30, seed=4,
+                                may_sample=lambda: c.samples < budget, budget_left=lambda: budget - c.samples)
+        return c
+
+    sim = Batching()
+    cut_one = checker(sim, 35)
+    assert cut_one.judge(steps) == ([0, 1], True)  # step 0 takes 30 draws (none matches), step 1 is cut at 5
+    assert sim.batches == [] and cut_one.samples == 35
+    reference = checker(HIGH, 35)
+    assert reference.judge(steps) == ([0, 1], True) and reference._draws == cut_one._draws
+    enough = checker(sim, 60)
+    assert enough.judge(steps) == ([0, 1], False) and sim.batches and enough.samples == 60  # rounds: batched
