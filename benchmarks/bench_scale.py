@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Scaling: a study against N high-fidelity service instances that cost 20 ms per sample.
 
-    python benchmarks/bench_scale.py [--instances 1,2,4,8] [--workers 8] [--trials 32] [--iterations 6]
+    python benchmarks/bench_scale.py [--instances 1,2,4,8] [--workers 8] [--trials 64] [--iterations 6]
 
 For each N, N ``mfrl-sim serve gridworld --fidelity high --delay-ms 20`` processes serve
 the high fidelity (a name of their own per N, so one N's instances never serve another's
@@ -86,7 +86,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--instances", default="1,2,4,8")
     ap.add_argument("--workers", type=int, default=8)
-    ap.add_argument("--trials", type=int, default=32)
+    ap.add_argument("--trials", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=6)
     args = ap.parse_args()
     ns = [int(x) for x in args.instances.split(",")]
