@@ -25,7 +25,7 @@ from mfrl.protocol import keys
 from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument, configure_logging,
                                     exit_code, exit_with)
 from mfrl.protocol.errors import ConfigError, MfrlError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
 PROG = "mfrl-sim"
@@ -88,6 +88,8 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fidelity", help="fidelity name in the keys; gridworld: required, low or high (it also "
                                            "selects the dynamics); --plugin: default the simulator's own; "
                                            "--gym: default 'default'")
+    parser.add_argument("--episodic", action="store_true",
+                        help="see a generative simulator (gridworld, --plugin) as an episodic one: begin/step only")
     parser.add_argument("--failure-reward", type=float, default=None,
                         help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
     g = parser.add_argument_group("gridworld (see mfrl.services.gridworld; defaults: the paper's world)")
@@ -137,8 +139,21 @@ def _given(args: argparse.Namespace, names: tuple[str, ...]) -> list[str]:
     return ["--" + n.replace("_", "-") for n in names if getattr(args, n, None) is not None]
 
 
-def build_simulator(args: argparse.Namespace) -> Simulator:
-    """The simulator the options describe; ConfigError names what is wrong."""
+def build_simulator(args: argparse.Namespace) -> AnySimulator:
+    """The simulator the options describe (seen episodic with --episodic); ConfigError names what is wrong."""
+    sim = _build_simulator(args)
+    if not getattr(args, "episodic", False):
+        return sim
+    if not args.builtin and not args.plugin:
+        raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
+    if sim.info().episodic:
+        raise ConfigError("--episodic: this simulator is episodic already")
+    from mfrl.services.episodic import EpisodicView
+
+    return EpisodicView(sim)  # type: ignore[arg-type]
+
+
+def _build_simulator(args: argparse.Namespace) -> AnySimulator:
     from mfrl.services.loader import load_simulator
 
     kinds = [k for k, v in (("gridworld", args.builtin), ("--plugin", args.plugin), ("--gym", args.gym)) if v]
@@ -193,6 +208,8 @@ def build_simulator(args: argparse.Namespace) -> Simulator:
 def cmd_serve(args: argparse.Namespace) -> int:
     from mfrl.protocol.server import SimulatorService, print_ready, run_service
 
+    from mfrl.protocol.server import EpisodeTable
+
     sim = build_simulator(args)
     if args.name is not None:
         keys.check_chunk(args.name, "--name")
@@ -201,19 +218,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.delay_ms is not None:
         if args.delay_ms < 0:
             raise ConfigError(f"--delay-ms must be non-negative, got {args.delay_ms:g}")
+        if sim.info().episodic:
+            raise ConfigError("--delay-ms applies to generative simulators (reset/sample), not episodic ones")
         from mfrl.services.costly import CostlySimulator
 
         sim = CostlySimulator(sim, args.delay_ms / 1000.0)
-    from mfrl.protocol.server import EpisodeTable
-
-    if args.episodic:
-        if not args.builtin and not args.plugin:
-            raise ConfigError("--episodic applies to gridworld and --plugin (Gymnasium environments are episodic already)")
-        from mfrl.services.episodic import EpisodicView
-
-        if sim.info().episodic:
-            raise ConfigError("--episodic: this simulator is episodic already")
-        sim = EpisodicView(sim)  # type: ignore[arg-type]
     episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
     service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
@@ -306,8 +315,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
     p.add_argument("--delay-ms", type=float, default=None, metavar="MS",
                    help="add MS milliseconds of wall time to every sample (stand in for an expensive simulator)")
-    p.add_argument("--episodic", action="store_true",
-                   help="serve a generative simulator as an episodic one (begin/step only)")
     p.add_argument("--max-episodes", type=int, default=64, metavar="N",
                    help="episodic: most open episodes at once (default 64)")
     p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
