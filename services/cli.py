@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import json
 import sys
+import time
 from typing import Any
 
 from mfrl.protocol import keys
@@ -228,24 +229,36 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
+def _live(session: Any, args: argparse.Namespace, timeout: float) -> tuple[list[Any], list[str]]:
+    """One liveliness query: the live simulator instances and learners the filters keep."""
+    sims, learners = set(), set()
+    for reply in session.liveliness().get(keys.alive_pattern(), timeout=timeout):
+        if reply.ok is None:
+            continue
+        key = str(reply.ok.key_expr)
+        sim = keys.parse_sim_alive_key(key)
+        if sim is not None and args.name in (None, sim.name) and args.fidelity in (None, sim.fidelity):
+            sims.add(sim)
+        learner = keys.parse_learner_alive_key(key)
+        if learner is not None and args.name is None and args.fidelity is None:
+            learners.add(learner)
+    return sorted(sims), sorted(learners)
+
+
 def cmd_list(args: argparse.Namespace) -> int:
     from mfrl.protocol.pool import instance_stats
 
     options = ZenohOptions.from_args(args)
+    deadline = time.monotonic() + args.timeout
     with open_session(options) as session:
-        replies = list(session.liveliness().get(keys.alive_pattern(), timeout=args.timeout))
-        sims, learners = [], []
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            key = str(reply.ok.key_expr)
-            sim = keys.parse_sim_alive_key(key)
-            if sim is not None and args.name in (None, sim.name) and args.fidelity in (None, sim.fidelity):
-                sims.append(sim)
-            learner = keys.parse_learner_alive_key(key)
-            if learner is not None and args.name is None and args.fidelity is None:
-                learners.append(learner)
-        stats = instance_stats(session, sims, timeout=args.timeout)  # served calls, mean latency
+        # Until something answers, ask again for up to --timeout: the endpoints may not be
+        # connected yet (a service started a moment ago), and then a query returns at once, empty.
+        while True:
+            sims, learners = _live(session, args, max(0.1, deadline - time.monotonic()))
+            if sims or learners or time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)
+        stats = instance_stats(session, sims, timeout=max(1.0, deadline - time.monotonic()))  # calls, latency
     rows = []
     for sim in sims:
         st = stats.get(sim)
@@ -325,7 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add_subcommand(sub, "list", "list live simulator and learner instances (exit 3 if none answers)")
     p.add_argument("--name", help="only simulators of this name")
     p.add_argument("--fidelity", help="only simulators of this fidelity")
-    p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
+    p.add_argument("--timeout", type=float, default=2.0,
+                   help="seconds to wait for a first answer (default 2); a script can wait for services with it")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_list)
 

@@ -153,8 +153,8 @@ def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
 
 
 def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig:
-    return with_overrides(cfg, seed=args.seed, iterations=args.iterations,
-                          r_inc=args.r_inc, json=args.json, hf_budget=args.hf_budget, temperature=args.temperature)
+    return with_overrides(cfg, seed=args.seed, iterations=args.iterations, r_inc=args.r_inc, json=args.json,
+                          hf_budget=args.hf_budget, temperature=args.temperature)
 
 
 def _exit_code(result: SearchResult) -> int:
@@ -234,19 +234,23 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
                  "override the config's iterations (0: no limit, needs an HF budget)",
                  "override the config's [learner] r_inc (the marginal update's R_inc)",
                  "write the result as JSON to this path (default: the config's [output] json)",
-                 "seconds to wait at start for remote simulators to appear (default: each remote's wait)"]
+                 "seconds to wait at start for remote simulators to appear (default: each remote's wait)",
+                 "override the config's [learner] temperature (softmax of the action choice; 0: the paper's "
+                 "greedy choice)"]
     else:
         waits = sorted({f.remote.wait for f in demo.fidelities if f.remote is not None})
-        helps = [f"the search's seed (default {demo.seed})", f"search iterations (default {demo.iterations})",
+        helps = [f"the search's seed (default {demo.seed})",
+                 f"search iterations (default {demo.iterations}; 0: no limit, needs an HF budget)",
                  f"the marginal update's R_inc (default {demo.learner.r_inc:g})",
                  f"write the result as JSON to this path (default {demo.output.json})",
-                 f"seconds to wait at start for the services to appear (default {', '.join(f'{w:g}' for w in waits)} s)"]
+                 f"seconds to wait at start for the services to appear (default {', '.join(f'{w:g}' for w in waits)} s)",
+                 f"softmax temperature of the action choice (default {demo.learner.temperature:g}: the paper's "
+                 "greedy choice)"]
     p.add_argument("--seed", type=int, help=helps[0])
     p.add_argument("--iterations", type=int, help=helps[1])
     p.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
                    help="stop before the highest fidelity's samples (search + plausibility checks) would exceed N")
-    p.add_argument("--temperature", type=float, help="override the softmax temperature of the action choice "
-                   "(0: the paper's greedy choice)")
+    p.add_argument("--temperature", type=float, help=helps[5])
     p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
     p.add_argument("--json", metavar="PATH", help=helps[3])
     p.add_argument("--quiet", action="store_true", help="no progress bar")
