@@ -46,6 +46,7 @@ __all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "SimInstance", "Z
            "open_session", "zenoh_config"]
 
 _NONE = zenoh.ConsolidationMode.NONE
+SILENT_RECHECK_S = 0.3  # seconds before the liveliness token is looked at again (see _no_reply)
 _SEED_MAX = 2**63 - 1
 
 
@@ -229,8 +230,13 @@ class RemoteSimulator:
 
     def _no_reply(self, op: str) -> SimulatorError:
         """Why a query got no reply: a dead instance, or a live one whose handler stayed silent."""
-        alive = any(r.ok is not None for r in
-                    self.session.liveliness().get(keys.sim_alive_key(self.ref), timeout=min(self.timeout, 1.0)))
+        def token_up() -> bool:
+            return any(r.ok is not None for r in
+                       self.session.liveliness().get(keys.sim_alive_key(self.ref), timeout=min(self.timeout, 1.0)))
+
+        # a killed instance's token can outlive its queryables by a moment: look again before
+        # calling it silent (a dead instance is retried elsewhere, a silent one is not)
+        alive = token_up() and (time.sleep(SILENT_RECHECK_S) or token_up())
         if alive:
             return SimulatorSilent(
                 f"simulator {self.ref} is alive (its liveliness token is up) but gave no reply to {op!r}: its query "
