@@ -43,6 +43,7 @@ Decisions where the paper is silent (see README, "Decisions"):
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 import warnings
 from dataclasses import dataclass
@@ -59,8 +60,11 @@ from mfrl.learner.results import (FailureScenario, IterationRecord, SearchResult
                                   scenario_key)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol import errors
 from mfrl.protocol.errors import MfrlError
 from mfrl.protocol.simulator import AnySimulator, State, Transition
+
+logger = logging.getLogger("mfrl.learner")
 
 Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
 
@@ -137,7 +141,7 @@ class MFRLFalsify:
             PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
                                 s.plausibility_samples, seed,
                                 deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
-                                may_sample=self.hf_sample_allowed))
+                                may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left))
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
@@ -160,6 +164,7 @@ class MFRLFalsify:
         first_wall: float | None = None
         stopped_on = "iterations"
         error: str | None = None
+        error_code: str | None = None
         i = 0
         self.episodes.start_state = s0 if self.begin_from_state else None
         while n is None or i < n:
@@ -173,28 +178,34 @@ class MFRLFalsify:
                 # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
                 f = self.evaluate_state(self.episodes.start(self.d, s0))
                 self.episodes.finish()
+                i += 1
+                if f.failed:
+                    failed_iterations += 1
+                    key = scenario_key(f.steps)
+                    if key in failures:
+                        failures[key].times_found += 1
+                    else:
+                        # kept unchecked if the check fails (a simulator error ends the search)
+                        failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
+                        bad, cut = self.plausibility.judge(f.steps)
+                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad,
+                                                        unchecked=cut)
+                        if not bad:
+                            paths.add(path_key(f.steps))
+                            places.add(failure_state(f.steps))
+                        if not bad and first_hf is None:
+                            first_hf, first_iter = self.high_fidelity_samples, i
+                            first_wall = time.perf_counter() - start
             except BudgetExhausted:
                 stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
                 break
-            except MfrlError as e:
-                # A simulator died, refused or answered garbage: stop, keeping what was found.
-                error, stopped_on = f"{type(e).__name__} [{e.code}]: {e}", "error"
+            except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
+                # A simulator died, refused or answered garbage, or planning failed: stop here.
+                if not isinstance(e, MfrlError):
+                    logger.error("iteration %d failed with an internal error", i, exc_info=e)
+                error_code = errors.error_code(e)
+                error, stopped_on = f"{type(e).__name__} [{error_code}]: {e}", "error"
                 break
-            i += 1
-            if f.failed:
-                failed_iterations += 1
-                key = scenario_key(f.steps)
-                if key in failures:
-                    failures[key].times_found += 1
-                else:
-                    bad, cut = self.plausibility.judge(f.steps)
-                    failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad, unchecked=cut)
-                    if not bad:
-                        paths.add(path_key(f.steps))
-                        places.add(failure_state(f.steps))
-                    if not bad and first_hf is None:
-                        first_hf, first_iter = self.high_fidelity_samples, i
-                        first_wall = time.perf_counter() - start
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
                 failures=failed_iterations, distinct_failures=len(failures),
@@ -210,7 +221,7 @@ class MFRLFalsify:
             pass
         # The paper filters at the end of search: re-judge against D's final knowledge.
         for fs in failures.values():
-            if not fs.plausible:
+            if fs.checked and not fs.plausible:
                 fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
                 fs.plausible = not fs.implausible_steps
                 if fs.plausible and first_hf is None:
@@ -222,7 +233,7 @@ class MFRLFalsify:
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
             first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
-            stopped_on=stopped_on, hf_budget=self.hf_budget)
+            error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
 
     # -- evaluateState(s) ---------------------------------------------------------------
 
@@ -311,6 +322,10 @@ class MFRLFalsify:
 
         f[:], s, terminal, met_unknown = self.episodes.replay(d, learn, self.check_budget)
         return s, self.K.index(s), terminal, met_unknown
+
+    def hf_budget_left(self) -> float:
+        """How many more fidelity-D samples the HF budget allows (inf: no budget)."""
+        return float("inf") if self.hf_budget is None else self.hf_budget - self.high_fidelity_samples
 
     def hf_sample_allowed(self) -> bool:
         """May one more fidelity-D sample be taken within the HF budget?"""

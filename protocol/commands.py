@@ -1,13 +1,17 @@
 """What the two command lines (``mfrl-sim``, ``mfrl-learner``) share: exit codes, ``--verbose``, a closed pipe.
 
-Exit codes (the README's table is this one):
+Exit codes (the README's table is this one; ``exit_code`` is the one mapping from an error):
 
-    0    done
+    0    done, or stopped by SIGINT / SIGTERM (a campaign writes what it found so far)
     1    the command ran and its answer is "no": a conformance check found problems,
-         an experiment ended with failed trials
-    2    configuration or usage: a bad option or config key, a missing optional package
-    3    unreachable: no live simulator or learner answered (``list``, ``status``,
-         ``check --remote``, a campaign's remote fidelities), or a simulator failed for good
+         an experiment ended with failed trials; or an internal error (a bug)
+    2    configuration or usage: a bad option or config key, a plug-in that cannot be imported,
+         a plug-in's or Gymnasium's options, a missing optional package (the key is named)
+    3    a simulator: no live simulator or learner answered (``list``, ``status``,
+         ``check --remote``, a campaign's remote fidelities), a refused connection, a timeout,
+         no reply, a rejected request, a simulator failure, an invalid or malformed reply
+    4    ``mfrl-learner result``: the campaign is queued or running (ask again later)
+    5    ``mfrl-learner result``: the campaign was cancelled
     130  interrupted (Ctrl-C) before the command finished (``experiment``; resumable)
     141  the reader of the output went away (``... | head``), as a shell reports SIGPIPE
 """
@@ -19,12 +23,41 @@ import os
 import sys
 from typing import Callable
 
+from mfrl.protocol.errors import ConfigError, MfrlError, error_code
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_CONFIG = 2
 EXIT_UNREACHABLE = 3
+EXIT_PENDING = 4
+EXIT_CANCELLED = 5
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
+
+EXIT_CODES: dict[int, str] = {
+    EXIT_OK: "done, or stopped by SIGINT / SIGTERM",
+    EXIT_FAILED: "the answer is no (check found problems, failed trials), or an internal error",
+    EXIT_CONFIG: "configuration, option or plug-in error (the message names the key)",
+    EXIT_UNREACHABLE: "a simulator could not be reached, refused, failed, or answered invalid data",
+    EXIT_PENDING: "result: the campaign is queued or running",
+    EXIT_CANCELLED: "result: the campaign was cancelled",
+    EXIT_INTERRUPTED: "interrupted before the command finished (resumable)",
+    EXIT_BROKEN_PIPE: "the output's reader went away",
+}
+# error codes (MfrlError.code) that are not about a simulator; every other code exits 3
+_CODE_EXITS = {ConfigError.code: EXIT_CONFIG, MfrlError.code: EXIT_FAILED}
+
+
+def exit_code_of_code(code: str | None) -> int:
+    """The exit code for an error code (None: no error); unknown codes are simulator errors."""
+    if code is None:
+        return EXIT_OK
+    return _CODE_EXITS.get(code, EXIT_UNREACHABLE)
+
+
+def exit_code(error: BaseException | None) -> int:
+    """The exit code for an error (None: success)."""
+    return EXIT_OK if error is None else exit_code_of_code(error_code(error))
 
 
 def add_verbose_argument(parser: argparse.ArgumentParser, top: bool = False) -> None:

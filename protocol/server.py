@@ -36,8 +36,8 @@ from mfrl.protocol.errors import (ConfigError, InvalidRequest, MfrlError, Protoc
                                   TooManyEpisodes, UnknownEpisode, UnsupportedOperation)
 from mfrl.protocol.messages import (BeginReply, BeginRequest, EndReply, EndRequest, InfoReply, InfoRequest,
                                     ResetReply, ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
-                                    SampleRequest, StepReply, StepRequest, decode_request, encode_reply,
-                                    error_reply)
+                                    SampleRequest, StatsReply, StatsRequest, StepReply, StepRequest, decode_request,
+                                    encode_reply, error_reply)
 from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 
@@ -45,7 +45,43 @@ log = logging.getLogger("mfrl.services")
 
 EXPECTED_REQUEST = {"info": InfoRequest, "reset": ResetRequest, "sample": SampleRequest,
                     "sample_batch": SampleBatchRequest, "begin": BeginRequest, "step": StepRequest,
-                    "end": EndRequest}
+                    "end": EndRequest, "stats": StatsRequest}
+UNCOUNTED = ("info", "stats")  # operations the served-call statistics leave out
+
+
+class RateLimitedLog:
+    """Warnings of one kind at most once per ``interval`` seconds; the next says how many were
+    suppressed, so a client sending bad queries in a loop cannot grow the log without bound."""
+
+    def __init__(self, logger: logging.Logger, interval: float = 10.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.logger, self.interval, self.clock = logger, interval, clock
+        self._last: dict[str, tuple[float, int]] = {}  # kind -> (time logged, suppressed since)
+        self._guard = threading.Lock()
+
+    def warning(self, kind: str, message: str, *args: Any) -> bool:
+        """Log ``message % args`` unless one of ``kind`` was logged within ``interval``; True if logged."""
+        now = self.clock()
+        with self._guard:
+            last, suppressed = self._last.get(kind, (None, 0))
+            if last is not None and now - last < self.interval:
+                self._last[kind] = (last, suppressed + 1)
+                return False
+            self._last[kind] = (now, 0)
+        if suppressed:
+            message += f" ({suppressed} more like it suppressed in the last {now - last:.0f} s)"
+        self.logger.warning(message, *args)
+        return True
+
+    def flush(self) -> None:
+        """Report what is still suppressed (at stop)."""
+        with self._guard:
+            pending = [(kind, n) for kind, (_, n) in self._last.items() if n]
+            self._last.clear()
+        for kind, n in pending:
+            self.logger.warning("%d more warnings of kind %s were suppressed", n, kind)
+
+
 MAX_EPISODES = 64  # open episodes per service instance
 IDLE_TIMEOUT = 300.0  # seconds after its last request that an open episode is forgotten
 MAX_EPISODE_STEPS = 100_000  # steps one episode may take
@@ -136,11 +172,33 @@ class SimulatorService:
         self._info_reply = encode_reply(InfoReply.from_info(self.info))
         self._dim = self.info.state_space.dim
         self._lock = threading.Lock()
+        self.warnings = RateLimitedLog(log)
+        self._started = time.monotonic()
+        self._stats_lock = threading.Lock()
+        self.calls = self.samples = self.errors = 0
+        self.busy_s = 0.0  # summed time from query to reply of the counted calls
 
     # -- protocol ------------------------------------------------------------------------
 
     def handle(self, op: str, payload: bytes) -> tuple[bool, bytes]:
         """Answer one request: ``(True, reply)`` or ``(False, error reply)``; never raises."""
+        if op in UNCOUNTED:
+            return self._handle(op, payload)
+        start = time.perf_counter()
+        ok, reply = self._handle(op, payload)
+        with self._stats_lock:  # (queryables of different operations may answer concurrently)
+            self.busy_s += time.perf_counter() - start
+            self.calls += 1
+            self.errors += not ok
+        return ok, reply
+
+    def stats(self) -> StatsReply:
+        """What this instance has served since it started."""
+        return StatsReply(calls=self.calls, samples=self.samples, errors=self.errors,
+                          mean_latency_ms=1000 * self.busy_s / self.calls if self.calls else 0.0,
+                          uptime_s=time.monotonic() - self._started)
+
+    def _handle(self, op: str, payload: bytes) -> tuple[bool, bytes]:
         try:
             request = decode_request(payload)
             if type(request) is not EXPECTED_REQUEST[op]:
@@ -154,6 +212,8 @@ class SimulatorService:
             match request:
                 case InfoRequest():
                     return True, self._info_reply
+                case StatsRequest():
+                    return True, encode_reply(self.stats())
                 case BeginRequest(seed=seed, initial_state=initial_state):
                     with self._lock:
                         return True, self._encode(self._begin(initial_state, seed))
@@ -173,14 +233,19 @@ class SimulatorService:
                 case SampleRequest(state=state, action=action, seed=seed):
                     with self._lock:
                         t = self.sim.sample(state, action, seed)
+                        self.samples += 1
                     return True, self._encode(self._build(SampleReply.from_transition, self._transition(t)))
                 case SampleBatchRequest():
                     with self._lock:
                         ts = [self._sample_item(i, s, a, z) for i, (s, a, z) in enumerate(request.items())]
+                        self.samples += len(ts)
                     return True, self._encode(self._build(SampleBatchReply.from_transitions, ts, self._dim))
         except Exception as e:  # noqa: BLE001 - every failure becomes an error reply
-            if not isinstance(e, MfrlError):
-                log.warning("%s: %s raised %s: %s", self.ref, op, type(e).__name__, e)
+            if isinstance(e, ProtocolError):  # a client's fault, but worth knowing about (rate-limited)
+                self.warnings.warning(f"protocol:{op}", "%s: refused a malformed %s request: %s", self.ref, op, e)
+            elif not isinstance(e, MfrlError):
+                self.warnings.warning(f"{op}:{type(e).__name__}", "%s: %s raised %s: %s", self.ref, op,
+                                      type(e).__name__, e)
             return False, error_reply(e)
         raise AssertionError("unreachable")  # pragma: no cover
 
@@ -311,6 +376,7 @@ class SimulatorService:
             token.undeclare()  # first, so no new client picks this instance while it goes
             for q in queryables:
                 q.undeclare()
+            self.warnings.flush()
 
 
 @contextmanager

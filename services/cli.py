@@ -23,8 +23,8 @@ import time
 from typing import Any
 
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand,
-                                    add_verbose_argument, configure_logging, exit_with)
+from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument, configure_logging,
+                                    exit_code, exit_with)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
@@ -216,42 +216,62 @@ def cmd_serve(args: argparse.Namespace) -> int:
         keys.check_chunk(args.name, "--name")
     if args.instance is not None:
         keys.check_chunk(args.instance, "--instance")
+    if args.delay_ms is not None:
+        if args.delay_ms < 0:
+            raise ConfigError(f"--delay-ms must be non-negative, got {args.delay_ms:g}")
+        if sim.info().episodic:
+            raise ConfigError("--delay-ms applies to generative simulators (reset/sample), not episodic ones")
+        from mfrl.services.costly import CostlySimulator
+
+        sim = CostlySimulator(sim, args.delay_ms / 1000.0)
     episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
     service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)
 
 
-def _live_rows(session: Any, args: argparse.Namespace, timeout: float) -> list[tuple[str, str, str, str]]:
-    """One liveliness query: (kind, name, fidelity, instance) of every live instance the filters keep."""
-    rows = []
+def _live(session: Any, args: argparse.Namespace, timeout: float) -> tuple[list[Any], list[str]]:
+    """One liveliness query: the live simulator instances and learners the filters keep."""
+    sims, learners = set(), set()
     for reply in session.liveliness().get(keys.alive_pattern(), timeout=timeout):
         if reply.ok is None:
             continue
         key = str(reply.ok.key_expr)
         sim = keys.parse_sim_alive_key(key)
         if sim is not None and args.name in (None, sim.name) and args.fidelity in (None, sim.fidelity):
-            rows.append(("simulator", sim.name, sim.fidelity, sim.instance))
+            sims.add(sim)
         learner = keys.parse_learner_alive_key(key)
         if learner is not None and args.name is None and args.fidelity is None:
-            rows.append(("learner", "-", "-", learner))
-    return sorted(set(rows))
+            learners.add(learner)
+    return sorted(sims), sorted(learners)
 
 
 def cmd_list(args: argparse.Namespace) -> int:
+    from mfrl.protocol.pool import instance_stats
+
     options = ZenohOptions.from_args(args)
     deadline = time.monotonic() + args.timeout
     with open_session(options) as session:
         # Until something answers, ask again for up to --timeout: the endpoints may not be
         # connected yet (a service started a moment ago), and then a query returns at once, empty.
-        while not (rows := _live_rows(session, args, max(0.1, deadline - time.monotonic()))):
-            if time.monotonic() >= deadline:
+        while True:
+            sims, learners = _live(session, args, max(0.1, deadline - time.monotonic()))
+            if sims or learners or time.monotonic() >= deadline:
                 break
             time.sleep(0.2)
+        stats = instance_stats(session, sims, timeout=max(1.0, deadline - time.monotonic()))  # calls, latency
+    rows = []
+    for sim in sims:
+        st = stats.get(sim)
+        calls, latency = ((str(st.calls), f"{st.mean_latency_ms:.2f}") if not isinstance(st, (str, type(None)))
+                          else ("-", "-"))
+        rows.append(("simulator", sim.name, sim.fidelity, sim.instance, calls, latency))
+    rows += [("learner", "-", "-", learner, "-", "-") for learner in learners]
+    rows.sort()
     if not rows:
         print(f"{PROG}: no live instances found ({describe(options)})", file=sys.stderr)
         return EXIT_UNREACHABLE
-    header = ("KIND", "NAME", "FIDELITY", "INSTANCE")
-    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
+    header = ("KIND", "NAME", "FIDELITY", "INSTANCE", "CALLS", "MEAN_MS")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(len(header))]
     for row in [header, *rows]:
         print("  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip())
     return EXIT_OK
@@ -306,6 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulator_arguments(p)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
+    p.add_argument("--delay-ms", type=float, default=None, metavar="MS",
+                   help="add MS milliseconds of wall time to every sample (stand in for an expensive simulator)")
     p.add_argument("--max-episodes", type=int, default=64, metavar="N",
                    help="episodic: most open episodes at once (default 64)")
     p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",
@@ -347,10 +369,10 @@ def _main(argv: list[str] | None) -> int:
         return args.func(args)
     except ConfigError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
-        return EXIT_CONFIG
+        return exit_code(e)
     except MfrlError as e:
         print(f"{PROG}: {e.code} error: {e}", file=sys.stderr)
-        return EXIT_UNREACHABLE
+        return exit_code(e)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,7 +9,8 @@ states and is a function of its seed; ``sample`` called after ``reset`` accepts 
 action in range, returns valid transitions, is a function of (state, action, seed) alone
 (no hidden state carried between calls, so calls may come in any order); rejects an
 out-of-range action and an invalid state with ``InvalidRequest``; a failure is terminal;
-rewards lie within the announced bounds; and a simulator whose ``info`` says
+rewards lie within the announced bounds; ``sample_batch`` (if there is one: every remote
+service has it) gives, item by item, what ``sample`` gives; and a simulator whose ``info`` says
 ``deterministic`` gives the same transition for different seeds (``DETERMINISM_SEEDS`` seeds
 per pair, on every start and its successors) - a false claim would make the learner trust
 a single sample.
@@ -18,17 +19,18 @@ An episodic simulator (``info().kind == "episodic"``) is checked through episode
 gives a valid state and is a function of its seed; the same begin seed and the same
 (action, seed) steps give the same episode, even with another episode run in between;
 every transition is valid; an out-of-range action and an invalid initial state raise
-``InvalidRequest``.
+``InvalidRequest``. What a valid transition is comes from mfrl.protocol.validation, the
+same definition the learner applies to every reply.
 """
 from __future__ import annotations
 
-import math
 import random
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from mfrl.protocol.errors import InvalidRequest
 from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition
+from mfrl.protocol.validation import transition_problems
 
 DETERMINISM_SEEDS = 8  # different seeds tried per (state, action) when info says deterministic
 
@@ -49,22 +51,7 @@ class ConformanceReport:
 
 
 def _transition_problems(info: SimulatorInfo, t: object, where: str) -> list[str]:
-    if not isinstance(t, Transition):
-        return [f"{where}: sample returned {type(t).__name__}, expected Transition"]
-    out = []
-    if not info.state_space.contains(t.next_state):
-        out.append(f"{where}: next_state {t.next_state!r} is not a valid state (tuple of ints within the state space)")
-    if not isinstance(t.reward, float) or not math.isfinite(t.reward):
-        out.append(f"{where}: reward {t.reward!r} is not a finite float")
-    elif not info.reward_min - 1e-9 <= t.reward <= info.reward_max + 1e-9:
-        out.append(f"{where}: reward {t.reward} outside the announced bounds [{info.reward_min}, {info.reward_max}]")
-    if type(t.terminal) is not bool or type(t.failure) is not bool:
-        out.append(f"{where}: terminal and failure must be bools")
-    elif t.failure and not t.terminal:
-        out.append(f"{where}: a failure must be terminal")
-    if not isinstance(t.info, dict) or not all(isinstance(k, str) for k in t.info):
-        out.append(f"{where}: info must be a dict with str keys")
-    return out
+    return [f"{where}: {p}" for p in transition_problems(info, t)]
 
 
 def _outcome(t: Transition) -> tuple:
@@ -142,6 +129,8 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
                         determinism_failed = True  # one counterexample says it; do not repeat it
                         break
 
+    _check_batch(sim, info, seed, n_starts, check, p)
+
     s0 = sim.reset(seed)
     for bad_action in (-1, info.n_actions):
         _refused(check, lambda: sim.sample(s0, bad_action, 0), f"sample accepted the out-of-range action {bad_action}",
@@ -205,3 +194,33 @@ def _check_episodes(sim: EpisodicSimulator, info: SimulatorInfo, check: Callable
     end = getattr(sim, "end", None)
     if callable(end):
         end()
+def _check_batch(sim: Simulator, info: SimulatorInfo, seed: int, n_starts: int,
+                 check: Callable[[bool, str], bool], p: list[str]) -> None:
+    """``sample_batch``, if the simulator has it, gives what ``sample`` gives, item by item, in order."""
+    batch = getattr(sim, "sample_batch", None)
+    if batch is None:
+        return
+    states = [sim.reset(seed + k) for k in range(min(n_starts, 8))]
+    states = [s for s in states if info.state_space.contains(s)]
+    items = [(s, a, 5000 + 97 * i + a) for i, s in enumerate(states) for a in range(info.n_actions)]
+    if not items:
+        return
+    try:
+        got = batch([s for s, _, _ in items], [a for _, a, _ in items], [z for _, _, z in items])
+    except Exception as e:  # noqa: BLE001 - any exception is the problem reported
+        check(False, f"sample_batch of {len(items)} items raised {type(e).__name__}: {e}")
+        return
+    if not check(isinstance(got, list) and len(got) == len(items),
+                 f"sample_batch of {len(items)} items returned {type(got).__name__} of length "
+                 f"{len(got) if hasattr(got, '__len__') else '?'}"):
+        return
+    for i, ((s, a, z), t) in enumerate(zip(items, got)):
+        problems = _transition_problems(info, t, f"sample_batch item {i} ({s}, {a}, {z})")
+        report_ok = check(not problems, "; ".join(problems))
+        if report_ok:
+            check(t == sim.sample(s, a, z), f"sample_batch item {i} differs from sample({s}, {a}, {z}) with the same seed")
+    try:
+        empty = batch([], [], [])
+        check(empty == [], f"sample_batch of no items returned {empty!r}, expected []")
+    except Exception as e:  # noqa: BLE001
+        check(False, f"sample_batch of no items raised {type(e).__name__}: {e}")

@@ -163,7 +163,7 @@ def test_list_waits_up_to_its_timeout_for_a_service_that_is_still_starting() -> 
             lister.kill()
             lister.wait()
     assert lister.returncode == EXIT_OK, err
-    assert ["simulator", "gridworld", "low", "late-riser"] in [line.split() for line in out.splitlines()]
+    assert ["simulator", "gridworld", "low", "late-riser", "0", "0.00"] in [line.split() for line in out.splitlines()]
 
 
 def test_check_remote_with_nothing_live_exits_unreachable_after_its_timeout() -> None:
