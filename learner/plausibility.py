@@ -17,6 +17,13 @@ A deterministic fidelity D (its info says so and the learner trusts it) needs on
 pair: every further draw would repeat it. Before every draw the checker asks ``may_sample``
 (the learner's HF budget); when it says no, the check raises ``BudgetExhausted`` and the
 search records the scenario as unchecked.
+
+Concurrent draws: when ``budget_left()`` covers every draw a check could take, ``judge``
+draws in rounds - each round the next draw of every (s, a) pair of the scenario still short
+of a match, all in one ``sample_batch`` where the simulator has one (a pool of remote
+instances answers it concurrently). Each pair gets exactly the draws, with exactly the
+seeds, that judging the steps one by one takes, so verdicts and counts are the same; where
+the budget could cut the check, it goes step by step, so the cut falls where it always did.
 """
 from __future__ import annotations
 
@@ -25,7 +32,7 @@ from typing import Callable
 from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, Transition
 
 
 class BudgetExhausted(Exception):
@@ -37,16 +44,26 @@ def zigzag(x: int) -> int:
     return 2 * x if x >= 0 else -2 * x - 1
 
 
+def sample_many(sim: Simulator, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
+    """Independent samples: one ``sample_batch`` call where ``sim`` has one, else one by one."""
+    batch = getattr(sim, "sample_batch", None)
+    if batch is not None and len(states) > 1:
+        return list(batch(states, actions, seeds))
+    return [sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
+
+
 class PlausibilityChecker:
     def __init__(self, sim: Simulator, fidelity: str, knowledge: Knowledge, states: StateIndex,
                  max_samples: int, seed: int, deterministic: bool = False,
-                 may_sample: Callable[[], bool] = lambda: True) -> None:
+                 may_sample: Callable[[], bool] = lambda: True,
+                 budget_left: Callable[[], float] = lambda: float("inf")) -> None:
         self.sim = sim
         self.fidelity = fidelity
         self.knowledge = knowledge
         self.states = states
         self.max_samples = 1 if deterministic else max_samples
         self.may_sample = may_sample
+        self.budget_left = budget_left
         self.seed = seed
         self.samples = 0
         self._draws: dict[tuple[State, int], list[State]] = {}
@@ -77,9 +94,39 @@ class PlausibilityChecker:
         """Indices of the implausible steps (empty: the scenario is plausible)."""
         return [i for i, step in enumerate(steps) if not self.step_plausible(step)]
 
+    def _open(self, steps: list[Step]) -> list[int]:
+        return [i for i, step in enumerate(steps) if not (step.fidelity == self.fidelity or self._observed_in_d(step))]
+
+    def _most_draws(self, steps: list[Step], open_: list[int]) -> int:
+        """The most draws judging these steps could take."""
+        pairs = {(steps[i].state, steps[i].action) for i in open_}
+        return sum(max(0, self.max_samples - len(self._draws.get(p, []))) for p in pairs)
+
+    def _in_rounds(self, steps: list[Step], open_: list[int]) -> list[int]:
+        """Judge the open steps drawing in rounds (the same draws as one by one; see the module doc)."""
+        while True:
+            wanted: dict[tuple[State, int], int] = {}  # pair -> number of its next draw
+            for i in open_:
+                step = steps[i]
+                draws = self._draws.setdefault((step.state, step.action), [])
+                if step.next_state not in draws and len(draws) < self.max_samples:
+                    wanted[(step.state, step.action)] = len(draws)
+            if not wanted:
+                break
+            pairs = list(wanted)
+            seeds = [derived_seed(self.seed, "plausibility", *[zigzag(x) for x in s], a, n)
+                     for (s, a), n in wanted.items()]
+            for pair, t in zip(pairs, sample_many(self.sim, [s for s, _ in pairs], [a for _, a in pairs], seeds)):
+                self._draws[pair].append(t.next_state)
+                self.samples += 1
+        return [i for i in open_ if steps[i].next_state not in self._draws[(steps[i].state, steps[i].action)]]
+
     def judge(self, steps: list[Step]) -> tuple[list[int], bool]:
         """Like ``check``, but a check the budget cuts ends there: (implausible or undecided
         step indices, whether the budget cut it)."""
+        open_ = self._open(steps)
+        if self._most_draws(steps, open_) <= self.budget_left():
+            return self._in_rounds(steps, open_), False
         bad: list[int] = []
         for i, step in enumerate(steps):
             try:
