@@ -91,12 +91,25 @@ def _is_docstring(node: ast.AST, parent: ast.AST | None) -> bool:
             and isinstance(parent, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)))
 
 
+def _struct_classes(tree: ast.Module) -> set[str]:
+    """Classes of the module that derive from msgspec.Struct (their annotations are checked)."""
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef) and any(
+                ast.unparse(b).endswith("Struct") or ast.unparse(b) in names for b in node.bases):
+            names.add(node.name)
+    return names
+
+
 def _sites(tree: ast.Module):
     """Every (parent, field, index, node) that may be mutated, in a fixed order."""
     out = []
+    structs = _struct_classes(tree)
 
-    def visit(node: ast.AST, in_class_body: bool = False) -> None:
+    def visit(node: ast.AST, struct_body: bool = False) -> None:
         for field, value in ast.iter_fields(node):
+            if isinstance(node, ast.AnnAssign) and field == "annotation" and not struct_body:
+                continue  # never evaluated (postponed annotations), except by msgspec
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and field in (
                     "returns", "decorator_list"):
                 continue  # annotations of signatures and decorators (dataclass flags) are left alone
@@ -113,7 +126,7 @@ def _sites(tree: ast.Module):
                 if _is_docstring(child, node) or isinstance(child, (ast.Import, ast.ImportFrom, ast.JoinedStr)):
                     continue
                 out.append((node, field, i if isinstance(value, list) else None, child))
-                visit(child)
+                visit(child, isinstance(node, ast.ClassDef) and node.name in structs and field == "body")
 
     visit(tree)
     return out
@@ -245,6 +258,7 @@ class Workspace:
 
     def __init__(self) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="mfrl-mutate-"))
+        self.proc: subprocess.Popen | None = None
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
         (self.dir / "mfrl").mkdir()
         (self.dir / "mfrl" / "__init__.py").write_text("")
@@ -263,17 +277,21 @@ class Workspace:
         cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--no-header",
                "-o", "addopts=", *[t for t in tests if (self.dir / t).exists()]]
         start = time.perf_counter()
-        proc = subprocess.Popen(cmd, cwd=self.dir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = self.proc = subprocess.Popen(cmd, cwd=self.dir, env=env, stdout=subprocess.DEVNULL,
+                                            stderr=subprocess.DEVNULL, start_new_session=True)
         try:
             rc = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
             return "timeout", time.perf_counter() - start
+        finally:
+            self.proc = None
         return ("survived" if rc == 0 else "killed"), time.perf_counter() - start
 
     def close(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
@@ -306,6 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(todo)} mutants")
         return 0
 
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # clean up the copies when stopped
     spaces = [Workspace() for _ in range(max(1, args.jobs))]
     free = list(spaces)
     lock = threading.Lock()
