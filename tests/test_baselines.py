@@ -127,3 +127,39 @@ def test_baseline_construction_errors():
     with pytest.raises(ConfigError, match="at least two fidelities"):
         parse_config({"algorithm": "unidirectional",
                       "fidelities": [{"name": "high", "simulator": "gridworld"}]})
+
+
+def test_unidirectional_traced_by_hand():
+    """Chains 0 -> 1 -> 2 -> 3 (terminal) in both fidelities, one action, m = 1.
+
+    1: low samples 0, 1, 2, all unknown when met: not converged.
+    2: low again, every pair known: converged -> plan(1), up (trajectory 2).
+    3: high samples 0, 1, 2, unknown there: not converged.
+    4: converged in the highest fidelity: the marginal update (R_inc > 0), nothing else.
+    """
+    from fakes import Chain
+
+    for r_inc in (0.0, 0.5):
+        lo, hi = Chain("lo", end=3), Chain("hi", end=3)
+        learner = UnidirectionalMF([lo, hi], None, LearnerSettings(epsilon=1.0, delta=0.5, r_inc=r_inc))
+        assert learner.seed == 0 and learner.algorithm == "unidirectional"
+        updates = []
+        learner.marginal_update = lambda f: updates.append(len(f))
+        trajectories = [learner.evaluate_state((0,)) for _ in range(4)]
+        assert [[(st.fidelity, st.state[0]) for st in t.steps] for t in trajectories] == [
+            [("lo", 0), ("lo", 1), ("lo", 2)]] * 2 + [[("hi", 0), ("hi", 1), ("hi", 2)]] * 2
+        assert [t.converged for t in trajectories] == [False, True, False, True]
+        assert learner.switch_iterations == [2] and learner.d == 1
+        assert learner.samples == [6, 6] and learner.replans == 3 + 1 + 3
+        assert updates == ([3] if r_inc > 0 else [])
+
+
+def test_random_search_names_and_never_converges():
+    from fakes import Chain
+
+    sim = Chain("hi", end=4)
+    learner = RandomSearch(sim)
+    assert learner.seed == 0 and learner.names == ["hi"] and learner.algorithm == "random"
+    assert RandomSearch(sim, "custom").names == ["custom"]
+    result = learner.search((0,), 5)
+    assert [r.converged for r in result.log] == [False] * 5 and result.samples == {"hi": 20}

@@ -4,7 +4,9 @@ Both fidelities are one-action chains (0) -> (1) -> ...; m = 1, m_known = 1,
 m_unknown = 2, at most one plausibility sample per transition. The high fidelity's pair
 (1, 0) answers from a script, one outcome per call (search and plausibility calls alike).
 """
+import platform
 from dataclasses import asdict
+from importlib import metadata
 
 import pytest
 from fakes import Chain, Scripted
@@ -13,6 +15,7 @@ from mfrl.learner.baselines import RandomSearch, UnidirectionalMF
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.results import IterationRecord
 from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol.errors import SimulatorUnavailable
 
 SETTINGS = LearnerSettings(epsilon=1.0, delta=0.5, m_known=1, m_unknown=2, plausibility_samples=1)
 LOW = {(0, 0): [(1, 0.0)], (1, 0): [(2, 10.0, "fail")]}
@@ -138,3 +141,93 @@ def test_the_search_stops_when_asked_and_reports_every_iteration():
     assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (1, 3)
     assert result.plausibility_samples == 0 and result.samples == {"only": 12}
     assert [r.converged for r in result.log] == [False, True, True, True]
+
+
+class FailsOnce(Chain):
+    """A chain whose ``n``-th sample raises SimulatorUnavailable once, then works again."""
+
+    def __init__(self, n):
+        super().__init__("only", end=3)
+        self.n, self.count = n, 0
+
+    def sample(self, state, action, seed):
+        self.count += 1
+        if self.count == self.n:
+            raise SimulatorUnavailable("simulator chain/only/x did not answer")
+        return super().sample(state, action, seed)
+
+
+def test_the_search_stops_at_the_first_simulator_error():
+    # 3 samples per trajectory: iterations 1 and 2 complete, the 8th sample (iteration 3) fails;
+    # the simulator would answer again, but the search has stopped
+    learner = MFRLFalsify([FailsOnce(8)], None, LearnerSettings(epsilon=1.0, delta=0.5), seed=0)
+    result = learner.search((0,), 10)
+    assert result.stopped_early and result.iterations == 2 and len(result.log) == 2
+    assert result.error == "SimulatorUnavailable [unavailable]: simulator chain/only/x did not answer"
+    assert result.samples == {"only": 7}
+
+
+def test_timings_are_recorded_from_the_start_of_the_search():
+    sim = Chain("only", end=3, failure_at=3)
+    result = MFRLFalsify([sim], None, LearnerSettings(epsilon=1.0, delta=0.5)).search((0,), 3)
+    assert 0.0 < result.first_failure_wall_s <= result.wall_time_s < 60.0
+    none = MFRLFalsify([Chain("only", end=3)], None, LearnerSettings(epsilon=1.0, delta=0.5)).search((0,), 3)
+    assert none.first_failure_wall_s is None and none.first_failure_iteration is None and none.failures == []
+    assert 0.0 < none.wall_time_s < 60.0 and not none.stopped_early and none.error is None
+
+
+def test_construction_checks_and_names():
+    lo, hi = Chain("lo", end=3), Chain("hi", end=3, rewards={0: [7.0]})
+    learner = MFRLFalsify([lo, hi])
+    assert (learner.algorithm, learner.seed, learner.names, learner.D, learner.A) == ("mf", 0, ["lo", "hi"], 2, 1)
+    assert learner.r_max == 7.0 and learner.v_max == pytest.approx(7.0 / 0.05)  # the largest R_max of all fidelities
+    assert learner.gap == [0.0, 0.0] and learner.in_fidelity == [True, True]
+    assert (learner.d, learner.m_k, learner.m_u, learner.change_d, learner.replans, learner.vi_unconverged) == (
+        0, 0, 0, False, 0, 0)
+    assert learner.Q[0].shape == (64, 1) and learner.K.capacity == 64 and len(learner.K.levels) == 2
+    assert MFRLFalsify([hi]).algorithm == "sf" and MFRLFalsify([lo, hi], algorithm="x").algorithm == "x"
+    assert MFRLFalsify([lo, hi], ["a", "b"]).names == ["a", "b"]
+    with pytest.raises(ValueError, match="at least one simulator"):
+        MFRLFalsify([])
+    with pytest.raises(ValueError, match=r"fidelity names must be distinct, got \['x', 'x'\]"):
+        MFRLFalsify([lo, hi], ["x", "x"])
+    with pytest.raises(ValueError, match=r"same number of actions, got \[1, 2\]"):
+        MFRLFalsify([lo, Chain("hi", end=3, n_actions=2)])
+    assert learner.is_converged([], False) is False
+
+
+def test_results_round_and_compare_without_timings():
+    from mfrl.learner.results import FailureScenario, SearchResult, Step, scenario_key, versions
+
+    step = Step((0,), 0, (1,), 0.0, "x")
+    assert step.failure is False
+    f = FailureScenario([step, Step((1,), 1, (2,), 5.0, "y", failure=True)], 3, plausible=True)
+    assert f.times_found == 1 and f.implausible_steps == [] and f.key == scenario_key(f.steps)
+    assert f.key == (((0,), 0, (1,)), ((1,), 1, (2,)))
+    r = SearchResult(algorithm="mf", iterations=1, seed=4, initial_state=(0,), fidelities=["x", "y"],
+                     samples={"x": 2, "y": 3}, plausibility_samples=4, failures=[f],
+                     first_failure_high_fidelity_samples=7, first_failure_iteration=1, log=[],
+                     first_failure_wall_s=0.000123456, wall_time_s=1.23456789)
+    assert (r.config, r.versions, r.stopped_early, r.error) == ({}, {}, False, None)
+    assert SearchResult("sf", 0, 0, (0,), ["y"], {"y": 0}, 0, [], None, None, []).wall_time_s == 0.0
+    d = r.to_dict()
+    assert (d["wall_time_s"], d["first_failure_wall_s"], d["high_fidelity_samples_total"]) == (1.2346, 0.0001, 7)
+    assert d["log"] == [] and d["initial_state"] == [0] and d["n_plausible_failures"] == 1
+    c = r.comparable()
+    assert set(d) - set(c) == {"wall_time_s", "first_failure_wall_s"} and c["samples"] == {"x": 2, "y": 3}
+    v = versions()
+    assert v["python"] == platform.python_version() and v["mfrl-falsify"] == metadata.version("mfrl-falsify")
+    assert set(v) == {"python", "platform", "mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh"}
+
+
+def test_versions_name_what_is_not_installed(monkeypatch):
+    from mfrl.learner import results
+
+    def version(dist):
+        if dist == "msgpack":
+            raise metadata.PackageNotFoundError(dist)
+        return "1.2.3"
+
+    monkeypatch.setattr(results.metadata, "version", version)
+    v = results.versions()
+    assert v["msgpack"] == "not installed" and v["numpy"] == "1.2.3"

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from mfrl.learner.knowledge import Knowledge, KnowledgeBase, known_threshold
+from mfrl.learner.knowledge import Knowledge, KnowledgeBase, StateIndex, known_threshold
 
 
 @pytest.mark.parametrize("epsilon, delta, expected", [
@@ -62,7 +62,7 @@ def test_growing_past_the_first_capacity_keeps_every_row():
     kb.levels[0].update(63, 1, 0, -2.0, False)  # the last row of the first 64
     kb.levels[1].update(0, 0, 63, 4.0, True)
     kb.shaping[63, 1] = -0.5
-    assert kb.capacity == 64
+    assert kb.capacity == 64 and len(kb.levels) == 2 and kb.levels[0].count.shape == (64, 2)
     assert kb.index((64,)) == 64 and kb.capacity == 128  # doubled once
     for k in kb.levels:
         assert k.count.shape == (128, 2) and k.reward_sum.shape == (128, 2)
@@ -71,6 +71,26 @@ def test_growing_past_the_first_capacity_keeps_every_row():
     assert kb.shaping[63, 1] == -0.5 and kb.shaping[64:].sum() == 0.0
     assert kb.levels[0].count[64:].sum() == 0
     assert kb.levels[1].t_hat(0, 0) == {(63, True): 1.0}
+
+
+def test_pairs_are_flattened_by_action_count():
+    k = Knowledge(n_actions=3, m=2)
+    k.update(2, 1, 5, 1.0, False)
+    k.update(2, 1, 6, 3.0, True)
+    k.update(1, 2, 5, 0.0, False)  # flat index 1 * 3 + 2 = 5, next to (2, 1)'s 7
+    assert k.observed(2, 1, 5) and k.observed(2, 1, 6) and not k.observed(2, 0, 5) and not k.observed(1, 1, 5)
+    assert k.observed(1, 2, 5) and not k.observed(1, 2, 6)
+    assert k.t_hat(2, 1) == {(5, False): 0.5, (6, True): 0.5} and k.t_hat(1, 2) == {(5, False): 1.0}
+    assert k.t_hat(0, 0) == {}
+    assert k.known(2, 1) and not k.known(1, 2)
+    assert k.count.shape == (64, 3) and k.out_pair.shape == (64,)
+
+
+def test_state_index_order_and_membership():
+    idx = StateIndex()
+    assert (0,) not in idx and idx.get((0,)) is None and len(idx) == 0
+    assert [idx.add(s) for s in ((5,), (3,), (5,))] == [0, 1, 0]
+    assert (5,) in idx and (4,) not in idx and idx.states == [(5,), (3,)] and len(idx) == 2
 
 
 def test_outcome_slots_grow_past_their_first_capacity():

@@ -67,6 +67,7 @@ def test_marginal_update_fires_once_per_converged_trajectory_and_never_otherwise
     assert fired == 16
     learner0, _, _ = trained(r_inc=0.0)
     assert not learner0.K.shaping.any()
+    assert learner0.replans == 6  # one plan per pair learned (3 states x 2 actions), none for updates
 
 
 def test_converged_means_every_pair_known_when_met_unless_configured_otherwise():

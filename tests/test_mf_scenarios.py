@@ -137,14 +137,15 @@ def test_rho_maps_high_states_to_the_low_states_whose_values_they_borrow():
         return (s[0] - 10,) if 10 <= s[0] < 20 else s
 
     learner = planning_learner(rho=rho)
-    r0, r10, _ = rows(learner, 0, 10, T)
+    r0, _, r10 = rows(learner, 0, T, 10)  # 10 last: its row must not be left out
     teach(learner, 0, 0, 0, T, 0.0)
     teach(learner, 0, 0, 1, T, 4.0)
     teach(learner, 0, 10, 0, T, 4.0)
     teach(learner, 0, 10, 1, T, 0.0)
     learner.Q[0] = learner.plan(0)
-    np.testing.assert_allclose(learner.Q[0][:3], [[0, 4], [4, 0], [20, 20]], atol=1e-6)
+    np.testing.assert_allclose(learner.Q[0][:3], [[0, 4], [20, 20], [4, 0]], atol=1e-6)
     q1 = learner.plan(1)
+    assert learner.gap[1] == 0.0 and learner.in_fidelity[1]  # high knows no pair
     np.testing.assert_allclose(q1[r10], [2, 6], atol=1e-6)
     np.testing.assert_allclose(q1[r0], [2, 6], atol=1e-6)
     assert greedy(q1[r10]) == 1

@@ -93,6 +93,13 @@ def test_warm_start_reaches_the_same_fixed_point_in_fewer_sweeps():
     assert warm.sweeps < cold.sweeps
 
 
+def test_an_empty_model_is_solved_at_once():
+    model = PlanningModel(0, 2, np.zeros((0, 2), bool), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int64),
+                          np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool))
+    res = value_iteration(model, None, PlannerSettings())
+    assert res.converged and res.sweeps == 1 and res.residual == 0.0 and res.q.shape == (0, 2)
+
+
 def test_marginal_is_best_minus_second_best():
     # best - second = 1, second - lowest = 3, best - lowest = 4: only the first is right
     assert marginal(np.array([1.0, 5.0, 4.0])) == pytest.approx(1.0)

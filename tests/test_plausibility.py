@@ -3,7 +3,7 @@ import numpy as np
 
 from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.mfrl import MFRLFalsify
-from mfrl.learner.plausibility import PlausibilityChecker
+from mfrl.learner.plausibility import PlausibilityChecker, zigzag
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
 from mfrl.learner.settings import LearnerSettings
@@ -58,6 +58,16 @@ def test_transition_impossible_in_high_fidelity_is_rejected():
                Step((2,), 0, (3,), 10.0, "low", failure=True)]
     assert check.check(genuine) == []
     assert check.samples == 23  # one sample per deterministic transition
+
+
+def test_zigzag_maps_ints_one_to_one_onto_non_negative_ints():
+    assert [zigzag(x) for x in (0, -1, 1, -2, 2, -3, 3)] == [0, 1, 2, 3, 4, 5, 6]
+
+
+def test_step_plausible_is_a_bool():
+    check, _ = checker(Teleport("high"), max_samples=2)
+    assert check.step_plausible(Step((0,), 1, (9,), 10.0, "low", failure=True)) is False
+    assert check.step_plausible(Step((0,), 0, (1,), 0.0, "low")) is True
 
 
 def test_steps_sampled_or_observed_in_high_fidelity_cost_no_samples():

@@ -31,6 +31,8 @@ def test_unknown_fields_are_rejected_and_settings_are_frozen():
         LearnerSettings(gama=0.9)
     with pytest.raises(msgspec.ValidationError, match="gama"):
         msgspec.convert({"gama": 0.9}, LearnerSettings)
+    with pytest.raises(TypeError):
+        LearnerSettings(0.9)  # keyword-only: a positional value cannot land in the wrong field
     with pytest.raises(AttributeError):
         LearnerSettings().gamma = 0.5  # type: ignore[misc]
 
