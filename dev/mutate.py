@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import ast
 import copy
+import json
 import os
 import re
 import shutil
@@ -254,11 +255,12 @@ def mutated_source(m: Mutant, source: str) -> str | None:
 
 
 class Workspace:
-    """A private copy of the repository laid out as the package ``mfrl`` (plus tests/)."""
+    """A private copy of the repository laid out as the package ``mfrl`` (plus tests/), and a
+    worker process serving it: it has imported pytest and numpy once, and forks a child per
+    test run, so a mutant costs a fork and its tests, not an interpreter start."""
 
     def __init__(self) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="mfrl-mutate-"))
-        self.proc: subprocess.Popen | None = None
         ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
         (self.dir / "mfrl").mkdir()
         (self.dir / "mfrl" / "__init__.py").write_text("")
@@ -266,33 +268,98 @@ class Workspace:
             shutil.copytree(ROOT / src, self.dir / dst, ignore=ignore)
         shutil.copytree(ROOT / "tests", self.dir / "tests", ignore=ignore)
         shutil.copy(ROOT / "pyproject.toml", self.dir / "pyproject.toml")
+        env = dict(os.environ, PYTHONPATH=str(self.dir), PYTHONDONTWRITEBYTECODE="1", PYTHONHASHSEED="0",
+                   OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--worker"], cwd=self.dir,
+                                     env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     start_new_session=True)
 
     def path(self, module: str) -> Path:
         top, rest = module.split("/", 1)
         return self.dir / PACKAGES[top] / rest
 
-    def run(self, tests: list[str], timeout: float) -> tuple[str, float]:
-        """'killed' / 'survived' / 'timeout' for the tests against this copy."""
-        env = dict(os.environ, PYTHONPATH=str(self.dir), PYTHONDONTWRITEBYTECODE="1", PYTHONHASHSEED="0")
-        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--no-header",
-               "-o", "addopts=", *[t for t in tests if (self.dir / t).exists()]]
-        start = time.perf_counter()
-        proc = self.proc = subprocess.Popen(cmd, cwd=self.dir, env=env, stdout=subprocess.DEVNULL,
-                                            stderr=subprocess.DEVNULL, start_new_session=True)
-        try:
-            rc = proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-            return "timeout", time.perf_counter() - start
-        finally:
-            self.proc = None
-        return ("survived" if rc == 0 else "killed"), time.perf_counter() - start
+    def run(self, args: list[str], timeout: float, trace: str = "") -> tuple[str, float]:
+        """'killed' / 'survived' / 'timeout' for pytest ``args`` against this copy."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps({"args": args, "timeout": timeout, "trace": trace}) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the mutation worker died")
+        reply = json.loads(line)
+        return reply["status"], reply["seconds"]
 
     def close(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
+        if self.proc.poll() is None:
             os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+class _LineTrace:
+    """A pytest plugin recording, per test, the lines of the core modules it executes."""
+
+    def __init__(self, files: dict[str, str]) -> None:
+        self.files = files  # absolute path in the copy -> module name
+        self.lines: dict[str, set[tuple[str, int]]] = {"<collect>": set()}
+        self.current = self.lines["<collect>"]
+
+    def _global(self, frame, event, arg):
+        module = self.files.get(frame.f_code.co_filename)
+        if module is None:
+            return None
+        self.current.add((module, frame.f_lineno))
+
+        def local(frame, event, arg):
+            self.current.add((module, frame.f_lineno))
+            return local
+        return local
+
+    def start(self) -> None:
+        sys.settrace(self._global)
+
+    def pytest_runtest_setup(self, item) -> None:
+        self.current = self.lines.setdefault(item.nodeid, set())
+
+    def pytest_runtest_teardown(self, item) -> None:
+        self.current = self.lines["<collect>"]
+
+
+def _worker() -> int:
+    """Serve test runs: one JSON request per line on stdin, one JSON reply per line on stdout."""
+    import numpy  # noqa: F401  (imported once, shared by every forked run)
+    import pytest
+    sys.path.insert(0, os.getcwd())
+    for line in sys.stdin:
+        req = json.loads(line)
+        start = time.perf_counter()
+        pid = os.fork()
+        if pid == 0:  # the child: run pytest, exit with its code
+            os.setsid()
+            signal.alarm(max(1, int(req["timeout"])))
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            plugins = []
+            if req["trace"]:
+                files = {str(Path(os.getcwd()) / PACKAGES[m.split("/", 1)[0]] / m.split("/", 1)[1]): m for m in MODULES}
+                tracer = _LineTrace(files)
+                plugins.append(tracer)
+                tracer.start()
+            code = pytest.main(["-x", "-q", "-p", "no:cacheprovider", "--no-header", "-o", "addopts=", *req["args"]],
+                               plugins=plugins)
+            if req["trace"]:
+                sys.settrace(None)
+                Path(req["trace"]).write_text(json.dumps({k: sorted(v) for k, v in tracer.lines.items()}))
+            os._exit(int(code))
+        _, status = os.waitpid(pid, 0)
+        seconds = time.perf_counter() - start
+        if os.WIFSIGNALED(status):
+            result = "timeout" if os.WTERMSIG(status) == signal.SIGALRM else "killed"
+        else:
+            result = "survived" if os.WEXITSTATUS(status) == 0 else "killed"
+        print(json.dumps({"status": result, "seconds": seconds}), flush=True)
+    return 0
 
 
 def documented() -> set[str]:
@@ -303,14 +370,31 @@ def documented() -> set[str]:
     return set(re.findall(r"`([^`]+\.py:\d+:[^`]+)`", path.read_text()))
 
 
+def _statement_lines(module: str) -> dict[int, tuple[int, int]]:
+    """For each line, the line span of the innermost statement starting or containing it."""
+    tree = ast.parse((ROOT / module).read_text())
+    spans: dict[int, tuple[int, int]] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.stmt) and not isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.If, ast.For,
+                                                                 ast.While, ast.Try, ast.With)):
+            for line in range(node.lineno, (node.end_lineno or node.lineno) + 1):
+                old = spans.get(line)
+                if old is None or old[1] - old[0] > (node.end_lineno or node.lineno) - node.lineno:
+                    spans[line] = (node.lineno, node.end_lineno or node.lineno)
+    return spans
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("modules", nargs="*", help="modules to mutate (default: every core module)")
     p.add_argument("-j", "--jobs", type=int, default=2, help="parallel workers (default 2)")
     p.add_argument("--target", type=float, default=0.9, help="kill rate each module must reach")
-    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 10x the clean run + 20)")
+    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 5x the clean run + 30)")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.worker:
+        return _worker()
     all_modules = dict(MODULES, **{k: v for k, v in OPTIONAL_MODULES.items() if (ROOT / k).exists()})
     chosen = args.modules or list(all_modules)
     unknown = [m for m in chosen if m not in all_modules]
@@ -325,36 +409,53 @@ def main(argv: list[str] | None = None) -> int:
         return 0
 
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # clean up the copies when stopped
+    started = time.perf_counter()
     spaces = [Workspace() for _ in range(max(1, args.jobs))]
     free = list(spaces)
     lock = threading.Lock()
     results: dict[Mutant, str] = {}
-    started = time.perf_counter()
     try:
-        # every module's tests must pass unmutated, and give the time budget per mutant
-        clean = 0.0
-        for module in chosen:
-            status, seconds = spaces[0].run(all_modules[module], timeout=600)
-            if status != "survived":
-                print(f"the tests of {module} fail without any mutant: fix them first", file=sys.stderr)
-                return 2
-            clean = max(clean, seconds)
-        timeout = args.timeout or 10 * clean + 20
-        print(f"{len(todo)} mutants in {len(chosen)} modules; clean run {clean:.1f} s, timeout {timeout:.0f} s, "
+        # every module's tests must pass unmutated; the same run records which lines each test runs
+        tests = sorted({t for module in chosen for t in all_modules[module] if (ROOT / t).exists()})
+        trace = spaces[0].dir / "lines.json"
+        status, clean = spaces[0].run(tests, timeout=1800, trace=str(trace))
+        if status != "survived":
+            print("the tests fail without any mutant: fix them first", file=sys.stderr)
+            return 2
+        lines = {k: {(m, n) for m, n in v} for k, v in json.loads(trace.read_text()).items()}
+        at_import = lines.pop("<collect>")
+        timeout = args.timeout or 5 * clean + 30
+        print(f"{len(todo)} mutants in {len(chosen)} modules; clean traced run {clean:.1f} s, timeout {timeout:.0f} s, "
               f"{len(spaces)} workers", flush=True)
         sources = {module: (ROOT / module).read_text() for module in chosen}
+        spans = {module: _statement_lines(module) for module in chosen}
+
+        def selected(m: Mutant) -> list[str] | None:
+            """The tests that run the mutated statement (all of the module's if it runs at import)."""
+            lo, hi = spans[m.module].get(m.line, (m.line, m.line))
+            where = {(m.module, n) for n in range(lo, hi + 1)}
+            files = [t for t in all_modules[m.module] if (ROOT / t).exists()]
+            if where & at_import:
+                return files
+            order = {f: i for i, f in enumerate(files)}
+            ids = [t for t, ls in lines.items() if where & ls and t.split("::")[0] in order]
+            return sorted(ids, key=lambda t: order[t.split("::")[0]]) or None
 
         def work(m: Mutant) -> None:
             text = mutated_source(m, sources[m.module])
             if text is None:
                 results[m] = "invalid"
                 return
+            chosen_tests = selected(m)
+            if chosen_tests is None:
+                results[m] = "survived"  # no test runs this line
+                return
             with lock:
                 ws = free.pop()
             target = ws.path(m.module)
             try:
                 target.write_text(text)
-                status, _ = ws.run(all_modules[m.module], timeout)
+                status, _ = ws.run(chosen_tests, timeout)
             finally:
                 target.write_text(sources[m.module])
                 with lock:
@@ -362,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
             results[m] = status
             with lock:
                 done = len(results)
-                if done % 25 == 0 or done == len(todo):
+                if done % 100 == 0:
                     print(f"  {done}/{len(todo)} ({time.perf_counter() - started:.0f} s)", flush=True)
 
         with ThreadPoolExecutor(len(spaces)) as pool:

@@ -37,8 +37,8 @@ def test_derived_seed_known_answers_and_errors():
     # SeedSequence ignores trailing zero words: keys of one purpose must have one length
     # (they do: plausibility keys are the state, the action and the draw number)
     assert derived_seed(0, "search", 0) == derived_seed(0, "search")
-    with pytest.raises(ValueError, match="non-negative"):
+    with pytest.raises(ValueError, match="^seeds and keys must be non-negative$"):
         derived_seed(-1, "search")
-    with pytest.raises(ValueError, match="non-negative"):
+    with pytest.raises(ValueError, match="^seeds and keys must be non-negative$"):
         derived_seed(0, "search", 3, -1)
     assert derived_seed(0, "search", 0) >= 0
