@@ -183,3 +183,51 @@ def test_distance_weight_scales_the_distance_term_and_the_bounds():
     t = g.sample((0, 0, 3, 0), STAY, 0)  # distance 4 after the SUT's move N
     assert t.reward == -10.0
     assert g.info().reward_min == -2.5 * 6 - 5.0 - 25.0 and g.info().reward_max == 50.0
+
+
+def test_parameters_defaults_and_checks():
+    from mfrl.services.gridworld import GridWorldParams
+
+    assert GridWorld().params == GridWorldParams()  # the documented defaults are the constructor's
+    assert GridWorldParams() == GridWorldParams(
+        size=4, goal=(3, 3), puddles=((1, 1), (1, 2), (2, 1), (2, 2)), puddle_success=0.2, distance_weight=1.0,
+        puddle_penalty=-5.0, goal_penalty=-25.0, failure_reward=50.0, initial_state=None, horizon=20)
+    assert GridWorld().fidelity == "high"
+    with pytest.raises(ValueError, match="size must be at least 2, got 1"):
+        GridWorld("low", size=1, goal=(0, 0), puddles=[])
+    assert GridWorld("low", size=2, goal=(1, 1), puddles=[]).info().state_space.high == (1, 1, 1, 1)
+    for bad in (-0.1, 1.1):
+        with pytest.raises(ValueError, match="puddle_success must be in"):
+            GridWorld("high", puddle_success=bad)
+    for edge in (0.0, 1.0):
+        assert GridWorld("high", puddle_success=edge).params.puddle_success == edge
+    with pytest.raises(ValueError, match=r"initial_state \(0, 0, 4, 0\) is not a state of this grid"):
+        GridWorld("low", initial_state=(0, 0, 4, 0))
+    with pytest.raises(ValueError, match="not on the"):
+        GridWorld("low", goal=(4, 0))
+    g = GridWorld("low", initial_state=(0, 0, 3, 3))
+    assert g.reset(5) == (0, 0, 3, 3) and g.reset(6) == (0, 0, 3, 3)
+    # positive penalties do not lower the announced minimum: only the distance term does
+    assert GridWorld("low", puddle_penalty=2.0, goal_penalty=3.0).info().reward_min == -6.0
+    assert GridWorld("low", failure_reward=-1.0).info().reward_max == 0.0
+
+
+def test_sut_goes_west_when_only_west_gets_closer():
+    g = GridWorld("low", goal=(0, 0), puddles=[])
+    assert g.sut_action((2, 0, 3, 3)) == W
+    assert g.sut_action((0, 2, 3, 3)) == S
+    assert g.sut_action((0, 2, 0, 1)) == STAY  # S is blocked, E and N lead away: it waits
+
+
+def test_admissible_starts_need_a_failure_within_the_horizon():
+    """2x2 grid, goal (1, 1), no puddles; SUT (0, 0), adversary (1, 0). The SUT goes N to
+    (0, 1) (E is blocked). No adversary move reaches (0, 1) at once; if it steps N onto the
+    goal (1, 1), the SUT, blocked, stays at (0, 1), and the adversary's W meets it: two steps.
+    Any other first move lets the SUT reach its goal or leaves it out of reach."""
+    state = (0, 0, 1, 0)
+    for horizon, admissible in ((1, False), (2, True), (3, True)):
+        g = GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=horizon)
+        assert g.admissible_start(state) is admissible, horizon
+    assert GridWorld("low").admissible_start((1, 1, 1, 1)) is False  # terminal: a bool all the same
+    with pytest.raises(InvalidRequest, match="no admissible initial state"):
+        GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=0).reset(0)
