@@ -54,7 +54,7 @@ MODULES: dict[str, list[str]] = {
     "learner/settings.py": ["tests/test_settings.py", *LEARNER_TESTS],
     "learner/baselines.py": ["tests/test_baselines.py", *LEARNER_TESTS],
     "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_baselines.py"],
-    "protocol/messages.py": ["tests/test_protocol.py"],
+    "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py"],
 }
 # modules that may appear later (run when present)
 OPTIONAL_MODULES: dict[str, list[str]] = {}
@@ -389,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("modules", nargs="*", help="modules to mutate (default: every core module)")
     p.add_argument("-j", "--jobs", type=int, default=2, help="parallel workers (default 2)")
     p.add_argument("--target", type=float, default=0.9, help="kill rate each module must reach")
-    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 5x the clean run + 30)")
+    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 2x the clean traced run + 20)")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -424,7 +424,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         lines = {k: {(m, n) for m, n in v} for k, v in json.loads(trace.read_text()).items()}
         at_import = lines.pop("<collect>")
-        timeout = args.timeout or 5 * clean + 30
+        timeout = args.timeout or 2 * clean + 20
         print(f"{len(todo)} mutants in {len(chosen)} modules; clean traced run {clean:.1f} s, timeout {timeout:.0f} s, "
               f"{len(spaces)} workers", flush=True)
         sources = {module: (ROOT / module).read_text() for module in chosen}
