@@ -41,23 +41,28 @@ PACKAGES = {"protocol": "mfrl/protocol", "services": "mfrl/services", "learner":
 
 LEARNER_TESTS = ["tests/test_mf_scenarios.py", "tests/test_switching.py", "tests/test_fidelity_check.py",
                  "tests/test_planner.py", "tests/test_knowledge.py", "tests/test_marginal_update.py",
-                 "tests/test_plausibility.py", "tests/test_headline.py", "tests/test_baselines.py",
-                 "tests/test_settings.py", "tests/test_search_errors.py"]
+                 "tests/test_plausibility.py", "tests/test_headline.py", "tests/test_settings.py",
+                 "tests/test_seeding.py", "tests/test_exploration.py", "tests/test_optimism.py",
+                 "tests/test_hf_budget.py", "tests/test_cross_entropy.py", "tests/test_diversity.py",
+                 "tests/test_baselines.py", "tests/test_search_errors.py", "tests/test_paper_golden.py"]
 # module -> the fast tests that exercise it (no processes), most telling first
 MODULES: dict[str, list[str]] = {
     "learner/knowledge.py": LEARNER_TESTS,
     "learner/planner.py": LEARNER_TESTS,
     "learner/mfrl.py": LEARNER_TESTS,
     "learner/plausibility.py": LEARNER_TESTS,
-    "learner/results.py": ["tests/test_headline.py", *LEARNER_TESTS],
-    "learner/seeding.py": ["tests/test_seeding.py", *LEARNER_TESTS],
-    "learner/settings.py": ["tests/test_settings.py", *LEARNER_TESTS],
-    "learner/baselines.py": ["tests/test_baselines.py", *LEARNER_TESTS],
-    "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_baselines.py"],
-    "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py"],
+    "learner/results.py": LEARNER_TESTS,
+    "learner/seeding.py": LEARNER_TESTS,
+    "learner/settings.py": LEARNER_TESTS,
+    "learner/baselines.py": LEARNER_TESTS,
+    "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_dead_end.py", "tests/test_deterministic.py",
+                              "tests/test_baselines.py", "tests/test_paper_golden.py"],
+    "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py", "tests/test_deterministic.py"],
 }
-# modules that may appear later (run when present)
-OPTIONAL_MODULES: dict[str, list[str]] = {}
+# modules run when present (added after this script was written)
+OPTIONAL_MODULES: dict[str, list[str]] = {"learner/exploration.py": LEARNER_TESTS}
+# tests left out of every run: they start processes (slow, and not what a mutant of these modules needs)
+DESELECT = "not across_the_wire"
 
 BINOP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult, ast.FloorDiv: ast.Mult,
          ast.Mod: ast.FloorDiv, ast.Pow: ast.Mult, ast.LShift: ast.RShift, ast.RShift: ast.LShift,
@@ -303,6 +308,7 @@ class _LineTrace:
         self.files = files  # absolute path in the copy -> module name
         self.lines: dict[str, set[tuple[str, int]]] = {"<collect>": set()}
         self.current = self.lines["<collect>"]
+        self.seconds: dict[str, float] = {}
 
     def _global(self, frame, event, arg):
         module = self.files.get(frame.f_code.co_filename)
@@ -324,6 +330,9 @@ class _LineTrace:
     def pytest_runtest_teardown(self, item) -> None:
         self.current = self.lines["<collect>"]
 
+    def pytest_runtest_logreport(self, report) -> None:
+        self.seconds[report.nodeid] = self.seconds.get(report.nodeid, 0.0) + report.duration
+
 
 def _worker() -> int:
     """Serve test runs: one JSON request per line on stdin, one JSON reply per line on stdout."""
@@ -342,15 +351,17 @@ def _worker() -> int:
             os.dup2(devnull, 2)
             plugins = []
             if req["trace"]:
-                files = {str(Path(os.getcwd()) / PACKAGES[m.split("/", 1)[0]] / m.split("/", 1)[1]): m for m in MODULES}
+                files = {str(Path(os.getcwd()) / PACKAGES[m.split("/", 1)[0]] / m.split("/", 1)[1]): m
+                         for m in (*MODULES, *OPTIONAL_MODULES)}
                 tracer = _LineTrace(files)
                 plugins.append(tracer)
                 tracer.start()
-            code = pytest.main(["-x", "-q", "-p", "no:cacheprovider", "--no-header", "-o", "addopts=", *req["args"]],
-                               plugins=plugins)
+            code = pytest.main(["-x", "-q", "-p", "no:cacheprovider", "--no-header", "-o", "addopts=", "-k", DESELECT,
+                                *req["args"]], plugins=plugins)
             if req["trace"]:
                 sys.settrace(None)
-                Path(req["trace"]).write_text(json.dumps({k: sorted(v) for k, v in tracer.lines.items()}))
+                Path(req["trace"]).write_text(json.dumps({"lines": {k: sorted(v) for k, v in tracer.lines.items()},
+                                                          "seconds": tracer.seconds}))
             os._exit(int(code))
         _, status = os.waitpid(pid, 0)
         seconds = time.perf_counter() - start
@@ -389,7 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("modules", nargs="*", help="modules to mutate (default: every core module)")
     p.add_argument("-j", "--jobs", type=int, default=2, help="parallel workers (default 2)")
     p.add_argument("--target", type=float, default=0.9, help="kill rate each module must reach")
-    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 2x the clean traced run + 20)")
+    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 3x its tests' traced time + 15)")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -422,11 +433,18 @@ def main(argv: list[str] | None = None) -> int:
         if status != "survived":
             print("the tests fail without any mutant: fix them first", file=sys.stderr)
             return 2
-        lines = {k: {(m, n) for m, n in v} for k, v in json.loads(trace.read_text()).items()}
+        traced = json.loads(trace.read_text())
+        lines = {k: {(m, n) for m, n in v} for k, v in traced["lines"].items()}
         at_import = lines.pop("<collect>")
-        timeout = args.timeout or 2 * clean + 20
-        print(f"{len(todo)} mutants in {len(chosen)} modules; clean traced run {clean:.1f} s, timeout {timeout:.0f} s, "
-              f"{len(spaces)} workers", flush=True)
+        seconds = traced["seconds"]  # per test, traced (slower than a plain run)
+        print(f"{len(todo)} mutants in {len(chosen)} modules; clean traced run {clean:.1f} s, {len(spaces)} workers",
+              flush=True)
+
+        def budget(tests: list[str]) -> float:
+            """Seconds a mutant's run may take: 3x what its tests took traced, plus start-up (or --timeout)."""
+            if args.timeout:
+                return args.timeout
+            return 3 * sum(t for k, t in seconds.items() if any(k == x or k.startswith(x + "::") for x in tests)) + 15
         sources = {module: (ROOT / module).read_text() for module in chosen}
         spans = {module: _statement_lines(module) for module in chosen}
 
@@ -455,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
             target = ws.path(m.module)
             try:
                 target.write_text(text)
-                status, _ = ws.run(chosen_tests, timeout)
+                status, _ = ws.run(chosen_tests, budget(chosen_tests))
             finally:
                 target.write_text(sources[m.module])
                 with lock:

@@ -230,5 +230,5 @@ def test_admissible_starts_need_a_failure_within_the_horizon():
         g = GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=horizon)
         assert g.admissible_start(state) is admissible, horizon
     assert GridWorld("low").admissible_start((1, 1, 1, 1)) is False  # terminal: a bool all the same
-    with pytest.raises(InvalidRequest, match="no admissible initial state"):
-        GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=0).reset(0)
+    with pytest.raises(ValueError, match="horizon must be at least 1, got 0"):
+        GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=0)
