@@ -63,6 +63,7 @@ MODULES: dict[str, list[str]] = {
 OPTIONAL_MODULES: dict[str, list[str]] = {"learner/exploration.py": LEARNER_TESTS}
 # tests left out of every run: they start processes (slow, and not what a mutant of these modules needs)
 DESELECT = "not across_the_wire"
+FIRST = 6  # a mutant first runs its 6 fastest tests, then (if it survives them) all its tests
 
 BINOP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult, ast.FloorDiv: ast.Mult,
          ast.Mod: ast.FloorDiv, ast.Pow: ast.Mult, ast.LShift: ast.RShift, ast.RShift: ast.LShift,
@@ -336,8 +337,11 @@ class _LineTrace:
 
 def _worker() -> int:
     """Serve test runs: one JSON request per line on stdin, one JSON reply per line on stdout."""
-    import numpy  # noqa: F401  (imported once, shared by every forked run)
+    import msgpack  # noqa: F401  (imported once, shared by every forked run; nothing of mfrl is)
+    import msgspec  # noqa: F401
+    import numpy  # noqa: F401
     import pytest
+    import zenoh  # noqa: F401  (no session is opened here: forking stays safe)
     sys.path.insert(0, os.getcwd())
     for line in sys.stdin:
         req = json.loads(line)
@@ -457,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
                 return files
             order = {f: i for i, f in enumerate(files)}
             ids = [t for t, ls in lines.items() if where & ls and t.split("::")[0] in order]
-            return sorted(ids, key=lambda t: order[t.split("::")[0]]) or None
+            return sorted(ids, key=lambda t: seconds.get(t, 0.0)) or None  # fastest first: -x stops early
 
         def work(m: Mutant) -> None:
             text = mutated_source(m, sources[m.module])
@@ -473,7 +477,10 @@ def main(argv: list[str] | None = None) -> int:
             target = ws.path(m.module)
             try:
                 target.write_text(text)
-                status, _ = ws.run(chosen_tests, budget(chosen_tests))
+                # the few fastest tests first (collecting fewer files); all of them only if it survives
+                status, _ = ws.run(chosen_tests[:FIRST], budget(chosen_tests[:FIRST]))
+                if status == "survived" and len(chosen_tests) > FIRST:
+                    status, _ = ws.run(chosen_tests, budget(chosen_tests))
             finally:
                 target.write_text(sources[m.module])
                 with lock:
