@@ -44,3 +44,11 @@ def test_betas_one_value_or_one_per_neighbouring_pair():
     assert all(type(b) is float for b in LearnerSettings(beta=[1, 2]).betas(3))
     with pytest.raises(ValueError, match="beta lists 2 values; 2 fidelities need 1"):
         LearnerSettings(beta=[1.0, 2.0]).betas(2)
+
+
+def test_the_action_choice_refuses_a_negative_temperature_itself():
+    from mfrl.learner.exploration import ActionChoice
+
+    with pytest.raises(ValueError, match="temperature must be non-negative, got -0.5"):
+        ActionChoice(-0.5, 0)
+    assert ActionChoice(0.0, 0).temperature == 0.0
