@@ -235,3 +235,19 @@ def test_versions_name_what_is_not_installed(monkeypatch):
     monkeypatch.setattr(results.metadata, "version", version)
     v = results.versions()
     assert v["msgpack"] == "not installed" and v["numpy"] == "1.2.3"
+
+
+def test_diversity_keys_and_defaults():
+    from mfrl.learner.results import FailureScenario, Step, diversity, failure_state, path_key
+
+    steps = [Step((0,), 1, (1,), 0.0, "x"), Step((1,), 0, (2,), 5.0, "x", failure=True)]
+    assert path_key(steps) == ((0,), (1,), (2,)) and failure_state(steps) == (2,)
+    other = [Step((0,), 0, (1,), 0.0, "x"), Step((1,), 1, (2,), 5.0, "x", failure=True)]  # same path, other actions
+    fs = [FailureScenario(steps, 1, plausible=True), FailureScenario(other, 2, plausible=True)]
+    assert fs[0].unchecked is False
+    expected = {"sequences": 2, "paths": 1, "failure_states": 1}
+    assert diversity(fs) == expected
+    assert diversity(f for f in fs) == expected  # a generator is read once, for all three counts
+    rec = IterationRecord(iteration=1, samples={}, plausibility_samples=0, failures=0, distinct_failures=0,
+                          plausible_failures=0, fidelity="x", converged=False, failed=False)
+    assert (rec.plausible_paths, rec.plausible_failure_states) == (0, 0)

@@ -107,3 +107,17 @@ def test_marginal_is_best_minus_second_best():
     assert marginal(np.array([-3.0, -1.0, -2.0])) == pytest.approx(1.0)
     assert marginal(np.array([4.0, 4.0])) == 0.0
     assert marginal(np.array([7.0])) == 0.0
+
+
+def test_a_uniform_mask_never_overrides_a_known_pair():
+    """S = 1, A = 2, gamma 0.5: (0, 0) known, reward 1, back to 0; (0, 1) unknown, modelled as
+    R_max = 2 plus a uniform next state. The mask also covers (0, 0), which must keep its model:
+    V = Q(0, 1) = 2 + 0.5 V -> V = 4; Q(0, 0) = 1 + 0.5 * 4 = 3."""
+    model = PlanningModel(1, 2, np.array([[True, False]]), np.array([[1.0, 0.0]]), heuristic=np.array([[0.0, 0.0]]),
+                          out_pair=np.array([0]), out_next=np.array([0]), out_prob=np.ones(1),
+                          out_terminal=np.array([False]), uniform=np.array([[True, True]]), uniform_reward=2.0)
+    res = value_iteration(model, None, PlannerSettings(gamma=0.5, tolerance=1e-12))
+    assert res.q[0] == pytest.approx([3.0, 4.0])
+    plain = PlanningModel(1, 1, np.array([[False]]), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(0, np.int64),
+                          np.zeros(0, np.int64), np.zeros(0), np.zeros(0, bool))
+    assert plain.uniform is None and plain.uniform_reward == 0.0
