@@ -251,3 +251,22 @@ def test_diversity_keys_and_defaults():
     rec = IterationRecord(iteration=1, samples={}, plausibility_samples=0, failures=0, distinct_failures=0,
                           plausible_failures=0, fidelity="x", converged=False, failed=False)
     assert (rec.plausible_paths, rec.plausible_failure_states) == (0, 0)
+
+
+def test_budget_and_known_thresholds_are_checked():
+    from mfrl.learner.knowledge import KnowledgeBase
+
+    lo, hi = Chain("lo", end=3), Chain("hi", end=3)
+    with pytest.raises(ValueError, match="hf_budget must be non-negative, got -1"):
+        MFRLFalsify([lo, hi], hf_budget=-1)
+    assert MFRLFalsify([lo, hi], hf_budget=0).search((0,), 3).iterations <= 3
+    with pytest.raises(ValueError, match="known_samples lists 1 values for 2 fidelities"):
+        MFRLFalsify([lo, hi], known_samples=[1])
+    with pytest.raises(ValueError, match="known_samples must be at least 1, got 0"):
+        MFRLFalsify([lo, hi], known_samples=[0, None])
+    learner = MFRLFalsify([lo, hi], known_samples=[3, None])
+    assert [k.m for k in learner.K.levels] == [3, learner.m]
+    with pytest.raises(ValueError, match=r"need 2 known thresholds of at least 1, got \[1\]"):
+        KnowledgeBase(2, 1, [1])
+    with pytest.raises(ValueError, match=r"need 2 known thresholds of at least 1, got \[0, 1\]"):
+        KnowledgeBase(2, 1, [0, 1])

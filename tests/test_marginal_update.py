@@ -89,3 +89,17 @@ def test_no_update_when_no_state_has_a_gap():
     learner.settings = LearnerSettings(epsilon=1.0, delta=0.5, r_inc=1.0)
     assert learner.marginal_update(traj.steps) is None
     assert not learner.K.shaping.any()
+
+
+def test_a_bounded_marginal_update_stops_at_the_bound_and_moves_on():
+    # gaps 1, 5, 2 at t = 0, 1, 2 (see REWARDS); R_inc 0.75, bound 1: (1, 0) goes to -0.75, then to
+    # -1 (not -1.5), then is passed over for the next-widest gap, (2, 0)
+    learner, _, traj = trained(r_inc=0.0)
+    learner.settings = LearnerSettings(epsilon=1.0, delta=0.5, r_inc=0.75, r_inc_max=1.0, gamma=0.9)
+    index = learner.K.states.get
+    assert learner.marginal_update(traj.steps) == ((1,), 0)
+    assert learner.K.shaping[index((1,)), 0] == -0.75
+    assert learner.marginal_update(traj.steps) == ((1,), 0)
+    assert learner.K.shaping[index((1,)), 0] == -1.0
+    assert learner.marginal_update(traj.steps) == ((2,), 0)
+    assert learner.K.shaping[index((2,)), 0] == -0.75 and learner.K.shaping.sum() == -1.75
