@@ -163,3 +163,20 @@ def test_random_search_names_and_never_converges():
     assert RandomSearch(sim, "custom").names == ["custom"]
     result = learner.search((0,), 5)
     assert [r.converged for r in result.log] == [False] * 5 and result.samples == {"hi": 20}
+
+
+def test_cross_entropy_defaults_elite_size_and_steps():
+    from fakes import Chain
+
+    from mfrl.learner.baselines import CrossEntropy
+
+    sim = Chain("hi", end=10)
+    ce = CrossEntropy(sim, settings=LearnerSettings(t_max=3, ce_population=4))
+    assert ce.seed == 0 and ce.algorithm == "cross-entropy" and ce.n_elite == 1  # ceil(0.2 * 4) = 1
+    assert CrossEntropy(sim, settings=LearnerSettings(ce_population=25)).n_elite == 5
+    result = ce.search((0,), 4)
+    assert [len(f.steps) for f in result.failures] == [] and result.samples == {"hi": 12}
+    assert [r.converged for r in result.log] == [False] * 4 and ce.generations == 1
+    # the best trajectory may be the last one of a generation
+    P = np.full((1, 2), 0.5)
+    assert CrossEntropy.elite_update(P, [(0.0, [0]), (5.0, [1])], n_elite=1, alpha=1.0).tolist() == [[0.0, 1.0]]

@@ -4,6 +4,7 @@ Both fidelities are one-action chains (0) -> (1) -> ...; m = 1, m_known = 1,
 m_unknown = 2, at most one plausibility sample per transition. The high fidelity's pair
 (1, 0) answers from a script, one outcome per call (search and plausibility calls alike).
 """
+import dataclasses
 import platform
 from dataclasses import asdict
 from importlib import metadata
@@ -270,3 +271,31 @@ def test_budget_and_known_thresholds_are_checked():
         KnowledgeBase(2, 1, [1])
     with pytest.raises(ValueError, match=r"need 2 known thresholds of at least 1, got \[0, 1\]"):
         KnowledgeBase(2, 1, [0, 1])
+
+
+class DetChain(Chain):
+    """A chain whose info declares it deterministic."""
+
+    def info(self):
+        return dataclasses.replace(super().info(), deterministic=True)
+
+
+def test_deterministic_fidelities_are_trusted_only_when_asked_and_only_their_own_claim():
+    trust = LearnerSettings(trust_deterministic=True)
+    lo_det, hi_det, lo, hi = DetChain("lo", end=3), DetChain("hi", end=3), Chain("lo", end=3), Chain("hi", end=3)
+    learner = MFRLFalsify([lo, hi_det], settings=trust)
+    assert [k.m for k in learner.K.levels] == [12, 1] and learner.plausibility.max_samples == 1
+    learner = MFRLFalsify([lo_det, hi], settings=trust)  # the lowest fidelity's claim says nothing about D
+    assert [k.m for k in learner.K.levels] == [1, 12] and learner.plausibility.max_samples == 20
+    learner = MFRLFalsify([lo_det, hi_det])  # not trusted by default: the paper's thresholds
+    assert [k.m for k in learner.K.levels] == [12, 12] and learner.plausibility.max_samples == 20
+
+
+def test_the_unconverged_warning_comes_with_the_first_such_plan():
+    import warnings
+
+    learner = MFRLFalsify([Chain("only", end=1)], None, LearnerSettings(epsilon=1.0, delta=0.5, vi_max_sweeps=1))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        learner.evaluate_state((0,))  # one step, one plan: (0) -> 1 terminal, from 20 to 0 in one sweep
+    assert learner.vi_unconverged == 1 and [w.category for w in caught] == [RuntimeWarning]

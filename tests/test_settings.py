@@ -12,6 +12,7 @@ def test_defaults_are_the_papers():
         0.95, 0.25, 0.5, 1250.0, 10, 5, 20, 0.0)
     assert (s.plausibility_samples, s.fidelity_check, s.convergence, s.vi_tolerance, s.vi_max_sweeps) == (
         20, True, "met", 1e-6, 10_000)
+    assert (s.ce_population, s.ce_elite_fraction, s.ce_smoothing, s.trust_deterministic) == (25, 0.2, 0.7, False)
     assert PlannerSettings() == PlannerSettings(gamma=0.95, tolerance=1e-6, max_sweeps=10_000)
 
 
@@ -19,6 +20,8 @@ def test_defaults_are_the_papers():
     ("gamma", 0.0, 0.01), ("gamma", 1.0, 0.99), ("epsilon", 0.0, 0.01), ("delta", 0.0, 0.01),
     ("delta", 1.0, 0.99), ("m_known", 0, 1), ("m_unknown", 0, 1), ("t_max", 0, 1), ("r_inc", -0.5, 0.0),
     ("plausibility_samples", 0, 1), ("vi_tolerance", 0.0, 1e-12), ("vi_max_sweeps", 0, 1),
+    ("ce_population", 0, 1), ("ce_elite_fraction", 0.0, 1.0), ("ce_elite_fraction", 1.5, 0.01),
+    ("ce_smoothing", 0.0, 1.0), ("ce_smoothing", 1.5, 0.01),
 ])
 def test_each_bound_is_checked_at_its_edge(field, bad, good):
     with pytest.raises(ValueError, match=rf"^{field} must be .*, got {bad}$"):
