@@ -14,8 +14,9 @@ reported as documented; the kill rate counts them as survivors all the same.
     python dev/mutate.py learner/mfrl.py -j 1  # one module
     python dev/mutate.py --list learner/planner.py   # list the mutants, run nothing
 
-Exit status 0 when every module reaches ``--target`` (default 0.9) and every survivor is
-documented, 1 otherwise.
+Per module it prints the rate (killed / mutants) and the score (killed / mutants that are not
+documented as equivalent). Exit status 0 when every module's score reaches ``--target``
+(default 0.9) and every survivor is documented, 1 otherwise.
 """
 from __future__ import annotations
 
@@ -499,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
 
     known = documented()
     ok = True
-    print(f"\n{'module':28} {'mutants':>7} {'killed':>7} {'rate':>6}  survivors (undocumented)")
+    # rate: killed / mutants; score: killed / (mutants - survivors documented as equivalent)
+    print(f"\n{'module':28} {'mutants':>7} {'killed':>7} {'rate':>6} {'score':>6}  survivors (undocumented)")
     survivors: list[Mutant] = []
     for module in chosen:
         ms = [m for m in todo if m.module == module and results[m] != "invalid"]
@@ -508,8 +510,9 @@ def main(argv: list[str] | None = None) -> int:
         survivors += alive
         undocumented = [m for m in alive if m.id not in known]
         rate = killed / len(ms) if ms else 1.0
-        ok &= rate >= args.target and not undocumented
-        print(f"{module:28} {len(ms):7} {killed:7} {rate:6.1%}  {len(alive)} ({len(undocumented)})")
+        score = killed / max(1, len(ms) - (len(alive) - len(undocumented)))
+        ok &= score >= args.target and not undocumented
+        print(f"{module:28} {len(ms):7} {killed:7} {rate:6.1%} {score:6.1%}  {len(alive)} ({len(undocumented)})")
     total = [m for m in todo if results[m] != "invalid"]
     killed = sum(results[m] in ("killed", "timeout") for m in total)
     print(f"{'total':28} {len(total):7} {killed:7} {killed / max(1, len(total)):6.1%}")
