@@ -204,8 +204,9 @@ def test_parameters_defaults_and_checks():
         assert GridWorld("high", puddle_success=edge).params.puddle_success == edge
     with pytest.raises(ValueError, match=r"initial_state \(0, 0, 4, 0\) is not a state of this grid"):
         GridWorld("low", initial_state=(0, 0, 4, 0))
-    with pytest.raises(ValueError, match="not on the"):
-        GridWorld("low", goal=(4, 0))
+    for off in ((4, 0), (0, 4)):
+        with pytest.raises(ValueError, match="not on the"):
+            GridWorld("low", goal=off)
     g = GridWorld("low", initial_state=(0, 0, 3, 3))
     assert g.reset(5) == (0, 0, 3, 3) and g.reset(6) == (0, 0, 3, 3)
     # positive penalties do not lower the announced minimum: only the distance term does
