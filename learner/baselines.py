@@ -60,7 +60,7 @@ class RandomSearch(MFRLFalsify):
         while not terminal and len(f) < self.settings.t_max:
             a = self.action_seeds.next() % self.A  # modulo bias of 2^63 mod A is negligible
             t = self.draw(0, s, a)
-            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure))
+            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure, self.last_seed))
             s, terminal = t.next_state, t.terminal
         return Trajectory(f, converged=False)
 
@@ -85,7 +85,7 @@ class CrossEntropy(RandomSearch):
         while not terminal and len(f) < self.settings.t_max:
             a = int(self._rng.choice(self.A, p=self.P[len(f)]))
             t = self.draw(0, s, a)
-            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure))
+            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure, self.last_seed))
             s, terminal = t.next_state, t.terminal
         self.generation.append((sum(st.reward for st in f), [st.action for st in f]))
         if len(self.generation) == self.population:

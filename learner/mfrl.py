@@ -36,10 +36,14 @@ Decisions where the paper is silent (see README, "Decisions"):
   per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
   model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
   held at fixed optimistic values.
+* An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
+  episode; at a switch into one in mid-trajectory the trajectory is replayed there from
+  its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
 """
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 import warnings
 from dataclasses import dataclass
@@ -47,6 +51,7 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.episodes import Episodes, ReplayPlausibility
 from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
 from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, marginal, value_iteration
@@ -55,8 +60,11 @@ from mfrl.learner.results import (FailureScenario, IterationRecord, SearchResult
                                   scenario_key)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol import errors
 from mfrl.protocol.errors import MfrlError
-from mfrl.protocol.simulator import Simulator, State, Transition
+from mfrl.protocol.simulator import AnySimulator, State, Transition
+
+logger = logging.getLogger("mfrl.learner")
 
 Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen by fidelity d-1
 
@@ -78,10 +86,10 @@ class Trajectory:
 class MFRLFalsify:
     """The learner. ``simulators`` run from the lowest fidelity to the highest (D)."""
 
-    def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
+    def __init__(self, simulators: list[AnySimulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
                  algorithm: str | None = None, known_samples: list[int | None] | None = None,
-                 hf_budget: int | None = None) -> None:
+                 hf_budget: int | None = None, begin_from_state: bool = True) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -121,10 +129,19 @@ class MFRLFalsify:
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
         self.choose = ActionChoice(s.temperature, seed)  # greedy at temperature 0 (Alg. 1)
-        self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
-                                                self.K.states, s.plausibility_samples, seed,
-                                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
-                                                may_sample=self.hf_sample_allowed)
+        # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
+        # the simulator's own reset puts them
+        self.episodes = Episodes(simulators, seed)
+        self.begin_from_state = begin_from_state
+        self.last_seed: int | None = None  # the seed of the last search sample
+        self.plausibility: PlausibilityChecker | ReplayPlausibility = (
+            ReplayPlausibility(simulators[-1], self.names[-1], self.episodes, s.plausibility_samples, seed,
+                               may_sample=self.hf_sample_allowed)
+            if self.episodes.episodic[-1] else
+            PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
+                                s.plausibility_samples, seed,
+                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
+                                may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left))
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
@@ -147,7 +164,9 @@ class MFRLFalsify:
         first_wall: float | None = None
         stopped_on = "iterations"
         error: str | None = None
+        error_code: str | None = None
         i = 0
+        self.episodes.start_state = s0 if self.begin_from_state else None
         while n is None or i < n:
             if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
                 stopped_on = "hf_budget"
@@ -156,29 +175,37 @@ class MFRLFalsify:
                 stopped_on = "signal"
                 break
             try:
-                f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+                # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
+                f = self.evaluate_state(self.episodes.start(self.d, s0))
+                self.episodes.finish()
+                i += 1
+                if f.failed:
+                    failed_iterations += 1
+                    key = scenario_key(f.steps)
+                    if key in failures:
+                        failures[key].times_found += 1
+                    else:
+                        # kept unchecked if the check fails (a simulator error ends the search)
+                        failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
+                        bad, cut = self.plausibility.judge(f.steps)
+                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad,
+                                                        unchecked=cut)
+                        if not bad:
+                            paths.add(path_key(f.steps))
+                            places.add(failure_state(f.steps))
+                        if not bad and first_hf is None:
+                            first_hf, first_iter = self.high_fidelity_samples, i
+                            first_wall = time.perf_counter() - start
             except BudgetExhausted:
                 stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
                 break
-            except MfrlError as e:
-                # A simulator died, refused or answered garbage: stop, keeping what was found.
-                error, stopped_on = f"{type(e).__name__} [{e.code}]: {e}", "error"
+            except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
+                # A simulator died, refused or answered garbage, or planning failed: stop here.
+                if not isinstance(e, MfrlError):
+                    logger.error("iteration %d failed with an internal error", i, exc_info=e)
+                error_code = errors.error_code(e)
+                error, stopped_on = f"{type(e).__name__} [{error_code}]: {e}", "error"
                 break
-            i += 1
-            if f.failed:
-                failed_iterations += 1
-                key = scenario_key(f.steps)
-                if key in failures:
-                    failures[key].times_found += 1
-                else:
-                    bad, cut = self.plausibility.judge(f.steps)
-                    failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad, unchecked=cut)
-                    if not bad:
-                        paths.add(path_key(f.steps))
-                        places.add(failure_state(f.steps))
-                    if not bad and first_hf is None:
-                        first_hf, first_iter = self.high_fidelity_samples, i
-                        first_wall = time.perf_counter() - start
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
                 failures=failed_iterations, distinct_failures=len(failures),
@@ -188,9 +215,13 @@ class MFRLFalsify:
             log.append(record)
             if on_iteration is not None:
                 on_iteration(record)
+        try:
+            self.episodes.finish()  # (after a stop: free what a live service still holds)
+        except MfrlError:
+            pass
         # The paper filters at the end of search: re-judge against D's final knowledge.
         for fs in failures.values():
-            if not fs.plausible:
+            if fs.checked and not fs.plausible:
                 fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
                 fs.plausible = not fs.implausible_steps
                 if fs.plausible and first_hf is None:
@@ -202,7 +233,7 @@ class MFRLFalsify:
             plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
             first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
-            stopped_on=stopped_on, hf_budget=self.hf_budget)
+            error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
 
     # -- evaluateState(s) ---------------------------------------------------------------
 
@@ -218,6 +249,11 @@ class MFRLFalsify:
                     and not K.known_at(d - 1, K.index(self.rho(d, s)), a)):
                 self.Q[d - 1] = self.plan(d - 1)
                 self._switch(d - 1)
+                if self.episodes.needs_replay(d - 1):  # episodic d-1: replay the trajectory there
+                    if self.settings.episodic_switch == "end" and f:  # (nothing to carry over: begin there)
+                        break
+                    s, si, terminal, unknown = self._replay(d - 1, f)
+                    met_unknown |= unknown
                 continue
 
             step, sn, terminal, known = self.sample_and_learn(d, s, si, a)
@@ -233,6 +269,11 @@ class MFRLFalsify:
                 self.Q[d + 1] = self.plan(d + 1)
                 self._switch(d + 1)
                 self.change_d = False
+                if self.episodes.needs_replay(d + 1):  # episodic d+1: replay the trajectory there
+                    if self.settings.episodic_switch == "end" and f:  # (nothing to carry over: begin there)
+                        break
+                    s, si, terminal, unknown = self._replay(d + 1, f)
+                    met_unknown |= unknown
 
         converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
@@ -245,22 +286,46 @@ class MFRLFalsify:
         Returns the step, the next state's index, whether the step was terminal, and
         whether (s, a) was known at d when met.
         """
+        known = self.K.known_at(d, si, a)
+        return self.learn(d, s, si, a, known, self.draw(d, s, a))
+
+    def learn(self, d: int, s: State, si: int, a: int, known: bool, t: Transition) -> tuple[Step, int, bool, bool]:
+        """Update K_d from the sample t of (s, a) if the pair was unknown; replan once it is known."""
         K = self.K
-        known = K.known_at(d, si, a)
-        t = self.draw(d, s, a)
         sn = K.index(t.next_state)
         if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed), sn, t.terminal, known
 
     def draw(self, d: int, s: State, a: int) -> Transition:
-        """One search sample of fidelity d, counted; refused when it would exceed the HF budget."""
-        if d == self.D - 1 and not self.hf_sample_allowed():
-            raise BudgetExhausted
-        t = self.sims[d].sample(s, a, self.search_seeds.next())
+        """One search sample of fidelity d (a step of its episode if episodic), counted; refused
+        when it would exceed the HF budget. Its seed is ``last_seed``."""
+        self.check_budget(d)
+        self.last_seed = z = self.search_seeds.next()
+        t = self.episodes.step(d, s, a, z)
         self.samples[d] += 1
         return t
+
+    def check_budget(self, d: int) -> None:
+        """Raise BudgetExhausted if one more sample of fidelity d would exceed the HF budget."""
+        if d == self.D - 1 and not self.hf_sample_allowed():
+            raise BudgetExhausted
+
+    def _replay(self, d: int, f: list[Step]) -> tuple[State, int, bool, bool]:
+        """Replay the trajectory in episodic fidelity d; f becomes d's episode (learner/episodes.py)."""
+        def learn(d: int, s: State, a: int, z: int, t: Transition) -> tuple[Step, bool]:
+            self.samples[d] += 1
+            self.last_seed, si = z, self.K.index(s)
+            step, _, _, known = self.learn(d, s, si, a, self.K.known_at(d, si, a), t)
+            return step, known
+
+        f[:], s, terminal, met_unknown = self.episodes.replay(d, learn, self.check_budget)
+        return s, self.K.index(s), terminal, met_unknown
+
+    def hf_budget_left(self) -> float:
+        """How many more fidelity-D samples the HF budget allows (inf: no budget)."""
+        return float("inf") if self.hf_budget is None else self.hf_budget - self.high_fidelity_samples
 
     def hf_sample_allowed(self) -> bool:
         """May one more fidelity-D sample be taken within the HF budget?"""

@@ -26,6 +26,7 @@ class Step:
     reward: float
     fidelity: str
     failure: bool = False
+    seed: int | None = None  # the seed the step was drawn with (replays and exported scenarios use it)
 
 
 @dataclass
@@ -37,6 +38,7 @@ class FailureScenario:
     plausible: bool
     times_found: int = 1
     implausible_steps: list[int] = field(default_factory=list)
+    checked: bool = True  # False: the search stopped (an error) while checking it; plausible unknown
     unchecked: bool = False  # the HF budget ran out during its plausibility check (steps left undecided)
 
     @property
@@ -49,11 +51,12 @@ class FailureScenario:
             "first_found_at_iteration": self.first_found_at_iteration,
             "times_found": self.times_found,
             "implausible_steps": list(self.implausible_steps),
+            "checked": self.checked,
             "unchecked": self.unchecked,
             "fidelities": sorted({s.fidelity for s in self.steps}),
             "steps": [
                 {"state": list(s.state), "action": s.action, "next_state": list(s.next_state),
-                 "reward": s.reward, "fidelity": s.fidelity}
+                 "reward": s.reward, "fidelity": s.fidelity, "seed": s.seed}
                 for s in self.steps
             ],
         }
@@ -122,7 +125,8 @@ class SearchResult:
     versions: dict[str, str] = field(default_factory=dict)
     wall_time_s: float = 0.0
     stopped_early: bool = False
-    error: str | None = None  # why the search stopped early, if a simulator failed
+    error: str | None = None  # why the search stopped early, if something failed
+    error_code: str | None = None  # that error's code (mfrl.protocol.errors; sets the exit code)
     stopped_on: str = "iterations"  # "iterations", "hf_budget", "signal" or "error"
     hf_budget: int | None = None  # the budget of fidelity-D samples (search + plausibility), if any
 
@@ -152,6 +156,7 @@ class SearchResult:
             "stopped_on": self.stopped_on,
             "hf_budget": self.hf_budget,
             "error": self.error,
+            "error_code": self.error_code,
             "wall_time_s": round(self.wall_time_s, 4),
             "config": self.config,
             "versions": self.versions,
@@ -171,7 +176,7 @@ class SearchResult:
 def versions() -> dict[str, str]:
     """Versions of everything that could change a result."""
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
-    for dist in ("mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh"):
+    for dist in ("mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh", "gymnasium", "highway-env"):
         try:
             out[dist] = metadata.version(dist)
         except metadata.PackageNotFoundError:

@@ -15,11 +15,14 @@ import msgspec
 Profile = Literal["paper", "product"]
 
 # The product defaults, where they differ from the paper's (all other keys: the paper's).
-# Evidence so far: a deterministic fidelity's pair is exactly known after one sample.
-# The exploration keys (temperature, r_inc_max) stay at the paper's values until the
-# budgeted benchmark (benchmarks/bench_budget.py) chooses them.
+# Chosen by benchmarks/select_defaults.py on the budgeted benchmark's selection seeds
+# (1000-1004, never the table's 0-9), on all four domains (README, "Product defaults versus
+# the paper's profile"): a softmax action choice at temperature 5 gave the most distinct
+# failure state paths at every budget with the first failure as early as greedy; with it,
+# m = 12 in a deterministic fidelity beat one sample (more low-fidelity variety), and
+# R_inc = 0 beat R_inc = 5 (bounded or not) and optimism "values" beat "model".
 PRODUCT: dict[str, Any] = {
-    "trust_deterministic": True,
+    "temperature": 5.0,
 }
 
 
@@ -42,6 +45,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
+    episodic_switch: Literal["replay", "end"] = "replay"  # at a switch into an episodic fidelity: replay the trajectory there, or end it
     vi_tolerance: float = 1e-6  # value iteration stops when no Q moves by more
     vi_max_sweeps: int = 10_000
     ce_population: int = 25  # cross-entropy baseline: trajectories per generation (N)

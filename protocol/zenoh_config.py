@@ -8,9 +8,11 @@ Decisions:
 * Multicast scouting is OFF unless ``--multicast-scouting IFACE`` asks for it (``lo`` keeps it
   on this host, ``auto`` lets Zenoh pick interfaces). This also overrides what a config file
   says, so a stray file never turns discovery on over a real network.
-* A peer or client listens only where ``--listen`` (or the config file) says: without
-  them it listens nowhere, instead of Zenoh's default of a random port on every
-  interface. A router keeps Zenoh's default (``tcp/[::]:7447``) unless told otherwise.
+* Secure by default: a peer or client listens only where ``--listen`` or the config file's
+  ``listen`` says; without them it listens nowhere (or on ``default_listen``, loopback
+  addresses the command chooses), instead of Zenoh's default of a random port on every
+  interface - also when a config file without ``listen`` is given. A router listens on
+  ``tcp/127.0.0.1:7447`` unless told otherwise (Zenoh's default is every interface).
 * Multicast scouting finds peers, but a peer that listens nowhere cannot be connected to.
   So with ``--multicast-scouting lo`` and nothing to listen on, a peer or client listens on a
   free port of 127.0.0.1 (the same reach as the scouting: this host). On another interface
@@ -37,6 +39,7 @@ from mfrl.protocol.errors import ConfigError
 log = logging.getLogger(__name__)
 
 MODES = ("peer", "client", "router")
+ROUTER_LISTEN = ("tcp/127.0.0.1:7447",)  # a router's default: loopback only
 LOOPBACK_ANY_PORT = "tcp/127.0.0.1:0"
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
@@ -50,6 +53,7 @@ class ZenohOptions:
     listen: tuple[str, ...] = ()
     config_file: str | None = None
     multicast_scouting: str | bool | None = None  # interface name, "auto" (or True), None/False: off
+    default_listen: tuple[str, ...] = ()  # where a peer or client listens if neither option nor file says
     extra: dict[str, Any] = field(default_factory=dict)  # more json5 paths -> values, set last
 
     @classmethod
@@ -101,14 +105,22 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         settings.append(("connect/endpoints", list(options.connect)))
     if options.listen:
         settings.append(("listen/endpoints", list(options.listen)))
-    elif not options.config_file and options.mode != "router" and "listen/endpoints" not in options.extra:
-        if options.multicast_scouting == "lo":
-            settings.append(("listen/endpoints", [LOOPBACK_ANY_PORT]))
+    elif not _file_sets_listen(conf):
+        # secure by default: nowhere (a peer, a client) or loopback only (a router), with or
+        # without a config file - only an explicit --listen or `listen` in the file goes wider
+        mode = options.mode or _file_mode(conf)
+        if mode == "router":
+            listen = list(ROUTER_LISTEN)
+        elif options.default_listen:
+            listen = list(options.default_listen)
+        elif options.multicast_scouting == "lo":
+            listen = [LOOPBACK_ANY_PORT]
         else:
             if options.multicast_scouting:
                 log.warning("multicast scouting is on but this session listens nowhere: peers that find it "
                             "cannot connect to it; give --listen ENDPOINT (an address of that interface)")
-            settings.append(("listen/endpoints", []))
+            listen = []
+        settings.append(("listen/endpoints", listen))
     if options.multicast_scouting:
         settings.append(("scouting/multicast/enabled", True))
         if isinstance(options.multicast_scouting, str) and options.multicast_scouting != "auto":
@@ -122,6 +134,19 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
         except Exception as e:  # noqa: BLE001
             raise ConfigError(f"invalid Zenoh setting {path} = {value!r}: {e}") from e
     return conf
+
+
+_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")  # Zenoh's per-mode default
+
+
+def _file_sets_listen(conf: zenoh.Config) -> bool:
+    """Whether the config file chose listen endpoints (anything but Zenoh's own default)."""
+    return conf.get_json("listen/endpoints") != _DEFAULT_LISTEN
+
+
+def _file_mode(conf: zenoh.Config) -> str:
+    mode = json.loads(conf.get_json("mode") or "null")
+    return mode if isinstance(mode, str) else "peer"
 
 
 def open_session(options: ZenohOptions) -> zenoh.Session:

@@ -12,7 +12,7 @@ import sys
 from typing import Any, Callable
 
 from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator
+from mfrl.protocol.simulator import EPISODIC, AnySimulator, EpisodicSimulator, Simulator
 
 
 def _gridworld(**options: Any) -> Simulator:
@@ -44,8 +44,8 @@ def import_spec(spec: str, what: str) -> Any:
         sys.path.insert(0, cwd)
     try:
         module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise ConfigError(f"{what} {spec!r}: cannot import module {module_name!r}: {e} "
+    except Exception as e:  # noqa: BLE001 - an import runs the module: anything can fail
+        raise ConfigError(f"{what} {spec!r}: cannot import module {module_name!r}: {type(e).__name__}: {e} "
                           f"(looked in the current folder {cwd} and the installed packages)") from e
     try:
         return getattr(module, attr)
@@ -53,19 +53,45 @@ def import_spec(spec: str, what: str) -> Any:
         raise ConfigError(f"{what} {spec!r}: module {module_name!r} has no attribute {attr!r}") from e
 
 
-def load_simulator(spec: str, options: dict[str, Any] | None = None) -> Simulator:
+def load_simulator(spec: str, options: dict[str, Any] | None = None) -> AnySimulator:
     """``spec`` is a built-in name (``gridworld``, ``gym``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
         factory = BUILTINS[spec]
     elif ":" in spec:
-        factory = import_spec(spec, "simulator plug-in")
+        try:
+            factory = import_spec(spec, "simulator plug-in")
+        except ConfigError as e:
+            raise ConfigError(str(e), key="simulator") from e
     else:
-        raise ConfigError(f"unknown simulator {spec!r}: use one of {sorted(BUILTINS)} or 'package.module:Class'")
+        raise ConfigError(f"unknown simulator {spec!r}: use one of {sorted(BUILTINS)} or 'package.module:Class'",
+                          key="simulator")
     try:
         sim = factory(**options)
-    except (TypeError, ValueError) as e:
-        raise ConfigError(f"simulator {spec!r} rejected its options {options}: {e}") from e
+    except ConfigError as e:  # the simulator's own check of its options
+        raise ConfigError(f"simulator {spec!r} rejected its options: {e}", key=e.key or "options") from e
+    except Exception as e:  # noqa: BLE001 - a constructor that fails on its options is a config problem
+        raise ConfigError(f"simulator {spec!r} rejected its options {options}: {type(e).__name__}: {e}",
+                          key="options") from e
+    if isinstance(sim, EpisodicSimulator) and _kind(sim) == EPISODIC:
+        return sim
     if not isinstance(sim, Simulator):
-        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed)")
+        raise ConfigError(f"simulator {spec!r} does not implement info(), reset(seed), sample(state, action, seed) "
+                          "(or, with info().kind == 'episodic', info(), begin(initial_state, seed), step(action, seed))",
+                          key="simulator")
     return sim
+
+
+def _kind(sim: Any) -> str | None:
+    try:
+        return sim.info().kind
+    except Exception:  # noqa: BLE001 - a broken info() is reported by whoever uses it
+        return None
+
+
+def load_callable(spec: str, what: str) -> Callable[..., Any]:
+    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
+    fn = import_spec(spec, what)
+    if not callable(fn):
+        raise ConfigError(f"{what} {spec!r} is not callable")
+    return fn

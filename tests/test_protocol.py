@@ -33,7 +33,7 @@ def test_sim_keys_follow_the_documented_scheme() -> None:
     assert keys.parse_sim_alive_key("mfrl/v1/alive/learner/x") is None
     assert keys.parse_sim_alive_key("mfrl/v1/alive/sim/a/b") is None
     with pytest.raises(ValueError, match="unknown operation"):
-        keys.sim_key(sim, "step")
+        keys.sim_key(sim, "jump")
 
 
 def test_learner_keys() -> None:
@@ -167,8 +167,8 @@ def test_missing_version_or_type_is_rejected() -> None:
         m.decode_request(msgpack.packb(_sample(v=_DROP)))
     with pytest.raises(ProtocolError, match="no field 'type'"):
         m.decode_request(msgpack.packb(_sample(type=_DROP)))
-    with pytest.raises(ProtocolError, match="unknown request type 'step'"):
-        m.decode_request(msgpack.packb(_sample(type="step")))
+    with pytest.raises(ProtocolError, match="unknown request type 'jump'"):
+        m.decode_request(msgpack.packb(_sample(type="jump")))
     with pytest.raises(ProtocolError, match="unknown request type 'sample_reply'"):
         m.decode_request(msgpack.packb(_sample(type="sample_reply")))
 
@@ -192,11 +192,11 @@ def test_a_message_must_be_a_map(obj) -> None:
 
 
 def test_oversize_payloads_are_rejected_unread() -> None:
-    with pytest.raises(ProtocolError, match="exceeds the maximum of 16777216 bytes"):
+    with pytest.raises(ProtocolError, match="exceeds the limit MAX_PAYLOAD_BYTES = 16777216 bytes"):
         m.decode_request(b"\x00" * (m.MAX_PAYLOAD_BYTES + 1))
     big = m.SampleReply(next_state=(1,), reward=0.0, terminal=False, failure=False,
                         info={"blob": b"x" * m.MAX_PAYLOAD_BYTES})
-    with pytest.raises(ProtocolError, match="exceeds the maximum"):
+    with pytest.raises(ProtocolError, match="exceeds the limit MAX_PAYLOAD_BYTES"):
         m.encode_reply(big)
 
 
@@ -410,11 +410,8 @@ def test_peers_listen_only_where_told() -> None:
     assert _get(zenoh_config(_parse("--connect", "tcp/127.0.0.1:7447")), "listen/endpoints") == []
     assert _get(zenoh_config(_parse("--mode", "client")), "listen/endpoints") == []
     router = _get(zenoh_config(_parse("--mode", "router")), "listen/endpoints")
-    # a router keeps Zenoh's own default (listening on 7447), which an empty list would not
-    default = zenoh.Config()
-    default.insert_json5("mode", '"router"')
-    assert router == json.loads(default.get_json("listen/endpoints"))
-    assert any(":7447" in e for e in router["router"])
+    # a router listens on Zenoh's port 7447, but on loopback only (Zenoh's default is every interface)
+    assert router == ["tcp/127.0.0.1:7447"]
 
 
 def test_command_line_overrides_the_config_file(tmp_path) -> None:

@@ -7,20 +7,33 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
+from mfrl.learner.campaign.config import CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
-from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.errors import ConfigError, MfrlError, error_code
+from mfrl.protocol.simulator import Simulator, State, is_episodic
+from mfrl.protocol.validation import ValidatedSimulator
 from mfrl.services.loader import import_spec, load_simulator
 
 
-def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
-    """A proxy to a live instance of ``ref`` that survives the instance's crash (see resilience)."""
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:
+    """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
+    names through a proxy that survives its crash. ``home``: the pool's first choice of instance."""
     from mfrl.protocol.client import RemoteSimulator
     from mfrl.protocol.client import RetryingSimulator
 
     waits = iter([ref.wait if wait is None else wait])
+    if ref.instance is None:
+        from mfrl.protocol.pool import InstancePool
+
+        pool = InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout, wait=next(waits),
+                            retry_for=ref.retry_for, home=home)
+        if not pool.info().episodic:
+            return pool
+        # an open episode lives on one instance: episodic fidelities use one at a time (and
+        # replay the episode on another when it dies)
+        pool.close()
+
 
     def connect() -> Simulator:
         # The first connection waits for an instance to appear; a reconnect looks briefly
@@ -31,18 +44,42 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) ->
     return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
 
 
-def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None) -> list[Simulator]:
-    """One simulator per configured fidelity, lowest first (remote ones need ``session``)."""
+def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
+                     home: int = 0) -> list[Simulator]:
+    """One simulator per configured fidelity, lowest first (remote ones need ``session``), each
+    wrapped so that a result that breaks its own ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
-    for fid in cfg.fidelities:
+    for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
-                raise ConfigError(f"fidelity {fid.name!r} is remote: a Zenoh session is needed")
-            sims.append(remote_simulator(session, fid.remote, wait))
+                raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
+            sim = remote_simulator(session, fid.remote, wait, home)
         else:
             assert fid.simulator is not None
-            sims.append(load_simulator(fid.simulator, fid.options))
+            try:
+                sim = load_simulator(fid.simulator, fid.options)
+            except ConfigError as e:
+                key = f"fidelities[{i}].{e.key or 'simulator'}"
+                raise ConfigError(f"{key} (fidelity {fid.name!r}): {e}", key=key) from e
+        # every result is checked against the simulator's info before the learner sees it
+        sims.append(ValidatedSimulator(sim))
     return sims
+
+
+def close_simulators(sims: list[Simulator]) -> None:
+    """Release what remote simulators hold on their session (local ones hold nothing)."""
+    for sim in sims:
+        close = getattr(sim, "close", None)
+        if close is not None:
+            close()
+
+
+def session_options(z: ZenohConfig) -> Any:
+    """The ``ZenohOptions`` of a config's [zenoh] table (a session that listens nowhere unless told)."""
+    from mfrl.protocol.zenoh_config import ZenohOptions
+
+    return ZenohOptions(mode=z.mode, connect=tuple(z.connect), listen=tuple(z.listen), config_file=z.config_file,
+                        multicast_scouting=z.multicast_scouting)
 
 
 def load_rho(spec: str | None) -> Rho:
@@ -65,7 +102,14 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
         return state
     from mfrl.learner.seeding import derived_seed
 
-    return tuple(sims[-1].reset(derived_seed(cfg.seed, "reset")))
+    z, hf = derived_seed(cfg.seed, "reset"), sims[-1]
+    if is_episodic(hf):  # where the highest fidelity's reset puts an episode (every episode begins alike)
+        state = tuple(hf.begin(None, z))  # type: ignore[union-attr]
+        end = getattr(hf, "end", None)
+        if callable(end):
+            end()
+        return state
+    return tuple(hf.reset(z))  # type: ignore[union-attr]
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
@@ -74,20 +118,48 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     if cfg.algorithm in ("random", "cross-entropy", "unidirectional"):
         from mfrl.learner.baselines import make_baseline
 
-        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
-                             known_samples=known, hf_budget=cfg.hf_budget)
+        learner = make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
+                                known_samples=known, hf_budget=cfg.hf_budget)
+        learner.begin_from_state = cfg.initial_state is not None
+        return learner
     if cfg.algorithm == "sf":
         sims, names, known = sims[-1:], names[-1:], known[-1:]
-    return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
-                       known_samples=known, hf_budget=cfg.hf_budget)
+    try:
+        return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
+                           known_samples=known, hf_budget=cfg.hf_budget, begin_from_state=cfg.initial_state is not None)
+    except ValueError as e:  # settings that fit no simulator (beta of the wrong length, unlike actions)
+        raise ConfigError(f"learner: {e}", key="learner") from e
+
+
+def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
+    """The result of a campaign that failed before its search began: no failures, the error."""
+    names = [f.name for f in cfg.fidelities]
+    if cfg.algorithm in ("sf", "random"):
+        names = names[-1:]
+    code = error_code(error)
+    return SearchResult(
+        algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
+        fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
+        first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
+        config=cfg.to_dict(), versions=versions(), stopped_early=True,
+        error=f"{type(error).__name__} [{code}]: {error}", error_code=code, stopped_on="error", hf_budget=cfg.hf_budget)
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
                  on_iteration: Callable[[IterationRecord], None] | None = None,
                  should_stop: Callable[[], bool] | None = None) -> SearchResult:
-    """Run cfg's search on ``sims``; the result records the config and versions."""
-    s0 = initial_state(cfg, sims)
-    learner = make_learner(cfg, sims)
+    """Run cfg's search on ``sims``; the result records the config and versions.
+
+    A simulator error before the search (the handshake, reset) gives a result holding only
+    that error (a ConfigError is raised); errors during the search keep what was found.
+    """
+    try:
+        s0 = initial_state(cfg, sims)
+        learner = make_learner(cfg, sims)
+    except ConfigError:
+        raise
+    except MfrlError as e:
+        return failed_result(cfg, e)
     result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop)
     result.config = cfg.to_dict()
     result.versions = versions()

@@ -9,19 +9,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import traceback
 from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
-from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.campaign.build import build_simulators, failed_result, run_campaign
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
-from mfrl.learner.campaign.embedded import LocalGridWorld
+from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
 from mfrl.learner.results import SearchResult, diversity
+from mfrl.learner.campaign.daemon_cli import add_daemon_commands, print_daemon_status
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
-                                    configure_logging, exit_with)
+from mfrl.protocol.commands import (EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
+                                    configure_logging, exit_code, exit_code_of_code, exit_with)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 from mfrl.protocol.server import stop_on_signals
@@ -81,12 +83,21 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
     cli = ZenohOptions.from_args(args)
     listen = cli.listen or tuple(z.listen)
     config_file = cli.config_file or z.config_file
-    extra = {}
-    if not listen and not config_file:
-        extra["listen/endpoints"] = ["tcp/127.0.0.1:0"]  # reachable from this host only, any free port
+    # without --listen or a `listen` in the Zenoh config file: this host only, a free port we can print
     return ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect), listen=listen,
                         config_file=config_file, multicast_scouting=cli.multicast_scouting or z.multicast_scouting,
-                        extra=extra)
+                        default_listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
+
+
+def reach(options: ZenohOptions) -> str:
+    """The ``--connect`` options that reach this session from another command, as printed for users:
+    where it listens (an unspecified address becomes this host's name), else where it connects."""
+    import socket
+
+    listen = options.listen or (options.default_listen if not options.config_file else ())
+    eps = [ep.replace("0.0.0.0", socket.gethostname()).replace("[::]", socket.gethostname())
+           for ep in listen] or list(options.connect)
+    return " ".join(f"--connect {ep}" for ep in eps)
 
 
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
@@ -94,26 +105,40 @@ def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     return names[-1:] if cfg.algorithm in HIGHEST_ONLY else names
 
 
-def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | None:
+def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     """Run a campaign as the learner daemon: a Zenoh session, liveliness, progress, status.
 
-    SIGINT / SIGTERM stop the search after the current iteration; what was found so far is
-    written all the same. Returns None if the simulators could not be reached at all.
+    Every way out writes the result (``output.json``) and the summary: done, stopped by
+    SIGINT / SIGTERM after the current iteration (what was found so far), or failed - a
+    simulator, a plug-in, a setting - with the error in the result and everything found up
+    to it. The exit code follows the result's ``error_code`` (mfrl.protocol.commands).
     """
+    try:
+        result = _run_daemon(cfg, args)
+    except Exception as e:  # noqa: BLE001 - the result is written whatever went wrong
+        if not isinstance(e, MfrlError):
+            traceback.print_exc()
+        result = failed_result(cfg, e)
+    if cfg.output.json:
+        write_json(result, cfg.output.json, with_log=cfg.output.log)
+    print(summary(result, cfg.output.json))
+    if result.error:
+        what = "configuration error" if result.error_code == ConfigError.code else "search stopped"
+        print(f"mfrl-learner: {what}: {result.error}", file=sys.stderr)
+    return result
+
+
+def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     options = zenoh_options(cfg, args)
     instance = args.instance or keys.default_instance()
     with stop_on_signals() as stop, open_session(options) as session:
-        try:
-            sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
-        except MfrlError as e:
-            print(f"mfrl-learner: cannot start: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
-            return None
+        sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
         daemon = LearnerDaemon(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
                                seed=cfg.seed, fidelities=campaign_fidelities(cfg))
         with daemon:
             if not args.quiet:
                 print(f"mfrl-learner: learner {instance} running ({describe(options)}); "
-                      f"status: mfrl-learner status --instance {instance}", file=sys.stderr)
+                      f"status: mfrl-learner status --instance {instance} {reach(options)}", file=sys.stderr)
             bar, update = _progress(cfg, enabled=not args.quiet)
             try:
                 result = run_campaign(cfg, sims, should_stop=stop.is_set,
@@ -124,11 +149,6 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult | 
             finally:
                 bar.close()
             daemon.finish(result)
-    if cfg.output.json:
-        write_json(result, cfg.output.json, with_log=cfg.output.log)
-    print(summary(result, cfg.output.json))
-    if result.error:
-        print(f"mfrl-learner: search stopped: {result.error}", file=sys.stderr)
     return result
 
 
@@ -137,8 +157,8 @@ def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig
                           hf_budget=args.hf_budget, temperature=args.temperature)
 
 
-def _exit_code(result: SearchResult | None) -> int:
-    return EXIT_UNREACHABLE if result is None or result.error else EXIT_OK
+def _exit_code(result: SearchResult) -> int:
+    return exit_code_of_code(result.error_code)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -199,6 +219,8 @@ def cmd_status(args: argparse.Namespace) -> int:
                       f"fidelity {st.fidelity}, samples " + ", ".join(f"{k} {v}" for k, v in st.samples.items())
                       + f", failures {st.failures} ({st.plausible_failures} plausible), {st.elapsed_s:.1f} s"
                       + (f", error: {st.error}" if st.error else ""))
+        if not args.instance:
+            found += print_daemon_status(session, args.timeout)
     if not found:
         print(f"mfrl-learner: no learner answered ({describe(options)})", file=sys.stderr)
         return EXIT_UNREACHABLE
@@ -260,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
     add_zenoh_arguments(status)
     status.set_defaults(func=cmd_status)
+    add_daemon_commands(sub)
     add_study_commands(sub)
     return parser
 
@@ -272,10 +295,10 @@ def _main(argv: Sequence[str] | None) -> int:
         return args.func(args)
     except ConfigError as e:
         print(f"{PROG}: config error: {e}", file=sys.stderr)
-        return EXIT_CONFIG
+        return exit_code(e)
     except MfrlError as e:
         print(f"{PROG}: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
-        return EXIT_UNREACHABLE
+        return exit_code(e)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
