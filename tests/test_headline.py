@@ -225,7 +225,8 @@ def test_results_round_and_compare_without_timings():
     assert set(d) - set(c) == {"wall_time_s", "first_failure_wall_s"} and c["samples"] == {"x": 2, "y": 3}
     v = versions()
     assert v["python"] == platform.python_version() and v["mfrl-falsify"] == metadata.version("mfrl-falsify")
-    assert set(v) == {"python", "platform", "mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh"}
+    assert set(v) == {"python", "platform", "mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh",
+                      "gymnasium", "highway-env"}
 
 
 def test_versions_name_what_is_not_installed(monkeypatch):

@@ -121,7 +121,7 @@ def test_payload_size_limits_are_inclusive():
     base = len(m.encode_reply(m.ErrorReply(code="x", message="a" * 70_000))) - 70_000
     k = m.MAX_PAYLOAD_BYTES - base
     assert len(m.encode_reply(m.ErrorReply(code="x", message="a" * k))) == m.MAX_PAYLOAD_BYTES
-    with pytest.raises(ProtocolError, match="exceeds the maximum"):
+    with pytest.raises(ProtocolError, match="exceeds the limit MAX_PAYLOAD_BYTES"):
         m.encode_reply(m.ErrorReply(code="x", message="a" * (k + 1)))
     with pytest.raises(ProtocolError, match="cannot encode a ResetRequest"):
         m.encode_request(m.ResetRequest(seed=object()))  # type: ignore[arg-type]
