@@ -14,14 +14,16 @@ reported as documented; the kill rate counts them as survivors all the same.
     python dev/mutate.py learner/mfrl.py -j 1  # one module
     python dev/mutate.py --list learner/planner.py   # list the mutants, run nothing
 
-Exit status 0 when every module reaches ``--target`` (default 0.9) and every survivor is
-documented, 1 otherwise.
+Per module it prints the rate (killed / mutants) and the score (killed / mutants that are not
+documented as equivalent). Exit status 0 when every module's score reaches ``--target``
+(default 0.9) and every survivor is documented, 1 otherwise.
 """
 from __future__ import annotations
 
 import argparse
 import ast
 import copy
+import json
 import os
 import re
 import shutil
@@ -40,23 +42,29 @@ PACKAGES = {"protocol": "mfrl/protocol", "services": "mfrl/services", "learner":
 
 LEARNER_TESTS = ["tests/test_mf_scenarios.py", "tests/test_switching.py", "tests/test_fidelity_check.py",
                  "tests/test_planner.py", "tests/test_knowledge.py", "tests/test_marginal_update.py",
-                 "tests/test_plausibility.py", "tests/test_headline.py", "tests/test_baselines.py",
-                 "tests/test_settings.py", "tests/test_search_errors.py"]
+                 "tests/test_plausibility.py", "tests/test_headline.py", "tests/test_settings.py",
+                 "tests/test_seeding.py", "tests/test_exploration.py", "tests/test_optimism.py",
+                 "tests/test_hf_budget.py", "tests/test_cross_entropy.py", "tests/test_diversity.py",
+                 "tests/test_baselines.py", "tests/test_search_errors.py", "tests/test_paper_golden.py"]
 # module -> the fast tests that exercise it (no processes), most telling first
 MODULES: dict[str, list[str]] = {
     "learner/knowledge.py": LEARNER_TESTS,
     "learner/planner.py": LEARNER_TESTS,
     "learner/mfrl.py": LEARNER_TESTS,
     "learner/plausibility.py": LEARNER_TESTS,
-    "learner/results.py": ["tests/test_headline.py", *LEARNER_TESTS],
-    "learner/seeding.py": ["tests/test_seeding.py", *LEARNER_TESTS],
-    "learner/settings.py": ["tests/test_settings.py", *LEARNER_TESTS],
-    "learner/baselines.py": ["tests/test_baselines.py", *LEARNER_TESTS],
-    "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_baselines.py"],
-    "protocol/messages.py": ["tests/test_protocol.py"],
+    "learner/results.py": LEARNER_TESTS,
+    "learner/seeding.py": LEARNER_TESTS,
+    "learner/settings.py": LEARNER_TESTS,
+    "learner/baselines.py": LEARNER_TESTS,
+    "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_dead_end.py", "tests/test_deterministic.py",
+                              "tests/test_baselines.py", "tests/test_paper_golden.py"],
+    "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py", "tests/test_deterministic.py"],
 }
-# modules that may appear later (run when present)
-OPTIONAL_MODULES: dict[str, list[str]] = {}
+# modules run when present (added after this script was written)
+OPTIONAL_MODULES: dict[str, list[str]] = {"learner/exploration.py": LEARNER_TESTS}
+# tests left out of every run: they start processes (slow, and not what a mutant of these modules needs)
+DESELECT = "not across_the_wire"
+FIRST = 6  # a mutant first runs its 6 fastest tests, then (if it survives them) all its tests
 
 BINOP = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult, ast.FloorDiv: ast.Mult,
          ast.Mod: ast.FloorDiv, ast.Pow: ast.Mult, ast.LShift: ast.RShift, ast.RShift: ast.LShift,
@@ -91,12 +99,25 @@ def _is_docstring(node: ast.AST, parent: ast.AST | None) -> bool:
             and isinstance(parent, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)))
 
 
+def _struct_classes(tree: ast.Module) -> set[str]:
+    """Classes of the module that derive from msgspec.Struct (their annotations are checked)."""
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ClassDef) and any(
+                ast.unparse(b).endswith("Struct") or ast.unparse(b) in names for b in node.bases):
+            names.add(node.name)
+    return names
+
+
 def _sites(tree: ast.Module):
     """Every (parent, field, index, node) that may be mutated, in a fixed order."""
     out = []
+    structs = _struct_classes(tree)
 
-    def visit(node: ast.AST, in_class_body: bool = False) -> None:
+    def visit(node: ast.AST, struct_body: bool = False) -> None:
         for field, value in ast.iter_fields(node):
+            if isinstance(node, ast.AnnAssign) and field == "annotation" and not struct_body:
+                continue  # never evaluated (postponed annotations), except by msgspec
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)) and field in (
                     "returns", "decorator_list"):
                 continue  # annotations of signatures and decorators (dataclass flags) are left alone
@@ -113,7 +134,7 @@ def _sites(tree: ast.Module):
                 if _is_docstring(child, node) or isinstance(child, (ast.Import, ast.ImportFrom, ast.JoinedStr)):
                     continue
                 out.append((node, field, i if isinstance(value, list) else None, child))
-                visit(child)
+                visit(child, isinstance(node, ast.ClassDef) and node.name in structs and field == "body")
 
     visit(tree)
     return out
@@ -241,7 +262,9 @@ def mutated_source(m: Mutant, source: str) -> str | None:
 
 
 class Workspace:
-    """A private copy of the repository laid out as the package ``mfrl`` (plus tests/)."""
+    """A private copy of the repository laid out as the package ``mfrl`` (plus tests/), and a
+    worker process serving it: it has imported pytest and numpy once, and forks a child per
+    test run, so a mutant costs a fork and its tests, not an interpreter start."""
 
     def __init__(self) -> None:
         self.dir = Path(tempfile.mkdtemp(prefix="mfrl-mutate-"))
@@ -252,29 +275,107 @@ class Workspace:
             shutil.copytree(ROOT / src, self.dir / dst, ignore=ignore)
         shutil.copytree(ROOT / "tests", self.dir / "tests", ignore=ignore)
         shutil.copy(ROOT / "pyproject.toml", self.dir / "pyproject.toml")
+        env = dict(os.environ, PYTHONPATH=str(self.dir), PYTHONDONTWRITEBYTECODE="1", PYTHONHASHSEED="0",
+                   OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+        self.proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--worker"], cwd=self.dir,
+                                     env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                                     start_new_session=True)
 
     def path(self, module: str) -> Path:
         top, rest = module.split("/", 1)
         return self.dir / PACKAGES[top] / rest
 
-    def run(self, tests: list[str], timeout: float) -> tuple[str, float]:
-        """'killed' / 'survived' / 'timeout' for the tests against this copy."""
-        env = dict(os.environ, PYTHONPATH=str(self.dir), PYTHONDONTWRITEBYTECODE="1", PYTHONHASHSEED="0")
-        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "--no-header",
-               "-o", "addopts=", *[t for t in tests if (self.dir / t).exists()]]
-        start = time.perf_counter()
-        proc = subprocess.Popen(cmd, cwd=self.dir, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                start_new_session=True)
-        try:
-            rc = proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-            return "timeout", time.perf_counter() - start
-        return ("survived" if rc == 0 else "killed"), time.perf_counter() - start
+    def run(self, args: list[str], timeout: float, trace: str = "") -> tuple[str, float]:
+        """'killed' / 'survived' / 'timeout' for pytest ``args`` against this copy."""
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps({"args": args, "timeout": timeout, "trace": trace}) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError("the mutation worker died")
+        reply = json.loads(line)
+        return reply["status"], reply["seconds"]
 
     def close(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait()
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+class _LineTrace:
+    """A pytest plugin recording, per test, the lines of the core modules it executes."""
+
+    def __init__(self, files: dict[str, str]) -> None:
+        self.files = files  # absolute path in the copy -> module name
+        self.lines: dict[str, set[tuple[str, int]]] = {"<collect>": set()}
+        self.current = self.lines["<collect>"]
+        self.seconds: dict[str, float] = {}
+
+    def _global(self, frame, event, arg):
+        module = self.files.get(frame.f_code.co_filename)
+        if module is None:
+            return None
+        self.current.add((module, frame.f_lineno))
+
+        def local(frame, event, arg):
+            self.current.add((module, frame.f_lineno))
+            return local
+        return local
+
+    def start(self) -> None:
+        sys.settrace(self._global)
+
+    def pytest_runtest_setup(self, item) -> None:
+        self.current = self.lines.setdefault(item.nodeid, set())
+
+    def pytest_runtest_teardown(self, item) -> None:
+        self.current = self.lines["<collect>"]
+
+    def pytest_runtest_logreport(self, report) -> None:
+        self.seconds[report.nodeid] = self.seconds.get(report.nodeid, 0.0) + report.duration
+
+
+def _worker() -> int:
+    """Serve test runs: one JSON request per line on stdin, one JSON reply per line on stdout."""
+    import msgpack  # noqa: F401  (imported once, shared by every forked run; nothing of mfrl is)
+    import msgspec  # noqa: F401
+    import numpy  # noqa: F401
+    import pytest
+    import zenoh  # noqa: F401  (no session is opened here: forking stays safe)
+    sys.path.insert(0, os.getcwd())
+    for line in sys.stdin:
+        req = json.loads(line)
+        start = time.perf_counter()
+        pid = os.fork()
+        if pid == 0:  # the child: run pytest, exit with its code
+            os.setsid()
+            signal.alarm(max(1, int(req["timeout"])))
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            plugins = []
+            if req["trace"]:
+                files = {str(Path(os.getcwd()) / PACKAGES[m.split("/", 1)[0]] / m.split("/", 1)[1]): m
+                         for m in (*MODULES, *OPTIONAL_MODULES)}
+                tracer = _LineTrace(files)
+                plugins.append(tracer)
+                tracer.start()
+            code = pytest.main(["-x", "-q", "-p", "no:cacheprovider", "--no-header", "-o", "addopts=", "-k", DESELECT,
+                                *req["args"]], plugins=plugins)
+            if req["trace"]:
+                sys.settrace(None)
+                Path(req["trace"]).write_text(json.dumps({"lines": {k: sorted(v) for k, v in tracer.lines.items()},
+                                                          "seconds": tracer.seconds}))
+            os._exit(int(code))
+        _, status = os.waitpid(pid, 0)
+        seconds = time.perf_counter() - start
+        if os.WIFSIGNALED(status):
+            result = "timeout" if os.WTERMSIG(status) == signal.SIGALRM else "killed"
+        else:
+            result = "survived" if os.WEXITSTATUS(status) == 0 else "killed"
+        print(json.dumps({"status": result, "seconds": seconds}), flush=True)
+    return 0
 
 
 def documented() -> set[str]:
@@ -285,14 +386,31 @@ def documented() -> set[str]:
     return set(re.findall(r"`([^`]+\.py:\d+:[^`]+)`", path.read_text()))
 
 
+def _statement_lines(module: str) -> dict[int, tuple[int, int]]:
+    """For each line, the line span of the innermost statement starting or containing it."""
+    tree = ast.parse((ROOT / module).read_text())
+    spans: dict[int, tuple[int, int]] = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.stmt) and not isinstance(node, (ast.FunctionDef, ast.ClassDef, ast.If, ast.For,
+                                                                 ast.While, ast.Try, ast.With)):
+            for line in range(node.lineno, (node.end_lineno or node.lineno) + 1):
+                old = spans.get(line)
+                if old is None or old[1] - old[0] > (node.end_lineno or node.lineno) - node.lineno:
+                    spans[line] = (node.lineno, node.end_lineno or node.lineno)
+    return spans
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("modules", nargs="*", help="modules to mutate (default: every core module)")
     p.add_argument("-j", "--jobs", type=int, default=2, help="parallel workers (default 2)")
     p.add_argument("--target", type=float, default=0.9, help="kill rate each module must reach")
-    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 10x the clean run + 20)")
+    p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 3x its tests' traced time + 15)")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.worker:
+        return _worker()
     all_modules = dict(MODULES, **{k: v for k, v in OPTIONAL_MODULES.items() if (ROOT / k).exists()})
     chosen = args.modules or list(all_modules)
     unknown = [m for m in chosen if m not in all_modules]
@@ -306,36 +424,64 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(todo)} mutants")
         return 0
 
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # clean up the copies when stopped
+    started = time.perf_counter()
     spaces = [Workspace() for _ in range(max(1, args.jobs))]
     free = list(spaces)
     lock = threading.Lock()
     results: dict[Mutant, str] = {}
-    started = time.perf_counter()
     try:
-        # every module's tests must pass unmutated, and give the time budget per mutant
-        clean = 0.0
-        for module in chosen:
-            status, seconds = spaces[0].run(all_modules[module], timeout=600)
-            if status != "survived":
-                print(f"the tests of {module} fail without any mutant: fix them first", file=sys.stderr)
-                return 2
-            clean = max(clean, seconds)
-        timeout = args.timeout or 10 * clean + 20
-        print(f"{len(todo)} mutants in {len(chosen)} modules; clean run {clean:.1f} s, timeout {timeout:.0f} s, "
-              f"{len(spaces)} workers", flush=True)
+        # every module's tests must pass unmutated; the same run records which lines each test runs
+        tests = sorted({t for module in chosen for t in all_modules[module] if (ROOT / t).exists()})
+        trace = spaces[0].dir / "lines.json"
+        status, clean = spaces[0].run(tests, timeout=1800, trace=str(trace))
+        if status != "survived":
+            print("the tests fail without any mutant: fix them first", file=sys.stderr)
+            return 2
+        traced = json.loads(trace.read_text())
+        lines = {k: {(m, n) for m, n in v} for k, v in traced["lines"].items()}
+        at_import = lines.pop("<collect>")
+        seconds = traced["seconds"]  # per test, traced (slower than a plain run)
+        print(f"{len(todo)} mutants in {len(chosen)} modules; clean traced run {clean:.1f} s, {len(spaces)} workers",
+              flush=True)
+
+        def budget(tests: list[str]) -> float:
+            """Seconds a mutant's run may take: 3x what its tests took traced, plus start-up (or --timeout)."""
+            if args.timeout:
+                return args.timeout
+            return 3 * sum(t for k, t in seconds.items() if any(k == x or k.startswith(x + "::") for x in tests)) + 15
         sources = {module: (ROOT / module).read_text() for module in chosen}
+        spans = {module: _statement_lines(module) for module in chosen}
+
+        def selected(m: Mutant) -> list[str] | None:
+            """The tests that run the mutated statement (all of the module's if it runs at import)."""
+            lo, hi = spans[m.module].get(m.line, (m.line, m.line))
+            where = {(m.module, n) for n in range(lo, hi + 1)}
+            files = [t for t in all_modules[m.module] if (ROOT / t).exists()]
+            if where & at_import:
+                return files
+            order = {f: i for i, f in enumerate(files)}
+            ids = [t for t, ls in lines.items() if where & ls and t.split("::")[0] in order]
+            return sorted(ids, key=lambda t: seconds.get(t, 0.0)) or None  # fastest first: -x stops early
 
         def work(m: Mutant) -> None:
             text = mutated_source(m, sources[m.module])
             if text is None:
                 results[m] = "invalid"
                 return
+            chosen_tests = selected(m)
+            if chosen_tests is None:
+                results[m] = "survived"  # no test runs this line
+                return
             with lock:
                 ws = free.pop()
             target = ws.path(m.module)
             try:
                 target.write_text(text)
-                status, _ = ws.run(all_modules[m.module], timeout)
+                # the few fastest tests first (collecting fewer files); all of them only if it survives
+                status, _ = ws.run(chosen_tests[:FIRST], budget(chosen_tests[:FIRST]))
+                if status == "survived" and len(chosen_tests) > FIRST:
+                    status, _ = ws.run(chosen_tests, budget(chosen_tests))
             finally:
                 target.write_text(sources[m.module])
                 with lock:
@@ -343,7 +489,7 @@ def main(argv: list[str] | None = None) -> int:
             results[m] = status
             with lock:
                 done = len(results)
-                if done % 25 == 0 or done == len(todo):
+                if done % 100 == 0:
                     print(f"  {done}/{len(todo)} ({time.perf_counter() - started:.0f} s)", flush=True)
 
         with ThreadPoolExecutor(len(spaces)) as pool:
@@ -354,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
 
     known = documented()
     ok = True
-    print(f"\n{'module':28} {'mutants':>7} {'killed':>7} {'rate':>6}  survivors (undocumented)")
+    # rate: killed / mutants; score: killed / (mutants - survivors documented as equivalent)
+    print(f"\n{'module':28} {'mutants':>7} {'killed':>7} {'rate':>6} {'score':>6}  survivors (undocumented)")
     survivors: list[Mutant] = []
     for module in chosen:
         ms = [m for m in todo if m.module == module and results[m] != "invalid"]
@@ -363,8 +510,9 @@ def main(argv: list[str] | None = None) -> int:
         survivors += alive
         undocumented = [m for m in alive if m.id not in known]
         rate = killed / len(ms) if ms else 1.0
-        ok &= rate >= args.target and not undocumented
-        print(f"{module:28} {len(ms):7} {killed:7} {rate:6.1%}  {len(alive)} ({len(undocumented)})")
+        score = killed / max(1, len(ms) - (len(alive) - len(undocumented)))
+        ok &= score >= args.target and not undocumented
+        print(f"{module:28} {len(ms):7} {killed:7} {rate:6.1%} {score:6.1%}  {len(alive)} ({len(undocumented)})")
     total = [m for m in todo if results[m] != "invalid"]
     killed = sum(results[m] in ("killed", "timeout") for m in total)
     print(f"{'total':28} {len(total):7} {killed:7} {killed / max(1, len(total)):6.1%}")

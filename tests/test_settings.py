@@ -12,6 +12,7 @@ def test_defaults_are_the_papers():
         0.95, 0.25, 0.5, 1250.0, 10, 5, 20, 0.0)
     assert (s.plausibility_samples, s.fidelity_check, s.convergence, s.vi_tolerance, s.vi_max_sweeps) == (
         20, True, "met", 1e-6, 10_000)
+    assert (s.ce_population, s.ce_elite_fraction, s.ce_smoothing, s.trust_deterministic) == (25, 0.2, 0.7, False)
     assert PlannerSettings() == PlannerSettings(gamma=0.95, tolerance=1e-6, max_sweeps=10_000)
 
 
@@ -19,6 +20,8 @@ def test_defaults_are_the_papers():
     ("gamma", 0.0, 0.01), ("gamma", 1.0, 0.99), ("epsilon", 0.0, 0.01), ("delta", 0.0, 0.01),
     ("delta", 1.0, 0.99), ("m_known", 0, 1), ("m_unknown", 0, 1), ("t_max", 0, 1), ("r_inc", -0.5, 0.0),
     ("plausibility_samples", 0, 1), ("vi_tolerance", 0.0, 1e-12), ("vi_max_sweeps", 0, 1),
+    ("ce_population", 0, 1), ("ce_elite_fraction", 0.0, 1.0), ("ce_elite_fraction", 1.5, 0.01),
+    ("ce_smoothing", 0.0, 1.0), ("ce_smoothing", 1.5, 0.01),
 ])
 def test_each_bound_is_checked_at_its_edge(field, bad, good):
     with pytest.raises(ValueError, match=rf"^{field} must be .*, got {bad}$"):
@@ -31,6 +34,8 @@ def test_unknown_fields_are_rejected_and_settings_are_frozen():
         LearnerSettings(gama=0.9)
     with pytest.raises(msgspec.ValidationError, match="gama"):
         msgspec.convert({"gama": 0.9}, LearnerSettings)
+    with pytest.raises(TypeError):
+        LearnerSettings(0.9)  # keyword-only: a positional value cannot land in the wrong field
     with pytest.raises(AttributeError):
         LearnerSettings().gamma = 0.5  # type: ignore[misc]
 
@@ -42,3 +47,21 @@ def test_betas_one_value_or_one_per_neighbouring_pair():
     assert all(type(b) is float for b in LearnerSettings(beta=[1, 2]).betas(3))
     with pytest.raises(ValueError, match="beta lists 2 values; 2 fidelities need 1"):
         LearnerSettings(beta=[1.0, 2.0]).betas(2)
+
+
+def test_the_action_choice_refuses_a_negative_temperature_itself():
+    from mfrl.learner.exploration import ActionChoice
+
+    with pytest.raises(ValueError, match="temperature must be non-negative, got -0.5"):
+        ActionChoice(-0.5, 0)
+    assert ActionChoice(0.0, 0).temperature == 0.0
+
+
+def test_profiles_fill_only_unset_keys():
+    from mfrl.learner.settings import resolve_profile
+
+    assert resolve_profile({}) == {"temperature": 5.0, "profile": "product"}
+    assert resolve_profile({}, default="paper") == {"profile": "paper"}
+    assert resolve_profile({"profile": "paper", "gamma": 0.9}) == {"profile": "paper", "gamma": 0.9}
+    assert resolve_profile({"temperature": 0.0}) == {"temperature": 0.0, "profile": "product"}
+    assert resolve_profile(3) == 3
