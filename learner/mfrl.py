@@ -30,7 +30,7 @@ import dataclasses
 import logging
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -52,6 +52,22 @@ Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen 
 
 def identity_rho(d: int, state: State) -> State:
     return state
+
+
+@dataclass
+class SearchProgress:
+    """Where search(s, n) stands after its last whole iteration: what a checkpoint resumes."""
+
+    s0: State
+    n: int
+    iteration: int = 0  # whole iterations done
+    failures: dict[tuple, FailureScenario] = field(default_factory=dict)  # by scenario key, in order found
+    log: list[IterationRecord] = field(default_factory=list)
+    failed_iterations: int = 0
+    first_hf: int | None = None  # high-fidelity samples up to the first plausible failure
+    first_iter: int | None = None
+    first_wall: float | None = None
+    elapsed_s: float = 0.0  # wall time so far, earlier sessions included
 
 
 @dataclass
@@ -109,40 +125,50 @@ class MFRLFalsify:
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
+        self.progress: SearchProgress | None = None  # the running search's loop state (checkpointed)
 
     # -- search(s, n) -------------------------------------------------------------------
 
     def search(self, s0: State, n: int, on_iteration: Callable[[IterationRecord], None] | None = None,
-               should_stop: Callable[[], bool] | None = None) -> SearchResult:
-        start = time.perf_counter()
-        failures: dict[tuple, FailureScenario] = {}
-        log: list[IterationRecord] = []
-        failed_iterations = 0
-        first_hf: int | None = None
-        first_iter: int | None = None
-        first_wall: float | None = None
+               should_stop: Callable[[], bool] | None = None,
+               on_boundary: Callable[[bool], None] | None = None, resume: bool = False) -> SearchResult:
+        """Run n iterations from s0 (Alg. 1's search) and return what was found.
+
+        ``on_boundary(final)`` is called after every whole iteration (``final=False``) and once
+        when the search stops without an error (``final=True``): the moments at which the
+        learner's state is a consistent checkpoint. ``resume`` continues ``self.progress``
+        (restored from a checkpoint) instead of starting afresh.
+        """
+        if resume and self.progress is not None:
+            p = self.progress
+            if (tuple(p.s0), p.n) != (tuple(s0), n):
+                raise ValueError(f"cannot resume a search of {p.n} iterations from {list(p.s0)} as one of "
+                                 f"{n} from {list(s0)}")
+        else:
+            p = self.progress = SearchProgress(s0=tuple(s0), n=n)
+        start = time.perf_counter() - p.elapsed_s  # earlier sessions count towards the wall time
         stopped = False
         error: str | None = None
         error_code: str | None = None
-        for i in range(1, n + 1):
+        for i in range(p.iteration + 1, n + 1):
             if should_stop is not None and should_stop():
                 stopped = True
                 break
             try:
                 f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
                 if f.failed:
-                    failed_iterations += 1
+                    p.failed_iterations += 1
                     key = scenario_key(f.steps)
-                    if key in failures:
-                        failures[key].times_found += 1
+                    if key in p.failures:
+                        p.failures[key].times_found += 1
                     else:
                         # kept unchecked if the check fails (a simulator error ends the search)
-                        failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
+                        p.failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
                         bad = self.plausibility.check(f.steps)
-                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
-                        if not bad and first_hf is None:
-                            first_hf, first_iter = self.high_fidelity_samples, i
-                            first_wall = time.perf_counter() - start
+                        p.failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad)
+                        if not bad and p.first_hf is None:
+                            p.first_hf, p.first_iter = self.high_fidelity_samples, i
+                            p.first_wall = time.perf_counter() - start
             except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
                 # A simulator died, refused or answered garbage, or planning failed: stop here.
                 if not isinstance(e, MfrlError):
@@ -152,25 +178,35 @@ class MFRLFalsify:
                 break
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
-                failures=failed_iterations, distinct_failures=len(failures),
-                plausible_failures=sum(x.plausible for x in failures.values()),
+                failures=p.failed_iterations, distinct_failures=len(p.failures),
+                plausible_failures=sum(x.plausible for x in p.failures.values()),
                 fidelity=self.names[self.d], converged=f.converged, failed=f.failed)
-            log.append(record)
+            p.log.append(record)
+            p.iteration = i
+            p.elapsed_s = time.perf_counter() - start
             if on_iteration is not None:
                 on_iteration(record)
-        # The paper filters at the end of search: re-judge against D's final knowledge.
-        for fs in failures.values():
+            if on_boundary is not None:
+                on_boundary(False)
+        if error is None and on_boundary is not None:
+            on_boundary(True)
+        # The paper filters at the end of search: re-judge against D's final knowledge
+        # (on copies: the progress stays what a checkpoint resumes from).
+        failures = [dataclasses.replace(fs, implausible_steps=list(fs.implausible_steps)) for fs in p.failures.values()]
+        first_hf, first_iter, first_wall = p.first_hf, p.first_iter, p.first_wall
+        for fs in failures:
             if fs.checked and not fs.plausible:
                 fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
                 fs.plausible = not fs.implausible_steps
                 if fs.plausible and first_hf is None:
-                    first_hf, first_iter = self.high_fidelity_samples, len(log)
+                    first_hf, first_iter = self.high_fidelity_samples, len(p.log)
                     first_wall = time.perf_counter() - start
         return SearchResult(
-            algorithm=self.algorithm, iterations=len(log), seed=self.seed, initial_state=s0,
+            algorithm=self.algorithm, iterations=len(p.log), seed=self.seed, initial_state=s0,
             fidelities=list(self.names), samples=self.sample_counts(),
-            plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
-            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
+            plausibility_samples=self.plausibility.samples, failures=failures,
+            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter,
+            first_failure_wall_s=first_wall, log=list(p.log),
             wall_time_s=time.perf_counter() - start, stopped_early=stopped, error=error,
             error_code=error_code)
 

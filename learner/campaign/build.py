@@ -5,8 +5,11 @@ modules never read a config.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
+from mfrl.learner import checkpoint as checkpoints
 from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
@@ -105,13 +108,31 @@ def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
         error=f"{type(error).__name__} [{code}]: {error}", error_code=code)
 
 
+@dataclass(frozen=True)
+class CheckpointPlan:
+    """Where a campaign keeps its checkpoint, how often it writes it, and whether to resume from it."""
+
+    path: Path
+    every: int = 100  # iterations between two checkpoints (one is also written at every stop)
+    resume: bool = False  # continue from ``path`` if it exists (else start from the beginning)
+    log: Callable[[str], None] = lambda message: None
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ConfigError(f"--checkpoint-every must be at least 1, got {self.every}", key="--checkpoint-every")
+
+
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
                  on_iteration: Callable[[IterationRecord], None] | None = None,
-                 should_stop: Callable[[], bool] | None = None) -> SearchResult:
+                 should_stop: Callable[[], bool] | None = None,
+                 checkpoint: CheckpointPlan | None = None) -> SearchResult:
     """Run cfg's search on ``sims``; the result records the config and versions.
 
     A simulator error before the search (the handshake, reset) gives a result holding only
     that error (a ConfigError is raised); errors during the search keep what was found.
+    With ``checkpoint``, the learner's whole state is written there every ``every``
+    iterations and when the search stops (not after an error: then the last whole
+    iteration's checkpoint stands), and ``resume`` continues from it bit for bit.
     """
     try:
         s0 = initial_state(cfg, sims)
@@ -120,7 +141,26 @@ def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
         raise
     except MfrlError as e:
         return failed_result(cfg, e)
-    result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop)
+    config = cfg.to_dict()
+    resumed = False
+    on_boundary = None
+    if checkpoint is not None:
+        if checkpoint.resume and checkpoint.path.exists():
+            checkpoints.restore(checkpoint.path, learner, config)
+            resumed = True
+            done = learner.progress.iteration if learner.progress is not None else 0
+            checkpoint.log(f"resuming from {checkpoint.path} after iteration {done}")
+        elif checkpoint.resume:
+            checkpoint.log(f"no checkpoint at {checkpoint.path} yet: starting from the beginning")
+
+        def on_boundary(final: bool) -> None:
+            assert learner.progress is not None
+            if final or learner.progress.iteration % checkpoint.every == 0:
+                checkpoints.save(checkpoint.path, learner, config,
+                                 extra={"iteration": learner.progress.iteration, "final": final})
+
+    result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop,
+                            on_boundary=on_boundary, resume=resumed)
     result.config = cfg.to_dict()
     result.versions = versions()
     return result

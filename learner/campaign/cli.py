@@ -14,7 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Sequence
 
-from mfrl.learner.campaign.build import build_simulators, failed_result, run_campaign
+from mfrl.learner.campaign.build import CheckpointPlan, build_simulators, failed_result, run_campaign
 from mfrl.learner.campaign.config import CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld
@@ -127,7 +127,8 @@ def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
             bar, update = _progress(cfg, enabled=not args.quiet)
             try:
                 result = run_campaign(cfg, sims, should_stop=stop.is_set,
-                                      on_iteration=lambda r: (update(r), daemon.on_iteration(r)))
+                                      on_iteration=lambda r: (update(r), daemon.on_iteration(r)),
+                                      checkpoint=checkpoint_plan(args))
             except BaseException as e:
                 daemon.finish(None, error=f"{type(e).__name__}: {e}")
                 raise
@@ -135,6 +136,17 @@ def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
                 bar.close()
             daemon.finish(result)
     return result
+
+
+def checkpoint_plan(args: argparse.Namespace) -> CheckpointPlan | None:
+    """--checkpoint PATH [--checkpoint-every N] [--resume], or None."""
+    path = getattr(args, "checkpoint", None)
+    if path is None:
+        if getattr(args, "resume", False):
+            raise ConfigError("--resume needs --checkpoint PATH (the checkpoint to resume from)", key="--resume")
+        return None
+    return CheckpointPlan(Path(path), every=args.checkpoint_every, resume=args.resume,
+                          log=lambda message: print(f"{PROG}: {message}", file=sys.stderr))
 
 
 def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig:
@@ -244,6 +256,12 @@ def build_parser() -> argparse.ArgumentParser:
     run = add_subcommand(sub, "run", "run one falsification campaign from a TOML config")
     run.add_argument("config", help="campaign config (TOML)")
     _campaign_options(run)
+    run.add_argument("--checkpoint", metavar="PATH", help="write the learner's whole state to PATH (atomically) "
+                     "every --checkpoint-every iterations and whenever the search stops")
+    run.add_argument("--checkpoint-every", type=int, default=100, metavar="N",
+                     help="iterations between checkpoints (default 100)")
+    run.add_argument("--resume", action="store_true", help="continue from --checkpoint PATH if it exists (the "
+                     "result equals an uninterrupted run's); the config must be the one it was written with")
     run.set_defaults(func=cmd_run)
     demo_cfg = demo_config()
     demo = add_subcommand(sub, "demo", f"the embedded default: the paper's grid world as two services on loopback, "
