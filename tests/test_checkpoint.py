@@ -68,23 +68,28 @@ def test_a_checkpoint_names_only_learner_classes():
         checkpoint.to_plain({"x": np.array([object()], dtype=object)})
 
 
-@pytest.mark.parametrize("algorithm", ["mf", "sf", "unidirectional", "random"])
-def test_resumed_at_any_iteration_the_search_ends_as_the_uninterrupted_one(algorithm, tmp_path):
-    cfg = with_overrides(load_config(MF), iterations=240, algorithm=algorithm)
+@pytest.mark.parametrize("algorithm,more", [
+    ("mf", {}), ("sf", {}), ("unidirectional", {}), ("random", {}), ("cross-entropy", {}),
+    ("mf", {"temperature": 0.5}),  # the softmax choice draws from a seed stream of its own
+    ("sf", {"hf_budget": 400}),  # stops on the budget, well before the last iteration
+])
+def test_resumed_at_any_iteration_the_search_ends_as_the_uninterrupted_one(algorithm, more, tmp_path):
+    cfg = with_overrides(load_config(MF), iterations=240, algorithm=algorithm, **more)
     learner, s0 = fresh(cfg)
     reference = comparable(learner.search(s0, cfg.iterations).to_dict())
+    assert reference["stopped_on"] == ("hf_budget" if "hf_budget" in more else "iterations")
     for k in (1, 17, 120, 239, 240):
         path = tmp_path / f"{algorithm}-{k}.ck"
         learner, s0 = fresh(cfg)
 
         def boundary(final: bool) -> None:
-            if learner.progress.iteration == k:
+            if learner.progress.iteration == k or final:
                 checkpoint.save(path, learner, cfg.to_dict())
 
         learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
         resumed, s0 = fresh(cfg)
         checkpoint.restore(path, resumed, cfg.to_dict())
-        assert resumed.progress.iteration == k
+        assert resumed.progress.iteration == min(k, len(reference["log"]))
         assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference, (algorithm, k)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from mfrl.learner import checkpoint as checkpoints
-from mfrl.learner.campaign.config import CampaignConfig, RemoteRef
+from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError, MfrlError, error_code
@@ -81,15 +81,17 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest (baselines: see baselines.py)."""
-    names = [f.name for f in cfg.fidelities]
-    if cfg.algorithm in ("random", "unidirectional"):
+    names, known = [f.name for f in cfg.fidelities], cfg.known_samples()
+    if cfg.algorithm in ("random", "cross-entropy", "unidirectional"):
         from mfrl.learner.baselines import make_baseline
 
-        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho))
+        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
+                             known_samples=known, hf_budget=cfg.hf_budget)
     if cfg.algorithm == "sf":
-        sims, names = sims[-1:], names[-1:]
+        sims, names, known = sims[-1:], names[-1:], known[-1:]
     try:
-        return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm)
+        return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
+                           known_samples=known, hf_budget=cfg.hf_budget)
     except ValueError as e:  # settings that fit no simulator (beta of the wrong length, unlike actions)
         raise ConfigError(f"learner: {e}", key="learner") from e
 
@@ -97,15 +99,15 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
 def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
     """The result of a campaign that failed before its search began: no failures, the error."""
     names = [f.name for f in cfg.fidelities]
-    if cfg.algorithm in ("sf", "random"):
+    if cfg.algorithm in HIGHEST_ONLY:
         names = names[-1:]
     code = error_code(error)
     return SearchResult(
         algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
         fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
         first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
-        config=cfg.to_dict(), versions=versions(), stopped_early=True,
-        error=f"{type(error).__name__} [{code}]: {error}", error_code=code)
+        config=cfg.to_dict(), versions=versions(), stopped_early=True, stopped_on="error",
+        error=f"{type(error).__name__} [{code}]: {error}", error_code=code, hf_budget=cfg.hf_budget)
 
 
 @dataclass(frozen=True)
@@ -159,7 +161,7 @@ def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
                 checkpoints.save(checkpoint.path, learner, config,
                                  extra={"iteration": learner.progress.iteration, "final": final})
 
-    result = learner.search(s0, cfg.iterations, on_iteration=on_iteration, should_stop=should_stop,
+    result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop,
                             on_boundary=on_boundary, resume=resumed)
     result.config = cfg.to_dict()
     result.versions = versions()

@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Sequence
 
 from mfrl.learner.campaign.build import CheckpointPlan, build_simulators, failed_result, run_campaign
-from mfrl.learner.campaign.config import CampaignConfig, load_config, with_overrides
+from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld
-from mfrl.learner.results import SearchResult
+from mfrl.learner.results import SearchResult, diversity
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
 from mfrl.protocol.commands import (EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
@@ -42,10 +42,13 @@ def summary(result: SearchResult, json_path: str | None) -> str:
     high = result.fidelities[-1]
     lines = [
         f"{result.algorithm.upper()} search: {result.iterations} iterations, seed {result.seed}, "
-        f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else ""),
+        f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else "")
+        + (f" (stopped on the HF budget of {result.hf_budget})" if result.stopped_on == "hf_budget" else ""),
         "samples: " + ", ".join(f"{k} {v}" for k, v in result.samples.items())
         + f"; plausibility checks in {high}: {result.plausibility_samples}",
         f"failure scenarios: {len(result.failures)} distinct, {len(result.plausible_failures)} plausible in {high}",
+        "plausible failures counted three ways: {sequences} (s, a, s') sequences, {paths} state paths, "
+        "{failure_states} failure states".format(**diversity(result.plausible_failures)),
     ]
     if result.first_failure_high_fidelity_samples is not None:
         lines.append(f"first plausible failure: iteration {result.first_failure_iteration}, after "
@@ -61,7 +64,7 @@ def summary(result: SearchResult, json_path: str | None) -> str:
 def _progress(cfg: CampaignConfig, enabled: bool):
     from tqdm import tqdm
 
-    bar = tqdm(total=cfg.iterations, disable=not enabled, unit="it", desc=cfg.algorithm.upper(),
+    bar = tqdm(total=cfg.iteration_limit, disable=not enabled, unit="it", desc=cfg.algorithm.upper(),
                dynamic_ncols=True, file=sys.stderr)
 
     def update(record) -> None:
@@ -87,7 +90,7 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
 
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     names = [f.name for f in cfg.fidelities]
-    return names[-1:] if cfg.algorithm in ("sf", "random") else names
+    return names[-1:] if cfg.algorithm in HIGHEST_ONLY else names
 
 
 def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
@@ -151,7 +154,7 @@ def checkpoint_plan(args: argparse.Namespace) -> CheckpointPlan | None:
 
 def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig:
     return with_overrides(cfg, seed=args.seed, iterations=args.iterations,
-                          r_inc=args.r_inc, json=args.json)
+                          r_inc=args.r_inc, json=args.json, hf_budget=args.hf_budget, temperature=args.temperature)
 
 
 def _exit_code(result: SearchResult) -> int:
@@ -225,7 +228,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = None) -> None:
     """The options of a campaign: they override the config's keys, or (``demo``) the embedded campaign's."""
     if demo is None:
-        helps = ["override the config's seed", "override the config's iterations",
+        helps = ["override the config's seed", "override the config's iterations (0: no limit, needs an HF budget)",
                  "override the config's [learner] r_inc (the marginal update's R_inc)",
                  "write the result as JSON to this path (default: the config's [output] json)",
                  "seconds to wait at start for remote simulators to appear (default: each remote's wait)"]
@@ -237,6 +240,10 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
                  f"seconds to wait at start for the services to appear (default {', '.join(f'{w:g}' for w in waits)} s)"]
     p.add_argument("--seed", type=int, help=helps[0])
     p.add_argument("--iterations", type=int, help=helps[1])
+    p.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
+                   help="stop before the highest fidelity's samples (search + plausibility checks) would exceed N")
+    p.add_argument("--temperature", type=float, help="override the softmax temperature of the action choice "
+                   "(0: the paper's greedy choice)")
     p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
     p.add_argument("--json", metavar="PATH", help=helps[3])
     p.add_argument("--quiet", action="store_true", help="no progress bar")
