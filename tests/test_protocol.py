@@ -410,11 +410,8 @@ def test_peers_listen_only_where_told() -> None:
     assert _get(zenoh_config(_parse("--connect", "tcp/127.0.0.1:7447")), "listen/endpoints") == []
     assert _get(zenoh_config(_parse("--mode", "client")), "listen/endpoints") == []
     router = _get(zenoh_config(_parse("--mode", "router")), "listen/endpoints")
-    # a router keeps Zenoh's own default (listening on 7447), which an empty list would not
-    default = zenoh.Config()
-    default.insert_json5("mode", '"router"')
-    assert router == json.loads(default.get_json("listen/endpoints"))
-    assert any(":7447" in e for e in router["router"])
+    # a router listens on Zenoh's port 7447, but on loopback only (Zenoh's default is every interface)
+    assert router == ["tcp/127.0.0.1:7447"]
 
 
 def test_command_line_overrides_the_config_file(tmp_path) -> None:
