@@ -10,7 +10,6 @@ import struct
 from pathlib import Path
 
 import msgpack
-import zenoh
 import numpy as np
 import pytest
 
