@@ -231,13 +231,16 @@ def save(path: str | Path, learner: Any, config: dict[str, Any], extra: dict[str
     data = msgpack.packb({"format": FORMAT, "version": VERSION, "config_hash": config_hash(config),
                           "config": json.dumps(config_key(config), sort_keys=True), "extra": extra or {},
                           "learner": to_plain(learner)}, use_bin_type=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")  # one writer per checkpoint; a killed write is overwritten
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        raise CheckpointError(f"cannot write the checkpoint {str(path)!r}: {e}") from e
     try:
         fd = os.open(path.parent, os.O_RDONLY)
     except OSError:  # pragma: no cover - a folder that cannot be opened (not on Linux)

@@ -209,10 +209,8 @@ class MFRLFalsify:
                 break
             except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
                 # A simulator died, refused or answered garbage, or planning failed: stop here.
-                if not isinstance(e, MfrlError):
-                    logger.error("iteration %d failed with an internal error", i, exc_info=e)
-                error_code = errors.error_code(e)
-                error, stopped_on = f"{type(e).__name__} [{error_code}]: {e}", "error"
+                error, error_code = self._stopping_error(e, i)
+                stopped_on = "error"
                 break
             if f.failed:
                 p.failed_iterations += 1
@@ -225,12 +223,20 @@ class MFRLFalsify:
             p.log.append(record)
             p.iteration = i
             p.elapsed_s = time.perf_counter() - start
-            if on_iteration is not None:
-                on_iteration(record)
-            if on_boundary is not None:
-                on_boundary(False)
+            try:  # the caller's hooks (progress, checkpoint): their failure too keeps the result
+                if on_iteration is not None:
+                    on_iteration(record)
+                if on_boundary is not None:
+                    on_boundary(False)
+            except Exception as e:  # noqa: BLE001
+                error, error_code = self._stopping_error(e, i)
+                stopped_on = "error"
+                break
         if error is None and on_boundary is not None:
-            on_boundary(True)
+            try:
+                on_boundary(True)
+            except Exception as e:  # noqa: BLE001
+                error, error_code = self._stopping_error(e, p.iteration)
         # The paper filters at the end of search: re-judge against D's final knowledge
         # (on copies: the progress stays what a checkpoint resumes from).
         failures = [dataclasses.replace(fs, implausible_steps=list(fs.implausible_steps)) for fs in p.failures.values()]
@@ -250,6 +256,13 @@ class MFRLFalsify:
             first_failure_wall_s=first_wall, log=list(p.log),
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
+
+    def _stopping_error(self, e: Exception, i: int) -> tuple[str, str]:
+        """(message, code) of the error that stops the search at iteration i; a bug is logged in full."""
+        if not isinstance(e, MfrlError):
+            logger.error("iteration %d failed with an internal error", i, exc_info=e)
+        code = errors.error_code(e)
+        return f"{type(e).__name__} [{code}]: {e}", code
 
     # -- evaluateState(s) ---------------------------------------------------------------
 

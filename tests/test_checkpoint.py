@@ -227,3 +227,12 @@ def test_sigterm_writes_the_checkpoint_and_the_result_and_resume_finishes_it(tmp
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=marked_env(), cwd=REPO)
     assert p.returncode == 0 and f"after iteration {stopped['iterations']}" in p.stderr, p.stderr
     assert comparable(json.loads(out.read_text())) == reference
+
+
+def test_a_checkpoint_that_cannot_be_written_stops_the_search_keeping_the_result(tmp_path):
+    cfg = with_overrides(load_config(MF), iterations=100)
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where a folder should be")
+    result = run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(blocked / "c.ck", every=10))
+    assert result.stopped_early and result.error_code == "config" and result.iterations == 10
+    assert "cannot write the checkpoint" in result.error and "c.ck" in result.error
