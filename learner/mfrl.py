@@ -36,6 +36,9 @@ Decisions where the paper is silent (see README, "Decisions"):
   per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
   model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
   held at fixed optimistic values.
+* An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
+  episode; at a switch into one in mid-trajectory the trajectory is replayed there from
+  its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
 """
 from __future__ import annotations
 
@@ -48,6 +51,7 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.episodes import Episodes, ReplayPlausibility
 from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
 from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, marginal, value_iteration
@@ -58,7 +62,7 @@ from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol import errors
 from mfrl.protocol.errors import MfrlError
-from mfrl.protocol.simulator import Simulator, State, Transition
+from mfrl.protocol.simulator import AnySimulator, State, Transition
 
 logger = logging.getLogger("mfrl.learner")
 
@@ -100,10 +104,10 @@ class Trajectory:
 class MFRLFalsify:
     """The learner. ``simulators`` run from the lowest fidelity to the highest (D)."""
 
-    def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
+    def __init__(self, simulators: list[AnySimulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
                  algorithm: str | None = None, known_samples: list[int | None] | None = None,
-                 hf_budget: int | None = None) -> None:
+                 hf_budget: int | None = None, begin_from_state: bool = True) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -143,10 +147,19 @@ class MFRLFalsify:
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
         self.choose = ActionChoice(s.temperature, seed)  # greedy at temperature 0 (Alg. 1)
-        self.plausibility = PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1],
-                                                self.K.states, s.plausibility_samples, seed,
-                                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
-                                                may_sample=self.hf_sample_allowed)
+        # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
+        # the simulator's own reset puts them
+        self.episodes = Episodes(simulators, seed)
+        self.begin_from_state = begin_from_state
+        self.last_seed: int | None = None  # the seed of the last search sample
+        self.plausibility: PlausibilityChecker | ReplayPlausibility = (
+            ReplayPlausibility(simulators[-1], self.names[-1], self.episodes, s.plausibility_samples, seed,
+                               may_sample=self.hf_sample_allowed)
+            if self.episodes.episodic[-1] else
+            PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
+                                s.plausibility_samples, seed,
+                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
+                                may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left))
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
@@ -177,6 +190,7 @@ class MFRLFalsify:
         stopped_on = "iterations"
         error: str | None = None
         error_code: str | None = None
+        self.episodes.start_state = s0 if self.begin_from_state else None
         while n is None or p.iteration < n:
             if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
                 stopped_on = "hf_budget"
@@ -186,7 +200,9 @@ class MFRLFalsify:
                 break
             i = p.iteration + 1
             try:
-                f = self.evaluate_state(s0)  # reinitialize(Sigma) is a no-op for generative models
+                # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
+                f = self.evaluate_state(self.episodes.start(self.d, s0))
+                self.episodes.finish()
                 if f.failed:
                     key = scenario_key(f.steps)
                     if key in p.failures:
@@ -232,6 +248,10 @@ class MFRLFalsify:
                 error, error_code = self._stopping_error(e, i)
                 stopped_on = "error"
                 break
+        try:
+            self.episodes.finish()  # (after a stop: free what a live service still holds)
+        except MfrlError:
+            pass
         if error is None and on_boundary is not None:
             try:
                 on_boundary(True)
@@ -278,6 +298,11 @@ class MFRLFalsify:
                     and not K.known_at(d - 1, K.index(self.rho(d, s)), a)):
                 self.Q[d - 1] = self.plan(d - 1)
                 self._switch(d - 1)
+                if self.episodes.needs_replay(d - 1):  # episodic d-1: replay the trajectory there
+                    if self.settings.episodic_switch == "end" and f:  # (nothing to carry over: begin there)
+                        break
+                    s, si, terminal, unknown = self._replay(d - 1, f)
+                    met_unknown |= unknown
                 continue
 
             step, sn, terminal, known = self.sample_and_learn(d, s, si, a)
@@ -293,6 +318,11 @@ class MFRLFalsify:
                 self.Q[d + 1] = self.plan(d + 1)
                 self._switch(d + 1)
                 self.change_d = False
+                if self.episodes.needs_replay(d + 1):  # episodic d+1: replay the trajectory there
+                    if self.settings.episodic_switch == "end" and f:  # (nothing to carry over: begin there)
+                        break
+                    s, si, terminal, unknown = self._replay(d + 1, f)
+                    met_unknown |= unknown
 
         converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
@@ -305,22 +335,46 @@ class MFRLFalsify:
         Returns the step, the next state's index, whether the step was terminal, and
         whether (s, a) was known at d when met.
         """
+        known = self.K.known_at(d, si, a)
+        return self.learn(d, s, si, a, known, self.draw(d, s, a))
+
+    def learn(self, d: int, s: State, si: int, a: int, known: bool, t: Transition) -> tuple[Step, int, bool, bool]:
+        """Update K_d from the sample t of (s, a) if the pair was unknown; replan once it is known."""
         K = self.K
-        known = K.known_at(d, si, a)
-        t = self.draw(d, s, a)
         sn = K.index(t.next_state)
         if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure), sn, t.terminal, known
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed), sn, t.terminal, known
 
     def draw(self, d: int, s: State, a: int) -> Transition:
-        """One search sample of fidelity d, counted; refused when it would exceed the HF budget."""
-        if d == self.D - 1 and not self.hf_sample_allowed():
-            raise BudgetExhausted
-        t = self.sims[d].sample(s, a, self.search_seeds.next())
+        """One search sample of fidelity d (a step of its episode if episodic), counted; refused
+        when it would exceed the HF budget. Its seed is ``last_seed``."""
+        self.check_budget(d)
+        self.last_seed = z = self.search_seeds.next()
+        t = self.episodes.step(d, s, a, z)
         self.samples[d] += 1
         return t
+
+    def check_budget(self, d: int) -> None:
+        """Raise BudgetExhausted if one more sample of fidelity d would exceed the HF budget."""
+        if d == self.D - 1 and not self.hf_sample_allowed():
+            raise BudgetExhausted
+
+    def _replay(self, d: int, f: list[Step]) -> tuple[State, int, bool, bool]:
+        """Replay the trajectory in episodic fidelity d; f becomes d's episode (learner/episodes.py)."""
+        def learn(d: int, s: State, a: int, z: int, t: Transition) -> tuple[Step, bool]:
+            self.samples[d] += 1
+            self.last_seed, si = z, self.K.index(s)
+            step, _, _, known = self.learn(d, s, si, a, self.K.known_at(d, si, a), t)
+            return step, known
+
+        f[:], s, terminal, met_unknown = self.episodes.replay(d, learn, self.check_budget)
+        return s, self.K.index(s), terminal, met_unknown
+
+    def hf_budget_left(self) -> float:
+        """How many more fidelity-D samples the HF budget allows (inf: no budget)."""
+        return float("inf") if self.hf_budget is None else self.hf_budget - self.high_fidelity_samples
 
     def hf_sample_allowed(self) -> bool:
         """May one more fidelity-D sample be taken within the HF budget?"""

@@ -10,6 +10,8 @@ Exit codes (the README's table is this one; ``exit_code`` is the one mapping fro
     3    a simulator: no live simulator or learner answered (``list``, ``status``,
          ``check --remote``, a campaign's remote fidelities), a refused connection, a timeout,
          no reply, a rejected request, a simulator failure, an invalid or malformed reply
+    4    ``mfrl-learner result``: the campaign is queued or running (ask again later)
+    5    ``mfrl-learner result``: the campaign was cancelled
     130  interrupted (Ctrl-C) before the command finished (``experiment``; resumable)
     141  the reader of the output went away (``... | head``), as a shell reports SIGPIPE
 """
@@ -27,6 +29,8 @@ EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_CONFIG = 2
 EXIT_UNREACHABLE = 3
+EXIT_PENDING = 4
+EXIT_CANCELLED = 5
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
 
@@ -35,6 +39,8 @@ EXIT_CODES: dict[int, str] = {
     EXIT_FAILED: "the answer is no (check found problems, failed trials), or an internal error",
     EXIT_CONFIG: "configuration, option or plug-in error (the message names the key)",
     EXIT_UNREACHABLE: "a simulator could not be reached, refused, failed, or answered invalid data",
+    EXIT_PENDING: "result: the campaign is queued or running",
+    EXIT_CANCELLED: "result: the campaign was cancelled",
     EXIT_INTERRUPTED: "interrupted before the command finished (resumable)",
     EXIT_BROKEN_PIPE: "the output's reader went away",
 }

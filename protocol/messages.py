@@ -6,8 +6,9 @@ languages). Requests go learner -> simulator, replies simulator -> learner.
 
 Decoding is strict and checks every field before anything reaches a simulator or the
 learner: the payload must be msgpack, at most ``MAX_PAYLOAD_BYTES`` long, one map, of our
-version, of a known type, with every required field, no unknown field (decision: a field
-added later comes with a new protocol version, never silently), values of the declared
+version, of a known type, with every required field, no unknown field (decision: v1 is
+pre-release and gains optional fields with defaults; after the first release a field added
+later comes with a new protocol version, never silently), values of the declared
 types and ranges, and batch arrays whose dtype, shape and byte length agree. Anything else
 raises ``ProtocolError`` naming the problem. Error replies are readable at any version, so
 that a version mismatch can itself be reported.
@@ -23,13 +24,13 @@ simulator in tests/foreign_sim uses the ``msgpack`` package).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Union
+from typing import Annotated, Any, Literal, Union
 
 import msgspec
 import numpy as np
 
 from mfrl.protocol.errors import InvalidRequest, MfrlError, ProtocolError, SimulatorError
-from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
+from mfrl.protocol.simulator import GENERATIVE, SimulatorInfo, State, StateSpace, Transition
 
 PROTOCOL_VERSION = 1
 
@@ -47,6 +48,8 @@ LIMITS: dict[str, int] = {"MAX_PAYLOAD_BYTES": MAX_PAYLOAD_BYTES, "MAX_DEPTH": M
 Int64 = Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]
 Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 NonEmptyStr = Annotated[str, msgspec.Meta(min_length=1)]
+EpisodeId = Annotated[str, msgspec.Meta(min_length=1, max_length=128)]  # chosen by the service
+MAX_EPISODE_ID = 128
 
 # dtype of every batch array, as NumPy array-interface type strings (little-endian)
 INT64, FLOAT64, BOOL = "<i8", "<f8", "|b1"
@@ -176,6 +179,27 @@ class SampleBatchRequest(_Message, tag="sample_batch"):
         return list(zip(states, self.actions.numpy().tolist(), self.seeds.numpy().tolist()))
 
 
+class BeginRequest(_Message, tag="begin"):
+    """Start an episode: from ``initial_state`` if given, else from the simulator's reset drawn from ``seed``."""
+
+    seed: Seed
+    initial_state: tuple[Int64, ...] | None = None
+
+
+class StepRequest(_Message, tag="step"):
+    """Take ``action`` in the open episode ``episode``; its randomness comes from ``seed``."""
+
+    episode: EpisodeId
+    action: Int64
+    seed: Seed
+
+
+class EndRequest(_Message, tag="end"):
+    """The client is done with ``episode`` (ending one that is not open is not an error)."""
+
+    episode: EpisodeId
+
+
 def _int_array(values: list, field: str, ndim: int) -> np.ndarray:
     """``values`` as an int64 array of ``ndim`` dimensions; never truncates a float silently."""
     if len(values) == 0:
@@ -216,10 +240,14 @@ class InfoReply(_Message, tag="info_reply"):
     action_names: tuple[str, ...] = ()
     description: str = ""
     deterministic: bool = False  # every seed gives the same transition (optional; old services leave it out)
+    kind: Literal["generative", "episodic"] = GENERATIVE
+    discretization: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.action_names and len(self.action_names) != self.n_actions:
             raise ValueError(f"action_names must name all {self.n_actions} actions or be empty")
+        if self.discretization is not None:
+            check_plain(self.discretization, "discretization")
 
     @classmethod
     def from_info(cls, info: SimulatorInfo) -> "InfoReply":
@@ -228,7 +256,8 @@ class InfoReply(_Message, tag="info_reply"):
                    state_space=StateSpaceMsg(tuple(ss.names), tuple(ss.low), tuple(ss.high)),
                    n_actions=info.n_actions, reward_min=float(info.reward_min), reward_max=float(info.reward_max),
                    action_names=tuple(info.action_names), description=info.description,
-                   deterministic=bool(info.deterministic))
+                   deterministic=bool(info.deterministic),
+                   kind=info.kind, discretization=info.discretization)  # type: ignore[arg-type]
 
     def to_info(self) -> SimulatorInfo:
         ss = self.state_space
@@ -236,7 +265,8 @@ class InfoReply(_Message, tag="info_reply"):
                              state_space=StateSpace(ss.names, ss.low, ss.high), n_actions=self.n_actions,
                              reward_min=self.reward_min, reward_max=self.reward_max,
                              action_names=self.action_names, description=self.description,
-                             deterministic=self.deterministic)
+                             deterministic=self.deterministic,
+                             kind=self.kind, discretization=self.discretization)
 
 
 class ResetReply(_Message, tag="reset_reply"):
@@ -259,6 +289,23 @@ class SampleReply(_Message, tag="sample_reply"):
 
     def to_transition(self) -> Transition:
         return Transition(self.next_state, self.reward, self.terminal, self.failure, self.info)
+
+
+class BeginReply(_Message, tag="begin_reply"):
+    """The episode's id (opaque, unique: never reused by the instance or its restarts) and first state."""
+
+    episode: EpisodeId
+    state: tuple[Int64, ...]
+
+
+class StepReply(SampleReply, tag="step_reply"):
+    """One step of an episode: the fields of ``sample_reply``. After a terminal step the episode is over."""
+
+
+class EndReply(_Message, tag="end_reply"):
+    """``was_open``: the episode was open until this request (false: already ended or expired)."""
+
+    was_open: bool
 
 
 class SampleBatchReply(_Message, tag="sample_batch_reply"):
@@ -302,6 +349,24 @@ class SampleBatchReply(_Message, tag="sample_batch_reply"):
             self.failure.numpy().tolist(), infos)]
 
 
+class StatsRequest(_Message, tag="stats"):
+    """Ask a service what it has served so far (no fields)."""
+
+
+NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
+NonNegFloat = Annotated[float, msgspec.Meta(ge=0)]
+
+
+class StatsReply(_Message, tag="stats_reply"):
+    """What one service instance has served since it started (``info`` and ``stats`` not counted)."""
+
+    calls: NonNegInt  # reset, sample and sample_batch queries answered (errors included)
+    samples: NonNegInt  # transitions computed (a batch counts its items)
+    errors: NonNegInt  # queries answered with an error reply
+    mean_latency_ms: NonNegFloat  # mean time from query to reply inside the service, per call
+    uptime_s: NonNegFloat
+
+
 class ErrorReply(_Message, tag="error"):
     """The request failed: ``code`` is one of the codes of mfrl.protocol.errors."""
 
@@ -309,8 +374,10 @@ class ErrorReply(_Message, tag="error"):
     message: str
 
 
-Request = Union[InfoRequest, ResetRequest, SampleRequest, SampleBatchRequest]
-Reply = Union[InfoReply, ResetReply, SampleReply, SampleBatchReply, ErrorReply]
+Request = Union[InfoRequest, ResetRequest, SampleRequest, SampleBatchRequest, BeginRequest, StepRequest, EndRequest,
+                StatsRequest]
+Reply = Union[InfoReply, ResetReply, SampleReply, SampleBatchReply, BeginReply, StepReply, EndReply, StatsReply,
+              ErrorReply]
 
 # type tag -> class; converting to one class is ~10x faster than to the Union
 REQUEST_TYPES: dict[str, type] = {c.__struct_config__.tag: c for c in Request.__args__}  # type: ignore[attr-defined]
@@ -448,3 +515,61 @@ def encode_learner_status(msg: LearnerStatus) -> bytes:
 
 def decode_learner_status(payload: bytes) -> LearnerStatus:
     return _decode(payload, LEARNER_TYPES, "learner status")  # type: ignore[return-value]
+
+
+# -- the campaign daemon (mfrl-learner daemon; keys.daemon_key) ---------------------------------
+
+CampaignId = Annotated[str, msgspec.Meta(pattern="^[0-9a-z-]{1,64}$")]
+CampaignState = Annotated[str, msgspec.Meta(pattern="^(queued|running|done|failed|cancelled)$")]
+
+
+class CampaignSubmit(_Message, tag="campaign_submit"):
+    """A whole campaign config (the TOML file's tables as a map), never code."""
+
+    config: dict[str, Any]
+
+
+class CampaignQuery(_Message, tag="campaign_query"):
+    """Which campaign a ``status``, ``result`` or ``cancel`` query is about (None: every one)."""
+
+    id: CampaignId | None = None
+
+
+class CampaignInfo(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True, gc=False):
+    """One campaign as the daemon's queue holds it."""
+
+    id: CampaignId
+    state: CampaignState
+    algorithm: NonEmptyStr
+    iterations: NonNegInt
+    seed: NonNegInt
+    submitted: str  # ISO 8601, UTC
+    attempts: NonNegInt  # times it was started (a restart of the daemon starts it again)
+    error: str | None = None
+    iteration: NonNegInt | None = None  # a running campaign's last published iteration
+
+
+class CampaignList(_Message, tag="campaign_list"):
+    """The daemon's answer to ``submit``, ``status`` and ``cancel``: the campaigns concerned."""
+
+    daemon: NonEmptyStr
+    campaigns: list[CampaignInfo]
+
+
+class CampaignResult(_Message, tag="campaign_result"):
+    """A finished campaign's result: the JSON text ``mfrl-learner run --json`` writes."""
+
+    campaign: CampaignInfo
+    json: str | None = None
+
+
+DAEMON_TYPES: dict[str, type] = {c.__struct_config__.tag: c for c in
+                                 (CampaignSubmit, CampaignQuery, CampaignList, CampaignResult, ErrorReply)}
+
+
+def encode_daemon(msg: msgspec.Struct) -> bytes:
+    return _encode(msg)
+
+
+def decode_daemon(payload: bytes) -> msgspec.Struct:
+    return _decode(payload, DAEMON_TYPES, "daemon message")

@@ -10,21 +10,33 @@ from pathlib import Path
 from typing import Any, Callable
 
 from mfrl.learner import checkpoint as checkpoints
-from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef
+from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError, MfrlError, error_code
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.protocol.validation import ValidatedSimulator
 from mfrl.services.loader import import_spec, load_simulator
 
 
-def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) -> Simulator:
-    """A proxy to a live instance of ``ref`` that survives the instance's crash (see resilience)."""
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:
+    """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
+    names through a proxy that survives its crash. ``home``: the pool's first choice of instance."""
     from mfrl.protocol.client import RemoteSimulator
     from mfrl.protocol.client import RetryingSimulator
 
     waits = iter([ref.wait if wait is None else wait])
+    if ref.instance is None:
+        from mfrl.protocol.pool import InstancePool
+
+        pool = InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout, wait=next(waits),
+                            retry_for=ref.retry_for, home=home)
+        if not pool.info().episodic:
+            return pool
+        # an open episode lives on one instance: episodic fidelities use one at a time (and
+        # replay the episode on another when it dies)
+        pool.close()
+
 
     def connect() -> Simulator:
         # The first connection waits for an instance to appear; a reconnect looks briefly
@@ -35,7 +47,8 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None) ->
     return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
 
 
-def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None) -> list[Simulator]:
+def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
+                     home: int = 0) -> list[Simulator]:
     """One simulator per configured fidelity, lowest first (remote ones need ``session``), each
     wrapped so that a result that breaks its own ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
@@ -43,7 +56,7 @@ def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | Non
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
-            sim = remote_simulator(session, fid.remote, wait)
+            sim = remote_simulator(session, fid.remote, wait, home)
         else:
             assert fid.simulator is not None
             try:
@@ -54,6 +67,22 @@ def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | Non
         # every result is checked against the simulator's info before the learner sees it
         sims.append(ValidatedSimulator(sim))
     return sims
+
+
+def close_simulators(sims: list[Simulator]) -> None:
+    """Release what remote simulators hold on their session (local ones hold nothing)."""
+    for sim in sims:
+        close = getattr(sim, "close", None)
+        if close is not None:
+            close()
+
+
+def session_options(z: ZenohConfig) -> Any:
+    """The ``ZenohOptions`` of a config's [zenoh] table (a session that listens nowhere unless told)."""
+    from mfrl.protocol.zenoh_config import ZenohOptions
+
+    return ZenohOptions(mode=z.mode, connect=tuple(z.connect), listen=tuple(z.listen), config_file=z.config_file,
+                        multicast_scouting=z.multicast_scouting)
 
 
 def load_rho(spec: str | None) -> Rho:
@@ -76,7 +105,14 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
         return state
     from mfrl.learner.seeding import derived_seed
 
-    return tuple(sims[-1].reset(derived_seed(cfg.seed, "reset")))
+    z, hf = derived_seed(cfg.seed, "reset"), sims[-1]
+    if is_episodic(hf):  # where the highest fidelity's reset puts an episode (every episode begins alike)
+        state = tuple(hf.begin(None, z))  # type: ignore[union-attr]
+        end = getattr(hf, "end", None)
+        if callable(end):
+            end()
+        return state
+    return tuple(hf.reset(z))  # type: ignore[union-attr]
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
@@ -85,13 +121,15 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     if cfg.algorithm in ("random", "cross-entropy", "unidirectional"):
         from mfrl.learner.baselines import make_baseline
 
-        return make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
-                             known_samples=known, hf_budget=cfg.hf_budget)
+        learner = make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
+                                known_samples=known, hf_budget=cfg.hf_budget)
+        learner.begin_from_state = cfg.initial_state is not None
+        return learner
     if cfg.algorithm == "sf":
         sims, names, known = sims[-1:], names[-1:], known[-1:]
     try:
         return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
-                           known_samples=known, hf_budget=cfg.hf_budget)
+                           known_samples=known, hf_budget=cfg.hf_budget, begin_from_state=cfg.initial_state is not None)
     except ValueError as e:  # settings that fit no simulator (beta of the wrong length, unlike actions)
         raise ConfigError(f"learner: {e}", key="learner") from e
 
