@@ -70,7 +70,7 @@ def test_first_plausible_failure_is_counted_after_an_implausible_one():
     z = [seeds.next() for _ in range(4)]  # lo, lo (iteration 1), lo, hi (iteration 2)
     assert d["failures"][1] == {
         "plausible": True, "first_found_at_iteration": 2, "times_found": 1, "implausible_steps": [],
-        "checked": True, "unchecked": False, "fidelities": ["hi", "lo"],
+        "unchecked": False, "fidelities": ["hi", "lo"],
         "steps": [{"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "lo", "seed": z[2]},
                   {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi", "seed": z[3]}]}
     assert "log" not in d and len(result.to_dict()["log"]) == 2
