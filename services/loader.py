@@ -27,7 +27,13 @@ def _gym(**options: Any) -> Simulator:
     return GymSimulator(**options)
 
 
-BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym}
+def _highway(**options: Any) -> Simulator:
+    from mfrl.services.highway import HighwayScenario
+
+    return HighwayScenario(**options)  # type: ignore[return-value]
+
+
+BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym, "highway": _highway}
 
 
 def import_spec(spec: str, what: str) -> Any:
@@ -54,7 +60,7 @@ def import_spec(spec: str, what: str) -> Any:
 
 
 def load_simulator(spec: str, options: dict[str, Any] | None = None) -> AnySimulator:
-    """``spec`` is a built-in name (``gridworld``, ``gym``) or ``package.module:Class``."""
+    """``spec`` is a built-in name (``gridworld``, ``gym``, ``highway``) or ``package.module:Class``."""
     options = dict(options or {})
     if spec in BUILTINS:
         factory = BUILTINS[spec]
