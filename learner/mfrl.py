@@ -46,7 +46,7 @@ import dataclasses
 import logging
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -71,6 +71,24 @@ Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen 
 
 def identity_rho(d: int, state: State) -> State:
     return state
+
+
+@dataclass
+class SearchProgress:
+    """Where search(s, n) stands after its last whole iteration: what a checkpoint resumes."""
+
+    s0: State
+    n: int | None  # None: no iteration limit (an HF budget ends the search)
+    iteration: int = 0  # whole iterations done
+    failures: dict[tuple, FailureScenario] = field(default_factory=dict)  # by scenario key, in order found
+    paths: set[tuple] = field(default_factory=set)  # state paths of the plausible failures
+    places: set[State] = field(default_factory=set)  # their failure states
+    log: list[IterationRecord] = field(default_factory=list)
+    failed_iterations: int = 0
+    first_hf: int | None = None  # high-fidelity samples up to the first plausible failure
+    first_iter: int | None = None
+    first_wall: float | None = None
+    elapsed_s: float = 0.0  # wall time so far, earlier sessions included
 
 
 @dataclass
@@ -145,95 +163,126 @@ class MFRLFalsify:
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
+        self.progress: SearchProgress | None = None  # the running search's loop state (checkpointed)
 
     # -- search(s, n) -------------------------------------------------------------------
 
     def search(self, s0: State, n: int | None, on_iteration: Callable[[IterationRecord], None] | None = None,
-               should_stop: Callable[[], bool] | None = None) -> SearchResult:
-        """Run up to n trajectories from s0 (n None: no limit, until the HF budget is spent)."""
+               should_stop: Callable[[], bool] | None = None,
+               on_boundary: Callable[[bool], None] | None = None, resume: bool = False) -> SearchResult:
+        """Run up to n trajectories from s0 (n None: no limit, until the HF budget is spent).
+
+        ``on_boundary(final)`` is called after every whole iteration (``final=False``) and once
+        when the search stops without an error (``final=True``): the moments at which the
+        learner's state is a consistent checkpoint. ``resume`` continues ``self.progress``
+        (restored from a checkpoint) instead of starting afresh.
+        """
         if n is None and self.hf_budget is None:
             raise ValueError("a search without an iteration limit needs an HF budget")
-        start = time.perf_counter()
-        failures: dict[tuple, FailureScenario] = {}
-        paths: set[tuple] = set()  # state paths and failure states of the plausible failures
-        places: set[State] = set()
-        log: list[IterationRecord] = []
-        failed_iterations = 0
-        first_hf: int | None = None
-        first_iter: int | None = None
-        first_wall: float | None = None
+        if resume and self.progress is not None:
+            p = self.progress
+            if (tuple(p.s0), p.n) != (tuple(s0), n):
+                raise ValueError(f"cannot resume a search of {p.n} iterations from {list(p.s0)} as one of "
+                                 f"{n} from {list(s0)}")
+        else:
+            p = self.progress = SearchProgress(s0=tuple(s0), n=n)
+        start = time.perf_counter() - p.elapsed_s  # earlier sessions count towards the wall time
         stopped_on = "iterations"
         error: str | None = None
         error_code: str | None = None
-        i = 0
         self.episodes.start_state = s0 if self.begin_from_state else None
-        while n is None or i < n:
+        while n is None or p.iteration < n:
             if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
                 stopped_on = "hf_budget"
                 break
             if should_stop is not None and should_stop():
                 stopped_on = "signal"
                 break
+            i = p.iteration + 1
             try:
                 # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
                 f = self.evaluate_state(self.episodes.start(self.d, s0))
                 self.episodes.finish()
-                i += 1
                 if f.failed:
-                    failed_iterations += 1
                     key = scenario_key(f.steps)
-                    if key in failures:
-                        failures[key].times_found += 1
+                    if key in p.failures:
+                        p.failures[key].times_found += 1
                     else:
-                        # kept unchecked if the check fails (a simulator error ends the search)
-                        failures[key] = FailureScenario(f.steps, i, plausible=False, checked=False)
+                        # kept, every step undecided, if a simulator error cuts its check short
+                        p.failures[key] = FailureScenario(f.steps, i, plausible=False, unchecked=True,
+                                                          implausible_steps=list(range(len(f.steps))))
                         bad, cut = self.plausibility.judge(f.steps)
-                        failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad,
-                                                        unchecked=cut)
+                        p.failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad,
+                                                          unchecked=cut)
                         if not bad:
-                            paths.add(path_key(f.steps))
-                            places.add(failure_state(f.steps))
-                        if not bad and first_hf is None:
-                            first_hf, first_iter = self.high_fidelity_samples, i
-                            first_wall = time.perf_counter() - start
+                            p.paths.add(path_key(f.steps))
+                            p.places.add(failure_state(f.steps))
+                        if not bad and p.first_hf is None:
+                            p.first_hf, p.first_iter = self.high_fidelity_samples, i
+                            p.first_wall = time.perf_counter() - start
             except BudgetExhausted:
                 stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
                 break
             except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
                 # A simulator died, refused or answered garbage, or planning failed: stop here.
-                if not isinstance(e, MfrlError):
-                    logger.error("iteration %d failed with an internal error", i, exc_info=e)
-                error_code = errors.error_code(e)
-                error, stopped_on = f"{type(e).__name__} [{error_code}]: {e}", "error"
+                error, error_code = self._stopping_error(e, i)
+                stopped_on = "error"
                 break
+            if f.failed:
+                p.failed_iterations += 1
             record = IterationRecord(
                 iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
-                failures=failed_iterations, distinct_failures=len(failures),
-                plausible_failures=sum(x.plausible for x in failures.values()),
+                failures=p.failed_iterations, distinct_failures=len(p.failures),
+                plausible_failures=sum(x.plausible for x in p.failures.values()),
                 fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
-                plausible_paths=len(paths), plausible_failure_states=len(places))
-            log.append(record)
-            if on_iteration is not None:
-                on_iteration(record)
+                plausible_paths=len(p.paths), plausible_failure_states=len(p.places))
+            p.log.append(record)
+            p.iteration = i
+            p.elapsed_s = time.perf_counter() - start
+            try:  # the caller's hooks (progress, checkpoint): their failure too keeps the result
+                if on_iteration is not None:
+                    on_iteration(record)
+                if on_boundary is not None:
+                    on_boundary(False)
+            except Exception as e:  # noqa: BLE001
+                error, error_code = self._stopping_error(e, i)
+                stopped_on = "error"
+                break
         try:
             self.episodes.finish()  # (after a stop: free what a live service still holds)
         except MfrlError:
             pass
-        # The paper filters at the end of search: re-judge against D's final knowledge.
-        for fs in failures.values():
-            if fs.checked and not fs.plausible:
+        if error is None and on_boundary is not None:
+            try:
+                on_boundary(True)
+            except Exception as e:  # noqa: BLE001
+                error, error_code = self._stopping_error(e, p.iteration)
+        # The paper filters at the end of search: re-judge against D's final knowledge
+        # (on copies: the progress stays what a checkpoint resumes from).
+        failures = [dataclasses.replace(fs, implausible_steps=list(fs.implausible_steps)) for fs in p.failures.values()]
+        first_hf, first_iter, first_wall = p.first_hf, p.first_iter, p.first_wall
+        for fs in failures:
+            if not fs.plausible:
                 fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
                 fs.plausible = not fs.implausible_steps
                 if fs.plausible and first_hf is None:
-                    first_hf, first_iter = self.high_fidelity_samples, len(log)
+                    first_hf, first_iter = self.high_fidelity_samples, len(p.log)
                     first_wall = time.perf_counter() - start
         return SearchResult(
-            algorithm=self.algorithm, iterations=len(log), seed=self.seed, initial_state=s0,
+            algorithm=self.algorithm, iterations=len(p.log), seed=self.seed, initial_state=s0,
             fidelities=list(self.names), samples=self.sample_counts(),
-            plausibility_samples=self.plausibility.samples, failures=list(failures.values()),
-            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter, first_failure_wall_s=first_wall, log=log,
+            plausibility_samples=self.plausibility.samples, failures=failures,
+            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter,
+            first_failure_wall_s=first_wall, log=list(p.log),
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
+
+    def _stopping_error(self, e: Exception, i: int) -> tuple[str, str]:
+        """(message, code) of the error that stops the search at iteration i; a bug is logged in full."""
+        if not isinstance(e, MfrlError):
+            logger.error("iteration %d failed with an internal error", i, exc_info=e)
+        code = errors.error_code(e)
+        return f"{type(e).__name__} [{code}]: {e}", code
 
     # -- evaluateState(s) ---------------------------------------------------------------
 

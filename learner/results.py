@@ -38,8 +38,7 @@ class FailureScenario:
     plausible: bool
     times_found: int = 1
     implausible_steps: list[int] = field(default_factory=list)
-    checked: bool = True  # False: the search stopped (an error) while checking it; plausible unknown
-    unchecked: bool = False  # the HF budget ran out during its plausibility check (steps left undecided)
+    unchecked: bool = False  # its plausibility check was cut: the HF budget ran out, or a simulator error ended the search
 
     @property
     def key(self) -> tuple:
@@ -51,7 +50,6 @@ class FailureScenario:
             "first_found_at_iteration": self.first_found_at_iteration,
             "times_found": self.times_found,
             "implausible_steps": list(self.implausible_steps),
-            "checked": self.checked,
             "unchecked": self.unchecked,
             "fidelities": sorted({s.fidelity for s in self.steps}),
             "steps": [

@@ -5,9 +5,12 @@ modules never read a config.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
-from mfrl.learner.campaign.config import CampaignConfig, RemoteRef, ZenohConfig
+from mfrl.learner import checkpoint as checkpoints
+from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError, MfrlError, error_code
@@ -134,24 +137,42 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
 def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
     """The result of a campaign that failed before its search began: no failures, the error."""
     names = [f.name for f in cfg.fidelities]
-    if cfg.algorithm in ("sf", "random"):
+    if cfg.algorithm in HIGHEST_ONLY:
         names = names[-1:]
     code = error_code(error)
     return SearchResult(
         algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
         fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
         first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
-        config=cfg.to_dict(), versions=versions(), stopped_early=True,
-        error=f"{type(error).__name__} [{code}]: {error}", error_code=code, stopped_on="error", hf_budget=cfg.hf_budget)
+        config=cfg.to_dict(), versions=versions(), stopped_early=True, stopped_on="error",
+        error=f"{type(error).__name__} [{code}]: {error}", error_code=code, hf_budget=cfg.hf_budget)
+
+
+@dataclass(frozen=True)
+class CheckpointPlan:
+    """Where a campaign keeps its checkpoint, how often it writes it, and whether to resume from it."""
+
+    path: Path
+    every: int = 100  # iterations between two checkpoints (one is also written at every stop)
+    resume: bool = False  # continue from ``path`` if it exists (else start from the beginning)
+    log: Callable[[str], None] = lambda message: None
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ConfigError(f"--checkpoint-every must be at least 1, got {self.every}", key="--checkpoint-every")
 
 
 def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
                  on_iteration: Callable[[IterationRecord], None] | None = None,
-                 should_stop: Callable[[], bool] | None = None) -> SearchResult:
+                 should_stop: Callable[[], bool] | None = None,
+                 checkpoint: CheckpointPlan | None = None) -> SearchResult:
     """Run cfg's search on ``sims``; the result records the config and versions.
 
     A simulator error before the search (the handshake, reset) gives a result holding only
     that error (a ConfigError is raised); errors during the search keep what was found.
+    With ``checkpoint``, the learner's whole state is written there every ``every``
+    iterations and when the search stops (not after an error: then the last whole
+    iteration's checkpoint stands), and ``resume`` continues from it bit for bit.
     """
     try:
         s0 = initial_state(cfg, sims)
@@ -160,7 +181,26 @@ def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
         raise
     except MfrlError as e:
         return failed_result(cfg, e)
-    result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop)
+    config = cfg.to_dict()
+    resumed = False
+    on_boundary = None
+    if checkpoint is not None:
+        if checkpoint.resume and checkpoint.path.exists():
+            checkpoints.restore(checkpoint.path, learner, config)
+            resumed = True
+            done = learner.progress.iteration if learner.progress is not None else 0
+            checkpoint.log(f"resuming from {checkpoint.path} after iteration {done}")
+        elif checkpoint.resume:
+            checkpoint.log(f"no checkpoint at {checkpoint.path} yet: starting from the beginning")
+
+        def on_boundary(final: bool) -> None:
+            assert learner.progress is not None
+            if final or learner.progress.iteration % checkpoint.every == 0:
+                checkpoints.save(checkpoint.path, learner, config,
+                                 extra={"iteration": learner.progress.iteration, "final": final})
+
+    result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop,
+                            on_boundary=on_boundary, resume=resumed)
     result.config = cfg.to_dict()
     result.versions = versions()
     return result
