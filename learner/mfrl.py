@@ -204,22 +204,7 @@ class MFRLFalsify:
                 f = self.evaluate_state(self.episodes.start(self.d, s0))
                 self.episodes.finish()
                 if f.failed:
-                    key = scenario_key(f.steps)
-                    if key in p.failures:
-                        p.failures[key].times_found += 1
-                    else:
-                        # kept, every step undecided, if a simulator error cuts its check short
-                        p.failures[key] = FailureScenario(f.steps, i, plausible=False, unchecked=True,
-                                                          implausible_steps=list(range(len(f.steps))))
-                        bad, cut = self.plausibility.judge(f.steps)
-                        p.failures[key] = FailureScenario(f.steps, i, plausible=not bad, implausible_steps=bad,
-                                                          unchecked=cut)
-                        if not bad:
-                            p.paths.add(path_key(f.steps))
-                            p.places.add(failure_state(f.steps))
-                        if not bad and p.first_hf is None:
-                            p.first_hf, p.first_iter = self.high_fidelity_samples, i
-                            p.first_wall = time.perf_counter() - start
+                    self.record_failure(p, f.steps, i, start)
             except BudgetExhausted:
                 stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
                 break
@@ -283,6 +268,34 @@ class MFRLFalsify:
             logger.error("iteration %d failed with an internal error", i, exc_info=e)
         code = errors.error_code(e)
         return f"{type(e).__name__} [{code}]: {e}", code
+
+    def record_failure(self, p: SearchProgress, steps: list[Step], i: int, start: float) -> None:
+        """A failure scenario found at iteration i: check a new one for plausibility in D (isPlausible);
+        re-judge one found again while it is implausible - this time its steps may have been sampled
+        in D itself (rule 1), which D's knowledge need not have recorded (a known pair is not learned)."""
+        key = scenario_key(steps)
+        fs = p.failures.get(key)
+        if fs is not None:
+            fs.times_found += 1
+            if fs.plausible:
+                return
+            fs.implausible_steps = self.plausibility.recheck(steps, fs.implausible_steps)
+            if fs.implausible_steps:
+                return
+            fs.plausible, fs.unchecked = True, False
+        else:
+            # kept, every step undecided, if a simulator error cuts its check short
+            p.failures[key] = FailureScenario(steps, i, plausible=False, unchecked=True,
+                                              implausible_steps=list(range(len(steps))))
+            bad, cut = self.plausibility.judge(steps)
+            fs = p.failures[key] = FailureScenario(steps, i, plausible=not bad, implausible_steps=bad, unchecked=cut)
+            if bad:
+                return
+        p.paths.add(path_key(fs.steps))
+        p.places.add(failure_state(fs.steps))
+        if p.first_hf is None:
+            p.first_hf, p.first_iter = self.high_fidelity_samples, i
+            p.first_wall = time.perf_counter() - start
 
     # -- evaluateState(s) ---------------------------------------------------------------
 

@@ -81,33 +81,29 @@ def test_first_plausible_failure_is_counted_after_an_implausible_one():
     assert result.to_dict()["log"][1] == asdict(result.log[1])
 
 
-def test_the_end_of_search_recheck_accepts_a_transition_high_fidelity_learned_later():
+def test_a_failure_found_again_with_its_implausible_step_sampled_in_high_fidelity_is_plausible_then():
     """hi's (1, 0) answers (3) terminal, then (2) failure, then (3) again.
 
-    1: as above: lo's failure 0 -> 1 -> 2 is implausible (hi's one draw gave 3).
-    2: up to hi; hi(1, 0) -> 2 failure, unknown there, so hi's knowledge records 1 -> 2.
-       Same (s, a, s') sequence as scenario 1: times_found 2, no new check.
+    1: as above: lo's failure 0 -> 1 -> 2 is implausible (hi's one draw gave 3): step 1.
+    2: up to hi; hi(1, 0) -> 2 failure. Same (s, a, s') sequence as scenario 1: times_found
+       2, and its implausible step (1 -> 2) was sampled in hi this time (rule 1): the
+       scenario is plausible from iteration 2 on, and the first-failure figures are those
+       of iteration 2: hi samples 1 + plausibility samples 2 = 3.
     3: hi(0, 0) unknown (m_u 2); at 1 low knows (1, 0): no move down; hi(1, 0) -> 3:
        no failure.
-    End of search: the recheck finds 1 -> 2 in hi's knowledge: scenario 1 is plausible,
-    and the first-failure figures are those at the end: iteration 3, hi samples 3 +
-    plausibility samples 2 = 5.
     """
     result, _ = search([(3, 0.0, "end"), (2, 10.0, "fail")], 3)
     assert len(result.failures) == 1
     (f,) = result.failures
     assert path(f) == [(0, 1, "lo"), (1, 2, "lo")]
     assert (f.plausible, f.implausible_steps, f.first_found_at_iteration, f.times_found) == (True, [], 1, 2)
-    assert result.first_failure_iteration == 3
-    assert result.first_failure_high_fidelity_samples == 5
+    assert result.first_failure_iteration == 2
+    assert result.first_failure_high_fidelity_samples == 3
     assert result.samples == {"lo": 3, "hi": 3} and result.plausibility_samples == 2
-    assert result.log == [record(1, 2, 0, 2, 1, 1, 0, "lo", True), record(2, 3, 1, 2, 2, 1, 0, "hi", True),
-                          record(3, 3, 3, 2, 2, 1, 0, "hi", False)]
+    assert result.log == [record(1, 2, 0, 2, 1, 1, 0, "lo", True), record(2, 3, 1, 2, 2, 1, 1, "hi", True),
+                          record(3, 3, 3, 2, 2, 1, 1, "hi", False)]
 
 
-@pytest.mark.xfail(strict=True, reason="a scenario first judged implausible stays so when it is found again with "
-                                       "every step sampled in fidelity D, if D's knowledge did not record the "
-                                       "transition (the pair was already known there)")
 def test_a_failure_found_again_in_the_highest_fidelity_is_plausible():
     """hi's (1, 0) answers (3) terminal, (3) again, then (2) failure.
 
