@@ -109,6 +109,8 @@ def test_sigkilled_daemon_resumes_its_queue_and_its_running_campaign(start_servi
         assert wait_result(queued, ep, tmp_path / "queued.json") == 0
         result = json.loads((tmp_path / "running.json").read_text())
         same_search(result, in_process(3000))  # equal to an uninterrupted run
+        (log2,) = tmp_path.rglob(f"{running}/log-2.txt")  # the second start went on from its checkpoint
+        assert "resuming from" in log2.read_text() and "after iteration 0" not in log2.read_text(), log2.read_text()
         same_search(json.loads((tmp_path / "queued.json").read_text()), in_process(150))
         status = cli("status", "--connect", ep).stdout
         assert f"{running}: done" in status and "started 2 times" in status, status

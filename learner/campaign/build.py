@@ -105,8 +105,12 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
         return state
     from mfrl.learner.seeding import derived_seed
 
-    z, hf = derived_seed(cfg.seed, "reset"), sims[-1]
-    if is_episodic(hf):  # where the highest fidelity's reset puts an episode (every episode begins alike)
+    return reset_state(sims[-1], derived_seed(cfg.seed, "reset"))
+
+
+def reset_state(hf: Simulator, z: int) -> State:
+    """The highest fidelity's reset state for seed z; for an episodic one, where its reset puts an episode."""
+    if is_episodic(hf):  # (every episode begins alike)
         state = tuple(hf.begin(None, z))  # type: ignore[union-attr]
         end = getattr(hf, "end", None)
         if callable(end):

@@ -11,7 +11,8 @@ Each campaign runs in a child process (``python -m mfrl.learner.campaign.worker`
 result file is the same JSON and a campaign that crashes cannot take the daemon with it.
 The child exits when the daemon dies; the queue does not: started again after a SIGKILL,
 the daemon puts the campaigns that were running back at the head of the queue and runs
-them again from the start (campaigns are deterministic: same config, same result).
+them again from their last checkpoint (``ID/checkpoint.msgpack``, as ``run --checkpoint
+--resume``; the result equals an uninterrupted run).
 
 A config that names Python code to import - a ``module:Class`` simulator, a ``rho``, a
 Gymnasium ``module:Env`` id - is refused unless its module was allowed with
@@ -233,7 +234,8 @@ class CampaignService:
         (d / "config.json").write_text(json.dumps(config))
         out, log_path = d / f"result-{attempt}.json", d / f"log-{attempt}.txt"
         cmd = [sys.executable, "-m", "mfrl.learner.campaign.worker", str(d / "config.json"), str(out),
-               "--parent", str(os.getpid()), "--instance", cid, *self.child_args]
+               "--parent", str(os.getpid()), "--instance", cid, "--checkpoint", str(d / "checkpoint.msgpack"),
+               *self.child_args]
         with log_path.open("w") as f:
             proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.running[cid] = _Running(proc, out, log_path)

@@ -4,8 +4,9 @@
 
 The config is the JSON the daemon's queue holds (validated again here); the result is
 written to RESULT.json by the same code as ``mfrl-learner run --json``; the exit code is
-``run``'s. The process exits at once, writing nothing, when the daemon (``--parent``) is
-gone: a SIGKILLed daemon runs the campaign again when it starts.
+``run``'s. With ``--checkpoint PATH`` it checkpoints as ``run --checkpoint PATH --resume`` does.
+The process exits at once, writing nothing, when the daemon (``--parent``) is gone: a
+SIGKILLed daemon starts the campaign again when it restarts, from its last checkpoint.
 """
 from __future__ import annotations
 
@@ -36,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("result")
     ap.add_argument("--parent", type=int, required=True)
     ap.add_argument("--instance", required=True)
+    ap.add_argument("--checkpoint", metavar="PATH", help="checkpoint the campaign there and resume from it if it exists")
+    ap.add_argument("--checkpoint-every", type=int, default=100, metavar="N")
     add_zenoh_arguments(ap)
     args = ap.parse_args(argv)
     threading.Thread(target=_watch, args=(args.parent,), daemon=True).start()
@@ -45,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mfrl-learner: config error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     args.quiet, args.wait_for_simulators = True, None
+    args.resume = args.checkpoint is not None  # a restarted daemon's campaign goes on from its last checkpoint
     return _exit_code(run_config(cfg, args))
 
 

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any, Callable, Literal
 
 import msgspec
-from mfrl.learner.campaign.build import build_simulators, close_simulators, make_learner, session_options
+from mfrl.learner.campaign.build import reset_state, build_simulators, close_simulators, make_learner, session_options
 from mfrl.learner.campaign.config import (
     Algorithm,
     CampaignConfig,
@@ -175,7 +175,7 @@ def trial_key(algorithm: str, r_inc: float | None, index: int) -> str:
 
 def trial_initial_state(study_seed: int, index: int, high: Simulator) -> State:
     """Index i's initial state: the highest fidelity's uniform admissible draw (rejection rule)."""
-    return tuple(high.reset(derived_seed(study_seed, "reset", index)))
+    return reset_state(high, derived_seed(study_seed, "reset", index))
 
 
 def trial_seed(study_seed: int, index: int) -> int:
