@@ -268,3 +268,20 @@ def test_short_campaign_against_two_highway_services(start_service, tmp_path):
     local = run_campaign(local_cfg, build_simulators(local_cfg)).to_dict()
     for key in ("samples", "plausibility_samples", "failures", "log"):
         assert result[key] == local[key], key
+
+
+@needs_highway
+def test_the_example_highway_study_runs_over_an_episodic_highest_fidelity(tmp_path):
+    """The study takes each trial's initial state where the episodic high fidelity's reset puts
+    an episode (it has no reset of its own), and every algorithm's trial finishes on its budget."""
+    from mfrl.learner.study.runner import load_study_config, run_study, trial_initial_state, with_study_overrides
+    from mfrl.services.highway import HighwayScenario
+
+    cfg = with_study_overrides(load_study_config(REPO / "examples" / "highway" / "highway-study.toml"),
+                               trials=1, hf_budget=30, workers=1)
+    high = HighwayScenario(fidelity="high")
+    assert high.info().kind == "episodic" and not hasattr(high, "reset")
+    s0 = trial_initial_state(0, 0, high)
+    assert high.info().state_space.contains(s0)
+    run = run_study(cfg, tmp_path / "hw.sqlite", progress=False)
+    assert (run.done, run.failed, run.outcome) == (4, [], "complete")
