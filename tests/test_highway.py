@@ -227,6 +227,13 @@ def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_pat
     assert sp2.proc.wait(120) == 0, sp2.text
     bad = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "999"])
     assert bad.proc.wait(60) == 2
+    # the adversary standing still all the way (the SUT walks round it to its goal): not reproduced, exit 1
+    for st in data["failures"][0]["steps"]:
+        st["action"] = 4
+    tampered = tmp_path / "tampered.json"
+    tampered.write_text(json.dumps(data))
+    miss = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(tampered), "--failure", "1", "--no-render"])
+    assert miss.proc.wait(120) == 1 and "Traceback" not in miss.text, miss.text
 
 
 def test_grid_world_text_rendering_marks_paths_and_the_interception(tmp_path):

@@ -22,8 +22,8 @@ from mfrl.learner.results import SearchResult, diversity
 from mfrl.learner.campaign.daemon_cli import add_daemon_commands, print_daemon_status
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
-                                    configure_logging, exit_code, exit_code_of_code, exit_with)
+from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
+                                    exit_code_of_code, run_command)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 from mfrl.protocol.server import stop_on_signals
@@ -345,22 +345,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             if drawn.get("text"):
                 print(drawn["text"])
             print(f"picture: {drawn['path']}")
-    return EXIT_OK if outcome.reproduced else EXIT_ERROR
+    return EXIT_OK if outcome.reproduced else EXIT_FAILED
 
 
-def _main(argv: Sequence[str] | None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    configure_logging(PROG, args.verbose)
-    try:
-        return args.func(args)
-    except ConfigError as e:
-        print(f"{PROG}: config error: {e}", file=sys.stderr)
-        return exit_code(e)
-    except MfrlError as e:
-        print(f"{PROG}: {type(e).__name__} [{e.code}]: {e}", file=sys.stderr)
-        return exit_code(e)
+def _say(e: MfrlError) -> str:
+    return f"config error: {e}" if isinstance(e, ConfigError) else f"{type(e).__name__} [{e.code}]: {e}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return exit_with(lambda: _main(argv))
+    return run_command(PROG, build_parser(), None if argv is None else list(argv), _say)
