@@ -98,3 +98,22 @@ def exit_with(main: Callable[[], int]) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_BROKEN_PIPE
+
+
+def run_command(prog: str, parser: argparse.ArgumentParser, argv: "list[str] | None",
+                say: Callable[[MfrlError], str]) -> int:
+    """One command line's whole run: parse ``argv``, set up logging, run the chosen subcommand.
+
+    A ConfigError or another MfrlError is printed as ``{prog}: {say(error)}`` and exits with
+    its code from the one mapping (``exit_code``); a closed output pipe exits quietly.
+    """
+    def main() -> int:
+        args = parser.parse_args(argv)
+        configure_logging(prog, args.verbose)
+        try:
+            return args.func(args)
+        except MfrlError as e:
+            print(f"{prog}: {say(e)}", file=sys.stderr)
+            return exit_code(e)
+
+    return exit_with(main)

@@ -24,8 +24,8 @@ import time
 from typing import Any
 
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument, configure_logging,
-                                    exit_code, exit_with)
+from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
+                                    run_command)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
@@ -379,22 +379,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _main(argv: list[str] | None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    configure_logging(PROG, args.verbose)
-    try:
-        return args.func(args)
-    except ConfigError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
-        return exit_code(e)
-    except MfrlError as e:
-        print(f"{PROG}: {e.code} error: {e}", file=sys.stderr)
-        return exit_code(e)
+def _say(e: MfrlError) -> str:
+    return f"error: {e}" if isinstance(e, ConfigError) else f"{e.code} error: {e}"
 
 
 def main(argv: list[str] | None = None) -> int:
-    return exit_with(lambda: _main(argv))
+    return run_command(PROG, build_parser(), argv, _say)
 
 
 if __name__ == "__main__":
