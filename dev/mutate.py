@@ -45,7 +45,8 @@ LEARNER_TESTS = ["tests/test_mf_scenarios.py", "tests/test_switching.py", "tests
                  "tests/test_plausibility.py", "tests/test_headline.py", "tests/test_settings.py",
                  "tests/test_seeding.py", "tests/test_exploration.py", "tests/test_optimism.py",
                  "tests/test_hf_budget.py", "tests/test_cross_entropy.py", "tests/test_diversity.py",
-                 "tests/test_baselines.py", "tests/test_search_errors.py", "tests/test_paper_golden.py"]
+                 "tests/test_baselines.py", "tests/test_search_errors.py", "tests/test_episodic.py",
+                 "tests/test_paper_golden.py"]
 # module -> the fast tests that exercise it (no processes), most telling first
 MODULES: dict[str, list[str]] = {
     "learner/knowledge.py": LEARNER_TESTS,
@@ -56,6 +57,7 @@ MODULES: dict[str, list[str]] = {
     "learner/seeding.py": LEARNER_TESTS,
     "learner/settings.py": LEARNER_TESTS,
     "learner/baselines.py": LEARNER_TESTS,
+    "learner/episodes.py": LEARNER_TESTS,
     "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_dead_end.py", "tests/test_deterministic.py",
                               "tests/test_baselines.py", "tests/test_paper_golden.py"],
     "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py", "tests/test_deterministic.py"],

@@ -439,7 +439,7 @@ class MFRLFalsify:
         first ``len(heuristic)`` states (states that rho added since are left out)."""
         K, rows, A = self.K, heuristic.shape[0], self.A
         src = K.source(d)[:rows]  # highest d' >= d knowing each pair, -1 if none
-        src_flat = src.reshape(-1)
+        src_flat = src.ravel()
         reward = np.zeros((rows, A))
         pairs, nexts, probs, terms = [], [], [], []
         for dd in range(d, self.D):
@@ -451,7 +451,7 @@ class MFRLFalsify:
             pairs.append(pair[keep])
             nexts.append(nxt[keep])
             terms.append(term[keep])
-            probs.append(count[keep] / level.count[:rows].reshape(-1)[pair[keep]])
+            probs.append(count[keep] / level.count[:rows].ravel()[pair[keep]])
         reward += K.shaping[:rows]
         return PlanningModel(
             n_states=rows, n_actions=A, known=src >= 0, reward=reward, heuristic=heuristic,

@@ -60,9 +60,9 @@ class PlanResult:
 def value_iteration(model: PlanningModel, q0: np.ndarray | None, settings: PlannerSettings) -> PlanResult:
     """Solve ``model`` by value iteration, starting from ``q0`` (rows beyond it start at H)."""
     S, A = model.n_states, model.n_actions
-    known = model.known.reshape(-1)
-    base = np.where(known, model.reward.reshape(-1), model.heuristic.reshape(-1))
-    uniform = None if model.uniform is None else model.uniform.reshape(-1) & ~known
+    known = model.known.ravel()
+    base = np.where(known, model.reward.ravel(), model.heuristic.ravel())
+    uniform = None if model.uniform is None else model.uniform.ravel() & ~known
     if uniform is not None:
         base = np.where(uniform, model.uniform_reward, base)
     # Outcomes of unknown pairs do not enter the backup; terminal outcomes add no future value.
@@ -70,10 +70,10 @@ def value_iteration(model: PlanningModel, q0: np.ndarray | None, settings: Plann
     pair, nxt = model.out_pair[keep], model.out_next[keep]
     weight = settings.gamma * model.out_prob[keep]
 
-    q = model.heuristic.reshape(-1).copy()
+    q = model.heuristic.ravel().copy()
     if q0 is not None:
         rows = min(q0.shape[0], S)
-        q[: rows * A] = q0[:rows].reshape(-1)
+        q[: rows * A] = q0[:rows].ravel()
     q = np.where(known if uniform is None else known | uniform, q, base)
 
     residual, sweeps = np.inf, 0

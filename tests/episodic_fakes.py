@@ -47,3 +47,52 @@ class Line:
     @property
     def steps(self) -> list[tuple[int, int]]:
         return [(c[1], c[2]) for c in self.calls if c[0] == "step"]
+
+
+class Tape:
+    """An episodic fidelity given as a table, the episodic twin of ``fakes.Scripted``.
+
+    ``table[(t, a)]`` lists outcomes ``(next t, reward)`` or ``(next t, reward, "end" | "fail")``;
+    the k-th step of a pair (over every episode) returns outcome k modulo the list's length, so
+    every run can be traced by hand. States are (t,); an episode begins in the state it is
+    given, or in (0,). A step after a terminal one, or of an unlisted pair, is refused.
+    ``calls`` records every begin, step and end, in order.
+    """
+
+    def __init__(self, fidelity: str, table: dict, n_actions: int = 1, reward_max: float = 10.0) -> None:
+        self.fidelity, self.table = fidelity, table
+        self._info = SimulatorInfo("tape", fidelity, StateSpace(("t",), (0,), (999,)), n_actions, 0.0, reward_max,
+                                   kind=EPISODIC)
+        self.t: int | None = None
+        self.calls: list[tuple] = []
+        self._count: dict[tuple[int, int], int] = {}
+
+    def info(self) -> SimulatorInfo:
+        return self._info
+
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        self.calls.append(("begin", None if initial_state is None else tuple(initial_state), seed))
+        self.t = 0 if initial_state is None else initial_state[0]
+        return (self.t,)
+
+    def step(self, action: int, seed: int) -> Transition:
+        self.calls.append(("step", action, seed))
+        key = (self.t, action)
+        if self.t is None or key not in self.table:
+            raise InvalidRequest(f"tape {self.fidelity}: no outcome for {key}")
+        k = self._count[key] = self._count.get(key, 0) + 1
+        outcomes = self.table[key]
+        nxt, reward, *flag = outcomes[(k - 1) % len(outcomes)]
+        failure = flag == ["fail"]
+        terminal = failure or flag == ["end"]
+        self.t = None if terminal else nxt
+        return Transition((nxt,), float(reward), terminal, failure, {})
+
+    def end(self) -> None:
+        self.calls.append(("end",))
+        self.t = None
+
+    @property
+    def path(self) -> list:
+        """The calls as a short trace: "b" for a begin, the action and seed of a step, "e" for an end."""
+        return ["b" if c[0] == "begin" else "e" if c[0] == "end" else c[1:] for c in self.calls]
