@@ -299,3 +299,45 @@ def test_the_unconverged_warning_comes_with_the_first_such_plan():
         warnings.simplefilter("always")
         learner.evaluate_state((0,))  # one step, one plan: (0) -> 1 terminal, from 20 to 0 in one sweep
     assert learner.vi_unconverged == 1 and [w.category for w in caught] == [RuntimeWarning]
+
+
+def test_a_failure_made_plausible_by_the_end_of_search_recheck_sets_the_first_failure_figures():
+    """hi's (1, 0) answers (3) terminal, then (2) terminal - no failure - then (4) failure.
+
+    1: lo's failure 0 -> 1 -> 2 is implausible: hi's one draw of (1, 0) gave 3 (2 draws).
+    2: lo 0 -> 1 (known) -> up to hi; hi(1, 0) -> 2, terminal, no failure: hi learns 1 -> 2.
+    End (n = 2): the recheck finds 1 -> 2 observed in hi: scenario 1 is plausible, and the
+    first-failure figures are taken now: 1 hi sample + 2 plausibility samples, iteration 2.
+    With n = 4: 3: hi 0 -> 1, 1 -> 4 failure (every step in hi: plausible): first failure at
+    iteration 3 after 3 + 2 = 5 high-fidelity samples; 4: hi 0 -> 1 -> 3 (end). The recheck
+    again makes scenario 1 plausible, but the first-failure figures stay iteration 3's.
+    """
+    script = [(3, 0.0, "end"), (2, 0.0, "end"), (4, 10.0, "fail")]
+    result, _ = search(script, 2)
+    (f,) = result.failures
+    assert path(f) == [(0, 1, "lo"), (1, 2, "lo")]
+    assert (f.plausible, f.implausible_steps, f.times_found) == (True, [], 1)
+    assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (2, 3)
+    assert result.first_failure_wall_s is not None and 0.0 < result.first_failure_wall_s <= result.wall_time_s
+    assert [r.plausible_failures for r in result.log] == [0, 0]  # the log is the search's, before the recheck
+
+    result, _ = search(script, 4)
+    first, second = result.failures
+    assert (first.plausible, second.plausible) == (True, True)
+    assert path(second) == [(0, 1, "hi"), (1, 4, "hi")] and second.first_found_at_iteration == 3
+    assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (3, 5)
+    assert result.samples == {"lo": 3, "hi": 5} and result.plausibility_samples == 2
+    assert [r.plausible_failures for r in result.log] == [0, 0, 1, 1]
+
+
+def test_a_budget_spent_at_the_end_of_an_iteration_starts_no_other():
+    """As above, hf_budget 2: iteration 1 (lo 0 -> 1 -> 2 failure, 2 lo samples) spends the
+    budget on its 2 plausibility draws; iteration 2 is not begun - no lo sample is taken (it
+    would have begun with lo 0 -> 1 before hi refused). With hf_budget 3 iteration 2 runs
+    (lo 0 -> 1, hi 1 -> 2: the 3rd high-fidelity sample) and iteration 3 is not begun."""
+    for budget, iterations, samples in ((2, 1, {"lo": 2, "hi": 0}), (3, 2, {"lo": 3, "hi": 1})):
+        lo = Scripted("lo", LOW, n_actions=1)
+        hi = Scripted("hi", {(0, 0): [(1, 0.0)], (1, 0): [(3, 0.0, "end"), (2, 0.0, "end")]}, n_actions=1)
+        result = MFRLFalsify([lo, hi], None, SETTINGS, seed=0, hf_budget=budget).search((0,), 10)
+        assert (result.stopped_on, result.iterations, result.samples) == ("hf_budget", iterations, samples)
+        assert result.plausibility_samples == 2 and len(lo.calls) == samples["lo"]

@@ -142,3 +142,75 @@ def test_mf_search_keeps_genuine_failures_and_rejects_low_fidelity_artefacts():
     first = min(result.failures, key=lambda f: f.first_found_at_iteration)
     assert [(s.state[0], s.action, s.next_state[0]) for s in first.steps] == [(0, 0, 1), (1, 0, 2), (2, 0, 3)]
     assert result.plausibility_samples == learner.plausibility.samples > 0
+
+
+class Batched:
+    """High fidelity as a table, ``table[(t, a)]`` the outcomes of its 1st, 2nd, ... draw (the
+    last repeats); records each ``sample`` call as a state and each ``sample_batch`` call as
+    its list of states."""
+
+    def __init__(self, table):
+        self.table, self.calls, self._n = table, [], {}
+
+    def info(self):
+        return SimulatorInfo("batched", "high", StateSpace(("t",), (0,), (9,)), 1, 0.0, 10.0)
+
+    def _one(self, state, action):
+        k = self._n[state, action] = self._n.get((state, action), 0) + 1
+        outcomes = self.table[state[0], action]
+        return Transition((outcomes[min(k, len(outcomes)) - 1],), 0.0, terminal=False, failure=False)
+
+    def sample(self, state, action, seed):
+        self.calls.append(state)
+        return self._one(state, action)
+
+    def sample_batch(self, states, actions, seeds):
+        self.calls.append(list(states))
+        return [self._one(s, a) for s, a in zip(states, actions)]
+
+
+# lo's scenario 0 -> 1 -> 2 -> 3 failure, then (0, 0) -> 1 again; in high, (0, 0) gives 1 on its first
+# draw, (1, 0) gives 5 then 2, (2, 0) always 7.
+JUDGED = [Step((0,), 0, (1,), 0.0, "low"), Step((1,), 0, (2,), 0.0, "low"), Step((2,), 0, (3,), 10.0, "low", True),
+          Step((0,), 0, (1,), 0.0, "low")]
+TABLE = {(0, 0): [1], (1, 0): [5, 2], (2, 0): [7]}
+
+
+def judging(budget_left, may_sample=lambda: True):
+    high = Batched(TABLE)
+    states = StateIndex()
+    check = PlausibilityChecker(high, "high", Knowledge(1, m=1), states, 3, seed=7,
+                                may_sample=may_sample, budget_left=budget_left)
+    return check, high
+
+
+def test_judge_draws_in_rounds_when_the_budget_covers_every_draw():
+    """max 3 draws per pair, 3 pairs: at most 9 draws; a budget of exactly 9 covers them.
+    Round 1: one draw of each pair, batched: (0,0) -> 1 (match), (1,0) -> 5, (2,0) -> 7.
+    Round 2: (1,0) -> 2 (match), (2,0) -> 7, batched. Round 3: (2,0) alone -> 7 (one sample
+    call). (2,0) has had its 3 draws: step 2 is implausible; 6 samples. Steps 0 and 3 share
+    a pair: it is drawn once per round, not twice."""
+    check, high = judging(lambda: 9)
+    assert check.judge(JUDGED) == ([2], False)
+    assert high.calls == [[(0,), (1,), (2,)], [(1,), (2,)], (2,)]
+    assert check.samples == 6
+    assert check._draws == {((0,), 0): [(1,)], ((1,), 0): [(5,), (2,)], ((2,), 0): [(7,), (7,), (7,)]}
+
+
+def test_judge_goes_step_by_step_where_the_budget_could_cut_it_and_names_every_step_left():
+    """A budget left of 8 < 9: one step at a time, with single samples. may_sample allows 2
+    draws: step 0 (0,0) -> 1 plausible (1 draw); step 1 (1,0) -> 5 (2nd draw), then refused:
+    steps 1, 2 and 3 are left undecided, and the budget cut the check."""
+    check, high = judging(lambda: 8, may_sample=lambda: check.samples < 2)
+    assert check.judge(JUDGED) == ([1, 2, 3], True)
+    assert high.calls == [(0,), (1,)] and check.samples == 2
+    check, high = judging(lambda: 8)
+    assert check.judge(JUDGED) == ([2], False)  # not cut: the same verdict as in rounds
+    assert high.calls == [(0,), (1,), (1,), (2,), (2,), (2,)]
+
+
+def test_a_trusted_deterministic_high_fidelity_draws_once_per_pair():
+    states = StateIndex()
+    check = PlausibilityChecker(Batched(TABLE), "high", Knowledge(1, m=1), states, 3, seed=7, deterministic=True)
+    assert check.max_samples == 1
+    assert check.judge(JUDGED) == ([1, 2], False) and check.samples == 3  # (1,0)'s one draw gives 5
