@@ -47,3 +47,33 @@ def test_the_planner_backs_up_uniform_pairs():
 
     q = value_iteration(dataclasses.replace(model, uniform=None), None, PlannerSettings(gamma=0.5, tolerance=1e-12)).q
     assert q[:, 0] == pytest.approx([6.0, 10.0], abs=1e-9)  # the fixed optimistic value instead
+
+
+def test_with_three_fidelities_the_middle_one_in_fidelity_uses_the_lower_values_not_the_initial_model():
+    """optimism = "model", fidelities lo, mid, hi; two actions, R_max 10, gamma 0.5, beta 2.
+
+    lo knows (0,0) -> T r 2 and (0,1) -> T r 0 (T terminal); T's pairs are unknown: the
+    initial model, R_max + gamma * mean V over S-hat = {0, T}: x = 10 + 0.5 (2 + x) / 2,
+    x = 14. Q0 = (2, 0), (14, 14).
+    mid knows (0,0) -> T r 3; |3 - Q0(0,0)| = 1 <= beta: mid and lo are in fidelity, so mid's
+    unknown pairs take Q0 + beta (not the initial model): Q1 = (3, 2), (16, 16). Out of
+    fidelity (Delta 11 > 2, when mid's (0,0) gives r 13) they take the initial model:
+    Q1(0,1) = Q1(T, a) = y = 10 + 0.5 * (V1(0) + V1(T)) / 2 with V1(0) = max(13, y) and
+    V1(T) = y: if y > 13, y = 10 + 0.5 y, y = 20 (> 13, so it is). Q1 = (13, 20), (20, 20).
+    """
+    from fakes import Scripted
+
+    for r_mid, q1_row0, q1_t in ((3.0, [3.0, 2.0], 16.0), (13.0, [13.0, 20.0], 20.0)):
+        sims = [Scripted(name, {}, n_actions=2, reward_max=10.0) for name in ("lo", "mid", "hi")]
+        l = MFRLFalsify(sims, None, LearnerSettings(epsilon=1.0, delta=0.5, gamma=0.5, beta=2.0, optimism="model",
+                                                    vi_tolerance=1e-12), seed=0)
+        K = l.K
+        s0, t = K.index((0,)), K.index((99,))
+        K.levels[0].update(s0, 0, t, 2.0, True)
+        K.levels[0].update(s0, 1, t, 0.0, True)
+        l.Q[0] = l.plan(0)
+        assert l.Q[0][[s0, t]] == pytest.approx(np.array([[2.0, 0.0], [14.0, 14.0]]), abs=1e-9)
+        K.levels[1].update(s0, 0, t, r_mid, True)
+        q1 = l.plan(1)
+        assert l.in_fidelity[1] == (r_mid == 3.0)
+        assert q1[s0] == pytest.approx(q1_row0, abs=1e-9) and q1[t] == pytest.approx([q1_t] * 2, abs=1e-9)
