@@ -341,3 +341,27 @@ def test_a_budget_spent_at_the_end_of_an_iteration_starts_no_other():
         result = MFRLFalsify([lo, hi], None, SETTINGS, seed=0, hf_budget=budget).search((0,), 10)
         assert (result.stopped_on, result.iterations, result.samples) == ("hf_budget", iterations, samples)
         assert result.plausibility_samples == 2 and len(lo.calls) == samples["lo"]
+
+
+def test_a_stopped_search_resumes_where_it_stopped_and_only_as_the_same_search():
+    """A one-fidelity chain 0 -> 1 -> 2 -> 3 (failure), 3 samples a trajectory. Stopped after 2
+    of 4 iterations, resumed: iterations 3 and 4 follow (the log 1..4, the failure found 4
+    times, first at iteration 1 after 3 samples). A resume as another search is refused; a
+    search without resume starts afresh (log 1..2; its first failure after 12 + 3 samples)."""
+    learner = MFRLFalsify([Chain("only", end=3, failure_at=3)], None, LearnerSettings(epsilon=1.0, delta=0.5), seed=0)
+    seen = []
+    first = learner.search((0,), 4, on_iteration=seen.append, should_stop=lambda: len(seen) == 2)
+    assert (first.iterations, first.stopped_on) == (2, "signal")
+    with pytest.raises(ValueError, match=r"cannot resume a search of 4 iterations from \[0\] as one of 5 from \[0\]"):
+        learner.search((0,), 5, resume=True)
+    with pytest.raises(ValueError, match=r"cannot resume a search of 4 iterations from \[0\] as one of 4 from \[1\]"):
+        learner.search((1,), 4, resume=True)
+    rest = learner.search((0,), 4, resume=True)
+    assert (rest.iterations, rest.stopped_on, [r.iteration for r in rest.log]) == (4, "iterations", [1, 2, 3, 4])
+    (f,) = rest.failures
+    assert (f.times_found, f.first_found_at_iteration) == (4, 1) and rest.samples == {"only": 12}
+    assert (rest.first_failure_iteration, rest.first_failure_high_fidelity_samples) == (1, 3)
+    assert rest.wall_time_s >= first.wall_time_s  # the first session's time counts
+    again = learner.search((0,), 2)
+    assert (again.iterations, [r.iteration for r in again.log]) == (2, [1, 2])
+    assert again.failures[0].times_found == 2 and again.first_failure_high_fidelity_samples == 15

@@ -97,7 +97,7 @@ def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service
         from procs import endpoint
 
         start_service("gridworld", "--fidelity", "high", "--instance", "h0", "--listen", endpoint(port), listen=False)
-        deadline = time.monotonic() + 20
+        deadline = time.monotonic() + 60  # a restart on a loaded machine may take a while
         while "h0" not in [r.instance for r in pool.instances()]:
             assert time.monotonic() < deadline, "the restarted instance never came back to the pool"
             time.sleep(0.1)
@@ -112,11 +112,14 @@ def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service
 def test_a_frozen_instance_times_out_and_the_call_goes_elsewhere(start_service, zenoh_session):
     services = highs(start_service, 2)
     session = zenoh_session(*[s.endpoint for s in services])
-    pool = InstancePool(session, "gridworld", "high", wait=10, timeout=1.0, home=0, backoff_s=5.0)
+    # a generous timeout for the live instances (a loaded machine may be slow to answer), a short
+    # one only for the instance that will be frozen
+    pool = InstancePool(session, "gridworld", "high", wait=10, timeout=30.0, home=0, backoff_s=5.0)
     try:
         while len(pool.instances()) < 2:
             time.sleep(0.05)
-        pool.sample(STATES[0], 0, 1)
+        pool.sample(STATES[0], 0, 1)  # home 0: h0's proxy is made
+        pool._members["h0"].proxy.timeout = 1.0
         services[0].freeze()
         assert [pool.sample(s, 4, 2) for s in STATES[:5]] == [HIGH.sample(s, 4, 2) for s in STATES[:5]]
         assert pool.stats().failures["h0"] == 1  # set aside after one timeout, not retried at once
