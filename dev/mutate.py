@@ -46,7 +46,7 @@ LEARNER_TESTS = ["tests/test_mf_scenarios.py", "tests/test_switching.py", "tests
                  "tests/test_seeding.py", "tests/test_exploration.py", "tests/test_optimism.py",
                  "tests/test_hf_budget.py", "tests/test_cross_entropy.py", "tests/test_diversity.py",
                  "tests/test_baselines.py", "tests/test_search_errors.py", "tests/test_episodic.py",
-                 "tests/test_episodic_trace.py", "tests/test_paper_golden.py"]
+                 "tests/test_episodic_trace.py", "tests/test_search_loop.py", "tests/test_paper_golden.py"]
 # module -> the fast tests that exercise it (no processes), most telling first
 MODULES: dict[str, list[str]] = {
     "learner/knowledge.py": LEARNER_TESTS,

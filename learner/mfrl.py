@@ -451,7 +451,7 @@ class MFRLFalsify:
             pairs.append(pair[keep])
             nexts.append(nxt[keep])
             terms.append(term[keep])
-            probs.append(count[keep] / level.count[:rows].ravel()[pair[keep]])
+            probs.append(count[keep] / level.count.ravel()[pair[keep]])  # (pair < rows * A: src_flat indexed it)
         reward += K.shaping[:rows]
         return PlanningModel(
             n_states=rows, n_actions=A, known=src >= 0, reward=reward, heuristic=heuristic,

@@ -56,11 +56,14 @@ class Tape:
     the k-th step of a pair (over every episode) returns outcome k modulo the list's length, so
     every run can be traced by hand. States are (t,); an episode begins in the state it is
     given, or in (0,). A step after a terminal one, or of an unlisted pair, is refused.
-    ``calls`` records every begin, step and end, in order.
+    ``calls`` records every begin, step and end, in order; ``log``, a list that several fakes
+    may share, gets each as (fidelity, *call).
     """
 
-    def __init__(self, fidelity: str, table: dict, n_actions: int = 1, reward_max: float = 10.0) -> None:
+    def __init__(self, fidelity: str, table: dict, n_actions: int = 1, reward_max: float = 10.0,
+                 log: list | None = None) -> None:
         self.fidelity, self.table = fidelity, table
+        self.log = log
         self._info = SimulatorInfo("tape", fidelity, StateSpace(("t",), (0,), (999,)), n_actions, 0.0, reward_max,
                                    kind=EPISODIC)
         self.t: int | None = None
@@ -71,12 +74,12 @@ class Tape:
         return self._info
 
     def begin(self, initial_state: State | None, seed: int) -> State:
-        self.calls.append(("begin", None if initial_state is None else tuple(initial_state), seed))
+        self._record("begin", None if initial_state is None else tuple(initial_state), seed)
         self.t = 0 if initial_state is None else initial_state[0]
         return (self.t,)
 
     def step(self, action: int, seed: int) -> Transition:
-        self.calls.append(("step", action, seed))
+        self._record("step", action, seed)
         key = (self.t, action)
         if self.t is None or key not in self.table:
             raise InvalidRequest(f"tape {self.fidelity}: no outcome for {key}")
@@ -89,8 +92,13 @@ class Tape:
         return Transition((nxt,), float(reward), terminal, failure, {})
 
     def end(self) -> None:
-        self.calls.append(("end",))
+        self._record("end")
         self.t = None
+
+    def _record(self, *call) -> None:
+        self.calls.append(call)
+        if self.log is not None:
+            self.log.append((self.fidelity, *call))
 
     @property
     def path(self) -> list:

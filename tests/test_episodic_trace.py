@@ -201,7 +201,8 @@ def test_episodes_step_replay_and_finish():
 def test_a_replay_of_known_pairs_only_reports_none_unknown_and_goes_on_after_the_last_step():
     lo = Tape("lo", {(t, 0): [(t + 1, 0.0)] for t in range(5)})
     ep = Episodes([Scripted("g", {}, n_actions=1), lo], seed=0)
-    assert ep.episodic == [False, True]
+    assert ep.episodic == [False, True] and ep.any
+    assert not Episodes([Scripted("g", {}, n_actions=1)] * 2, seed=0).any
     assert ep.start(0, (4,)) == (4,)  # a generative fidelity: the given state, nothing begun
     ep.history = [(0, 21), (0, 22)]
     steps, s, terminal, unknown = ep.replay(1, lambda d, s, a, z, t: (step_of("lo", s[0], t.next_state[0]), True))
@@ -257,6 +258,10 @@ def test_replay_plausibility_gives_up_after_max_tries_and_stops_at_a_terminal_st
     assert checker.check(SCENARIO) == [2] and checker.samples == 4
     assert [c[0] for c in hi.calls] == ["begin", "step", "step", "end"] * 2
     assert hi.calls[0] == ("begin", None, R)
+    # a scenario partly sampled in hi is replayed all the same; one wholly in hi is not
+    mixed = [step_of("hi", 0, 1), *SCENARIO[1:]]
+    assert checker.check(mixed) == [2] and checker.samples == 8
+    assert checker.check([step_of("hi", 0, 1), step_of("hi", 1, 9)]) == [] and checker.samples == 8
 
 
 def test_replay_plausibility_stops_when_the_budget_says_no():

@@ -97,6 +97,7 @@ def test_a_failure_found_again_with_its_implausible_step_sampled_in_high_fidelit
     (f,) = result.failures
     assert path(f) == [(0, 1, "lo"), (1, 2, "lo")]
     assert (f.plausible, f.implausible_steps, f.first_found_at_iteration, f.times_found) == (True, [], 1, 2)
+    assert f.unchecked is False
     assert result.first_failure_iteration == 2
     assert result.first_failure_high_fidelity_samples == 3
     assert result.samples == {"lo": 3, "hi": 3} and result.plausibility_samples == 2
