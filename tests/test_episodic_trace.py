@@ -158,6 +158,35 @@ def test_a_switch_down_into_an_episodic_fidelity_replays_the_trajectory_there():
     assert learner.episodes.history == [(0, z[4]), (0, z[5]), (0, z[6]), (0, z[7])]
 
 
+def test_with_episodic_switch_end_a_switch_down_ends_the_trajectory():
+    """As above with episodic_switch = "end": iteration 2 ends at the move down, at 7, with its
+    three steps (lo 0 -> 1 -> 2, hi 2 -> 7); lo's episode is not replayed. d is lo's."""
+    lo = Tape("lo", {(0, 0): [(1, 0.0)], (1, 0): [(2, 0.0)], (2, 0): [(3, 0.0)], (3, 0): [(4, 0.0, "end")]})
+    hi = Scripted("hi", {(2, 0): [(7, 0.0)]}, n_actions=1)
+    learner = MFRLFalsify([lo, hi], None, settings(m_unknown=1, episodic_switch="end"), seed=0)
+    result = learner.search((0,), 2)
+    assert result.error is None and result.samples == {"lo": 6, "hi": 1}
+    assert [(r.fidelity, r.converged) for r in result.log] == [("lo", False), ("lo", False)]
+    assert [c[0] for c in lo.calls] == ["begin"] + ["step"] * 4 + ["end", "begin", "step", "step", "end"]
+
+
+def test_three_fidelities_replay_only_into_the_episodic_one():
+    """lo and mid generative (0 -> 1 -> 2 -> 3 end), hi episodic (0 -> 1 -> 2 -> 3 -> 4 end);
+    m_known 2. 1: lo 0 -> 1 -> 2 -> 3, unknown. 2: lo 0 -> 1 -> 2 known: up to mid, which is
+    generative: no replay, mid samples 2 -> 3 (end). The trajectory keeps its lo steps; hi is
+    never begun."""
+    chain = {(0, 0): [(1, 0.0)], (1, 0): [(2, 0.0)], (2, 0): [(3, 0.0, "end")]}
+    lo, mid = Scripted("lo", chain, n_actions=1), Scripted("mid", chain, n_actions=1)
+    hi = Tape("hi", {(t, 0): [(t + 1, 0.0)] for t in range(4)})
+    learner = MFRLFalsify([lo, mid, hi], None, settings(), seed=0)
+    learner.episodes.start_state = (0,)
+    learner.evaluate_state(learner.episodes.start(learner.d, (0,)))
+    learner.episodes.finish()
+    second = learner.evaluate_state(learner.episodes.start(learner.d, (0,)))
+    assert path(second.steps) == [(0, 1, "lo"), (1, 2, "lo"), (2, 3, "mid")]
+    assert learner.d == 1 and learner.samples == [5, 1, 0] and hi.calls == []
+
+
 # -- Episodes and ReplayPlausibility on their own ---------------------------------------------
 
 def step_of(fidelity, t, nxt, failure=False):

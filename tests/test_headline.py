@@ -185,6 +185,7 @@ def test_construction_checks_and_names():
     lo, hi = Chain("lo", end=3), Chain("hi", end=3, rewards={0: [7.0]})
     learner = MFRLFalsify([lo, hi])
     assert (learner.algorithm, learner.seed, learner.names, learner.D, learner.A) == ("mf", 0, ["lo", "hi"], 2, 1)
+    assert learner.sims == [lo, hi]
     assert learner.r_max == 7.0 and learner.v_max == pytest.approx(7.0 / 0.05)  # the largest R_max of all fidelities
     assert learner.gap == [0.0, 0.0] and learner.in_fidelity == [True, True]
     assert (learner.d, learner.m_k, learner.m_u, learner.change_d, learner.replans, learner.vi_unconverged) == (
