@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mfrl.learner.baselines import RandomSearch, UnidirectionalMF, make_baseline
+from mfrl.learner.baselines import CrossEntropy, RandomSearch, UnidirectionalMF, make_baseline
 from mfrl.learner.campaign.build import make_learner
 from mfrl.learner.campaign.config import parse_config
 from mfrl.learner.settings import LearnerSettings
@@ -180,3 +180,33 @@ def test_cross_entropy_defaults_elite_size_and_steps():
     # the best trajectory may be the last one of a generation
     P = np.full((1, 2), 0.5)
     assert CrossEntropy.elite_update(P, [(0.0, [0]), (5.0, [1])], n_elite=1, alpha=1.0).tolist() == [[0.0, 1.0]]
+
+
+def test_unidirectional_with_three_fidelities_plans_the_next_one_up():
+    """Chains 0 -> 1 -> 2 -> 3 (terminal) in lo, mid and hi, one action, m = 1, beta 2,
+    R_max 1 and gamma 0.95: R_max / (1 - gamma) = 20.
+    1: lo 0, 1, 2 unknown: not converged. 2: converged in lo: plan(1) and up to mid.
+    Q0: (0, 0, 0) on 0, 1, 2 (rewards 0, 2 -> 3 terminal), 20 at 3 (no known pair).
+    mid knows nothing (Delta = 0 <= beta): Q1 = Q0 + 2 = (2, 2, 2, 22). hi's Q2 keeps its
+    initial fill 20 + 2 + 2 = 24.
+    """
+    from fakes import Chain
+
+    sims = [Chain(name, end=3) for name in ("lo", "mid", "hi")]
+    learner = UnidirectionalMF(sims, None, LearnerSettings(epsilon=1.0, delta=0.5, beta=2.0), seed=0)
+    learner.evaluate_state((0,))
+    assert learner.d == 0
+    assert learner.evaluate_state((0,)).converged and learner.d == 1
+    np.testing.assert_allclose(learner.Q[1][:4, 0], [2.0, 2.0, 2.0, 22.0], atol=1e-6)
+    np.testing.assert_allclose(learner.Q[2][:4, 0], 24.0)
+
+
+def test_make_baseline_runs_random_and_cross_entropy_on_the_highest_fidelity_only():
+    from fakes import Chain
+
+    lo, hi = Chain("lo", end=3), Chain("hi", end=3)
+    for algorithm, cls in (("random", RandomSearch), ("cross-entropy", CrossEntropy)):
+        b = make_baseline(algorithm, [lo, hi], ["lo", "hi"], LearnerSettings(), seed=0)
+        assert type(b) is cls and b.sims == [hi] and b.names == ["hi"] and b.algorithm == algorithm
+    u = make_baseline("unidirectional", [lo, hi], ["lo", "hi"], LearnerSettings(), seed=0)
+    assert type(u) is UnidirectionalMF and u.sims == [lo, hi] and u.names == ["lo", "hi"]

@@ -214,3 +214,20 @@ def test_a_trusted_deterministic_high_fidelity_draws_once_per_pair():
     check = PlausibilityChecker(Batched(TABLE), "high", Knowledge(1, m=1), states, 3, seed=7, deterministic=True)
     assert check.max_samples == 1
     assert check.judge(JUDGED) == ([1, 2], False) and check.samples == 3  # (1,0)'s one draw gives 5
+
+
+def test_judge_counts_only_the_draws_a_pair_has_left_against_the_budget():
+    """After the first scenario (draws: (0,0) 1 of 3, (1,0) 2, (2,0) 3), a second one asks
+    (1,0) -> 2 (drawn: 1 draw left, none needed), (2,0) -> 8 (no draw left), (3,0) -> 4 and
+    (4,0) -> 5 (3 left each): at most 1 + 0 + 3 + 3 = 7 draws, so a budget of 7 covers them
+    and the check goes in rounds: one batch of (3,0) and (4,0), both matching. (2,0) -> 8
+    is implausible; 6 + 2 samples."""
+    budget = [9]
+    check, high = judging(lambda: budget[0])
+    assert check.judge(JUDGED) == ([2], False)
+    high.table.update({(3, 0): [4], (4, 0): [5]})
+    budget[0] = 7
+    second = [Step((1,), 0, (2,), 0.0, "low"), Step((2,), 0, (8,), 0.0, "low"), Step((3,), 0, (4,), 0.0, "low"),
+              Step((4,), 0, (5,), 0.0, "low")]
+    assert check.judge(second) == ([1], False)
+    assert high.calls[3:] == [[(3,), (4,)]] and check.samples == 8
