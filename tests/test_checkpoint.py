@@ -236,3 +236,29 @@ def test_a_checkpoint_that_cannot_be_written_stops_the_search_keeping_the_result
     result = run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(blocked / "c.ck", every=10))
     assert result.stopped_early and result.error_code == "config" and result.iterations == 10
     assert "cannot write the checkpoint" in result.error and "c.ck" in result.error
+
+
+@pytest.mark.parametrize("algorithm", ["mf", "sf"])
+def test_resumed_over_episodic_fidelities_the_search_ends_as_the_uninterrupted_one(algorithm, tmp_path):
+    """Both fidelities episodic (Gymnasium's FrozenLake through the adapter's default mode): a
+    checkpoint holds no open episode, so the resumed search begins its next trajectory as an
+    episode of its own and ends with the uninterrupted result."""
+    pytest.importorskip("gymnasium")
+    cfg = with_overrides(load_config(REPO / "examples" / "frozenlake" / "frozenlake-mf.toml"), iterations=60,
+                         algorithm=algorithm)
+    assert {sim.info().kind for sim in build_simulators(cfg)} == {"episodic"}
+    learner, s0 = fresh(cfg)
+    reference = comparable(learner.search(s0, cfg.iterations).to_dict())
+    for k in (1, 23, 59):
+        path = tmp_path / f"{algorithm}-{k}.ck"
+        learner, s0 = fresh(cfg)
+
+        def boundary(final: bool) -> None:
+            if learner.progress.iteration == k or final:
+                checkpoint.save(path, learner, cfg.to_dict())
+
+        learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
+        resumed, s0 = fresh(cfg)
+        checkpoint.restore(path, resumed, cfg.to_dict())
+        assert resumed.progress.iteration == k
+        assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference, (algorithm, k)

@@ -311,7 +311,7 @@ def _marginal_on_paths(st: Study) -> tuple[str, dict[str, Any]]:
         parts.append(f"{alg.upper()} {100 * rel:+.1f}% (paired difference {diff.format()})")
     if not oks:
         return "", numbers
-    return (f"Counted as distinct failure state paths (criterion 'marginal_paths'): " + "; ".join(parts)
+    return ("Counted as distinct failure state paths (criterion 'marginal_paths'): " + "; ".join(parts)
             + f" - {_verdict(oks)} on that count.", numbers)
 
 
