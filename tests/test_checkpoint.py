@@ -79,18 +79,22 @@ def test_resumed_at_any_iteration_the_search_ends_as_the_uninterrupted_one(algor
     reference = comparable(learner.search(s0, cfg.iterations).to_dict())
     assert reference["stopped_on"] == ("hf_budget" if "hf_budget" in more else "iterations")
     for k in (1, 17, 120, 239, 240):
-        path = tmp_path / f"{algorithm}-{k}.ck"
-        learner, s0 = fresh(cfg)
+        assert_resumed_at(k, cfg, reference, tmp_path / f"{algorithm}-{k}.ck")
 
-        def boundary(final: bool) -> None:
-            if learner.progress.iteration == k or final:
-                checkpoint.save(path, learner, cfg.to_dict())
 
-        learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
-        resumed, s0 = fresh(cfg)
-        checkpoint.restore(path, resumed, cfg.to_dict())
-        assert resumed.progress.iteration == min(k, len(reference["log"]))
-        assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference, (algorithm, k)
+def assert_resumed_at(k: int, cfg, reference: dict, path: Path) -> None:
+    """Stopped at iteration k with a checkpoint, then resumed by a fresh learner: the reference result."""
+    learner, s0 = fresh(cfg)
+
+    def boundary(final: bool) -> None:
+        if learner.progress.iteration == k or final:
+            checkpoint.save(path, learner, cfg.to_dict())
+
+    learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
+    resumed, s0 = fresh(cfg)
+    checkpoint.restore(path, resumed, cfg.to_dict())
+    assert resumed.progress.iteration == min(k, len(reference["log"]))
+    assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference, (cfg.algorithm, k)
 
 
 def test_the_checkpoint_refuses_another_config_and_another_version(tmp_path):
@@ -250,15 +254,4 @@ def test_resumed_over_episodic_fidelities_the_search_ends_as_the_uninterrupted_o
     learner, s0 = fresh(cfg)
     reference = comparable(learner.search(s0, cfg.iterations).to_dict())
     for k in (1, 23, 59):
-        path = tmp_path / f"{algorithm}-{k}.ck"
-        learner, s0 = fresh(cfg)
-
-        def boundary(final: bool) -> None:
-            if learner.progress.iteration == k or final:
-                checkpoint.save(path, learner, cfg.to_dict())
-
-        learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
-        resumed, s0 = fresh(cfg)
-        checkpoint.restore(path, resumed, cfg.to_dict())
-        assert resumed.progress.iteration == k
-        assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference, (algorithm, k)
+        assert_resumed_at(k, cfg, reference, tmp_path / f"{algorithm}-{k}.ck")
