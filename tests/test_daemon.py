@@ -203,3 +203,19 @@ def bad_input_is_answered_and_the_daemon_keeps_working(ep: str, known: str) -> N
         assert isinstance(typo, ErrorReply) and typo.code == "config" and "iteratons" in typo.message
         still = ask("status", encode_daemon(CampaignQuery(id=known)))
         assert isinstance(still, CampaignList) and still.campaigns[0].state == "done"
+
+
+def test_a_campaign_without_an_iteration_limit_is_shown_as_such_not_as_slash_zero() -> None:
+    from mfrl.learner.campaign.daemon_cli import format_campaign, iteration_text
+    from mfrl.protocol.messages import CampaignInfo
+
+    assert iteration_text(12, 300) == "iteration 12/300"
+    assert iteration_text(12, 0) == "iteration 12 (no limit)"
+    running = CampaignInfo(id="c-1", state="running", algorithm="mf", iterations=0, seed=3,
+                           submitted="2026-12-15T06:00:00Z", attempts=1, iteration=40)
+    assert format_campaign(running, "d") == ("c-1: running, MF no iteration limit, seed 3, submitted "
+                                             "2026-12-15T06:00:00Z to d, iteration 40 (no limit)")
+    limited = CampaignInfo(id="c-2", state="queued", algorithm="sf", iterations=50, seed=0,
+                           submitted="2026-12-15T06:00:00Z", attempts=2)
+    assert format_campaign(limited, "d") == ("c-2: queued, SF 50 iterations, seed 0, submitted "
+                                             "2026-12-15T06:00:00Z to d, started 2 times")

@@ -19,7 +19,7 @@ from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_conf
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
 from mfrl.learner.results import SearchResult, diversity
-from mfrl.learner.campaign.daemon_cli import add_daemon_commands, print_daemon_status
+from mfrl.learner.campaign.daemon_cli import add_daemon_commands, iteration_text, print_daemon_status
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
 from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
@@ -227,7 +227,7 @@ def cmd_status(args: argparse.Namespace) -> int:
                     print(f"{instance}: bad status reply: {e}", file=sys.stderr)
                     continue
                 found += 1
-                print(f"{st.instance}: {st.state}, {st.algorithm.upper()} iteration {st.iteration}/{st.iterations}, "
+                print(f"{st.instance}: {st.state}, {st.algorithm.upper()} {iteration_text(st.iteration, st.iterations)}, "
                       f"fidelity {st.fidelity}, samples " + ", ".join(f"{k} {v}" for k, v in st.samples.items())
                       + f", failures {st.failures} ({st.plausible_failures} plausible), {st.elapsed_s:.1f} s"
                       + (f", error: {st.error}" if st.error else ""))

@@ -81,11 +81,17 @@ def hint(args: argparse.Namespace) -> str:
     return " ".join(parts)
 
 
+def iteration_text(iteration: int, iterations: int) -> str:
+    """``iteration 12/300``, or ``iteration 12 (no limit)`` for ``iterations = 0`` (a budget or a stop ends it)."""
+    return f"iteration {iteration}/{iterations}" if iterations else f"iteration {iteration} (no limit)"
+
+
 def format_campaign(c: CampaignInfo, daemon: str) -> str:
-    line = (f"{c.id}: {c.state}, {c.algorithm.upper()} {c.iterations} iterations, seed {c.seed}, "
+    limit = f"{c.iterations} iterations" if c.iterations else "no iteration limit"
+    line = (f"{c.id}: {c.state}, {c.algorithm.upper()} {limit}, seed {c.seed}, "
             f"submitted {c.submitted} to {daemon}")
     if c.iteration is not None:
-        line += f", iteration {c.iteration}/{c.iterations}"
+        line += ", " + iteration_text(c.iteration, c.iterations)
     if c.attempts > 1:
         line += f", started {c.attempts} times"
     if c.error:
