@@ -10,8 +10,11 @@ from mfrl.protocol.errors import SimulatorSilent, SimulatorUnavailable
 def test_a_live_instance_whose_handler_gives_no_answer_is_named_as_such(start_foreign_sim, zenoh_session):
     sp = start_foreign_sim("--silent", "sample", "--instance", "mute")
     session = zenoh_session(sp.endpoint)
-    sim = RemoteSimulator(session, "corridor", "high", timeout=5.0)
+    # a generous timeout while the instance answers (a loaded machine may be slow), a short one
+    # only for the query its handler never answers
+    sim = RemoteSimulator(session, "corridor", "high", timeout=30.0)
     assert sim.reset(1) is not None  # the other operations answer
+    sim.timeout = 5.0
     with pytest.raises(SimulatorSilent) as e:
         sim.sample((0,), 0, 1)
     text = str(e.value)
@@ -27,7 +30,7 @@ def test_a_live_instance_whose_handler_gives_no_answer_is_named_as_such(start_fo
 def test_a_killed_instance_is_still_no_live_instance(start_foreign_sim, zenoh_session):
     sp = start_foreign_sim("--instance", "gone")
     session = zenoh_session(sp.endpoint)
-    sim = RemoteSimulator(session, "corridor", "high", timeout=5.0)
+    sim = RemoteSimulator(session, "corridor", "high", timeout=30.0)
     assert sim.reset(1) is not None
     sp.proc.kill()
     sp.proc.wait(30)
