@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """highway-env falsification: MF, SF, random (and cross-entropy if present) on a high-fidelity budget.
 
-    python benchmarks/bench_highway.py [--budget 2000] [--seeds 0 1 2 3 4] [--workers 2] [--out FILE]
+    python benchmarks/bench_highway.py [--budget 2000] [--seeds 0 1 2 3 4] [--workers 2] [--config TOML] [--out FILE]
 
 Each trial runs ``examples/highway/highway-mf.toml`` with one algorithm and one seed with
 ``hf_budget = --budget`` (high-fidelity samples: search, replays at switches and
@@ -36,13 +36,14 @@ def algorithms() -> list[str]:
     return [a for a in ("mf", "sf", "random", "cross-entropy") if a in get_args(config.Algorithm)]
 
 
-def trial(args: tuple[str, int, int]) -> dict[str, Any]:
+def trial(args: tuple[str, int, int, str]) -> dict[str, Any]:
     """One (algorithm, seed) trial, stopped once the high-fidelity budget is spent."""
-    algorithm, seed, budget = args
+    algorithm, seed, budget, config_path = args
     from mfrl.learner.campaign.build import build_simulators, run_campaign
     from mfrl.learner.campaign.config import load_config, with_overrides
 
-    cfg = with_overrides(load_config(CONFIG), seed=seed, iterations=0, hf_budget=budget, algorithm=algorithm)
+    cfg = with_overrides(load_config(Path(config_path)), seed=seed, iterations=0, hf_budget=budget,
+                         algorithm=algorithm)
     start = time.perf_counter()
     result = run_campaign(cfg, build_simulators(cfg))
     return {
@@ -107,6 +108,14 @@ def table(rows: list[dict[str, Any]], algos: list[str], seeds: list[int]) -> dic
             print(f"\nMF / random, median HF samples to the first plausible failure: "
                   f"{mf['median_hf'] / rnd['median_hf']:.2f} (target <= 0.2); "
                   f"wall time: MF {mf['median_wall_s']:.1f} s vs random {rnd['median_wall_s']:.1f} s")
+        elif rnd["median_hf"] is None and mf["median_hf"] is not None:
+            # random's median is censored: more than the budget it ran with, so the ratio is a bound
+            budget = max(r["hf_samples"] for r in rows if r["algorithm"] == "random")
+            print(f"\nrandom's median HF samples to a plausible failure is more than {budget} (censored), so "
+                  f"MF / random < {mf['median_hf'] / budget:.2f} (target <= 0.2: "
+                  f"{'met' if mf['median_hf'] <= 0.2 * budget else 'not shown'} as a bound); "
+                  f"wall time: MF {mf['median_wall_s']:.1f} s vs random more than its whole trials "
+                  f"(median {statistics.median(r['wall_s'] for r in rows if r['algorithm'] == 'random'):.0f} s)")
         print(f"MF found a plausible failure in {mf['found']} / {len(seeds)} seeds (target: all)")
     return summary
 
@@ -117,6 +126,7 @@ def main() -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--algorithms", nargs="+", default=None)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--config", default=str(CONFIG), help="campaign config (default: examples/highway/highway-mf.toml)")
     p.add_argument("--out", default=str(ROOT / "docs" / "results" / "highway" / "bench.json"))
     p.add_argument("--merge", nargs="+", metavar="JSON", help="print one table from the results of earlier runs")
     args = p.parse_args()
@@ -133,7 +143,7 @@ def main() -> int:
     cost = {f: step_cost(f) for f in ("low", "high")}
     print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
           f"(high/low {cost['high'] / cost['low']:.1f}x)")
-    jobs = [(a, s, args.budget) for a in algos for s in args.seeds]
+    jobs = [(a, s, args.budget, args.config) for a in algos for s in args.seeds]
     with mp.get_context("spawn").Pool(args.workers) as pool:
         rows = []
         partial = Path(args.out).with_suffix(".partial.jsonl")
@@ -152,7 +162,7 @@ def main() -> int:
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"budget": args.budget, "seeds": args.seeds, "step_cost_s": cost, "trials": rows,
+    out.write_text(json.dumps({"budget": args.budget, "seeds": args.seeds, "config": args.config, "step_cost_s": cost, "trials": rows,
                                "summary": summary, "versions": versions()}, indent=1) + "\n")
     print(f"results: {out}")
     return 0

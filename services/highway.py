@@ -52,6 +52,9 @@ FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
 SIMULATION_HZ = {"low": 5, "high": 15}
 CAR_LENGTH = 5.0  # highway-env's Vehicle.LENGTH [m]
+EGO_TIMER = 0.4  # the ego's first lane-change decision at t = 0.6 s, then every second (a multiple of 1/5 and 1/15 s)
+TRAFFIC_TIMERS = (0.2, 0.6, 0.8, 0.4, 0.2, 0.6)  # the same for traffic, staggered (not 0: highway-env reads 0 as unset)
+LEAD_GAP = 35.0  # the slow car ahead of the ego [m]
 CUT_IN_WINDOW_S = 3.0  # a lane change into a lane counts as a cut-in there for this long (a change takes 2-3 s)
 
 
@@ -93,18 +96,28 @@ def at_fault(ego: dict[str, float], other: dict[str, float], cut_in_headway_s: f
     it had when this car's latest lane change into the *other* car's lane began, if that
     was less than ``CUT_IN_WINDOW_S`` ago; ``inf`` otherwise).
     """
-    dx = other["x"] - ego["x"]
+    dx = float(other["x"] - ego["x"])
     if abs(dx) < CAR_LENGTH / 2:  # side by side: the lane changer(s) at fault
         ego_f, other_f = bool(ego["changing"]), bool(other["changing"])
         if not (ego_f or other_f):
             return True, True
         return ego_f, other_f
     front, rear = (other, ego) if dx > 0 else (ego, other)
-    cut_in = front["cut_in_headway"] < cut_in_headway_s
+    cut_in = bool(front["cut_in_headway"] < cut_in_headway_s)
     front_at_fault = cut_in
     ego_is_front = dx <= 0
     ego_f = front_at_fault if ego_is_front else not front_at_fault
     return ego_f, not ego_f
+
+
+def _on_the_second(v: Any) -> None:
+    """Make an IDM/MOBIL car decide on lane changes every 1 s at any simulation frequency.
+
+    highway-env decides when the car's timer *exceeds* ``LANE_CHANGE_DELAY`` (1 s), so the
+    cadence is 1.2 s at 5 Hz and 1.067 s at 15 Hz and the fidelities drift apart by a
+    decision every few seconds; a delay a hair under 1 s makes it 1 s in both.
+    """
+    v.LANE_CHANGE_DELAY = 1.0 - 1e-6
 
 
 def _require_highway_env() -> None:
@@ -139,11 +152,13 @@ def _make_env_class():
                 target = getattr(v, "target_lane_index", v.lane_index)
                 started = self._targets.get(id(v))
                 if target != v.lane_index and started != target:  # a new lane change begins now
-                    rear = self.neighbour_vehicles(v, target)[1]
+                    front, rear = self.neighbour_vehicles(v, target)
                     headway = math.inf
                     if rear is not None:
                         gap = v.position[0] - rear.position[0] - CAR_LENGTH
                         headway = max(gap, 0.0) / max(rear.speed, 0.1)
+                    if front is not None and front.position[0] - v.position[0] < CAR_LENGTH:
+                        headway = 0.0  # begun alongside a car of that lane: a cut-in with no gap for it
                     self.changing[id(v)] = headway
                     self._targets[id(v)] = target
                     self.cut_ins.setdefault(id(v), {})[target] = (self.time, headway)
@@ -170,15 +185,16 @@ def _make_env_class():
                 vehicle.step(dt)
             for i, vehicle in enumerate(self.vehicles):
                 for other in self.vehicles[i + 1:]:
-                    # highway-env marks a crash now (overlap) or at the next step (overlap within dt):
-                    # record the pair at the first of either, with both cars' state at that moment
-                    if (vehicle.crashed and other.crashed) or not any(vehicle._is_colliding(other, dt)[:2]):
+                    # a contact is an overlap of the two bodies now; highway-env also crashes a pair that
+                    # *would* overlap within dt at constant velocity, a window 3x wider at 5 Hz than at
+                    # 15 Hz that turns a lane change aborted in time into a crash: not here
+                    if (vehicle.crashed and other.crashed) or not vehicle._is_colliding(other, 0.0)[0]:
                         continue
                     pair = (id(vehicle), id(other))
                     if pair not in self._touching:
                         self._touching.add(pair)
                         self.contacts.append((vehicle, other, self.record(vehicle, other), self.record(other, vehicle)))
-                    vehicle.handle_collisions(other, dt)
+                    vehicle.handle_collisions(other, 0.0)
 
     class FalsificationHighway(HighwayEnv):
         """HighwayEnv whose controlled vehicle is the adversary; the ego is an IDMVehicle."""
@@ -196,7 +212,8 @@ def _make_env_class():
             net = road.network
             ego_lane = ("0", "1", sc["ego_lane"])
             self.ego = IDMVehicle(road, net.get_lane(ego_lane).position(sc["ego_x"], 0), speed=sc["ego_speed"],
-                                  target_speed=sc["ego_target_speed"], timer=0.0)
+                                  target_speed=sc["ego_target_speed"], timer=EGO_TIMER)
+            _on_the_second(self.ego)
             self.ego.color = (50, 200, 0)
             adv_lane = net.get_lane(("0", "1", sc["adv_lane"]))
             adv = self.action_type.vehicle_class(road, adv_lane.position(sc["ego_x"] + sc["dx"], 0), 0.0,
@@ -204,9 +221,11 @@ def _make_env_class():
             adv.color = (230, 120, 0)
             self.controlled_vehicles = [adv]
             road.vehicles.extend([self.ego, adv])
-            for lane, x, speed in sc["traffic"]:
+            for i, (lane, x, speed) in enumerate(sc["traffic"]):
                 v = IDMVehicle(road, net.get_lane(("0", "1", lane)).position(x, 0), speed=speed,
-                               target_speed=speed, timer=0.0)
+                               target_speed=speed, timer=TRAFFIC_TIMERS[i % len(TRAFFIC_TIMERS)])
+                v.DELTA, v.driver_target_speed = 4.0, speed
+                _on_the_second(v)
                 road.vehicles.append(v)
 
         def step(self, action: Any) -> tuple:
@@ -236,7 +255,8 @@ class HighwayScenario:
     def __init__(self, fidelity: str = "high", lanes: int = 3, traffic: int = 4,
                  initial_state: Sequence[int] | None = None, failure_reward: float = 50.0,
                  distance_weight: float = 0.1, ram_penalty: float = -10.0, cut_in_headway_s: float = 1.0,
-                 traffic_speed_noise: float = 3.0, simulation_hz: int | None = None) -> None:
+                 driver_variation: float = 1.0, traffic_speed_noise: float = 0.5, start_jitter: float = 1.0,
+                 simulation_hz: int | None = None) -> None:
         _require_highway_env()
         if fidelity not in FIDELITIES:
             raise ValueError(f"highway fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -251,16 +271,26 @@ class HighwayScenario:
         self.distance_weight = float(distance_weight)
         self.ram_penalty = float(ram_penalty)
         self.cut_in_headway_s = float(cut_in_headway_s)
-        self.traffic_speed_noise = float(traffic_speed_noise) if fidelity == "high" else 0.0
+        for name, value in (("driver_variation", driver_variation), ("traffic_speed_noise", traffic_speed_noise),
+                            ("start_jitter", start_jitter)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"highway {name} must be a finite number >= 0, got {value}")
+        stochastic = fidelity == "high"
+        self.driver_variation = float(driver_variation) if stochastic else 0.0
+        self.traffic_speed_noise = float(traffic_speed_noise) if stochastic else 0.0
+        self.start_jitter = float(start_jitter) if stochastic else 0.0
         self.simulation_hz = int(simulation_hz or SIMULATION_HZ[fidelity])
         self.dims = state_dimensions(self.lanes)
         self._space = StateSpace(tuple(d.name for d in self.dims), (0,) * len(self.dims),
                                  tuple(d.bins - 1 for d in self.dims))
-        default = (self.lanes - 1, 0, self.dims[2].cell(-7.0), self.dims[3].cell(2.0), self.dims[4].cell(25.0))
+        # the ego in the right lane behind the slow car; the adversary in the lane next to it, 10-15 m behind
+        default = (self.lanes - 1, self.lanes - 2, self.dims[2].cell(-12.0), self.dims[3].cell(2.0),
+                   self.dims[4].cell(25.0))
         self.initial_state: State = tuple(int(v) for v in (initial_state if initial_state is not None else default))
         self.check_initial(self.initial_state)
         self._env: Any = None  # the open episode's environment
         self._done = False
+        self._first = True  # the open episode has not been stepped yet (its drivers are drawn then)
 
     # -- what it is -----------------------------------------------------------------
 
@@ -295,7 +325,7 @@ class HighwayScenario:
         self.check_initial(state)
         self.end()
         self._env = self._make_env(self._scene(state, seed))
-        self._done = False
+        self._done, self._first = False, True
         return self.observe(self._env.unwrapped)
 
     def step(self, action: int, seed: int) -> Transition:
@@ -306,7 +336,8 @@ class HighwayScenario:
         if self._done:
             raise InvalidRequest("highway: the episode has ended (terminal step reached); begin a new one")
         env = self._env.unwrapped
-        self._perturb_traffic(env, seed)
+        self._perturb_traffic(env, seed, first=self._first)
+        self._first = False
         env.road.contacts.clear()
         env.step(action)
         t = self._outcome(env)
@@ -354,31 +385,36 @@ class HighwayScenario:
         """The concrete scene of an initial cell: cell centres, traffic at fixed (low) or seeded (high) slots."""
         c = [d.centre(k) for d, k in zip(self.dims, state)]
         ego_speed = c[4]
-        rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF) if self.fidelity == "high" else None
+        rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF)
         traffic = []
         for i in range(self.n_traffic):
             if i == 0:  # a slow car ahead of the ego in its lane: the ego will want to overtake it
-                lane, x, speed = int(state[0]), 200.0 + 35.0, 20.0
-            else:
-                lane = (int(state[0]) + i) % self.lanes
-                x = 200.0 + (70.0 if i % 2 else -60.0) * (1 + (i - 1) // 2)
+                lane, x, speed = int(state[0]), 200.0 + LEAD_GAP, 20.0
+            else:  # the others in the other lanes, well ahead and behind, none ahead of the slow car
+                others = [k for k in range(self.lanes) if k != int(state[0])]
+                lane = others[(i - 1) % len(others)]
+                x = 200.0 + (80.0 if i % 2 else -120.0) * (1 + (i - 1) // 2)
                 speed = 24.0 + 2.0 * (i % 3)
-            if rng is not None:
-                x += float(rng.uniform(-5.0, 5.0))
+            x += self.start_jitter * float(rng.uniform(-1.0, 1.0))  # where it is (the begin seed)
             traffic.append((lane, x, speed))
         return {"ego_lane": int(state[0]), "adv_lane": int(state[1]), "ego_x": 200.0, "dx": c[2], "dv": c[3],
                 "ego_speed": ego_speed, "ego_target_speed": 30.0, "traffic": traffic}
 
-    def _perturb_traffic(self, env: Any, seed: int) -> None:
-        """High fidelity: each traffic car's style for this step drawn from the step's seed."""
+    def _perturb_traffic(self, env: Any, seed: int, first: bool) -> None:
+        """High fidelity, from the step's seed: at the episode's first step each traffic car's driver
+        (the target speed it keeps, +-driver_variation, and its IDM exponent, in highway-env's
+        DELTA_RANGE); at every step its target speed for this decision, the driver's plus
+        +-traffic_speed_noise (noise around the driver's speed, not a random walk)."""
         if self.fidelity != "high":
             return
         rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF)
-        for v in env.road.vehicles:
-            if v is env.ego or v is env.vehicle:
-                continue
-            v.DELTA = float(rng.uniform(*v.DELTA_RANGE))
-            v.target_speed = float(np.clip(v.target_speed + rng.uniform(-1, 1) * self.traffic_speed_noise, 18, 32))
+        traffic = [v for v in env.road.vehicles if v is not env.ego and v is not env.vehicle]
+        if first:
+            for v in traffic:
+                v.driver_target_speed += self.driver_variation * float(rng.uniform(-1.0, 1.0))
+                v.DELTA = float(rng.uniform(*v.DELTA_RANGE))
+        for v in traffic:
+            v.target_speed = v.driver_target_speed + self.traffic_speed_noise * float(rng.uniform(-1.0, 1.0))
 
     def _make_env(self, scene: dict[str, Any], render: bool = False) -> Any:
         """A highway-env environment already reset to ``scene`` (its constructor resets it; it draws
@@ -405,8 +441,8 @@ class HighwayScenario:
         env = self._make_env(self._scene(start, begin_seed), render=True)
         u = env.unwrapped
         frames, transitions = [self._frame(env)], []
-        for action, seed in steps:
-            self._perturb_traffic(u, seed)
+        for k, (action, seed) in enumerate(steps):
+            self._perturb_traffic(u, seed, first=k == 0)
             u.road.contacts.clear()
             env.step(action)
             t = self._outcome(u)

@@ -90,37 +90,105 @@ def test_adversary_cutting_in_with_no_gap_is_not_a_failure():
 
 
 @needs_highway
-def test_adversary_cutting_in_ahead_of_the_braking_ego_is_not_a_failure():
+def test_a_lane_change_begun_alongside_is_a_cut_in_with_no_gap():
     from mfrl.services.highway import HighwayScenario
 
-    sim = HighwayScenario("low")
-    # from the default start: the adversary slows, then moves right twice, in front of the ego
-    last = run(sim, sim.initial_state, [S, R, R])[-1]
+    # the adversary, just behind the ego in the next lane, speeds up and swerves into it from beside:
+    # its lane change began alongside the ego, so it cut in with no gap whoever is ahead at contact
+    last = run(HighwayScenario("low"), (2, 1, 5, 2, 2), [S, F, R])[-1]
     assert last.terminal and not last.failure
     assert last.info == {"collision": "adversary", "ego_at_fault": False, "other_at_fault": True}
 
 
 @needs_highway
-def test_ego_changing_lanes_into_a_car_beside_it_is_a_failure():
+@pytest.mark.parametrize("hz", [5, 10, 15])
+def test_the_adversary_merging_as_the_ego_changes_lanes_is_a_failure_at_any_frequency(hz):
     from mfrl.services.highway import HighwayScenario
 
-    sim = HighwayScenario("low")
-    # found by random search from the default start: the ego and a traffic car change lanes side by side
-    last = run(sim, sim.initial_state, [F, L, S, I, R, R, R, F])[-1]
-    assert last.failure and last.terminal and last.reward == sim.failure_reward
-    assert last.info == {"collision": "traffic", "ego_at_fault": True, "other_at_fault": True}
+    # the ego (right lane, behind the slow car) moves into the middle lane at its decision at
+    # 0.6 s, unaware of the adversary in the left lane, which moves into the middle lane 0.4 s later
+    # beside it: both change lanes side by side, so both are at fault
+    last = run(HighwayScenario("low", simulation_hz=hz), (2, 0, 7, 1, 2), [I, R])[-1]
+    assert last.failure and last.terminal
+    assert last.info == {"collision": "adversary", "ego_at_fault": True, "other_at_fault": True}
+
+
+@needs_highway
+def test_a_low_fidelity_failure_recurs_in_high_fidelity():
+    from mfrl.services.highway import HighwayScenario
+
+    high = HighwayScenario("high")
+    outcomes = [run(high, (2, 0, 7, 1, 2), [I, R], seed=z)[-1] for z in range(6)]
+    assert sum(t.failure for t in outcomes) >= 5
+    # the adversary staying in its lane: no collision in any
+    assert not any(t.terminal for z in range(3) for t in run(high, (2, 0, 7, 1, 2), [I, I, I], seed=z))
 
 
 @needs_highway
 def test_the_cut_in_headway_decides_who_is_at_fault():
     from mfrl.services.highway import HighwayScenario
 
-    # the adversary cuts in 0.5-1 s ahead of the ego and the ego hits it from behind
-    actions = [I, S, R, F, I, L, S, S, I, I, L, S, R, L]
-    strict = run(HighwayScenario("low", cut_in_headway_s=0.5), (2, 0, 6, 2, 2), actions)[-1]
+    # the adversary cuts in about 0.4 s ahead of the ego and the ego hits it from behind
+    actions = [L, I, I, L, I, S, S, R, R]
+    strict = run(HighwayScenario("low", cut_in_headway_s=0.3), (2, 1, 9, 1, 2), actions)[-1]
     assert strict.failure and strict.info["collision"] == "adversary" and strict.info["ego_at_fault"] is True
-    lenient = run(HighwayScenario("low", cut_in_headway_s=1.0), (2, 0, 6, 2, 2), actions)[-1]
+    lenient = run(HighwayScenario("low", cut_in_headway_s=1.0), (2, 1, 9, 1, 2), actions)[-1]
     assert not lenient.failure and lenient.info["collision"] == "adversary" and lenient.info["other_at_fault"] is True
+
+
+@needs_highway
+@pytest.mark.parametrize("hz", [5, 15])
+def test_the_ego_decides_on_lane_changes_every_second_at_any_frequency(hz):
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0, simulation_hz=hz)
+    sim.begin((2, 0, 0, 2, 2), 0)  # an empty road: the ego never changes lanes, it only decides not to
+    env = sim._env.unwrapped
+    times, mobil = [], env.ego.mobil
+
+    def spy(lane_index):
+        times.append(round(env.road.time, 6))
+        return mobil(lane_index)
+
+    env.ego.mobil = spy
+    for k in range(5):
+        sim.step(I, k)
+    sim.end()
+    assert sorted(set(times)) == [0.6, 1.6, 2.6, 3.6, 4.6]
+
+
+@needs_highway
+def test_high_fidelity_traffic_varies_around_its_drivers_not_as_a_random_walk():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("high", driver_variation=1.0, traffic_speed_noise=0.5)
+    sim.begin(None, 0)
+    traffic = sim._env.unwrapped.road.vehicles[2:]
+    start = [v.speed for v in traffic]
+    drivers, targets = set(), set()
+    for k in range(30):
+        t = sim.step(I, 1000 + k)
+        drivers.add(tuple(v.driver_target_speed for v in traffic))
+        targets.add(tuple(v.target_speed for v in traffic))
+        for v, s0 in zip(traffic, start):
+            assert abs(v.driver_target_speed - s0) <= 1.0 and abs(v.target_speed - v.driver_target_speed) <= 0.5
+        if t.terminal:
+            break
+    sim.end()
+    assert len(drivers) == 1 and len(targets) > 5  # one driver per episode, noise at every step
+    other = HighwayScenario("high")
+    other.begin(None, 0)
+    other.step(I, 7)  # another first-step seed: other drivers
+    assert tuple(v.driver_target_speed for v in other._env.unwrapped.road.vehicles[2:]) not in drivers
+    other.end()
+    low = HighwayScenario("low")
+    low.begin(None, 0)
+    cars = low._env.unwrapped.road.vehicles[2:]
+    start = [v.speed for v in cars]
+    for k in range(5):
+        low.step(I, k)
+    assert [v.target_speed for v in cars] == start  # low: every driver keeps its start speed
+    low.end()
 
 
 @needs_highway
