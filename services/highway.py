@@ -12,7 +12,9 @@ slower; one decision per simulated second). A few other cars (traffic) drive by 
 * otherwise the rear car is at fault (it hit the other from behind), unless the front
   car cut in with no gap: within the last 3 s it started a lane change into the rear
   car's lane with a time headway (gap / rear speed) below ``cut_in_headway_s`` (default
-  1 s), in which case the front car is at fault.
+  1 s), in which case the front car is at fault. A lane change begun alongside a car of the
+  target lane (less than a car length ahead of it) is a cut-in with no gap for that car,
+  whichever of the two is ahead at contact.
 
 So an adversary that rams the ego from behind, or cuts in front of it with no room to
 react, is not a failure of the ego (a collision it causes ends the episode with
@@ -25,10 +27,21 @@ by the same rule.
 longitudinal offset from the ego (``dx``, metres), its speed minus the ego's (``dv``),
 and the ego's speed. Values outside the bounds fall in the edge bins.
 
-**Fidelities**: ``low`` simulates at 5 Hz with deterministic traffic (every draw fixed);
-``high`` at 15 Hz, with the traffic's driving style (IDM exponent, target speed) drawn
-afresh every step from the step's seed, and traffic placement jittered from the
-episode's seed. All randomness comes from the seeds.
+**Contacts** are overlaps of the two cars' bodies. (highway-env also crashes a pair that
+would overlap within one simulation step at constant velocity: a window three times wider
+at 5 Hz than at 15 Hz, in which a lane change that the other car aborts in time becomes a
+crash - at 5 Hz most "failures" were such near misses. Not here.) Every IDM/MOBIL car decides
+on lane changes once a second at any frequency (``_on_the_second``).
+
+**Fidelities**: ``low`` simulates at 5 Hz with deterministic traffic (every driver keeps its
+start speed); ``high`` at 15 Hz with stochastic traffic: the traffic's start positions
+jittered (+-``start_jitter`` m, from the begin seed), each traffic driver drawn at the
+episode's first step (a target speed +-``driver_variation`` m/s around its start speed and an
+IDM exponent in highway-env's ``DELTA_RANGE``, from that step's seed), and every step a target
+speed for that decision of the driver's +-``traffic_speed_noise`` m/s (from the step's seed;
+noise around the driver's speed, not a random walk). All randomness comes from the seeds. The
+traffic: a slow car (20 m/s) 35 m ahead of the ego in its lane, which the ego wants to
+overtake, and the others in the other lanes, 80 m or more ahead and 120 m or more behind.
 
 highway-env cannot be put into an arbitrary scene mid-episode, so this simulator is
 *episodic* (``info().kind == "episodic"``): ``begin(initial_state, seed)`` builds the

@@ -236,6 +236,9 @@ def test_bad_requests_name_the_problem():
     sim.begin(None, 0)
     with pytest.raises(InvalidRequest, match="action 7"):
         sim.step(7, 0)
+    for name in ("driver_variation", "traffic_speed_noise", "start_jitter"):
+        with pytest.raises(ValueError, match=f"highway {name} must be a finite number >= 0, got -1"):
+            HighwayScenario("high", **{name: -1.0})
     sim.end()
 
 
@@ -246,21 +249,22 @@ def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     from mfrl.services.highway import HighwayScenario
 
-    s0 = list(HighwayScenario("low").initial_state)
+    assert HighwayScenario("low").initial_state == (2, 1, 5, 2, 2)  # the default start
+    s0 = [2, 0, 7, 1, 2]  # the adversary merging beside the ego (as in the scripted test above)
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
-                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([F, L, S, I, R, R, R, F])])
+                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([I, R])])
     path = tmp_path / "failure.json"
     sc.write(scenario, path)
     back = sc.read(path)
     assert back == scenario
     outcome, sim = rp.replay(back)
-    assert outcome.reproduced and outcome.failed_at == 7
+    assert outcome.reproduced and outcome.failed_at == 1
     png = tmp_path / "failure.png"
     drawn = rp.render(back, sim, str(png))
-    assert drawn["frames"] == 9 and png.stat().st_size > 10_000
+    assert drawn["frames"] == 3 and png.stat().st_size > 10_000
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
     # one action changed: the re-run no longer fails where it did
-    changed = sc.Scenario(**{**scenario.__dict__, "steps": [sc.ScenarioStep(I, 7), *scenario.steps[1:]]})
+    changed = sc.Scenario(**{**scenario.__dict__, "steps": [scenario.steps[0], sc.ScenarioStep(I, 8)]})
     assert not rp.replay(changed)[0].reproduced
 
 
@@ -295,6 +299,21 @@ def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_pat
     assert sp2.proc.wait(120) == 0, sp2.text
     bad = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "999"])
     assert bad.proc.wait(60) == 2
+    # --fidelity: the same failure re-run in the low fidelity (it may or may not fail there)
+    low_file = tmp_path / "low.json"
+    low = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "1", "--fidelity", "low",
+                 "--export", str(low_file), "--no-render"])
+    assert low.proc.wait(120) in (0, 1), low.text
+    assert "gridworld (low)" in low.text and "Traceback" not in low.text, low.text
+    in_low = sc.read(low_file)
+    assert (in_low.fidelity, in_low.options["fidelity"]) == ("low", "low")
+    assert [s.action for s in in_low.steps] == [s.action for s in exported.steps]
+    unknown = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "1",
+                     "--fidelity", "medium", "--no-render"])
+    assert unknown.proc.wait(60) == 2 and "'medium'" in unknown.text, unknown.text
+    other = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(scenario_file), "--fidelity", "low",
+                   "--no-render"])
+    assert other.proc.wait(60) == 2 and "high-fidelity scenario" in other.text, other.text
     # the adversary standing still all the way (the SUT walks round it to its goal): not reproduced, exit 1
     for st in data["failures"][0]["steps"]:
         st["action"] = 4
