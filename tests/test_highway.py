@@ -268,6 +268,16 @@ def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     assert not rp.replay(changed)[0].reproduced
 
 
+@needs_highway
+def test_the_shipped_highway_failure_reproduces_in_high_fidelity(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    shipped = sc.read(REPO / "examples" / "highway" / "failure-merge.json")
+    assert shipped.fidelity == "high"
+    outcome, _ = rp.replay(shipped)
+    assert outcome.reproduced and outcome.failed_at == len(shipped.steps) - 1
+    assert outcome.transitions[-1].info["ego_at_fault"] is True
+
+
 def test_scenario_files_are_versioned(tmp_path):
     good = sc.Scenario("gridworld", {"fidelity": "high"}, "high", [0, 0, 3, 0], [sc.ScenarioStep(1, 2)]).to_dict()
     assert sc.from_dict(good).steps[0].seed == 2
