@@ -389,3 +389,27 @@ def test_the_example_highway_study_runs_over_an_episodic_highest_fidelity(tmp_pa
     assert high.info().state_space.contains(s0)
     run = run_study(cfg, tmp_path / "hw.sqlite", progress=False)
     assert (run.done, run.failed, run.outcome) == (4, [], "complete")
+
+
+@needs_highway
+def test_a_contact_is_an_overlap_not_a_predicted_one():
+    import numpy as np
+
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0)
+    env = sim._make_env(sim._scene((1, 0, 0, 2, 2), 0)).unwrapped
+    road, ego, adv = env.road, env.ego, env.vehicle
+    # the adversary straight ahead of the ego in its lane, bodies 0.5 m apart, 2 m/s slower
+    adv.position = np.array([ego.position[0] + CAR_LENGTH + 0.5, ego.position[1]])
+    adv.heading, ego.heading = 0.0, 0.0
+    adv.speed, ego.speed = 20.0, 22.0
+    ego.action = {"steering": 0.0, "acceleration": 0.0}
+    adv.action = {"steering": 0.0, "acceleration": 0.0}
+    road.vehicles[:] = [ego, adv]
+    road.step(0.2)  # 0.1 m apart now: highway-env would call it a crash (overlap within the next 0.2 s)
+    assert ego._is_colliding(adv, 0.2)[1] and not ego._is_colliding(adv, 0.0)[0]
+    assert road.contacts == [] and not ego.crashed
+    road.step(0.2)  # now they overlap
+    assert len(road.contacts) == 1 and ego.crashed and adv.crashed
+    env.close()
