@@ -35,7 +35,7 @@ PROG = "mfrl-sim"
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
                      "goal_penalty", "initial_state", "horizon", "dead_end_terminal")
-HIGHWAY_OPTIONS = ("lanes", "traffic", "cut_in_headway_s")
+HIGHWAY_OPTIONS = ("lanes", "traffic", "cut_in_headway_s", "driver_variation", "traffic_speed_noise", "start_jitter")
 GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "discretize", "state_attr", "failure_terminal_reward_below",
                "failure_reward_below", "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
@@ -120,6 +120,13 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--traffic", type=int, help="traffic cars besides the ego and the adversary (default 4)")
     g.add_argument("--cut-in-headway", type=float, dest="cut_in_headway_s", metavar="S",
                    help="a cut-in with a time headway below S seconds puts the cutting car at fault (default 1)")
+    g.add_argument("--driver-variation", type=float, metavar="MPS",
+                   help="high fidelity: each traffic driver's target speed up to MPS off its start speed, drawn "
+                   "per episode (default 1)")
+    g.add_argument("--traffic-speed-noise", type=float, metavar="MPS",
+                   help="high fidelity: every decision's target speed up to MPS off the driver's (default 0.5)")
+    g.add_argument("--start-jitter", type=float, metavar="M",
+                   help="high fidelity: traffic start positions jittered by up to M metres (default 1)")
     g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
     g.add_argument("--gym-mode", choices=["episodic", "set-state", "auto"], default=None,

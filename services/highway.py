@@ -64,6 +64,7 @@ from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, 
 FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
 SIMULATION_HZ = {"low": 5, "high": 15}
+HIGH_NOISE = {"driver_variation": 1.0, "traffic_speed_noise": 0.5, "start_jitter": 1.0}  # defaults [m/s, m/s, m]
 CAR_LENGTH = 5.0  # highway-env's Vehicle.LENGTH [m]
 EGO_TIMER = 0.4  # the ego's first lane-change decision at t = 0.6 s, then every second (a multiple of 1/5 and 1/15 s)
 TRAFFIC_TIMERS = (0.2, 0.6, 0.8, 0.4, 0.2, 0.6)  # the same for traffic, staggered (not 0: highway-env reads 0 as unset)
@@ -268,8 +269,8 @@ class HighwayScenario:
     def __init__(self, fidelity: str = "high", lanes: int = 3, traffic: int = 4,
                  initial_state: Sequence[int] | None = None, failure_reward: float = 50.0,
                  distance_weight: float = 0.1, ram_penalty: float = -10.0, cut_in_headway_s: float = 1.0,
-                 driver_variation: float = 1.0, traffic_speed_noise: float = 0.5, start_jitter: float = 1.0,
-                 simulation_hz: int | None = None) -> None:
+                 driver_variation: float | None = None, traffic_speed_noise: float | None = None,
+                 start_jitter: float | None = None, simulation_hz: int | None = None) -> None:
         _require_highway_env()
         if fidelity not in FIDELITIES:
             raise ValueError(f"highway fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -284,14 +285,18 @@ class HighwayScenario:
         self.distance_weight = float(distance_weight)
         self.ram_penalty = float(ram_penalty)
         self.cut_in_headway_s = float(cut_in_headway_s)
+        noise = {}
         for name, value in (("driver_variation", driver_variation), ("traffic_speed_noise", traffic_speed_noise),
                             ("start_jitter", start_jitter)):
-            if not (math.isfinite(value) and value >= 0):
+            if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"highway {name} must be a finite number >= 0, got {value}")
-        stochastic = fidelity == "high"
-        self.driver_variation = float(driver_variation) if stochastic else 0.0
-        self.traffic_speed_noise = float(traffic_speed_noise) if stochastic else 0.0
-        self.start_jitter = float(start_jitter) if stochastic else 0.0
+            if fidelity == "low" and value:
+                raise ValueError(f"highway {name} is an option of the high fidelity only (the low one is "
+                                 f"deterministic), got {value} for fidelity 'low'")
+            noise[name] = 0.0 if fidelity == "low" else float(HIGH_NOISE[name] if value is None else value)
+        self.driver_variation = noise["driver_variation"]
+        self.traffic_speed_noise = noise["traffic_speed_noise"]
+        self.start_jitter = noise["start_jitter"]
         self.simulation_hz = int(simulation_hz or SIMULATION_HZ[fidelity])
         self.dims = state_dimensions(self.lanes)
         self._space = StateSpace(tuple(d.name for d in self.dims), (0,) * len(self.dims),

@@ -239,7 +239,21 @@ def test_bad_requests_name_the_problem():
     for name in ("driver_variation", "traffic_speed_noise", "start_jitter"):
         with pytest.raises(ValueError, match=f"highway {name} must be a finite number >= 0, got -1"):
             HighwayScenario("high", **{name: -1.0})
+        with pytest.raises(ValueError, match=f"highway {name} is an option of the high fidelity only"):
+            HighwayScenario("low", **{name: 2.0})
+        assert getattr(HighwayScenario("low", **{name: 0.0}), name) == 0.0  # no noise asked for: fine
     sim.end()
+
+
+@needs_highway
+def test_the_noise_options_reach_the_high_fidelity_from_the_command_line():
+    from mfrl.services.cli import build_parser, build_simulator
+
+    sim = build_simulator(build_parser().parse_args(["serve", "highway", "--fidelity", "high", "--driver-variation",
+                                                     "2.5", "--traffic-speed-noise", "0", "--start-jitter", "3"]))
+    assert (sim.driver_variation, sim.traffic_speed_noise, sim.start_jitter) == (2.5, 0.0, 3.0)
+    default = build_simulator(build_parser().parse_args(["serve", "highway", "--fidelity", "high"]))
+    assert (default.driver_variation, default.traffic_speed_noise, default.start_jitter) == (1.0, 0.5, 1.0)
 
 
 # -- replay and scenario files ---------------------------------------------------------------
