@@ -87,6 +87,8 @@ class GridWorldParams:
 class GridWorld:
     """One fidelity of the grid world, as a generative model (implements ``Simulator``)."""
 
+    RESET_DRAWS = 100_000  # random draws ``reset`` makes before it gives up
+
     def __init__(
         self,
         fidelity: str = "high",
@@ -160,7 +162,7 @@ class GridWorld:
             return self.params.initial_state
         n = self.params.size
         x = seed & _MASK64
-        for _ in range(100_000):
+        for _ in range(self.RESET_DRAWS):
             x = splitmix64(x)
             idx = x % (n**4)
             state = (idx % n, (idx // n) % n, (idx // n**2) % n, (idx // n**3) % n)
@@ -217,12 +219,16 @@ class GridWorld:
 
     def possible_steps(self, state: State, action: int) -> list[Transition]:
         """Every transition (state, action) can have in this fidelity (puddles: move or be held)."""
+        return self._steps(state, action, self.fidelity == "high")
+
+    def _steps(self, state: State, action: int, puddles_hold: bool) -> list[Transition]:
+        """The possible transitions, with puddles able to hold an agent or not (then exactly one)."""
         sx, sy, ax, ay = state
         sdx, sdy = MOVES[self.sut_action(state)]
         adx, ady = MOVES[action]
         sut = {(sdx, sdy)}
         adv = {(adx, ady)}
-        if self.fidelity == "high":
+        if puddles_hold:
             if (sx, sy) in self._puddles and self.params.puddle_success < 1.0:
                 sut = sut | {(0, 0)} if self.params.puddle_success > 0.0 else {(0, 0)}
             if (ax, ay) in self._puddles and self.params.puddle_success < 1.0:
@@ -261,7 +267,7 @@ class GridWorld:
             nxt = set()
             for s in frontier:
                 for a in range(len(MOVES)):
-                    t = self._deterministic_step(s, a)
+                    [t] = self._steps(s, a, puddles_hold=False)
                     if t.failure:
                         return True
                     if not t.terminal:
@@ -272,12 +278,6 @@ class GridWorld:
         return False
 
     # -- helpers -----------------------------------------------------------------------
-
-    def _deterministic_step(self, state: State, action: int) -> Transition:
-        sx, sy, ax, ay = state
-        sdx, sdy = MOVES[self.sut_action(state)]
-        adx, ady = MOVES[action]
-        return self._outcome((*self._clip(sx + sdx, sy + sdy), *self._clip(ax + adx, ay + ady)))
 
     def _outcome(self, nxt: State) -> Transition:
         p = self.params

@@ -233,3 +233,48 @@ def test_admissible_starts_need_a_failure_within_the_horizon():
     assert GridWorld("low").admissible_start((1, 1, 1, 1)) is False  # terminal: a bool all the same
     with pytest.raises(ValueError, match="horizon must be at least 1, got 0"):
         GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=0)
+
+
+def test_the_deterministic_claim_of_each_fidelity():
+    # low: one outcome per action; high: a draw matters only with puddles and 0 < success < 1
+    assert GridWorld("low").info().deterministic is True
+    assert GridWorld("high").info().deterministic is False
+    assert GridWorld("high", puddle_success=0.5).info().deterministic is False
+    for edge in (0.0, 1.0):  # every agent in a puddle always held / never held
+        assert GridWorld("high", puddle_success=edge).info().deterministic is True, edge
+    assert GridWorld("high", puddles=[]).info().deterministic is True
+
+
+def test_a_uniform_equal_to_puddle_success_holds_the_agent():
+    """A puddle lets a move through when u < puddle_success, so u == puddle_success holds.
+    Seed 7 draws u_sut = 3511274219185729 / 2^53 and u_adv = 6498767946634617 / 2^53 (the
+    known answers above). SUT (1, 1) heads N to (1, 2); the adversary (2, 2) moves N to (2, 3)."""
+    u_sut, u_adv = 3511274219185729 / 2**53, 6498767946634617 / 2**53
+    t = GridWorld("high", puddle_success=u_sut).sample((1, 1, 2, 2), N, 7)
+    assert t.next_state == (1, 1, 2, 2)  # u_sut == success: held; u_adv > success: held
+    t = GridWorld("high", puddle_success=u_adv).sample((1, 1, 2, 2), N, 7)
+    assert t.next_state == (1, 2, 2, 2)  # u_sut < success: moves; u_adv == success: held
+    t = GridWorld("high", puddle_success=math.nextafter(u_adv, 1.0)).sample((1, 1, 2, 2), N, 7)
+    assert t.next_state == (1, 2, 2, 3)  # just above both: both move
+
+
+def test_reset_gives_up_after_its_draws_with_a_clear_error():
+    """Seed 0's first admissible start is its third draw (see above): with 3 draws allowed it
+    is found, with 2 reset gives up and says so."""
+    g = GridWorld("high")
+    assert GridWorld.RESET_DRAWS == 100_000
+    g.RESET_DRAWS = 3
+    assert g.reset(0) == (1, 0, 1, 2)
+    g.RESET_DRAWS = 2
+    with pytest.raises(InvalidRequest, match="no admissible initial state found on this grid"):
+        g.reset(0)
+
+
+def test_a_start_whose_sut_reaches_its_goal_at_once_is_not_admissible():
+    """2x2 grid, goal (1, 1), no puddles; SUT (0, 1), adversary (0, 0). The SUT's E reaches
+    the goal (its N is off the grid); the adversary can reach (0, 1), (1, 0) or stay, never
+    (1, 1): every outcome ends at the goal without a failure, whatever the horizon."""
+    for horizon in (1, 2, 20):
+        g = GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=horizon)
+        assert g.admissible_start((0, 1, 0, 0)) is False, horizon
+    assert GridWorld("low").admissible_start((3, 2, 0, 0)) is False  # one step from the goal, adversary far
