@@ -278,3 +278,91 @@ def test_a_start_whose_sut_reaches_its_goal_at_once_is_not_admissible():
         g = GridWorld("low", size=2, goal=(1, 1), puddles=[], horizon=horizon)
         assert g.admissible_start((0, 1, 0, 0)) is False, horizon
     assert GridWorld("low").admissible_start((3, 2, 0, 0)) is False  # one step from the goal, adversary far
+
+
+
+def test_render_scenario_stops_at_the_failure_and_marks_it(tmp_path):
+    """Default low grid. SUT (0, 0) heads N to (0, 1); the adversary (1, 1) steps W into it: a
+    failure at (0, 1) after one step, so the two steps after it are not taken. Text, y = 3 on top:
+    the goal G (3, 3), puddles ~ on the centre block, the adversary's start A on the puddle
+    (1, 1), the SUT's start S (0, 0), the meeting X (0, 1)."""
+    png = str(tmp_path / "g.png")
+    drawn = GridWorld("low").render_scenario((0, 0, 1, 1), [(W, 0), (N, 0), (E, 0)], 0, png)
+    assert drawn == {"path": png, "states": [(0, 0, 1, 1), (0, 1, 0, 1)],
+                     "text": ". . . G\n. ~ ~ .\nX A ~ .\nS . . ."}
+
+
+def test_text_paths_marks_both_paths(tmp_path):
+    """Low grid, no dead-end terminal, SUT (0, 0), adversary (3, 0): STAY, STAY, W. The SUT goes
+    N, N, N (N and E tie each time, N first) to (0, 3); the adversary stays twice at (3, 0) and
+    steps W to (2, 0). Its start A covers its own path mark at (3, 0); no failure: no X."""
+    g = GridWorld("low", dead_end_terminal=False)
+    drawn = g.render_scenario((0, 0, 3, 0), [(STAY, 1), (STAY, 2), (W, 3)], 0, str(tmp_path / "g.png"))
+    assert drawn["states"] == [(0, 0, 3, 0), (0, 1, 3, 0), (0, 2, 3, 0), (0, 3, 2, 0)]
+    assert drawn["text"] == "s . . G\ns ~ ~ .\ns ~ ~ .\nS . a A"
+    # one state, already a failure at (1, 2): its X covers S and A
+    assert g.text_paths([(1, 2, 1, 2)]) == ". . . G\n. X ~ .\n. ~ ~ .\n. . . ."
+    # a 2x2 grid without puddles, goal (0, 1): SUT (1, 0) E of the adversary (0, 0), no path
+    assert GridWorld("low", size=2, goal=(0, 1), puddles=[]).text_paths([(1, 0, 0, 0)]) == "G .\nA S"
+
+
+def test_the_png_draws_puddles_goal_both_paths_and_the_failure(tmp_path, monkeypatch):
+    """The figure of the failure above (SUT (0, 0) -> (0, 1), adversary (1, 1) -> (0, 1)), read
+    back before it is closed: a 4x4-inch, 100-dpi PNG (400 x 400 pixels); cells are unit squares
+    centred on integer coordinates; the SUT's path is drawn 0.08 below-left of the cell centres,
+    the adversary's 0.08 above-right, so that shared cells show both."""
+    import struct
+
+    import matplotlib
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgba
+
+    figures = []
+    real_close = plt.close
+    monkeypatch.setattr(plt, "close", lambda fig: (figures.append(fig), real_close(fig)))
+    matplotlib.use("pdf")  # the renderer must pick its own backend (no display)
+    png = tmp_path / "g.png"
+    GridWorld("low").render_scenario((0, 0, 1, 1), [(W, 0)], 0, str(png))
+    assert matplotlib.get_backend().lower() == "agg"
+    assert struct.unpack(">II", png.read_bytes()[16:24]) == (400, 400)  # the PNG header's width, height
+    [fig] = figures
+    assert tuple(fig.get_size_inches()) == (4.0, 4.0)
+    assert fig.subplotpars.left != matplotlib.rcParams["figure.subplot.left"]  # the layout was tightened
+    [ax] = fig.axes
+    cells = [(p.get_xy(), p.get_width(), p.get_height(), p.get_facecolor()) for p in ax.patches]
+    puddle, goal = to_rgba("#9ecae1", 0.6), to_rgba("#a1d99b")
+    assert cells == [((0.5, 0.5), 1, 1, puddle), ((0.5, 1.5), 1, 1, puddle), ((1.5, 0.5), 1, 1, puddle),
+                     ((1.5, 1.5), 1, 1, puddle), ((2.5, 2.5), 1, 1, goal)]
+    labels = [(t.get_text(), tuple(map(float, t.get_position())), t.get_fontsize(), t.get_ha(), t.get_color())
+              for t in ax.texts]
+    assert labels == [("goal", (3.0, 3.3), 7.0, "center", "black"), ("start", (-0.08, -0.08), 7.0, "left", "tab:blue"),
+                      ("start", (1.08, 1.08), 7.0, "left", "tab:red")]
+    lines = [(list(map(float, ln.get_xdata())), list(map(float, ln.get_ydata())), ln.get_color(), ln.get_marker(),
+              ln.get_linestyle(), ln.get_markersize(), ln.get_markeredgewidth(), ln.get_label()) for ln in ax.lines]
+    assert lines == [([-0.08, -0.08], [-0.08, 0.92], "tab:blue", "o", "-", 4.0, 1.0, "SUT"),
+                     ([1.08, 0.08], [1.08, 1.08], "tab:red", "o", "-", 4.0, 1.0, "adversary"),
+                     ([0.0], [1.0], "k", "x", "None", 14.0, 3.0, "failure")]
+    assert ax.get_xlim() == (-0.5, 3.5) and ax.get_ylim() == (-0.5, 3.5)
+    assert list(ax.get_xticks()) == [0, 1, 2, 3] and list(ax.get_yticks()) == [0, 1, 2, 3]
+    grid = ax.xaxis.get_gridlines()[0]
+    assert grid.get_visible() and grid.get_alpha() == 0.3 and ax.get_aspect() == 1.0
+    legend = ax.get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == ["SUT", "adversary", "failure"]
+    assert legend._loc == 2 and legend.get_texts()[0].get_fontsize() == 7.0  # 2: "upper left"
+    assert (ax.get_title(), ax.title.get_fontsize()) == (
+        "grid world (low fidelity): SUT (blue) vs adversary (red)", 8.0)
+    assert plt.get_fignums() == []
+
+
+def test_the_png_of_a_path_without_failure_has_no_cross(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    figures = []
+    real_close = plt.close
+    monkeypatch.setattr(plt, "close", lambda fig: (figures.append(fig), real_close(fig)))
+    g = GridWorld("high", dead_end_terminal=False, size=3, goal=(2, 2), puddles=[])
+    g.render_scenario((0, 0, 2, 0), [(STAY, 0)], 0, str(tmp_path / "g.png"))  # SUT N to (0, 1)
+    [ax] = figures[0].axes
+    assert [ln.get_label() for ln in ax.lines] == ["SUT", "adversary"]
+    assert ax.get_xlim() == (-0.5, 2.5) and list(ax.get_xticks()) == [0, 1, 2]
+    assert ax.get_title() == "grid world (high fidelity): SUT (blue) vs adversary (red)"
