@@ -48,8 +48,8 @@ LIMITS: dict[str, int] = {"MAX_PAYLOAD_BYTES": MAX_PAYLOAD_BYTES, "MAX_DEPTH": M
 Int64 = Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]
 Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 NonEmptyStr = Annotated[str, msgspec.Meta(min_length=1)]
-EpisodeId = Annotated[str, msgspec.Meta(min_length=1, max_length=128)]  # chosen by the service
-MAX_EPISODE_ID = 128
+MAX_EPISODE_ID = 128  # characters of an episode id
+EpisodeId = Annotated[str, msgspec.Meta(min_length=1, max_length=MAX_EPISODE_ID)]  # chosen by the service
 
 # dtype of every batch array, as NumPy array-interface type strings (little-endian)
 INT64, FLOAT64, BOOL = "<i8", "<f8", "|b1"
