@@ -355,14 +355,23 @@ def test_the_png_draws_puddles_goal_both_paths_and_the_failure(tmp_path, monkeyp
 
 
 def test_the_png_of_a_path_without_failure_has_no_cross(tmp_path, monkeypatch):
+    """3x3 grid, goal (2, 0) (x and y differ), no puddles; SUT (0, 0) heads E to (1, 0), the
+    adversary (2, 2) stays: no failure. Drawing it warns about nothing."""
+    import warnings
+
     import matplotlib.pyplot as plt
 
     figures = []
     real_close = plt.close
     monkeypatch.setattr(plt, "close", lambda fig: (figures.append(fig), real_close(fig)))
-    g = GridWorld("high", dead_end_terminal=False, size=3, goal=(2, 2), puddles=[])
-    g.render_scenario((0, 0, 2, 0), [(STAY, 0)], 0, str(tmp_path / "g.png"))  # SUT N to (0, 1)
+    g = GridWorld("high", dead_end_terminal=False, size=3, goal=(2, 0), puddles=[])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        g.render_scenario((0, 0, 2, 2), [(STAY, 0)], 0, str(tmp_path / "g.png"))
     [ax] = figures[0].axes
+    assert [(p.get_xy(), p.get_width(), p.get_height()) for p in ax.patches] == [((1.5, -0.5), 1, 1)]
+    assert [(t.get_text(), tuple(map(float, t.get_position()))) for t in ax.texts][0] == ("goal", (2.0, 0.3))
     assert [ln.get_label() for ln in ax.lines] == ["SUT", "adversary"]
+    assert list(map(float, ax.lines[0].get_xdata())) == [-0.08, 0.92]
     assert ax.get_xlim() == (-0.5, 2.5) and list(ax.get_xticks()) == [0, 1, 2]
     assert ax.get_title() == "grid world (high fidelity): SUT (blue) vs adversary (red)"
