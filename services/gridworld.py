@@ -157,7 +157,7 @@ class GridWorld:
         )
 
     def reset(self, seed: int) -> State:
-        """The configured initial state, or one drawn uniformly from ``seed`` by rejection."""
+        """The configured initial state, or one drawn uniformly from ``seed`` by rejection (``RESET_DRAWS`` tries)."""
         if self.params.initial_state is not None:
             return self.params.initial_state
         n = self.params.size
