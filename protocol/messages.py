@@ -65,10 +65,10 @@ def check_plain(value: Any, where: str, depth: int = 1) -> None:
     nested at most ``MAX_DEPTH`` deep in the message (the message itself is level 1)."""
     if type(value) in _SCALARS or isinstance(value, _SCALARS):
         return
-    if type(value) is dict and all(type(k) is str and type(v) in _SCALARS for k, v in value.items()):
-        return  # a flat map of scalars, the usual info
     if depth >= MAX_DEPTH:
         raise ValueError(f"{where} is nested deeper than the limit MAX_DEPTH = {MAX_DEPTH}")
+    if type(value) is dict and all(type(k) is str and type(v) in _SCALARS for k, v in value.items()):
+        return  # a flat map of scalars, the usual info
     if isinstance(value, (list, tuple)):
         for i, item in enumerate(value):
             check_plain(item, f"{where}[{i}]", depth + 1)

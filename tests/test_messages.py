@@ -170,6 +170,10 @@ def test_check_plain_allows_32_levels_counting_the_message():
     m.check_plain(maps, "info")
     with pytest.raises(ValueError, match=r"^info(\.a){31} is nested deeper than the limit MAX_DEPTH = 32$"):
         m.check_plain({"a": maps}, "info")
+    # a flat map of scalars is a container like any other: 30 lists around one pass, 31 do not
+    m.check_plain(nested_lists(30, {"k": 1}), "info")
+    with pytest.raises(ValueError, match=r"^info(\[0\]){31} is nested deeper than the limit MAX_DEPTH = 32$"):
+        m.check_plain(nested_lists(31, {"k": 1}), "info")
     # the same edge on the wire: a sample reply (level 1) whose info map (2) holds 30 / 31 lists
     head = b"\x87" + msgpack.packb({"type": "sample_reply", "v": 1, "next_state": [0], "reward": 0.0,
                                     "terminal": False, "failure": False})[1:] + b"\xa4info\x81\xa1a"
