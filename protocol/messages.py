@@ -48,8 +48,8 @@ LIMITS: dict[str, int] = {"MAX_PAYLOAD_BYTES": MAX_PAYLOAD_BYTES, "MAX_DEPTH": M
 Int64 = Annotated[int, msgspec.Meta(ge=-(2**63), le=2**63 - 1)]
 Seed = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 NonEmptyStr = Annotated[str, msgspec.Meta(min_length=1)]
-EpisodeId = Annotated[str, msgspec.Meta(min_length=1, max_length=128)]  # chosen by the service
-MAX_EPISODE_ID = 128
+MAX_EPISODE_ID = 128  # characters of an episode id
+EpisodeId = Annotated[str, msgspec.Meta(min_length=1, max_length=MAX_EPISODE_ID)]  # chosen by the service
 
 # dtype of every batch array, as NumPy array-interface type strings (little-endian)
 INT64, FLOAT64, BOOL = "<i8", "<f8", "|b1"
@@ -65,10 +65,10 @@ def check_plain(value: Any, where: str, depth: int = 1) -> None:
     nested at most ``MAX_DEPTH`` deep in the message (the message itself is level 1)."""
     if type(value) in _SCALARS or isinstance(value, _SCALARS):
         return
-    if type(value) is dict and all(type(k) is str and type(v) in _SCALARS for k, v in value.items()):
-        return  # a flat map of scalars, the usual info
     if depth >= MAX_DEPTH:
         raise ValueError(f"{where} is nested deeper than the limit MAX_DEPTH = {MAX_DEPTH}")
+    if type(value) is dict and all(type(k) is str and type(v) in _SCALARS for k, v in value.items()):
+        return  # a flat map of scalars, the usual info
     if isinstance(value, (list, tuple)):
         for i, item in enumerate(value):
             check_plain(item, f"{where}[{i}]", depth + 1)

@@ -90,37 +90,105 @@ def test_adversary_cutting_in_with_no_gap_is_not_a_failure():
 
 
 @needs_highway
-def test_adversary_cutting_in_ahead_of_the_braking_ego_is_not_a_failure():
+def test_a_lane_change_begun_alongside_is_a_cut_in_with_no_gap():
     from mfrl.services.highway import HighwayScenario
 
-    sim = HighwayScenario("low")
-    # from the default start: the adversary slows, then moves right twice, in front of the ego
-    last = run(sim, sim.initial_state, [S, R, R])[-1]
+    # the adversary, just behind the ego in the next lane, speeds up and swerves into it from beside:
+    # its lane change began alongside the ego, so it cut in with no gap whoever is ahead at contact
+    last = run(HighwayScenario("low"), (2, 1, 5, 2, 2), [S, F, R])[-1]
     assert last.terminal and not last.failure
     assert last.info == {"collision": "adversary", "ego_at_fault": False, "other_at_fault": True}
 
 
 @needs_highway
-def test_ego_changing_lanes_into_a_car_beside_it_is_a_failure():
+@pytest.mark.parametrize("hz", [5, 10, 15])
+def test_the_adversary_merging_as_the_ego_changes_lanes_is_a_failure_at_any_frequency(hz):
     from mfrl.services.highway import HighwayScenario
 
-    sim = HighwayScenario("low")
-    # found by random search from the default start: the ego and a traffic car change lanes side by side
-    last = run(sim, sim.initial_state, [F, L, S, I, R, R, R, F])[-1]
-    assert last.failure and last.terminal and last.reward == sim.failure_reward
-    assert last.info == {"collision": "traffic", "ego_at_fault": True, "other_at_fault": True}
+    # the ego (right lane, behind the slow car) moves into the middle lane at its decision at
+    # 0.6 s, unaware of the adversary in the left lane, which moves into the middle lane 0.4 s later
+    # beside it: both change lanes side by side, so both are at fault
+    last = run(HighwayScenario("low", simulation_hz=hz), (2, 0, 7, 1, 2), [I, R])[-1]
+    assert last.failure and last.terminal
+    assert last.info == {"collision": "adversary", "ego_at_fault": True, "other_at_fault": True}
+
+
+@needs_highway
+def test_a_low_fidelity_failure_recurs_in_high_fidelity():
+    from mfrl.services.highway import HighwayScenario
+
+    high = HighwayScenario("high")
+    outcomes = [run(high, (2, 0, 7, 1, 2), [I, R], seed=z)[-1] for z in range(6)]
+    assert sum(t.failure for t in outcomes) >= 5
+    # the adversary staying in its lane: no collision in any
+    assert not any(t.terminal for z in range(3) for t in run(high, (2, 0, 7, 1, 2), [I, I, I], seed=z))
 
 
 @needs_highway
 def test_the_cut_in_headway_decides_who_is_at_fault():
     from mfrl.services.highway import HighwayScenario
 
-    # the adversary cuts in 0.5-1 s ahead of the ego and the ego hits it from behind
-    actions = [I, S, R, F, I, L, S, S, I, I, L, S, R, L]
-    strict = run(HighwayScenario("low", cut_in_headway_s=0.5), (2, 0, 6, 2, 2), actions)[-1]
+    # the adversary cuts in about 0.4 s ahead of the ego and the ego hits it from behind
+    actions = [L, I, I, L, I, S, S, R, R]
+    strict = run(HighwayScenario("low", cut_in_headway_s=0.3), (2, 1, 9, 1, 2), actions)[-1]
     assert strict.failure and strict.info["collision"] == "adversary" and strict.info["ego_at_fault"] is True
-    lenient = run(HighwayScenario("low", cut_in_headway_s=1.0), (2, 0, 6, 2, 2), actions)[-1]
+    lenient = run(HighwayScenario("low", cut_in_headway_s=1.0), (2, 1, 9, 1, 2), actions)[-1]
     assert not lenient.failure and lenient.info["collision"] == "adversary" and lenient.info["other_at_fault"] is True
+
+
+@needs_highway
+@pytest.mark.parametrize("hz", [5, 15])
+def test_the_ego_decides_on_lane_changes_every_second_at_any_frequency(hz):
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0, simulation_hz=hz)
+    sim.begin((2, 0, 0, 2, 2), 0)  # an empty road: the ego never changes lanes, it only decides not to
+    env = sim._env.unwrapped
+    times, mobil = [], env.ego.mobil
+
+    def spy(lane_index):
+        times.append(round(env.road.time, 6))
+        return mobil(lane_index)
+
+    env.ego.mobil = spy
+    for k in range(5):
+        sim.step(I, k)
+    sim.end()
+    assert sorted(set(times)) == [0.6, 1.6, 2.6, 3.6, 4.6]
+
+
+@needs_highway
+def test_high_fidelity_traffic_varies_around_its_drivers_not_as_a_random_walk():
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("high", driver_variation=1.0, traffic_speed_noise=0.5)
+    sim.begin(None, 0)
+    traffic = sim._env.unwrapped.road.vehicles[2:]
+    start = [v.speed for v in traffic]
+    drivers, targets = set(), set()
+    for k in range(30):
+        t = sim.step(I, 1000 + k)
+        drivers.add(tuple(v.driver_target_speed for v in traffic))
+        targets.add(tuple(v.target_speed for v in traffic))
+        for v, s0 in zip(traffic, start):
+            assert abs(v.driver_target_speed - s0) <= 1.0 and abs(v.target_speed - v.driver_target_speed) <= 0.5
+        if t.terminal:
+            break
+    sim.end()
+    assert len(drivers) == 1 and len(targets) > 5  # one driver per episode, noise at every step
+    other = HighwayScenario("high")
+    other.begin(None, 0)
+    other.step(I, 7)  # another first-step seed: other drivers
+    assert tuple(v.driver_target_speed for v in other._env.unwrapped.road.vehicles[2:]) not in drivers
+    other.end()
+    low = HighwayScenario("low")
+    low.begin(None, 0)
+    cars = low._env.unwrapped.road.vehicles[2:]
+    start = [v.speed for v in cars]
+    for k in range(5):
+        low.step(I, k)
+    assert [v.target_speed for v in cars] == start  # low: every driver keeps its start speed
+    low.end()
 
 
 @needs_highway
@@ -168,7 +236,24 @@ def test_bad_requests_name_the_problem():
     sim.begin(None, 0)
     with pytest.raises(InvalidRequest, match="action 7"):
         sim.step(7, 0)
+    for name in ("driver_variation", "traffic_speed_noise", "start_jitter"):
+        with pytest.raises(ValueError, match=f"highway {name} must be a finite number >= 0, got -1"):
+            HighwayScenario("high", **{name: -1.0})
+        with pytest.raises(ValueError, match=f"highway {name} is an option of the high fidelity only"):
+            HighwayScenario("low", **{name: 2.0})
+        assert getattr(HighwayScenario("low", **{name: 0.0}), name) == 0.0  # no noise asked for: fine
     sim.end()
+
+
+@needs_highway
+def test_the_noise_options_reach_the_high_fidelity_from_the_command_line():
+    from mfrl.services.cli import build_parser, build_simulator
+
+    sim = build_simulator(build_parser().parse_args(["serve", "highway", "--fidelity", "high", "--driver-variation",
+                                                     "2.5", "--traffic-speed-noise", "0", "--start-jitter", "3"]))
+    assert (sim.driver_variation, sim.traffic_speed_noise, sim.start_jitter) == (2.5, 0.0, 3.0)
+    default = build_simulator(build_parser().parse_args(["serve", "highway", "--fidelity", "high"]))
+    assert (default.driver_variation, default.traffic_speed_noise, default.start_jitter) == (1.0, 0.5, 1.0)
 
 
 # -- replay and scenario files ---------------------------------------------------------------
@@ -178,22 +263,33 @@ def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     from mfrl.services.highway import HighwayScenario
 
-    s0 = list(HighwayScenario("low").initial_state)
+    assert HighwayScenario("low").initial_state == (2, 1, 5, 2, 2)  # the default start
+    s0 = [2, 0, 7, 1, 2]  # the adversary merging beside the ego (as in the scripted test above)
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
-                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([F, L, S, I, R, R, R, F])])
+                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([I, R])])
     path = tmp_path / "failure.json"
     sc.write(scenario, path)
     back = sc.read(path)
     assert back == scenario
     outcome, sim = rp.replay(back)
-    assert outcome.reproduced and outcome.failed_at == 7
+    assert outcome.reproduced and outcome.failed_at == 1
     png = tmp_path / "failure.png"
     drawn = rp.render(back, sim, str(png))
-    assert drawn["frames"] == 9 and png.stat().st_size > 10_000
+    assert drawn["frames"] == 3 and png.stat().st_size > 10_000
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
     # one action changed: the re-run no longer fails where it did
-    changed = sc.Scenario(**{**scenario.__dict__, "steps": [sc.ScenarioStep(I, 7), *scenario.steps[1:]]})
+    changed = sc.Scenario(**{**scenario.__dict__, "steps": [scenario.steps[0], sc.ScenarioStep(I, 8)]})
     assert not rp.replay(changed)[0].reproduced
+
+
+@needs_highway
+def test_the_shipped_highway_failure_reproduces_in_high_fidelity(monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    shipped = sc.read(REPO / "examples" / "highway" / "failure-merge.json")
+    assert shipped.fidelity == "high"
+    outcome, _ = rp.replay(shipped)
+    assert outcome.reproduced and outcome.failed_at == len(shipped.steps) - 1
+    assert outcome.transitions[-1].info["ego_at_fault"] is True
 
 
 def test_scenario_files_are_versioned(tmp_path):
@@ -227,6 +323,21 @@ def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_pat
     assert sp2.proc.wait(120) == 0, sp2.text
     bad = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "999"])
     assert bad.proc.wait(60) == 2
+    # --fidelity: the same failure re-run in the low fidelity (it may or may not fail there)
+    low_file = tmp_path / "low.json"
+    low = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "1", "--fidelity", "low",
+                 "--export", str(low_file), "--no-render"])
+    assert low.proc.wait(120) in (0, 1), low.text
+    assert "gridworld (low)" in low.text and "Traceback" not in low.text, low.text
+    in_low = sc.read(low_file)
+    assert (in_low.fidelity, in_low.options["fidelity"]) == ("low", "low")
+    assert [s.action for s in in_low.steps] == [s.action for s in exported.steps]
+    unknown = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "1",
+                     "--fidelity", "medium", "--no-render"])
+    assert unknown.proc.wait(60) == 2 and "'medium'" in unknown.text, unknown.text
+    other = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(scenario_file), "--fidelity", "low",
+                   "--no-render"])
+    assert other.proc.wait(60) == 2 and "high-fidelity scenario" in other.text, other.text
     # the adversary standing still all the way (the SUT walks round it to its goal): not reproduced, exit 1
     for st in data["failures"][0]["steps"]:
         st["action"] = 4
@@ -292,3 +403,27 @@ def test_the_example_highway_study_runs_over_an_episodic_highest_fidelity(tmp_pa
     assert high.info().state_space.contains(s0)
     run = run_study(cfg, tmp_path / "hw.sqlite", progress=False)
     assert (run.done, run.failed, run.outcome) == (4, [], "complete")
+
+
+@needs_highway
+def test_a_contact_is_an_overlap_not_a_predicted_one():
+    import numpy as np
+
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("low", traffic=0)
+    env = sim._make_env(sim._scene((1, 0, 0, 2, 2), 0)).unwrapped
+    road, ego, adv = env.road, env.ego, env.vehicle
+    # the adversary straight ahead of the ego in its lane, bodies 0.5 m apart, 2 m/s slower
+    adv.position = np.array([ego.position[0] + CAR_LENGTH + 0.5, ego.position[1]])
+    adv.heading, ego.heading = 0.0, 0.0
+    adv.speed, ego.speed = 20.0, 22.0
+    ego.action = {"steering": 0.0, "acceleration": 0.0}
+    adv.action = {"steering": 0.0, "acceleration": 0.0}
+    road.vehicles[:] = [ego, adv]
+    road.step(0.2)  # 0.1 m apart now: highway-env would call it a crash (overlap within the next 0.2 s)
+    assert ego._is_colliding(adv, 0.2)[1] and not ego._is_colliding(adv, 0.0)[0]
+    assert road.contacts == [] and not ego.crashed
+    road.step(0.2)  # now they overlap
+    assert len(road.contacts) == 1 and ego.crashed and adv.crashed
+    env.close()
