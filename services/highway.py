@@ -144,7 +144,6 @@ def _require_highway_env() -> None:
 
 def _make_env_class():
     """highway-env's HighwayEnv with our scene, our ego, and collision bookkeeping (built lazily)."""
-    from highway_env import utils
     from highway_env.envs.highway_env import HighwayEnv
     from highway_env.road.road import Road, RoadNetwork
     from highway_env.vehicle.behavior import IDMVehicle

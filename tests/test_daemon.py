@@ -9,7 +9,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 from procs import REPO, endpoint, free_port, spawn
 
 from mfrl.learner.campaign.daemon_cli import EXIT_CANCELLED, EXIT_NO_DAEMON, EXIT_PENDING

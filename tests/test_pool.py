@@ -6,7 +6,6 @@ import sys
 import threading
 import time
 
-import pytest
 from procs import REPO
 
 from mfrl.learner.plausibility import PlausibilityChecker

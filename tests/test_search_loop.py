@@ -6,7 +6,6 @@ Chain: one fidelity, states (t,), 0 -> 1 -> 2 -> 3 failure: 3 samples a trajecto
 import logging
 import time
 
-import pytest
 from episodic_fakes import Tape
 from fakes import Chain, Scripted
 
