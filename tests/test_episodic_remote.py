@@ -12,7 +12,7 @@ import time
 
 import pytest
 from procs import REPO, endpoint, free_port, mfrl_sim_command
-from test_learner_remote import CORRIDOR_MF, finish, learner
+from test_learner_remote import falsify_corridor, finish, learner
 
 from mfrl.learner.campaign.build import build_simulators, run_campaign
 from mfrl.learner.campaign.config import load_config, with_overrides
@@ -154,12 +154,7 @@ def test_episodic_service_written_from_the_protocol_document_conforms_and_is_fal
     assert report.ok and report.checks > 40, report
     with pytest.raises(UnsupportedOperation, match="episodic"):
         remote.sample((3,), 0, 0)
-    cfg = tmp_path / "corridor.toml"
-    cfg.write_text(CORRIDOR_MF)
-    out = tmp_path / "corridor.json"
-    sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
-    assert finish(sp) == 0, sp.text
-    result = json.loads(out.read_text())
+    result = falsify_corridor(tmp_path, low, high)
     assert result["n_plausible_failures"] > 0 and result["samples"]["low"] > 0
     assert result["samples"]["high"] + result["plausibility_samples"] > 0
 

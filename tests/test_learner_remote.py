@@ -194,15 +194,20 @@ remote = { name = "corridor", fidelity = "high" }
 '''  # MF over the two fidelities of tests/foreign_sim (either kind)
 
 
-def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
-    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
-    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
+def falsify_corridor(tmp_path, low, high) -> dict:
+    """``mfrl-learner run`` of CORRIDOR_MF against the two services; its JSON result."""
     cfg = tmp_path / "corridor.toml"
     cfg.write_text(CORRIDOR_MF)
     out = tmp_path / "corridor.json"
     sp = learner("run", str(cfg), "--json", str(out), connect=[low.endpoint, high.endpoint])
     assert finish(sp) == 0, sp.text
-    result = json.loads(out.read_text())
+    return json.loads(out.read_text())
+
+
+def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
+    low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
+    high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
+    result = falsify_corridor(tmp_path, low, high)
     assert result["n_plausible_failures"] > 0
     assert result["samples"]["low"] > 0 and result["first_failure_high_fidelity_samples"] is not None
 

@@ -5,8 +5,9 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
 
-from procs import REPO
+from procs import REPO, endpoint
 
 from mfrl.learner.plausibility import PlausibilityChecker
 from mfrl.learner.knowledge import KnowledgeBase
@@ -26,6 +27,21 @@ def highs(start_service, n: int, *extra: str):
     return [start_service("gridworld", "--fidelity", "high", "--instance", f"h{i}", *extra) for i in range(n)]
 
 
+@contextmanager
+def pool_seeing(start_service, zenoh_session, n: int, *extra: str, **pool_options):
+    """n high-fidelity instances, a session to them, and a pool that has seen all n (closed at the end)."""
+    services = highs(start_service, n, *extra)
+    session = zenoh_session(*[s.endpoint for s in services])
+    pool = InstancePool(session, "gridworld", "high", wait=10, **pool_options)
+    try:
+        deadline = time.monotonic() + 10
+        while len(pool.instances()) < n and time.monotonic() < deadline:
+            time.sleep(0.05)
+        yield services, session, pool
+    finally:
+        pool.close()
+
+
 def served(session, n: int) -> dict[str, StatsReply]:
     stats = instance_stats(session, [SimInstance("gridworld", "high", f"h{i}") for i in range(n)], timeout=5)
     assert all(isinstance(v, StatsReply) for v in stats.values()), stats
@@ -33,13 +49,7 @@ def served(session, n: int) -> dict[str, StatsReply]:
 
 
 def test_a_batch_is_split_over_every_instance_and_equals_the_local_results(start_service, zenoh_session):
-    services = highs(start_service, 3)
-    session = zenoh_session(*[s.endpoint for s in services])
-    pool = InstancePool(session, "gridworld", "high", wait=10)
-    try:
-        deadline = time.monotonic() + 10
-        while len(pool.instances()) < 3 and time.monotonic() < deadline:
-            time.sleep(0.05)
+    with pool_seeing(start_service, zenoh_session, 3) as (services, session, pool):
         assert [r.instance for r in pool.instances()] == ["h0", "h1", "h2"]
         seeds = list(range(1000, 1000 + len(STATES)))
         actions = [i % 5 for i in range(len(STATES))]
@@ -47,8 +57,6 @@ def test_a_batch_is_split_over_every_instance_and_equals_the_local_results(start
         assert got == [HIGH.sample(s, a, z) for s, a, z in zip(STATES, actions, seeds)]
         stats = served(session, 3)
         assert sorted(stats[f"h{i}"].samples for i in range(3)) == [42, 43, 43]  # 128 items in three parts
-    finally:
-        pool.close()
 
 
 def test_concurrent_callers_use_different_instances(start_service, zenoh_session):
@@ -79,12 +87,7 @@ def test_concurrent_callers_use_different_instances(start_service, zenoh_session
 
 
 def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service, zenoh_session):
-    services = highs(start_service, 2)
-    session = zenoh_session(*[s.endpoint for s in services])
-    pool = InstancePool(session, "gridworld", "high", wait=10, home=0, backoff_s=0.2, max_backoff_s=0.5)
-    try:
-        while len(pool.instances()) < 2:
-            time.sleep(0.05)
+    with pool_seeing(start_service, zenoh_session, 2, home=0, backoff_s=0.2, max_backoff_s=0.5) as (services, _, pool):
         assert pool.sample(STATES[3], 2, 9) == HIGH.sample(STATES[3], 2, 9)
         assert pool.stats().calls.get("h0", 0) >= 1  # home 0: the first instance takes sequential calls
         services[0].proc.kill()
@@ -93,8 +96,6 @@ def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service
         assert got == [HIGH.sample(s, 3, 11) for s in STATES[:40]]
         assert pool.stats().calls["h1"] >= 40
         port = int(services[0].endpoint.rsplit(":", 1)[1])
-        from procs import endpoint
-
         start_service("gridworld", "--fidelity", "high", "--instance", "h0", "--listen", endpoint(port), listen=False)
         deadline = time.monotonic() + 60  # a restart on a loaded machine may take a while
         while "h0" not in [r.instance for r in pool.instances()]:
@@ -104,40 +105,26 @@ def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service
         for s in STATES[:10]:
             pool.sample(s, 0, 5)
         assert pool.stats().calls["h0"] > before, (pool.stats(), pool._members)  # back home
-    finally:
-        pool.close()
 
 
 def test_a_frozen_instance_times_out_and_the_call_goes_elsewhere(start_service, zenoh_session):
-    services = highs(start_service, 2)
-    session = zenoh_session(*[s.endpoint for s in services])
     # a generous timeout for the live instances (a loaded machine may be slow to answer), a short
     # one only for the instance that will be frozen
-    pool = InstancePool(session, "gridworld", "high", wait=10, timeout=30.0, home=0, backoff_s=5.0)
-    try:
-        while len(pool.instances()) < 2:
-            time.sleep(0.05)
+    with pool_seeing(start_service, zenoh_session, 2, timeout=30.0, home=0, backoff_s=5.0) as (services, _, pool):
         pool.sample(STATES[0], 0, 1)  # home 0: h0's proxy is made
         pool._members["h0"].proxy.timeout = 1.0
         services[0].freeze()
-        assert [pool.sample(s, 4, 2) for s in STATES[:5]] == [HIGH.sample(s, 4, 2) for s in STATES[:5]]
-        assert pool.stats().failures["h0"] == 1  # set aside after one timeout, not retried at once
-    finally:
-        services[0].thaw()
-        pool.close()
+        try:
+            assert [pool.sample(s, 4, 2) for s in STATES[:5]] == [HIGH.sample(s, 4, 2) for s in STATES[:5]]
+            assert pool.stats().failures["h0"] == 1  # set aside after one timeout, not retried at once
+        finally:
+            services[0].thaw()
 
 
 def test_mfrl_sim_list_shows_served_calls_and_mean_latency(start_service, zenoh_session):
-    services = highs(start_service, 2)
-    session = zenoh_session(*[s.endpoint for s in services])
-    pool = InstancePool(session, "gridworld", "high", wait=10, home=1)
-    try:
-        while len(pool.instances()) < 2:
-            time.sleep(0.05)
+    with pool_seeing(start_service, zenoh_session, 2, home=1) as (services, _, pool):
         for s in STATES[:7]:
             pool.sample(s, 1, 3)  # home 1: all seven go to h1
-    finally:
-        pool.close()
     cmd = [sys.executable, "-m", "mfrl.services.cli", "list"] + sum((["--connect", s.endpoint] for s in services), [])
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=REPO)
     assert p.returncode == 0, p.stderr
