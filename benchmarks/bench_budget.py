@@ -14,14 +14,14 @@ Domains (all in-process simulators):
   where only the high fidelity has the occlusion that creates some failures.
 
 Each (domain, algorithm, seed) is one run up to the largest budget (10,000 HF samples:
-search and plausibility checks together); the figures at the smaller budgets are read off
-that run's per-iteration log (the last iteration whose cumulative HF count is within the
-budget, and the failures found by then). A run also stops at ``--max-iterations`` or after
-``--max-wall`` seconds; such runs are flagged. Figures: HF samples to the first plausible
-failure (median and quartiles over seeds; a run without one counts as infinite), distinct
-failure state paths (the states visited, actions aside) and distinct failure states (where
-the failure happened) at each budget (medians over seeds), and the median wall time of a
-run. Then the issue's targets, checked for MF with the product defaults against every
+search, checks and reproduction re-runs together); the figures at the smaller budgets are
+read off that run's per-iteration log (the last iteration whose cumulative HF count is
+within the budget, and the failures confirmed by then). A run also stops at
+``--max-iterations`` or after ``--max-wall`` seconds; such runs are flagged. Figures: HF
+samples to the first confirmed failure (median and quartiles over seeds; a run without one
+counts as infinite), distinct confirmed failures (each a state path the high fidelity
+produced), distinct failure states (where the failure happened) and distinct named failure
+modes at each budget (medians over seeds), and the median wall time of a run. Then the issue's targets, checked for MF with the product defaults against every
 baseline (SF, random, cross-entropy), each printed PASS or FAIL with the margin.
 
 Seeds: ``table`` (the default) uses seeds 0 .. n-1, the figures the table reports;
@@ -89,10 +89,10 @@ class RunSummary:
     domain: str
     algorithm: str
     seed: int
-    first_hf: float  # HF samples to the first plausible failure (inf: none)
-    paths: dict[int, int]  # budget -> distinct failure state paths
-    states: dict[int, int]  # budget -> distinct failure states
-    sequences: dict[int, int]  # budget -> distinct (s, a, s') sequences
+    first_hf: float  # HF samples to the first confirmed failure (inf: none)
+    paths: dict[int, int]  # budget -> distinct confirmed failures (high-fidelity state paths)
+    states: dict[int, int]  # budget -> distinct failure states among them
+    modes: dict[int, int]  # budget -> distinct named failure modes among them
     search_samples: dict[str, int]  # per fidelity, at the largest budget
     hf_total: int
     iterations: int
@@ -106,6 +106,7 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
     domain, algorithm, spec, seed, max_iterations, max_wall = task
     from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner
     from mfrl.learner.campaign.config import parse_config
+    from mfrl.learner.results import failure_diversity
 
     data = campaign_data(domain, spec, seed)
     data["iterations"] = max_iterations
@@ -119,17 +120,15 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
     wall = time.perf_counter() - start
     high = result.fidelities[-1]
     hf = [r.samples[high] + r.plausibility_samples for r in result.log]
-    plausible = [f for f in result.failures if f.plausible]
-    paths, states, seqs = {}, {}, {}
+    paths, states, modes = {}, {}, {}
     for b in BUDGETS:
         last = sum(1 for h in hf if h <= b)  # iterations within budget b (hf is non-decreasing)
-        found = [f for f in plausible if f.first_found_at_iteration <= last]
-        paths[b] = len({(f.steps[0].state, *(s.next_state for s in f.steps)) for f in found})
-        states[b] = len({f.steps[-1].next_state for f in found})
-        seqs[b] = len(found)
+        found = [f for f in result.failures if f.first_found_at_iteration <= last]  # confirmed by then
+        d = failure_diversity(found)
+        paths[b], states[b], modes[b] = d["paths"], d["failure_states"], d["modes"]
     first = result.first_failure_high_fidelity_samples
     capped = "" if result.stopped_on == "hf_budget" else "wall" if result.stopped_on == "signal" else result.stopped_on
-    return RunSummary(domain, algorithm, seed, math.inf if first is None else float(first), paths, states, seqs,
+    return RunSummary(domain, algorithm, seed, math.inf if first is None else float(first), paths, states, modes,
                       dict(result.samples), learner.high_fidelity_samples, result.iterations, wall, capped)
 
 
@@ -185,7 +184,7 @@ def load_cache(path: Path | None) -> dict[str, RunSummary]:
     out = {}
     for key, d in json.loads(path.read_text()).items():
         d["first_hf"] = math.inf if d["first_hf"] is None else d["first_hf"]
-        for k in ("paths", "states", "sequences"):
+        for k in ("paths", "states", "modes"):
             d[k] = {int(b): v for b, v in d[k].items()}
         out[key] = RunSummary(**d)
     return out
@@ -210,8 +209,8 @@ def group(runs: list[RunSummary]) -> dict[tuple[str, str], list[RunSummary]]:
 def table(runs: list[RunSummary]) -> list[str]:
     """The one table: a row per (domain, algorithm), medians over seeds."""
     bs = " / ".join(f"{b // 1000 if b % 1000 == 0 else b / 1000:g}k" for b in BUDGETS)
-    lines = [f"| domain | algorithm | HF to 1st failure: median [q1, q3] | found | failure state paths {bs} "
-             f"| failure states {bs} | (s, a, s') sequences {bs} | wall time per run |",
+    lines = [f"| domain | algorithm | HF to 1st failure: median [q1, q3] | found | confirmed failures (state paths) {bs} "
+             f"| failure states {bs} | failure modes {bs} | wall time per run |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for (domain, alg), rs in group(runs).items():
         q1, med, q3 = quartiles([r.first_hf for r in rs])
@@ -220,7 +219,7 @@ def table(runs: list[RunSummary]) -> list[str]:
         capped = sum(bool(r.capped) for r in rs)
         note = f" ({capped} capped)" if capped else ""
         lines.append(f"| {domain} | {alg} | {fmt(med)} [{fmt(q1)}, {fmt(q3)}] | {found}/{len(rs)} | {med_of('paths')} "
-                     f"| {med_of('states')} | {med_of('sequences')} | {statistics.median(r.wall_s for r in rs):.1f} s{note} |")
+                     f"| {med_of('states')} | {med_of('modes')} | {statistics.median(r.wall_s for r in rs):.1f} s{note} |")
     return lines
 
 
@@ -243,7 +242,7 @@ def targets(runs: list[RunSummary], mf: str = "MF default") -> list[tuple[bool, 
         for budget in BUDGETS:
             mp_ = statistics.median(r.paths[budget] for r in mine)
             best, best_alg = max((statistics.median(r.paths[budget] for r in g[(domain, b)]), b) for b in bases)
-            out.append((mp_ >= best, f"{domain}: {mf} failure state paths at {budget:,} HF {fmt(mp_)} >= best "
+            out.append((mp_ >= best, f"{domain}: {mf} confirmed failures at {budget:,} HF {fmt(mp_)} >= best "
                                      f"baseline's ({best_alg}) {fmt(best)} (difference {mp_ - best:+g})"))
         fids = list(mine[0].search_samples)
         if len(fids) > 2:
@@ -259,8 +258,9 @@ def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float,
     lines = [f"# Budgeted benchmark: distinct failures per high-fidelity budget ({seed_set} seeds)", "",
              f"Generated by `python benchmarks/bench_budget.py --seeds {seed_set}`: seeds {seeds[0]}..{seeds[-1]} "
              f"({len(seeds)} per cell), HF budgets {', '.join(f'{b:,}' for b in BUDGETS)} (HF = high-fidelity "
-             f"samples, search and plausibility checks together), one run per seed up to {max(BUDGETS):,} read off "
-             f"at each budget; medians over seeds. 'HF to 1st failure' counts a run without a plausible failure as "
+             f"samples: search, checks and reproduction re-runs together), one run per seed up to {max(BUDGETS):,} "
+             f"read off at each budget; medians over seeds. Failures are confirmed by the high fidelity and counted "
+             f"once per high-fidelity state path. 'HF to 1st failure' counts a run without a confirmed failure as "
              f"'none' (infinite). Wall time per run is the median over seeds, measured on a shared 2-core machine "
              f"(other work running), so it is only indicative; the runs took {sum(r.wall_s for r in runs):.0f} s in all "
              f"(on 2 workers: about half that in wall time). This invocation: {wall:.0f} s"

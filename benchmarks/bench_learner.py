@@ -89,7 +89,7 @@ def mf_search_time(seed: int, repeats: int = 3) -> dict[str, float]:
         res = run_campaign(cfg, build_simulators(cfg))
         walls.append(time.perf_counter() - t0)
     return {"median_s": statistics.median(walls), "iterations": res.iterations,
-            "samples": res.samples, "failures": len(res.plausible_failures)}
+            "samples": res.samples, "failures": len(res.failures)}
 
 
 def main() -> None:
@@ -117,7 +117,7 @@ def main() -> None:
     print(f"4x4: {small['states']} states, {small['pairs_known']} pairs known; "
           f"10x10: {large['states']} states, {large['pairs_known']} pairs known; "
           f"p90 warm replan 4x4 {small['warm_p90_ms']:.3f} ms, 10x10 {large['warm_p90_ms']:.2f} ms")
-    print(f"MF search: samples {search['samples']}, {search['failures']} plausible failures")
+    print(f"MF search: samples {search['samples']}, {search['failures']} confirmed failures")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ and every search sample goes through ``draw``, which enforces the HF budget.
 * ``RandomSearch``: Monte Carlo falsification. Each iteration runs one trajectory of at
   most ``t_max`` steps in the highest fidelity with uniformly random adversary actions;
   nothing is learned. Every step is a high-fidelity sample, so every failure is
-  plausible by construction and no plausibility samples are ever drawn.
+  confirmed by construction (its trajectory is its witness) and no check samples are drawn.
 * ``CrossEntropy``: the cross-entropy method over the adversary's open-loop action
   sequences of length ``t_max`` in the highest fidelity (the standard sampler of
   falsification toolkits). A categorical distribution P_t over actions per step t, uniform
@@ -19,7 +19,7 @@ and every search sample goes through ``draw``, which enforces the HF budget.
   the highest return (sum of rewards; ties to the earlier) - gives the action frequencies
   F_t of the elite trajectories that reached step t, and P_t <- alpha F_t + (1 - alpha) P_t
   with alpha = ``ce_smoothing`` (steps no elite reached keep P_t). Like random search every
-  step is a high-fidelity sample and every failure plausible by construction. Defaults
+  step is a high-fidelity sample and every failure confirmed by construction. Defaults
   (N = 25, rho = 0.2, alpha = 0.7) are common textbook values, chosen before any run.
 * ``UnidirectionalMF``: learn in fidelity d until a whole trajectory is converged there
   (``is_converged``, the learner's own test), then move to d + 1 - planning with Q_d + beta_d as the heuristic
@@ -39,7 +39,7 @@ from mfrl.learner.mfrl import MFRLFalsify, Rho, Trajectory, identity_rho
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
-from mfrl.protocol.simulator import Simulator, State
+from mfrl.protocol.simulator import Simulator, State, Transition
 
 BASELINES = ("random", "cross-entropy", "unidirectional")
 
@@ -60,9 +60,14 @@ class RandomSearch(MFRLFalsify):
         while not terminal and len(f) < self.settings.t_max:
             a = self.action_seeds.next() % self.A  # modulo bias of 2^63 mod A is negligible
             t = self.draw(0, s, a)
-            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure, self.last_seed))
+            f.append(self.step_of(s, a, t))
             s, terminal = t.next_state, t.terminal
         return Trajectory(f, converged=False)
+
+    def step_of(self, s: State, a: int, t: Transition) -> Step:
+        """The trajectory's step for the sample t of (s, a) (the simulator's info kept for a failure)."""
+        return Step(s, a, t.next_state, t.reward, self.names[0], t.failure, self.last_seed,
+                    dict(t.info) if t.failure else None)
 
 
 class CrossEntropy(RandomSearch):
@@ -85,7 +90,7 @@ class CrossEntropy(RandomSearch):
         while not terminal and len(f) < self.settings.t_max:
             a = int(self._rng.choice(self.A, p=self.P[len(f)]))
             t = self.draw(0, s, a)
-            f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure, self.last_seed))
+            f.append(self.step_of(s, a, t))
             s, terminal = t.next_state, t.terminal
         self.generation.append((sum(st.reward for st in f), [st.action for st in f]))
         if len(self.generation) == self.population:

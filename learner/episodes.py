@@ -15,15 +15,13 @@ episode of the fidelity it is in:
   the trajectory ends at the switch instead;
 * a generative fidelity keeps Algorithm 1's behaviour (it samples from the current state),
   so a campaign can mix both kinds;
-* a failure is plausible in an episodic highest fidelity if replaying its actions there
-  ends in a failure, in one of up to ``plausibility_samples`` tries with fresh seeds
-  (``ReplayPlausibility``); every step of every try is a counted high-fidelity sample.
+* a failure found partly in other fidelities is confirmed in an episodic highest fidelity
+  by episodes of it (learner/plausibility.py, ``EpisodeCheck``).
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from typing import Callable
 
-from mfrl.learner.plausibility import BudgetExhausted
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
 from mfrl.protocol.simulator import AnySimulator, State, Transition, is_episodic
@@ -105,58 +103,3 @@ class Episodes:
                     end()
         self._taken = [None] * len(self.sims)
         self.history = []
-
-
-class ReplayPlausibility:
-    """isPlausible(f, D) for an episodic D: replay f's actions in D with fresh seeds.
-
-    A failure sampled wholly in D is one episode of D: plausible without a sample. Any
-    other is replayed from the start, up to ``max_tries`` times with seeds derived from
-    (run seed, actions, try, step); it is plausible as soon as a replay ends in a failure.
-    The verdict depends on the scenario only, never on when it is checked, and is final
-    (``recheck`` changes nothing). An implausible scenario reports its last step. Before
-    every step the checker asks ``may_sample`` (the learner's HF budget); when it says no,
-    the check raises ``BudgetExhausted`` (``judge``: the scenario is left unchecked).
-    """
-
-    def __init__(self, sim: AnySimulator, fidelity: str, episodes: Episodes, max_tries: int, seed: int,
-                 may_sample: Callable[[], bool] = lambda: True) -> None:
-        self.sim = sim
-        self.may_sample = may_sample
-        self.fidelity = fidelity
-        self.episodes = episodes
-        self.max_tries = max_tries
-        self.seed = seed
-        self.samples = 0
-
-    def check(self, steps: list[Step]) -> list[int]:
-        if all(st.fidelity == self.fidelity for st in steps):
-            return []
-        actions = [st.action for st in steps]
-        end: Any = getattr(self.sim, "end", None)
-        for k in range(self.max_tries):
-            self.sim.begin(self.episodes.start_state, self.episodes.reset_seed)  # type: ignore[union-attr]
-            try:
-                for i, a in enumerate(actions):
-                    if not self.may_sample():
-                        raise BudgetExhausted
-                    t = self.sim.step(a, derived_seed(self.seed, "plausibility", len(actions), *actions, k, i))  # type: ignore[union-attr]
-                    self.samples += 1
-                    if t.failure:
-                        return []
-                    if t.terminal:
-                        break
-            finally:
-                if callable(end):
-                    end()
-        return [len(steps) - 1]
-
-    def judge(self, steps: list[Step]) -> tuple[list[int], bool]:
-        """Like ``check``; a check the budget cuts leaves the scenario undecided: ([last step], True)."""
-        try:
-            return self.check(steps), False
-        except BudgetExhausted:
-            return [len(steps) - 1], True
-
-    def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
-        return implausible

@@ -6,6 +6,11 @@ a running average of the reward (R-hat). A pair is *known* once its count reache
 KWIK threshold ``m`` of its fidelity; until then it is unknown (the KWIK "bottom"). The
 threshold may differ per fidelity (a deterministic one needs a single sample).
 
+The highest fidelity's knowledge also keeps, for each distinct outcome (pair, next state,
+terminal, failure) it observed, the seed and reward of its first sample and the info of a
+failing one (``witnesses``): evidence a failure check can cite, so that a failure confirmed
+from D's knowledge still has a witness that re-runs.
+
 The knowledge-based shaping term of the marginal update (the KMDP's R(s, a, K)) lives in
 ``KnowledgeBase.shaping``, apart from the learned reward, so later samples never average
 it away.
@@ -79,9 +84,13 @@ class Knowledge:
     is the sparse transition model value iteration consumes without a Python loop.
     """
 
-    def __init__(self, n_actions: int, m: int, capacity: int = 64) -> None:
+    def __init__(self, n_actions: int, m: int, capacity: int = 64, record_witnesses: bool = False) -> None:
         self.n_actions = n_actions
         self.m = m
+        # (pair, next, terminal, failure) -> (seed, reward, info of a failure) of its first sample
+        self.record_witnesses = record_witnesses
+        self.witnesses: dict[tuple[int, int, bool, bool], tuple[int, float, dict | None]] = {}
+        self.fresh: list[tuple[int, int, bool, bool]] = []  # witnesses added since the last ``take_fresh``
         self.count = np.zeros((capacity, n_actions), dtype=np.int64)
         self.reward_sum = np.zeros((capacity, n_actions), dtype=np.float64)
         self._slots: dict[tuple[int, int, bool], int] = {}
@@ -103,9 +112,18 @@ class Knowledge:
     def known_mask(self, rows: int) -> np.ndarray:
         return self.count[:rows] >= self.m
 
-    def update(self, s: int, a: int, s_next: int, reward: float, terminal: bool) -> bool:
-        """Add one sample of (s, a); return True if this sample made the pair known."""
+    def update(self, s: int, a: int, s_next: int, reward: float, terminal: bool, failure: bool = False,
+               seed: int | None = None, info: dict | None = None) -> bool:
+        """Add one sample of (s, a); return True if this sample made the pair known.
+
+        ``failure``, ``seed`` and ``info`` are kept as evidence (``witnesses``) when this
+        knowledge records witnesses and the sample has a seed."""
         pair = s * self.n_actions + a
+        if self.record_witnesses and seed is not None:
+            evidence = (pair, s_next, bool(terminal), bool(failure))
+            if evidence not in self.witnesses:
+                self.witnesses[evidence] = (seed, reward, info if failure else None)
+                self.fresh.append(evidence)
         key = (pair, s_next, bool(terminal))
         slot = self._slots.get(key)
         if slot is None:
@@ -128,6 +146,16 @@ class Knowledge:
         """Has (s, a) -> s_next ever been sampled in this fidelity?"""
         pair = s * self.n_actions + a
         return (pair, s_next, False) in self._slots or (pair, s_next, True) in self._slots
+
+    def witness(self, s: int, a: int, s_next: int, terminal: bool, failure: bool
+                ) -> tuple[int, float, dict | None] | None:
+        """(seed, reward, info) of the first sample of (s, a) that gave this outcome, or None."""
+        return self.witnesses.get((s * self.n_actions + a, s_next, bool(terminal), bool(failure)))
+
+    def take_fresh(self) -> list[tuple[int, int, bool, bool]]:
+        """The outcomes witnessed since the last call (pair, next, terminal, failure)."""
+        fresh, self.fresh = self.fresh, []
+        return fresh
 
     def t_hat(self, s: int, a: int) -> dict[tuple[int, bool], float]:
         """T-hat(. | s, a) as {(next index, terminal): probability} (empty if never sampled)."""
@@ -156,7 +184,7 @@ class KnowledgeBase:
             raise ValueError(f"need {n_fidelities} known thresholds of at least 1, got {m}")
         self.states = StateIndex()
         self.n_actions = n_actions
-        self.levels = [Knowledge(n_actions, k) for k in ms]
+        self.levels = [Knowledge(n_actions, k, record_witnesses=d == n_fidelities - 1) for d, k in enumerate(ms)]
         self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
 
     @property

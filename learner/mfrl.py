@@ -2,8 +2,9 @@
 
 Read this next to Algorithm 1. Fidelities are indexed 0 .. D-1 here (the paper's 1 .. D).
 
-    search(s, n)        run n trajectories from s, collect failure scenarios, check each
-                        for plausibility in fidelity D as it is found
+    search(s, n)        run n trajectories from s, collect failure scenarios, check each in
+                        fidelity D as it is found: a failure is reported only when D itself
+                        produced it (learner/plausibility.py), once per D state path
     evaluate_state(s)   one trajectory: switch fidelity down / sample / switch up
     plan(d)             value iteration at fidelity d with knowledge passed down (pairs
                         known at d' >= d use K_d') and up (unknown pairs valued
@@ -27,10 +28,14 @@ Decisions where the paper is silent (see README, "Decisions"):
   in. The shaping term of the marginal update is one table shared by all fidelities.
 * The known threshold is per fidelity: ``known_samples[d]`` if given, else 1 for a fidelity
   whose info says deterministic (when ``trust_deterministic``), else m(epsilon, delta).
-* HF budget: before every sample of fidelity D (search or plausibility) the learner checks
-  that it stays within ``hf_budget``; a trajectory the budget cuts is dropped (it cannot be a
-  failure: its last step was never sampled), a plausibility check it cuts leaves the
+* HF budget: before every sample of fidelity D (search, checks and reproduction re-runs) the
+  learner checks that it stays within ``hf_budget``; a trajectory the budget cuts is dropped
+  (it cannot be a failure: its last step was never sampled), a check it cuts leaves the
   scenario unchecked. The search stops once the budget is spent.
+* isPlausible reads "possible in D" strictly: D must report the failure (its flags on every
+  step); each confirmed failure keeps D's witness, is counted once per D state path, and
+  gets ``reproduction_tries`` fresh re-runs in D for its likelihood. A scenario D could not
+  confirm when found is re-judged (no sample) when D's knowledge observes what it lacked.
 * Beyond the paper (settings; the paper's values reproduce it bit for bit): the action
   choice may be a softmax over Q_d (``exploration``), the marginal update may be bounded
   per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
@@ -51,13 +56,14 @@ from typing import Callable
 
 import numpy as np
 
-from mfrl.learner.episodes import Episodes, ReplayPlausibility
+from mfrl.learner.episodes import Episodes
 from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
-from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, marginal, value_iteration
-from mfrl.learner.plausibility import BudgetExhausted, PlausibilityChecker
-from mfrl.learner.results import (FailureScenario, IterationRecord, SearchResult, Step, failure_state, path_key,
-                                  scenario_key)
+from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
+from mfrl.learner.plausibility import BudgetExhausted, EpisodeCheck, TransitionCheck, Verdict
+from mfrl.learner.reproduction import reproduce
+from mfrl.learner.results import (ConfirmedFailure, FailureScenario, IterationRecord, SearchResult, Step,
+                                  failure_state, path_key, scenario_key, simulator_record)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol import errors
@@ -80,12 +86,14 @@ class SearchProgress:
     s0: State
     n: int | None  # None: no iteration limit (an HF budget ends the search)
     iteration: int = 0  # whole iterations done
-    failures: dict[tuple, FailureScenario] = field(default_factory=dict)  # by scenario key, in order found
-    paths: set[tuple] = field(default_factory=set)  # state paths of the plausible failures
-    places: set[State] = field(default_factory=set)  # their failure states
+    scenarios: dict[tuple, FailureScenario] = field(default_factory=dict)  # by scenario key, in order found
+    failures: dict[tuple, ConfirmedFailure] = field(default_factory=dict)  # by D state path, in order confirmed
+    by_id: list[ConfirmedFailure] = field(default_factory=list)  # the same, by id - 1
+    places: set[State] = field(default_factory=set)  # the confirmed failures' failure states
+    modes: set[str] = field(default_factory=set)  # their named modes
     log: list[IterationRecord] = field(default_factory=list)
     failed_iterations: int = 0
-    first_hf: int | None = None  # high-fidelity samples up to the first plausible failure
+    first_hf: int | None = None  # high-fidelity samples up to the first confirmed failure
     first_iter: int | None = None
     first_wall: float | None = None
     elapsed_s: float = 0.0  # wall time so far, earlier sessions included
@@ -152,14 +160,16 @@ class MFRLFalsify:
         self.episodes = Episodes(simulators, seed)
         self.begin_from_state = begin_from_state
         self.last_seed: int | None = None  # the seed of the last search sample
-        self.plausibility: PlausibilityChecker | ReplayPlausibility = (
-            ReplayPlausibility(simulators[-1], self.names[-1], self.episodes, s.plausibility_samples, seed,
-                               may_sample=self.hf_sample_allowed)
+        self.plausibility: TransitionCheck | EpisodeCheck = (
+            EpisodeCheck(simulators[-1], self.names[-1], self.episode_begin, s.plausibility_samples, seed,
+                         may_sample=self.hf_sample_allowed, mode=s.episodic_check, policy=self.check_policy,
+                         t_max=s.t_max, n_actions=self.A)
             if self.episodes.episodic[-1] else
-            PlausibilityChecker(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
-                                s.plausibility_samples, seed,
-                                deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
-                                may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left))
+            TransitionCheck(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
+                            s.plausibility_samples, seed,
+                            deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
+                            may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left, rule=s.confirmation))
+        self.reproduction_samples = 0  # D samples of the reproduction re-runs
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
@@ -204,7 +214,9 @@ class MFRLFalsify:
                 f = self.evaluate_state(self.episodes.start(self.d, s0))
                 self.episodes.finish()
                 if f.failed:
+                    p.failed_iterations += 1
                     self.record_failure(p, f.steps, i, start)
+                rechecked = self.recheck(p, i, start)
             except BudgetExhausted:
                 stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
                 break
@@ -213,14 +225,11 @@ class MFRLFalsify:
                 error, error_code = self._stopping_error(e, i)
                 stopped_on = "error"
                 break
-            if f.failed:
-                p.failed_iterations += 1
             record = IterationRecord(
-                iteration=i, samples=self.sample_counts(), plausibility_samples=self.plausibility.samples,
-                failures=p.failed_iterations, distinct_failures=len(p.failures),
-                plausible_failures=sum(x.plausible for x in p.failures.values()),
+                iteration=i, samples=self.sample_counts(), plausibility_samples=self.check_samples,
+                failures=p.failed_iterations, distinct_failures=len(p.scenarios), confirmed=len(p.failures),
                 fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
-                plausible_paths=len(p.paths), plausible_failure_states=len(p.places))
+                confirmed_failure_states=len(p.places), confirmed_modes=len(p.modes), rechecked=rechecked)
             p.log.append(record)
             p.iteration = i
             p.elapsed_s = time.perf_counter() - start
@@ -242,23 +251,17 @@ class MFRLFalsify:
                 on_boundary(True)
             except Exception as e:  # noqa: BLE001
                 error, error_code = self._stopping_error(e, p.iteration)
-        # The paper filters at the end of search: re-judge against D's final knowledge
-        # (on copies: the progress stays what a checkpoint resumes from).
-        failures = [dataclasses.replace(fs, implausible_steps=list(fs.implausible_steps)) for fs in p.failures.values()]
-        first_hf, first_iter, first_wall = p.first_hf, p.first_iter, p.first_wall
-        for fs in failures:
-            if not fs.plausible:
-                fs.implausible_steps = self.plausibility.recheck(fs.steps, fs.implausible_steps)
-                fs.plausible = not fs.implausible_steps
-                if fs.plausible and first_hf is None:
-                    first_hf, first_iter = self.high_fidelity_samples, len(p.log)
-                    first_wall = time.perf_counter() - start
+        # copies: the progress stays what a checkpoint resumes from
+        scenarios = [dataclasses.replace(fs, unconfirmed_steps=list(fs.unconfirmed_steps)) for fs in p.scenarios.values()]
+        failures = [dataclasses.replace(cf, reproduction=dataclasses.replace(cf.reproduction)) for cf in p.by_id]
         return SearchResult(
             algorithm=self.algorithm, iterations=len(p.log), seed=self.seed, initial_state=s0,
             fidelities=list(self.names), samples=self.sample_counts(),
-            plausibility_samples=self.plausibility.samples, failures=failures,
-            first_failure_high_fidelity_samples=first_hf, first_failure_iteration=first_iter,
-            first_failure_wall_s=first_wall, log=list(p.log),
+            plausibility_samples=self.check_samples, reproduction_samples=self.reproduction_samples,
+            scenarios=scenarios, failures=failures,
+            first_failure_high_fidelity_samples=p.first_hf, first_failure_iteration=p.first_iter,
+            first_failure_wall_s=p.first_wall, log=list(p.log), check=self.check_description(),
+            simulators=[simulator_record(name, sim) for name, sim in zip(self.names, self.sims)],
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
 
@@ -269,33 +272,101 @@ class MFRLFalsify:
         code = errors.error_code(e)
         return f"{type(e).__name__} [{code}]: {e}", code
 
+    # -- isPlausible(f, D): failures confirmed by D ------------------------------------------
+
     def record_failure(self, p: SearchProgress, steps: list[Step], i: int, start: float) -> None:
-        """A failure scenario found at iteration i: check a new one for plausibility in D (isPlausible);
-        re-judge one found again while it is implausible - this time its steps may have been sampled
-        in D itself (rule 1), which D's knowledge need not have recorded (a known pair is not learned)."""
+        """A failure scenario found at iteration i: check a new one in D (isPlausible); re-judge one
+        found again while unconfirmed - this time its steps may have been sampled in D itself
+        (rule 1), which D's knowledge need not have recorded (a known pair is not learned)."""
         key = scenario_key(steps)
-        fs = p.failures.get(key)
+        fs = p.scenarios.get(key)
         if fs is not None:
             fs.times_found += 1
-            if fs.plausible:
+            if fs.confirmed:
+                p.by_id[fs.failure_id - 1].times_found += 1  # type: ignore[operator]
                 return
-            fs.implausible_steps = self.plausibility.recheck(steps, fs.implausible_steps)
-            if fs.implausible_steps:
+            verdict = self.plausibility.evidence([steps, fs.steps])
+            if not verdict.confirmed:
+                fs.unconfirmed_steps = [j for j in fs.unconfirmed_steps if j in verdict.open_steps]
                 return
-            fs.plausible, fs.unchecked = True, False
         else:
             # kept, every step undecided, if a simulator error cuts its check short
-            p.failures[key] = FailureScenario(steps, i, plausible=False, unchecked=True,
-                                              implausible_steps=list(range(len(steps))))
-            bad, cut = self.plausibility.judge(steps)
-            fs = p.failures[key] = FailureScenario(steps, i, plausible=not bad, implausible_steps=bad, unchecked=cut)
-            if bad:
+            p.scenarios[key] = FailureScenario(steps, i, confirmed=False, unchecked=True,
+                                               unconfirmed_steps=list(range(len(steps))))
+            verdict = self.plausibility.judge(steps)
+            fs = p.scenarios[key] = FailureScenario(steps, i, confirmed=False, unconfirmed_steps=verdict.open_steps,
+                                                    unchecked=verdict.cut)
+            if not verdict.confirmed:
+                self.plausibility.watch(key, steps, verdict.open_steps)
                 return
-        p.paths.add(path_key(fs.steps))
-        p.places.add(failure_state(fs.steps))
+        self.confirm(p, fs, verdict, i, start)
+
+    def recheck(self, p: SearchProgress, i: int, start: float) -> int:
+        """Re-judge (no sample) the scenarios waiting for what D's knowledge observed this iteration
+        (the paper's filter at the end of search, applied when it can change a verdict); how many
+        it confirmed."""
+        n = 0
+        for key in self.plausibility.confirmable():
+            fs = p.scenarios[key]
+            if fs.confirmed:
+                continue
+            verdict = self.plausibility.evidence([fs.steps])
+            if verdict.confirmed:
+                self.confirm(p, fs, verdict, i, start)
+                n += 1
+            else:
+                fs.unconfirmed_steps = verdict.open_steps
+        return n
+
+    def confirm(self, p: SearchProgress, fs: FailureScenario, verdict: Verdict, i: int, start: float) -> None:
+        """D confirmed scenario fs: one failure per D state path; a new one gets its re-runs."""
+        assert verdict.witness is not None
+        fs.confirmed, fs.unchecked, fs.unconfirmed_steps = True, False, []
+        cf = p.failures.get(path_key(verdict.witness.steps))
+        if cf is not None:
+            cf.times_found += 1
+            fs.failure_id = cf.id
+            return
+        cf = ConfirmedFailure(id=len(p.by_id) + 1, witness=verdict.witness, first_found_at_iteration=i,
+                              high_fidelity_samples=self.high_fidelity_samples, check=verdict.how)
+        fs.failure_id = cf.id
+        p.failures[cf.key] = cf
+        p.by_id.append(cf)
+        p.places.add(failure_state(cf.witness.steps))
+        if cf.mode is not None:
+            p.modes.add(cf.mode)
         if p.first_hf is None:
             p.first_hf, p.first_iter = self.high_fidelity_samples, i
             p.first_wall = time.perf_counter() - start
+        if self.settings.reproduction_tries:
+            def counted() -> None:
+                self.reproduction_samples += 1
+
+            reproduce(self.sims[-1], cf.witness, self.settings.reproduction_tries, self.seed,
+                      may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction)
+
+    def episode_begin(self) -> tuple[State | None, int]:
+        """How every episode of this run begins: (initial state or None for the simulator's reset, seed)."""
+        return self.episodes.start_state, self.episodes.reset_seed
+
+    def check_policy(self, state: State) -> int | None:
+        """The adversary's action in D off a scenario's path (closed-loop check): greedy on Q of the
+        fidelity in use, at ``state`` mapped down to it; None for a state the learner never saw."""
+        for dd in range(self.D - 1, self.d, -1):
+            state = self.rho(dd, state)
+        si = self.K.states.get(state)
+        return None if si is None else greedy(self._q(self.d)[si])
+
+    def check_description(self) -> dict:
+        """Which check confirmed failures, with its settings (the result's ``check``)."""
+        s, c = self.settings, self.plausibility
+        out = {"fidelity": self.names[-1], "kind": c.kind, "max_samples": c.max_samples,
+               "reproduction_tries": s.reproduction_tries}
+        if isinstance(c, EpisodeCheck):
+            out["mode"] = c.mode
+        else:
+            out["rule"] = c.rule
+        return out
 
     # -- evaluateState(s) ---------------------------------------------------------------
 
@@ -355,10 +426,11 @@ class MFRLFalsify:
         """Update K_d from the sample t of (s, a) if the pair was unknown; replan once it is known."""
         K = self.K
         sn = K.index(t.next_state)
-        if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal):
+        info = dict(t.info) if t.failure else None  # what the simulator said about a failure (mode, ...)
+        if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info):
             self.change_d = True  # a pair became known at d
             self.Q[d] = self.plan(d)
-        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed), sn, t.terminal, known
+        return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed, info), sn, t.terminal, known
 
     def draw(self, d: int, s: State, a: int) -> Transition:
         """One search sample of fidelity d (a step of its episode if episodic), counted; refused
@@ -531,8 +603,13 @@ class MFRLFalsify:
 
     @property
     def high_fidelity_samples(self) -> int:
-        """Every sample of fidelity D so far: search and plausibility checks together."""
-        return self.samples[-1] + self.plausibility.samples
+        """Every sample of fidelity D so far: search, checks and reproduction re-runs together."""
+        return self.samples[-1] + self.check_samples
+
+    @property
+    def check_samples(self) -> int:
+        """D samples spent outside the search: checks and reproduction re-runs."""
+        return self.plausibility.samples + self.reproduction_samples
 
     def sample_counts(self) -> dict[str, int]:
         return dict(zip(self.names, self.samples))

@@ -1,42 +1,86 @@
-"""isPlausible(f, D): can every transition of a failure scenario happen in fidelity D?
+"""isPlausible(f, D), read strictly: a failure scenario is confirmed when fidelity D itself reports it.
 
-A step is plausible in the highest fidelity D if
+The search finds failure scenarios in whichever fidelities it samples; the report holds only
+failures of the highest fidelity D. A check ends with a ``Verdict``: confirmed with a
+``Witness`` - the trajectory D produced and everything D was given, so that re-running it
+gives the same transitions (learner/reproduction.py) - or not, with the steps D has not
+reproduced. Two checks, by D's kind:
+
+``TransitionCheck`` (a generative D). Step i of a scenario of n steps must come out of D
+*with its flags*: the same next state, not terminal for i < n - 1, terminal and a failure
+for the last step (``rule = "failure"``, the default). ``rule = "transitions"`` is the
+paper's literal check - the next state alone - kept under its own name: a failure it
+confirms need not be one D reports (its witness's last step says whether D did). A step has
+D's evidence if
 
 1. it was sampled in D itself, or
-2. D's knowledge has observed the same transition (s, a) -> s', or
-3. sampling D from s with a, up to ``max_samples`` times, produces s'.
+2. D's knowledge has observed that outcome of (s, a) (``Knowledge.witnesses``: seed,
+   reward and failure info of its first sample), or
+3. sampling D from s with a, up to ``max_samples`` times, produces it.
 
 Samples of (3) are counted apart from search samples and never enter the learner's
-knowledge, so checking a scenario as soon as it is found does not change the search.
-Their seeds depend only on (run seed, state, action, draw number), and the draws are kept
-per pair, so a transition's verdict does not depend on when it is checked: the final set
-equals the paper's filter at the end of search (``recheck`` applies rule 2 once more with
-D's final knowledge).
+knowledge, so checking a scenario as soon as it is found does not change the search. Their
+seeds depend only on (run seed, state, action, draw number), and the draws are kept per
+pair, so a step's verdict does not depend on when it is checked. A scenario that is not
+confirmed is *watched*: when D's knowledge later observes an outcome one of its open steps
+needs (rule 2), ``confirmable`` names it and the learner re-judges it without sampling - the
+paper's filter at the end of search, applied at the moment it can change a verdict.
 
-A deterministic fidelity D (its info says so and the learner trusts it) needs one draw per
-pair: every further draw would repeat it. Before every draw the checker asks ``may_sample``
-(the learner's HF budget); when it says no, the check raises ``BudgetExhausted`` and the
-search records the scenario as unchecked.
+A deterministic D (its info says so and the learner trusts it) needs one draw per pair.
+Before every draw the checker asks ``may_sample`` (the learner's HF budget); when it says no
+the check ends there, cut (``Verdict.cut``). When ``budget_left()`` covers every draw a check
+could take, ``judge`` draws in rounds - each round the next draw of every pair still short of
+a match, in one ``sample_batch`` where the simulator has one (a pool of instances answers it
+concurrently); each pair gets exactly the draws, with exactly the seeds, that judging the
+steps one by one takes, so verdicts and counts are the same.
 
-Concurrent draws: when ``budget_left()`` covers every draw a check could take, ``judge``
-draws in rounds - each round the next draw of every (s, a) pair of the scenario still short
-of a match, all in one ``sample_batch`` where the simulator has one (a pool of remote
-instances answers it concurrently). Each pair gets exactly the draws, with exactly the
-seeds, that judging the steps one by one takes, so verdicts and counts are the same; where
-the budget could cut the check, it goes step by step, so the cut falls where it always did.
+``EpisodeCheck`` (an episodic D, which can only begin an episode and step it). A scenario
+sampled wholly in D is one episode of D: confirmed by itself. Any other is tried in D, up to
+``max_tries`` episodes with seeds derived from (run seed, actions, try, step), each begun as
+the campaign's episodes begin:
+
+* ``mode = "closed-loop"`` (the default): the adversary takes the scenario's actions while D
+  stays on the scenario's states; once D leaves them (a stochastic D: a slip, noise) it goes
+  on with ``policy`` - the learner's own greedy choice - from the state D reached, up to
+  ``t_max`` steps in all. A failure reached so is a failure of D with its own witness and
+  state path.
+* ``mode = "open-loop"``: the scenario's actions in order whatever D does (up to their
+  number of steps), the check before closed-loop existed.
+
+Verdicts are final; every step of every try is a counted D sample.
 """
 from __future__ import annotations
 
-from typing import Callable
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
 
 from mfrl.learner.knowledge import Knowledge, StateIndex
-from mfrl.learner.results import Step
+from mfrl.learner.reproduction import BudgetExhausted, witness_of
+from mfrl.learner.results import Step, Witness
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import Simulator, State, Transition
+from mfrl.protocol.simulator import AnySimulator, Simulator, State, Transition
+
+__all__ = ["BudgetExhausted", "EpisodeCheck", "RULES", "TransitionCheck", "Verdict", "sample_many", "zigzag"]
+
+RULES = ("failure", "transitions")  # TransitionCheck: the next state with D's flags, or the next state alone
+MODES = ("closed-loop", "open-loop")  # EpisodeCheck
+
+Draw = tuple[State, bool, bool, float, Any]  # D's (next state, terminal, failure, reward, info of a failure)
+Policy = Callable[[State], "int | None"]  # D's state -> the adversary's action (None: no opinion)
 
 
-class BudgetExhausted(Exception):
-    """The next fidelity-D sample would exceed the HF budget (never leaves the search)."""
+@dataclass
+class Verdict:
+    """The end of a check: D's witness if confirmed, else the steps D has not reproduced."""
+
+    witness: Witness | None
+    open_steps: list[int] = field(default_factory=list)
+    cut: bool = False  # the HF budget ended the check before it could decide
+    how: str = ""  # "sampled" (D's own search samples), "steps" (each step drawn in D), "closed-loop", "open-loop"
+
+    @property
+    def confirmed(self) -> bool:
+        return self.witness is not None
 
 
 def zigzag(x: int) -> int:
@@ -52,11 +96,24 @@ def sample_many(sim: Simulator, states: list[State], actions: list[int], seeds: 
     return [sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
 
 
-class PlausibilityChecker:
+def wanted(steps: Sequence[Step], i: int) -> tuple[State, bool, bool]:
+    """What D must give for step i of a failure scenario: its next state, terminal and failure
+    flags (only the last step is terminal, and it is the failure)."""
+    last = i == len(steps) - 1
+    return steps[i].next_state, last, last
+
+
+class TransitionCheck:
+    """The check in a generative D (module doc)."""
+
+    kind = "generative"
+
     def __init__(self, sim: Simulator, fidelity: str, knowledge: Knowledge, states: StateIndex,
                  max_samples: int, seed: int, deterministic: bool = False,
                  may_sample: Callable[[], bool] = lambda: True,
-                 budget_left: Callable[[], float] = lambda: float("inf")) -> None:
+                 budget_left: Callable[[], float] = lambda: float("inf"), rule: str = "failure") -> None:
+        if rule not in RULES:
+            raise ValueError(f"check rule must be one of {RULES}, got {rule!r}")
         self.sim = sim
         self.fidelity = fidelity
         self.knowledge = knowledge
@@ -65,78 +122,220 @@ class PlausibilityChecker:
         self.may_sample = may_sample
         self.budget_left = budget_left
         self.seed = seed
+        self.rule = rule
         self.samples = 0
-        self._draws: dict[tuple[State, int], list[State]] = {}
+        self._draws: dict[tuple[State, int], list[Draw]] = {}
+        self._waiting: dict[tuple[int, int], dict[tuple, None]] = {}  # (pair, next) -> scenarios needing it
 
-    def _observed_in_d(self, step: Step) -> bool:
+    # -- evidence for one step ---------------------------------------------------------------
+
+    def _matches(self, outcome: tuple[State, bool, bool], want: tuple[State, bool, bool]) -> bool:
+        return outcome == want if self.rule == "failure" else outcome[0] == want[0]
+
+    def _sampled(self, step: Step) -> Step | None:
+        """Rule 1: the step itself, when D sampled it (with a seed to re-run it)."""
+        return step if step.fidelity == self.fidelity and step.seed is not None else None
+
+    def _known(self, step: Step, want: tuple[State, bool, bool]) -> Step | None:
+        """Rule 2: D's knowledge observed the outcome (for ``transitions``, with any flags)."""
         s, s_next = self.states.get(step.state), self.states.get(step.next_state)
-        return s is not None and s_next is not None and self.knowledge.observed(s, step.action, s_next)
+        if s is None or s_next is None:
+            return None
+        flags = [want[1:]] if self.rule == "failure" else [want[1:], (True, True), (True, False), (False, False)]
+        for terminal, failure in flags:
+            w = self.knowledge.witness(s, step.action, s_next, terminal, failure)
+            if w is not None:
+                seed, reward, info = w
+                return Step(step.state, step.action, step.next_state, reward, self.fidelity, failure, seed, info)
+        return None
 
-    def step_plausible(self, step: Step) -> bool:
-        if step.fidelity == self.fidelity or self._observed_in_d(step):
-            return True
-        pair = (step.state, step.action)
-        draws = self._draws.setdefault(pair, [])
-        if step.next_state in draws:
-            return True
-        key = [zigzag(x) for x in step.state]
-        while len(draws) < self.max_samples:
-            if not self.may_sample():
-                raise BudgetExhausted
-            z = derived_seed(self.seed, "plausibility", *key, step.action, len(draws))
-            draws.append(self.sim.sample(step.state, step.action, z).next_state)
+    def _drawn(self, step: Step, want: tuple[State, bool, bool]) -> Step | None:
+        """Rule 3, from the draws taken so far (no new sample)."""
+        for n, (s_next, terminal, failure, reward, info) in enumerate(self._draws.get((step.state, step.action), ())):
+            if self._matches((s_next, terminal, failure), want):
+                return Step(step.state, step.action, s_next, reward, self.fidelity, failure,
+                            self._seed(step.state, step.action, n), info)
+        return None
+
+    def _evidence(self, steps: Sequence[Step], i: int) -> tuple[Step, bool] | None:
+        """D's evidence for step i, and whether it is D's own search sample (rule 1)."""
+        want = wanted(steps, i)
+        if (own := self._sampled(steps[i])) is not None:
+            return own, True
+        e = self._known(steps[i], want) or self._drawn(steps[i], want)
+        return None if e is None else (e, False)
+
+    def _seed(self, state: State, action: int, n: int) -> int:
+        return derived_seed(self.seed, "plausibility", *[zigzag(x) for x in state], action, n)
+
+    def _draw(self, pairs: list[tuple[State, int]]) -> None:
+        """The next draw of each pair, all at once (one ``sample_batch``)."""
+        seeds = [self._seed(s, a, len(self._draws.setdefault((s, a), []))) for s, a in pairs]
+        for pair, t in zip(pairs, sample_many(self.sim, [s for s, _ in pairs], [a for _, a in pairs], seeds)):
+            self._draws[pair].append((t.next_state, t.terminal, t.failure, t.reward,
+                                      dict(t.info) if t.failure else None))
             self.samples += 1
-            if draws[-1] == step.next_state:
-                return True
-        return False
 
-    def check(self, steps: list[Step]) -> list[int]:
-        """Indices of the implausible steps (empty: the scenario is plausible)."""
-        return [i for i, step in enumerate(steps) if not self.step_plausible(step)]
+    def _short(self, step: Step) -> bool:
+        return len(self._draws.get((step.state, step.action), ())) < self.max_samples
 
-    def _open(self, steps: list[Step]) -> list[int]:
-        return [i for i, step in enumerate(steps) if not (step.fidelity == self.fidelity or self._observed_in_d(step))]
+    # -- verdicts ------------------------------------------------------------------------------
 
-    def _most_draws(self, steps: list[Step], open_: list[int]) -> int:
-        """The most draws judging these steps could take."""
+    def _verdict(self, found: list[tuple[Step, bool] | None], cut: bool = False) -> Verdict:
+        open_steps = [i for i, e in enumerate(found) if e is None]
+        if open_steps or not found:
+            return Verdict(None, open_steps, cut)
+        steps = [e[0] for e in found]  # type: ignore[index]
+        # "sampled": every step is one of D's own search samples; else reproduced step by step
+        how = "sampled" if all(e[1] for e in found) else "steps"  # type: ignore[index]
+        return Verdict(Witness(self.fidelity, self.kind, steps), [], False, how)
+
+    def evidence(self, alternatives: Sequence[Sequence[Step]]) -> Verdict:
+        """The verdict from what is known now, no new sample; ``alternatives`` are records of one
+        scenario (its (s, a, s') steps, possibly sampled in other fidelities each time it was found)."""
+        found = [next((e for alt in alternatives if (e := self._evidence(alt, i)) is not None), None)
+                 for i in range(len(alternatives[0]))]
+        return self._verdict(found)
+
+    def judge(self, steps: Sequence[Step]) -> Verdict:
+        """Check a scenario found now, drawing D where the evidence lacks (module doc)."""
+        found = [self._evidence(steps, i) for i in range(len(steps))]
+        open_ = [i for i, e in enumerate(found) if e is None]
         pairs = {(steps[i].state, steps[i].action) for i in open_}
-        return sum(max(0, self.max_samples - len(self._draws.get(p, []))) for p in pairs)
+        most = sum(max(0, self.max_samples - len(self._draws.get(p, ()))) for p in pairs)
 
-    def _in_rounds(self, steps: list[Step], open_: list[int]) -> list[int]:
-        """Judge the open steps drawing in rounds (the same draws as one by one; see the module doc)."""
-        while True:
-            wanted: dict[tuple[State, int], int] = {}  # pair -> number of its next draw
-            for i in open_:
-                step = steps[i]
-                draws = self._draws.setdefault((step.state, step.action), [])
-                if step.next_state not in draws and len(draws) < self.max_samples:
-                    wanted[(step.state, step.action)] = len(draws)
-            if not wanted:
-                break
-            pairs = list(wanted)
-            seeds = [derived_seed(self.seed, "plausibility", *[zigzag(x) for x in s], a, n)
-                     for (s, a), n in wanted.items()]
-            for pair, t in zip(pairs, sample_many(self.sim, [s for s, _ in pairs], [a for _, a in pairs], seeds)):
-                self._draws[pair].append(t.next_state)
+        def drawn(i: int) -> tuple[Step, bool] | None:
+            e = self._drawn(steps[i], wanted(steps, i))
+            return None if e is None else (e, False)
+
+        if most <= self.budget_left():
+            while True:  # in rounds: the next draw of every pair with a step still open
+                wanted_pairs = list(dict.fromkeys((steps[i].state, steps[i].action) for i in open_
+                                                  if found[i] is None and self._short(steps[i])))
+                if not wanted_pairs:
+                    break
+                self._draw(wanted_pairs)
+                for i in open_:
+                    if found[i] is None:
+                        found[i] = drawn(i)
+            return self._verdict(found)
+        for i in open_:  # step by step: a budget cut falls where it always did
+            found[i] = drawn(i)  # (an earlier step's draws of the same pair may have matched)
+            while found[i] is None and self._short(steps[i]):
+                if not self.may_sample():
+                    return self._verdict(found, cut=True)
+                self._draw([(steps[i].state, steps[i].action)])
+                found[i] = drawn(i)
+        return self._verdict(found)
+
+    # -- scenarios waiting for D's knowledge ----------------------------------------------------
+
+    def watch(self, key: tuple, steps: Sequence[Step], open_steps: list[int]) -> None:
+        """Remember that scenario ``key`` needs these steps' outcomes (see ``confirmable``)."""
+        for i in open_steps:
+            s, s_next = self.states.get(steps[i].state), self.states.get(steps[i].next_state)
+            if s is not None and s_next is not None:
+                self._waiting.setdefault((s * self.knowledge.n_actions + steps[i].action, s_next), {})[key] = None
+
+    def confirmable(self) -> list[tuple]:
+        """Watched scenarios one of whose open steps D's knowledge has observed since the last call."""
+        out: dict[tuple, None] = {}
+        for pair, s_next, _, _ in self.knowledge.take_fresh():
+            out.update(self._waiting.get((pair, s_next), {}))
+        return list(out)
+
+
+class EpisodeCheck:
+    """The check in an episodic D (module doc)."""
+
+    kind = "episodic"
+
+    def __init__(self, sim: AnySimulator, fidelity: str, begin: Callable[[], tuple[State | None, int]],
+                 max_tries: int, seed: int, may_sample: Callable[[], bool] = lambda: True,
+                 mode: str = "closed-loop", policy: Policy = lambda state: None, t_max: int = 20,
+                 n_actions: int = 1) -> None:
+        if mode not in MODES:
+            raise ValueError(f"episodic check mode must be one of {MODES}, got {mode!r}")
+        self.sim = sim
+        self.fidelity = fidelity
+        self.begin = begin  # () -> (initial state or None, begin seed): how the campaign's episodes begin
+        self.max_samples = max_tries
+        self.may_sample = may_sample
+        self.mode = mode
+        self.policy = policy
+        self.t_max = t_max
+        self.n_actions = n_actions
+        self.seed = seed
+        self.samples = 0
+
+    def _sampled(self, steps: Sequence[Step]) -> Witness | None:
+        if steps and all(st.fidelity == self.fidelity and st.seed is not None for st in steps):
+            begin_state, begin_seed = self.begin()
+            return Witness(self.fidelity, self.kind, list(steps), begin_state, begin_seed)
+        return None
+
+    def evidence(self, alternatives: Sequence[Sequence[Step]]) -> Verdict:
+        """A scenario found again is confirmed without a sample if this time it was one episode of D."""
+        for steps in alternatives:
+            w = self._sampled(steps)
+            if w is not None:
+                return Verdict(w, [], False, "sampled")
+        return Verdict(None, [len(alternatives[0]) - 1])
+
+    def judge(self, steps: Sequence[Step]) -> Verdict:
+        w = self._sampled(steps)
+        if w is not None:
+            return Verdict(w, [], False, "sampled")
+        try:
+            for k in range(self.max_samples):
+                w = self._try(steps, k)
+                if w is not None:
+                    return Verdict(w, [], False, self.mode)
+        except BudgetExhausted:
+            return Verdict(None, [len(steps) - 1], cut=True)
+        return Verdict(None, [len(steps) - 1])
+
+    def _try(self, steps: Sequence[Step], k: int) -> Witness | None:
+        """One episode of D for the scenario; D's witness if it fails."""
+        actions = [st.action for st in steps]
+        begin_state, begin_seed = self.begin()
+        state = tuple(self.sim.begin(begin_state, begin_seed))  # type: ignore[union-attr]
+        limit = len(actions) if self.mode == "open-loop" else max(self.t_max, len(actions))
+        before: list[State] = []
+        taken: list[int] = []
+        seeds: list[int] = []
+        ts: list[Transition] = []
+        on_path = True
+        end: Any = getattr(self.sim, "end", None)
+        try:
+            for i in range(limit):
+                z = derived_seed(self.seed, "plausibility", len(actions), *actions, k, i)
+                on_path = on_path and i < len(actions) and (self.mode == "open-loop" or state == steps[i].state)
+                if on_path:
+                    a = actions[i]
+                else:
+                    chosen = self.policy(state)
+                    a = chosen if chosen is not None else z % self.n_actions
+                if not self.may_sample():
+                    raise BudgetExhausted
+                t = self.sim.step(a, z)  # type: ignore[union-attr]
                 self.samples += 1
-        return [i for i in open_ if steps[i].next_state not in self._draws[(steps[i].state, steps[i].action)]]
+                before.append(state)
+                taken.append(a)
+                seeds.append(z)
+                ts.append(t)
+                state = tuple(t.next_state)
+                if t.failure:
+                    return witness_of(ts, before, taken, seeds, self.fidelity, self.kind, begin_state, begin_seed)
+                if t.terminal:
+                    return None
+        finally:
+            if callable(end):
+                end()
+        return None
 
-    def judge(self, steps: list[Step]) -> tuple[list[int], bool]:
-        """Like ``check``, but a check the budget cuts ends there: (implausible or undecided
-        step indices, whether the budget cut it)."""
-        open_ = self._open(steps)
-        if self._most_draws(steps, open_) <= self.budget_left():
-            return self._in_rounds(steps, open_), False
-        bad: list[int] = []
-        for i, step in enumerate(steps):
-            try:
-                ok = self.step_plausible(step)
-            except BudgetExhausted:
-                return bad + list(range(i, len(steps))), True
-            if not ok:
-                bad.append(i)
-        return bad, False
+    def watch(self, key: tuple, steps: Sequence[Step], open_steps: list[int]) -> None:
+        """Verdicts of episode checks are final: nothing to wait for."""
 
-    def recheck(self, steps: list[Step], implausible: list[int]) -> list[int]:
-        """Re-judge implausible steps against D's current knowledge (no new samples)."""
-        return [i for i in implausible if not (steps[i].fidelity == self.fidelity or self._observed_in_d(steps[i]))]
+    def confirmable(self) -> list[tuple]:
+        return []

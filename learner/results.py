@@ -1,12 +1,26 @@
-"""What a search returns: failure scenarios, sample accounting, and a per-iteration log.
+"""What a search returns: confirmed failures, the scenarios behind them, sample accounting, a log.
 
-Failure diversity is counted three ways (``diversity``): distinct (s, a, s') sequences
-(the paper's scenario, ``scenario_key``), distinct state paths (the states visited, actions
-aside, ``path_key``) and distinct failure states (where the failure happened,
-``failure_state``). A count never exceeds the one before it.
+Two lists, two meanings:
+
+* ``scenarios``: every failure scenario the search found (a trajectory that ended in a
+  failure, in whichever fidelities its steps were sampled), with the verdict of its check in
+  the highest fidelity D (learner/plausibility.py: ``confirmed`` or not).
+* ``failures``: the failures of D itself. A failure is *confirmed* only when D reported it:
+  its ``witness`` is the trajectory D produced, with everything D was given (the begin
+  arguments of an episodic D, every step's seed), so re-running the witness gives the very
+  same transitions (``mfrl-learner replay``). A failure is its D state path: two scenarios
+  whose witnesses visit the same states are one failure, whatever their actions
+  (``path_key``). ``reproduction`` counts fresh re-runs of its actions in D and how many
+  failed again (``wilson`` gives the 95% interval); ``mode`` is the name the simulator gave
+  the failure (an optional ``mode`` in the failing step's info).
+
+Diversity of the confirmed failures is counted as distinct D state paths (one per failure),
+distinct failure states (where it happened) and distinct named modes; the scenarios keep
+the search's own counts (distinct (s, a, s') sequences, state paths, failure states).
 """
 from __future__ import annotations
 
+import math
 import platform
 import sys
 from dataclasses import asdict, dataclass, field
@@ -26,47 +40,26 @@ class Step:
     reward: float
     fidelity: str
     failure: bool = False
-    seed: int | None = None  # the seed the step was drawn with (replays and exported scenarios use it)
-
-
-@dataclass
-class FailureScenario:
-    """A trajectory that ended in failure, and its plausibility in the highest fidelity."""
-
-    steps: list[Step]
-    first_found_at_iteration: int
-    plausible: bool
-    times_found: int = 1
-    implausible_steps: list[int] = field(default_factory=list)
-    unchecked: bool = False  # its plausibility check was cut: the HF budget ran out, or a simulator error ended the search
-
-    @property
-    def key(self) -> tuple:
-        return scenario_key(self.steps)
+    seed: int | None = None  # the seed the step was drawn with (replays and witnesses use it)
+    info: dict[str, Any] | None = None  # the simulator's info of a failing step (mode, assessment); None otherwise
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "plausible": self.plausible,
-            "first_found_at_iteration": self.first_found_at_iteration,
-            "times_found": self.times_found,
-            "implausible_steps": list(self.implausible_steps),
-            "unchecked": self.unchecked,
-            "fidelities": sorted({s.fidelity for s in self.steps}),
-            "steps": [
-                {"state": list(s.state), "action": s.action, "next_state": list(s.next_state),
-                 "reward": s.reward, "fidelity": s.fidelity, "seed": s.seed}
-                for s in self.steps
-            ],
-        }
+        out = {"state": list(self.state), "action": self.action, "next_state": list(self.next_state),
+               "reward": self.reward, "fidelity": self.fidelity, "seed": self.seed}
+        if self.failure:
+            out["failure"] = True
+        if self.info is not None:
+            out["info"] = dict(self.info)
+        return out
 
 
 def scenario_key(steps: list[Step]) -> tuple:
-    """Two failures are the same scenario when their (s, a, s') sequences are equal."""
+    """Two scenarios are the same when their (s, a, s') sequences are equal."""
     return tuple((s.state, s.action, s.next_state) for s in steps)
 
 
 def path_key(steps: list[Step]) -> tuple:
-    """The states a failure visited, in order (actions aside): the same path, the same key."""
+    """The states a trajectory visited, in order (actions aside): the same path, the same key."""
     return (steps[0].state, *(s.next_state for s in steps))
 
 
@@ -75,17 +68,180 @@ def failure_state(steps: list[Step]) -> State:
     return steps[-1].next_state
 
 
-COUNTS = ("sequences", "paths", "failure_states")  # the three diversity counts, in order
+# -- confirmed failures ------------------------------------------------------------------
+
+Z95 = 1.959963984540054  # the standard normal's 97.5% quantile
 
 
-def diversity(failures: list[FailureScenario] | Any) -> dict[str, int]:
-    """Distinct failures counted three ways: (s, a, s') sequences, state paths, failure states."""
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """The Wilson score interval of k successes in n Bernoulli tries (0, 1 when n = 0).
+
+    centre = (k + z^2/2) / (n + z^2), half-width = z sqrt(k (n - k) / n + z^2/4) / (n + z^2).
+    """
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return 0.0, 1.0
+    z2 = z * z
+    centre = (k + z2 / 2) / (n + z2)
+    half = z * math.sqrt(k * (n - k) / n + z2 / 4) / (n + z2)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass
+class Reproduction:
+    """Fresh re-runs of a failure's actions in D (new step seeds) and how many failed again."""
+
+    tries: int = 0
+    failures: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        lo, hi = wilson(self.failures, self.tries)
+        return {"tries": self.tries, "failures": self.failures,
+                "rate": None if self.tries == 0 else round(self.failures / self.tries, 6),
+                "wilson95": [round(lo, 6), round(hi, 6)]}
+
+
+@dataclass
+class Witness:
+    """What the highest fidelity was given when it produced a failure.
+
+    Generative D: each step is ``sample(state, action, seed)``, the next step starting where
+    it ended. Episodic D: ``begin(begin_state, begin_seed)`` (``begin_state`` None: the
+    simulator's own reset), then ``step(action, seed)`` for each step.
+    """
+
+    fidelity: str
+    kind: str  # "generative" or "episodic"
+    steps: list[Step]
+    begin_state: State | None = None
+    begin_seed: int | None = None
+
+    @property
+    def actions(self) -> list[int]:
+        return [s.action for s in self.steps]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"fidelity": self.fidelity, "kind": self.kind,
+                "begin": None if self.kind != "episodic" else {
+                    "initial_state": None if self.begin_state is None else list(self.begin_state),
+                    "seed": self.begin_seed},
+                "initial_state": list(self.steps[0].state),
+                "steps": [s.to_dict() for s in self.steps]}
+
+
+@dataclass
+class ConfirmedFailure:
+    """A failure of the highest fidelity, counted once (by its witness's state path)."""
+
+    id: int  # 1, 2, ... in the order failures were confirmed
+    witness: Witness
+    first_found_at_iteration: int
+    high_fidelity_samples: int  # every D sample so far when it was confirmed
+    check: str  # how: "sampled" (found in D), "steps" (each step drawn in D), "closed-loop" or "open-loop" (episodes of D)
+    times_found: int = 1  # scenarios found (and found again) that D confirmed as this failure
+    reproduction: Reproduction = field(default_factory=Reproduction)
+
+    @property
+    def key(self) -> tuple:
+        return path_key(self.witness.steps)
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """D's info of the failing step (what the simulator said about the failure)."""
+        return dict(self.witness.steps[-1].info or {})
+
+    @property
+    def mode(self) -> str | None:
+        mode = self.info.get("mode")
+        return mode if isinstance(mode, str) and mode else None
+
+    def likelihood_order(self) -> tuple:
+        """Sort key: most likely first (Wilson lower bound, then rate), earlier found first on ties."""
+        lo, _ = wilson(self.reproduction.failures, self.reproduction.tries)
+        rate = self.reproduction.failures / self.reproduction.tries if self.reproduction.tries else 0.0
+        return (-lo, -rate, self.id)
+
+    def to_dict(self) -> dict[str, Any]:
+        info = self.info
+        return {
+            "id": self.id,
+            "mode": self.mode,
+            "reproduction": self.reproduction.to_dict(),
+            "first_found_at_iteration": self.first_found_at_iteration,
+            "high_fidelity_samples": self.high_fidelity_samples,
+            "check": self.check,
+            "times_found": self.times_found,
+            "failure_state": list(failure_state(self.witness.steps)),
+            "info": info,
+            "witness": self.witness.to_dict(),
+        }
+
+
+@dataclass
+class FailureScenario:
+    """A trajectory the search found ending in failure, and its check in the highest fidelity."""
+
+    steps: list[Step]
+    first_found_at_iteration: int
+    confirmed: bool
+    times_found: int = 1
+    unconfirmed_steps: list[int] = field(default_factory=list)  # steps D has not (yet) reproduced
+    unchecked: bool = False  # its check was cut: the HF budget ran out, or a simulator error ended the search
+    failure_id: int | None = None  # the confirmed failure it became
+
+    @property
+    def key(self) -> tuple:
+        return scenario_key(self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "confirmed": self.confirmed,
+            "failure": self.failure_id,
+            "first_found_at_iteration": self.first_found_at_iteration,
+            "times_found": self.times_found,
+            "unconfirmed_steps": list(self.unconfirmed_steps),
+            "unchecked": self.unchecked,
+            "fidelities": sorted({s.fidelity for s in self.steps}),
+            "steps": [s.to_dict() for s in self.steps],
+        }
+
+
+SCENARIO_COUNTS = ("sequences", "paths", "failure_states")  # the search's three counts, in order
+COUNTS = ("paths", "failure_states", "modes")  # the confirmed failures' counts
+
+
+def diversity(scenarios: list[FailureScenario] | Any) -> dict[str, int]:
+    """Distinct scenarios counted three ways: (s, a, s') sequences, state paths, failure states."""
+    scenarios = list(scenarios)
+    return {
+        "sequences": len({scenario_key(f.steps) for f in scenarios}),
+        "paths": len({path_key(f.steps) for f in scenarios}),
+        "failure_states": len({failure_state(f.steps) for f in scenarios}),
+    }
+
+
+def failure_diversity(failures: list[ConfirmedFailure] | Any) -> dict[str, int]:
+    """Distinct confirmed failures: D state paths (one each), failure states, named modes."""
     failures = list(failures)
     return {
-        "sequences": len({scenario_key(f.steps) for f in failures}),
-        "paths": len({path_key(f.steps) for f in failures}),
-        "failure_states": len({failure_state(f.steps) for f in failures}),
+        "paths": len({f.key for f in failures}),
+        "failure_states": len({failure_state(f.witness.steps) for f in failures}),
+        "modes": len({f.mode for f in failures if f.mode is not None}),
     }
+
+
+def modes(failures: list[ConfirmedFailure]) -> list[dict[str, Any]]:
+    """The named failure modes: how many failures each, their re-runs pooled; most likely first."""
+    by: dict[str, list[ConfirmedFailure]] = {}
+    for f in failures:
+        if f.mode is not None:
+            by.setdefault(f.mode, []).append(f)
+    out = []
+    for mode, fs in by.items():
+        rep = Reproduction(sum(f.reproduction.tries for f in fs), sum(f.reproduction.failures for f in fs))
+        out.append({"mode": mode, "failures": len(fs), "ids": [f.id for f in fs], "reproduction": rep.to_dict()})
+    return sorted(out, key=lambda m: (-m["reproduction"]["wilson95"][0], -m["failures"], m["mode"]))
 
 
 @dataclass
@@ -94,15 +250,16 @@ class IterationRecord:
 
     iteration: int
     samples: dict[str, int]
-    plausibility_samples: int
+    plausibility_samples: int  # D samples of the checks (confirmation and reproduction re-runs)
     failures: int  # iterations that ended in a failure
-    distinct_failures: int
-    plausible_failures: int  # distinct scenarios that passed the plausibility check
+    distinct_failures: int  # distinct failure scenarios found
+    confirmed: int  # distinct confirmed failures (D state paths)
     fidelity: str  # fidelity in use at the end of the iteration
     converged: bool  # every pair of the trajectory was known
     failed: bool  # this iteration's trajectory ended in a failure
-    plausible_paths: int = 0  # distinct state paths among the plausible failures
-    plausible_failure_states: int = 0  # distinct failure states among the plausible failures
+    confirmed_failure_states: int = 0  # distinct failure states among the confirmed failures
+    confirmed_modes: int = 0  # distinct named modes among them
+    rechecked: int = 0  # scenarios confirmed at this iteration by re-judging one found earlier
 
 
 @dataclass
@@ -113,12 +270,16 @@ class SearchResult:
     initial_state: State
     fidelities: list[str]
     samples: dict[str, int]
-    plausibility_samples: int
-    failures: list[FailureScenario]
+    plausibility_samples: int  # D samples of the checks: confirmation and reproduction re-runs
+    scenarios: list[FailureScenario]
+    failures: list[ConfirmedFailure]
     first_failure_high_fidelity_samples: int | None
     first_failure_iteration: int | None
     log: list[IterationRecord]
-    first_failure_wall_s: float | None = None  # wall time from search start to the first plausible failure
+    first_failure_wall_s: float | None = None  # wall time from search start to the first confirmed failure
+    check: dict[str, Any] = field(default_factory=dict)  # which check confirmed failures, with its settings
+    reproduction_samples: int = 0  # of plausibility_samples: the reproduction re-runs
+    simulators: list[dict[str, Any]] = field(default_factory=list)  # every fidelity's info as served, instances
     config: dict[str, Any] = field(default_factory=dict)
     versions: dict[str, str] = field(default_factory=dict)
     wall_time_s: float = 0.0
@@ -126,11 +287,15 @@ class SearchResult:
     error: str | None = None  # why the search stopped early, if something failed
     error_code: str | None = None  # that error's code (mfrl.protocol.errors; sets the exit code)
     stopped_on: str = "iterations"  # "iterations", "hf_budget", "signal" or "error"
-    hf_budget: int | None = None  # the budget of fidelity-D samples (search + plausibility), if any
+    hf_budget: int | None = None  # the budget of fidelity-D samples (search + checks), if any
 
     @property
-    def plausible_failures(self) -> list[FailureScenario]:
-        return [f for f in self.failures if f.plausible]
+    def confirmed_scenarios(self) -> list[FailureScenario]:
+        return [f for f in self.scenarios if f.confirmed]
+
+    def ranked_failures(self) -> list[ConfirmedFailure]:
+        """The confirmed failures, most likely first."""
+        return sorted(self.failures, key=ConfirmedFailure.likelihood_order)
 
     def to_dict(self, *, with_log: bool = True) -> dict[str, Any]:
         out = {
@@ -141,21 +306,27 @@ class SearchResult:
             "fidelities": list(self.fidelities),
             "samples": dict(self.samples),
             "plausibility_samples": self.plausibility_samples,
+            "reproduction_samples": self.reproduction_samples,
             "high_fidelity_samples_total": self.samples[self.fidelities[-1]] + self.plausibility_samples,
             "first_failure_high_fidelity_samples": self.first_failure_high_fidelity_samples,
             "first_failure_iteration": self.first_failure_iteration,
             "first_failure_wall_s": None if self.first_failure_wall_s is None else round(self.first_failure_wall_s, 4),
+            "check": dict(self.check),
             "n_failures": len(self.failures),
-            "n_plausible_failures": len(self.plausible_failures),
-            "diversity": diversity(self.failures),
-            "plausible_diversity": diversity(self.plausible_failures),
-            "failures": [f.to_dict() for f in self.failures],
+            "diversity": failure_diversity(self.failures),
+            "modes": modes(self.failures),
+            "failures": [f.to_dict() for f in self.ranked_failures()],
+            "n_scenarios": len(self.scenarios),
+            "n_confirmed_scenarios": len(self.confirmed_scenarios),
+            "scenario_diversity": diversity(self.scenarios),
+            "scenarios": [f.to_dict() for f in self.scenarios],
             "stopped_early": self.stopped_early,
             "stopped_on": self.stopped_on,
             "hf_budget": self.hf_budget,
             "error": self.error,
             "error_code": self.error_code,
             "wall_time_s": round(self.wall_time_s, 4),
+            "simulators": list(self.simulators),
             "config": self.config,
             "versions": self.versions,
         }
@@ -169,6 +340,19 @@ class SearchResult:
         d.pop("wall_time_s")
         d.pop("first_failure_wall_s")
         return d
+
+
+def simulator_record(name: str, sim: Any) -> dict[str, Any]:
+    """One fidelity as it served the run: its info, and the instances that answered (remote ones)."""
+    info = sim.info()
+    used = getattr(sim, "instances_used", None)
+    return {"name": name, "simulator": info.name, "fidelity": info.fidelity, "kind": info.kind,
+            "description": info.description, "version": getattr(info, "version", ""),
+            "deterministic": info.deterministic, "discretization": info.discretization,
+            "n_actions": info.n_actions, "reward_range": [info.reward_min, info.reward_max],
+            "state_space": {"names": list(info.state_space.names), "low": list(info.state_space.low),
+                            "high": list(info.state_space.high)},
+            "instances": sorted(used()) if callable(used) else []}
 
 
 def versions() -> dict[str, str]:

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-STREAMS = {"search": 1, "plausibility": 2, "reset": 3, "baseline": 4, "trial": 5, "explore": 6}
+STREAMS = {"search": 1, "plausibility": 2, "reset": 3, "baseline": 4, "trial": 5, "explore": 6, "reproduction": 7}
 _BLOCK = 4096
 
 

@@ -23,6 +23,7 @@ Profile = Literal["paper", "product"]
 # R_inc = 0 beat R_inc = 5 (bounded or not) and optimism "values" beat "model".
 PRODUCT: dict[str, Any] = {
     "temperature": 5.0,
+    "reproduction_tries": 3,
 }
 
 
@@ -42,7 +43,12 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     temperature: float = 0.0  # softmax temperature of the action choice over Q_d (0: greedy, the paper's)
     optimism: Literal["values", "model"] = "values"  # unknown pairs: fixed optimistic values, or the uniform R_max model
     trust_deterministic: bool = False  # a fidelity whose info says deterministic knows a pair after one sample
-    plausibility_samples: int = 20  # most samples of fidelity D to check one transition
+    plausibility_samples: int = 20  # most samples of fidelity D to check one transition (episodic D: most tries)
+    confirmation: Literal["failure", "transitions"] = "failure"  # D must give each step with its flags (the last
+    # a failure), or - the paper's literal check - each next state alone (learner/plausibility.py)
+    episodic_check: Literal["closed-loop", "open-loop"] = "closed-loop"  # an episodic D: off the scenario's path
+    # the learner's own policy takes over, or the scenario's actions are replayed whatever D does
+    reproduction_tries: int = 0  # fresh re-runs in D of every confirmed failure, to measure its likelihood
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
     episodic_switch: Literal["replay", "end"] = "replay"  # at a switch into an episodic fidelity: replay the trajectory there, or end it
@@ -64,6 +70,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (self.r_inc_max >= 0, f"r_inc_max must be non-negative (0: unbounded), got {self.r_inc_max}"),
             (self.temperature >= 0, f"temperature must be non-negative (0: greedy), got {self.temperature}"),
             (self.plausibility_samples >= 1, f"plausibility_samples must be at least 1, got {self.plausibility_samples}"),
+            (self.reproduction_tries >= 0, f"reproduction_tries must be non-negative, got {self.reproduction_tries}"),
             (self.vi_tolerance > 0, f"vi_tolerance must be positive, got {self.vi_tolerance}"),
             (self.vi_max_sweeps >= 1, f"vi_max_sweeps must be at least 1, got {self.vi_max_sweeps}"),
             (self.ce_population >= 1, f"ce_population must be at least 1, got {self.ce_population}"),

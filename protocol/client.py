@@ -120,6 +120,10 @@ class RemoteSimulator:
     def __repr__(self) -> str:
         return f"RemoteSimulator({self.ref})"
 
+    def instances_used(self) -> list[str]:
+        """The instance this proxy talks to (a result's provenance)."""
+        return [self.ref.instance]
+
     def close(self) -> None:
         """Undeclare this proxy's key expressions (closing the session does it too)."""
         for key in self._keys.values():
@@ -274,6 +278,7 @@ class RetryingSimulator:
         self.pause = pause
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.sim = connect()
+        self._used: set[str] = set()  # instances of proxies replaced after a crash
         self.retries = 0
         self.replayed_steps = 0
         self._episode: tuple[State | None, int, list[tuple[int, int]]] | None = None  # begin args, steps
@@ -318,7 +323,14 @@ class RetryingSimulator:
             self.replayed_steps += 1
         self.log(f"mfrl-learner: {self.label}: replayed the open episode ({len(steps)} steps) on {self.sim!r}")
 
+    def instances_used(self) -> list[str]:
+        """Every instance this simulator has talked to, across reconnects."""
+        used = getattr(self.sim, "instances_used", None)
+        return sorted(self._used | set(used() if callable(used) else []))
+
     def _reconnect(self) -> None:
+        used = getattr(self.sim, "instances_used", None)
+        self._used.update(used() if callable(used) else [])
         old, self.sim = self.sim, self._connect()
         close = getattr(old, "close", None)
         if close is not None:

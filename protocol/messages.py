@@ -242,6 +242,7 @@ class InfoReply(_Message, tag="info_reply"):
     deterministic: bool = False  # every seed gives the same transition (optional; old services leave it out)
     kind: Literal["generative", "episodic"] = GENERATIVE
     discretization: dict[str, Any] | None = None
+    version: Annotated[str, msgspec.Meta(max_length=200)] = ""  # the simulator's own version (optional; provenance)
 
     def __post_init__(self) -> None:
         if self.action_names and len(self.action_names) != self.n_actions:
@@ -257,7 +258,7 @@ class InfoReply(_Message, tag="info_reply"):
                    n_actions=info.n_actions, reward_min=float(info.reward_min), reward_max=float(info.reward_max),
                    action_names=tuple(info.action_names), description=info.description,
                    deterministic=bool(info.deterministic),
-                   kind=info.kind, discretization=info.discretization)  # type: ignore[arg-type]
+                   kind=info.kind, discretization=info.discretization, version=info.version)  # type: ignore[arg-type]
 
     def to_info(self) -> SimulatorInfo:
         ss = self.state_space
@@ -266,7 +267,7 @@ class InfoReply(_Message, tag="info_reply"):
                              reward_min=self.reward_min, reward_max=self.reward_max,
                              action_names=self.action_names, description=self.description,
                              deterministic=self.deterministic,
-                             kind=self.kind, discretization=self.discretization)
+                             kind=self.kind, discretization=self.discretization, version=self.version)
 
 
 class ResetReply(_Message, tag="reset_reply"):
@@ -500,7 +501,7 @@ class LearnerStatus(_Message, tag="learner_status"):
     samples: dict[str, Annotated[int, msgspec.Meta(ge=0)]]
     plausibility_samples: Annotated[int, msgspec.Meta(ge=0)]
     failures: Annotated[int, msgspec.Meta(ge=0)]  # distinct failure scenarios found
-    plausible_failures: Annotated[int, msgspec.Meta(ge=0)]
+    confirmed_failures: Annotated[int, msgspec.Meta(ge=0)]  # distinct failures the highest fidelity confirmed
     fidelity: NonEmptyStr  # fidelity in use
     elapsed_s: float
     error: str | None = None

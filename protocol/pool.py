@@ -128,6 +128,11 @@ class InstancePool:
         with self._lock:
             return sorted(m.ref for m in self._members.values() if m.alive and m.excluded is None)
 
+    def instances_used(self) -> list[str]:
+        """The instances that answered at least one of this pool's calls (a result's provenance)."""
+        with self._lock:
+            return sorted(i for i, m in self._members.items() if m.calls > 0)
+
     def stats(self) -> PoolStats:
         with self._lock:
             return PoolStats({i: m.calls for i, m in self._members.items()},

@@ -76,6 +76,7 @@ class SimulatorInfo:
     # how observations become states, when they are not ints already (plain data, e.g.
     # {"method": "bins", "low": [...], "high": [...], "bins": [...], "out_of_range": "clip"})
     discretization: dict[str, Any] | None = None
+    version: str = ""  # the simulator's own version string (optional; recorded in every result)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:

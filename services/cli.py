@@ -34,7 +34,7 @@ PROG = "mfrl-sim"
 
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
-                     "goal_penalty", "initial_state", "horizon", "dead_end_terminal")
+                     "goal_penalty", "initial_state", "horizon", "dead_end_terminal", "failure_distance")
 HIGHWAY_OPTIONS = ("lanes", "traffic", "cut_in_headway_s", "driver_variation", "traffic_speed_noise", "start_jitter")
 GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "discretize", "state_attr", "failure_terminal_reward_below",
                "failure_reward_below", "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
@@ -112,6 +112,8 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
                    "highway: the initial cell (see mfrl.services.highway)")
     g.add_argument("--horizon", type=int, metavar="T", help="steps within which a failure must be reachable: for "
                    "random starts and the dead-end terminal (default 20)")
+    g.add_argument("--failure-distance", type=int, metavar="K", help="a failure: the agents within Manhattan "
+                   "distance K (default 0: the same cell, the paper's)")
     g.add_argument("--dead-end-terminal", action=argparse.BooleanOptionalAction, default=None,
                    help="end a trajectory in a state from which no failure is reachable within --horizon "
                    "(the paper's third terminal; default on)")

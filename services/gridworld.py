@@ -82,6 +82,7 @@ class GridWorldParams:
     initial_state: tuple[int, int, int, int] | None = None
     horizon: int = 20  # a failure must be reachable within it: random starts, dead ends
     dead_end_terminal: bool = True  # a state from which no failure is reachable is terminal
+    failure_distance: int = 0  # a failure: the agents within this Manhattan distance (0: the same cell, the paper's)
 
 
 class GridWorld:
@@ -103,6 +104,7 @@ class GridWorld:
         initial_state: tuple | list | None = None,
         horizon: int = 20,
         dead_end_terminal: bool = True,
+        failure_distance: int = 0,
     ) -> None:
         if fidelity not in FIDELITIES:
             raise ValueError(f"gridworld fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -125,6 +127,7 @@ class GridWorld:
             initial_state=None if initial_state is None else tuple(int(v) for v in initial_state),  # type: ignore[arg-type]
             horizon=int(horizon),
             dead_end_terminal=bool(dead_end_terminal),
+            failure_distance=int(failure_distance),
         )
         p = self.params
         for cell in (p.goal, *p.puddles):
@@ -136,6 +139,8 @@ class GridWorld:
             raise ValueError(f"initial_state {p.initial_state} is not a state of this grid")
         if p.horizon < 1:
             raise ValueError(f"horizon must be at least 1, got {p.horizon}")
+        if p.failure_distance < 0:
+            raise ValueError(f"failure_distance must be non-negative, got {p.failure_distance}")
         self._can_fail: frozenset[State] | None = None  # states a failure is reachable from (lazy)
 
     # -- the Simulator protocol ------------------------------------------------------
@@ -152,7 +157,8 @@ class GridWorld:
             reward_min=float(worst),
             reward_max=float(best),
             action_names=ACTION_NAMES,
-            description=f"{p.size}x{p.size} adversary/SUT grid world, goal {p.goal}, puddles {list(p.puddles)}",
+            description=f"{p.size}x{p.size} adversary/SUT grid world, goal {p.goal}, puddles {list(p.puddles)}"
+                        + (f", a failure within distance {p.failure_distance}" if p.failure_distance else ""),
             deterministic=self.fidelity == "low" or not p.puddles or p.puddle_success in (0.0, 1.0),
         )
 
@@ -282,7 +288,7 @@ class GridWorld:
     def _outcome(self, nxt: State) -> Transition:
         p = self.params
         nsx, nsy, nax, nay = nxt
-        failure = (nsx, nsy) == (nax, nay)
+        failure = manhattan(nsx, nsy, nax, nay) <= p.failure_distance
         at_goal = (nsx, nsy) == p.goal
         in_puddle = (nax, nay) in self._puddles
         reward = -p.distance_weight * manhattan(nsx, nsy, nax, nay)
@@ -297,7 +303,8 @@ class GridWorld:
             reward=float(reward),
             terminal=failure or at_goal,
             failure=failure,
-            info={"sut_at_goal": at_goal, "adversary_in_puddle": in_puddle},
+            info={"sut_at_goal": at_goal, "adversary_in_puddle": in_puddle,
+                  **({"mode": f"SUT at ({nsx}, {nsy})"} if failure else {})},
         )
 
     def _on_grid(self, x: int, y: int) -> bool:

@@ -146,7 +146,7 @@ def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
     code = error_code(error)
     return SearchResult(
         algorithm=cfg.algorithm, iterations=0, seed=cfg.seed, initial_state=tuple(cfg.initial_state or ()),
-        fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, failures=[],
+        fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, scenarios=[], failures=[],
         first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
         config=cfg.to_dict(), versions=versions(), stopped_early=True, stopped_on="error",
         error=f"{type(error).__name__} [{code}]: {error}", error_code=code, hf_budget=cfg.hf_budget)

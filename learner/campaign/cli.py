@@ -18,7 +18,7 @@ from mfrl.learner.campaign.build import CheckpointPlan, build_simulators, failed
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
-from mfrl.learner.results import SearchResult, diversity
+from mfrl.learner.results import SearchResult, failure_diversity, failure_state, wilson
 from mfrl.learner.campaign.daemon_cli import add_daemon_commands, iteration_text, print_daemon_status
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
@@ -39,26 +39,37 @@ def write_json(result: SearchResult, path: str, with_log: bool = True) -> None:
     tmp.replace(out)  # never leave a half-written result behind
 
 
-def summary(result: SearchResult, json_path: str | None) -> str:
+def summary(result: SearchResult, json_path: str | None, top: int = 5) -> str:
+    """What a campaign found, in a few lines: its confirmed failures most likely first."""
     high = result.fidelities[-1]
+    d = failure_diversity(result.failures)
     lines = [
         f"{result.algorithm.upper()} search: {result.iterations} iterations, seed {result.seed}, "
         f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else "")
         + (f" (stopped on the HF budget of {result.hf_budget})" if result.stopped_on == "hf_budget" else ""),
         "samples: " + ", ".join(f"{k} {v}" for k, v in result.samples.items())
-        + f"; plausibility checks in {high}: {result.plausibility_samples}",
-        f"failure scenarios: {len(result.failures)} distinct, {len(result.plausible_failures)} plausible in {high}",
-        "plausible failures counted three ways: {sequences} (s, a, s') sequences, {paths} state paths, "
-        "{failure_states} failure states".format(**diversity(result.plausible_failures)),
+        + f"; checks and re-runs in {high}: {result.plausibility_samples}",
+        f"failure scenarios found: {len(result.scenarios)}; confirmed by {high}: {len(result.confirmed_scenarios)}",
+        f"failures of {high} (each confirmed by {high} itself, counted once per state path): {len(result.failures)}; "
+        f"{d['failure_states']} failure states, {d['modes']} named modes",
     ]
+    for f in result.ranked_failures()[:top]:
+        rep = f.reproduction
+        lo, hi = wilson(rep.failures, rep.tries)
+        likely = (f"failed again in {rep.failures} of {rep.tries} fresh re-runs (95% {lo:.2f}-{hi:.2f})"
+                  if rep.tries else "likelihood not measured (reproduction_tries = 0)")
+        lines.append(f"  failure {f.id}: {len(f.witness.steps)} steps to {list(failure_state(f.witness.steps))}"
+                     + (f", mode {f.mode}" if f.mode else "") + f"; {likely}")
+    if len(result.failures) > top:
+        lines.append(f"  ... {len(result.failures) - top} more in the result")
     if result.first_failure_high_fidelity_samples is not None:
-        lines.append(f"first plausible failure: iteration {result.first_failure_iteration}, after "
+        lines.append(f"first confirmed failure: iteration {result.first_failure_iteration}, after "
                      f"{result.first_failure_high_fidelity_samples} {high}-fidelity samples")
     else:
-        lines.append("no plausible failure found")
+        lines.append("no confirmed failure")
     lines.append(f"wall time: {result.wall_time_s:.2f} s")
     if json_path:
-        lines.append(f"result: {json_path}")
+        lines.append(f"result: {json_path} (re-run a failure: mfrl-learner replay {json_path} --failure ID)")
     return "\n".join(lines)
 
 
@@ -71,7 +82,7 @@ def _progress(cfg: CampaignConfig, enabled: bool):
     def update(record) -> None:
         bar.update(1)
         if record.iteration % 20 == 0 or record.iteration == cfg.iterations:
-            bar.set_postfix(failures=record.plausible_failures, fidelity=record.fidelity,
+            bar.set_postfix(failures=record.confirmed, fidelity=record.fidelity,
                             **{f"n_{k}": v for k, v in record.samples.items()}, refresh=False)
 
     return bar, update
@@ -229,7 +240,7 @@ def cmd_status(args: argparse.Namespace) -> int:
                 found += 1
                 print(f"{st.instance}: {st.state}, {st.algorithm.upper()} {iteration_text(st.iteration, st.iterations)}, "
                       f"fidelity {st.fidelity}, samples " + ", ".join(f"{k} {v}" for k, v in st.samples.items())
-                      + f", failures {st.failures} ({st.plausible_failures} plausible), {st.elapsed_s:.1f} s"
+                      + f", failure scenarios {st.failures}, confirmed failures {st.confirmed_failures}, {st.elapsed_s:.1f} s"
                       + (f", error: {st.error}" if st.error else ""))
         if not args.instance:
             found += print_daemon_status(session, args.timeout)
@@ -261,7 +272,7 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
     p.add_argument("--seed", type=int, help=helps[0])
     p.add_argument("--iterations", type=int, help=helps[1])
     p.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
-                   help="stop before the highest fidelity's samples (search + plausibility checks) would exceed N")
+                   help="stop before the highest fidelity's samples (search, checks, re-runs) would exceed N")
     p.add_argument("--temperature", type=float, help=helps[5])
     p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
     p.add_argument("--json", metavar="PATH", help=helps[3])
@@ -300,14 +311,22 @@ def build_parser() -> argparse.ArgumentParser:
     status.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers (default 2)")
     add_zenoh_arguments(status)
     status.set_defaults(func=cmd_status)
-    rp = add_subcommand(sub, "replay", "re-run a failure's actions and seeds, show it, export it as a scenario "
-                                       "(exit 0 reproduced, 1 not reproduced, 2 bad input)")
+    rp = add_subcommand(sub, "replay", "re-run a failure from its witness (or with fresh seeds), show it, export it "
+                                       "as a scenario (exit 0 reproduced, 1 not reproduced, 2 bad input, 3 no simulator)")
     rp.add_argument("source", help="a campaign result (JSON) or a scenario file")
-    rp.add_argument("--failure", type=int, default=1, metavar="K", help="which failure of the result (from 1; default 1)")
+    which = rp.add_mutually_exclusive_group()
+    which.add_argument("--failure", type=int, metavar="ID", help="which confirmed failure of the result, by id "
+                       "(default: the most likely, listed first)")
+    which.add_argument("--scenario", type=int, metavar="K", help="instead, failure scenario K (from 1) as the search "
+                       "found it, confirmed or not, with its recorded seeds")
+    rp.add_argument("--fresh", type=int, metavar="N", help="re-run the actions N times with fresh seeds and report how "
+                    "many fail again (exit 0 if any does)")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the --fresh re-runs (default 0)")
     rp.add_argument("--fidelity", help="fidelity to re-run it in (default: the highest; a scenario file: its own)")
     rp.add_argument("--out", metavar="PNG", help="where to save the picture (default: next to SOURCE)")
     rp.add_argument("--no-render", action="store_true", help="re-run and report only, draw nothing")
     rp.add_argument("--export", metavar="FILE", help="write the failure as a portable scenario file")
+    add_zenoh_arguments(rp)
     rp.set_defaults(func=cmd_replay)
     add_daemon_commands(sub)
     add_study_commands(sub)
@@ -323,24 +342,57 @@ def cmd_replay(args: argparse.Namespace) -> int:
         data = json.loads(Path(args.source).read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ConfigError(f"cannot read {args.source}: {e}") from None
+    zenoh: dict = {}
     if sc.is_scenario(data):
         scenario = sc.from_dict(data, args.source)
         if args.fidelity and args.fidelity != scenario.fidelity:
             raise ConfigError(f"{args.source} is a {scenario.fidelity}-fidelity scenario; edit its options to change it")
     else:
-        scenario = rp.scenario_from_result(data, args.failure, args.fidelity, origin=args.source)
+        scenario = rp.scenario_from_result(data, args.failure, args.fidelity, origin=args.source,
+                                           scenario=args.scenario)
+        zenoh = (data.get("config") or {}).get("zenoh") or {}
     if args.export:
         sc.write(scenario, args.export)
         print(f"scenario written: {args.export}")
-    outcome, sim = rp.replay(scenario)
+    if args.fresh is not None and args.fresh < 1:
+        raise ConfigError(f"--fresh must be at least 1, got {args.fresh}", key="--fresh")
+    if scenario.remote is None:
+        return _replay_on(args, scenario, rp.open_simulator(scenario))
+    from mfrl.learner.campaign.config import ZenohConfig, parse_struct
+
+    z = parse_struct(zenoh, ZenohConfig, f"{args.source} [zenoh]")
+    cli = ZenohOptions.from_args(args)
+    options = ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect),
+                           listen=cli.listen or tuple(z.listen), config_file=cli.config_file or z.config_file,
+                           multicast_scouting=cli.multicast_scouting or z.multicast_scouting)
+    with open_session(options) as session:
+        sim = rp.open_simulator(scenario, session)
+        try:
+            return _replay_on(args, scenario, sim)
+        finally:
+            close = getattr(sim, "close", None)
+            if callable(close):
+                close()
+
+
+def _replay_on(args: argparse.Namespace, scenario, sim) -> int:
+    from mfrl.learner.campaign import replay as rp
+
+    if args.fresh is not None:
+        rep = rp.fresh(scenario, sim, args.fresh, args.seed or 0)
+        print(f"replay of {args.source}: {len(scenario.steps)} actions in {scenario.fidelity}; "
+              + rp.describe_fresh(rep, args.seed or 0))
+        return EXIT_OK if rep.failures else EXIT_FAILED
+    outcome = rp.replay(scenario, sim)
     print(rp.describe(outcome, sim.info().action_names))
     if not args.no_render:
         stem = Path(args.source).with_suffix("")
-        out = args.out or f"{stem}-failure{scenario.source.get('failure', '')}-{scenario.fidelity}.png"
+        tag = scenario.source.get("failure", scenario.source.get("scenario", ""))
+        out = args.out or f"{stem}-failure{tag}-{scenario.fidelity}.png"
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         drawn = rp.render(scenario, sim, out)
         if drawn is None:
-            print(f"({scenario.simulator} cannot draw itself: no render_scenario)")
+            print(f"({scenario.simulator or 'the remote simulator'} cannot draw itself here: no render_scenario)")
         else:
             if drawn.get("text"):
                 print(drawn["text"])

@@ -77,7 +77,7 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
     fidelities: list[FidelityConfig]
     algorithm: Algorithm = "mf"
     iterations: int = 1000  # 0: no iteration limit (needs hf_budget)
-    hf_budget: int | None = None  # most fidelity-D samples, search and plausibility checks together
+    hf_budget: int | None = None  # most fidelity-D samples: search, checks and reproduction re-runs together
     seed: int = 0
     initial_state: list[int] | None = None  # None: reset(seed) of the highest fidelity
     rho: str | None = None  # "package.module:function" mapping (d, state) -> state of d-1

@@ -35,7 +35,7 @@ class LearnerDaemon:
         self.status = LearnerStatus(
             instance=instance, state="running", algorithm=algorithm, iteration=0, iterations=iterations,
             seed=seed, samples={f: 0 for f in fidelities}, plausibility_samples=0, failures=0,
-            plausible_failures=0, fidelity=fidelities[0], elapsed_s=0.0)
+            confirmed_failures=0, fidelity=fidelities[0], elapsed_s=0.0)
         self._declared: list[Any] = []
 
     def __enter__(self) -> "LearnerDaemon":
@@ -74,7 +74,7 @@ class LearnerDaemon:
     def on_iteration(self, record: IterationRecord) -> None:
         self._snapshot(iteration=record.iteration, samples=dict(record.samples),
                        plausibility_samples=record.plausibility_samples, failures=record.distinct_failures,
-                       plausible_failures=record.plausible_failures, fidelity=record.fidelity)
+                       confirmed_failures=record.confirmed, fidelity=record.fidelity)
         if time.monotonic() - self._last_publish >= self.publish_every_s:
             self._publish()
 
@@ -85,7 +85,7 @@ class LearnerDaemon:
         changes: dict[str, Any] = {"state": state, "error": error}
         if result is not None:
             changes.update(iteration=result.iterations, samples=dict(result.samples),
-                           plausibility_samples=result.plausibility_samples, failures=len(result.failures),
-                           plausible_failures=len(result.plausible_failures))
+                           plausibility_samples=result.plausibility_samples, failures=len(result.scenarios),
+                           confirmed_failures=len(result.failures))
         self._snapshot(**changes)
         self._publish()

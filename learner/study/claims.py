@@ -1,7 +1,8 @@
 """The paper's claims, each judged by a criterion fixed before the full study was run.
 
-Every claim counts failures as distinct plausible (s, a, s') sequences (the paper's
-scenario); each criterion says so (``COUNTED``).
+Every claim counts failures as distinct confirmed failures - failures the highest fidelity
+itself produced, one per state path it visited (issue 16; before it, distinct plausible (s, a,
+s') sequences); each criterion says so (``COUNTED``).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 from mfrl.learner.study.data import Arm, Study, at, early_iteration, paired
 from mfrl.learner.study.stats import Band, Estimate, band, mean_ci, ratio
 
-COUNTED = "failures counted as distinct plausible (s, a, s') sequences"
+COUNTED = "failures counted as distinct confirmed failures (one per high-fidelity state path)"
 
 # Fixed before the full study was run; never adjusted to the outcome.
 CRITERIA = {

@@ -18,19 +18,19 @@ class Arm:
     algorithm: str
     r_inc: float | None
     index: np.ndarray  # trial index of each row (rows sorted by it)
-    hf: np.ndarray  # cumulative high-fidelity samples (search + plausibility)
+    hf: np.ndarray  # cumulative high-fidelity samples (search + checks and re-runs)
     hf_search: np.ndarray  # cumulative high-fidelity search samples only
     lf: np.ndarray  # cumulative low-fidelity samples (all lower fidelities)
-    failures: np.ndarray  # cumulative plausible distinct failure scenarios ((s, a, s') sequences)
-    paths: np.ndarray  # cumulative distinct state paths among the plausible failures
-    places: np.ndarray  # cumulative distinct failure states among the plausible failures
+    failures: np.ndarray  # cumulative distinct confirmed failures (one per highest-fidelity state path)
+    paths: np.ndarray  # the same count (a confirmed failure is its state path; kept for the figures' names)
+    places: np.ndarray  # cumulative distinct failure states among the confirmed failures
     in_high: np.ndarray  # bool: fidelity in use at the end of the iteration is the highest
     converged: np.ndarray  # bool: the iteration's trajectory was converged
-    first_hf: np.ndarray  # high-fidelity samples to the first plausible failure (NaN: none)
-    first_wall: np.ndarray  # wall time to the first plausible failure, s (NaN: none)
+    first_hf: np.ndarray  # high-fidelity samples to the first confirmed failure (NaN: none)
+    first_wall: np.ndarray  # wall time to the first confirmed failure, s (NaN: none)
     first_iteration: np.ndarray
     wall: np.ndarray  # wall time of the trial, s
-    end_states: np.ndarray  # distinct final (failure) states among a trial's plausible failure scenarios
+    end_states: np.ndarray  # distinct failure states among a trial's confirmed failures
 
     @property
     def n(self) -> int:
@@ -102,8 +102,8 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
     tops = {tid: json.loads(t["fidelities"])[-1] for tid, t in by_id.items()}
     c = db.conn
     for tid, it, plaus, pf, pp, ps, fid, cv in c.execute(
-            "SELECT i.trial_id, i.iteration, i.plausibility_samples, i.plausible_failures, i.plausible_paths, "
-            "i.plausible_failure_states, i.fidelity, i.converged "
+            "SELECT i.trial_id, i.iteration, i.plausibility_samples, i.confirmed_failures, i.confirmed_failures, "
+            "i.confirmed_failure_states, i.fidelity, i.converged "
             "FROM iterations i JOIN trials t ON t.trial_id = i.trial_id WHERE t.study_id = ? AND t.status = 'done'",
             (sid,)):
         k, j = pos[tid], it - 1
@@ -127,10 +127,10 @@ def load_study(db: StudyDB, study_id: int | None = None) -> Study:
         for curve in (hf, hf_search, lf, fails, paths, places):  # not in_high, converged: it did not settle
             curve[k, j:] = curve[k, j - 1]
     ends: dict[int, set] = {tid: set() for tid in ids}
-    for tid, steps in c.execute(
-            "SELECT f.trial_id, f.steps FROM failures f JOIN trials t ON t.trial_id = f.trial_id "
-            "WHERE t.study_id = ? AND t.status = 'done' AND f.plausible = 1", (sid,)):
-        ends[tid].add(tuple(json.loads(steps)[-1][2]))
+    for tid, place in c.execute(
+            "SELECT f.trial_id, f.failure_state FROM failures f JOIN trials t ON t.trial_id = f.trial_id "
+            "WHERE t.study_id = ? AND t.status = 'done'", (sid,)):
+        ends[tid].add(tuple(json.loads(place)))
     arms: dict[tuple[str, float | None], Arm] = {}
     groups: dict[tuple[str, float | None], list[int]] = {}
     for tid in ids:

@@ -4,10 +4,13 @@ Tables (``SCHEMA``): ``studies`` (effective config, versions, seed), ``runs`` (e
 invocation of a study, for the record), ``trials`` (one row per trial: algorithm, R_inc,
 trial index, initial state, seed, status and a summary), ``iterations`` and
 ``iteration_samples`` (the per-iteration log: cumulative samples per fidelity, failures,
-distinct and plausible failure scenarios, the plausible ones' distinct state paths and
-failure states, fidelity in use) and ``failures`` (every distinct failure scenario with its
-steps). Schema 2 (issue 9) added the diversity counts, ``stopped_on``, ``hf_budget`` and
-``unchecked``; a schema-1 database is refused with a message saying so.
+distinct failure scenarios, distinct confirmed failures - one per highest-fidelity state
+path - with their failure states and modes, fidelity in use), ``scenarios`` (every distinct
+failure scenario the search found, with its steps and verdict) and ``failures`` (every
+confirmed failure with its witness and reproduction counts). Schema 2 (issue 9) added the
+diversity counts, ``stopped_on``, ``hf_budget`` and ``unchecked``; schema 3 (issue 16) the
+confirmed failures apart from the scenarios. A database of another schema is refused with a
+message saying so.
 
 Consistency under a kill: a trial's row turns ``done`` in the same transaction that
 inserts all its iterations and failures, so a trial is either complete or has no child
@@ -31,10 +34,11 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from mfrl.learner.results import FailureScenario, IterationRecord, SearchResult, Step, diversity
+from mfrl.learner.results import (ConfirmedFailure, FailureScenario, IterationRecord, Reproduction, SearchResult, Step,
+                                  Witness, failure_diversity, failure_state)
 from mfrl.protocol.errors import MfrlError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (
@@ -75,12 +79,13 @@ CREATE TABLE IF NOT EXISTS trials (
     fidelities    TEXT,                 -- JSON list, lowest first
     iterations    INTEGER,
     samples       TEXT,                 -- JSON {fidelity: search samples}
-    plausibility_samples INTEGER,
+    plausibility_samples INTEGER,       -- highest-fidelity samples of the checks and reproduction re-runs
+    reproduction_samples INTEGER,       -- of those, the re-runs
     high_fidelity_samples INTEGER,      -- search samples of the highest fidelity + plausibility samples
-    distinct_failures INTEGER,
-    plausible_failures INTEGER,         -- distinct plausible (s, a, s') sequences
-    plausible_paths INTEGER,            -- distinct state paths among them
-    plausible_failure_states INTEGER,   -- distinct failure states among them
+    distinct_failures INTEGER,          -- distinct failure scenarios found
+    confirmed_failures INTEGER,         -- distinct failures the highest fidelity confirmed (its state paths)
+    confirmed_failure_states INTEGER,   -- distinct failure states among them
+    confirmed_modes INTEGER,            -- distinct named modes among them
     first_failure_high_fidelity_samples INTEGER,
     first_failure_iteration INTEGER,
     first_failure_wall_s REAL,
@@ -98,12 +103,13 @@ CREATE TABLE IF NOT EXISTS iterations (
     plausibility_samples INTEGER NOT NULL,
     failures   INTEGER NOT NULL,        -- iterations so far that ended in a failure
     distinct_failures  INTEGER NOT NULL,
-    plausible_failures INTEGER NOT NULL,
-    plausible_paths    INTEGER NOT NULL,
-    plausible_failure_states INTEGER NOT NULL,
+    confirmed_failures INTEGER NOT NULL,
+    confirmed_failure_states INTEGER NOT NULL,
+    confirmed_modes INTEGER NOT NULL,
     fidelity   TEXT NOT NULL,           -- fidelity in use at the end of the iteration
     converged  INTEGER NOT NULL,
     failed     INTEGER NOT NULL,
+    rechecked  INTEGER NOT NULL,        -- scenarios confirmed at this iteration by re-judging
     PRIMARY KEY (trial_id, iteration)
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS iteration_samples (
@@ -113,29 +119,62 @@ CREATE TABLE IF NOT EXISTS iteration_samples (
     samples   INTEGER NOT NULL,         -- cumulative search samples of this fidelity
     PRIMARY KEY (trial_id, iteration, fidelity)
 ) WITHOUT ROWID;
-CREATE TABLE IF NOT EXISTS failures (
+CREATE TABLE IF NOT EXISTS scenarios (
     trial_id  INTEGER NOT NULL REFERENCES trials(trial_id) ON DELETE CASCADE,
     scenario  INTEGER NOT NULL,         -- order of discovery, from 0
     first_found_at_iteration INTEGER NOT NULL,
     times_found INTEGER NOT NULL,
-    plausible INTEGER NOT NULL,
+    confirmed INTEGER NOT NULL,
+    failure_id INTEGER,                 -- the confirmed failure it became (failures.failure_id)
     length    INTEGER NOT NULL,
     fidelities TEXT NOT NULL,           -- JSON list of the fidelities its steps came from
-    implausible_steps TEXT NOT NULL,    -- JSON list of step indices
-    unchecked INTEGER NOT NULL,         -- the HF budget cut its plausibility check
+    unconfirmed_steps TEXT NOT NULL,    -- JSON list of step indices
+    unchecked INTEGER NOT NULL,         -- the HF budget cut its check
     steps     TEXT NOT NULL,            -- JSON [[state], action, [next_state], reward, fidelity, failure, seed]
     PRIMARY KEY (trial_id, scenario)
 ) WITHOUT ROWID;
+CREATE TABLE IF NOT EXISTS failures (
+    trial_id  INTEGER NOT NULL REFERENCES trials(trial_id) ON DELETE CASCADE,
+    failure_id INTEGER NOT NULL,        -- 1, 2, ... in the order confirmed
+    first_found_at_iteration INTEGER NOT NULL,
+    high_fidelity_samples INTEGER NOT NULL,  -- when it was confirmed
+    how       TEXT NOT NULL,            -- sampled | steps | closed-loop | open-loop
+    times_found INTEGER NOT NULL,
+    mode      TEXT,                     -- the simulator's name for it, if any
+    tries     INTEGER NOT NULL,         -- reproduction re-runs
+    failed_again INTEGER NOT NULL,      -- of them, the ones that failed
+    failure_state TEXT NOT NULL,        -- JSON list
+    witness   TEXT NOT NULL,            -- JSON, as in a campaign result
+    PRIMARY KEY (trial_id, failure_id)
+) WITHOUT ROWID;
 """
 
-TABLES = ("studies", "runs", "trials", "iterations", "iteration_samples", "failures")
-_CHILD_TABLES = ("iterations", "iteration_samples", "failures")
+TABLES = ("studies", "runs", "trials", "iterations", "iteration_samples", "scenarios", "failures")
+_CHILD_TABLES = ("iterations", "iteration_samples", "scenarios", "failures")
 
 
 class DatabaseError(MfrlError):
     """The database is not a results database of this schema, or contradicts the config."""
 
     code = "database"
+
+
+def _steps_json(steps: list[Step]) -> str:
+    return json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure, s.seed]
+                       for s in steps])
+
+
+def _steps_of(text: str) -> list[Step]:
+    return [Step(tuple(s), a, tuple(sn), r, fid, bool(fail), seed) for s, a, sn, r, fid, fail, seed in json.loads(text)]
+
+
+def witness_of_dict(d: dict[str, Any]) -> Witness:
+    """A witness as ``Witness.to_dict`` wrote it (the failing step's info is not kept in the database)."""
+    begin = d.get("begin") or {}
+    steps = [Step(tuple(s["state"]), s["action"], tuple(s["next_state"]), s["reward"], s["fidelity"],
+                  bool(s.get("failure", False)), s["seed"], s.get("info")) for s in d["steps"]]
+    return Witness(d["fidelity"], d["kind"], steps,
+                   None if begin.get("initial_state") is None else tuple(begin["initial_state"]), begin.get("seed"))
 
 
 def now() -> str:
@@ -296,39 +335,45 @@ class StudyDB:
         return int(row[0])
 
     def write_trial(self, study_id: int, key: str, result: SearchResult, run_id: int | None = None) -> None:
-        """Store a finished trial: its metrics, its failures and status 'done', in one transaction."""
+        """Store a finished trial: its metrics, scenarios, failures and status 'done', in one transaction."""
         high = result.fidelities[-1]
-        plausible = diversity(result.plausible_failures)
+        confirmed = failure_diversity(result.failures)
         with self.transaction() as c:
             tid = self._trial_id(c, study_id, key)
             for table in _CHILD_TABLES:  # nothing should be there; never count a trial twice
                 c.execute(f"DELETE FROM {table} WHERE trial_id = ?", (tid,))
             c.executemany(
-                "INSERT INTO iterations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(tid, r.iteration, r.plausibility_samples, r.failures, r.distinct_failures, r.plausible_failures,
-                  r.plausible_paths, r.plausible_failure_states, r.fidelity, int(r.converged), int(r.failed))
+                "INSERT INTO iterations VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [(tid, r.iteration, r.plausibility_samples, r.failures, r.distinct_failures, r.confirmed,
+                  r.confirmed_failure_states, r.confirmed_modes, r.fidelity, int(r.converged), int(r.failed),
+                  r.rechecked)
                  for r in result.log])
             c.executemany(
                 "INSERT INTO iteration_samples VALUES (?, ?, ?, ?)",
                 [(tid, r.iteration, name, n) for r in result.log for name, n in r.samples.items()])
             c.executemany(
-                "INSERT INTO failures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(tid, i, f.first_found_at_iteration, f.times_found, int(f.plausible), len(f.steps),
-                  json.dumps(sorted({s.fidelity for s in f.steps})), json.dumps(list(f.implausible_steps)),
-                  int(f.unchecked),
-                  json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure, s.seed]
-                              for s in f.steps]))
-                 for i, f in enumerate(result.failures)])
+                "INSERT INTO scenarios VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [(tid, i, f.first_found_at_iteration, f.times_found, int(f.confirmed), f.failure_id, len(f.steps),
+                  json.dumps(sorted({s.fidelity for s in f.steps})), json.dumps(list(f.unconfirmed_steps)),
+                  int(f.unchecked), _steps_json(f.steps))
+                 for i, f in enumerate(result.scenarios)])
+            c.executemany(
+                "INSERT INTO failures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [(tid, f.id, f.first_found_at_iteration, f.high_fidelity_samples, f.check, f.times_found, f.mode,
+                  f.reproduction.tries, f.reproduction.failures, json.dumps(list(failure_state(f.witness.steps))),
+                  json.dumps(f.witness.to_dict()))
+                 for f in result.failures])
             c.execute("""
                 UPDATE trials SET status = 'done', run_id = ?, fidelities = ?, iterations = ?, samples = ?,
-                    plausibility_samples = ?, high_fidelity_samples = ?, distinct_failures = ?, plausible_failures = ?,
-                    plausible_paths = ?, plausible_failure_states = ?,
+                    plausibility_samples = ?, reproduction_samples = ?, high_fidelity_samples = ?,
+                    distinct_failures = ?, confirmed_failures = ?, confirmed_failure_states = ?, confirmed_modes = ?,
                     first_failure_high_fidelity_samples = ?, first_failure_iteration = ?, first_failure_wall_s = ?,
                     wall_time_s = ?, stopped_early = ?, stopped_on = ?, hf_budget = ?, error = NULL, finished_at = ?
                 WHERE trial_id = ?""",
                 (run_id, json.dumps(result.fidelities), result.iterations, json.dumps(result.samples),
-                 result.plausibility_samples, result.samples[high] + result.plausibility_samples,
-                 len(result.failures), plausible["sequences"], plausible["paths"], plausible["failure_states"],
+                 result.plausibility_samples, result.reproduction_samples,
+                 result.samples[high] + result.plausibility_samples,
+                 len(result.scenarios), confirmed["paths"], confirmed["failure_states"], confirmed["modes"],
                  result.first_failure_high_fidelity_samples,
                  result.first_failure_iteration, result.first_failure_wall_s, result.wall_time_s,
                  int(result.stopped_early), result.stopped_on, result.hf_budget, now(), tid))
@@ -345,7 +390,7 @@ class StudyDB:
         row = c.execute("""
             SELECT trial_id, algorithm, iterations, seed, initial_state, fidelities, samples, plausibility_samples,
                    first_failure_high_fidelity_samples, first_failure_iteration, first_failure_wall_s,
-                   wall_time_s, stopped_early, status, stopped_on, hf_budget
+                   wall_time_s, stopped_early, status, stopped_on, hf_budget, reproduction_samples
             FROM trials WHERE study_id = ? AND trial_key = ?""", (study_id, key)).fetchone()
         if row is None:
             raise DatabaseError(f"study {study_id} has no trial {key!r}")
@@ -358,28 +403,31 @@ class StudyDB:
             samples.setdefault(it, {})[name] = n
         fidelities = json.loads(row[5])
         log = [IterationRecord(iteration=r[0], samples={f: samples[r[0]][f] for f in fidelities if f in samples[r[0]]},
-                               plausibility_samples=r[1], failures=r[2], distinct_failures=r[3],
-                               plausible_failures=r[4], fidelity=r[5], converged=bool(r[6]), failed=bool(r[7]),
-                               plausible_paths=r[8], plausible_failure_states=r[9])
+                               plausibility_samples=r[1], failures=r[2], distinct_failures=r[3], confirmed=r[4],
+                               fidelity=r[5], converged=bool(r[6]), failed=bool(r[7]), confirmed_failure_states=r[8],
+                               confirmed_modes=r[9], rechecked=r[10])
                for r in c.execute("SELECT iteration, plausibility_samples, failures, distinct_failures, "
-                                  "plausible_failures, fidelity, converged, failed, plausible_paths, "
-                                  "plausible_failure_states FROM iterations WHERE trial_id = ? "
+                                  "confirmed_failures, fidelity, converged, failed, confirmed_failure_states, "
+                                  "confirmed_modes, rechecked FROM iterations WHERE trial_id = ? "
                                   "ORDER BY iteration", (tid,))]
-        failures = []
-        for first, times, plausible, implausible, unchecked, steps in c.execute(
-                "SELECT first_found_at_iteration, times_found, plausible, implausible_steps, unchecked, steps "
-                "FROM failures WHERE trial_id = ? ORDER BY scenario", (tid,)):
-            failures.append(FailureScenario(
-                steps=[Step(tuple(s), a, tuple(sn), r, fid, bool(fail), *seed)  # (rows before seeds: none)
-                       for s, a, sn, r, fid, fail, *seed in json.loads(steps)],
-                first_found_at_iteration=first, plausible=bool(plausible), times_found=times,
-                implausible_steps=json.loads(implausible), unchecked=bool(unchecked)))
+        scenarios = [FailureScenario(steps=_steps_of(steps), first_found_at_iteration=first, confirmed=bool(confirmed),
+                                     times_found=times, unconfirmed_steps=json.loads(unconfirmed),
+                                     unchecked=bool(unchecked), failure_id=failure_id)
+                     for first, times, confirmed, failure_id, unconfirmed, unchecked, steps in c.execute(
+                         "SELECT first_found_at_iteration, times_found, confirmed, failure_id, unconfirmed_steps, "
+                         "unchecked, steps FROM scenarios WHERE trial_id = ? ORDER BY scenario", (tid,))]
+        failures = [ConfirmedFailure(id=fid, witness=witness_of_dict(json.loads(witness)), first_found_at_iteration=first,
+                                     high_fidelity_samples=hf, check=how, times_found=times,
+                                     reproduction=Reproduction(tries, again))
+                    for fid, first, hf, how, times, tries, again, witness in c.execute(
+                        "SELECT failure_id, first_found_at_iteration, high_fidelity_samples, how, times_found, tries, "
+                        "failed_again, witness FROM failures WHERE trial_id = ? ORDER BY failure_id", (tid,))]
         return SearchResult(
             algorithm=row[1], iterations=row[2], seed=row[3], initial_state=tuple(json.loads(row[4])),
-            fidelities=fidelities, samples=json.loads(row[6]), plausibility_samples=row[7], failures=failures,
-            first_failure_high_fidelity_samples=row[8], first_failure_iteration=row[9], log=log,
+            fidelities=fidelities, samples=json.loads(row[6]), plausibility_samples=row[7], scenarios=scenarios,
+            failures=failures, first_failure_high_fidelity_samples=row[8], first_failure_iteration=row[9], log=log,
             first_failure_wall_s=row[10], wall_time_s=row[11], stopped_early=bool(row[12]), stopped_on=row[14],
-            hf_budget=row[15])
+            hf_budget=row[15], reproduction_samples=row[16] or 0)
 
     def trials(self, study_id: int, status: str | None = None) -> list[dict[str, Any]]:
         sql = "SELECT * FROM trials WHERE study_id = ?" + (" AND status = ?" if status else "") + " ORDER BY trial_id"
@@ -398,7 +446,7 @@ class StudyDB:
             raise ValueError(f"unknown table {table!r}; tables are {TABLES}")
         order = {"studies": "study_id", "runs": "run_id", "trials": "trial_id",
                  "iterations": "trial_id, iteration", "iteration_samples": "trial_id, iteration, fidelity",
-                 "failures": "trial_id, scenario"}[table]
+                 "scenarios": "trial_id, scenario", "failures": "trial_id, failure_id"}[table]
         if study_id is None:
             sql, params = f"SELECT * FROM {table} ORDER BY {order}", ()
         elif table in ("studies", "runs", "trials"):

@@ -63,7 +63,7 @@ def figures(st: Study, out: Path) -> dict[str, Path]:
         save(fig, "fig3_sample_ratio.png")
 
     panels = [("fig4_high_fidelity_samples.png", "hf", "high-fidelity samples", "Fig. 4: high-fidelity samples"),
-              ("fig5_failures.png", "failures", "plausible failure scenarios", "Fig. 5: high-fidelity failures"),
+              ("fig5_failures.png", "failures", "confirmed failures", "Fig. 5: high-fidelity failures"),
               ("fig6_failures_per_sample.png", "efficiency", "failures per high-fidelity sample",
                "Fig. 6: failures per high-fidelity sample")]
     algs = [a for a in ("sf", "mf") if st.r_incs(a)]
@@ -91,7 +91,7 @@ def figures(st: Study, out: Path) -> dict[str, Path]:
         cols = compare or [None]
         style = {"mf": ("C0", "-"), "sf": ("C3", "-"), "unidirectional": ("C2", "--"), "random": ("C7", ":"),
                  "cross-entropy": ("C1", "-.")}
-        metrics = [("hf", "high-fidelity samples"), ("failures", "plausible failure scenarios"),
+        metrics = [("hf", "high-fidelity samples"), ("failures", "confirmed failures"),
                    ("efficiency", "failures per high-fidelity sample")]
         fig, axes = plt.subplots(len(metrics), len(cols), figsize=(5.2 * len(cols), 3.2 * len(metrics)),
                                  sharex=True, squeeze=False)

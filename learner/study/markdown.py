@@ -13,14 +13,12 @@
 
 Definitions (the same for every algorithm):
 
-* high-fidelity samples: every call to the highest fidelity's ``sample`` - search samples
-  plus plausibility-check samples (both cost a high-fidelity simulation);
+* high-fidelity samples: every call to the highest fidelity - search samples plus the
+  samples of the checks and reproduction re-runs (all cost a high-fidelity simulation);
 * low-fidelity samples: search samples of every lower fidelity;
-* failures: distinct failure scenarios found so far that passed the plausibility check in
-  the highest fidelity (``plausible_failures`` of the per-iteration log), counted three
-  ways: distinct (s, a, s') sequences (the paper's scenario, and what "failures" means in
-  the claims unless a claim says otherwise), distinct state paths (actions aside) and
-  distinct failure states (where the failure happened);
+* failures: distinct failures the highest fidelity itself confirmed (``confirmed`` of the
+  per-iteration log), one per state path it produced - what "failures" means in the
+  claims - and the distinct failure states among them (where the failure happened);
 * failures per high-fidelity sample: per trial, failures / high-fidelity samples, then the
   mean over trials (undefined, and left out, where a trial has no high-fidelity sample);
 * settled (the paper's "converged" / "optimal high-fidelity policy found"): a trial is
@@ -73,7 +71,7 @@ def baseline_paragraph(st: Study) -> str:
         first = min(arms, key=lambda a: mean_ci(a.first_hf).mean if np.any(~np.isnan(a.first_hf)) else math.inf)
         rows.append(f"Among these (R_inc = 0), {most.label} finds the most distinct failure scenarios, {best.label} the "
                     f"most per high-fidelity sample, and {first.label} needs the fewest high-fidelity samples to its "
-                    f"first plausible failure ({mean_ci(first.first_hf).format()}; see the last table).")
+                    f"first confirmed failure ({mean_ci(first.first_hf).format()}; see the last table).")
         rows.append("Distinct failure states (where the interception happens) per trial: "
                     + ", ".join(f"{a.label} {mean_ci(a.end_states).format()}" for a in arms) + ".")
         if most.algorithm == "random":
@@ -101,10 +99,10 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
                           "plausibility_samples", "temperature", "r_inc_max", "optimism", "trust_deterministic"))
              + ". Versions: " + ", ".join(f"{k} {v}" for k, v in st.row.versions.items() if k != "platform")
              + f"; {st.row.versions.get('platform', platform.platform())}.", "",
-             "Definitions: high-fidelity samples count every call to the highest fidelity (search and "
-             "plausibility checks); failures are distinct failure scenarios that passed the plausibility check, "
-             "counted as (s, a, s') sequences (the paper's scenario; every claim below uses this count), as state "
-             "paths (the states visited, actions aside) and as failure states (where the failure happened); "
+             "Definitions: high-fidelity samples count every call to the highest fidelity (search, checks and "
+             "reproduction re-runs); failures are distinct failures the highest fidelity itself confirmed, one per "
+             "state path it produced (every claim below uses this count), and failure states count where they "
+             "happened; "
              "failures per high-fidelity sample are per-trial ratios averaged over trials; intervals are 95% "
              "Student-t intervals over trials. Initial states are drawn per trial index (uniform, with the "
              "grid world's rejection rule) and shared by all algorithms and R_inc values of that index, and so are "
@@ -125,10 +123,10 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
     lines += ["## Tables (mean [95% CI] over trials)", ""]
     for title, metric in METRICS:
         lines += [f"### {title}", "", metric_table(st, metric), ""]
-    lines += ["## Time to the first plausible failure", "",
+    lines += ["## Time to the first confirmed failure", "",
               f"High-fidelity delay: {s['high_fidelity_delay_s']} s per sample"
               + (" (no delay: wall times measure computation only)" if not s["high_fidelity_delay_s"] else "")
-              + ". Medians are over every trial, one without a plausible failure counting as later than all others; "
+              + ". Medians are over every trial, one without a confirmed failure counting as later than all others; "
               "means and intervals are over the trials that found one (so they flatter an algorithm that sometimes "
               "finds none).", "",
               first_failure_table(st), ""]

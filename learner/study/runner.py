@@ -69,7 +69,7 @@ class StudySettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_
     seed: int = 0
     trials: int = 25  # Monte Carlo trials per (algorithm, R_inc)
     iterations: int = 1000  # search iterations per trial (with hf_budget: the most per trial)
-    hf_budget: int | None = None  # most fidelity-D samples per trial, search and plausibility together
+    hf_budget: int | None = None  # most fidelity-D samples per trial: search, checks and re-runs together
     r_inc: list[float] = msgspec.field(default_factory=lambda: [0.0, 0.25, 1.0, 2.0, 5.0])  # sf, mf, unidirectional
     algorithms: list[Algorithm] = msgspec.field(default_factory=lambda: ["sf", "mf", "unidirectional", "random"])
     high_fidelity_delay_s: float = 0.0  # wall-time cost of one high-fidelity sample (CostlySimulator)

@@ -12,9 +12,8 @@ TABLE_ITERATIONS = (10, 50, 100, 500, 1000)
 # -- tables and report --------------------------------------------------------------------
 
 METRICS = (("high-fidelity samples", "hf"), ("low-fidelity samples", "lf"), ("high/low sample ratio", "hf_lf_ratio"),
-           ("plausible failure scenarios", "failures"),
-           ("plausible failures: distinct state paths", "paths"),
-           ("plausible failures: distinct failure states", "places"),
+           ("confirmed failures (distinct high-fidelity state paths)", "failures"),
+           ("confirmed failures: distinct failure states", "places"),
            ("failures per high-fidelity sample", "efficiency"))
 
 
@@ -47,7 +46,7 @@ def metric_table(st: Study, metric: str, arms: list[Arm] | None = None) -> str:
 
 
 def _median_censored(x: np.ndarray) -> str:
-    """Median over every trial, a trial without a plausible failure counting as 'later than all'."""
+    """Median over every trial, a trial without a confirmed failure counting as 'later than all'."""
     if x.size == 0:
         return "n/a"
     m = float(np.median(np.where(np.isnan(x), np.inf, x)))

@@ -1,0 +1,99 @@
+"""Re-running a failure in the highest fidelity: from its witness, or with fresh seeds.
+
+``rerun`` gives the transitions fidelity D produces for a witness's start and actions, each
+step with the seed given (a generative D samples each step from where the last one ended;
+an episodic D begins with the witness's begin arguments and steps its episode). With the
+witness's own seeds it reproduces the witness bit for bit; with fresh step seeds it is one
+try of ``reproduce``, which counts how often the same actions make D fail again (a failure
+at any of the actions' steps), the failure's likelihood given its actions (AST's "most
+likely failure" is the question it answers). The learner spends ``reproduction_tries`` such
+tries on every confirmed failure, in its HF budget; ``mfrl-learner replay --fresh N`` runs
+N of them.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+from mfrl.learner.results import Reproduction, Step, Witness
+from mfrl.learner.seeding import derived_seed
+from mfrl.protocol.simulator import AnySimulator, Transition, is_episodic
+
+
+class BudgetExhausted(Exception):
+    """The next fidelity-D sample would exceed the HF budget (never leaves the search)."""
+
+
+def rerun(sim: AnySimulator, witness: Witness, seeds: Sequence[int],
+          may_sample: Callable[[], bool] = lambda: True, counted: Callable[[], None] = lambda: None,
+          states: list | None = None) -> list[Transition]:
+    """D's transitions for the witness's start and actions, step i drawn with ``seeds[i]``;
+    stops at a terminal step. ``may_sample`` before every step may refuse it (BudgetExhausted);
+    ``counted`` is called after every sample; ``states``, if given, receives the first state."""
+    out: list[Transition] = []
+    episodic = is_episodic(sim)
+    if episodic:
+        state = tuple(sim.begin(witness.begin_state, witness.begin_seed or 0))  # type: ignore[union-attr]
+    else:
+        state = witness.steps[0].state
+    if states is not None:
+        states.append(state)
+    try:
+        for step, z in zip(witness.steps, seeds):
+            if not may_sample():
+                raise BudgetExhausted
+            t = sim.step(step.action, z) if episodic else sim.sample(state, step.action, z)  # type: ignore[union-attr]
+            counted()
+            out.append(t)
+            state = t.next_state
+            if t.terminal:
+                break
+    finally:
+        end: Any = getattr(sim, "end", None)
+        if episodic and callable(end):
+            end()
+    return out
+
+
+def same_as_witness(witness: Witness, transitions: list[Transition]) -> bool:
+    """Whether re-run transitions are the witness's, bit for bit (states, rewards, flags), ending in its failure."""
+    if len(transitions) != len(witness.steps):
+        return False
+    for step, t in zip(witness.steps, transitions):
+        if (tuple(t.next_state), float(t.reward), bool(t.failure)) != (tuple(step.next_state), float(step.reward),
+                                                                        bool(step.failure)):
+            return False
+    return bool(transitions) and transitions[-1].failure
+
+
+def witness_transitions(sim: AnySimulator, witness: Witness) -> list[Transition]:
+    """The witness re-run with its own seeds."""
+    return rerun(sim, witness, [int(s.seed) for s in witness.steps])  # type: ignore[arg-type]
+
+
+def fresh_seeds(seed: int, witness: Witness, k: int) -> list[int]:
+    """Step seeds of try k: a function of (seed, the witness's actions, k) only."""
+    actions = witness.actions
+    return [derived_seed(seed, "reproduction", len(actions), *actions, k, i) for i in range(len(actions))]
+
+
+def reproduce(sim: AnySimulator, witness: Witness, tries: int, seed: int, first_try: int = 0,
+              may_sample: Callable[[], bool] = lambda: True, counted: Callable[[], None] = lambda: None,
+              into: Reproduction | None = None) -> Reproduction:
+    """``tries`` re-runs of the witness's actions with fresh step seeds (tries first_try, first_try+1,
+    ...); a try counts as a failure when D fails at any of its steps. A try the budget cuts is not
+    counted (BudgetExhausted propagates, ``into`` holds the tries done)."""
+    rep = into if into is not None else Reproduction()
+    for k in range(first_try, first_try + tries):
+        ts = rerun(sim, witness, fresh_seeds(seed, witness, k), may_sample, counted)
+        rep.tries += 1
+        rep.failures += any(t.failure for t in ts)
+    return rep
+
+
+def witness_of(transitions: list[Transition], states_before: list, actions: list[int], seeds: list[int],
+               fidelity: str, kind: str, begin_state: Any = None, begin_seed: int | None = None) -> Witness:
+    """A witness from D's own transitions (``states_before[i]``: where step i started)."""
+    steps = [Step(tuple(s), a, tuple(t.next_state), float(t.reward), fidelity, bool(t.failure), z,
+                  dict(t.info) if t.failure else None)
+             for s, a, z, t in zip(states_before, actions, seeds, transitions)]
+    return Witness(fidelity, kind, steps, None if begin_state is None else tuple(begin_state), begin_seed)
