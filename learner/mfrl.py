@@ -321,7 +321,7 @@ class MFRLFalsify:
     def confirm(self, p: SearchProgress, fs: FailureScenario, verdict: Verdict, i: int, start: float) -> None:
         """D confirmed scenario fs: one failure per D state path; a new one gets its re-runs."""
         assert verdict.witness is not None
-        fs.confirmed, fs.unchecked, fs.unconfirmed_steps = True, False, []
+        fs.confirmed, fs.unchecked, fs.unconfirmed_steps, fs.confirmed_at = True, False, [], i
         cf = p.failures.get(path_key(verdict.witness.steps))
         if cf is not None:
             cf.times_found += 1
@@ -342,8 +342,11 @@ class MFRLFalsify:
             def counted() -> None:
                 self.reproduction_samples += 1
 
-            reproduce(self.sims[-1], cf.witness, self.settings.reproduction_tries, self.seed,
-                      may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction)
+            try:
+                reproduce(self.sims[-1], cf.witness, self.settings.reproduction_tries, self.seed,
+                          may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction)
+            except BudgetExhausted:
+                pass  # the tries done count; the iteration ends as usual and the search stops on the budget
 
     def episode_begin(self) -> tuple[State | None, int]:
         """How every episode of this run begins: (initial state or None for the simulator's reset, seed)."""

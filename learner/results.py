@@ -189,6 +189,7 @@ class FailureScenario:
     unconfirmed_steps: list[int] = field(default_factory=list)  # steps D has not (yet) reproduced
     unchecked: bool = False  # its check was cut: the HF budget ran out, or a simulator error ended the search
     failure_id: int | None = None  # the confirmed failure it became
+    confirmed_at: int | None = None  # the iteration at which D confirmed it
 
     @property
     def key(self) -> tuple:
@@ -199,6 +200,7 @@ class FailureScenario:
             "confirmed": self.confirmed,
             "failure": self.failure_id,
             "first_found_at_iteration": self.first_found_at_iteration,
+            "confirmed_at_iteration": self.confirmed_at,
             "times_found": self.times_found,
             "unconfirmed_steps": list(self.unconfirmed_steps),
             "unchecked": self.unchecked,
@@ -335,11 +337,15 @@ class SearchResult:
         return out
 
     def comparable(self) -> dict[str, Any]:
-        """The result without what legitimately differs between identical runs (timings)."""
+        """The result without what legitimately differs between identical searches: timings, and
+        where the simulators ran (the same search in-process and over Zenoh compares equal)."""
         d = self.to_dict()
-        d.pop("wall_time_s")
-        d.pop("first_failure_wall_s")
+        for key in NOT_COMPARED:
+            d.pop(key)
         return d
+
+
+NOT_COMPARED = ("wall_time_s", "first_failure_wall_s", "simulators")  # what ``comparable`` leaves out
 
 
 def simulator_record(name: str, sim: Any) -> dict[str, Any]:

@@ -62,22 +62,25 @@ def test_every_algorithm_counts_every_simulator_call_the_same_way(algorithm, r_i
     for a, b in zip(result.log, result.log[1:]):
         assert all(b.samples[k] >= a.samples[k] for k in a.samples)
         assert b.distinct_failures >= a.distinct_failures
-    # the first plausible failure, read off the log: the first iteration that ends with one;
+    # the first confirmed failure, read off the log: the first iteration that ends with one;
     # no sample is drawn between the check that finds it and that iteration's log line
-    first = next(r for r in result.log if r.plausible_failures)
+    # (reproduction re-runs come after it: the result's figure is at most the log's)
+    first = next(r for r in result.log if r.confirmed)
     assert result.first_failure_iteration == first.iteration
-    assert result.first_failure_high_fidelity_samples == first.samples["high"] + first.plausibility_samples
-    assert first.failures >= 1 and all(r.plausible_failures == 0 for r in result.log[: first.iteration - 1])
+    assert result.first_failure_high_fidelity_samples <= first.samples["high"] + first.plausibility_samples
+    assert first.failures >= 1 and all(r.confirmed == 0 for r in result.log[: first.iteration - 1])
 
 
 def test_random_search_acts_uniformly_in_high_fidelity_and_learns_nothing():
     learner, result, (low, high) = run_counted("random", iterations=400)
     assert isinstance(learner, RandomSearch) and result.algorithm == "random"
-    assert result.plausibility_samples == 0  # every step is a high-fidelity sample already
-    assert all(f.plausible for f in result.failures) and result.failures
-    steps = [s for f in result.failures for s in f.steps]
+    # every step is a high-fidelity sample already: nothing to check, only the reproduction re-runs
+    assert result.plausibility_samples == result.reproduction_samples > 0
+    assert all(f.confirmed for f in result.scenarios) and result.scenarios
+    assert all(f.check == "sampled" for f in result.failures)  # its own trajectory is each failure's witness
+    steps = [s for f in result.scenarios for s in f.steps]
     assert {s.fidelity for s in steps} == {"high"}
-    assert all(len(f.steps) <= learner.settings.t_max for f in result.failures)
+    assert all(len(f.steps) <= learner.settings.t_max for f in result.scenarios)
     assert len(learner.K.states) == 0 and learner.replans == 0  # no knowledge, no planning
     # actions uniform over the 5 moves: each within 4 standard deviations of n/5
     actions = np.array([learner.action_seeds.next() % 5 for _ in range(5000)])
@@ -175,7 +178,7 @@ def test_cross_entropy_defaults_elite_size_and_steps():
     assert ce.seed == 0 and ce.algorithm == "cross-entropy" and ce.n_elite == 1  # ceil(0.2 * 4) = 1
     assert CrossEntropy(sim, settings=LearnerSettings(ce_population=25)).n_elite == 5
     result = ce.search((0,), 4)
-    assert [len(f.steps) for f in result.failures] == [] and result.samples == {"hi": 12}
+    assert [len(f.steps) for f in result.scenarios] == [] and result.samples == {"hi": 12}
     assert [r.converged for r in result.log] == [False] * 4 and ce.generations == 1
     # the best trajectory may be the last one of a generation
     P = np.full((1, 2), 0.5)

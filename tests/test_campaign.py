@@ -16,17 +16,20 @@ def run(repo, name, **overrides):
     return run_campaign(cfg, build_simulators(cfg))
 
 
-def test_examples_find_plausible_failures_and_mf_needs_fewer_high_fidelity_samples(repo):
+def test_examples_find_confirmed_failures_and_mf_needs_fewer_high_fidelity_samples(repo):
     sf, mf = run(repo, "sf"), run(repo, "mf")
     assert sf.iterations == mf.iterations == 1000
     assert sf.initial_state == mf.initial_state
-    assert sf.plausible_failures and mf.plausible_failures
+    assert sf.failures and mf.failures
     assert sf.first_failure_high_fidelity_samples is not None
     assert mf.first_failure_high_fidelity_samples < sf.first_failure_high_fidelity_samples
     # every failure scenario ends in a failure step and starts from the initial state
     for res in (sf, mf):
-        for f in res.failures:
+        for f in res.scenarios:
             assert f.steps[0].state == res.initial_state and f.steps[-1].failure
+        for f in res.failures:  # and every confirmed failure is one of high fidelity's own
+            assert f.witness.steps[0].state == res.initial_state and f.witness.steps[-1].failure
+            assert {s.fidelity for s in f.witness.steps} == {"high"}
     # MF also takes fewer high-fidelity samples over the whole search
     assert mf.samples["high"] + mf.plausibility_samples < sf.samples["high"]
 
@@ -89,12 +92,14 @@ def test_cli_run_overrides_and_writes_json(repo, tmp_path):
     p = cli("run", str(repo / "examples/gridworld-mf.toml"), "--iterations", "50", "--seed", "3",
             "--r-inc", "1", "--json", str(out), "--quiet", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
-    assert "failure scenarios:" in p.stdout and str(out) in p.stdout
+    assert "failure scenarios found:" in p.stdout and str(out) in p.stdout
     d = json.loads(out.read_text())
     assert d["iterations"] == 50 and d["seed"] == 3 and d["config"]["learner"]["r_inc"] == 1.0
     assert set(d["samples"]) == {"low", "high"}
+    for f in d["scenarios"]:
+        assert isinstance(f["confirmed"], bool) and f["steps"] and f["first_found_at_iteration"] >= 1
     for f in d["failures"]:
-        assert isinstance(f["plausible"], bool) and f["steps"] and f["first_found_at_iteration"] >= 1
+        assert f["witness"]["steps"] and f["witness"]["steps"][-1]["failure"] is True
 
 
 def test_cli_config_error_names_the_key(tmp_path):

@@ -65,17 +65,18 @@ def test_study_identity_by_config_hash(tmp_path):
 
 def test_a_search_result_round_trips_through_the_database(tmp_path):
     result = search()
-    assert result.failures and result.plausibility_samples > 0  # failures with steps from both fidelities
+    assert result.scenarios and result.plausibility_samples > 0  # failures with steps from both fidelities
     with StudyDB(tmp_path / "r.sqlite") as db:
         sid, _ = new_study(db)
         db.write_trial(sid, "mf/r_inc=1/0", result)
         back = db.read_trial(sid, "mf/r_inc=1/0")
         assert timeless(back) == timeless(result)
         assert back.wall_time_s == result.wall_time_s
-        assert back.log == result.log and [f.steps for f in back.failures] == [f.steps for f in result.failures]
+        assert back.log == result.log and back.scenarios == result.scenarios
+        assert [f.witness for f in back.failures] == [f.witness for f in result.failures]
         row = db.trials(sid, "done")[0]
         assert row["high_fidelity_samples"] == result.samples["high"] + result.plausibility_samples
-        assert row["plausible_failures"] == len(result.plausible_failures)
+        assert row["confirmed_failures"] == len(result.failures)
         assert json.loads(row["initial_state"]) == [0, 0, 3, 0]
         with pytest.raises(DatabaseError, match="not done"):
             db.read_trial(sid, "sf/r_inc=1/0")
@@ -93,9 +94,9 @@ def test_writing_a_trial_twice_stores_it_once(tmp_path):
 
 def test_a_write_that_fails_midway_leaves_nothing_behind(tmp_path):
     result = search(iterations=60)
-    assert result.failures
+    assert result.scenarios
     # something json cannot encode, reached only after the iteration rows are inserted
-    result.failures[-1].implausible_steps = [object()]
+    result.scenarios[-1].unconfirmed_steps = [object()]
     with StudyDB(tmp_path / "r.sqlite") as db:
         sid, _ = new_study(db)
         with pytest.raises(TypeError):
@@ -113,7 +114,7 @@ def test_reset_unfinished_deletes_partial_rows_of_unfinished_trials_only(tmp_pat
         db.mark_failed(sid, "mf/r_inc=1/0", "boom")
         # rows a non-transactional writer could have left behind for the failed trial
         tid = db.conn.execute("SELECT trial_id FROM trials WHERE trial_key = 'mf/r_inc=1/0'").fetchone()[0]
-        db.conn.execute("INSERT INTO iterations VALUES (?, 1, 0, 0, 0, 0, 0, 0, 'low', 0, 0)", (tid,))
+        db.conn.execute("INSERT INTO iterations VALUES (?, 1, 0, 0, 0, 0, 0, 0, 'low', 0, 0, 0)", (tid,))
         assert db.integrity() == ["1 iterations rows belong to unfinished trials"]
         assert db.reset_unfinished(sid) == 1
         assert db.trial_status(sid) == {"sf/r_inc=1/0": "done", "mf/r_inc=1/0": "pending"}

@@ -6,7 +6,7 @@ import msgpack
 import pytest
 from episodic_fakes import FAIL, Line
 
-from mfrl.learner.episodes import ReplayPlausibility
+from mfrl.learner.plausibility import EpisodeCheck
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.results import Step
 from mfrl.learner.settings import LearnerSettings
@@ -187,7 +187,7 @@ def test_search_replays_at_switches_or_ends_the_trajectory(mode: str) -> None:
         assert shared, "some trajectory switched up mid-way and was replayed in high"
     else:
         assert not shared  # no trajectory was carried into high
-    for fs in result.failures:  # a trajectory is one episode: its steps chain and share a fidelity
+    for fs in result.scenarios:  # a trajectory is one episode: its steps chain and share a fidelity
         assert len({st.fidelity for st in fs.steps}) == 1
         assert all(x.next_state == y.state for x, y in zip(fs.steps, fs.steps[1:]))
 
@@ -202,19 +202,24 @@ def test_plausibility_by_replay_counts_every_step() -> None:
     learner.episodes.start_state = (0,)
     scenario = [Step((x,), 1, (x + 1,), 1.0 if x + 1 == FAIL else 0.0, "low", x + 1 == FAIL, seed=x) for x in range(FAIL)]
     never = Never("high")
-    checker = ReplayPlausibility(never, "high", learner.episodes, 7, seed=1)
-    assert checker.check(scenario) == [FAIL - 1]
+    checker = EpisodeCheck(never, "high", learner.episode_begin, 7, seed=1, mode="open-loop")
+    assert checker.judge(scenario).open_steps == [FAIL - 1]
     assert checker.samples == 7 * FAIL == len(never.steps)
     assert [c for c in never.calls if c[0] == "begin"] == [("begin", (0,), learner.episodes.reset_seed)] * 7
     assert len({z for _, z in never.steps}) == 7 * FAIL  # fresh seeds, every try
-    assert checker.recheck(scenario, [FAIL - 1]) == [FAIL - 1]  # the verdict is final
+    assert checker.evidence([scenario]).open_steps == [FAIL - 1] and checker.samples == 7 * FAIL  # final
 
     high = Line("high")
-    checker = ReplayPlausibility(high, "high", learner.episodes, 7, seed=1)
-    assert checker.check(scenario) == []  # six steps right reach the failure in high too
+    checker = EpisodeCheck(high, "high", learner.episode_begin, 7, seed=1, mode="open-loop")
+    v = checker.judge(scenario)
+    assert v.confirmed and v.how == "open-loop"  # six steps right reach the failure in high too
     assert 1 <= checker.samples == len(high.steps) <= FAIL
-    assert checker.check([Step(st.state, st.action, st.next_state, st.reward, "high", st.failure) for st in scenario]) == []
-    assert checker.samples == len(high.steps)  # sampled in high itself: no replay needed
+    # the witness is high fidelity's episode: begun as the campaign's, its own seeds
+    assert (v.witness.begin_state, v.witness.begin_seed) == ((0,), learner.episodes.reset_seed)
+    assert [(st.action, st.seed) for st in v.witness.steps] == high.steps
+    mine = [Step(st.state, st.action, st.next_state, st.reward, "high", st.failure, st.seed) for st in scenario]
+    assert checker.judge(mine).how == "sampled"
+    assert checker.samples == len(high.steps)  # sampled in high itself: no episode needed
 
 
 def test_a_campaign_can_mix_generative_and_episodic_fidelities() -> None:
@@ -229,7 +234,7 @@ def test_a_campaign_can_mix_generative_and_episodic_fidelities() -> None:
     high = Counting(GridWorld(fidelity="high"))
     learner = MFRLFalsify([GridWorld(fidelity="low"), high], ["low", "high"], settings, seed=0)
     result = learner.search((0, 0, 3, 0), 1000)
-    assert result.samples["high"] > 0 and result.plausibility_samples > 0 and result.plausible_failures
+    assert result.samples["high"] > 0 and result.plausibility_samples > 0 and result.failures
     assert Counting.steps == result.samples["high"] + result.plausibility_samples
     again = MFRLFalsify([GridWorld(fidelity="low"), EpisodicView(GridWorld(fidelity="high"))], ["low", "high"],
                         settings, seed=0).search((0, 0, 3, 0), 1000)
@@ -317,7 +322,7 @@ def test_random_search_and_unidirectional_step_episodes() -> None:
     result = RandomSearch(high, "high", LearnerSettings(t_max=10), seed=2).search((0,), 30)
     assert result.samples == {"high": len(high.steps)} and result.plausibility_samples == 0
     assert sum(c[0] == "begin" for c in high.calls) == 30  # one episode per trajectory
-    assert result.failures and all(fs.plausible for fs in result.failures)
+    assert result.failures and all(fs.confirmed for fs in result.scenarios)
     low, high = Line("low"), Line("high")
     s = LearnerSettings(beta=1.0, m_known=3, t_max=10, epsilon=0.9, delta=0.9)
     result = UnidirectionalMF([low, high], ["low", "high"], s, seed=1).search((0,), 60)

@@ -15,6 +15,7 @@ from procs import REPO, endpoint, free_port, mfrl_sim_command
 from test_learner_remote import falsify_corridor, finish, learner
 
 from mfrl.learner.campaign.build import build_simulators, run_campaign
+from mfrl.learner.results import NOT_COMPARED
 from mfrl.learner.campaign.config import load_config, with_overrides
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.protocol import keys
@@ -42,8 +43,8 @@ def in_process(iterations: int) -> dict:
 
 
 def comparable(result: dict) -> dict:
-    """Everything but timings, the config (local vs remote references) and versions."""
-    return {k: v for k, v in result.items() if k not in ("wall_time_s", "first_failure_wall_s", "config", "versions")}
+    """Everything but timings, where the simulators ran, the config (local vs remote references) and versions."""
+    return {k: v for k, v in result.items() if k not in (*NOT_COMPARED, "config", "versions")}
 
 
 def wait_for_status(session, instance: str, iteration: int, sp, timeout: float = 120.0):
@@ -155,7 +156,7 @@ def test_episodic_service_written_from_the_protocol_document_conforms_and_is_fal
     with pytest.raises(UnsupportedOperation, match="episodic"):
         remote.sample((3,), 0, 0)
     result = falsify_corridor(tmp_path, low, high)
-    assert result["n_plausible_failures"] > 0 and result["samples"]["low"] > 0
+    assert result["n_failures"] > 0 and result["samples"]["low"] > 0
     assert result["samples"]["high"] + result["plausibility_samples"] > 0
 
 

@@ -8,9 +8,9 @@ import pytest
 from episodic_fakes import Tape
 from fakes import Scripted
 
-from mfrl.learner.episodes import Episodes, ReplayPlausibility
+from mfrl.learner.episodes import Episodes
 from mfrl.learner.mfrl import MFRLFalsify
-from mfrl.learner.plausibility import BudgetExhausted
+from mfrl.learner.plausibility import EpisodeCheck
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import SeedStream, derived_seed
 from mfrl.learner.settings import LearnerSettings
@@ -61,12 +61,17 @@ def test_a_switch_up_into_an_episodic_fidelity_replays_the_trajectory_there():
     assert lo.calls == [((0,), 0), ((1,), 0), ((2,), 0), ((0,), 0), ((1,), 0)]
     assert hi.calls == [("begin", (0,), R), ("step", 0, z[3]), ("step", 0, z[4]), ("step", 0, z[5]), ("end",),
                         ("begin", (0,), R), ("step", 0, z[6]), ("step", 0, z[7]), ("step", 0, z[8]), ("end",)]
-    (f,) = result.failures
+    (f,) = result.scenarios
     assert path(f.steps) == [(0, 1, "hi"), (1, 5, "hi"), (5, 6, "hi")]
     assert [st.seed for st in f.steps] == [z[3], z[4], z[5]]
     assert [st.reward for st in f.steps] == [0.0, 0.0, 10.0]
-    assert (f.plausible, f.first_found_at_iteration, f.times_found, f.implausible_steps) == (True, 2, 2, [])
+    assert (f.confirmed, f.first_found_at_iteration, f.times_found, f.unconfirmed_steps) == (True, 2, 2, [])
     assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (2, 3)
+    # the scenario is one episode of hi: its own witness, begun in s0 with R; found twice, one failure
+    (w,) = result.failures
+    assert (w.check, w.times_found, w.witness.kind, w.witness.begin_state, w.witness.begin_seed) == (
+        "sampled", 2, "episodic", (0,), R)
+    assert w.witness.steps == f.steps
     assert result.samples == {"lo": 5, "hi": 6} and result.plausibility_samples == 0
     assert [(r.samples, r.fidelity, r.converged, r.failed) for r in result.log] == [
         ({"lo": 3, "hi": 0}, "lo", False, False), ({"lo": 5, "hi": 3}, "hi", False, True),
@@ -85,8 +90,8 @@ def test_a_replay_that_ends_in_a_failure_ends_the_trajectory_there():
         learner, lo, hi = up_learner({(0, 0): [(1, 0.0)], (1, 0): [(5, 10.0, "fail")]}, convergence=convergence)
         result = learner.search((0,), 2)
         z = seeds(5)
-        (f,) = result.failures
-        assert path(f.steps) == [(0, 1, "hi"), (1, 5, "hi")] and f.plausible
+        (f,) = result.scenarios
+        assert path(f.steps) == [(0, 1, "hi"), (1, 5, "hi")] and f.confirmed
         assert hi.calls == [("begin", (0,), R), ("step", 0, z[3]), ("step", 0, z[4]), ("end",)]
         assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (2, 2)
         assert [r.converged for r in result.log] == converged
@@ -105,7 +110,7 @@ def test_with_episodic_switch_end_the_trajectory_ends_at_the_switch():
     result = learner.search((0,), 3)
     z = seeds(8)
     assert hi.calls == [("begin", (0,), R), ("step", 0, z[5]), ("step", 0, z[6]), ("step", 0, z[7]), ("end",)]
-    (f,) = result.failures
+    (f,) = result.scenarios
     assert path(f.steps) == [(0, 1, "hi"), (1, 5, "hi"), (5, 6, "hi")] and f.first_found_at_iteration == 3
     assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (3, 3)
     assert [(r.samples, r.fidelity, r.converged, r.failed) for r in result.log] == [
@@ -187,7 +192,7 @@ def test_three_fidelities_replay_only_into_the_episodic_one():
     assert learner.d == 1 and learner.samples == [5, 1, 0] and hi.calls == []
 
 
-# -- Episodes and ReplayPlausibility on their own ---------------------------------------------
+# -- Episodes and EpisodeCheck on their own ---------------------------------------------
 
 def step_of(fidelity, t, nxt, failure=False):
     return Step((t,), 0, (nxt,), 10.0 if failure else 0.0, fidelity, failure, seed=None)
@@ -251,6 +256,15 @@ def test_a_generative_start_ends_the_open_episodes():
 SCENARIO = [step_of("lo", 0, 1), step_of("lo", 1, 2), step_of("lo", 2, 3, failure=True)]
 
 
+def replay_check(hi, ep, max_tries, seed, **kw):
+    """The episodic check replaying the scenario's actions whatever hi does (mode open-loop)."""
+    return EpisodeCheck(hi, "hi", lambda: (ep.start_state, ep.reset_seed), max_tries, seed, mode="open-loop", **kw)
+
+
+def unconfirmed(checker, steps):
+    return checker.judge(steps).open_steps
+
+
 def test_replay_plausibility_tries_with_fresh_seeds_until_a_failure():
     """A lo scenario 0 -> 1 -> 2 -> 3 (failure). hi (episodic): 0 -> 1; (1, 0) -> 2, 2, 9 on its
     1st, 2nd, 3rd step (then again from the 1st); 2 -> 3 failure; 9 -> 10 end. max_tries 3.
@@ -264,10 +278,16 @@ def test_replay_plausibility_tries_with_fresh_seeds_until_a_failure():
                      (9, 0): [(10, 0.0, "end")]})
     ep = Episodes([Scripted("lo", {}, n_actions=1), hi], seed=0)
     ep.start_state = (0,)
-    checker = ReplayPlausibility(hi, "hi", ep, max_tries=3, seed=4)
-    assert checker.check(SCENARIO) == [] and checker.samples == 3
-    assert checker.check(SCENARIO) == [] and checker.samples == 6
-    assert checker.judge(SCENARIO) == ([], False) and checker.samples == 12
+    checker = replay_check(hi, ep, max_tries=3, seed=4)
+    assert unconfirmed(checker, SCENARIO) == [] and checker.samples == 3
+    assert unconfirmed(checker, SCENARIO) == [] and checker.samples == 6
+    v = checker.judge(SCENARIO)
+    assert (v.open_steps, v.cut, v.how) == ([], False, "open-loop") and checker.samples == 12
+    # the witness: try 2's episode, begun in (0,) with R, its own seeds
+    assert (v.witness.begin_state, v.witness.begin_seed) == ((0,), R)
+    assert [(st.state[0], st.next_state[0], st.seed) for st in v.witness.steps] == [
+        (0, 1, derived_seed(4, "plausibility", 3, 0, 0, 0, 1, 0)), (1, 2, derived_seed(4, "plausibility", 3, 0, 0, 0, 1, 1)),
+        (2, 3, derived_seed(4, "plausibility", 3, 0, 0, 0, 1, 2))]
     begins = [c for c in hi.calls if c[0] == "begin"]
     assert begins == [("begin", (0,), R)] * 4 and hi.calls.count(("end",)) == 4
     steps = [c[2] for c in hi.calls if c[0] == "step"]
@@ -275,7 +295,7 @@ def test_replay_plausibility_tries_with_fresh_seeds_until_a_failure():
     try1 = [derived_seed(4, "plausibility", 3, 0, 0, 0, 1, i) for i in range(3)]
     assert steps == try0 * 3 + try1  # seeds from (seed, actions, try, step): the same per try
     assert len(set(try0 + try1)) == 6
-    assert checker.recheck(SCENARIO, [2]) == [2]
+    assert checker.evidence([SCENARIO]).open_steps == [2]  # a verdict without a sample: only for episodes of hi
 
 
 def test_replay_plausibility_gives_up_after_max_tries_and_stops_at_a_terminal_step():
@@ -283,24 +303,25 @@ def test_replay_plausibility_gives_up_after_max_tries_and_stops_at_a_terminal_st
     (the third step is never taken: the episode ended at 9): implausible at the last step."""
     hi = Tape("hi", {(0, 0): [(1, 0.0)], (1, 0): [(9, 0.0, "end")]})
     ep = Episodes([Scripted("lo", {}, n_actions=1), hi], seed=0)
-    checker = ReplayPlausibility(hi, "hi", ep, max_tries=2, seed=4)
-    assert checker.check(SCENARIO) == [2] and checker.samples == 4
+    checker = replay_check(hi, ep, max_tries=2, seed=4)
+    assert unconfirmed(checker, SCENARIO) == [2] and checker.samples == 4
     assert [c[0] for c in hi.calls] == ["begin", "step", "step", "end"] * 2
     assert hi.calls[0] == ("begin", None, R)
     # a scenario partly sampled in hi is replayed all the same; one wholly in hi is not
-    mixed = [step_of("hi", 0, 1), *SCENARIO[1:]]
-    assert checker.check(mixed) == [2] and checker.samples == 8
-    assert checker.check([step_of("hi", 0, 1), step_of("hi", 1, 9)]) == [] and checker.samples == 8
+    mixed = [Step((0,), 0, (1,), 0.0, "hi", seed=1), *SCENARIO[1:]]
+    assert unconfirmed(checker, mixed) == [2] and checker.samples == 8
+    wholly = [Step((0,), 0, (1,), 0.0, "hi", seed=1), Step((1,), 0, (9,), 10.0, "hi", True, seed=2)]
+    assert unconfirmed(checker, wholly) == [] and checker.samples == 8
+    # one without seeds cannot be re-run: it is not its own witness
+    assert unconfirmed(checker, [step_of("hi", 0, 1), step_of("hi", 1, 9, failure=True)]) == [1]
 
 
 def test_replay_plausibility_stops_when_the_budget_says_no():
     """may_sample allows 4 samples: try 1 (0 -> 1 -> 9 end) takes 2, try 2 takes 2, try 3 is
-    refused before its first step: BudgetExhausted from check, (last step, True) from judge;
-    the episode is ended all the same."""
+    refused before its first step: the check is cut, undecided at the last step; the episode
+    is ended all the same."""
     hi = Tape("hi", {(0, 0): [(1, 0.0)], (1, 0): [(9, 0.0, "end")]})
     ep = Episodes([Scripted("lo", {}, n_actions=1), hi], seed=0)
-    checker = ReplayPlausibility(hi, "hi", ep, max_tries=5, seed=4, may_sample=lambda: checker.samples < 4)
-    with pytest.raises(BudgetExhausted):
-        checker.check(SCENARIO)
-    assert checker.samples == 4 and hi.calls[-1] == ("end",)
-    assert checker.judge(SCENARIO) == ([2], True) and checker.samples == 4
+    checker = replay_check(hi, ep, max_tries=5, seed=4, may_sample=lambda: checker.samples < 4)
+    v = checker.judge(SCENARIO)
+    assert (v.open_steps, v.cut) == ([2], True) and checker.samples == 4 and hi.calls[-1] == ("end",)

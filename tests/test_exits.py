@@ -52,11 +52,11 @@ def test_simulator_error_inside_a_plausibility_check_keeps_the_failure_found():
     assert result.stopped_early and result.error_code == "invalid_request"
     assert "InvalidRequest" in result.error and "rejected" in result.error
     assert high.calls == 1 and result.samples["high"] == 0  # the error came from the check
-    assert len(result.failures) == 1
-    found = result.failures[0]
-    assert found.unchecked is True and found.plausible is False
-    assert found.implausible_steps == list(range(len(found.steps)))  # every step undecided
-    assert result.to_dict()["failures"][0]["unchecked"] is True
+    assert len(result.scenarios) == 1 and result.failures == []
+    found = result.scenarios[0]
+    assert found.unchecked is True and found.confirmed is False
+    assert found.unconfirmed_steps == list(range(len(found.steps)))  # every step undecided
+    assert result.to_dict()["scenarios"][0]["unchecked"] is True
 
 
 def test_an_internal_error_in_planning_is_kept_in_the_result(monkeypatch):

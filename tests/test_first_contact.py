@@ -66,7 +66,7 @@ def test_the_example_plugin_checks_and_runs_from_its_folder(plugin_folder) -> No
     result = json.loads((plugin_folder / "results" / "crossing-mf.json").read_text())
     assert result["config"]["rho"] == "crossing:rho"
     assert result["samples"]["low"] > 0 and result["samples"]["high"] > 0
-    assert any(f["plausible"] for f in result["failures"])
+    assert result["failures"] and any(f["confirmed"] for f in result["scenarios"])
 
 
 def test_a_plugin_elsewhere_is_not_found_and_the_error_says_where_it_looked(plugin_folder, tmp_path) -> None:

@@ -212,7 +212,7 @@ def test_episodic_gymnasium_fidelities_run_every_iteration_from_initial_state(al
     assert all(sim.info().kind == "episodic" for sim in sims)
     result = run_campaign(cfg, sims)
     assert (result.iterations, result.error, result.initial_state) == (60, None, (0,))
-    assert result.failures and all(fs.steps[0].state == (0,) for fs in result.failures)
+    assert result.scenarios and all(fs.steps[0].state == (0,) for fs in result.scenarios)
     assert result.versions["gymnasium"] == gym.__version__
 
 

@@ -3,19 +3,22 @@
 Both fidelities are one-action chains (0) -> (1) -> ...; m = 1, m_known = 1,
 m_unknown = 2, at most one plausibility sample per transition. The high fidelity's pair
 (1, 0) answers from a script, one outcome per call (search and plausibility calls alike).
+A failure is confirmed only where hi itself gives each step with its flags (the last one
+a failure); the paper's profile spends no reproduction re-runs.
 """
 import dataclasses
 import platform
 from dataclasses import asdict
 from importlib import metadata
 
+import msgspec
 import pytest
 from fakes import Chain, Scripted
 
 from mfrl.learner.baselines import RandomSearch, UnidirectionalMF
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.results import IterationRecord
-from mfrl.learner.seeding import SeedStream
+from mfrl.learner.seeding import SeedStream, derived_seed
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import SimulatorUnavailable
 
@@ -30,73 +33,86 @@ def search(high_script, n):
     return learner.search((0,), n), hi
 
 
-def record(i, lo, hi, plaus, failures, distinct, plausible, fidelity, failed, paths=None, places=None):
-    """paths, places: the plausible failures' distinct state paths and failure states (default: as many
-    as plausible failures, each scenario here ending its own path in its own state)."""
+def record(i, lo, hi, plaus, failures, distinct, confirmed, fidelity, failed, places=None, rechecked=0):
+    """places: the confirmed failures' distinct failure states (default: as many as confirmed
+    failures, each here ending in its own state); every one is named by no mode."""
     return IterationRecord(iteration=i, samples={"lo": lo, "hi": hi}, plausibility_samples=plaus,
-                           failures=failures, distinct_failures=distinct, plausible_failures=plausible,
+                           failures=failures, distinct_failures=distinct, confirmed=confirmed,
                            fidelity=fidelity, converged=False, failed=failed,
-                           plausible_paths=plausible if paths is None else paths,
-                           plausible_failure_states=plausible if places is None else places)
+                           confirmed_failure_states=confirmed if places is None else places, rechecked=rechecked)
 
 
 def path(f):
     return [(st.state[0], st.next_state[0], st.fidelity) for st in f.steps]
 
 
-def test_first_plausible_failure_is_counted_after_an_implausible_one():
+def test_first_confirmed_failure_is_counted_after_an_unconfirmed_one():
     """hi's (1, 0) answers (3) terminal, then (4) failure.
 
     1: lo 0 -> 1 -> 2 failure (m_u 2). Plausibility: hi(0, 0) -> 1 as claimed (1 sample);
        hi(1, 0) -> 3, not 2 (1 sample, the most allowed): implausible at step 1; no
        first-failure figures.
     2: lo 0 is known -> up to hi; hi(1, 0) -> 4 failure: a new scenario; its step 0 is
-       plausible from the cached draw (no sample), step 1 was sampled in hi: plausible.
-       First plausible failure: iteration 2, hi samples 1 + plausibility samples 2 = 3.
-    End of search: hi never observed 1 -> 2: scenario 1 stays implausible.
+       confirmed by the cached draw (no sample), step 1 was sampled in hi: confirmed, failure 1,
+       its witness hi's draw of (0, 0) (seed of draw 0 of (0, 0)) and hi's own step (z3).
+       First confirmed failure: iteration 2, hi samples 1 + plausibility samples 2 = 3.
+    End of search: hi never observed 1 -> 2: scenario 1 stays unconfirmed.
     """
     result, hi = search([(3, 0.0, "end"), (4, 10.0, "fail")], 2)
     assert result.first_failure_iteration == 2
     assert result.first_failure_high_fidelity_samples == 3
     assert result.samples == {"lo": 3, "hi": 1} and result.plausibility_samples == 2
     assert len(hi.calls) == 3
-    first, second = result.failures
+    first, second = result.scenarios
     assert path(first) == [(0, 1, "lo"), (1, 2, "lo")]
-    assert (first.plausible, first.implausible_steps, first.first_found_at_iteration, first.times_found) == (
+    assert (first.confirmed, first.unconfirmed_steps, first.first_found_at_iteration, first.times_found) == (
         False, [1], 1, 1)
     assert path(second) == [(0, 1, "lo"), (1, 4, "hi")]
-    assert (second.plausible, second.implausible_steps, second.first_found_at_iteration, second.times_found) == (
+    assert (second.confirmed, second.unconfirmed_steps, second.first_found_at_iteration, second.times_found) == (
         True, [], 2, 1)
     assert result.log == [record(1, 2, 0, 2, 1, 1, 0, "lo", True), record(2, 3, 1, 2, 2, 2, 1, "hi", True)]
     d = result.to_dict(with_log=False)
-    assert (d["high_fidelity_samples_total"], d["n_failures"], d["n_plausible_failures"], d["iterations"]) == (3, 2, 1, 2)
+    assert (d["high_fidelity_samples_total"], d["n_scenarios"], d["n_failures"], d["iterations"]) == (3, 2, 1, 2)
     seeds = SeedStream(0, "search")
     z = [seeds.next() for _ in range(4)]  # lo, lo (iteration 1), lo, hi (iteration 2)
-    assert d["failures"][1] == {
-        "plausible": True, "first_found_at_iteration": 2, "times_found": 1, "implausible_steps": [],
+    assert d["scenarios"][1] == {
+        "confirmed": True, "failure": 1, "first_found_at_iteration": 2, "confirmed_at_iteration": 2, "times_found": 1,
+        "unconfirmed_steps": [],
         "unchecked": False, "fidelities": ["hi", "lo"],
         "steps": [{"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "lo", "seed": z[2]},
-                  {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi", "seed": z[3]}]}
+                  {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi", "seed": z[3],
+                   "failure": True, "info": {}}]}
+    assert d["failures"] == [{
+        "id": 1, "mode": None, "reproduction": {"tries": 0, "failures": 0, "rate": None, "wilson95": [0.0, 1.0]},
+        "first_found_at_iteration": 2, "high_fidelity_samples": 3, "check": "steps", "times_found": 1,
+        "failure_state": [4], "info": {},
+        "witness": {"fidelity": "hi", "kind": "generative", "begin": None, "initial_state": [0], "steps": [
+            {"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "hi",
+             "seed": derived_seed(0, "plausibility", 0, 0, 0)},
+            {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi", "seed": z[3],
+             "failure": True, "info": {}}]}}]
     assert "log" not in d and len(result.to_dict()["log"]) == 2
     assert result.to_dict()["log"][1] == asdict(result.log[1])
 
 
-def test_a_failure_found_again_with_its_implausible_step_sampled_in_high_fidelity_is_plausible_then():
+def test_a_failure_found_again_with_its_unconfirmed_step_sampled_in_high_fidelity_is_confirmed_then():
     """hi's (1, 0) answers (3) terminal, then (2) failure, then (3) again.
 
-    1: as above: lo's failure 0 -> 1 -> 2 is implausible (hi's one draw gave 3): step 1.
+    1: as above: lo's failure 0 -> 1 -> 2 is unconfirmed (hi's one draw gave 3): step 1.
     2: up to hi; hi(1, 0) -> 2 failure. Same (s, a, s') sequence as scenario 1: times_found
-       2, and its implausible step (1 -> 2) was sampled in hi this time (rule 1): the
-       scenario is plausible from iteration 2 on, and the first-failure figures are those
+       2, and its unconfirmed step (1 -> 2) was sampled in hi this time (rule 1): the
+       scenario is confirmed from iteration 2 on, and the first-failure figures are those
        of iteration 2: hi samples 1 + plausibility samples 2 = 3.
     3: hi(0, 0) unknown (m_u 2); at 1 low knows (1, 0): no move down; hi(1, 0) -> 3:
        no failure.
     """
     result, _ = search([(3, 0.0, "end"), (2, 10.0, "fail")], 3)
-    assert len(result.failures) == 1
-    (f,) = result.failures
+    assert len(result.scenarios) == 1
+    (f,) = result.scenarios
     assert path(f) == [(0, 1, "lo"), (1, 2, "lo")]
-    assert (f.plausible, f.implausible_steps, f.first_found_at_iteration, f.times_found) == (True, [], 1, 2)
+    assert (f.confirmed, f.unconfirmed_steps, f.first_found_at_iteration, f.times_found) == (True, [], 1, 2)
+    (w,) = result.failures  # confirmed at iteration 2, from the draw of (0, 0) and hi's own step
+    assert (w.first_found_at_iteration, w.check, [st.fidelity for st in w.witness.steps]) == (2, "steps", ["hi"] * 2)
     assert f.unchecked is False
     assert result.first_failure_iteration == 2
     assert result.first_failure_high_fidelity_samples == 3
@@ -105,18 +121,21 @@ def test_a_failure_found_again_with_its_implausible_step_sampled_in_high_fidelit
                           record(3, 3, 3, 2, 2, 1, 1, "hi", False)]
 
 
-def test_a_failure_found_again_in_the_highest_fidelity_is_plausible():
+def test_a_failure_found_again_in_the_highest_fidelity_is_confirmed():
     """hi's (1, 0) answers (3) terminal, (3) again, then (2) failure.
 
-    1: lo's failure 0 -> 1 -> 2 is implausible (hi's one draw gave 3).
+    1: lo's failure 0 -> 1 -> 2 is unconfirmed (hi's one draw gave 3).
     2: up to hi; hi(1, 0) -> 3, learned (known from now on).
     3: hi(0, 0) (learned), hi(1, 0) -> 2 failure: every step sampled in hi, the same
-       (s, a, s') sequence as scenario 1 - so the scenario is plausible in hi (rule 1).
+       (s, a, s') sequence as scenario 1 - so the scenario is confirmed in hi (rule 1),
+       its witness hi's own trajectory ("sampled").
     """
     result, _ = search([(3, 0.0, "end"), (3, 0.0, "end"), (2, 10.0, "fail")], 3)
-    (f,) = result.failures
+    (f,) = result.scenarios
     assert f.times_found == 2
-    assert f.plausible
+    assert f.confirmed
+    (w,) = result.failures
+    assert (w.check, w.first_found_at_iteration) == ("sampled", 3)
 
 
 @pytest.mark.parametrize("make", [
@@ -140,8 +159,10 @@ def test_the_search_stops_when_asked_and_reports_every_iteration():
     result = learner.search((0,), 10, on_iteration=seen.append, should_stop=lambda: len(seen) == 4)
     assert result.stopped_early and result.iterations == 4 and seen == result.log
     assert [r.failures for r in result.log] == [1, 2, 3, 4]
-    (f,) = result.failures
+    (f,) = result.scenarios
     assert f.times_found == 4 and f.first_found_at_iteration == 1
+    (w,) = result.failures
+    assert (w.times_found, w.first_found_at_iteration, w.check) == (4, 1, "sampled")
     # single fidelity: every step was sampled in D, no plausibility sample, found at once
     assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (1, 3)
     assert result.plausibility_samples == 0 and result.samples == {"only": 12}
@@ -206,19 +227,19 @@ def test_results_round_and_compare_without_timings():
     from mfrl.learner.results import FailureScenario, SearchResult, Step, scenario_key, versions
 
     step = Step((0,), 0, (1,), 0.0, "x")
-    assert step.failure is False
-    f = FailureScenario([step, Step((1,), 1, (2,), 5.0, "y", failure=True)], 3, plausible=True)
-    assert f.times_found == 1 and f.implausible_steps == [] and f.key == scenario_key(f.steps)
-    assert f.key == (((0,), 0, (1,)), ((1,), 1, (2,)))
+    assert step.failure is False and step.info is None
+    f = FailureScenario([step, Step((1,), 1, (2,), 5.0, "y", failure=True)], 3, confirmed=True)
+    assert f.times_found == 1 and f.unconfirmed_steps == [] and f.key == scenario_key(f.steps)
+    assert f.key == (((0,), 0, (1,)), ((1,), 1, (2,))) and f.failure_id is None
     r = SearchResult(algorithm="mf", iterations=1, seed=4, initial_state=(0,), fidelities=["x", "y"],
-                     samples={"x": 2, "y": 3}, plausibility_samples=4, failures=[f],
+                     samples={"x": 2, "y": 3}, plausibility_samples=4, scenarios=[f], failures=[],
                      first_failure_high_fidelity_samples=7, first_failure_iteration=1, log=[],
                      first_failure_wall_s=0.000123456, wall_time_s=1.23456789)
-    assert (r.config, r.versions, r.stopped_early, r.error) == ({}, {}, False, None)
-    assert SearchResult("sf", 0, 0, (0,), ["y"], {"y": 0}, 0, [], None, None, []).wall_time_s == 0.0
+    assert (r.config, r.versions, r.stopped_early, r.error, r.check, r.simulators) == ({}, {}, False, None, {}, [])
+    assert SearchResult("sf", 0, 0, (0,), ["y"], {"y": 0}, 0, [], [], None, None, []).wall_time_s == 0.0
     d = r.to_dict()
     assert (d["wall_time_s"], d["first_failure_wall_s"], d["high_fidelity_samples_total"]) == (1.2346, 0.0001, 7)
-    assert d["log"] == [] and d["initial_state"] == [0] and d["n_plausible_failures"] == 1
+    assert d["log"] == [] and d["initial_state"] == [0] and (d["n_confirmed_scenarios"], d["n_failures"]) == (1, 0)
     c = r.comparable()
     assert set(d) - set(c) == {"wall_time_s", "first_failure_wall_s"} and c["samples"] == {"x": 2, "y": 3}
     v = versions()
@@ -246,14 +267,14 @@ def test_diversity_keys_and_defaults():
     steps = [Step((0,), 1, (1,), 0.0, "x"), Step((1,), 0, (2,), 5.0, "x", failure=True)]
     assert path_key(steps) == ((0,), (1,), (2,)) and failure_state(steps) == (2,)
     other = [Step((0,), 0, (1,), 0.0, "x"), Step((1,), 1, (2,), 5.0, "x", failure=True)]  # same path, other actions
-    fs = [FailureScenario(steps, 1, plausible=True), FailureScenario(other, 2, plausible=True)]
+    fs = [FailureScenario(steps, 1, confirmed=True), FailureScenario(other, 2, confirmed=True)]
     assert fs[0].unchecked is False
     expected = {"sequences": 2, "paths": 1, "failure_states": 1}
     assert diversity(fs) == expected
     assert diversity(f for f in fs) == expected  # a generator is read once, for all three counts
     rec = IterationRecord(iteration=1, samples={}, plausibility_samples=0, failures=0, distinct_failures=0,
-                          plausible_failures=0, fidelity="x", converged=False, failed=False)
-    assert (rec.plausible_paths, rec.plausible_failure_states) == (0, 0)
+                          confirmed=0, fidelity="x", converged=False, failed=False)
+    assert (rec.confirmed_failure_states, rec.confirmed_modes, rec.rechecked) == (0, 0, 0)
 
 
 def test_budget_and_known_thresholds_are_checked():
@@ -303,33 +324,75 @@ def test_the_unconverged_warning_comes_with_the_first_such_plan():
     assert learner.vi_unconverged == 1 and [w.category for w in caught] == [RuntimeWarning]
 
 
-def test_a_failure_made_plausible_by_the_end_of_search_recheck_sets_the_first_failure_figures():
+def test_a_transition_high_fidelity_gives_without_the_failure_does_not_confirm_it():
     """hi's (1, 0) answers (3) terminal, then (2) terminal - no failure - then (4) failure.
 
-    1: lo's failure 0 -> 1 -> 2 is implausible: hi's one draw of (1, 0) gave 3 (2 draws).
-    2: lo 0 -> 1 (known) -> up to hi; hi(1, 0) -> 2, terminal, no failure: hi learns 1 -> 2.
-    End (n = 2): the recheck finds 1 -> 2 observed in hi: scenario 1 is plausible, and the
-    first-failure figures are taken now: 1 hi sample + 2 plausibility samples, iteration 2.
-    With n = 4: 3: hi 0 -> 1, 1 -> 4 failure (every step in hi: plausible): first failure at
-    iteration 3 after 3 + 2 = 5 high-fidelity samples; 4: hi 0 -> 1 -> 3 (end). The recheck
-    again makes scenario 1 plausible, but the first-failure figures stay iteration 3's.
+    1: lo's failure 0 -> 1 -> 2 is unconfirmed: hi's one draw of (1, 0) gave 3 (2 draws).
+    2: lo 0 -> 1 (known) -> up to hi; hi(1, 0) -> 2, terminal, no failure: hi learns 1 -> 2,
+       but not as a failure - the paper's literal check would now call scenario 1 plausible;
+       this one does not: hi never reported that failure. Nothing is confirmed; no figures.
+    With n = 4: 3: hi 0 -> 1, 1 -> 4 failure (every step in hi: confirmed): first failure at
+    iteration 3 after 3 + 2 = 5 high-fidelity samples; 4: hi 0 -> 1 -> 3 (end).
     """
     script = [(3, 0.0, "end"), (2, 0.0, "end"), (4, 10.0, "fail")]
     result, _ = search(script, 2)
-    (f,) = result.failures
+    (f,) = result.scenarios
     assert path(f) == [(0, 1, "lo"), (1, 2, "lo")]
-    assert (f.plausible, f.implausible_steps, f.times_found) == (True, [], 1)
-    assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (2, 3)
-    assert result.first_failure_wall_s is not None and 0.0 < result.first_failure_wall_s <= result.wall_time_s
-    assert [r.plausible_failures for r in result.log] == [0, 0]  # the log is the search's, before the recheck
+    assert (f.confirmed, f.unconfirmed_steps, f.times_found) == (False, [1], 1)
+    assert result.failures == [] and result.first_failure_iteration is None
+    assert [r.confirmed for r in result.log] == [0, 0]
 
     result, _ = search(script, 4)
-    first, second = result.failures
-    assert (first.plausible, second.plausible) == (True, True)
+    first, second = result.scenarios
+    assert (first.confirmed, second.confirmed) == (False, True)
     assert path(second) == [(0, 1, "hi"), (1, 4, "hi")] and second.first_found_at_iteration == 3
     assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (3, 5)
     assert result.samples == {"lo": 3, "hi": 5} and result.plausibility_samples == 2
-    assert [r.plausible_failures for r in result.log] == [0, 0, 1, 1]
+    assert [r.confirmed for r in result.log] == [0, 0, 1, 1]
+
+
+TWO = {(0, 0): [(1, 0.0)], (0, 1): [(5, 0.0)], (5, 0): [(1, 0.0)], (1, 0): [(2, 10.0, "fail")]}
+
+
+def test_an_unconfirmed_scenario_is_confirmed_when_high_fidelity_learns_its_step_and_the_log_says_so():
+    """Two actions. lo: (0, a) -> 1 for both a, (1, 0) -> 2 failure. hi: (0, 0) -> 1, (0, 1) -> 5,
+    (5, 0) -> 1, (1, 0) -> 3 on its first call, 2 failure after. m = 1, m_known 3, one draw
+    per transition; the learner's choice is scripted: iteration 1 takes actions 0, 0, iteration
+    2 takes 1, 0, 0 (in hi, where it moved up).
+
+    1: lo 0 -0-> 1 -0-> 2 failure. Check: hi(0, 0) -> 1 (draw), hi(1, 0) -> 3: unconfirmed at
+       step 1, watched (it needs hi's (1, 0) -> 2 as a failure).
+    2: in hi: 0 -1-> 5 -0-> 1 -0-> 2 failure, every step hi's own: failure 1 (path 0, 5, 1, 2).
+       hi's knowledge learned (1, 0) -> 2 failure (seed z): at the end of the iteration the
+       watched scenario is re-judged without a sample: step 0 from the draw, step 1 from hi's
+       knowledge - confirmed, a failure of its own (path 0, 1, 2), witness seeds (draw, z);
+       the log of iteration 2 counts both failures and says 1 was rechecked.
+    """
+    class Choose:
+        def __init__(self, actions):
+            self.actions = list(actions)
+
+        def __call__(self, q_row):
+            return self.actions.pop(0)
+
+    lo = Scripted("lo", {(0, 0): [(1, 0.0)], (0, 1): [(1, 0.0)], (1, 0): [(2, 10.0, "fail")]}, n_actions=2)
+    hi = Scripted("hi", {**TWO, (1, 0): [(3, 0.0, "end"), (2, 10.0, "fail")]}, n_actions=2)
+    learner = MFRLFalsify([lo, hi], None, msgspec.structs.replace(SETTINGS, m_known=10), seed=0)
+    learner.choose = Choose([0, 0, 1, 0, 0])
+    result = learner.search((0,), 2, should_stop=lambda: learner.progress.iteration == 1)
+    assert [sc.confirmed for sc in result.scenarios] == [False] and result.failures == []
+    learner._switch(1)  # move up by hand (as m_known pairs in a row would): the second trajectory runs in hi
+    learner.change_d = False
+    result = learner.search((0,), 2, resume=True)
+    first, second = result.scenarios
+    assert path(first) == [(0, 1, "lo"), (1, 2, "lo")] and path(second) == [(0, 5, "hi"), (5, 1, "hi"), (1, 2, "hi")]
+    assert (first.confirmed, first.failure_id, second.confirmed, second.failure_id) == (True, 2, True, 1)
+    one, two = result.failures
+    assert (one.check, two.check, one.first_found_at_iteration, two.first_found_at_iteration) == (
+        "sampled", "steps", 2, 2)
+    assert [s.seed for s in two.witness.steps] == [derived_seed(0, "plausibility", 0, 0, 0), second.steps[2].seed]
+    assert [(r.confirmed, r.rechecked) for r in result.log] == [(0, 0), (2, 1)]
+    assert result.first_failure_iteration == 2
 
 
 def test_a_budget_spent_at_the_end_of_an_iteration_starts_no_other():
@@ -360,8 +423,9 @@ def test_a_stopped_search_resumes_where_it_stopped_and_only_as_the_same_search()
         learner.search((1,), 4, resume=True)
     rest = learner.search((0,), 4, resume=True)
     assert (rest.iterations, rest.stopped_on, [r.iteration for r in rest.log]) == (4, "iterations", [1, 2, 3, 4])
-    (f,) = rest.failures
+    (f,) = rest.scenarios
     assert (f.times_found, f.first_found_at_iteration) == (4, 1) and rest.samples == {"only": 12}
+    assert [(w.id, w.times_found) for w in rest.failures] == [(1, 4)]
     assert (rest.first_failure_iteration, rest.first_failure_high_fidelity_samples) == (1, 3)
     assert rest.wall_time_s >= first.wall_time_s  # the first session's time counts
     again = learner.search((0,), 2)

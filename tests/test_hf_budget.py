@@ -72,9 +72,9 @@ def test_a_plausibility_check_the_budget_cuts_leaves_the_scenario_unchecked():
     l, high = learner("mf", 3)
     r = l.search(S0, 1000)
     assert r.stopped_on == "hf_budget" and high.calls == 3
-    cut = [f for f in r.failures if f.unchecked]
-    assert len(cut) == 1 and not cut[0].plausible and cut[0].implausible_steps
-    assert r.to_dict()["failures"][r.failures.index(cut[0])]["unchecked"] is True
+    cut = [f for f in r.scenarios if f.unchecked]
+    assert len(cut) == 1 and not cut[0].confirmed and cut[0].unconfirmed_steps
+    assert r.to_dict()["scenarios"][r.scenarios.index(cut[0])]["unchecked"] is True
 
 
 FIDELITIES = [{"name": "low", "simulator": "gridworld", "options": {"fidelity": "low"}},

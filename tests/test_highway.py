@@ -10,6 +10,7 @@ import math
 import sys
 import time
 
+import msgspec
 import pytest
 from procs import REPO, spawn
 
@@ -258,6 +259,12 @@ def test_the_noise_options_reach_the_high_fidelity_from_the_command_line():
 
 # -- replay and scenario files ---------------------------------------------------------------
 
+def replayed(scenario):
+    """The scenario re-run with its seeds, and the simulator it ran on."""
+    sim = rp.open_simulator(scenario)
+    return rp.replay(scenario, sim), sim
+
+
 @needs_highway
 def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
@@ -266,20 +273,20 @@ def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     assert HighwayScenario("low").initial_state == (2, 1, 5, 2, 2)  # the default start
     s0 = [2, 0, 7, 1, 2]  # the adversary merging beside the ego (as in the scripted test above)
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
-                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([I, R])])
+                           steps=[sc.ScenarioStep(action=a, seed=7 + k) for k, a in enumerate([I, R])])
     path = tmp_path / "failure.json"
     sc.write(scenario, path)
     back = sc.read(path)
     assert back == scenario
-    outcome, sim = rp.replay(back)
+    outcome, sim = replayed(back)
     assert outcome.reproduced and outcome.failed_at == 1
     png = tmp_path / "failure.png"
     drawn = rp.render(back, sim, str(png))
     assert drawn["frames"] == 3 and png.stat().st_size > 10_000
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
     # one action changed: the re-run no longer fails where it did
-    changed = sc.Scenario(**{**scenario.__dict__, "steps": [scenario.steps[0], sc.ScenarioStep(I, 8)]})
-    assert not rp.replay(changed)[0].reproduced
+    changed = msgspec.structs.replace(scenario, steps=[scenario.steps[0], sc.ScenarioStep(action=I, seed=8)])
+    assert not replayed(changed)[0].reproduced
 
 
 @needs_highway
@@ -287,13 +294,14 @@ def test_the_shipped_highway_failure_reproduces_in_high_fidelity(monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     shipped = sc.read(REPO / "examples" / "highway" / "failure-merge.json")
     assert shipped.fidelity == "high"
-    outcome, _ = rp.replay(shipped)
+    outcome, _ = replayed(shipped)
     assert outcome.reproduced and outcome.failed_at == len(shipped.steps) - 1
     assert outcome.transitions[-1].info["ego_at_fault"] is True
 
 
 def test_scenario_files_are_versioned(tmp_path):
-    good = sc.Scenario("gridworld", {"fidelity": "high"}, "high", [0, 0, 3, 0], [sc.ScenarioStep(1, 2)]).to_dict()
+    good = sc.Scenario(simulator="gridworld", options={"fidelity": "high"}, fidelity="high", initial_state=[0, 0, 3, 0],
+                       steps=[sc.ScenarioStep(action=1, seed=2)]).to_dict()
     assert sc.from_dict(good).steps[0].seed == 2
     with pytest.raises(Exception, match="version 99"):
         sc.from_dict({**good, "version": 99})
@@ -309,7 +317,7 @@ def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_pat
                "--iterations", "30", "--json", str(result), "--quiet"]
     assert spawn(run_cmd).proc.wait(120) == 0
     data = json.loads(result.read_text())
-    assert data["n_plausible_failures"] > 0 and all(s["seed"] is not None for s in data["failures"][0]["steps"])
+    assert data["n_failures"] > 0 and all(s["seed"] is not None for s in data["failures"][0]["witness"]["steps"])
     scenario_file, png = tmp_path / "scenario.json", tmp_path / "grid.png"
     sp = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "1", "--export",
                 str(scenario_file), "--out", str(png)])
@@ -317,11 +325,11 @@ def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_pat
     time.sleep(0.2)
     assert "reproduced" in sp.text and png.stat().st_size > 5_000
     exported = sc.read(scenario_file)
-    assert exported.fidelity == "high" and len(exported.steps) == len(data["failures"][0]["steps"])
+    assert exported.fidelity == "high" and len(exported.steps) == len(data["failures"][0]["witness"]["steps"])
     # the scenario file alone re-runs it too
     sp2 = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(scenario_file), "--no-render"])
     assert sp2.proc.wait(120) == 0, sp2.text
-    bad = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "999"])
+    bad = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", "9999"])
     assert bad.proc.wait(60) == 2
     # --fidelity: the same failure re-run in the low fidelity (it may or may not fail there)
     low_file = tmp_path / "low.json"
@@ -339,7 +347,7 @@ def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_pat
                    "--no-render"])
     assert other.proc.wait(60) == 2 and "high-fidelity scenario" in other.text, other.text
     # the adversary standing still all the way (the SUT walks round it to its goal): not reproduced, exit 1
-    for st in data["failures"][0]["steps"]:
+    for st in data["failures"][0]["witness"]["steps"]:
         st["action"] = 4
     tampered = tmp_path / "tampered.json"
     tampered.write_text(json.dumps(data))

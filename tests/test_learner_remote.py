@@ -44,7 +44,7 @@ def in_process(iterations: int, seed: int = 0):
 
 def same_search(remote: dict, local) -> None:
     loc = local.to_dict()
-    for key in ("samples", "plausibility_samples", "failures", "first_failure_high_fidelity_samples",
+    for key in ("samples", "plausibility_samples", "scenarios", "failures", "first_failure_high_fidelity_samples",
                 "first_failure_iteration", "initial_state", "log", "iterations", "seed"):
         assert remote[key] == loc[key], key
 
@@ -63,7 +63,11 @@ def test_remote_run_gives_the_in_process_result(start_service, tmp_path):
     remote = json.loads(out.read_text())
     same_search(remote, in_process(250))
     assert remote["config"]["fidelities"][0]["remote"]["name"] == "gridworld"
-    assert remote["n_plausible_failures"] > 0
+    assert remote["n_failures"] > 0
+    # provenance: every fidelity's info as served, and the instances that answered
+    assert [(s["name"], s["simulator"], s["fidelity"], s["kind"], s["instances"]) for s in remote["simulators"]] == [
+        ("low", "gridworld", "low", "generative", ["t-low"]), ("high", "gridworld", "high", "generative", ["t-high"])]
+    assert remote["simulators"][0]["description"].startswith("4x4 adversary/SUT grid world")
 
 
 def test_daemon_announces_publishes_answers_status_and_stops_cleanly(start_service, zenoh_session, tmp_path):
@@ -208,7 +212,7 @@ def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign
     low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
     high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
     result = falsify_corridor(tmp_path, low, high)
-    assert result["n_plausible_failures"] > 0
+    assert result["n_failures"] > 0
     assert result["samples"]["low"] > 0 and result["first_failure_high_fidelity_samples"] is not None
 
 
@@ -216,7 +220,7 @@ def test_demo_runs_the_embedded_default_and_leaves_no_process(tmp_path):
     out = tmp_path / "demo.json"
     sp = spawn([sys.executable, "-m", "mfrl.learner", "demo", "--iterations", "150", "--json", str(out), "--quiet"])
     assert finish(sp, 120) == 0, sp.text
-    assert "services stopped" in sp.text and "failure scenarios:" in sp.text
+    assert "services stopped" in sp.text and "failure scenarios found:" in sp.text
     result = json.loads(out.read_text())
     same_search(result, in_process(150))
     from procs import marked_pids
@@ -274,11 +278,10 @@ def test_frozenlake_served_as_two_fidelities_is_falsified(start_service, tmp_pat
                  connect=[low.endpoint, high.endpoint])
     assert finish(sp) == 0, sp.text
     remote = json.loads(out.read_text())
-    assert remote["n_plausible_failures"] > 0
-    # every plausible failure ends in a hole of the 4x4 map: cells 5, 7, 11, 12
+    assert remote["n_failures"] > 0
+    # every confirmed failure ends in a hole of the 4x4 map: cells 5, 7, 11, 12
     for f in remote["failures"]:
-        if f["plausible"]:
-            assert f["steps"][-1]["next_state"][0] in (5, 7, 11, 12)
+        assert f["witness"]["steps"][-1]["next_state"][0] in (5, 7, 11, 12)
     cfg = load_config(REPO / "examples/frozenlake/frozenlake-mf.toml")
     local = run_campaign(cfg, build_simulators(cfg))
     same_search(remote, local)

@@ -135,7 +135,7 @@ def test_error_replies_keep_4000_characters():
 def test_learner_status_round_trips_at_zero_and_with_an_error():
     for error in (None, "boom"):
         st = m.LearnerStatus(instance="i", state="running", algorithm="mf", iteration=0, iterations=0, seed=0,
-                             samples={"low": 0}, plausibility_samples=0, failures=0, plausible_failures=0,
+                             samples={"low": 0}, plausibility_samples=0, failures=0, confirmed_failures=0,
                              fidelity="low", elapsed_s=0.0, error=error)
         assert m.decode_learner_status(m.encode_learner_status(st)) == st
     with pytest.raises(ProtocolError, match="state"):

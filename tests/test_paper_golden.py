@@ -27,9 +27,24 @@ def contains(new, old, where="$"):
         assert new == old, f"{where}: {new!r} != {old!r}"
 
 
+def in_todays_terms(new: dict) -> dict:
+    """Today's result under the names the golden runs were recorded with (issue 16 renamed them:
+    the search's failure scenarios are ``scenarios``, their verdict ``confirmed``; the log counts
+    confirmed failures by high-fidelity path, so its old count of plausible scenarios is
+    derived from each scenario's confirmation iteration)."""
+    at = sorted(sc["confirmed_at_iteration"] for sc in new["scenarios"] if sc["confirmed"])
+    return {
+        **new,
+        "n_failures": new["n_scenarios"], "n_plausible_failures": new["n_confirmed_scenarios"],
+        "failures": [{**sc, "plausible": sc["confirmed"], "implausible_steps": sc["unconfirmed_steps"]}
+                     for sc in new["scenarios"]],
+        "log": [{**r, "plausible_failures": sum(a <= r["iteration"] for a in at)} for r in new["log"]],
+    }
+
+
 @pytest.mark.parametrize("spec", RUNS, ids=[key(*r) for r in RUNS])
 def test_paper_profile_reproduces_the_recorded_runs(spec):
     from mfrl.services.gridworld import GridWorld
 
     grid = functools.partial(GridWorld, dead_end_terminal=False)
-    contains(run(*spec, grid=grid), GOLDEN[key(*spec)])
+    contains(in_todays_terms(run(*spec, grid=grid)), GOLDEN[key(*spec)])

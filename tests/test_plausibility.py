@@ -1,9 +1,14 @@
-"""isPlausible: a failure relying on a transition the high fidelity cannot make is rejected."""
+"""isPlausible: a failure relying on a transition the high fidelity cannot make is rejected.
+
+The draw mechanics (seeds, caching, rounds, budgets) are the same under both rules; tests of
+them that judge partial scenarios (not ending in a failure) use the paper's literal rule
+``transitions``. The confirmation rule ``failure`` (the default) has its own tests in
+tests/test_confirmation.py."""
 import numpy as np
 
 from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.mfrl import MFRLFalsify
-from mfrl.learner.plausibility import PlausibilityChecker, zigzag
+from mfrl.learner.plausibility import TransitionCheck, zigzag
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
 from mfrl.learner.settings import LearnerSettings
@@ -40,23 +45,28 @@ class Teleport:
         return Transition((nxt,), 10.0 if failure else 0.0, terminal=failure, failure=failure)
 
 
-def checker(high, max_samples=20):
+def checker(high, max_samples=20, rule="transitions"):
     states = StateIndex()
     for t in range(10):
         states.add((t,))
-    knowledge = Knowledge(2, m=12)
-    return PlausibilityChecker(high, "high", knowledge, states, max_samples, seed=7), knowledge
+    knowledge = Knowledge(2, m=12, record_witnesses=True)
+    return TransitionCheck(high, "high", knowledge, states, max_samples, seed=7, rule=rule), knowledge
+
+
+def unconfirmed(check, steps):
+    """The steps the check could not reproduce in D (empty: confirmed)."""
+    return check.judge(steps).open_steps
 
 
 def test_transition_impossible_in_high_fidelity_is_rejected():
     high = Teleport("high")
     check, _ = checker(high)
     teleport = [Step((0,), 1, (9,), 10.0, "low", failure=True)]
-    assert check.check(teleport) == [0]
+    assert unconfirmed(check, teleport) == [0]
     assert check.samples == 20  # it tried every allowed sample before rejecting
     genuine = [Step((0,), 0, (1,), 0.0, "low"), Step((1,), 0, (2,), 0.0, "low"),
                Step((2,), 0, (3,), 10.0, "low", failure=True)]
-    assert check.check(genuine) == []
+    assert unconfirmed(check, genuine) == []
     assert check.samples == 23  # one sample per deterministic transition
 
 
@@ -64,19 +74,32 @@ def test_zigzag_maps_ints_one_to_one_onto_non_negative_ints():
     assert [zigzag(x) for x in (0, -1, 1, -2, 2, -3, 3)] == [0, 1, 2, 3, 4, 5, 6]
 
 
-def test_step_plausible_is_a_bool():
+def test_a_verdict_is_confirmed_exactly_when_it_has_a_witness():
     check, _ = checker(Teleport("high"), max_samples=2)
-    assert check.step_plausible(Step((0,), 1, (9,), 10.0, "low", failure=True)) is False
-    assert check.step_plausible(Step((0,), 0, (1,), 0.0, "low")) is True
+    bad = check.judge([Step((0,), 1, (9,), 10.0, "low", failure=True)])
+    assert (bad.confirmed, bad.witness, bad.open_steps) == (False, None, [0])
+    good = check.judge([Step((0,), 0, (1,), 0.0, "low")])
+    assert good.confirmed is True and good.open_steps == [] and good.how == "steps"
 
 
 def test_steps_sampled_or_observed_in_high_fidelity_cost_no_samples():
     high = Teleport("high")
     check, knowledge = checker(high)
-    assert check.check([Step((0,), 1, (1,), 0.0, "high")]) == []
-    knowledge.update(4, 0, 5, 0.0, False)  # high fidelity has seen (4) -0-> (5)
-    assert check.check([Step((4,), 0, (5,), 0.0, "low")]) == []
+    assert unconfirmed(check, [Step((0,), 1, (1,), 0.0, "high", seed=5)]) == []
+    knowledge.update(4, 0, 5, 0.0, False, seed=11)  # high fidelity has seen (4) -0-> (5), with seed 11
+    v = check.judge([Step((4,), 0, (5,), 0.0, "low")])
+    assert v.open_steps == [] and v.witness.steps[0].seed == 11  # the witness cites the sample's seed
     assert check.samples == 0 and high.calls == 0
+
+
+def test_a_step_of_high_fidelity_without_a_seed_is_no_evidence():
+    """A witness must re-run: a high-fidelity step recorded without its seed (or D's knowledge
+    updated without one) does not count, the check draws instead."""
+    high = Teleport("high")
+    check, knowledge = checker(high)
+    knowledge.update(4, 0, 5, 0.0, False)
+    assert unconfirmed(check, [Step((0,), 1, (1,), 0.0, "high"), Step((4,), 0, (5,), 0.0, "low")]) == []
+    assert check.samples == 2
 
 
 class Rare(Teleport):
@@ -100,19 +123,19 @@ def test_rare_stochastic_transition_is_found_and_verdicts_are_cached():
     high = Rare()
     check, _ = checker(high)
     step = Step((1,), 0, (2,), 0.0, "low")
-    assert check.check([step]) == []
+    assert unconfirmed(check, [step]) == []
     assert check.samples == 4  # draws 1, 1, 1, then 2
-    assert check.check([step]) == [] and check.samples == 4  # cached draws: no new samples
+    assert unconfirmed(check, [step]) == [] and check.samples == 4  # cached draws: no new samples
     # the same pair with another next state reuses the draws: (1) was drawn, (3) never is
-    assert check.check([Step((1,), 0, (1,), 0.0, "low")]) == [] and check.samples == 4
-    assert check.check([Step((1,), 0, (3,), 0.0, "low")]) == [0] and check.samples == 20
+    assert unconfirmed(check, [Step((1,), 0, (1,), 0.0, "low")]) == [] and check.samples == 4
+    assert unconfirmed(check, [Step((1,), 0, (3,), 0.0, "low")]) == [0] and check.samples == 20
     # seeds depend on (run seed, state, action, draw number) only: the k-th draw of (1, 0)
     # has the seed derived from (7, plausibility, zigzag(1) = 2, 0, k), whatever was asked before
     assert high.seeds[:4] == [derived_seed(7, "plausibility", 2, 0, k) for k in range(4)]
     assert len(set(high.seeds)) == 20
     other = Rare()
     check2, _ = checker(other)
-    assert check2.check([Step((0,), 0, (1,), 0.0, "low"), step]) == [] and check2.samples == 5
+    assert unconfirmed(check2, [Step((0,), 0, (1,), 0.0, "low"), step]) == [] and check2.samples == 5
     assert other.seeds == [derived_seed(7, "plausibility", 0, 0, 0)] + high.seeds[:4]
 
 
@@ -129,8 +152,8 @@ def test_mf_search_keeps_genuine_failures_and_rejects_low_fidelity_artefacts():
     low, high = Teleport("low"), Teleport("high")
     learner = MFRLFalsify([low, high], ["low", "high"], LearnerSettings(epsilon=1.0, delta=0.5), seed=1)
     result = learner.search((0,), 40)
-    verdicts = {tuple((s.state[0], s.action, s.next_state[0]) for s in f.steps): f.plausible
-                for f in result.failures}
+    verdicts = {tuple((s.state[0], s.action, s.next_state[0]) for s in f.steps): f.confirmed
+                for f in result.scenarios}
     assert verdicts[((0, 1, 9),)] is False
     genuine = [k for k, ok in verdicts.items() if k[-1][2] == 3]
     assert genuine and all(verdicts[k] for k in genuine)
@@ -139,8 +162,13 @@ def test_mf_search_keeps_genuine_failures_and_rejects_low_fidelity_artefacts():
     # high-fidelity sample per step, all plausible: found at iteration 1 after 3 samples
     assert result.first_failure_iteration == 1
     assert result.first_failure_high_fidelity_samples == 3
-    first = min(result.failures, key=lambda f: f.first_found_at_iteration)
+    first = min(result.scenarios, key=lambda f: f.first_found_at_iteration)
     assert [(s.state[0], s.action, s.next_state[0]) for s in first.steps] == [(0, 0, 1), (1, 0, 2), (2, 0, 3)]
+    # its witness: high fidelity's own transitions, each with the seed of the draw that gave it
+    (w,) = [f.witness for f in result.failures if f.id == first.failure_id]
+    assert [(s.state[0], s.action, s.next_state[0], s.fidelity) for s in w.steps] == [
+        (0, 0, 1, "high"), (1, 0, 2, "high"), (2, 0, 3, "high")]
+    assert [s.seed for s in w.steps] == [derived_seed(1, "plausibility", zigzag(t), 0, 0) for t in (0, 1, 2)]
     assert result.plausibility_samples == learner.plausibility.samples > 0
 
 
@@ -179,9 +207,18 @@ TABLE = {(0, 0): [1], (1, 0): [5, 2], (2, 0): [7]}
 def judging(budget_left, may_sample=lambda: True):
     high = Batched(TABLE)
     states = StateIndex()
-    check = PlausibilityChecker(high, "high", Knowledge(1, m=1), states, 3, seed=7,
-                                may_sample=may_sample, budget_left=budget_left)
+    check = TransitionCheck(high, "high", Knowledge(1, m=1, record_witnesses=True), states, 3, seed=7,
+                            may_sample=may_sample, budget_left=budget_left, rule="transitions")
     return check, high
+
+
+def drawn(check):
+    """The next states drawn so far, per pair."""
+    return {pair: [d[0] for d in draws] for pair, draws in check._draws.items()}
+
+
+def verdict(v):
+    return v.open_steps, v.cut
 
 
 def test_judge_draws_in_rounds_when_the_budget_covers_every_draw():
@@ -191,10 +228,25 @@ def test_judge_draws_in_rounds_when_the_budget_covers_every_draw():
     call). (2,0) has had its 3 draws: step 2 is implausible; 6 samples. Steps 0 and 3 share
     a pair: it is drawn once per round, not twice."""
     check, high = judging(lambda: 9)
-    assert check.judge(JUDGED) == ([2], False)
+    assert verdict(check.judge(JUDGED)) == ([2], False)
     assert high.calls == [[(0,), (1,), (2,)], [(1,), (2,)], (2,)]
     assert check.samples == 6
-    assert check._draws == {((0,), 0): [(1,)], ((1,), 0): [(5,), (2,)], ((2,), 0): [(7,), (7,), (7,)]}
+    assert drawn(check) == {((0,), 0): [(1,)], ((1,), 0): [(5,), (2,)], ((2,), 0): [(7,), (7,), (7,)]}
+
+
+def test_judge_in_rounds_draws_nothing_for_a_step_observed_in_high_fidelity():
+    """D's knowledge has observed (1,0) -> 2 (seed 42): that step is evidenced without a draw,
+    so the rounds draw only (0,0) and (2,0): 1 + 3 samples, never (1,0)."""
+    check, high = judging(lambda: 9)
+    states = check.states
+    for t in range(4):
+        states.add((t,))
+    check.knowledge.grow(4)
+    check.knowledge.update(states.get((1,)), 0, states.get((2,)), 0.0, False, seed=42)
+    v = check.judge(JUDGED)
+    assert verdict(v) == ([2], False)
+    assert all((1,) not in (c if isinstance(c, list) else [c]) for c in high.calls)
+    assert check.samples == 4 and drawn(check) == {((0,), 0): [(1,)], ((2,), 0): [(7,), (7,), (7,)]}
 
 
 def test_judge_goes_step_by_step_where_the_budget_could_cut_it_and_names_every_step_left():
@@ -202,32 +254,40 @@ def test_judge_goes_step_by_step_where_the_budget_could_cut_it_and_names_every_s
     draws: step 0 (0,0) -> 1 plausible (1 draw); step 1 (1,0) -> 5 (2nd draw), then refused:
     steps 1, 2 and 3 are left undecided, and the budget cut the check."""
     check, high = judging(lambda: 8, may_sample=lambda: check.samples < 2)
-    assert check.judge(JUDGED) == ([1, 2, 3], True)
+    assert verdict(check.judge(JUDGED)) == ([1, 2, 3], True)
     assert high.calls == [(0,), (1,)] and check.samples == 2
     check, high = judging(lambda: 8)
-    assert check.judge(JUDGED) == ([2], False)  # not cut: the same verdict as in rounds
+    assert verdict(check.judge(JUDGED)) == ([2], False)  # not cut: the same verdict as in rounds
     assert high.calls == [(0,), (1,), (1,), (2,), (2,), (2,)]
 
 
 def test_a_trusted_deterministic_high_fidelity_draws_once_per_pair():
     states = StateIndex()
-    check = PlausibilityChecker(Batched(TABLE), "high", Knowledge(1, m=1), states, 3, seed=7, deterministic=True)
+    check = TransitionCheck(Batched(TABLE), "high", Knowledge(1, m=1), states, 3, seed=7, deterministic=True,
+                            rule="transitions")
     assert check.max_samples == 1
-    assert check.judge(JUDGED) == ([1, 2], False) and check.samples == 3  # (1,0)'s one draw gives 5
+    assert verdict(check.judge(JUDGED)) == ([1, 2], False) and check.samples == 3  # (1,0)'s one draw gives 5
 
 
 def test_judge_counts_only_the_draws_a_pair_has_left_against_the_budget():
     """After the first scenario (draws: (0,0) 1 of 3, (1,0) 2, (2,0) 3), a second one asks
-    (1,0) -> 2 (drawn: 1 draw left, none needed), (2,0) -> 8 (no draw left), (3,0) -> 4 and
-    (4,0) -> 5 (3 left each): at most 1 + 0 + 3 + 3 = 7 draws, so a budget of 7 covers them
+    (1,0) -> 2 (drawn already: no draw needed), (2,0) -> 8 (no draw left), (3,0) -> 4 and
+    (4,0) -> 5 (3 left each): at most 0 + 0 + 3 + 3 = 6 draws, so a budget of 6 covers them
     and the check goes in rounds: one batch of (3,0) and (4,0), both matching. (2,0) -> 8
-    is implausible; 6 + 2 samples."""
+    is implausible; 6 + 2 samples. A budget of 5 could cut it: step by step."""
     budget = [9]
     check, high = judging(lambda: budget[0])
-    assert check.judge(JUDGED) == ([2], False)
+    assert verdict(check.judge(JUDGED)) == ([2], False)
     high.table.update({(3, 0): [4], (4, 0): [5]})
-    budget[0] = 7
+    budget[0] = 6
     second = [Step((1,), 0, (2,), 0.0, "low"), Step((2,), 0, (8,), 0.0, "low"), Step((3,), 0, (4,), 0.0, "low"),
               Step((4,), 0, (5,), 0.0, "low")]
-    assert check.judge(second) == ([1], False)
+    assert verdict(check.judge(second)) == ([1], False)
     assert high.calls[3:] == [[(3,), (4,)]] and check.samples == 8
+    check, high = judging(lambda: budget[0])
+    budget[0] = 9
+    check.judge(JUDGED)
+    high.table.update({(3, 0): [4], (4, 0): [5]})
+    budget[0] = 5
+    assert verdict(check.judge(second)) == ([1], False)
+    assert high.calls[3:] == [(3,), (4,)]  # one sample call each: step by step

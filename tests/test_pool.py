@@ -9,7 +9,7 @@ from contextlib import contextmanager
 
 from procs import REPO, endpoint
 
-from mfrl.learner.plausibility import PlausibilityChecker
+from mfrl.learner.plausibility import TransitionCheck
 from mfrl.learner.knowledge import KnowledgeBase
 from mfrl.learner.results import Step
 from mfrl.learner.study.runner import enumerate_trials, load_study_config, run_study, run_trial
@@ -156,14 +156,16 @@ def test_plausibility_rounds_draw_what_one_by_one_checks_draw():
             self.batches.append(len(ss))
             return [HIGH.sample(s, a, z) for s, a, z in zip(ss, aa, zz)]
 
-    def checker(sim):
-        k = KnowledgeBase(1, 5, 10)
-        return PlausibilityChecker(sim, "high", k.levels[0], k.states, max_samples=30, seed=4)
+    def checker(sim, budget_left=lambda: float("inf")):
+        k = KnowledgeBase(1, 5, 10)  # (the steps are not a failure scenario: the next-state rule)
+        return TransitionCheck(sim, "high", k.levels[0], k.states, max_samples=30, seed=4, rule="transitions",
+                               budget_left=budget_left)
 
     rounds = checker(Counting())
-    bad, cut = rounds.judge(steps)
-    one_by_one = checker(HIGH)
-    assert not cut and bad == [i for i, st in enumerate(steps) if not one_by_one.step_plausible(st)]
+    v = rounds.judge(steps)
+    bad, cut = v.open_steps, v.cut
+    one_by_one = checker(HIGH, budget_left=lambda: -1)  # a budget that could cut it: step by step
+    assert not cut and bad == one_by_one.judge(steps).open_steps
     assert 5 in bad and rounds.samples == one_by_one.samples and rounds._draws == one_by_one._draws
     assert any(n > 1 for n in rounds.sim.batches)  # several pairs per round went out together
 
@@ -240,15 +242,19 @@ def test_where_the_hf_budget_could_cut_a_check_it_goes_step_by_step():
 
     def checker(sim, budget: int):
         k = KnowledgeBase(1, 5, 10)
-        c = PlausibilityChecker(sim, "high", k.levels[0], k.states, max_samples=30, seed=4,
-                                may_sample=lambda: c.samples < budget, budget_left=lambda: budget - c.samples)
+        c = TransitionCheck(sim, "high", k.levels[0], k.states, max_samples=30, seed=4, rule="transitions",
+                            may_sample=lambda: c.samples < budget, budget_left=lambda: budget - c.samples)
         return c
+
+    def judged(c):
+        v = c.judge(steps)
+        return v.open_steps, v.cut
 
     sim = Batching()
     cut_one = checker(sim, 35)
-    assert cut_one.judge(steps) == ([0, 1], True)  # step 0 takes 30 draws (none matches), step 1 is cut at 5
+    assert judged(cut_one) == ([0, 1], True)  # step 0 takes 30 draws (none matches), step 1 is cut at 5
     assert sim.batches == [] and cut_one.samples == 35
     reference = checker(HIGH, 35)
-    assert reference.judge(steps) == ([0, 1], True) and reference._draws == cut_one._draws
+    assert judged(reference) == ([0, 1], True) and reference._draws == cut_one._draws
     enough = checker(sim, 60)
-    assert enough.judge(steps) == ([0, 1], False) and sim.batches and enough.samples == 60  # rounds: batched
+    assert judged(enough) == ([0, 1], False) and sim.batches and enough.samples == 60  # rounds: batched

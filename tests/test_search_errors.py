@@ -22,6 +22,6 @@ def test_dead_simulator_stops_search_with_named_error_and_keeps_failures():
     result = learner.search((0, 0, 3, 0), 1000)
     assert result.stopped_early and result.iterations < 1000
     assert "SimulatorUnavailable" in result.error and "gridworld/high/abc" in result.error
-    assert result.failures and result.plausible_failures  # found before the crash, not lost
+    assert result.scenarios and result.failures  # found before the crash, not lost
     assert result.samples["high"] == 500
     assert result.to_dict()["error"] == result.error

@@ -76,8 +76,8 @@ def test_a_check_cut_short_by_a_simulator_error_keeps_the_scenario_with_every_st
     hi = Scripted("hi", {(0, 0): [(1, 0.0)]}, n_actions=1)
     result = MFRLFalsify([lo, hi], None, SETTINGS, seed=0).search((0,), 3)
     assert result.stopped_on == "error" and result.error_code == "invalid_request"
-    (f,) = result.failures
-    assert (f.plausible, f.unchecked, f.implausible_steps, f.first_found_at_iteration) == (False, True, [0, 1], 1)
+    (f,) = result.scenarios
+    assert (f.confirmed, f.unchecked, f.unconfirmed_steps, f.first_found_at_iteration) == (False, True, [0, 1], 1)
 
 
 def test_wall_times_are_measured_inside_the_search_and_carry_over_a_resume():
@@ -133,7 +133,7 @@ def test_each_trajectory_ends_its_episode_before_its_failure_is_checked():
     result = MFRLFalsify([lo, hi], None, LearnerSettings(epsilon=1.0, delta=0.5, m_unknown=5), seed=0).search((0,), 1)
     assert [c[:2] for c in log] == [("lo", "begin"), ("lo", "step"), ("lo", "step"), ("lo", "end"),
                                     ("hi", "begin"), ("hi", "step"), ("hi", "step"), ("hi", "end")]
-    assert result.failures[0].plausible and result.plausibility_samples == 2
+    assert result.scenarios[0].confirmed and result.plausibility_samples == 2
 
 
 def test_a_trajectory_the_budget_cuts_has_its_episode_ended():

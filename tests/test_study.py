@@ -344,7 +344,7 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
         assert line.rsplit(": ", 1)[1] == judged[full]
         assert judged[full] in ("reproduced", "partly reproduced", "not reproduced")  # measured, not "not measured"
     assert "| it 10 | it 30 |" in text and "| random search | - | 3 |" in text
-    assert "Time to the first plausible failure" in text
+    assert "Time to the first confirmed failure" in text
     for name in names:
         assert f"]({name})" in text
 

@@ -43,14 +43,15 @@ class ReplayOutcome:
 
     @property
     def same(self) -> bool | None:
-        """Every transition as the campaign recorded it (states, rewards, failure flags); None if it
-        recorded none (a hand-written scenario)."""
-        steps = self.scenario.steps
-        if any(s.next_state is None for s in steps):
+        """Every transition as the campaign recorded it in this fidelity (states, rewards, failure
+        flags); None if it recorded none here (a hand-written scenario, or one found in other fidelities)."""
+        sc = self.scenario
+        mine = [i for i, s in enumerate(sc.steps) if s.next_state is not None and s.fidelity in (None, sc.fidelity)]
+        if len(mine) < len(sc.steps):
             return None
-        return len(self.transitions) == len(steps) and all(
+        return len(self.transitions) == len(sc.steps) and all(
             list(t.next_state) == s.next_state and (s.reward is None or float(t.reward) == s.reward)
-            and (s.failure is None or bool(t.failure) == s.failure) for t, s in zip(self.transitions, steps))
+            and (s.failure is None or bool(t.failure) == s.failure) for t, s in zip(self.transitions, sc.steps))
 
     @property
     def reproduced(self) -> bool:

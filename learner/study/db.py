@@ -93,6 +93,8 @@ CREATE TABLE IF NOT EXISTS trials (
     stopped_early INTEGER,
     stopped_on    TEXT,                 -- iterations | hf_budget | signal | error
     hf_budget     INTEGER,              -- NULL: no HF budget
+    checked_by    TEXT,                 -- JSON: the check that confirmed failures, with its settings
+    simulators    TEXT,                 -- JSON: every fidelity's info as served, and the instances used
     error         TEXT,
     finished_at   TEXT,
     UNIQUE (study_id, trial_key)
@@ -126,11 +128,12 @@ CREATE TABLE IF NOT EXISTS scenarios (
     times_found INTEGER NOT NULL,
     confirmed INTEGER NOT NULL,
     failure_id INTEGER,                 -- the confirmed failure it became (failures.failure_id)
+    confirmed_at INTEGER,               -- the iteration at which it was confirmed
     length    INTEGER NOT NULL,
     fidelities TEXT NOT NULL,           -- JSON list of the fidelities its steps came from
     unconfirmed_steps TEXT NOT NULL,    -- JSON list of step indices
     unchecked INTEGER NOT NULL,         -- the HF budget cut its check
-    steps     TEXT NOT NULL,            -- JSON [[state], action, [next_state], reward, fidelity, failure, seed]
+    steps     TEXT NOT NULL,            -- JSON [[state], action, [next_state], reward, fidelity, failure, seed, info]
     PRIMARY KEY (trial_id, scenario)
 ) WITHOUT ROWID;
 CREATE TABLE IF NOT EXISTS failures (
@@ -160,16 +163,17 @@ class DatabaseError(MfrlError):
 
 
 def _steps_json(steps: list[Step]) -> str:
-    return json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure, s.seed]
+    return json.dumps([[list(s.state), s.action, list(s.next_state), s.reward, s.fidelity, s.failure, s.seed, s.info]
                        for s in steps])
 
 
 def _steps_of(text: str) -> list[Step]:
-    return [Step(tuple(s), a, tuple(sn), r, fid, bool(fail), seed) for s, a, sn, r, fid, fail, seed in json.loads(text)]
+    return [Step(tuple(s), a, tuple(sn), r, fid, bool(fail), seed, info)
+            for s, a, sn, r, fid, fail, seed, info in json.loads(text)]
 
 
 def witness_of_dict(d: dict[str, Any]) -> Witness:
-    """A witness as ``Witness.to_dict`` wrote it (the failing step's info is not kept in the database)."""
+    """A witness as ``Witness.to_dict`` wrote it."""
     begin = d.get("begin") or {}
     steps = [Step(tuple(s["state"]), s["action"], tuple(s["next_state"]), s["reward"], s["fidelity"],
                   bool(s.get("failure", False)), s["seed"], s.get("info")) for s in d["steps"]]
@@ -352,8 +356,9 @@ class StudyDB:
                 "INSERT INTO iteration_samples VALUES (?, ?, ?, ?)",
                 [(tid, r.iteration, name, n) for r in result.log for name, n in r.samples.items()])
             c.executemany(
-                "INSERT INTO scenarios VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(tid, i, f.first_found_at_iteration, f.times_found, int(f.confirmed), f.failure_id, len(f.steps),
+                "INSERT INTO scenarios VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [(tid, i, f.first_found_at_iteration, f.times_found, int(f.confirmed), f.failure_id, f.confirmed_at,
+                  len(f.steps),
                   json.dumps(sorted({s.fidelity for s in f.steps})), json.dumps(list(f.unconfirmed_steps)),
                   int(f.unchecked), _steps_json(f.steps))
                  for i, f in enumerate(result.scenarios)])
@@ -368,7 +373,8 @@ class StudyDB:
                     plausibility_samples = ?, reproduction_samples = ?, high_fidelity_samples = ?,
                     distinct_failures = ?, confirmed_failures = ?, confirmed_failure_states = ?, confirmed_modes = ?,
                     first_failure_high_fidelity_samples = ?, first_failure_iteration = ?, first_failure_wall_s = ?,
-                    wall_time_s = ?, stopped_early = ?, stopped_on = ?, hf_budget = ?, error = NULL, finished_at = ?
+                    wall_time_s = ?, stopped_early = ?, stopped_on = ?, hf_budget = ?, checked_by = ?, simulators = ?,
+                    error = NULL, finished_at = ?
                 WHERE trial_id = ?""",
                 (run_id, json.dumps(result.fidelities), result.iterations, json.dumps(result.samples),
                  result.plausibility_samples, result.reproduction_samples,
@@ -376,7 +382,8 @@ class StudyDB:
                  len(result.scenarios), confirmed["paths"], confirmed["failure_states"], confirmed["modes"],
                  result.first_failure_high_fidelity_samples,
                  result.first_failure_iteration, result.first_failure_wall_s, result.wall_time_s,
-                 int(result.stopped_early), result.stopped_on, result.hf_budget, now(), tid))
+                 int(result.stopped_early), result.stopped_on, result.hf_budget, json.dumps(result.check),
+                 json.dumps(result.simulators), now(), tid))
 
     def mark_failed(self, study_id: int, key: str, error: str, run_id: int | None = None) -> None:
         with self.transaction() as c:
@@ -390,7 +397,8 @@ class StudyDB:
         row = c.execute("""
             SELECT trial_id, algorithm, iterations, seed, initial_state, fidelities, samples, plausibility_samples,
                    first_failure_high_fidelity_samples, first_failure_iteration, first_failure_wall_s,
-                   wall_time_s, stopped_early, status, stopped_on, hf_budget, reproduction_samples
+                   wall_time_s, stopped_early, status, stopped_on, hf_budget, reproduction_samples, checked_by,
+                   simulators
             FROM trials WHERE study_id = ? AND trial_key = ?""", (study_id, key)).fetchone()
         if row is None:
             raise DatabaseError(f"study {study_id} has no trial {key!r}")
@@ -412,10 +420,11 @@ class StudyDB:
                                   "ORDER BY iteration", (tid,))]
         scenarios = [FailureScenario(steps=_steps_of(steps), first_found_at_iteration=first, confirmed=bool(confirmed),
                                      times_found=times, unconfirmed_steps=json.loads(unconfirmed),
-                                     unchecked=bool(unchecked), failure_id=failure_id)
-                     for first, times, confirmed, failure_id, unconfirmed, unchecked, steps in c.execute(
-                         "SELECT first_found_at_iteration, times_found, confirmed, failure_id, unconfirmed_steps, "
-                         "unchecked, steps FROM scenarios WHERE trial_id = ? ORDER BY scenario", (tid,))]
+                                     unchecked=bool(unchecked), failure_id=failure_id, confirmed_at=at)
+                     for first, times, confirmed, failure_id, at, unconfirmed, unchecked, steps in c.execute(
+                         "SELECT first_found_at_iteration, times_found, confirmed, failure_id, confirmed_at, "
+                         "unconfirmed_steps, unchecked, steps FROM scenarios WHERE trial_id = ? ORDER BY scenario",
+                         (tid,))]
         failures = [ConfirmedFailure(id=fid, witness=witness_of_dict(json.loads(witness)), first_found_at_iteration=first,
                                      high_fidelity_samples=hf, check=how, times_found=times,
                                      reproduction=Reproduction(tries, again))
@@ -427,7 +436,8 @@ class StudyDB:
             fidelities=fidelities, samples=json.loads(row[6]), plausibility_samples=row[7], scenarios=scenarios,
             failures=failures, first_failure_high_fidelity_samples=row[8], first_failure_iteration=row[9], log=log,
             first_failure_wall_s=row[10], wall_time_s=row[11], stopped_early=bool(row[12]), stopped_on=row[14],
-            hf_budget=row[15], reproduction_samples=row[16] or 0)
+            hf_budget=row[15], reproduction_samples=row[16] or 0, check=json.loads(row[17] or "{}"),
+            simulators=json.loads(row[18] or "[]"))
 
     def trials(self, study_id: int, status: str | None = None) -> list[dict[str, Any]]:
         sql = "SELECT * FROM trials WHERE study_id = ?" + (" AND status = ?" if status else "") + " ORDER BY trial_id"
