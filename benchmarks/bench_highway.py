@@ -52,7 +52,7 @@ def trial(args: tuple[str, int, int, str]) -> dict[str, Any]:
         "plausibility_samples": result.plausibility_samples,
         "first_failure_hf": result.first_failure_high_fidelity_samples,
         "first_failure_wall_s": result.first_failure_wall_s,
-        "plausible_failures": len(result.plausible_failures), "failures": len(result.failures),
+        "plausible_failures": len(result.failures), "failures": len(result.scenarios),
         "wall_s": time.perf_counter() - start,
     }
 

@@ -35,17 +35,34 @@ concurrently); each pair gets exactly the draws, with exactly the seeds, that ju
 steps one by one takes, so verdicts and counts are the same.
 
 ``EpisodeCheck`` (an episodic D, which can only begin an episode and step it). A scenario
-sampled wholly in D is one episode of D: confirmed by itself. Any other is tried in D, up to
-``max_tries`` episodes with seeds derived from (run seed, actions, try, step), each begun as
-the campaign's episodes begin:
+sampled wholly in D is one episode of D: confirmed by itself. Any other is tried in episodes
+of D, each begun as the campaign's episodes begin, with seeds derived from (run seed,
+actions, ...):
 
-* ``mode = "closed-loop"`` (the default): the adversary takes the scenario's actions while D
-  stays on the scenario's states; once D leaves them (a stochastic D: a slip, noise) it goes
-  on with ``policy`` - the learner's own greedy choice - from the state D reached, up to
-  ``t_max`` steps in all. A failure reached so is a failure of D with its own witness and
+* ``mode = "steps"`` (the default): the episodic twin of ``TransitionCheck``. D must give
+  step i of the scenario, with its flags, from the state its own episode reached: step i is
+  tried with up to ``max_samples`` seeds; a seed that gives it is kept, and after one that
+  does not, the episode is begun again and the kept steps replayed with their seeds (the
+  same seeds, the same episode, hidden state included) before the next seed is tried. The
+  witness is the episode of the kept seeds. A scenario of n steps costs about
+  sum_i (i + 1) / p_i samples where p_i is the chance D gives step i.
+* ``mode = "closed-loop"``: the adversary takes the scenario's actions while D stays on the
+  scenario's states; once D leaves them (a slip, noise) it goes on with ``policy`` - the
+  learner's own greedy choice - from the state D reached, up to ``t_max`` steps in all, in up
+  to ``max_samples`` tries. A failure reached so is a failure of D with its own witness and
   state path.
 * ``mode = "open-loop"``: the scenario's actions in order whatever D does (up to their
-  number of steps), the check before closed-loop existed.
+  number of steps), in up to ``max_samples`` tries: the check before issue 16.
+
+Why "steps" is the default (FrozenLake 8x8 slippery, served episodic, the three far holes as
+failures; selection seeds 1000-1002, MF product defaults, HF budget 10,000; median HF samples
+to the first confirmed failure): "steps" 310, closed-loop 1,904, open-loop with 3 tries
+6,541, SF 5,038. A closed-loop try fails almost always there: from the first scenario MF
+finds, the learner's policy reaches a failure in 0.25% of tries, and the best policy of all
+(exact dynamic programming on the slippery lake) in only 2-3% - in 20 steps the far holes are
+rarely reachable when two moves in three slip. "steps" asks D for the scenario's own steps
+one at a time, as a generative check does; its failures are real episodes of D, and their
+likelihood (the reproduction re-runs) says how rarely they recur.
 
 Verdicts are final; every step of every try is a counted D sample.
 """
@@ -63,7 +80,7 @@ from mfrl.protocol.simulator import AnySimulator, Simulator, State, Transition
 __all__ = ["BudgetExhausted", "EpisodeCheck", "RULES", "TransitionCheck", "Verdict", "sample_many", "zigzag"]
 
 RULES = ("failure", "transitions")  # TransitionCheck: the next state with D's flags, or the next state alone
-MODES = ("closed-loop", "open-loop")  # EpisodeCheck
+MODES = ("steps", "closed-loop", "open-loop")  # EpisodeCheck
 
 Draw = tuple[State, bool, bool, float, Any]  # D's (next state, terminal, failure, reward, info of a failure)
 Policy = Callable[[State], "int | None"]  # D's state -> the adversary's action (None: no opinion)
@@ -252,7 +269,7 @@ class EpisodeCheck:
 
     def __init__(self, sim: AnySimulator, fidelity: str, begin: Callable[[], tuple[State | None, int]],
                  max_tries: int, seed: int, may_sample: Callable[[], bool] = lambda: True,
-                 mode: str = "closed-loop", policy: Policy = lambda state: None, t_max: int = 20,
+                 mode: str = "steps", policy: Policy = lambda state: None, t_max: int = 20,
                  n_actions: int = 1) -> None:
         if mode not in MODES:
             raise ValueError(f"episodic check mode must be one of {MODES}, got {mode!r}")
@@ -286,6 +303,8 @@ class EpisodeCheck:
         w = self._sampled(steps)
         if w is not None:
             return Verdict(w, [], False, "sampled")
+        if self.mode == "steps":
+            return self._step_by_step(steps)
         try:
             for k in range(self.max_samples):
                 w = self._try(steps, k)
@@ -294,6 +313,61 @@ class EpisodeCheck:
         except BudgetExhausted:
             return Verdict(None, [len(steps) - 1], cut=True)
         return Verdict(None, [len(steps) - 1])
+
+    def _step_by_step(self, steps: Sequence[Step]) -> Verdict:
+        """Mode "steps": D must give each step of the scenario, with its flags, from where D's own
+        episode stands. Step i is tried with up to ``max_samples`` seeds, derived from (run seed,
+        actions, i, n); a seed that gives it is kept, one that does not ends the episode, which is
+        begun again and its kept steps replayed (the same seeds, the same episode) before the next
+        seed is tried. Every step taken, replays included, is a counted D sample."""
+        actions = [st.action for st in steps]
+        begin_state, begin_seed = self.begin()
+        kept: list[int] = []  # the seeds that gave steps 0 .. len(kept) - 1
+        before: list[State] = []
+        ts: list[Transition] = []
+        end: Any = getattr(self.sim, "end", None)
+        at: int | None = None  # steps of ``kept`` the open episode has taken (None: no open episode)
+        state: State = ()
+        try:
+            for i in range(len(steps)):
+                want = wanted(steps, i)
+                for n in range(self.max_samples):
+                    if at != i:  # begin again and replay the kept steps
+                        if at is not None and callable(end):
+                            end()
+                        state = tuple(self.sim.begin(begin_state, begin_seed))  # type: ignore[union-attr]
+                        before, ts = [], []
+                        for j, z in enumerate(kept):
+                            if not self.may_sample():
+                                raise BudgetExhausted
+                            t = self.sim.step(actions[j], z)  # type: ignore[union-attr]
+                            self.samples += 1
+                            before.append(state)
+                            ts.append(t)
+                            state = tuple(t.next_state)
+                        at = i
+                    z = derived_seed(self.seed, "plausibility", len(actions), *actions, i, n)
+                    if not self.may_sample():
+                        raise BudgetExhausted
+                    t = self.sim.step(actions[i], z)  # type: ignore[union-attr]
+                    self.samples += 1
+                    if (tuple(t.next_state), bool(t.terminal), bool(t.failure)) == want:
+                        kept.append(z)
+                        before.append(state)
+                        ts.append(t)
+                        state = tuple(t.next_state)
+                        at = i + 1
+                        break
+                    at = -1  # off the scenario: the episode must begin again
+                else:
+                    return Verdict(None, [i])
+        except BudgetExhausted:
+            return Verdict(None, list(range(len(kept), len(steps))), cut=True)
+        finally:
+            if at is not None and callable(end):
+                end()
+        return Verdict(witness_of(ts, before, actions, kept, self.fidelity, self.kind, begin_state, begin_seed),
+                       [], False, "steps")
 
     def _try(self, steps: Sequence[Step], k: int) -> Witness | None:
         """One episode of D for the scenario; D's witness if it fails."""

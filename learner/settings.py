@@ -46,8 +46,9 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition (episodic D: most tries)
     confirmation: Literal["failure", "transitions"] = "failure"  # D must give each step with its flags (the last
     # a failure), or - the paper's literal check - each next state alone (learner/plausibility.py)
-    episodic_check: Literal["closed-loop", "open-loop"] = "closed-loop"  # an episodic D: off the scenario's path
-    # the learner's own policy takes over, or the scenario's actions are replayed whatever D does
+    episodic_check: Literal["steps", "closed-loop", "open-loop"] = "steps"  # an episodic D: each step tried
+    # with several seeds (the episode replayed up to it), or off the scenario's path the learner's policy
+    # takes over, or the scenario's actions replayed whatever D does (learner/plausibility.py)
     reproduction_tries: int = 0  # fresh re-runs in D of every confirmed failure, to measure its likelihood
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end

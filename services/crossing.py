@@ -127,8 +127,10 @@ class Crossing:
         failure = y2 in ROAD and x < p.crosswalk <= x2
         passed = x2 >= p.crosswalk
         reward = p.failure_reward if failure else (p.pass_penalty if passed else 0.0)
-        return Transition((x2, v2, y2), float(reward), terminal=passed, failure=failure,
-                          info={"occluded": occluded, "car_passed": passed and not failure})
+        info = {"occluded": occluded, "car_passed": passed and not failure}
+        if failure:  # the failure's mode: where the pedestrian was hit
+            info["mode"] = "pedestrian in the near lane" if y2 == min(ROAD) else "pedestrian in the far lane"
+        return Transition((x2, v2, y2), float(reward), terminal=passed, failure=failure, info=info)
 
     # -- the model ---------------------------------------------------------------------
 

@@ -85,10 +85,19 @@ class FailurePredicate:
         return FailurePredicate(self.terminal_reward_below, self.reward_below, self.info_key, tuple(out))
 
     def __call__(self, next_state: State, reward: float, terminated: bool, info: dict[str, Any]) -> bool:
-        return ((self.terminal_reward_below is not None and terminated and reward < self.terminal_reward_below)
-                or (self.reward_below is not None and reward < self.reward_below)
-                or (self.info_key is not None and bool(info.get(self.info_key)))
-                or (bool(self.states) and next_state in self.states))
+        return self.rule(next_state, reward, terminated, info) is not None
+
+    def rule(self, next_state: State, reward: float, terminated: bool, info: dict[str, Any]) -> str | None:
+        """The first rule that makes this step a failure, as the failure's mode (None: no failure)."""
+        if self.terminal_reward_below is not None and terminated and reward < self.terminal_reward_below:
+            return f"terminal reward below {self.terminal_reward_below:g}"
+        if self.reward_below is not None and reward < self.reward_below:
+            return f"reward below {self.reward_below:g}"
+        if self.info_key is not None and bool(info.get(self.info_key)):
+            return f"info {self.info_key}"
+        if self.states and next_state in self.states:
+            return f"state {list(next_state)}"
+        return None
 
 
 @dataclass(frozen=True)
@@ -274,7 +283,10 @@ class GymSimulator:
         info = {str(k): _plain(v) for k, v in env_info.items()}
         next_state = self._observe(obs, info)
         env_reward = float(env_reward)
-        failure = bool(self.failure(next_state, env_reward, bool(terminated), info))
+        mode = self.failure.rule(next_state, env_reward, bool(terminated), info)
+        failure = mode is not None
+        if failure and "mode" not in info:  # the environment's own mode, if it gives one, wins
+            info["mode"] = mode
         reward = self.failure_reward if failure and self.failure_reward is not None else self.reward_scale * env_reward + 0.0  # no -0.0
         terminal = bool(terminated) or failure
         if episodic and truncated and not terminal:

@@ -104,3 +104,35 @@ class Tape:
     def path(self) -> list:
         """The calls as a short trace: "b" for a begin, the action and seed of a step, "e" for an end."""
         return ["b" if c[0] == "begin" else "e" if c[0] == "end" else c[1:] for c in self.calls]
+
+
+class ResetOnly:
+    """An episodic fidelity that, like a discretised Gymnasium environment, can only begin where
+    its reset puts it: ``begin(None, seed)`` starts at (seed % 3,); any initial state is refused.
+    Steps are a function of the seed: action 1 moves one cell right (two when the seed is
+    divisible by 5), action 0 stays; reaching 6 or beyond is a failure (reward 10)."""
+
+    def __init__(self, fidelity: str = "high") -> None:
+        self._info = SimulatorInfo("resetonly", fidelity, StateSpace(("x",), (0,), (20,)), 2, 0.0, 10.0, kind=EPISODIC,
+                                   discretization={"method": "bins", "low": [0.0], "high": [20.0], "bins": [21]})
+        self.x: int | None = None
+
+    def info(self) -> SimulatorInfo:
+        return self._info
+
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        if initial_state is not None:
+            raise InvalidRequest(f"resetonly: an episode cannot begin in {list(initial_state)}, only at its reset")
+        self.x = seed % 3
+        return (self.x,)
+
+    def step(self, action: int, seed: int) -> Transition:
+        if self.x is None:
+            raise InvalidRequest("resetonly: no open episode")
+        x = min(20, self.x + action * (2 if seed % 5 == 0 else 1))
+        failure = x >= 6
+        self.x = None if failure else x
+        return Transition((x,), 10.0 if failure else 0.0, failure, failure, {"mode": "far right"} if failure else {})
+
+    def end(self) -> None:
+        self.x = None

@@ -243,3 +243,85 @@ def test_episodic_check_modes_are_validated():
     with pytest.raises(ValueError, match="reproduction_tries must be non-negative"):
         LearnerSettings(reproduction_tries=-1)
     assert math.isclose(profile_settings("product").reproduction_tries, 3)
+
+
+class SeedSlip:
+    """An episodic fidelity whose randomness is its step seed (as the protocol asks): from 0,
+    action 0 reaches 1 when the seed is even, else slips to 5 (which ends the episode); 1 -> 2;
+    2 -> 3, a failure. Records every call."""
+
+    def __init__(self):
+        from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, StateSpace
+
+        self._info = SimulatorInfo("slip", "hi", StateSpace(("t",), (0,), (9,)), 1, 0.0, 10.0, kind=EPISODIC)
+        self.calls, self.x = [], None
+
+    def info(self):
+        return self._info
+
+    def begin(self, initial_state, seed):
+        self.calls.append(("begin",))
+        self.x = 0
+        return (0,)
+
+    def step(self, action, seed):
+        from mfrl.protocol.simulator import Transition
+
+        self.calls.append(("step", seed))
+        nxt = {0: 1 if seed % 2 == 0 else 5, 1: 2, 2: 3}[self.x]
+        self.x = nxt
+        return Transition((nxt,), 10.0 if nxt == 3 else 0.0, nxt in (3, 5), nxt == 3)
+
+    def end(self):
+        self.calls.append(("end",))
+
+
+def test_step_by_step_tries_seeds_per_step_and_replays_the_kept_ones():
+    """Mode "steps" (the default), 20 seeds per step; lo's scenario 0 -> 1 -> 2 -> 3 failure.
+    Step 0 is tried with seeds n = 0, 1, ... (derived from (run seed, actions, step, n)) until
+    one is even, k tries (each after a new begin but the first); steps 1 and 2 then come at once
+    from the open episode: k + 2 samples; the witness: the kept seeds."""
+    lo = Scripted("lo", {(0, 0): [(1, 0.0)], (1, 0): [(2, 0.0)], (2, 0): [(3, 10.0, "fail")]}, n_actions=1)
+    hi = SeedSlip()
+    s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10)
+    result = MFRLFalsify([lo, hi], None, s, seed=0).search((0,), 1)
+    seeds = [[derived_seed(0, "plausibility", 3, 0, 0, 0, i, n) for n in range(20)] for i in range(3)]
+    k = next(n for n, z in enumerate(seeds[0]) if z % 2 == 0) + 1
+    (f,) = result.failures
+    assert [(st.state[0], st.next_state[0], st.seed) for st in f.witness.steps] == [
+        (0, 1, seeds[0][k - 1]), (1, 2, seeds[1][0]), (2, 3, seeds[2][0])]
+    assert f.check == "steps" and result.plausibility_samples == k + 2
+    assert [c[0] for c in hi.calls] == ["begin", "step", "end"] * (k - 1) + ["begin", "step", "step", "step", "end"]
+    assert same_as_witness(f.witness, witness_transitions(SeedSlip(), f.witness))
+
+
+def test_step_by_step_replays_the_kept_steps_before_each_new_seed():
+    """Scenario 1 -> 2 -> 3 from a start at 1 is not this fake's; instead: the scenario
+    0 -> 1 -> 2 -> 3 where lo's step 1 leads to 4 (impossible in hi): step 0 kept (k tries as
+    above), then step 1 tried with its 20 seeds; after each miss the episode begins again and
+    replays step 0 with its kept seed: k + 20 + 19 samples; unconfirmed at step 1."""
+    lo = Scripted("lo", {(0, 0): [(1, 0.0)], (1, 0): [(4, 10.0, "fail")]}, n_actions=1)
+    hi = SeedSlip()
+    s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10)
+    result = MFRLFalsify([lo, hi], None, s, seed=0).search((0,), 1)
+    seeds0 = [derived_seed(0, "plausibility", 2, 0, 0, 0, n) for n in range(20)]
+    k = next(n for n, z in enumerate(seeds0) if z % 2 == 0) + 1
+    (sc,) = result.scenarios
+    assert (sc.confirmed, sc.unconfirmed_steps) == (False, [1]) and result.failures == []
+    assert result.plausibility_samples == k + 20 + 19
+    replayed = [c[1] for c in hi.calls if c[0] == "step"][k:]  # after step 0 was kept
+    assert replayed[1::2] == [seeds0[k - 1]] * 19  # before every new seed of step 1: step 0's kept seed
+
+
+def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_runs():
+    """The grid world's high fidelity served episodic (EpisodicView): MF's failures confirmed
+    step by step re-run bit for bit from their witnesses (begin where the campaign began)."""
+    from mfrl.services.episodic import EpisodicView
+
+    hi = EpisodicView(GridWorld("high"))
+    lrn = MFRLFalsify([GridWorld("low"), hi], ["low", "high"], profile_settings("product"), seed=1)
+    result = lrn.search((0, 0, 3, 0), 200)
+    assert result.failures and result.check["mode"] == "steps"
+    for f in result.failures:
+        assert f.witness.kind == "episodic" and f.witness.begin_state == (0, 0, 3, 0)
+        assert same_as_witness(f.witness, witness_transitions(EpisodicView(GridWorld("high")), f.witness))

@@ -241,7 +241,7 @@ def test_results_round_and_compare_without_timings():
     assert (d["wall_time_s"], d["first_failure_wall_s"], d["high_fidelity_samples_total"]) == (1.2346, 0.0001, 7)
     assert d["log"] == [] and d["initial_state"] == [0] and (d["n_confirmed_scenarios"], d["n_failures"]) == (1, 0)
     c = r.comparable()
-    assert set(d) - set(c) == {"wall_time_s", "first_failure_wall_s"} and c["samples"] == {"x": 2, "y": 3}
+    assert set(d) - set(c) == {"wall_time_s", "first_failure_wall_s", "simulators"} and c["samples"] == {"x": 2, "y": 3}
     v = versions()
     assert v["python"] == platform.python_version() and v["mfrl-falsify"] == metadata.version("mfrl-falsify")
     assert set(v) == {"python", "platform", "mfrl-falsify", "numpy", "msgpack", "msgspec", "eclipse-zenoh",

@@ -365,6 +365,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     options = ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect),
                            listen=cli.listen or tuple(z.listen), config_file=cli.config_file or z.config_file,
                            multicast_scouting=cli.multicast_scouting or z.multicast_scouting)
+    if not (options.connect or options.listen or options.config_file or options.multicast_scouting):
+        raise ConfigError(f"{args.source}: fidelity {scenario.fidelity!r} is the remote simulator "
+                          f"{scenario.remote.name}/{scenario.remote.fidelity}: replay needs a Zenoh session that "
+                          "reaches it (--connect ENDPOINT, --zenoh-config FILE, or a result whose [zenoh] says)",
+                          key="--connect")
     with open_session(options) as session:
         sim = rp.open_simulator(scenario, session)
         try:
