@@ -369,7 +369,7 @@ def test_frozenlake_services_answer_as_the_local_adapter(start_service, zenoh_se
     assert [remote.sample(*x) for x in zip(s, a, z)] == [local.sample(*x) for x in zip(s, a, z)]
     assert check_simulator(remote).ok
     # cell 4 is left of the hole at 5: moving right without slipping falls in
-    assert remote.sample((4,), 2, 0) == Transition((5,), 1.0, True, True, {"prob": 1.0})
+    assert remote.sample((4,), 2, 0) == Transition((5,), 1.0, True, True, {"prob": 1.0, "mode": "terminal reward below 0.5"})
 
     local = GymSimulator("FrozenLake-v1", {"is_slippery": True}, name="frozenlake", fidelity="high",
                          failure_reward=1.0, reward_scale=-1.0)
