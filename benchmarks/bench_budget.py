@@ -123,7 +123,7 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
     paths, states, modes = {}, {}, {}
     for b in BUDGETS:
         last = sum(1 for h in hf if h <= b)  # iterations within budget b (hf is non-decreasing)
-        found = [f for f in result.failures if f.first_found_at_iteration <= last]  # confirmed by then
+        found = [f for f in result.failures if f.confirmed_at_iteration <= last]  # confirmed by then
         d = failure_diversity(found)
         paths[b], states[b], modes[b] = d["paths"], d["failure_states"], d["modes"]
     first = result.first_failure_high_fidelity_samples

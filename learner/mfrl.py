@@ -327,7 +327,7 @@ class MFRLFalsify:
             cf.times_found += 1
             fs.failure_id = cf.id
             return
-        cf = ConfirmedFailure(id=len(p.by_id) + 1, witness=verdict.witness, first_found_at_iteration=i,
+        cf = ConfirmedFailure(id=len(p.by_id) + 1, witness=verdict.witness, confirmed_at_iteration=i,
                               high_fidelity_samples=self.high_fidelity_samples, check=verdict.how)
         fs.failure_id = cf.id
         p.failures[cf.key] = cf

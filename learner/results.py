@@ -136,7 +136,7 @@ class ConfirmedFailure:
 
     id: int  # 1, 2, ... in the order failures were confirmed
     witness: Witness
-    first_found_at_iteration: int
+    confirmed_at_iteration: int  # the iteration at which D confirmed it
     high_fidelity_samples: int  # every D sample so far when it was confirmed
     check: str  # how: "sampled" (found in D), "steps" (each step drawn in D), "closed-loop" or "open-loop" (episodes of D)
     times_found: int = 1  # scenarios found (and found again) that D confirmed as this failure
@@ -168,7 +168,7 @@ class ConfirmedFailure:
             "id": self.id,
             "mode": self.mode,
             "reproduction": self.reproduction.to_dict(),
-            "first_found_at_iteration": self.first_found_at_iteration,
+            "confirmed_at_iteration": self.confirmed_at_iteration,
             "high_fidelity_samples": self.high_fidelity_samples,
             "check": self.check,
             "times_found": self.times_found,

@@ -84,7 +84,7 @@ def test_first_confirmed_failure_is_counted_after_an_unconfirmed_one():
                    "failure": True, "info": {}}]}
     assert d["failures"] == [{
         "id": 1, "mode": None, "reproduction": {"tries": 0, "failures": 0, "rate": None, "wilson95": [0.0, 1.0]},
-        "first_found_at_iteration": 2, "high_fidelity_samples": 3, "check": "steps", "times_found": 1,
+        "confirmed_at_iteration": 2, "high_fidelity_samples": 3, "check": "steps", "times_found": 1,
         "failure_state": [4], "info": {},
         "witness": {"fidelity": "hi", "kind": "generative", "begin": None, "initial_state": [0], "steps": [
             {"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "hi",
@@ -112,7 +112,7 @@ def test_a_failure_found_again_with_its_unconfirmed_step_sampled_in_high_fidelit
     assert path(f) == [(0, 1, "lo"), (1, 2, "lo")]
     assert (f.confirmed, f.unconfirmed_steps, f.first_found_at_iteration, f.times_found) == (True, [], 1, 2)
     (w,) = result.failures  # confirmed at iteration 2, from the draw of (0, 0) and hi's own step
-    assert (w.first_found_at_iteration, w.check, [st.fidelity for st in w.witness.steps]) == (2, "steps", ["hi"] * 2)
+    assert (w.confirmed_at_iteration, w.check, [st.fidelity for st in w.witness.steps]) == (2, "steps", ["hi"] * 2)
     assert f.unchecked is False
     assert result.first_failure_iteration == 2
     assert result.first_failure_high_fidelity_samples == 3
@@ -135,7 +135,7 @@ def test_a_failure_found_again_in_the_highest_fidelity_is_confirmed():
     assert f.times_found == 2
     assert f.confirmed
     (w,) = result.failures
-    assert (w.check, w.first_found_at_iteration) == ("sampled", 3)
+    assert (w.check, w.confirmed_at_iteration) == ("sampled", 3)
 
 
 @pytest.mark.parametrize("make", [
@@ -162,7 +162,7 @@ def test_the_search_stops_when_asked_and_reports_every_iteration():
     (f,) = result.scenarios
     assert f.times_found == 4 and f.first_found_at_iteration == 1
     (w,) = result.failures
-    assert (w.times_found, w.first_found_at_iteration, w.check) == (4, 1, "sampled")
+    assert (w.times_found, w.confirmed_at_iteration, w.check) == (4, 1, "sampled")
     # single fidelity: every step was sampled in D, no plausibility sample, found at once
     assert (result.first_failure_iteration, result.first_failure_high_fidelity_samples) == (1, 3)
     assert result.plausibility_samples == 0 and result.samples == {"only": 12}
@@ -388,7 +388,7 @@ def test_an_unconfirmed_scenario_is_confirmed_when_high_fidelity_learns_its_step
     assert path(first) == [(0, 1, "lo"), (1, 2, "lo")] and path(second) == [(0, 5, "hi"), (5, 1, "hi"), (1, 2, "hi")]
     assert (first.confirmed, first.failure_id, second.confirmed, second.failure_id) == (True, 2, True, 1)
     one, two = result.failures
-    assert (one.check, two.check, one.first_found_at_iteration, two.first_found_at_iteration) == (
+    assert (one.check, two.check, one.confirmed_at_iteration, two.confirmed_at_iteration) == (
         "sampled", "steps", 2, 2)
     assert [s.seed for s in two.witness.steps] == [derived_seed(0, "plausibility", 0, 0, 0), second.steps[2].seed]
     assert [(r.confirmed, r.rechecked) for r in result.log] == [(0, 0), (2, 1)]

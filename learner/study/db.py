@@ -139,7 +139,7 @@ CREATE TABLE IF NOT EXISTS scenarios (
 CREATE TABLE IF NOT EXISTS failures (
     trial_id  INTEGER NOT NULL REFERENCES trials(trial_id) ON DELETE CASCADE,
     failure_id INTEGER NOT NULL,        -- 1, 2, ... in the order confirmed
-    first_found_at_iteration INTEGER NOT NULL,
+    confirmed_at_iteration INTEGER NOT NULL,
     high_fidelity_samples INTEGER NOT NULL,  -- when it was confirmed
     how       TEXT NOT NULL,            -- sampled | steps | closed-loop | open-loop
     times_found INTEGER NOT NULL,
@@ -364,7 +364,7 @@ class StudyDB:
                  for i, f in enumerate(result.scenarios)])
             c.executemany(
                 "INSERT INTO failures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                [(tid, f.id, f.first_found_at_iteration, f.high_fidelity_samples, f.check, f.times_found, f.mode,
+                [(tid, f.id, f.confirmed_at_iteration, f.high_fidelity_samples, f.check, f.times_found, f.mode,
                   f.reproduction.tries, f.reproduction.failures, json.dumps(list(failure_state(f.witness.steps))),
                   json.dumps(f.witness.to_dict()))
                  for f in result.failures])
@@ -425,11 +425,11 @@ class StudyDB:
                          "SELECT first_found_at_iteration, times_found, confirmed, failure_id, confirmed_at, "
                          "unconfirmed_steps, unchecked, steps FROM scenarios WHERE trial_id = ? ORDER BY scenario",
                          (tid,))]
-        failures = [ConfirmedFailure(id=fid, witness=witness_of_dict(json.loads(witness)), first_found_at_iteration=first,
+        failures = [ConfirmedFailure(id=fid, witness=witness_of_dict(json.loads(witness)), confirmed_at_iteration=first,
                                      high_fidelity_samples=hf, check=how, times_found=times,
                                      reproduction=Reproduction(tries, again))
                     for fid, first, hf, how, times, tries, again, witness in c.execute(
-                        "SELECT failure_id, first_found_at_iteration, high_fidelity_samples, how, times_found, tries, "
+                        "SELECT failure_id, confirmed_at_iteration, high_fidelity_samples, how, times_found, tries, "
                         "failed_again, witness FROM failures WHERE trial_id = ? ORDER BY failure_id", (tid,))]
         return SearchResult(
             algorithm=row[1], iterations=row[2], seed=row[3], initial_state=tuple(json.loads(row[4])),
