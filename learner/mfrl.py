@@ -366,7 +366,7 @@ class MFRLFalsify:
         out = {"fidelity": self.names[-1], "kind": c.kind, "max_samples": c.max_samples,
                "reproduction_tries": s.reproduction_tries}
         if isinstance(c, EpisodeCheck):
-            out["mode"] = c.mode
+            out["modes"] = list(c.modes)
         else:
             out["rule"] = c.rule
         return out

@@ -269,16 +269,17 @@ class EpisodeCheck:
 
     def __init__(self, sim: AnySimulator, fidelity: str, begin: Callable[[], tuple[State | None, int]],
                  max_tries: int, seed: int, may_sample: Callable[[], bool] = lambda: True,
-                 mode: str = "steps", policy: Policy = lambda state: None, t_max: int = 20,
-                 n_actions: int = 1) -> None:
-        if mode not in MODES:
-            raise ValueError(f"episodic check mode must be one of {MODES}, got {mode!r}")
+                 mode: str | Sequence[str] = ("steps", "closed-loop"), policy: Policy = lambda state: None,
+                 t_max: int = 20, n_actions: int = 1) -> None:
+        modes = (mode,) if isinstance(mode, str) else tuple(mode)
+        if not modes or any(m not in MODES for m in modes) or len(set(modes)) != len(modes):
+            raise ValueError(f"episodic check mode must be one or more of {MODES}, each once, got {mode!r}")
         self.sim = sim
         self.fidelity = fidelity
         self.begin = begin  # () -> (initial state or None, begin seed): how the campaign's episodes begin
         self.max_samples = max_tries
         self.may_sample = may_sample
-        self.mode = mode
+        self.modes = modes  # tried in this order until one confirms the scenario
         self.policy = policy
         self.t_max = t_max
         self.n_actions = n_actions
@@ -297,19 +298,29 @@ class EpisodeCheck:
             w = self._sampled(steps)
             if w is not None:
                 return Verdict(w, [], False, "sampled")
-        return Verdict(None, [len(alternatives[0]) - 1])
+        return Verdict(None, list(range(len(alternatives[0]))))  # (it says nothing about single steps)
 
     def judge(self, steps: Sequence[Step]) -> Verdict:
+        """Each mode in turn until one confirms the scenario; the first's open steps otherwise."""
         w = self._sampled(steps)
         if w is not None:
             return Verdict(w, [], False, "sampled")
-        if self.mode == "steps":
-            return self._step_by_step(steps)
+        first: Verdict | None = None
+        for mode in self.modes:
+            v = self._step_by_step(steps) if mode == "steps" else self._episodes(steps, mode)
+            if v.confirmed or v.cut:
+                return v
+            first = first or v
+        assert first is not None
+        return first
+
+    def _episodes(self, steps: Sequence[Step], mode: str) -> Verdict:
+        """Modes "closed-loop" and "open-loop": up to ``max_samples`` tries of whole episodes."""
         try:
             for k in range(self.max_samples):
-                w = self._try(steps, k)
+                w = self._try(steps, k, mode)
                 if w is not None:
-                    return Verdict(w, [], False, self.mode)
+                    return Verdict(w, [], False, mode)
         except BudgetExhausted:
             return Verdict(None, [len(steps) - 1], cut=True)
         return Verdict(None, [len(steps) - 1])
@@ -369,12 +380,12 @@ class EpisodeCheck:
         return Verdict(witness_of(ts, before, actions, kept, self.fidelity, self.kind, begin_state, begin_seed),
                        [], False, "steps")
 
-    def _try(self, steps: Sequence[Step], k: int) -> Witness | None:
+    def _try(self, steps: Sequence[Step], k: int, mode: str) -> Witness | None:
         """One episode of D for the scenario; D's witness if it fails."""
         actions = [st.action for st in steps]
         begin_state, begin_seed = self.begin()
         state = tuple(self.sim.begin(begin_state, begin_seed))  # type: ignore[union-attr]
-        limit = len(actions) if self.mode == "open-loop" else max(self.t_max, len(actions))
+        limit = len(actions) if mode == "open-loop" else max(self.t_max, len(actions))
         before: list[State] = []
         taken: list[int] = []
         seeds: list[int] = []
@@ -384,7 +395,7 @@ class EpisodeCheck:
         try:
             for i in range(limit):
                 z = derived_seed(self.seed, "plausibility", len(actions), *actions, k, i)
-                on_path = on_path and i < len(actions) and (self.mode == "open-loop" or state == steps[i].state)
+                on_path = on_path and i < len(actions) and (mode == "open-loop" or state == steps[i].state)
                 if on_path:
                     a = actions[i]
                 else:

@@ -46,9 +46,10 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition (episodic D: most tries)
     confirmation: Literal["failure", "transitions"] = "failure"  # D must give each step with its flags (the last
     # a failure), or - the paper's literal check - each next state alone (learner/plausibility.py)
-    episodic_check: Literal["steps", "closed-loop", "open-loop"] = "steps"  # an episodic D: each step tried
-    # with several seeds (the episode replayed up to it), or off the scenario's path the learner's policy
-    # takes over, or the scenario's actions replayed whatever D does (learner/plausibility.py)
+    episodic_check: tuple[Literal["steps", "closed-loop", "open-loop"], ...] = ("steps", "closed-loop")  # episodic D:
+    # the checks tried in order until one confirms: each step tried with several seeds (the episode
+    # replayed up to it); the scenario's actions, then the learner's policy off its path; the actions
+    # replayed whatever D does (learner/plausibility.py)
     reproduction_tries: int = 0  # fresh re-runs in D of every confirmed failure, to measure its likelihood
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
@@ -72,6 +73,8 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (self.temperature >= 0, f"temperature must be non-negative (0: greedy), got {self.temperature}"),
             (self.plausibility_samples >= 1, f"plausibility_samples must be at least 1, got {self.plausibility_samples}"),
             (self.reproduction_tries >= 0, f"reproduction_tries must be non-negative, got {self.reproduction_tries}"),
+            (len(self.episodic_check) >= 1 and len(set(self.episodic_check)) == len(self.episodic_check),
+             f"episodic_check must name one or more checks, each once, got {self.episodic_check}"),
             (self.vi_tolerance > 0, f"vi_tolerance must be positive, got {self.vi_tolerance}"),
             (self.vi_max_sweeps >= 1, f"vi_max_sweeps must be at least 1, got {self.vi_max_sweeps}"),
             (self.ce_population >= 1, f"ce_population must be at least 1, got {self.ce_population}"),

@@ -187,7 +187,7 @@ def slip_learner(mode, policy):
     lo = Scripted("lo", {(0, 0): [(1, 0.0)], (1, 0): [(2, 0.0)], (2, 0): [(3, 10.0, "fail")]}, n_actions=2)
     hi = Tape("hi", HI_SLIP, n_actions=2)
     s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10, plausibility_samples=1,
-                        episodic_check=mode)
+                        episodic_check=(mode,))
     lrn = MFRLFalsify([lo, hi], None, s, seed=0)
     lrn.check_policy = policy  # the learner's greedy choice, scripted
     lrn.plausibility.policy = policy
@@ -236,8 +236,13 @@ def test_the_learners_own_check_policy_is_greedy_on_q_of_the_fidelity_in_use():
 def test_episodic_check_modes_are_validated():
     from mfrl.learner.plausibility import EpisodeCheck, TransitionCheck
 
-    with pytest.raises(ValueError, match="episodic check mode must be one of"):
+    with pytest.raises(ValueError, match="episodic check mode must be one or more of"):
         EpisodeCheck(Tape("hi", {}), "hi", lambda: (None, 0), 1, 0, mode="sideways")
+    with pytest.raises(ValueError, match="each once"):
+        EpisodeCheck(Tape("hi", {}), "hi", lambda: (None, 0), 1, 0, mode=("steps", "steps"))
+    with pytest.raises(ValueError, match="episodic_check must name one or more checks, each once"):
+        LearnerSettings(episodic_check=())
+    assert LearnerSettings().episodic_check == ("steps", "closed-loop")
     with pytest.raises(ValueError, match="check rule must be one of"):
         TransitionCheck(Scripted("hi", {}), "hi", None, None, 1, 0, rule="vibes")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="reproduction_tries must be non-negative"):
@@ -302,7 +307,7 @@ def test_step_by_step_replays_the_kept_steps_before_each_new_seed():
     replays step 0 with its kept seed: k + 20 + 19 samples; unconfirmed at step 1."""
     lo = Scripted("lo", {(0, 0): [(1, 0.0)], (1, 0): [(4, 10.0, "fail")]}, n_actions=1)
     hi = SeedSlip()
-    s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10)
+    s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10, episodic_check=("steps",))
     result = MFRLFalsify([lo, hi], None, s, seed=0).search((0,), 1)
     seeds0 = [derived_seed(0, "plausibility", 2, 0, 0, 0, n) for n in range(20)]
     k = next(n for n, z in enumerate(seeds0) if z % 2 == 0) + 1
@@ -311,6 +316,12 @@ def test_step_by_step_replays_the_kept_steps_before_each_new_seed():
     assert result.plausibility_samples == k + 20 + 19
     replayed = [c[1] for c in hi.calls if c[0] == "step"][k:]  # after step 0 was kept
     assert replayed[1::2] == [seeds0[k - 1]] * 19  # before every new seed of step 1: step 0's kept seed
+    # by default the closed-loop check follows when "steps" cannot confirm: here hi's own failure
+    # 0 -> 1 -> 2 -> 3 (the policy has no opinion: the only action) is confirmed that way
+    s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10)
+    result = MFRLFalsify([Scripted("lo", lo.table, n_actions=1), SeedSlip()], None, s, seed=0).search((0,), 1)
+    assert [f.check for f in result.failures] == ["closed-loop"]
+    assert [st.next_state[0] for st in result.failures[0].witness.steps][-1] == 3
 
 
 def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_runs():
@@ -321,7 +332,7 @@ def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_ru
     hi = EpisodicView(GridWorld("high"))
     lrn = MFRLFalsify([GridWorld("low"), hi], ["low", "high"], profile_settings("product"), seed=1)
     result = lrn.search((0, 0, 3, 0), 200)
-    assert result.failures and result.check["mode"] == "steps"
+    assert result.failures and result.check["modes"] == ["steps", "closed-loop"]
     for f in result.failures:
         assert f.witness.kind == "episodic" and f.witness.begin_state == (0, 0, 3, 0)
         assert same_as_witness(f.witness, witness_transitions(EpisodicView(GridWorld("high")), f.witness))

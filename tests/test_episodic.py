@@ -207,7 +207,7 @@ def test_plausibility_by_replay_counts_every_step() -> None:
     assert checker.samples == 7 * FAIL == len(never.steps)
     assert [c for c in never.calls if c[0] == "begin"] == [("begin", (0,), learner.episodes.reset_seed)] * 7
     assert len({z for _, z in never.steps}) == 7 * FAIL  # fresh seeds, every try
-    assert checker.evidence([scenario]).open_steps == [FAIL - 1] and checker.samples == 7 * FAIL  # final
+    assert not checker.evidence([scenario]).confirmed and checker.samples == 7 * FAIL  # final
 
     high = Line("high")
     checker = EpisodeCheck(high, "high", learner.episode_begin, 7, seed=1, mode="open-loop")

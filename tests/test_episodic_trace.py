@@ -295,7 +295,7 @@ def test_replay_plausibility_tries_with_fresh_seeds_until_a_failure():
     try1 = [derived_seed(4, "plausibility", 3, 0, 0, 0, 1, i) for i in range(3)]
     assert steps == try0 * 3 + try1  # seeds from (seed, actions, try, step): the same per try
     assert len(set(try0 + try1)) == 6
-    assert checker.evidence([SCENARIO]).open_steps == [2]  # a verdict without a sample: only for episodes of hi
+    assert not checker.evidence([SCENARIO]).confirmed  # a verdict without a sample: only for episodes of hi
 
 
 def test_replay_plausibility_gives_up_after_max_tries_and_stops_at_a_terminal_step():
