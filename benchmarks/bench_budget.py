@@ -111,7 +111,6 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
     data = campaign_data(domain, spec, seed)
     data["iterations"] = max_iterations
     cfg = parse_config(data, f"{domain}/{algorithm}")
-    budget = max(BUDGETS)
     sims = build_simulators(cfg)
     s0 = initial_state(cfg, sims)
     learner = make_learner(cfg, sims)

@@ -37,32 +37,43 @@ steps one by one takes, so verdicts and counts are the same.
 ``EpisodeCheck`` (an episodic D, which can only begin an episode and step it). A scenario
 sampled wholly in D is one episode of D: confirmed by itself. Any other is tried in episodes
 of D, each begun as the campaign's episodes begin, with seeds derived from (run seed,
-actions, ...):
+actions, ...), by the checks of ``modes`` in turn until one confirms it (default: "steps",
+then "open-loop"):
 
-* ``mode = "steps"`` (the default): the episodic twin of ``TransitionCheck``. D must give
-  step i of the scenario, with its flags, from the state its own episode reached: step i is
-  tried with up to ``max_samples`` seeds; a seed that gives it is kept, and after one that
-  does not, the episode is begun again and the kept steps replayed with their seeds (the
-  same seeds, the same episode, hidden state included) before the next seed is tried. The
-  witness is the episode of the kept seeds. A scenario of n steps costs about
-  sum_i (i + 1) / p_i samples where p_i is the chance D gives step i.
-* ``mode = "closed-loop"``: the adversary takes the scenario's actions while D stays on the
-  scenario's states; once D leaves them (a slip, noise) it goes on with ``policy`` - the
-  learner's own greedy choice - from the state D reached, up to ``t_max`` steps in all, in up
-  to ``max_samples`` tries. A failure reached so is a failure of D with its own witness and
-  state path.
-* ``mode = "open-loop"``: the scenario's actions in order whatever D does (up to their
-  number of steps), in up to ``max_samples`` tries: the check before issue 16.
+* ``"steps"``: the episodic twin of ``TransitionCheck``. D must give step i of the scenario,
+  with its flags, from the state its own episode reached: step i is tried with up to
+  ``max_samples`` seeds; a seed that gives it is kept, and after one that does not, the
+  episode is begun again and the kept steps replayed with their seeds (the same seeds, the
+  same episode, hidden state included) before the next seed is tried. The witness is the
+  episode of the kept seeds. A scenario of n steps costs about sum_i (i + 1) / p_i samples
+  where p_i is the chance D gives step i.
+* ``"open-loop"``: the scenario's actions in order whatever D does (up to their number of
+  steps), in up to ``max_samples`` tries; a failure at any step confirms (with the episode of
+  that try as its witness). The check before issue 16.
+* ``"closed-loop"``: the scenario's actions while D stays on the scenario's states; once D
+  leaves them it goes on with ``policy`` - the learner's own greedy choice - from the state D
+  reached, up to ``t_max`` steps in all, in up to ``max_samples`` tries.
 
-Why "steps" is the default (FrozenLake 8x8 slippery, served episodic, the three far holes as
-failures; selection seeds 1000-1002, MF product defaults, HF budget 10,000; median HF samples
-to the first confirmed failure): "steps" 310, closed-loop 1,904, open-loop with 3 tries
-6,541, SF 5,038. A closed-loop try fails almost always there: from the first scenario MF
-finds, the learner's policy reaches a failure in 0.25% of tries, and the best policy of all
-(exact dynamic programming on the slippery lake) in only 2-3% - in 20 steps the far holes are
-rarely reachable when two moves in three slip. "steps" asks D for the scenario's own steps
-one at a time, as a generative check does; its failures are real episodes of D, and their
-likelihood (the reproduction re-runs) says how rarely they recur.
+Why this default, measured (MF product defaults; median HF samples to the first confirmed
+failure; the selection seeds 1000-1002 of FrozenLake, seeds 0-1 of highway, HF budgets 10,000
+and 1,000):
+
+* FrozenLake 8x8 slippery, served episodic, the three far holes as failures: "steps" 310,
+  closed-loop 1,904, open-loop with 3 tries 6,541 (SF 5,038). When two moves in three slip, a
+  whole episode almost never follows a path: from the first scenario MF finds, closed-loop
+  tries fail in 99.75% of cases, and even the best policy (exact dynamic programming on the
+  slippery lake) reaches a far hole within 20 steps in only 2-3%. "steps" asks D for the
+  scenario's own steps one at a time, as a generative check does.
+* highway-env (its noisy dynamic high fidelity): open-loop 75 and 5; "steps" then
+  closed-loop: none within 1,000. With continuous noise D rarely lands in the very cell of a
+  step, while the scenario's actions still make it fail (a failure there recurs in 40-85% of
+  fresh runs): the whole episode must be replayed. Closed-loop spoils it: once D's cell
+  differs, the learner's policy replaces the actions that made the failure.
+
+"steps" first costs little where it cannot confirm (a few seeds per step, the prefix
+replayed), and open-loop second catches the failures a noisy D reproduces as a whole.
+Its failures are real episodes of D; how rarely they recur is what the reproduction re-runs
+measure.
 
 Verdicts are final; every step of every try is a counted D sample.
 """
@@ -269,7 +280,7 @@ class EpisodeCheck:
 
     def __init__(self, sim: AnySimulator, fidelity: str, begin: Callable[[], tuple[State | None, int]],
                  max_tries: int, seed: int, may_sample: Callable[[], bool] = lambda: True,
-                 mode: str | Sequence[str] = ("steps", "closed-loop"), policy: Policy = lambda state: None,
+                 mode: str | Sequence[str] = ("steps", "open-loop"), policy: Policy = lambda state: None,
                  t_max: int = 20, n_actions: int = 1) -> None:
         modes = (mode,) if isinstance(mode, str) else tuple(mode)
         if not modes or any(m not in MODES for m in modes) or len(set(modes)) != len(modes):

@@ -46,7 +46,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition (episodic D: most tries)
     confirmation: Literal["failure", "transitions"] = "failure"  # D must give each step with its flags (the last
     # a failure), or - the paper's literal check - each next state alone (learner/plausibility.py)
-    episodic_check: tuple[Literal["steps", "closed-loop", "open-loop"], ...] = ("steps", "closed-loop")  # episodic D:
+    episodic_check: tuple[Literal["steps", "closed-loop", "open-loop"], ...] = ("steps", "open-loop")  # episodic D:
     # the checks tried in order until one confirms: each step tried with several seeds (the episode
     # replayed up to it); the scenario's actions, then the learner's policy off its path; the actions
     # replayed whatever D does (learner/plausibility.py)

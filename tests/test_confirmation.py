@@ -242,7 +242,7 @@ def test_episodic_check_modes_are_validated():
         EpisodeCheck(Tape("hi", {}), "hi", lambda: (None, 0), 1, 0, mode=("steps", "steps"))
     with pytest.raises(ValueError, match="episodic_check must name one or more checks, each once"):
         LearnerSettings(episodic_check=())
-    assert LearnerSettings().episodic_check == ("steps", "closed-loop")
+    assert LearnerSettings().episodic_check == ("steps", "open-loop")
     with pytest.raises(ValueError, match="check rule must be one of"):
         TransitionCheck(Scripted("hi", {}), "hi", None, None, 1, 0, rule="vibes")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="reproduction_tries must be non-negative"):
@@ -316,12 +316,14 @@ def test_step_by_step_replays_the_kept_steps_before_each_new_seed():
     assert result.plausibility_samples == k + 20 + 19
     replayed = [c[1] for c in hi.calls if c[0] == "step"][k:]  # after step 0 was kept
     assert replayed[1::2] == [seeds0[k - 1]] * 19  # before every new seed of step 1: step 0's kept seed
-    # by default the closed-loop check follows when "steps" cannot confirm: here hi's own failure
-    # 0 -> 1 -> 2 -> 3 (the policy has no opinion: the only action) is confirmed that way
-    s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10)
-    result = MFRLFalsify([Scripted("lo", lo.table, n_actions=1), SeedSlip()], None, s, seed=0).search((0,), 1)
-    assert [f.check for f in result.failures] == ["closed-loop"]
-    assert [st.next_state[0] for st in result.failures[0].witness.steps][-1] == 3
+    # with the closed-loop check after it: hi's own failure 0 -> 1 -> 2 -> 3 (the policy has no
+    # opinion: the only action) is confirmed that way; by default ("steps", "open-loop") the
+    # scenario's two actions are replayed instead, which reach 2, not a failure: unconfirmed
+    for modes, checks in ((("steps", "closed-loop"), ["closed-loop"]), (("steps", "open-loop"), [])):
+        s = LearnerSettings(epsilon=1.0, delta=0.5, m_known=10, m_unknown=10, episodic_check=modes)
+        result = MFRLFalsify([Scripted("lo", lo.table, n_actions=1), SeedSlip()], None, s, seed=0).search((0,), 1)
+        assert [f.check for f in result.failures] == checks
+    assert LearnerSettings().episodic_check == ("steps", "open-loop")
 
 
 def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_runs():
@@ -332,7 +334,7 @@ def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_ru
     hi = EpisodicView(GridWorld("high"))
     lrn = MFRLFalsify([GridWorld("low"), hi], ["low", "high"], profile_settings("product"), seed=1)
     result = lrn.search((0, 0, 3, 0), 200)
-    assert result.failures and result.check["modes"] == ["steps", "closed-loop"]
+    assert result.failures and result.check["modes"] == ["steps", "open-loop"]
     for f in result.failures:
         assert f.witness.kind == "episodic" and f.witness.begin_state == (0, 0, 3, 0)
         assert same_as_witness(f.witness, witness_transitions(EpisodicView(GridWorld("high")), f.witness))
