@@ -73,7 +73,7 @@ REPLAY_DOMAINS = {
     "frozenlake (episodic)": ("examples/frozenlake/frozenlake8x8-rare.toml",
                               {"iterations": 0, "hf_budget": 3000, "learner": {"profile": "product"}}),
     "crossing": ("examples/crossing/crossing-mf.toml", {"iterations": 300, "learner": {"profile": "product"}}),
-    "highway": ("examples/highway/highway-mf.toml", {"iterations": 0, "hf_budget": 400}),
+    "highway": ("examples/highway/highway-mf.toml", {"iterations": 0, "hf_budget": 1000}),
 }
 
 
@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = run_all(replay_run, [(d, s) for d in domains for s in seeds[:3]], args.workers)
         data["replay"] = rows
         lines += ["## Every confirmed failure replays from its witness", "",
-                  "MF campaigns (product defaults; highway: the example's settings, HF budget 400), seeds "
+                  "MF campaigns (product defaults; highway: the example's settings, HF budget 1,000), seeds "
                   f"{seeds[0]}..{seeds[min(2, len(seeds) - 1)]}; each confirmed failure replayed with `mfrl-learner replay "
                   "RESULT --failure ID --no-render` (exit 0: the re-run gives the witness's transitions bit for bit).", "",
                   "| domain | confirmed failures | replays with exit 0 | modes (first few) |", "| --- | --- | --- | --- |"]
