@@ -164,3 +164,45 @@ def test_a_remote_simulators_failure_replays_over_zenoh(start_service, tmp_path)
     assert by_file.proc.wait(120) == 0, by_file.text
     none = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(exported), "--no-render"])
     assert none.proc.wait(120) == 2 and "needs a Zenoh session" in none.text, none.text
+
+
+def test_a_discretised_gymnasium_failure_replays_from_the_reset_the_campaign_began_with(tmp_path):
+    """MountainCar in 2 x 2 cells (position, velocity), a failure in cell (1, 1): an episode of the
+    adapter begun at its reset and pushed the way the car moves, recorded as a result's witness the way the
+    learner records one (begin: null and the run's reset seed, every step's seed). Replay
+    begins at the reset (not at the first cell) and gives the same transitions bit for bit; fresh seeds re-run it too (MountainCar is
+    deterministic: every re-run fails again)."""
+    pytest.importorskip("gymnasium")
+    from mfrl.learner.results import Witness
+    from mfrl.learner.reproduction import witness_of
+    from mfrl.learner.seeding import derived_seed
+    from mfrl.services.loader import load_simulator
+
+    options = {"env_id": "MountainCar-v0", "fidelity": "high", "reward_range": [-1.0, 0.0],
+               "discretize": "-1.2:0.6:2,-0.07:0.07:2", "failure": {"states": [[1, 1]]}}
+    sim = load_simulator("gym", options)
+    reset = derived_seed(5, "reset")
+    state = sim.begin(None, reset)
+    before, ts, seeds, actions = [], [], [], []
+    for k in range(200):  # pump energy: push the way the car moves (velocity cell 1: moving right)
+        before.append(state)
+        seeds.append(100 + k)
+        actions.append(2 if state[1] == 1 else 0)
+        ts.append(sim.step(actions[-1], 100 + k))
+        state = ts[-1].next_state
+        if ts[-1].terminal:
+            break
+    assert ts[-1].failure and ts[-1].next_state == (1, 1)
+    w: Witness = witness_of(ts, before, actions, seeds, "high", "episodic", None, reset)
+    result = {"algorithm": "sf", "seed": 5, "fidelities": ["high"], "initial_state": list(before[0]),
+              "config": {"fidelities": [{"name": "high", "simulator": "gym", "options": options}]},
+              "simulators": [{"name": "high", "kind": "episodic"}],
+              "failures": [{"id": 1, "mode": "state [1, 1]", "witness": w.to_dict()}], "scenarios": []}
+    path = tmp_path / "mc.json"
+    path.write_text(json.dumps(result))
+    code, text = replay_cli(str(path), "--no-render")
+    assert code == 0 and "from the simulator's reset" in text and "bit for bit" in text, text
+    code, text = replay_cli(str(path), "--fresh", "2")
+    assert code == 0 and "failed again in 2 of 2" in text
+    scenario = rp.scenario_from_result(result)
+    assert scenario.initial_state is None and scenario.begin_seed == reset
