@@ -103,7 +103,7 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
             raise ValueError(f"algorithm {self.algorithm!r} needs at least two fidelities")
 
     def to_dict(self) -> dict[str, Any]:
-        return msgspec.to_builtins(self)
+        return msgspec.json.decode(msgspec.json.encode(self))  # JSON-plain (tuples as lists), as a result holds it
 
     @property
     def iteration_limit(self) -> int | None:

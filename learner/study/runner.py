@@ -114,7 +114,7 @@ class StudyConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_on
             raise ValueError(f"algorithms {multi} need at least two fidelities")
 
     def to_dict(self) -> dict[str, Any]:
-        return msgspec.to_builtins(self)
+        return msgspec.json.decode(msgspec.json.encode(self))  # JSON-plain (tuples as lists), as a result holds it
 
     @property
     def remote(self) -> bool:
