@@ -1,0 +1,242 @@
+"""Responsibility-Sensitive Safety (RSS; Shalev-Shwartz, Shammah, Shashua 2017) for two cars on a straight road.
+
+Who is responsible for a collision: the car that did not comply with RSS's *proper response*
+during the dangerous situation that ended in it. The pieces, as in the paper (section 3):
+
+* **safe distances** (``safe_longitudinal_distance``: Definition 1, same direction;
+  ``safe_lateral_distance``: Definition 6 with the lateral fluctuation margin mu): the gaps at
+  which the rear (or each lateral) car can still avoid a collision if, after its response time
+  rho, it brakes with at least ``brake_min`` while the other brakes with at most ``brake_max``.
+  The formulas are ad-rss's (``calculateSafeLongitudinalDistanceSameDirection``,
+  ``calculateSafeLateralDistance``), which ``tests/test_rss.py`` checks against when ad-rss is
+  installed;
+* **dangerous situation**: the longitudinal *and* the lateral distances both below their safe
+  values. Its **blame time** t_b is the first instant of the dangerous period;
+* **proper response** (Definition 9/10), decided by which distance was still safe just before
+  t_b:
+
+  - the longitudinal distance was safe (a car closed in from behind in the same lane, or the
+    front car braked): the *rear* car must, after its response time, brake with at least
+    ``brake_min`` (until it stands still); the front car must not brake harder than
+    ``brake_max``;
+  - the lateral distance was safe (a car moved sideways towards one it was level with or close
+    to: a cut-in, a lane change into an occupied gap, a swerve from alongside): *each* car must
+    not accelerate towards the other by more than ``lat_accel_max`` during its response time,
+    and after it must brake its lateral speed towards the other with at least ``lat_brake_min``
+    until it moves towards the other no more;
+  - both were safe (they became unsafe at the same instant): both responses.
+
+* **responsibility** (Definition 11): a car that did not comply at some instant of the
+  dangerous period is responsible for a collision that ends it.
+
+``PairMonitor`` follows one pair through an episode, one simulation step at a time, and gives
+the verdict at contact (``Violation`` records per car: the rule, the time, the distances).
+Which party is *reported* responsible, when more than one broke the model, is the caller's
+decision (services/highway.py: the system under test only when no other car broke it).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+LONGITUDINAL, LATERAL = "longitudinal", "lateral"
+
+
+@dataclass(frozen=True)
+class RssParams:
+    """RSS's parameters (one set for every car); the defaults and why, in docs/highway.md.
+
+    ``response_time`` rho [s]; longitudinal accelerations [m/s^2]: ``accel_max`` (the most a car
+    may accelerate during rho), ``brake_min`` (the least the responding rear car must brake),
+    ``brake_max`` (the most a front car may brake: the adversary's bound, so an adversary
+    within its bounds never breaks the front car's rule); lateral [m/s^2]: ``lat_accel_max``,
+    ``lat_brake_min``; ``mu`` the lateral fluctuation margin [m]; tolerances for measuring
+    compliance from a discrete simulation (``tol_accel`` m/s^2, ``tol_lat_speed`` m/s).
+    """
+
+    response_time: float = 0.5
+    accel_max: float = 3.0
+    brake_min: float = 4.0
+    brake_max: float = 6.0
+    lat_accel_max: float = 0.2
+    lat_brake_min: float = 0.8
+    mu: float = 0.1
+    tol_accel: float = 0.25
+    tol_lat_speed: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("response_time", "accel_max", "brake_min", "brake_max", "lat_accel_max", "lat_brake_min"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"RSS {name} must be a positive number, got {value}")
+        if self.brake_min > self.brake_max:
+            raise ValueError(f"RSS brake_min ({self.brake_min}) must not exceed brake_max ({self.brake_max})")
+        if not (math.isfinite(self.mu) and self.mu >= 0):
+            raise ValueError(f"RSS mu must be a number >= 0, got {self.mu}")
+
+
+def safe_longitudinal_distance(v_rear: float, v_front: float, p: RssParams) -> float:
+    """RSS Definition 1: the least safe gap [m] behind a car at ``v_front`` for a car at ``v_rear`` (same direction)."""
+    v_rear, v_front = max(v_rear, 0.0), max(v_front, 0.0)
+    rho = p.response_time
+    v_after = v_rear + rho * p.accel_max
+    d = v_rear * rho + 0.5 * p.accel_max * rho ** 2 + v_after ** 2 / (2 * p.brake_min) - v_front ** 2 / (2 * p.brake_max)
+    return max(d, 0.0)
+
+
+def safe_lateral_distance(v_left: float, v_right: float, p: RssParams) -> float:
+    """RSS Definition 6: the least safe lateral gap [m] between a car on the left moving rightwards at
+    ``v_left`` and a car on the right moving rightwards at ``v_right`` (so towards each other is
+    ``v_left > 0`` and ``v_right < 0``)."""
+    rho, a, b = p.response_time, p.lat_accel_max, p.lat_brake_min
+    v1 = v_left + rho * a  # the left car pushing right for rho
+    v2 = v_right - rho * a  # the right car pushing left for rho
+    # after rho each brakes its lateral speed towards the other; a car then moving away is given
+    # no credit for moving further away (it may stop at once): ad-rss's reading of Definition 6
+    left_travel = (v_left + v1) / 2 * rho + (v1 ** 2 / (2 * b) if v1 > 0 else 0.0)
+    right_travel = (v_right + v2) / 2 * rho - (v2 ** 2 / (2 * b) if v2 < 0 else 0.0)
+    return max(left_travel - right_travel + p.mu, 0.0)
+
+
+@dataclass(frozen=True)
+class Body:
+    """One car at one instant, in road coordinates: ``x`` along the road, ``y`` across it
+    (larger y = further right), velocities and longitudinal acceleration, body size."""
+
+    x: float
+    y: float
+    vx: float
+    vy: float
+    ax: float
+    length: float = 5.0
+    width: float = 2.0
+
+
+def gaps(a: Body, b: Body) -> tuple[float, float]:
+    """(longitudinal, lateral) gaps between the two bodies [m], 0 where they overlap."""
+    lon = max(abs(a.x - b.x) - (a.length + b.length) / 2, 0.0)
+    lat = max(abs(a.y - b.y) - (a.width + b.width) / 2, 0.0)
+    return lon, lat
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A car broke its proper response: which rule, when, and the situation at the blame time."""
+
+    rule: str  # e.g. "lateral: moved towards the other car after its response time"
+    response: str  # LONGITUDINAL or LATERAL
+    time_s: float  # when it broke it
+    blame_time_s: float  # when the situation became dangerous
+    lon_gap_m: float  # at the blame time
+    lat_gap_m: float
+    safe_lon_m: float
+    safe_lat_m: float
+    value: float  # what it did (an acceleration [m/s^2] or a lateral speed [m/s])
+    limit: float  # what the rule allowed
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class _Danger:
+    """The open dangerous period of a pair."""
+
+    start: float
+    responses: tuple[str, ...]  # LONGITUDINAL and/or LATERAL
+    rear: int  # index (0/1) of the rear car at the blame time
+    left: int  # index of the left car
+    toward0: tuple[float, float]  # each car's lateral speed towards the other at the blame time
+    gaps: tuple[float, float]
+    safe: tuple[float, float]
+    violations: list[Violation | None] = field(default_factory=lambda: [None, None])
+
+
+class PairMonitor:
+    """RSS between two cars over an episode: call ``update`` after every simulation step."""
+
+    def __init__(self, params: RssParams) -> None:
+        self.p = params
+        self.prev_unsafe: tuple[bool, bool] | None = None  # (lon, lat) unsafe at the previous update
+        self.danger: _Danger | None = None
+        self.last: dict[str, float] = {}  # the latest distances (for reports)
+
+    @staticmethod
+    def _toward(bodies: tuple[Body, Body], left: int) -> tuple[float, float]:
+        """Each car's lateral speed towards the other (the left car's rightwards, the right car's leftwards)."""
+        return tuple(b.vy if i == left else -b.vy for i, b in enumerate(bodies))  # type: ignore[return-value]
+
+    def update(self, t: float, a: Body, b: Body) -> None:
+        p, bodies = self.p, (a, b)
+        lon, lat = gaps(a, b)
+        rear = 0 if a.x <= b.x else 1
+        left = 0 if a.y <= b.y else 1
+        front = 1 - rear
+        safe_lon = safe_longitudinal_distance(bodies[rear].vx, bodies[front].vx, p)
+        v_left, v_right = bodies[left].vy, bodies[1 - left].vy
+        safe_lat = safe_lateral_distance(v_left, v_right, p)
+        unsafe = (lon < safe_lon, lat < safe_lat)
+        self.last = {"lon_gap_m": lon, "lat_gap_m": lat, "safe_lon_m": safe_lon, "safe_lat_m": safe_lat}
+        if unsafe[0] and unsafe[1]:
+            if self.danger is None:
+                before = self.prev_unsafe if self.prev_unsafe is not None else (False, False)
+                responses = tuple(r for r, was_unsafe in ((LONGITUDINAL, before[0]), (LATERAL, before[1]))
+                                  if not was_unsafe) or (LONGITUDINAL, LATERAL)
+                self.danger = _Danger(t, responses, rear, left, self._toward(bodies, left), (lon, lat),
+                                      (safe_lon, safe_lat))
+            self._check(t, bodies)
+        else:
+            self.danger = None
+        self.prev_unsafe = unsafe
+
+    def _check(self, t: float, bodies: tuple[Body, Body]) -> None:
+        d, p = self.danger, self.p
+        assert d is not None
+        since = t - d.start
+        if LONGITUDINAL in d.responses:
+            rear, front = bodies[d.rear], bodies[1 - d.rear]
+            if since > p.response_time and rear.vx > 0.1 and rear.ax > -p.brake_min + p.tol_accel:
+                self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car did not brake with at least "
+                           f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min)
+            elif since <= p.response_time and rear.ax > p.accel_max + p.tol_accel:
+                self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car accelerated harder than "
+                           f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max)
+            if front.ax < -p.brake_max - p.tol_accel:
+                self._note(1 - d.rear, t, LONGITUDINAL, f"longitudinal: the front car braked harder than "
+                           f"{p.brake_max:g} m/s^2", front.ax, -p.brake_max)
+        if LATERAL in d.responses:
+            toward = self._toward(bodies, d.left)
+            for i in (0, 1):
+                if since <= p.response_time:
+                    limit = d.toward0[i] + p.lat_accel_max * since
+                    rule = (f"lateral: moved towards the other car faster than {p.lat_accel_max:g} m/s^2 allows "
+                            "in its response time")
+                else:
+                    at_rho = d.toward0[i] + p.lat_accel_max * p.response_time
+                    limit = max(0.0, at_rho - p.lat_brake_min * (since - p.response_time))
+                    rule = (f"lateral: kept moving towards the other car after its response time (braking its "
+                            f"lateral speed with less than {p.lat_brake_min:g} m/s^2)")
+                if toward[i] > limit + p.tol_lat_speed and toward[i] > p.tol_lat_speed:
+                    self._note(i, t, LATERAL, rule, toward[i], limit)
+
+    def _note(self, car: int, t: float, response: str, rule: str, value: float, limit: float) -> None:
+        d = self.danger
+        assert d is not None
+        if d.violations[car] is None:  # the first breach of this dangerous period is the one reported
+            d.violations[car] = Violation(rule, response, t, d.start, d.gaps[0], d.gaps[1], d.safe[0], d.safe[1],
+                                          float(value), float(limit))
+
+    def violations(self) -> tuple[Violation | None, Violation | None]:
+        """Each car's first breach of the proper response in the open dangerous period (None: it complied)."""
+        if self.danger is None:
+            return None, None
+        return self.danger.violations[0], self.danger.violations[1]
+
+    @property
+    def blame_time(self) -> float | None:
+        return None if self.danger is None else self.danger.start
+
+    @property
+    def responses(self) -> tuple[str, ...]:
+        return () if self.danger is None else self.danger.responses
