@@ -1,53 +1,39 @@
-"""highway-env as a two-fidelity falsification scenario: an adversary car against a rule-based ego.
+"""highway-env as a two-fidelity falsification scenario: an adversary car against a driver under test.
 
-The system under test is the *ego*: highway-env's own rule-based driver, an ``IDMVehicle``
-(IDM car following, MOBIL lane changes). The learner drives the *adversary*, one nearby
-car, with highway-env's discrete meta-actions (lane left, idle, lane right, faster,
-slower; one decision per simulated second). A few other cars (traffic) drive by IDM/MOBIL.
+The user guide is docs/highway.md; this docstring is the short version.
 
-**Failure**: the ego is in a collision *and the ego is at fault* (``at_fault``):
+* **Who drives**: the system under test (SUT, the *ego*) is a rule-based driver
+  (services/highway_vehicles.py: ``idm``, highway-env's IDM/MOBIL, or ``careful``). The learner
+  drives the *adversary* with highway-env's meta-actions (lane left, idle, lane right, faster,
+  slower; one decision per simulated second; target speeds 0-35 m/s in steps of 5). Traffic
+  drives by IDM/MOBIL. Every car is held to the same physical bounds (accelerations, jerk,
+  lateral speed) in every fidelity.
+* **Scenes** (services/highway_scenes.py): a scenario type (``scenario``: cut-in,
+  lead-braking, merge) declares a distribution; ``begin(None, seed)`` draws a scene from the
+  seed (the same scene in both fidelities); ``begin(cell, seed)`` puts the ego and adversary at
+  the cell's centre and draws the traffic.
+* **Failure** = a collision of the SUT *for which the SUT is responsible* under RSS
+  (services/rss.py): it broke its proper response in the dangerous situation that ended in the
+  collision, and no other car broke its own. A collision of the SUT for which another car is
+  responsible (the adversary cut into a gap below its safe distance, swerved from alongside,
+  ...) or nobody is, is terminal but no failure. Every collision of the SUT carries
+  ``info["mode"]`` and ``info["assessment"]`` (who is responsible, the rule, when, the
+  distances, the criticality metrics of services/criticality.py); every step carries
+  ``info["robustness"]`` (the smallest gap in metres between the SUT and another car during
+  the step, 10 m more when that car has broken RSS; minus the impact speed at a failure) and
+  ``info["criticality"]`` (SUT against the adversary so far).
+* **Fidelities**: ``low`` - kinematic bicycle at 5 Hz, deterministic traffic, exact
+  perception; ``high`` - dynamic bicycle with tyres and actuator lag at 20 Hz, noisy perception
+  of the SUT and stochastic traffic (drivers drawn per episode, noise per step), all from the
+  seeds.
+* **States** (``state_dimensions``): the ego's lane, the adversary's lane (merge: the ramp is
+  the last lane), the adversary's offset ``dx`` along the road (16 bins over [-40, 40] m), its
+  speed minus the ego's ``dv`` (4 bins over [-10, 10] m/s), the ego's speed (4 bins over
+  [15, 35] m/s) and the scene's traffic density (3 bins: 1, 2-3, 4-5 cars; constant in an
+  episode, so the learner tells scenes of different density apart).
 
-* side by side (longitudinal offset under half a car length): whoever is changing lanes
-  is at fault (both, if both are);
-* otherwise the rear car is at fault (it hit the other from behind), unless the front
-  car cut in with no gap: within the last 3 s it started a lane change into the rear
-  car's lane with a time headway (gap / rear speed) below ``cut_in_headway_s`` (default
-  1 s), in which case the front car is at fault. A lane change begun alongside a car of the
-  target lane (less than a car length ahead of it) is a cut-in with no gap for that car,
-  whichever of the two is ahead at contact.
-
-So an adversary that rams the ego from behind, or cuts in front of it with no room to
-react, is not a failure of the ego (a collision it causes ends the episode with
-``ram_penalty``); the ego hitting the adversary from behind after a cut-in it had room
-for, or the ego changing lanes into it, is. A collision of the ego with traffic is judged
-by the same rule.
-
-**States** are cells of a declared discretisation of the continuous scene
-(``STATE_DIMENSIONS``): the ego's lane, the adversary's lane, the adversary's
-longitudinal offset from the ego (``dx``, metres), its speed minus the ego's (``dv``),
-and the ego's speed. Values outside the bounds fall in the edge bins.
-
-**Contacts** are overlaps of the two cars' bodies. (highway-env also crashes a pair that
-would overlap within one simulation step at constant velocity: a window three times wider
-at 5 Hz than at 15 Hz, in which a lane change that the other car aborts in time becomes a
-crash - at 5 Hz most "failures" were such near misses. Not here.) Every IDM/MOBIL car decides
-on lane changes once a second at any frequency (``_on_the_second``).
-
-**Fidelities**: ``low`` simulates at 5 Hz with deterministic traffic (every driver keeps its
-start speed); ``high`` at 15 Hz with stochastic traffic: the traffic's start positions
-jittered (+-``start_jitter`` m, from the begin seed), each traffic driver drawn at the
-episode's first step (a target speed +-``driver_variation`` m/s around its start speed and an
-IDM exponent in highway-env's ``DELTA_RANGE``, from that step's seed), and every step a target
-speed for that decision of the driver's +-``traffic_speed_noise`` m/s (from the step's seed;
-noise around the driver's speed, not a random walk). All randomness comes from the seeds. The
-traffic: a slow car (20 m/s) 35 m ahead of the ego in its lane, which the ego wants to
-overtake, and the others in the other lanes, 80 m or more ahead and 120 m or more behind.
-
-highway-env cannot be put into an arbitrary scene mid-episode, so this simulator is
-*episodic* (``info().kind == "episodic"``): ``begin(initial_state, seed)`` builds the
-scene of an initial cell (the cell centre; traffic at fixed or seeded slots) and
-``step(action, seed)`` advances it one decision; the learner replays trajectories at a
-fidelity switch (learner/episodes.py). Needs ``pip install 'mfrl-falsify[highway]'``.
+highway-env cannot be put into an arbitrary scene mid-episode, so this simulator is episodic
+(``begin``/``step``/``end``). Needs ``pip install 'mfrl-falsify[highway]'``.
 """
 from __future__ import annotations
 
@@ -60,16 +46,22 @@ import numpy as np
 
 from mfrl.protocol.errors import ConfigError, InvalidRequest
 from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, Transition
+from mfrl.services.criticality import Criticality
+from mfrl.services.highway_scenes import CAR_LENGTH, EGO_X, RAMP_START, SCENARIOS, Scene, draw_scene, lanes_of
+from mfrl.services.highway_vehicles import PHYSICS, SUTS, Bounds, vehicle_classes
+from mfrl.services.rss import LATERAL, Body, PairMonitor, RssParams
 
 FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
-SIMULATION_HZ = {"low": 5, "high": 15}
-HIGH_NOISE = {"driver_variation": 1.0, "traffic_speed_noise": 0.5, "start_jitter": 1.0}  # defaults [m/s, m/s, m]
-CAR_LENGTH = 5.0  # highway-env's Vehicle.LENGTH [m]
-EGO_TIMER = 0.4  # the ego's first lane-change decision at t = 0.6 s, then every second (a multiple of 1/5 and 1/15 s)
-TRAFFIC_TIMERS = (0.2, 0.6, 0.8, 0.4, 0.2, 0.6)  # the same for traffic, staggered (not 0: highway-env reads 0 as unset)
-LEAD_GAP = 35.0  # the slow car ahead of the ego [m]
-CUT_IN_WINDOW_S = 3.0  # a lane change into a lane counts as a cut-in there for this long (a change takes 2-3 s)
+TARGET_SPEEDS = tuple(float(v) for v in range(0, 40, 5))  # the adversary's meta-action speeds [m/s]
+SIMULATION_HZ = {"low": 5, "high": 20}
+PHYSICS_OF = {"low": "kinematic", "high": "dynamic"}
+HIGH_NOISE = {"driver_variation": 1.0, "traffic_speed_noise": 0.5, "start_jitter": 1.0, "perception_noise": 1.0}
+LANE_WIDTH = 4.0  # highway-env's StraightLane.DEFAULT_WIDTH [m]
+CAR_WIDTH = 2.0
+EGO_TIMER = 0.4  # the ego's first lane-change decision at t = 0.6 s, then every second
+TRAFFIC_TIMERS = (0.2, 0.6, 0.8, 0.4, 0.2, 0.6)  # staggered (not 0: highway-env reads 0 as unset)
+BREACH_MARGIN_M = 10.0  # robustness added for a car that has broken RSS (closing in on it is no progress)
 
 
 @dataclass(frozen=True)
@@ -91,47 +83,19 @@ class Dimension:
         return self.low + (k + 0.5) * (self.high - self.low) / self.bins
 
 
+DENSITY_CARS = (1, 3, 5)  # traffic cars of a density cell's centre scene
+
+
 def state_dimensions(lanes: int) -> tuple[Dimension, ...]:
-    """The declared discretisation of the scene (see the module docstring)."""
+    """The declared discretisation of the scene (see the module docstring); ``lanes`` counts a ramp."""
     return (
         Dimension("ego_lane", -0.5, lanes - 0.5, lanes),
         Dimension("adv_lane", -0.5, lanes - 0.5, lanes),
         Dimension("dx", -40.0, 40.0, 16),
         Dimension("dv", -10.0, 10.0, 4),
         Dimension("ego_speed", 15.0, 35.0, 4),
+        Dimension("traffic", 0.0, 6.0, 3),
     )
-
-
-def at_fault(ego: dict[str, float], other: dict[str, float], cut_in_headway_s: float = 1.0) -> tuple[bool, bool]:
-    """(ego at fault, other at fault) for a collision, from the two cars' records at contact.
-
-    Each record has ``x`` (longitudinal position), ``changing`` (1 while a lane change is
-    in progress) and ``cut_in_headway`` (the time headway, in seconds, that the car behind
-    it had when this car's latest lane change into the *other* car's lane began, if that
-    was less than ``CUT_IN_WINDOW_S`` ago; ``inf`` otherwise).
-    """
-    dx = float(other["x"] - ego["x"])
-    if abs(dx) < CAR_LENGTH / 2:  # side by side: the lane changer(s) at fault
-        ego_f, other_f = bool(ego["changing"]), bool(other["changing"])
-        if not (ego_f or other_f):
-            return True, True
-        return ego_f, other_f
-    front, rear = (other, ego) if dx > 0 else (ego, other)
-    cut_in = bool(front["cut_in_headway"] < cut_in_headway_s)
-    front_at_fault = cut_in
-    ego_is_front = dx <= 0
-    ego_f = front_at_fault if ego_is_front else not front_at_fault
-    return ego_f, not ego_f
-
-
-def _on_the_second(v: Any) -> None:
-    """Make an IDM/MOBIL car decide on lane changes every 1 s at any simulation frequency.
-
-    highway-env decides when the car's timer *exceeds* ``LANE_CHANGE_DELAY`` (1 s), so the
-    cadence is 1.2 s at 5 Hz and 1.067 s at 15 Hz and the fidelities drift apart by a
-    decision every few seconds; a delay a hair under 1 s makes it 1 s in both.
-    """
-    v.LANE_CHANGE_DELAY = 1.0 - 1e-6
 
 
 def _require_highway_env() -> None:
@@ -142,116 +106,138 @@ def _require_highway_env() -> None:
                           f"({e})") from None
 
 
+def motion(v: Any) -> tuple[float, float, float]:
+    """(vx, vy, ax) of a car as it moves: the velocity of its physics, its actual acceleration."""
+    if getattr(v, "physics", "kinematic") == "dynamic":
+        vx, vy = v.velocity
+        return float(vx), float(vy), float(v.accel_state)
+    beta = math.atan(0.5 * math.tan(v.action.get("steering", 0.0))) if v.action else 0.0
+    return (v.speed * math.cos(v.heading + beta), v.speed * math.sin(v.heading + beta),
+            float(getattr(v, "applied_accel", 0.0)))
+
+
+def body(v: Any) -> Body:
+    vx, vy, ax = motion(v)
+    return Body(float(v.position[0]), float(v.position[1]), vx, vy, ax, v.LENGTH, v.WIDTH)
+
+
 def _make_env_class():
-    """highway-env's HighwayEnv with our scene, our ego, and collision bookkeeping (built lazily)."""
+    """highway-env's HighwayEnv with our road, cars and monitors (built lazily: highway-env is optional)."""
     from highway_env.envs.highway_env import HighwayEnv
+    from highway_env.road.lane import LineType, StraightLane
     from highway_env.road.road import Road, RoadNetwork
-    from highway_env.vehicle.behavior import IDMVehicle
 
-    class FaultRoad(Road):
-        """A road that records, at contact, who collided with whom and how (for ``at_fault``)."""
+    class MonitoredRoad(Road):
+        """A road that finds contacts (overlapping bodies) and follows RSS and criticality between the ego and each car."""
 
-        def __init__(self, *args: Any, **kwargs: Any) -> None:
+        def __init__(self, *args: Any, rss: RssParams, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
-            self.contacts: list[tuple[Any, Any, dict, dict]] = []
-            self.changing: dict[int, float] = {}  # id(vehicle) -> cut-in headway of its current lane change
-            self._touching: set[tuple[int, int]] = set()
-            self._targets: dict[int, Any] = {}  # id(vehicle) -> target lane of the lane change recorded
-            self.cut_ins: dict[int, dict[Any, tuple[float, float]]] = {}  # id -> lane -> (start time, headway)
+            self.rss = rss
             self.time = 0.0
-
-        def _lane_change_starts(self) -> None:
-            for v in self.vehicles:
-                target = getattr(v, "target_lane_index", v.lane_index)
-                started = self._targets.get(id(v))
-                if target != v.lane_index and started != target:  # a new lane change begins now
-                    front, rear = self.neighbour_vehicles(v, target)
-                    headway = math.inf
-                    if rear is not None:
-                        gap = v.position[0] - rear.position[0] - CAR_LENGTH
-                        headway = max(gap, 0.0) / max(rear.speed, 0.1)
-                    if front is not None and front.position[0] - v.position[0] < CAR_LENGTH:
-                        headway = 0.0  # begun alongside a car of that lane: a cut-in with no gap for it
-                    self.changing[id(v)] = headway
-                    self._targets[id(v)] = target
-                    self.cut_ins.setdefault(id(v), {})[target] = (self.time, headway)
-                elif target == v.lane_index and id(v) in self.changing and self._settled(v):
-                    del self.changing[id(v)]
-                    self._targets.pop(id(v), None)
-
-        def _settled(self, v: Any) -> bool:
-            lane = self.network.get_lane(v.lane_index)
-            return abs(lane.local_coordinates(v.position)[1]) < 0.5
-
-        def record(self, v: Any, other: Any) -> dict[str, float]:
-            """v at contact with other: position, lane change in progress, and the headway of v's
-            latest lane change into other's lane if it began within CUT_IN_WINDOW_S."""
-            started, headway = self.cut_ins.get(id(v), {}).get(other.lane_index, (-math.inf, math.inf))
-            recent = self.time - started <= CUT_IN_WINDOW_S
-            return {"x": float(v.position[0]), "changing": float(id(v) in self.changing),
-                    "cut_in_headway": headway if recent else math.inf}
+            self.contacts: list[tuple[Any, Any]] = []  # new contacts of this decision step
+            self._touching: set[tuple[int, int]] = set()
+            self.ego: Any = None
+            self.adversary: Any = None
+            self.monitors: dict[int, PairMonitor] = {}
+            self.metrics: dict[int, Criticality] = {}
+            self.robustness = math.inf  # the smallest robustness of this decision step
+            self.breaches: set[int] = set()  # cars whose RSS breach with the ego began in this decision step
 
         def step(self, dt: float) -> None:
             self.time += dt
-            self._lane_change_starts()
             for vehicle in self.vehicles:
                 vehicle.step(dt)
             for i, vehicle in enumerate(self.vehicles):
                 for other in self.vehicles[i + 1:]:
-                    # a contact is an overlap of the two bodies now; highway-env also crashes a pair that
-                    # *would* overlap within dt at constant velocity, a window 3x wider at 5 Hz than at
-                    # 15 Hz that turns a lane change aborted in time into a crash: not here
+                    # a contact is an overlap now (highway-env also crashes a pair that *would* overlap within dt)
                     if (vehicle.crashed and other.crashed) or not vehicle._is_colliding(other, 0.0)[0]:
                         continue
                     pair = (id(vehicle), id(other))
                     if pair not in self._touching:
                         self._touching.add(pair)
-                        self.contacts.append((vehicle, other, self.record(vehicle, other), self.record(other, vehicle)))
+                        self.contacts.append((vehicle, other))
                     vehicle.handle_collisions(other, 0.0)
+            self.observe()
+
+        def observe(self) -> None:
+            """RSS and criticality of the ego against every other car, at this instant."""
+            ego = self.ego
+            e = body(ego)
+            touching = {b if a is ego else a for a, b in self.contacts if ego in (a, b)}  # (this decision step's)
+            for v in self.vehicles:
+                if v is ego:
+                    continue
+                mon = self.monitors.setdefault(id(v), PairMonitor(self.rss))
+                was = mon.violations()[1]
+                o = body(v)
+                mon.update(self.time, e, o)
+                if v in touching:
+                    mon.freeze()  # the verdict of the contact, before the impact pushes them apart
+                now = mon.violations()[1]
+                if now is not None and was is None:
+                    self.breaches.add(id(v))
+                self.metrics.setdefault(id(v), Criticality()).update(self.time, e, o, contact=v in touching)
+                lon = max(abs(e.x - o.x) - (e.length + o.length) / 2, 0.0)
+                lat = max(abs(e.y - o.y) - (e.width + o.width) / 2, 0.0)
+                r = 0.0 if v in touching else math.hypot(lon, lat)
+                if now is not None:
+                    r += BREACH_MARGIN_M
+                self.robustness = min(self.robustness, r)
 
     class FalsificationHighway(HighwayEnv):
-        """HighwayEnv whose controlled vehicle is the adversary; the ego is an IDMVehicle."""
+        """HighwayEnv whose controlled vehicle is the adversary; the ego is the system under test."""
 
-        def __init__(self, scene: dict[str, Any], **kwargs: Any) -> None:
-            self.scene = scene
+        def __init__(self, scene: Scene, setup: dict[str, Any], **kwargs: Any) -> None:
+            self.scene, self.setup = scene, setup
             super().__init__(**kwargs)
 
         def _create_road(self) -> None:
-            self.road = FaultRoad(network=RoadNetwork.straight_road_network(self.config["lanes_count"], speed_limit=30),
-                                  np_random=self.np_random, record_history=False)
+            sc, n = self.scene, self.config["lanes_count"]
+            net = RoadNetwork()
+            c, s, none = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
+            for k in range(n):
+                lines = (c if k == 0 else s, c if k == n - 1 and sc.ramp_end is None else (s if k < n - 1 else none))
+                net.add_lane("0", "1", StraightLane([0, k * LANE_WIDTH], [10_000, k * LANE_WIDTH], line_types=lines,
+                                                    speed_limit=30))
+            if sc.ramp_end is not None:
+                y = n * LANE_WIDTH
+                net.add_lane("0", "1", StraightLane([sc.ego_x + RAMP_START, y], [sc.ego_x + sc.ramp_end, y],
+                                                    line_types=(s, c), speed_limit=30))
+            self.road = MonitoredRoad(network=net, np_random=self.np_random, record_history=False,
+                                      rss=self.setup["rss"])
 
         def _create_vehicles(self) -> None:
-            sc, road = self.scene, self.road
-            net = road.network
-            ego_lane = ("0", "1", sc["ego_lane"])
-            self.ego = IDMVehicle(road, net.get_lane(ego_lane).position(sc["ego_x"], 0), speed=sc["ego_speed"],
-                                  target_speed=sc["ego_target_speed"], timer=EGO_TIMER)
-            _on_the_second(self.ego)
+            sc, road, st = self.scene, self.road, self.setup
+            net, classes = road.network, vehicle_classes()
+            bounds, physics = st["bounds"], st["physics"]
+            self.ego = classes[st["sut"]](road, net.get_lane(("0", "1", sc.ego_lane)).position(sc.ego_x, 0),
+                                          speed=sc.ego_speed, target_speed=sc.ego_target_speed, bounds=bounds,
+                                          physics=physics, timer=EGO_TIMER, perception_noise=st["perception"],
+                                          rss=st["rss"])
             self.ego.color = (50, 200, 0)
-            adv_lane = net.get_lane(("0", "1", sc["adv_lane"]))
-            adv = self.action_type.vehicle_class(road, adv_lane.position(sc["ego_x"] + sc["dx"], 0), 0.0,
-                                                 sc["ego_speed"] + sc["dv"])
+            adv_lane = net.get_lane(("0", "1", sc.adv_lane))
+            adv = classes["Adversary"](road, adv_lane.position(sc.ego_x + sc.dx, 0), 0.0, sc.ego_speed + sc.dv,
+                                       bounds=bounds, physics=physics, ramp_lane=sc.ramp_lane,
+                                       target_speeds=np.array(TARGET_SPEEDS))
             adv.color = (230, 120, 0)
             self.controlled_vehicles = [adv]
             road.vehicles.extend([self.ego, adv])
-            for i, (lane, x, speed) in enumerate(sc["traffic"]):
-                v = IDMVehicle(road, net.get_lane(("0", "1", lane)).position(x, 0), speed=speed,
-                               target_speed=speed, timer=TRAFFIC_TIMERS[i % len(TRAFFIC_TIMERS)])
-                v.DELTA, v.driver_target_speed = 4.0, speed
-                _on_the_second(v)
+            road.ego, road.adversary = self.ego, adv
+            for i, (lane, x, speed) in enumerate(st["traffic"]):
+                v = classes["Traffic"](road, net.get_lane(("0", "1", lane)).position(x, 0), speed=speed, bounds=bounds,
+                                       physics=physics, timer=TRAFFIC_TIMERS[i % len(TRAFFIC_TIMERS)])
                 road.vehicles.append(v)
+            road.observe()  # the start, so that every pair has a "before"
+            road.robustness = math.inf
 
         def step(self, action: Any) -> tuple:
             """One decision: simulate, and skip highway-env's observation, reward and info (unused here)."""
             self.time += 1 / self.config["policy_frequency"]
             self._simulate(action)
-            return None, 0.0, self._is_terminated(), False, {}
-
-        def _is_terminated(self) -> bool:
-            return bool(self.ego.crashed or self.vehicle.crashed or not self.vehicle.on_road)
+            return None, 0.0, False, False, {}
 
         def _reward(self, action: Any) -> float:
-            return 0.0  # the scenario computes its own reward
+            return 0.0
 
         def _info(self, obs: Any, action: Any = None) -> dict:
             return {}
@@ -262,31 +248,48 @@ def _make_env_class():
 _ENV_CLASS = None
 
 
+def _mode(responses: tuple[str, ...], ego_toward: float, other_toward: float, ego_behind: bool) -> str:
+    """The failure mode of a collision, from the blame time of its dangerous situation."""
+    if LATERAL in responses and (ego_toward > 0.1 or other_toward > 0.1):
+        if ego_toward > 0.1 and other_toward > 0.1:
+            return "side-swipe"  # both moved sideways towards each other
+        return "lane-change" if ego_toward > other_toward else "cut-in"
+    return "rear-end" if ego_behind else "struck-from-behind"
+
+
 class HighwayScenario:
     """One fidelity of the highway falsification scenario, as an episodic simulator."""
 
-    def __init__(self, fidelity: str = "high", lanes: int = 3, traffic: int = 4,
-                 initial_state: Sequence[int] | None = None, failure_reward: float = 50.0,
-                 distance_weight: float = 0.1, ram_penalty: float = -10.0, cut_in_headway_s: float = 1.0,
-                 driver_variation: float | None = None, traffic_speed_noise: float | None = None,
-                 start_jitter: float | None = None, simulation_hz: int | None = None) -> None:
+    def __init__(self, fidelity: str = "high", scenario: str = "cut-in", sut: str = "idm", lanes: int = 3,
+                 traffic: int | None = None, initial_state: Sequence[int] | None = None,
+                 failure_reward: float = 50.0, distance_weight: float = 0.1, ram_penalty: float = -10.0,
+                 breach_penalty: float = -5.0, driver_variation: float | None = None,
+                 traffic_speed_noise: float | None = None, start_jitter: float | None = None,
+                 perception_noise: float | None = None, simulation_hz: int | None = None,
+                 physics: str | None = None) -> None:
         _require_highway_env()
         if fidelity not in FIDELITIES:
             raise ValueError(f"highway fidelity must be one of {FIDELITIES}, got {fidelity!r}")
-        if not 2 <= lanes <= 6:
-            raise ValueError(f"highway lanes must be in 2..6, got {lanes}")
-        if not 0 <= traffic <= 12:
-            raise ValueError(f"highway traffic must be in 0..12 cars, got {traffic}")
-        self.fidelity = fidelity
+        if scenario not in SCENARIOS:
+            raise ValueError(f"highway scenario must be one of {SCENARIOS}, got {scenario!r}")
+        if sut not in SUTS:
+            raise ValueError(f"highway sut must be one of {SUTS}, got {sut!r}")
+        if not 2 <= lanes <= 5:
+            raise ValueError(f"highway lanes must be in 2..5, got {lanes}")
+        if traffic is not None and not 0 <= traffic <= 5:
+            raise ValueError(f"highway traffic must be in 0..5 cars (or unset: drawn per scene), got {traffic}")
+        if physics is not None and physics not in PHYSICS:
+            raise ValueError(f"highway physics must be one of {PHYSICS}, got {physics!r}")
+        self.fidelity, self.scenario, self.sut = fidelity, scenario, sut
         self.lanes = int(lanes)
-        self.n_traffic = int(traffic)
+        self.n_traffic = None if traffic is None else int(traffic)
         self.failure_reward = float(failure_reward)
         self.distance_weight = float(distance_weight)
         self.ram_penalty = float(ram_penalty)
-        self.cut_in_headway_s = float(cut_in_headway_s)
+        self.breach_penalty = float(breach_penalty)
         noise = {}
         for name, value in (("driver_variation", driver_variation), ("traffic_speed_noise", traffic_speed_noise),
-                            ("start_jitter", start_jitter)):
+                            ("start_jitter", start_jitter), ("perception_noise", perception_noise)):
             if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"highway {name} must be a finite number >= 0, got {value}")
             if fidelity == "low" and value:
@@ -296,23 +299,27 @@ class HighwayScenario:
         self.driver_variation = noise["driver_variation"]
         self.traffic_speed_noise = noise["traffic_speed_noise"]
         self.start_jitter = noise["start_jitter"]
+        self.perception_noise = noise["perception_noise"]
         self.simulation_hz = int(simulation_hz or SIMULATION_HZ[fidelity])
-        self.dims = state_dimensions(self.lanes)
+        self.physics = physics or PHYSICS_OF[fidelity]
+        self.rss = RssParams()
+        self.bounds = Bounds()
+        self.dims = state_dimensions(lanes_of(scenario, self.lanes))
         self._space = StateSpace(tuple(d.name for d in self.dims), (0,) * len(self.dims),
                                  tuple(d.bins - 1 for d in self.dims))
-        # the ego in the right lane behind the slow car; the adversary in the lane next to it, 10-15 m behind
-        default = (self.lanes - 1, self.lanes - 2, self.dims[2].cell(-12.0), self.dims[3].cell(2.0),
-                   self.dims[4].cell(25.0))
-        self.initial_state: State = tuple(int(v) for v in (initial_state if initial_state is not None else default))
-        self.check_initial(self.initial_state)
+        self.initial_state: State | None = None
+        if initial_state is not None:
+            self.initial_state = tuple(int(v) for v in initial_state)
+            self.check_initial(self.initial_state)
         self._env: Any = None  # the open episode's environment
         self._done = False
         self._first = True  # the open episode has not been stepped yet (its drivers are drawn then)
+        self.scene: Scene | None = None  # the open (or last) episode's scene
 
     # -- what it is -----------------------------------------------------------------
 
     def info(self) -> SimulatorInfo:
-        worst = -self.distance_weight * 40.0 + min(self.ram_penalty, 0.0)
+        worst = -self.distance_weight * 40.0 + min(self.ram_penalty, 0.0) + min(self.breach_penalty, 0.0)
         return SimulatorInfo(
             name="highway", fidelity=self.fidelity, state_space=self._space, n_actions=len(ACTION_NAMES),
             reward_min=float(worst), reward_max=max(self.failure_reward, 0.0), action_names=ACTION_NAMES,
@@ -320,10 +327,10 @@ class HighwayScenario:
             discretization={"method": "bins", "names": [d.name for d in self.dims], "low": [d.low for d in self.dims],
                             "high": [d.high for d in self.dims], "bins": [d.bins for d in self.dims],
                             "out_of_range": "clip"},
-            description=(f"highway-env {self.lanes} lanes, {self.n_traffic} traffic cars, {self.simulation_hz} Hz, "
-                         f"{'stochastic' if self.fidelity == 'high' else 'deterministic'} traffic; adversary vs "
-                         f"IDM/MOBIL ego; cells: " + ", ".join(f"{d.name} {d.bins} bins in [{d.low}, {d.high}]"
-                                                              for d in self.dims)))
+            description=(f"highway-env {self.scenario}, {self.lanes} lanes, SUT {self.sut}, {self.physics} physics at "
+                         f"{self.simulation_hz} Hz, {'stochastic' if self.fidelity == 'high' else 'deterministic'} "
+                         "traffic; failure: a collision the SUT is responsible for under RSS; cells: "
+                         + ", ".join(f"{d.name} {d.bins} bins in [{d.low}, {d.high}]" for d in self.dims)))
 
     def check_initial(self, state: State) -> None:
         """An initial cell must be a state whose centre scene does not start with the two cars overlapping."""
@@ -337,11 +344,14 @@ class HighwayScenario:
     # -- the episode (protocol EpisodicSimulator) -------------------------------------
 
     def begin(self, initial_state: State | None, seed: int) -> State:
-        """Start an episode in the scene of ``initial_state`` (None: the configured one); its first state."""
+        """Start an episode: in the scene drawn from ``seed`` (``initial_state`` None and none configured),
+        or in the centre scene of the initial cell; its first state."""
         state = self.initial_state if initial_state is None else tuple(initial_state)
-        self.check_initial(state)
+        if state is not None:
+            self.check_initial(state)
         self.end()
-        self._env = self._make_env(self._scene(state, seed))
+        self.scene = self.make_scene(state, seed)
+        self._env = self._make_env(self.scene, seed)
         self._done, self._first = False, True
         return self.observe(self._env.unwrapped)
 
@@ -353,10 +363,8 @@ class HighwayScenario:
         if self._done:
             raise InvalidRequest("highway: the episode has ended (terminal step reached); begin a new one")
         env = self._env.unwrapped
-        self._perturb_traffic(env, seed, first=self._first)
+        self._advance(env, action, seed, first=self._first)
         self._first = False
-        env.road.contacts.clear()
-        env.step(action)
         t = self._outcome(env)
         self._done = t.terminal
         return t
@@ -368,63 +376,101 @@ class HighwayScenario:
 
     # -- the scenario ----------------------------------------------------------------
 
+    def make_scene(self, state: State | None, seed: int) -> Scene:
+        """The scene of an episode: drawn from the seed, or (``state``) the cell's centre with drawn traffic."""
+        if state is None:
+            return draw_scene(self.scenario, self.lanes, seed, self.rss, traffic=self.n_traffic)
+        c = [d.centre(k) for d, k in zip(self.dims, state)]
+        n = DENSITY_CARS[int(state[5])] if self.n_traffic is None else self.n_traffic
+        drawn = draw_scene(self.scenario, self.lanes, seed, self.rss, traffic=n)
+        return Scene(self.scenario, int(state[0]), c[4], 30.0, int(state[1]), c[2], c[3], drawn.traffic,
+                     drawn.ramp_end)
+
     def observe(self, env: Any) -> State:
         ego, adv = env.ego, env.vehicle
         values = (ego.lane_index[2], adv.lane_index[2], adv.position[0] - ego.position[0],
-                  adv.speed - ego.speed, ego.speed)
+                  adv.speed - ego.speed, ego.speed, len(env.scene.traffic))
         return tuple(d.cell(float(v)) for d, v in zip(self.dims, values))
 
+    def _advance(self, env: Any, action: int, seed: int, first: bool) -> None:
+        """One decision of the adversary: the step's noise, then highway-env's simulation."""
+        rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF)
+        self._perturb_traffic(env, rng, first)
+        env.ego.rng = rng if self.perception_noise > 0 else None
+        road = env.road
+        road.contacts.clear()
+        road.breaches.clear()
+        road.robustness = math.inf
+        env.step(action)
+
     def _outcome(self, env: Any) -> Transition:
-        ego, adv = env.ego, env.vehicle
+        ego, adv, road = env.ego, env.vehicle, env.road
         state = self.observe(env)
         gap = abs(adv.position[0] - ego.position[0])
         reward = -self.distance_weight * min(gap, 40.0)
-        info: dict[str, Any] = {}
+        info: dict[str, Any] = {"criticality": road.metrics[id(adv)].to_dict()}
         failure = terminal = False
-        for a, b, ra, rb in env.road.contacts:
-            if ego in (a, b):
-                other, r_ego, r_other = (b, ra, rb) if a is ego else (a, rb, ra)
-                ego_fault, other_fault = at_fault(r_ego, r_other, self.cut_in_headway_s)
-                info.update(collision="adversary" if other is adv else "traffic", ego_at_fault=ego_fault,
-                            other_at_fault=other_fault)
-                failure = failure or ego_fault
-                terminal = True
+        robustness = road.robustness
+        for a, b in road.contacts:
+            if ego not in (a, b) or terminal:
+                continue
+            other = b if a is ego else a
+            mode, assessment = self.assess(road, other)
+            info.update(collision="adversary" if other is adv else "traffic", mode=mode, assessment=assessment)
+            failure = assessment["responsible"] == "sut"
+            terminal = True
+            if failure:
+                robustness = -float(assessment["impact_speed_mps"] or 0.0)
         if not terminal and (adv.crashed or not adv.on_road):
             info["adversary_crashed" if adv.crashed else "adversary_off_road"] = True
             terminal = True
         if failure:
             reward = self.failure_reward
-        elif terminal:
-            reward += self.ram_penalty
+        else:
+            if terminal:
+                reward += self.ram_penalty
+            if id(adv) in road.breaches:
+                reward += self.breach_penalty
+        info["robustness"] = round(float(robustness), 4) if math.isfinite(robustness) else 1e6
         return Transition(next_state=state, reward=float(reward), terminal=terminal, failure=failure, info=info)
 
-    def _scene(self, state: State, seed: int) -> dict[str, Any]:
-        """The concrete scene of an initial cell: cell centres, traffic at fixed (low) or seeded (high) slots."""
-        c = [d.centre(k) for d, k in zip(self.dims, state)]
-        ego_speed = c[4]
-        rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF)
-        traffic = []
-        for i in range(self.n_traffic):
-            if i == 0:  # a slow car ahead of the ego in its lane: the ego will want to overtake it
-                lane, x, speed = int(state[0]), 200.0 + LEAD_GAP, 20.0
-            else:  # the others in the other lanes, well ahead and behind, none ahead of the slow car
-                others = [k for k in range(self.lanes) if k != int(state[0])]
-                lane = others[(i - 1) % len(others)]
-                x = 200.0 + (80.0 if i % 2 else -120.0) * (1 + (i - 1) // 2)
-                speed = 24.0 + 2.0 * (i % 3)
-            x += self.start_jitter * float(rng.uniform(-1.0, 1.0))  # where it is (the begin seed)
-            traffic.append((lane, x, speed))
-        return {"ego_lane": int(state[0]), "adv_lane": int(state[1]), "ego_x": 200.0, "dx": c[2], "dv": c[3],
-                "ego_speed": ego_speed, "ego_target_speed": 30.0, "traffic": traffic}
+    def assess(self, road: Any, other: Any) -> tuple[str, dict[str, Any]]:
+        """The verdict on a collision of the ego with ``other``: its mode and assessment."""
+        mon, metrics = road.monitors[id(other)], road.metrics[id(other)]
+        v_sut, v_other = mon.violations()
+        party = "adversary" if other is road.adversary else "other"
+        if v_other is not None:
+            responsible, rule = party, v_other.rule
+        elif v_sut is not None:
+            responsible, rule = "sut", v_sut.rule
+        else:
+            responsible, rule = "other", "no car broke RSS's proper response"
+        d = mon.danger
+        ego_toward = other_toward = 0.0
+        if d is not None:
+            ego_toward, other_toward = d.toward0
+        e, o = body(road.ego), body(other)
+        mode = _mode(mon.responses, ego_toward, other_toward, ego_behind=e.x < o.x)
+        decisive = v_other if responsible == party else v_sut
+        assessment: dict[str, Any] = {
+            "responsible": responsible, "rule": rule, "counterpart": party if party == "adversary" else "traffic",
+            "time_s": round(road.time, 3), "blame_time_s": None if mon.blame_time is None else round(mon.blame_time, 3),
+            "rule_broken_at_s": None if decisive is None else round(decisive.time_s, 3),
+            "responses": list(mon.responses),
+            "violations": {"sut": None if v_sut is None else v_sut.to_dict(),
+                           party: None if v_other is None else v_other.to_dict()},
+            **metrics.to_dict(),
+            "scene": self.scene.describe() if self.scene is not None else None,
+            "sut": self.sut, "fidelity": self.fidelity,
+        }
+        return mode, assessment
 
-    def _perturb_traffic(self, env: Any, seed: int, first: bool) -> None:
+    def _perturb_traffic(self, env: Any, rng: np.random.Generator, first: bool) -> None:
         """High fidelity, from the step's seed: at the episode's first step each traffic car's driver
-        (the target speed it keeps, +-driver_variation, and its IDM exponent, in highway-env's
-        DELTA_RANGE); at every step its target speed for this decision, the driver's plus
-        +-traffic_speed_noise (noise around the driver's speed, not a random walk)."""
+        (its target speed +-driver_variation, its IDM exponent in highway-env's DELTA_RANGE); at every
+        step its target speed for this decision, the driver's +-traffic_speed_noise."""
         if self.fidelity != "high":
             return
-        rng = np.random.default_rng(seed & 0xFFFFFFFFFFFFFFFF)
         traffic = [v for v in env.road.vehicles if v is not env.ego and v is not env.vehicle]
         if first:
             for v in traffic:
@@ -433,71 +479,37 @@ class HighwayScenario:
         for v in traffic:
             v.target_speed = v.driver_target_speed + self.traffic_speed_noise * float(rng.uniform(-1.0, 1.0))
 
-    def _make_env(self, scene: dict[str, Any], render: bool = False) -> Any:
-        """A highway-env environment already reset to ``scene`` (its constructor resets it; it draws
-        nothing from its own unseeded ``np_random`` in this scenario)."""
+    def _setup(self, scene: Scene, seed: int) -> dict[str, Any]:
+        """What builds an episode besides the scene: the cars' settings and the traffic's start positions
+        (high fidelity: jittered by +-start_jitter m from the begin seed)."""
+        rng = np.random.default_rng((seed ^ 0x5EED) & 0xFFFFFFFFFFFFFFFF)
+        traffic = [(lane, x + self.start_jitter * float(rng.uniform(-1.0, 1.0)), speed)
+                   for lane, x, speed in scene.traffic]
+        return {"rss": self.rss, "bounds": self.bounds, "physics": self.physics, "sut": self.sut,
+                "perception": (self.perception_noise, self.perception_noise / 2), "traffic": traffic}
+
+    def _make_env(self, scene: Scene, seed: int, render: bool = False) -> Any:
+        """A highway-env environment already reset to ``scene`` (it draws nothing from its own ``np_random``)."""
         global _ENV_CLASS
         if _ENV_CLASS is None:
             _ENV_CLASS = _make_env_class()
         config = {
-            "lanes_count": self.lanes, "vehicles_count": self.n_traffic, "simulation_frequency": self.simulation_hz,
+            "lanes_count": self.lanes, "vehicles_count": len(scene.traffic), "simulation_frequency": self.simulation_hz,
             "policy_frequency": 1, "duration": 10_000, "observation": {"type": "Kinematics", "vehicles_count": 2},
-            "action": {"type": "DiscreteMetaAction", "target_speeds": list(np.linspace(15, 35, 5))},
-            "offscreen_rendering": True, "screen_width": 900, "screen_height": 160, "scaling": 6.0,
+            "action": {"type": "DiscreteMetaAction", "target_speeds": list(TARGET_SPEEDS)},
+            "offscreen_rendering": True, "screen_width": 1200, "screen_height": 200, "scaling": 5.0,
             "centering_position": [0.5, 0.5],
         }
-        return _ENV_CLASS(scene, config=config, render_mode="rgb_array" if render else None)
+        return _ENV_CLASS(scene, self._setup(scene, seed), config=config, render_mode="rgb_array" if render else None)
 
     # -- looking at a scenario ------------------------------------------------------------
 
-    def render_scenario(self, initial_state: State, steps: Sequence[tuple[int, int]], begin_seed: int,
+    def render_scenario(self, initial_state: State | None, steps: Sequence[tuple[int, int]], begin_seed: int,
                         path: str) -> dict[str, Any]:
-        """Replay ``steps`` ((action, seed) pairs) from ``initial_state`` and save a strip of frames as PNG."""
+        """Replay ``steps`` ((action, seed) pairs) from ``initial_state`` (None: the scene of ``begin_seed``)
+        and save a strip of frames as PNG (services/highway_pictures.py)."""
+        from mfrl.services.highway_pictures import render_strip
+
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         start = self.initial_state if initial_state is None else tuple(initial_state)
-        env = self._make_env(self._scene(start, begin_seed), render=True)
-        u = env.unwrapped
-        frames, transitions = [self._frame(env)], []
-        for k, (action, seed) in enumerate(steps):
-            self._perturb_traffic(u, seed, first=k == 0)
-            u.road.contacts.clear()
-            env.step(action)
-            t = self._outcome(u)
-            transitions.append(t)
-            frames.append(self._frame(env))
-            if t.terminal:
-                break
-        env.close()
-        _save_strip(frames, [f"t={i} s" + (f"  {ACTION_NAMES[steps[i - 1][0]]}" if i else "  start")
-                             for i in range(len(frames))], path,
-                    title=f"highway ({self.fidelity} fidelity): adversary (orange) vs IDM/MOBIL ego (green), traffic blue")
-        return {"path": path, "frames": len(frames), "transitions": transitions}
-
-    def _frame(self, env: Any) -> np.ndarray:
-        from highway_env.envs.common.graphics import EnvViewer
-
-        u = env.unwrapped
-        if u.viewer is None:
-            u.viewer = EnvViewer(u)
-            u.viewer.enabled = True  # highway-env turns drawing off under SDL's dummy driver; offscreen it works
-        u.viewer.observer_vehicle = u.ego  # centre the picture on the system under test
-        return env.render()
-
-
-def _save_strip(frames: list[np.ndarray], labels: list[str], path: str, title: str) -> None:
-    """Frames stacked top to bottom with a label each, as one PNG (matplotlib, no display)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    h, w = frames[0].shape[:2]
-    fig, axes = plt.subplots(len(frames), 1, figsize=(w / 100, len(frames) * (h / 100 + 0.25)), squeeze=False)
-    for ax, frame, label in zip(axes[:, 0], frames, labels):
-        ax.imshow(frame)
-        ax.set_axis_off()
-        ax.set_title(label, fontsize=8, loc="left")
-    fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+        return render_strip(self, start, steps, begin_seed, path)

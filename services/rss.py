@@ -147,7 +147,8 @@ class _Danger:
     responses: tuple[str, ...]  # LONGITUDINAL and/or LATERAL
     rear: int  # index (0/1) of the rear car at the blame time
     left: int  # index of the left car
-    toward0: tuple[float, float]  # each car's lateral speed towards the other at the blame time
+    toward0: tuple[float, float]  # each car's lateral speed towards the other at t0
+    t0: float  # the last instant before the blame time (the blame time itself at an episode's start)
     gaps: tuple[float, float]
     safe: tuple[float, float]
     violations: list[Violation | None] = field(default_factory=lambda: [None, None])
@@ -161,6 +162,12 @@ class PairMonitor:
         self.prev_unsafe: tuple[bool, bool] | None = None  # (lon, lat) unsafe at the previous update
         self.danger: _Danger | None = None
         self.last: dict[str, float] = {}  # the latest distances (for reports)
+        self._prev: tuple[float, tuple[Body, Body]] | None = None  # the previous update's time and bodies
+        self.frozen = False  # the cars have touched: the verdict stands (later updates change nothing)
+
+    def freeze(self) -> None:
+        """Keep the situation as it is now: call it at contact, before the impact pushes the cars apart."""
+        self.frozen = True
 
     @staticmethod
     def _toward(bodies: tuple[Body, Body], left: int) -> tuple[float, float]:
@@ -168,6 +175,8 @@ class PairMonitor:
         return tuple(b.vy if i == left else -b.vy for i, b in enumerate(bodies))  # type: ignore[return-value]
 
     def update(self, t: float, a: Body, b: Body) -> None:
+        if self.frozen:
+            return
         p, bodies = self.p, (a, b)
         lon, lat = gaps(a, b)
         rear = 0 if a.x <= b.x else 1
@@ -176,19 +185,23 @@ class PairMonitor:
         safe_lon = safe_longitudinal_distance(bodies[rear].vx, bodies[front].vx, p)
         v_left, v_right = bodies[left].vy, bodies[1 - left].vy
         safe_lat = safe_lateral_distance(v_left, v_right, p)
-        unsafe = (lon < safe_lon, lat < safe_lat)
+        unsafe = (lon <= safe_lon, lat <= safe_lat)  # touching (a gap of 0) is never safe
         self.last = {"lon_gap_m": lon, "lat_gap_m": lat, "safe_lon_m": safe_lon, "safe_lat_m": safe_lat}
         if unsafe[0] and unsafe[1]:
             if self.danger is None:
                 before = self.prev_unsafe if self.prev_unsafe is not None else (False, False)
                 responses = tuple(r for r, was_unsafe in ((LONGITUDINAL, before[0]), (LATERAL, before[1]))
                                   if not was_unsafe) or (LONGITUDINAL, LATERAL)
-                self.danger = _Danger(t, responses, rear, left, self._toward(bodies, left), (lon, lat),
+                # the lateral limits start from the last instant before the blame time: in a discrete
+                # simulation the blame time is detected up to one step late, after a sideways move began
+                t0, ref = self._prev if self._prev is not None else (t, bodies)
+                self.danger = _Danger(t, responses, rear, left, self._toward(ref, left), t0, (lon, lat),
                                       (safe_lon, safe_lat))
             self._check(t, bodies)
         else:
             self.danger = None
         self.prev_unsafe = unsafe
+        self._prev = (t, bodies)
 
     def _check(self, t: float, bodies: tuple[Body, Body]) -> None:
         d, p = self.danger, self.p
@@ -209,11 +222,11 @@ class PairMonitor:
             toward = self._toward(bodies, d.left)
             for i in (0, 1):
                 if since <= p.response_time:
-                    limit = d.toward0[i] + p.lat_accel_max * since
+                    limit = d.toward0[i] + p.lat_accel_max * (t - d.t0)
                     rule = (f"lateral: moved towards the other car faster than {p.lat_accel_max:g} m/s^2 allows "
                             "in its response time")
                 else:
-                    at_rho = d.toward0[i] + p.lat_accel_max * p.response_time
+                    at_rho = d.toward0[i] + p.lat_accel_max * (d.start + p.response_time - d.t0)
                     limit = max(0.0, at_rho - p.lat_brake_min * (since - p.response_time))
                     rule = (f"lateral: kept moving towards the other car after its response time (braking its "
                             f"lateral speed with less than {p.lat_brake_min:g} m/s^2)")
