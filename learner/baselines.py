@@ -15,12 +15,19 @@ and every search sample goes through ``draw``, which enforces the HF budget.
   sequences of length ``t_max`` in the highest fidelity (the standard sampler of
   falsification toolkits). A categorical distribution P_t over actions per step t, uniform
   at first; each iteration samples one trajectory from it; after every generation of
-  ``ce_population`` (N) trajectories the elite - the ceil(``ce_elite_fraction`` * N) with
-  the highest return (sum of rewards; ties to the earlier) - gives the action frequencies
-  F_t of the elite trajectories that reached step t, and P_t <- alpha F_t + (1 - alpha) P_t
-  with alpha = ``ce_smoothing`` (steps no elite reached keep P_t). Like random search every
-  step is a high-fidelity sample and every failure plausible by construction. Defaults
-  (N = 25, rho = 0.2, alpha = 0.7) are common textbook values, chosen before any run.
+  ``ce_population`` (N) trajectories the elite - the ceil(``ce_elite_fraction`` * N) closest
+  to failure - gives the action frequencies F_t of the elite trajectories that reached step
+  t, and P_t <- alpha F_t + (1 - alpha) P_t with alpha = ``ce_smoothing`` (steps no elite
+  reached keep P_t). *Closest to failure* is the lowest robustness over the trajectory (the
+  smallest ``info["robustness"]`` of its steps, PROTOCOL.md section 1), ties by the higher
+  return, then the earlier; a simulator that gives no robustness is ranked by return alone
+  (a trajectory missing it counts as farthest). Ranking by return alone fails where the
+  best-paying ending is not the failure: on the grid world with the dead-end terminal, walking
+  into a dead end in two steps (return -6) out-pays every longer approach, and the
+  distribution collapses onto it (issue 17); VerifAI's cross-entropy ranks by robustness for
+  that reason. Like random search every step is a high-fidelity sample and every failure
+  plausible by construction. Defaults (N = 25, rho = 0.2, alpha = 0.7) are common textbook
+  values, chosen before any run.
 * ``UnidirectionalMF``: learn in fidelity d until a whole trajectory is converged there
   (``is_converged``, the learner's own test), then move to d + 1 - planning with Q_d + beta_d as the heuristic
   for pairs d + 1 does not know, exactly as MF-RL-falsify's plan(d + 1) does - and never
@@ -32,6 +39,7 @@ and every search sample goes through ``draw``, which enforces the HF budget.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -75,19 +83,21 @@ class CrossEntropy(RandomSearch):
         self.population, self.alpha = s.ce_population, s.ce_smoothing
         self.n_elite = max(1, math.ceil(s.ce_elite_fraction * s.ce_population))
         self.P = np.full((s.t_max, self.A), 1.0 / self.A)  # P_t(a), one row per step
-        self.generation: list[tuple[float, list[int]]] = []  # (return, actions) of this generation
+        self.generation: list[Candidate] = []  # this generation's trajectories
         self.generations = 0
         self._rng = np.random.Generator(np.random.PCG64(self.action_seeds.next()))
 
     def evaluate_state(self, s: State) -> Trajectory:
         f: list[Step] = []
         terminal = False
+        robustness: float | None = math.inf
         while not terminal and len(f) < self.settings.t_max:
             a = int(self._rng.choice(self.A, p=self.P[len(f)]))
             t = self.draw(0, s, a)
             f.append(Step(s, a, t.next_state, t.reward, self.names[0], t.failure, self.last_seed))
             s, terminal = t.next_state, t.terminal
-        self.generation.append((sum(st.reward for st in f), [st.action for st in f]))
+            robustness = lowest_robustness(robustness, t.info)
+        self.generation.append(Candidate([st.action for st in f], sum(st.reward for st in f), robustness))
         if len(self.generation) == self.population:
             self.P = self.elite_update(self.P, self.generation, self.n_elite, self.alpha)
             self.generation = []
@@ -95,17 +105,43 @@ class CrossEntropy(RandomSearch):
         return Trajectory(f, converged=False)
 
     @staticmethod
-    def elite_update(P: np.ndarray, generation: list[tuple[float, list[int]]], n_elite: int,
-                     alpha: float) -> np.ndarray:
+    def elite(generation: list["Candidate"], n_elite: int) -> list["Candidate"]:
+        """The n_elite candidates closest to failure: lowest robustness, then highest return, then earliest."""
+        order = sorted(range(len(generation)), key=lambda k: generation[k].rank_key(k))
+        return [generation[k] for k in order[:n_elite]]
+
+    @staticmethod
+    def elite_update(P: np.ndarray, generation: list["Candidate"], n_elite: int, alpha: float) -> np.ndarray:
         """P_t <- alpha F_t + (1 - alpha) P_t, F_t the elite's action frequencies at step t."""
-        order = sorted(range(len(generation)), key=lambda k: -generation[k][0])  # stable: ties to the earlier
         counts = np.zeros_like(P)
-        for k in order[:n_elite]:
-            for t, a in enumerate(generation[k][1]):
+        for c in CrossEntropy.elite(generation, n_elite):
+            for t, a in enumerate(c.actions):
                 counts[t, a] += 1
         reached = counts.sum(axis=1, keepdims=True)
         freq = np.divide(counts, reached, out=P.copy(), where=reached > 0)
         return alpha * freq + (1.0 - alpha) * P
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One trajectory of a cross-entropy generation: its actions, return, and lowest robustness
+    (None: some step gave no robustness; ``math.inf``: no step yet)."""
+
+    actions: list[int]
+    ret: float
+    robustness: float | None = None
+
+    def rank_key(self, index: int) -> tuple[float, float, int]:
+        return (math.inf if self.robustness is None else self.robustness, -self.ret, index)
+
+
+def lowest_robustness(so_far: float | None, info: dict) -> float | None:
+    """The running minimum of ``info["robustness"]`` over a trajectory; None once a step lacks one
+    (or gives something that is not a finite number)."""
+    r = info.get("robustness") if isinstance(info, dict) else None
+    if so_far is None or isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r):
+        return None
+    return min(so_far, float(r))
 
 
 class UnidirectionalMF(MFRLFalsify):

@@ -31,6 +31,9 @@ Decisions where the paper is silent (all are parameters where that makes sense):
   of the adversary across the grid and most SUT paths must reckon with;
 * randomness: two uniforms per step drawn from the sample's seed with splitmix64 (fast,
   and the same in any language);
+* every step's ``info`` carries ``robustness``: the Manhattan distance between the SUT and the
+  adversary after the step (0 at a failure; PROTOCOL.md section 1), which the cross-entropy
+  baseline ranks trajectories by;
 * ``info`` says ``deterministic`` for the low fidelity (and for a high fidelity without
   puddles or with ``puddle_success`` 0 or 1, where no draw matters).
 """
@@ -297,7 +300,8 @@ class GridWorld:
             reward=float(reward),
             terminal=failure or at_goal,
             failure=failure,
-            info={"sut_at_goal": at_goal, "adversary_in_puddle": in_puddle},
+            info={"sut_at_goal": at_goal, "adversary_in_puddle": in_puddle,
+                  "robustness": float(manhattan(nsx, nsy, nax, nay))},
         )
 
     def _on_grid(self, x: int, y: int) -> bool:

@@ -168,7 +168,7 @@ def test_random_search_names_and_never_converges():
 def test_cross_entropy_defaults_elite_size_and_steps():
     from fakes import Chain
 
-    from mfrl.learner.baselines import CrossEntropy
+    from mfrl.learner.baselines import Candidate, CrossEntropy
 
     sim = Chain("hi", end=10)
     ce = CrossEntropy(sim, settings=LearnerSettings(t_max=3, ce_population=4))
@@ -179,7 +179,7 @@ def test_cross_entropy_defaults_elite_size_and_steps():
     assert [r.converged for r in result.log] == [False] * 4 and ce.generations == 1
     # the best trajectory may be the last one of a generation
     P = np.full((1, 2), 0.5)
-    assert CrossEntropy.elite_update(P, [(0.0, [0]), (5.0, [1])], n_elite=1, alpha=1.0).tolist() == [[0.0, 1.0]]
+    assert CrossEntropy.elite_update(P, [Candidate([0], 0.0), Candidate([1], 5.0)], n_elite=1, alpha=1.0).tolist() == [[0.0, 1.0]]
 
 
 def test_unidirectional_with_three_fidelities_plans_the_next_one_up():

@@ -1,10 +1,11 @@
-"""The cross-entropy baseline: the elite update on a scripted objective, determinism per seed."""
+"""The cross-entropy baseline: the elite update, ranking by robustness or return, determinism per seed."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from procs import REPO
 
-from mfrl.learner.baselines import CrossEntropy, make_baseline
+from mfrl.learner.baselines import Candidate, CrossEntropy, lowest_robustness, make_baseline
 from mfrl.learner.campaign.build import make_learner
 from mfrl.learner.campaign.config import parse_config
 from mfrl.learner.settings import LearnerSettings
@@ -14,12 +15,72 @@ from mfrl.services.gridworld import GridWorld
 
 def test_the_elite_update_by_hand():
     P = np.full((3, 2), 0.5)
-    generation = [(1.0, [0, 0]), (5.0, [1, 0]), (3.0, [1, 1]), (0.0, [0, 1, 1])]
+    generation = [Candidate([0, 0], 1.0), Candidate([1, 0], 5.0), Candidate([1, 1], 3.0), Candidate([0, 1, 1], 0.0)]
     new = CrossEntropy.elite_update(P, generation, n_elite=2, alpha=0.5)
     # elite: returns 5 and 3 -> step 0 actions [1, 1], step 1 [0, 1]; nobody elite reached step 2
     assert new.tolist() == [[0.25, 0.75], [0.5, 0.5], [0.5, 0.5]]
-    tie = CrossEntropy.elite_update(P, [(1.0, [0]), (1.0, [1])], n_elite=1, alpha=1.0)
+    tie = CrossEntropy.elite_update(P, [Candidate([0], 1.0), Candidate([1], 1.0)], n_elite=1, alpha=1.0)
     assert tie[0].tolist() == [1.0, 0.0]  # ties go to the earlier trajectory
+
+
+def test_the_elite_is_the_lowest_robustness_then_the_return():
+    generation = [Candidate([0], 9.0, 3.0), Candidate([1], -6.0, 0.0), Candidate([2], 1.0, 0.0), Candidate([3], 50.0, None)]
+    # robustness first (0 beats 3 whatever the return), ties by the higher return; no robustness is farthest
+    assert [c.actions for c in CrossEntropy.elite(generation, 3)] == [[2], [1], [0]]
+    # a simulator that gives none: by return alone
+    plain = [Candidate([0], 9.0), Candidate([1], -6.0), Candidate([2], 1.0)]
+    assert [c.actions for c in CrossEntropy.elite(plain, 2)] == [[0], [2]]
+    assert lowest_robustness(float("inf"), {"robustness": 2}) == 2.0
+    assert lowest_robustness(4.0, {"robustness": 7.5}) == 4.0
+    assert lowest_robustness(4.0, {}) is None and lowest_robustness(None, {"robustness": 1.0}) is None
+    assert lowest_robustness(4.0, {"robustness": True}) is None and lowest_robustness(4.0, {"robustness": "x"}) is None
+
+
+class Decoy:
+    """States (t,) for t = 0..4; action 1 at every step reaches a failure at t = 4, and is paid -1 a step;
+    action 0 is paid 0 and never fails; the failure pays 3. Return prefers action 0 (0 > -4 + 3);
+    robustness (4 - the number of 1s so far) prefers 1."""
+
+    def __init__(self, robustness: bool) -> None:
+        self.robustness = robustness
+
+    def info(self) -> SimulatorInfo:
+        return SimulatorInfo("decoy", "high", StateSpace(("t", "ones"), (0, 0), (4, 4)), 2, -1.0, 3.0)
+
+    def reset(self, seed: int):
+        return (0, 0)
+
+    def sample(self, state, action, seed) -> Transition:
+        t, ones = state[0] + 1, state[1] + action
+        failure = ones == 4
+        info = {"robustness": float(4 - ones)} if self.robustness else {}
+        return Transition((t, ones), 3.0 if failure else -float(action), terminal=t == 4, failure=failure, info=info)
+
+
+@pytest.mark.parametrize("robustness", [True, False])
+def test_cross_entropy_ranks_by_robustness_where_given_and_by_return_else(robustness):
+    ce = CrossEntropy(Decoy(robustness), settings=LearnerSettings(t_max=4, ce_population=20, ce_elite_fraction=0.2,
+                                                                  ce_smoothing=0.7), seed=1)
+    result = ce.search((0, 0), 20 * 10)
+    if robustness:  # the elite walks towards the failure and the distribution settles on it
+        assert all(ce.P[t, 1] > 0.9 for t in range(4)) and result.failures
+    else:  # by return the failure's sequence is the worst-paid: the distribution leaves it
+        assert all(ce.P[t, 0] > 0.9 for t in range(4))
+
+
+def test_cross_entropy_finds_the_grid_worlds_failure_in_every_seed():
+    """issue 17: from examples/gridworld-mf.toml's start with the dead-end terminal on, ranking by
+    return found no failure in 5 of 10 seeds (a two-step dead end out-pays every approach)."""
+    from mfrl.learner.campaign.config import load_config
+
+    cfg = load_config(REPO / "examples" / "gridworld-mf.toml")
+    start = tuple(cfg.initial_state)
+    assert GridWorld("high").params.dead_end_terminal
+    found = []
+    for seed in range(10):
+        r = CrossEntropy(GridWorld("high"), "high", LearnerSettings(t_max=20), seed=seed).search(start, 300)
+        found.append(r.first_failure_iteration is not None)
+    assert all(found), found
 
 
 class Script:
