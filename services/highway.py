@@ -117,8 +117,12 @@ def motion(v: Any) -> tuple[float, float, float]:
 
 
 def body(v: Any) -> Body:
+    """A car as RSS sees it: its footprint's extent along and across the road (the bounding box of the
+    turned body, so that touching bodies always have gaps of 0), its motion."""
     vx, vy, ax = motion(v)
-    return Body(float(v.position[0]), float(v.position[1]), vx, vy, ax, v.LENGTH, v.WIDTH)
+    c, s = abs(math.cos(v.heading)), abs(math.sin(v.heading))
+    return Body(float(v.position[0]), float(v.position[1]), vx, vy, ax, v.LENGTH * c + v.WIDTH * s,
+                v.LENGTH * s + v.WIDTH * c)
 
 
 def _make_env_class():
@@ -448,7 +452,7 @@ class HighwayScenario:
         d = mon.danger
         ego_toward = other_toward = 0.0
         if d is not None:
-            ego_toward, other_toward = d.toward0
+            ego_toward, other_toward = d.toward_b
         e, o = body(road.ego), body(other)
         mode = _mode(mon.responses, ego_toward, other_toward, ego_behind=e.x < o.x)
         decisive = v_other if responsible == party else v_sut

@@ -141,6 +141,24 @@ def _build() -> dict[str, Any]:
                 self._dynamic_step(dt)
             else:
                 Vehicle.step(self, dt)
+            self._cap_lateral_speed()
+
+        def _cap_lateral_speed(self) -> None:
+            """Hold the lateral speed (across the road) to lat_speed_max: the heading controller overshoots
+            its capped command, so the bound is enforced on the motion (by turning the heading back)."""
+            cap, v = self.bounds.lat_speed_max, self.speed
+            if self.crashed or v <= cap:
+                return
+            if self.physics == "dynamic":
+                r, phi = math.hypot(v, self.lateral_speed), math.atan2(self.lateral_speed, v)
+                w = v * math.sin(self.heading) + self.lateral_speed * math.cos(self.heading)
+                if abs(w) > cap:
+                    self.heading = math.copysign(math.asin(cap / r), w) - phi
+            else:
+                beta = math.atan(0.5 * math.tan(self.action["steering"]))
+                w = v * math.sin(self.heading + beta)
+                if abs(w) > cap:
+                    self.heading = math.copysign(math.asin(cap / v), w) - beta
 
         # -- the dynamic bicycle -----------------------------------------------------------
 

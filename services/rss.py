@@ -148,6 +148,7 @@ class _Danger:
     rear: int  # index (0/1) of the rear car at the blame time
     left: int  # index of the left car
     toward0: tuple[float, float]  # each car's lateral speed towards the other at t0
+    toward_b: tuple[float, float]  # ... at the blame time
     t0: float  # the last instant before the blame time (the blame time itself at an episode's start)
     gaps: tuple[float, float]
     safe: tuple[float, float]
@@ -195,8 +196,8 @@ class PairMonitor:
                 # the lateral limits start from the last instant before the blame time: in a discrete
                 # simulation the blame time is detected up to one step late, after a sideways move began
                 t0, ref = self._prev if self._prev is not None else (t, bodies)
-                self.danger = _Danger(t, responses, rear, left, self._toward(ref, left), t0, (lon, lat),
-                                      (safe_lon, safe_lat))
+                self.danger = _Danger(t, responses, rear, left, self._toward(ref, left),
+                                      self._toward(bodies, left), t0, (lon, lat), (safe_lon, safe_lat))
             self._check(t, bodies)
         else:
             self.danger = None
