@@ -1,16 +1,26 @@
 #!/usr/bin/env python3
-"""highway-env falsification: MF, SF, random (and cross-entropy if present) on a high-fidelity budget.
+"""highway-env falsification per scenario type and system under test: MF, SF, random, cross-entropy on an HF budget.
 
-    python benchmarks/bench_highway.py [--budget 2000] [--seeds 0 1 2 3 4] [--workers 2] [--config TOML] [--out FILE]
+    python benchmarks/bench_highway.py [--scenarios cut-in lead-braking merge] [--suts idm careful]
+        [--algorithms mf sf random cross-entropy] [--budget 2000] [--random-budget 10000]
+        [--seeds 0 1 2 3 4] [--workers 2] [--out DIR]
+    python benchmarks/bench_highway.py --report DIR      # the tables of the runs in DIR (docs/results/highway/)
 
-Each trial runs ``examples/highway/highway-mf.toml`` with one algorithm and one seed with
-``hf_budget = --budget`` (high-fidelity samples: search, replays at switches and
-plausibility replays together; the learner stops within it).
-Per trial: high-fidelity samples and wall time to the first plausible failure, distinct
-plausible failures, samples per fidelity. The reference measured in the same run is the
-cost of one low- and one high-fidelity step (median over a few hundred steps of a random
-adversary, begin excluded). Target: MF finds a plausible failure in every seed, its
-median high-fidelity samples to it at most 1/5 of random search's.
+Each trial runs ``examples/highway/highway-mf.toml`` with one scenario type, one system under
+test, one algorithm and one seed, with ``hf_budget`` high-fidelity samples (search, replays
+at switches and plausibility replays together; random search gets ``--random-budget``). The
+seed draws the trial's scene (the learner begins every episode from the run's reset seed), so
+the held-out seeds 0-4 are five new scenes per scenario type; settings were chosen on other
+seeds (the example's, on 1000-1003). A failure is a collision the SUT is responsible for under
+RSS (services/highway.py), so every confirmed failure is one; each is replayed afterwards in
+the high fidelity with ``--assess`` fresh seeds (outside the budget, counted apart) to record
+its mode, its assessment and how often it recurs.
+
+Per trial: HF samples and wall time to the first confirmed failure, distinct confirmed
+failures, their modes, samples per fidelity. The reference measured in the same run: the cost
+of one low- and one high-fidelity step (median over a few hundred steps of a random adversary,
+begin excluded). Each finished trial is appended to ``DIR/trials.jsonl`` as it finishes;
+``--report`` writes ``DIR/report.md`` (the tables docs/highway.md includes).
 """
 from __future__ import annotations
 
@@ -21,40 +31,65 @@ import multiprocessing as mp
 import random
 import statistics
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "examples" / "highway" / "highway-mf.toml"
+OUT = ROOT / "docs" / "results" / "highway"
+ALGORITHMS = ("mf", "sf", "random", "cross-entropy")
 
 
-def algorithms() -> list[str]:
-    from typing import get_args
-
-    from mfrl.learner.campaign import config
-
-    return [a for a in ("mf", "sf", "random", "cross-entropy") if a in get_args(config.Algorithm)]
-
-
-def trial(args: tuple[str, int, int, str]) -> dict[str, Any]:
-    """One (algorithm, seed) trial, stopped once the high-fidelity budget is spent."""
-    algorithm, seed, budget, config_path = args
+def trial(args: tuple[str, str, str, int, int, int, str]) -> dict[str, Any]:
+    """One (scenario, sut, algorithm, seed) trial, stopped once the HF budget is spent."""
+    scenario, sut, algorithm, seed, budget, assess, config_path = args
     from mfrl.learner.campaign.build import build_simulators, run_campaign
     from mfrl.learner.campaign.config import load_config, with_overrides
 
     cfg = with_overrides(load_config(Path(config_path)), seed=seed, iterations=0, hf_budget=budget,
                          algorithm=algorithm)
+    for fid in cfg.fidelities:
+        fid.options.update(scenario=scenario, sut=sut)
     start = time.perf_counter()
     result = run_campaign(cfg, build_simulators(cfg))
+    wall = time.perf_counter() - start
+    confirmed = result.plausible_failures
+    assessed = [assess_failure(f, scenario, sut, seed, assess) for f in confirmed]
     return {
-        "algorithm": algorithm, "seed": seed, "iterations": result.iterations,
+        "scenario": scenario, "sut": sut, "algorithm": algorithm, "seed": seed, "budget": budget,
+        "iterations": result.iterations,
         "hf_samples": result.samples[result.fidelities[-1]] + result.plausibility_samples, "samples": result.samples,
         "plausibility_samples": result.plausibility_samples,
         "first_failure_hf": result.first_failure_high_fidelity_samples,
         "first_failure_wall_s": result.first_failure_wall_s,
-        "plausible_failures": len(result.plausible_failures), "failures": len(result.failures),
-        "wall_s": time.perf_counter() - start,
+        "confirmed_failures": len(confirmed), "failures": len(result.failures), "assessed": assessed,
+        "wall_s": wall, "error": result.error,
     }
+
+
+def assess_failure(failure: Any, scenario: str, sut: str, seed: int, tries: int) -> dict[str, Any]:
+    """Replay a confirmed failure's actions in the high fidelity with ``tries`` fresh seeds: how often it
+    fails, and the first failing replay's mode and assessment."""
+    from mfrl.learner.seeding import derived_seed
+    from mfrl.services.highway import HighwayScenario
+
+    sim = HighwayScenario("high", scenario=scenario, sut=sut)
+    actions = [s.action for s in failure.steps]
+    reset = derived_seed(seed, "reset")
+    hits, first = 0, None
+    for k in range(tries):
+        sim.begin(None, reset)
+        for i, a in enumerate(actions):
+            t = sim.step(a, derived_seed(seed, "assess", *actions, k, i))
+            if t.terminal:
+                break
+        sim.end()
+        if t.failure:
+            hits += 1
+            if first is None:
+                first = {"mode": t.info["mode"], "assessment": t.info["assessment"]}
+    return {"actions": actions, "tries": tries, "failures": hits, **(first or {"mode": None, "assessment": None})}
 
 
 def step_cost(fidelity: str, steps: int = 300) -> float:
@@ -62,8 +97,10 @@ def step_cost(fidelity: str, steps: int = 300) -> float:
     from mfrl.services.highway import HighwayScenario
 
     sim, rng, times = HighwayScenario(fidelity), random.Random(0), []
+    episode = 0
     while len(times) < steps:
-        sim.begin(None, len(times))
+        sim.begin(None, episode)
+        episode += 1
         for _ in range(15):
             t0 = time.perf_counter()
             t = sim.step(rng.randrange(5), rng.getrandbits(63))
@@ -75,96 +112,112 @@ def step_cost(fidelity: str, steps: int = 300) -> float:
 
 
 def median_or_none(values: list[float | None]) -> float | None:
-    """The median over all trials, one that found no failure counting as worse than any (None
-    if that is the median: more than the budget)."""
+    """The median over all trials, one that found no failure counting as worse than any (None if that
+    is the median: more than the budget)."""
     if not values:
         return None
     m = statistics.median_low([math.inf if v is None else v for v in values])
     return None if math.isinf(m) else m
 
 
-def table(rows: list[dict[str, Any]], algos: list[str], seeds: list[int]) -> dict[str, Any]:
-    """Print the README table (and the target check) for these trials; returns the summary."""
-    rows.sort(key=lambda r: (algos.index(r["algorithm"]), r["seed"]))
-    print()
-    print(f"| algorithm | seeds with a plausible failure | HF samples to it, median [per seed] | wall time to it, median "
-          f"| distinct plausible failures, median | low-fidelity samples, median |")
-    print("| --- | --- | --- | --- | --- | --- |")
-    summary = {}
-    for a in algos:
-        rs = [r for r in rows if r["algorithm"] == a]
-        hf = [r["first_failure_hf"] for r in rs]
-        wall = [r["first_failure_wall_s"] for r in rs]
-        mh, mw = median_or_none(hf), median_or_none(wall)
-        summary[a] = {"found": sum(h is not None for h in hf), "median_hf": mh, "median_wall_s": mw}
-        lows = [r["samples"].get("low", 0) for r in rs]
-        print(f"| {a} | {summary[a]['found']} / {len(rs)} | {mh if mh is not None else '-'} "
-              f"[{', '.join(str(h) if h is not None else '-' for h in hf)}] "
-              f"| {'-' if mw is None else f'{mw:.1f} s'} | {statistics.median(r['plausible_failures'] for r in rs):g} "
-              f"| {statistics.median(lows):g} |")
-    mf, rnd = summary.get("mf"), summary.get("random")
-    if mf and rnd:
-        if rnd["median_hf"] and mf["median_hf"] is not None:
-            print(f"\nMF / random, median HF samples to the first plausible failure: "
-                  f"{mf['median_hf'] / rnd['median_hf']:.2f} (target <= 0.2); "
-                  f"wall time: MF {mf['median_wall_s']:.1f} s vs random {rnd['median_wall_s']:.1f} s")
-        elif rnd["median_hf"] is None and mf["median_hf"] is not None:
-            # random's median is censored: more than the budget it ran with, so the ratio is a bound
-            budget = max(r["hf_samples"] for r in rows if r["algorithm"] == "random")
-            print(f"\nrandom's median HF samples to a plausible failure is more than {budget} (censored), so "
-                  f"MF / random < {mf['median_hf'] / budget:.2f} (target <= 0.2: "
-                  f"{'met' if mf['median_hf'] <= 0.2 * budget else 'not shown'} as a bound); "
-                  f"wall time: MF {mf['median_wall_s']:.1f} s vs random more than its whole trials "
-                  f"(median {statistics.median(r['wall_s'] for r in rows if r['algorithm'] == 'random'):.0f} s)")
-        print(f"MF found a plausible failure in {mf['found']} / {len(seeds)} seeds (target: all)")
-    return summary
+def fmt(v: float | None, unit: str = "") -> str:
+    return "-" if v is None else (f"{v:.1f}{unit}" if isinstance(v, float) else f"{v:,}{unit}")
+
+
+def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
+    """The markdown tables of these trials (per scenario and SUT) and the target checks."""
+    out = ["# highway benchmark (written by benchmarks/bench_highway.py --report; do not edit)", ""]
+    if costs:
+        lo, hi = statistics.median(c["low"] for c in costs), statistics.median(c["high"] for c in costs)
+        out += [f"One step, median over the runs' reference measurements: low {lo * 1e3:.1f} ms, high {hi * 1e3:.1f} ms "
+                f"(high / low {hi / lo:.1f}x).", ""]
+    keys = sorted({(r["scenario"], r["sut"]) for r in rows})
+    out += ["| scenario | SUT | algorithm | budget | scenes with a confirmed failure | HF samples to it, median "
+            "[per seed] | wall time to it, median | confirmed failures, median | modes | low-fidelity samples, median |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    checks = []
+    for scenario, sut in keys:
+        summary = {}
+        for a in ALGORITHMS:
+            rs = sorted((r for r in rows if (r["scenario"], r["sut"], r["algorithm"]) == (scenario, sut, a)),
+                        key=lambda r: r["seed"])
+            if not rs:
+                continue
+            hf = [r["first_failure_hf"] for r in rs]
+            wall = [r["first_failure_wall_s"] for r in rs]
+            modes = Counter(x["mode"] or "not recurring" for r in rs for x in r["assessed"])
+            summary[a] = {"found": sum(h is not None for h in hf), "n": len(rs), "median_hf": median_or_none(hf),
+                          "median_wall": median_or_none(wall), "budget": rs[0]["budget"],
+                          "adversary_fault": sum(1 for r in rs for x in r["assessed"] if x["assessment"] and
+                                                 x["assessment"]["violations"].get("adversary"))}
+            per_seed = ", ".join("-" if h is None else f"{h:,}" for h in hf)
+            out.append(f"| {scenario} | {sut} | {a} | {rs[0]['budget']:,} | {summary[a]['found']} / {len(rs)} | "
+                       f"{fmt(summary[a]['median_hf'])} [{per_seed}] | {fmt(summary[a]['median_wall'], ' s')} | "
+                       f"{statistics.median(r['confirmed_failures'] for r in rs):g} | "
+                       f"{', '.join(f'{m} {n}' for m, n in modes.most_common()) or '-'} | "
+                       f"{statistics.median(r['samples'].get('low', 0) for r in rs):,.0f} |")
+        mf, rnd = summary.get("mf"), summary.get("random")
+        if mf:
+            line = f"- {scenario} / {sut}: MF found a confirmed failure in {mf['found']} / {mf['n']} scenes (target >= 4 / 5)"
+            if rnd:
+                if rnd["median_hf"] is not None and mf["median_hf"] is not None:
+                    line += (f"; MF / random median HF samples {mf['median_hf'] / rnd['median_hf']:.2f} "
+                             f"(target <= 0.2)")
+                elif mf["median_hf"] is not None:
+                    line += (f"; random's median is censored (more than {rnd['budget']:,}): MF / random < "
+                             f"{mf['median_hf'] / rnd['budget']:.2f}")
+                line += (f"; wall time to it MF {fmt(mf['median_wall'], ' s')} vs random "
+                         f"{fmt(rnd['median_wall'], ' s')}")
+            sf = summary.get("sf")
+            if sf:
+                line += f", SF {fmt(sf['median_wall'], ' s')}"
+            line += (f"; confirmed failures with an adversary breach of RSS: "
+                     f"{sum(s['adversary_fault'] for s in summary.values())} (target 0)")
+            checks.append(line)
+    out += ["", "Targets:", "", *checks, ""]
+    return "\n".join(out)
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenarios", nargs="+", default=["cut-in", "lead-braking", "merge"])
+    p.add_argument("--suts", nargs="+", default=["idm", "careful"])
+    p.add_argument("--algorithms", nargs="+", default=list(ALGORITHMS))
     p.add_argument("--budget", type=int, default=2000)
+    p.add_argument("--random-budget", type=int, default=10_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-    p.add_argument("--algorithms", nargs="+", default=None)
+    p.add_argument("--assess", type=int, default=10, help="fresh-seed HF replays of each confirmed failure")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--config", default=str(CONFIG), help="campaign config (default: examples/highway/highway-mf.toml)")
-    p.add_argument("--out", default=str(ROOT / "docs" / "results" / "highway" / "bench.json"))
-    p.add_argument("--merge", nargs="+", metavar="JSON", help="print one table from the results of earlier runs")
+    p.add_argument("--config", default=str(CONFIG))
+    p.add_argument("--out", default=str(OUT), help="directory for trials.jsonl, costs.jsonl and report.md")
+    p.add_argument("--report", metavar="DIR", help="only write DIR/report.md from the trials there")
     args = p.parse_args()
-    if args.merge:
-        runs = [json.loads(Path(f).read_text()) for f in args.merge]
-        rows = [r for run in runs for r in run["trials"]]
-        algos = [a for a in ("mf", "sf", "random", "cross-entropy") if any(r["algorithm"] == a for r in rows)]
-        print(f"one step: low {runs[0]['step_cost_s']['low'] * 1e3:.1f} ms, high {runs[0]['step_cost_s']['high'] * 1e3:.1f} ms")
-        table(rows, algos, sorted({r["seed"] for r in rows}))
-        return 0
-    algos = args.algorithms or algorithms()
-    if "cross-entropy" not in algorithms():
-        print("cross-entropy: not available on this branch (the search issue has not landed); random only")
-    cost = {f: step_cost(f) for f in ("low", "high")}
-    print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
-          f"(high/low {cost['high'] / cost['low']:.1f}x)")
-    jobs = [(a, s, args.budget, args.config) for a in algos for s in args.seeds]
-    with mp.get_context("spawn").Pool(args.workers) as pool:
-        rows = []
-        partial = Path(args.out).with_suffix(".partial.jsonl")
-        partial.parent.mkdir(parents=True, exist_ok=True)
-        partial.write_text("")
-        for row in pool.imap_unordered(trial, jobs):
-            rows.append(row)
-            with partial.open("a") as fh:  # every finished trial, as it finishes
-                fh.write(json.dumps(row) + "\n")
-            print(f"  {row['algorithm']:>13} seed {row['seed']}: first plausible failure after "
-                  f"{row['first_failure_hf']} HF samples ({row['first_failure_wall_s'] or float('nan'):.1f} s), "
-                  f"{row['plausible_failures']} plausible failures, samples {row['samples']}, "
-                  f"{row['wall_s']:.0f} s", flush=True)
-    summary = table(rows, algos, args.seeds)
-    from mfrl.learner.results import versions
+    out = Path(args.report or args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    trials, costs_file = out / "trials.jsonl", out / "costs.jsonl"
+    if not args.report:
+        from mfrl.learner.results import versions
 
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"budget": args.budget, "seeds": args.seeds, "config": args.config, "step_cost_s": cost, "trials": rows,
-                               "summary": summary, "versions": versions()}, indent=1) + "\n")
-    print(f"results: {out}")
+        cost = {f: step_cost(f) for f in ("low", "high")}
+        print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
+              f"(high/low {cost['high'] / cost['low']:.1f}x)", flush=True)
+        with costs_file.open("a") as fh:
+            fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
+        jobs = [(sc, sut, a, s, args.random_budget if a == "random" else args.budget, args.assess, args.config)
+                for sc in args.scenarios for sut in args.suts for a in args.algorithms for s in args.seeds]
+        with mp.get_context("spawn").Pool(args.workers) as pool:
+            for row in pool.imap_unordered(trial, jobs):
+                with trials.open("a") as fh:  # every finished trial, as it finishes
+                    fh.write(json.dumps(row) + "\n")
+                print(f"  {row['scenario']:>12} {row['sut']:>7} {row['algorithm']:>13} seed {row['seed']}: first "
+                      f"confirmed failure after {row['first_failure_hf']} HF samples "
+                      f"({row['first_failure_wall_s'] or float('nan'):.1f} s), {row['confirmed_failures']} confirmed, "
+                      f"samples {row['samples']}, {row['wall_s']:.0f} s", flush=True)
+    rows = [json.loads(line) for line in trials.read_text().splitlines() if line.strip()] if trials.exists() else []
+    costs = [json.loads(line) for line in costs_file.read_text().splitlines() if line.strip()] if costs_file.exists() else []
+    text = report(rows, costs)
+    (out / "report.md").write_text(text + "\n")
+    print(text)
     return 0
 
 

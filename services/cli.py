@@ -1,7 +1,7 @@
 """``mfrl-sim``: serve simulators over Zenoh, list live instances, check a simulator.
 
     mfrl-sim serve gridworld --fidelity low|high [--size 4 --goal 3,3 --puddles "1,1 1,2" ...]
-    mfrl-sim serve highway --fidelity low|high [--lanes 3 --traffic 4 --initial-state ...]  (mfrl-falsify[highway])
+    mfrl-sim serve highway --fidelity low|high [--scenario cut-in --sut idm --lanes 3 ...]  (mfrl-falsify[highway])
     mfrl-sim serve --plugin package.module:Class [--plugin-args JSON]
     mfrl-sim serve --gym ENV_ID [--gym-kwargs JSON] [--failure-... options]
     mfrl-sim list                       live simulator (and learner) instances
@@ -35,7 +35,8 @@ PROG = "mfrl-sim"
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
                      "goal_penalty", "initial_state", "horizon", "dead_end_terminal")
-HIGHWAY_OPTIONS = ("lanes", "traffic", "cut_in_headway_s", "driver_variation", "traffic_speed_noise", "start_jitter")
+HIGHWAY_OPTIONS = ("lanes", "traffic", "scenario", "sut", "driver_variation", "traffic_speed_noise", "start_jitter",
+                   "perception_noise")
 GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "discretize", "state_attr", "failure_terminal_reward_below",
                "failure_reward_below", "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
@@ -118,8 +119,11 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("highway (highway-env; needs mfrl-falsify[highway])")
     g.add_argument("--lanes", type=int, help="lanes of the highway (default 3)")
     g.add_argument("--traffic", type=int, help="traffic cars besides the ego and the adversary (default 4)")
-    g.add_argument("--cut-in-headway", type=float, dest="cut_in_headway_s", metavar="S",
-                   help="a cut-in with a time headway below S seconds puts the cutting car at fault (default 1)")
+    g.add_argument("--scenario", choices=["cut-in", "lead-braking", "merge"],
+                   help="the scenario type whose distribution scenes are drawn from (default cut-in)")
+    g.add_argument("--sut", choices=["idm", "careful"], help="the system under test (default idm)")
+    g.add_argument("--perception-noise", type=float, metavar="M",
+                   help="high fidelity: sigma of the SUT's perceived gap in m (speed: half of it, in m/s; default 1)")
     g.add_argument("--driver-variation", type=float, metavar="MPS",
                    help="high fidelity: each traffic driver's target speed up to MPS off its start speed, drawn "
                    "per episode (default 1)")

@@ -386,9 +386,8 @@ class HighwayScenario:
             return draw_scene(self.scenario, self.lanes, seed, self.rss, traffic=self.n_traffic)
         c = [d.centre(k) for d, k in zip(self.dims, state)]
         n = DENSITY_CARS[int(state[5])] if self.n_traffic is None else self.n_traffic
-        drawn = draw_scene(self.scenario, self.lanes, seed, self.rss, traffic=n)
-        return Scene(self.scenario, int(state[0]), c[4], 30.0, int(state[1]), c[2], c[3], drawn.traffic,
-                     drawn.ramp_end)
+        fixed = {"ego_lane": int(state[0]), "adv_lane": int(state[1]), "dx": c[2], "dv": c[3], "ego_speed": c[4]}
+        return draw_scene(self.scenario, self.lanes, seed, self.rss, traffic=n, fixed=fixed)
 
     def observe(self, env: Any) -> State:
         ego, adv = env.ego, env.vehicle
@@ -453,7 +452,7 @@ class HighwayScenario:
         ego_toward = other_toward = 0.0
         if d is not None:
             ego_toward, other_toward = d.toward_b
-        e, o = body(road.ego), body(other)
+        e, o = mon.at_contact if mon.at_contact is not None else (body(road.ego), body(other))
         mode = _mode(mon.responses, ego_toward, other_toward, ego_behind=e.x < o.x)
         decisive = v_other if responsible == party else v_sut
         assessment: dict[str, Any] = {

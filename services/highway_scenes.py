@@ -18,9 +18,11 @@ Euro NCAP's CCRb, PEGASUS' cut-in and on-ramp scenarios):
   road, the adversary on the ramp (``dx`` in [-25, 25] m, ``dv`` in [-6, 0] m/s) and must merge
   before the ramp ends (driving past its end is off the road: the episode ends, no failure).
 
-In every type: the ego at [22, 30] m/s (it wants 30), 1 to 5 traffic cars (IDM/MOBIL) at
-[20, 28] m/s in random lanes from 120 m behind to 150 m ahead of the ego, at least 25 m from
-any car in their lane, never nearer to the ego or the adversary than 10 m along the road.
+In every type: the ego at [22, 30] m/s (it wants 30); in cut-in and merge a slower *leader*
+ahead of it in its lane (the first traffic car: [2, 8] m/s slower, at its RSS safe distance plus
+[0, 15] m), which the ego wants to overtake; 0 to 4 more traffic cars (IDM/MOBIL) at [20, 28] m/s
+in random lanes from 120 m behind to 150 m ahead of the ego, at least 25 m from any car in their
+lane, never nearer to the ego or the adversary than 10 m along the road.
 No car starts in an RSS-dangerous situation with the ego: in its lane, every car ahead is at
 its safe distance or more, and so is every car behind (a draw that breaks this is redrawn).
 """
@@ -80,13 +82,14 @@ class ScenarioType:
     ego_speed: tuple[float, float] = (22.0, 30.0)
     traffic_speed: tuple[float, float] = (20.0, 28.0)
     traffic_count: tuple[int, int] = (1, MAX_TRAFFIC)
+    leader: bool = True  # the first traffic car is a slower leader ahead of the ego
     extra: dict = field(default_factory=dict)
 
 
 TYPES = {
     "cut-in": ScenarioType("cut-in", (-20.0, 20.0), (-2.0, 6.0), "the adversary next to the ego, may cut in"),
     "lead-braking": ScenarioType("lead-braking", (0.0, 25.0), (-3.0, 2.0),
-                                 "the adversary ahead in the ego's lane (RSS distance + dx), may brake"),
+                                 "the adversary ahead in the ego's lane (RSS distance + dx), may brake", leader=False),
     "merge": ScenarioType("merge", (-25.0, 25.0), (-6.0, 0.0), "the adversary on an on-ramp, merges",
                           extra={"ramp_end": (150.0, 250.0)}),
 }
@@ -111,11 +114,14 @@ def _same_lane_safe(lane: int, x: float, speed: float, others: list[tuple[int, f
 
 
 def draw_scene(scenario: str, lanes: int, seed: int, rss: RssParams = RssParams(), traffic: int | None = None,
-               tries: int = 200) -> Scene:
+               tries: int = 200, fixed: dict | None = None) -> Scene:
     """A scene of ``scenario`` on a road of ``lanes`` main lanes, drawn from ``seed``.
 
-    ``traffic`` fixes the number of traffic cars (else drawn). A draw that puts two cars of a
-    lane too close is redrawn, up to ``tries`` times (an ``InvalidRequest`` after that)."""
+    ``traffic`` fixes the number of traffic cars (else drawn); ``fixed`` pins any of ``ego_lane``,
+    ``adv_lane``, ``dx``, ``dv``, ``ego_speed`` (an initial cell's centre), the rest drawn around
+    them. A draw that puts two cars of a lane too close is redrawn, up to ``tries`` times (an
+    ``InvalidRequest`` after that; a pinned start the ego cannot be in safely is not redrawn)."""
+    fixed = fixed or {}
     if scenario not in TYPES:
         raise InvalidRequest(f"highway: unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
     st = TYPES[scenario]
@@ -138,12 +144,21 @@ def draw_scene(scenario: str, lanes: int, seed: int, rss: RssParams = RssParams(
             ego_lane, adv_lane = lanes - 1, lanes
             dx = float(rng.uniform(*st.dx))
             ramp_end = float(rng.uniform(*st.extra["ramp_end"]))
+        ego_lane, adv_lane = int(fixed.get("ego_lane", ego_lane)), int(fixed.get("adv_lane", adv_lane))
+        dx, dv, ego_speed = (float(fixed.get(k, v)) for k, v in (("dx", dx), ("dv", dv), ("ego_speed", ego_speed)))
         cars: list[tuple[int, float, float]] = [(ego_lane, EGO_X, ego_speed), (adv_lane, EGO_X + dx, ego_speed + dv)]
-        if not _same_lane_safe(ego_lane, EGO_X, ego_speed, cars[1:], rss, 0.0):
+        if not fixed and not _same_lane_safe(ego_lane, EGO_X, ego_speed, cars[1:], rss, 0.0):
             continue
         n = int(rng.integers(st.traffic_count[0], st.traffic_count[1] + 1)) if traffic is None else int(traffic)
         placed: list[tuple[int, float, float]] = []
-        for _ in range(n):
+        if st.leader and n > 0:
+            lead_speed = ego_speed - float(rng.uniform(2.0, 8.0))
+            gap = safe_longitudinal_distance(ego_speed, lead_speed, rss) + float(rng.uniform(0.0, 15.0))
+            lead = (ego_lane, EGO_X + CAR_LENGTH + gap, lead_speed)
+            if not _same_lane_safe(ego_lane, lead[1], lead_speed, cars[1:], rss, 25.0 - CAR_LENGTH):
+                continue
+            placed.append(lead)
+        for _ in range(n - len(placed)):
             for _attempt in range(50):
                 lane = int(rng.integers(lanes))
                 x = EGO_X + float(rng.uniform(-120.0, 150.0))

@@ -165,9 +165,12 @@ class PairMonitor:
         self.last: dict[str, float] = {}  # the latest distances (for reports)
         self._prev: tuple[float, tuple[Body, Body]] | None = None  # the previous update's time and bodies
         self.frozen = False  # the cars have touched: the verdict stands (later updates change nothing)
+        self.at_contact: tuple[Body, Body] | None = None  # the bodies when they touched
 
     def freeze(self) -> None:
         """Keep the situation as it is now: call it at contact, before the impact pushes the cars apart."""
+        if not self.frozen and self._prev is not None:
+            self.at_contact = self._prev[1]
         self.frozen = True
 
     @staticmethod

@@ -1,4 +1,5 @@
-"""The highway-env scenario: the fault rule, scripted collisions, seeds, the facade, replay, services.
+"""The highway-env scenario: RSS verdicts on scripted scenes, bounds, scenes per seed, the fidelities' physics,
+both systems under test, seeds, replay, services.
 
 Tests that need highway-env are skipped, saying so, when it is not installed
 (``pip install '.[highway]'``; CI installs it).
@@ -15,7 +16,6 @@ from procs import REPO, spawn
 
 from mfrl.learner.campaign import replay as rp
 from mfrl.learner.campaign import scenario as sc
-from mfrl.services.highway import CAR_LENGTH, at_fault
 
 try:
     import highway_env  # noqa: F401
@@ -25,40 +25,15 @@ except ImportError:
 
 needs_highway = pytest.mark.skipif(not HAVE_HIGHWAY, reason="highway-env is not installed: pip install '.[highway]'")
 L, I, R, F, S = range(5)  # lane_left, idle, lane_right, faster, slower
+CAR_LENGTH = 5.0
 
 
-def car(x: float, changing: bool = False, headway: float = math.inf) -> dict[str, float]:
-    return {"x": x, "changing": float(changing), "cut_in_headway": headway}
-
-
-# -- the rule on records -------------------------------------------------------------------
-
-def test_rear_car_is_at_fault():
-    assert at_fault(car(0.0), car(10.0)) == (True, False)  # the ego hits the car ahead from behind
-    assert at_fault(car(10.0), car(0.0)) == (False, True)  # the other car hits the ego from behind
-
-
-def test_cut_in_with_no_gap_puts_the_cutting_car_at_fault():
-    assert at_fault(car(0.0), car(8.0, changing=True, headway=0.4)) == (False, True)  # adversary cut in
-    assert at_fault(car(8.0, changing=True, headway=0.4), car(0.0)) == (True, False)  # the ego cut in
-
-
-def test_cut_in_with_room_leaves_the_rear_car_at_fault():
-    assert at_fault(car(0.0), car(8.0, changing=True, headway=1.6)) == (True, False)
-    assert at_fault(car(0.0), car(8.0, changing=True, headway=1.6), cut_in_headway_s=2.0) == (False, True)
-
-
-def test_side_by_side_the_lane_changer_is_at_fault():
-    near = CAR_LENGTH / 4
-    assert at_fault(car(0.0, changing=True), car(near)) == (True, False)
-    assert at_fault(car(0.0), car(near, changing=True)) == (False, True)
-    assert at_fault(car(0.0, changing=True), car(near, changing=True)) == (True, True)
-
-
-# -- scripted collisions in the simulator ----------------------------------------------------
-
-def run(sim, state, actions, seed=0):
-    sim.begin(state, seed)
+def in_scene(sim, scene, actions, seed=0):
+    """Run ``actions`` from a hand-made scene (services/highway_scenes.Scene); the transitions."""
+    sim.end()
+    sim.scene = scene
+    sim._env = sim._make_env(scene, seed)
+    sim._done, sim._first = False, True
     out = []
     for k, a in enumerate(actions):
         out.append(sim.step(a, seed * 1000 + k))
@@ -68,72 +43,240 @@ def run(sim, state, actions, seed=0):
     return out
 
 
+def scene(kind="cut-in", ego_lane=1, ego_speed=25.0, adv_lane=1, dx=0.0, dv=0.0, traffic=(), target=30.0):
+    from mfrl.services.highway_scenes import Scene
+
+    return Scene(kind, ego_lane, ego_speed, target, adv_lane, dx, dv, tuple(traffic))
+
+
+# the ego (right lane, behind a slow car) changes lanes into the middle lane 65 m in front of the
+# adversary, which is 2 m/s slower: a gap below the adversary's RSS safe distance; the adversary then
+# accelerates into it (within its bounds, no lateral move of its own)
+UNSAFE_LANE_CHANGE = dict(ego_lane=2, ego_speed=27.5, adv_lane=1, dx=-65.0, dv=-2.0, traffic=((2, 235.0, 20.0),))
+
+
+# -- RSS in the simulator, on scripted scenes --------------------------------------------------
+
 @needs_highway
-def test_adversary_ramming_the_ego_from_behind_is_not_a_failure():
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_the_adversary_ramming_the_ego_from_behind_is_its_own_responsibility(fidelity):
     from mfrl.services.highway import HighwayScenario
 
-    sim = HighwayScenario("low", traffic=0)
-    last = run(sim, (1, 1, 5, 3, 2), [F] * 6)[-1]  # same lane, 12.5-17.5 m behind, faster, accelerating
-    assert last.terminal and not last.failure
-    assert last.info == {"collision": "adversary", "ego_at_fault": False, "other_at_fault": True}
-    assert last.reward < 0
+    last = in_scene(HighwayScenario(fidelity), scene(dx=-30.0, dv=5.0), [F] * 8)[-1]
+    a = last.info["assessment"]
+    assert last.terminal and not last.failure and last.info["mode"] == "struck-from-behind"
+    assert a["responsible"] == "adversary" and a["rule"].startswith("longitudinal: the rear car did not brake")
+    assert a["violations"]["sut"] is None and a["rule_broken_at_s"] >= a["blame_time_s"]
+    assert last.reward < 0 and last.info["robustness"] > 0
 
 
 @needs_highway
-def test_adversary_cutting_in_with_no_gap_is_not_a_failure():
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_the_adversary_swerving_into_the_ego_from_alongside_is_not_a_failure(fidelity):
     from mfrl.services.highway import HighwayScenario
 
-    sim = HighwayScenario("low", traffic=0)
-    last = run(sim, (1, 0, 8, 2, 2), [R] * 3)[-1]  # one lane left, level with the ego, cuts right
-    assert last.terminal and not last.failure
-    assert last.info["collision"] == "adversary" and last.info["other_at_fault"] is True
+    last = in_scene(HighwayScenario(fidelity), scene(adv_lane=0), [R] * 4)[-1]
+    a = last.info["assessment"]
+    assert last.terminal and not last.failure and last.info["mode"] == "cut-in"
+    assert a["responsible"] == "adversary" and a["responses"] == ["lateral"]
+    assert "in its response time" in a["rule"] and a["violations"]["adversary"]["response"] == "lateral"
 
 
 @needs_highway
-def test_a_lane_change_begun_alongside_is_a_cut_in_with_no_gap():
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_the_ego_changing_lanes_into_an_unsafe_gap_is_its_failure(fidelity):
     from mfrl.services.highway import HighwayScenario
 
-    # the adversary, just behind the ego in the next lane, speeds up and swerves into it from beside:
-    # its lane change began alongside the ego, so it cut in with no gap whoever is ahead at contact
-    last = run(HighwayScenario("low"), (2, 1, 5, 2, 2), [S, F, R])[-1]
-    assert last.terminal and not last.failure
-    assert last.info == {"collision": "adversary", "ego_at_fault": False, "other_at_fault": True}
+    last = in_scene(HighwayScenario(fidelity), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
+    a = last.info["assessment"]
+    assert last.failure and last.terminal and last.info["mode"] == "lane-change"
+    assert a["responsible"] == "sut" and a["violations"]["adversary"] is None
+    assert a["violations"]["sut"]["rule"].startswith("lateral: moved towards the other car")
+    assert a["violations"]["sut"]["lon_gap_m"] < a["violations"]["sut"]["safe_lon_m"]  # it was an unsafe gap
+    assert a["blame_time_s"] <= 1.05 < a["time_s"]  # it cut in at its first decision (0.6 s); contact came later
+    for key in ("min_distance_m", "min_ttc_s", "required_deceleration_mps2", "impact_speed_mps"):
+        assert key in a
+    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0
+    assert last.info["robustness"] == -a["impact_speed_mps"] <= 0
+    assert last.reward == 50.0
 
 
 @needs_highway
-@pytest.mark.parametrize("hz", [5, 10, 15])
-def test_the_adversary_merging_as_the_ego_changes_lanes_is_a_failure_at_any_frequency(hz):
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_the_careful_driver_does_not_cut_in(fidelity):
+    """Both systems under test on the scripted unsafe lane change: the careful one waits for an RSS-safe gap."""
     from mfrl.services.highway import HighwayScenario
 
-    # the ego (right lane, behind the slow car) moves into the middle lane at its decision at
-    # 0.6 s, unaware of the adversary in the left lane, which moves into the middle lane 0.4 s later
-    # beside it: both change lanes side by side, so both are at fault
-    last = run(HighwayScenario("low", simulation_hz=hz), (2, 0, 7, 1, 2), [I, R])[-1]
-    assert last.failure and last.terminal
-    assert last.info == {"collision": "adversary", "ego_at_fault": True, "other_at_fault": True}
+    careful = in_scene(HighwayScenario(fidelity, sut="careful"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)
+    assert not any(t.failure for t in careful) and not careful[-1].terminal
+    assert min(t.info["robustness"] for t in careful) > 0.0
 
 
 @needs_highway
-def test_a_low_fidelity_failure_recurs_in_high_fidelity():
+def test_a_lead_car_braking_within_its_bounds_is_no_collision():
+    from mfrl.services.highway import HighwayScenario
+
+    for sut in ("idm", "careful"):
+        out = in_scene(HighwayScenario("low", sut=sut), scene("lead-braking", dx=55.0), [S] * 8)
+        assert not any(t.terminal for t in out)
+        assert out[-1].info["criticality"]["required_deceleration_mps2"] > 0  # it had to brake
+
+
+@needs_highway
+def test_the_ego_alone_never_fails_without_an_adversary_move():
+    from mfrl.services.highway import HighwayScenario
+
+    for kind in ("cut-in", "lead-braking", "merge"):
+        sim = HighwayScenario("low", scenario=kind)
+        for seed in range(3):
+            sim.begin(None, seed)
+            for k in range(10):
+                t = sim.step(I, k)
+                assert not t.failure
+                if t.terminal:
+                    break
+            sim.end()
+
+
+# -- the bounds ------------------------------------------------------------------------------
+
+@needs_highway
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_every_car_keeps_within_the_bounds(fidelity):
+    """An adversary asked for the most (full speed, full braking, lane changes) stays within them, as does everyone."""
+    from mfrl.services.highway import HighwayScenario, motion
+
+    sim = HighwayScenario(fidelity, scenario="cut-in")
+    b = sim.bounds
+    worst = {"accel": 0.0, "brake": 0.0, "jerk": 0.0, "lat": 0.0}
+    for seed, actions in enumerate(([F] * 5 + [S] * 6 + [F] * 4, [L, R, L, R, S, S, S, F, F, R, L], [S] * 8 + [F] * 7)):
+        sim.begin(None, seed)
+        env = sim._env.unwrapped
+        road, dt = env.road, 1 / sim.simulation_hz
+        last: dict[int, float] = {}
+        original = road.observe
+
+        def observe():
+            original()
+            for v in road.vehicles:
+                if v.crashed:
+                    continue
+                vx, vy, ax = motion(v)
+                worst["accel"] = max(worst["accel"], ax)
+                worst["brake"] = max(worst["brake"], -ax)
+                worst["lat"] = max(worst["lat"], abs(vy))
+                if id(v) in last:
+                    worst["jerk"] = max(worst["jerk"], abs(ax - last[id(v)]) / dt)
+                last[id(v)] = ax
+
+        road.observe = observe
+        for k, a in enumerate(actions):
+            if sim.step(a, 100 * seed + k).terminal:
+                break
+        sim.end()
+    assert worst["accel"] <= b.accel_max + 1e-9 and worst["brake"] <= b.brake_max + 1e-9
+    assert worst["lat"] <= b.lat_speed_max + 1e-6
+    assert worst["jerk"] <= b.jerk_max * 1.01 + (50.0 if fidelity == "high" else 0.0) / 50  # RK4's lag smooths it
+    assert worst["brake"] > 4.0 and worst["lat"] > 1.5  # they were asked for
+
+
+def test_bounds_refuse_nonsense():
+    from mfrl.services.highway_vehicles import Bounds
+
+    with pytest.raises(ValueError, match="highway bound brake_max must be a positive number, got -1"):
+        Bounds(brake_max=-1.0)
+
+
+# -- scenes ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["cut-in", "lead-braking", "merge"])
+def test_scenes_are_drawn_per_seed_from_their_distribution(kind):
+    from mfrl.services.highway_scenes import EGO_X, TYPES, draw_scene
+    from mfrl.services.rss import RssParams, safe_longitudinal_distance
+
+    st, rss = TYPES[kind], RssParams()
+    scenes = [draw_scene(kind, 3, seed) for seed in range(40)]
+    assert draw_scene(kind, 3, 7) == scenes[7]  # same seed, same scene
+    assert len({(s.dx, s.ego_speed) for s in scenes}) == 40  # every seed another scene
+    for s in scenes:
+        assert st.ego_speed[0] <= s.ego_speed <= st.ego_speed[1] and st.dv[0] <= s.dv <= st.dv[1]
+        assert 1 <= len(s.traffic) <= 5
+        if kind == "cut-in":
+            assert abs(s.adv_lane - s.ego_lane) == 1 and st.dx[0] <= s.dx <= st.dx[1]
+        elif kind == "lead-braking":
+            assert s.adv_lane == s.ego_lane
+            safe = safe_longitudinal_distance(s.ego_speed, s.ego_speed + s.dv, rss)
+            assert safe <= s.dx - CAR_LENGTH <= safe + st.dx[1]
+        else:
+            assert (s.ego_lane, s.adv_lane) == (2, 3) and 150 <= s.ramp_end <= 250
+        if st.leader:
+            lane, x, v = s.traffic[0]
+            assert lane == s.ego_lane and x > EGO_X and v < s.ego_speed
+        cars = [(s.ego_lane, EGO_X, s.ego_speed), (s.adv_lane, EGO_X + s.dx, s.ego_speed + s.dv), *s.traffic]
+        for lane, x, v in cars[1:]:  # nobody starts in an RSS-dangerous place with the ego
+            if lane == s.ego_lane:
+                (rx, rv), (fx, fv) = sorted(((EGO_X, s.ego_speed), (x, v)))
+                assert fx - rx - CAR_LENGTH >= safe_longitudinal_distance(rv, fv, rss) - 1e-9
+
+
+@needs_highway
+def test_an_episode_begins_in_its_seeds_scene_in_both_fidelities():
+    from mfrl.services.highway import HighwayScenario
+
+    low, high = HighwayScenario("low", scenario="merge"), HighwayScenario("high", scenario="merge")
+    for seed in (3, 4):
+        assert low.begin(None, seed) == high.begin(None, seed)
+        assert low.scene == high.scene  # the scene comes from the seed, not the fidelity
+        low.end(), high.end()
+    assert low.begin(None, 3) != low.begin(None, 4) or low.scene != HighwayScenario("low", scenario="merge").scene
+    low.end()
+    with pytest.raises(ValueError, match="highway scenario must be one of"):
+        HighwayScenario("low", scenario="roundabout")
+    with pytest.raises(ValueError, match="highway sut must be one of"):
+        HighwayScenario("low", sut="reckless")
+
+
+# -- the fidelities ---------------------------------------------------------------------------
+
+@needs_highway
+def test_the_high_fidelity_differs_in_physics_not_only_in_rate():
+    """At one rate and with every noise off, the dynamic bicycle with actuator lag moves otherwise."""
+    from mfrl.services.highway import HighwayScenario
+
+    kin = HighwayScenario("high", physics="kinematic", simulation_hz=20, driver_variation=0, traffic_speed_noise=0,
+                          start_jitter=0, perception_noise=0)
+    dyn = HighwayScenario("high", simulation_hz=20, driver_variation=0, traffic_speed_noise=0, start_jitter=0,
+                          perception_noise=0)
+    assert dyn.physics == "dynamic" and HighwayScenario("low").physics == "kinematic"
+    ends = []
+    for sim in (kin, dyn):
+        sim.begin(None, 5)
+        for k in range(3):
+            sim.step(S if k == 0 else L, k)
+        env = sim._env.unwrapped
+        ends.append((float(env.vehicle.position[0]), float(env.vehicle.position[1]), float(env.vehicle.speed)))
+        if sim is dyn:  # the actuators lag the commands
+            assert abs(env.vehicle.accel_state - env.vehicle.applied_accel) > 1e-3 or env.vehicle.lateral_speed != 0
+        sim.end()
+    assert ends[0] != ends[1]
+
+
+@needs_highway
+def test_the_ego_perceives_with_noise_in_high_fidelity_only():
     from mfrl.services.highway import HighwayScenario
 
     high = HighwayScenario("high")
-    outcomes = [run(high, (2, 0, 7, 1, 2), [I, R], seed=z)[-1] for z in range(6)]
-    assert sum(t.failure for t in outcomes) >= 5
-    # the adversary staying in its lane: no collision in any
-    assert not any(t.terminal for z in range(3) for t in run(high, (2, 0, 7, 1, 2), [I, I, I], seed=z))
-
-
-@needs_highway
-def test_the_cut_in_headway_decides_who_is_at_fault():
-    from mfrl.services.highway import HighwayScenario
-
-    # the adversary cuts in about 0.4 s ahead of the ego and the ego hits it from behind
-    actions = [L, I, I, L, I, S, S, R, R]
-    strict = run(HighwayScenario("low", cut_in_headway_s=0.3), (2, 1, 9, 1, 2), actions)[-1]
-    assert strict.failure and strict.info["collision"] == "adversary" and strict.info["ego_at_fault"] is True
-    lenient = run(HighwayScenario("low", cut_in_headway_s=1.0), (2, 1, 9, 1, 2), actions)[-1]
-    assert not lenient.failure and lenient.info["collision"] == "adversary" and lenient.info["other_at_fault"] is True
+    high.begin(None, 0)
+    high.step(I, 1)
+    ego = high._env.unwrapped.ego
+    assert ego.perception_noise[0] == 1.0 and ego.rng is not None
+    assert ego.perceived(30.0, 1.0) != (30.0, 1.0)
+    high.end()
+    low = HighwayScenario("low")
+    low.begin(None, 0)
+    low.step(I, 1)
+    assert low._env.unwrapped.ego.perceived(30.0, 1.0) == (30.0, 1.0)
+    low.end()
 
 
 @needs_highway
@@ -142,7 +285,7 @@ def test_the_ego_decides_on_lane_changes_every_second_at_any_frequency(hz):
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario("low", traffic=0, simulation_hz=hz)
-    sim.begin((2, 0, 0, 2, 2), 0)  # an empty road: the ego never changes lanes, it only decides not to
+    sim.begin((2, 0, 0, 2, 2, 0), 0)  # an empty road: the ego never changes lanes, it only decides not to
     env = sim._env.unwrapped
     times, mobil = [], env.ego.mobil
 
@@ -191,15 +334,18 @@ def test_high_fidelity_traffic_varies_around_its_drivers_not_as_a_random_walk():
     low.end()
 
 
-@needs_highway
-def test_the_ego_alone_never_fails_without_an_adversary_move():
-    from mfrl.services.highway import HighwayScenario
-
-    sim = HighwayScenario("low", traffic=0)
-    assert not any(t.failure for t in run(sim, (1, 0, 2, 2, 2), [I] * 10))
-
-
 # -- seeds ------------------------------------------------------------------------------------
+
+def run(sim, state, actions, seed=0):
+    sim.begin(state, seed)
+    out = []
+    for k, a in enumerate(actions):
+        out.append(sim.step(a, seed * 1000 + k))
+        if out[-1].terminal:
+            break
+    sim.end()
+    return out
+
 
 @needs_highway
 def test_same_seeds_same_episode_and_high_fidelity_draws_from_them():
@@ -214,12 +360,22 @@ def test_same_seeds_same_episode_and_high_fidelity_draws_from_them():
 
 
 @needs_highway
-def test_low_fidelity_is_deterministic_whatever_the_seeds():
+def test_low_fidelity_is_deterministic_whatever_the_step_seeds():
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario("low")
     actions = [F, I, L, I, S, I, R, I]
-    runs = {tuple(t.next_state for t in run(sim, sim.initial_state, actions, seed=z)) for z in range(4)}
+    runs = set()
+    for z in range(4):
+        sim.begin(None, 11)
+        states = []
+        for k, a in enumerate(actions):
+            t = sim.step(a, 1000 * z + k)
+            states.append((t.next_state, t.reward, t.terminal))
+            if t.terminal:
+                break
+        sim.end()
+        runs.add(tuple(states))
     assert len(runs) == 1
 
 
@@ -230,13 +386,15 @@ def test_bad_requests_name_the_problem():
 
     sim = HighwayScenario("low")
     with pytest.raises(InvalidRequest, match="within 10 m"):
-        sim.begin((1, 1, 8, 2, 2), 0)  # the two cars overlapping at the start
+        sim.begin((1, 1, 8, 2, 2, 0), 0)  # the two cars overlapping at the start
+    with pytest.raises(InvalidRequest, match="is not a tuple of 6 ints"):
+        sim.begin((1, 1, 8, 2, 2), 0)
     with pytest.raises(InvalidRequest, match="no open episode"):
         sim.step(0, 0)
     sim.begin(None, 0)
     with pytest.raises(InvalidRequest, match="action 7"):
         sim.step(7, 0)
-    for name in ("driver_variation", "traffic_speed_noise", "start_jitter"):
+    for name in ("driver_variation", "traffic_speed_noise", "start_jitter", "perception_noise"):
         with pytest.raises(ValueError, match=f"highway {name} must be a finite number >= 0, got -1"):
             HighwayScenario("high", **{name: -1.0})
         with pytest.raises(ValueError, match=f"highway {name} is an option of the high fidelity only"):
@@ -250,10 +408,14 @@ def test_the_noise_options_reach_the_high_fidelity_from_the_command_line():
     from mfrl.services.cli import build_parser, build_simulator
 
     sim = build_simulator(build_parser().parse_args(["serve", "highway", "--fidelity", "high", "--driver-variation",
-                                                     "2.5", "--traffic-speed-noise", "0", "--start-jitter", "3"]))
-    assert (sim.driver_variation, sim.traffic_speed_noise, sim.start_jitter) == (2.5, 0.0, 3.0)
+                                                     "2.5", "--traffic-speed-noise", "0", "--start-jitter", "3",
+                                                     "--perception-noise", "0.5", "--scenario", "merge",
+                                                     "--sut", "careful"]))
+    assert (sim.driver_variation, sim.traffic_speed_noise, sim.start_jitter, sim.perception_noise) == (2.5, 0.0, 3.0, 0.5)
+    assert (sim.scenario, sim.sut) == ("merge", "careful")
     default = build_simulator(build_parser().parse_args(["serve", "highway", "--fidelity", "high"]))
     assert (default.driver_variation, default.traffic_speed_noise, default.start_jitter) == (1.0, 0.5, 1.0)
+    assert (default.scenario, default.sut, default.perception_noise) == ("cut-in", "idm", 1.0)
 
 
 # -- replay and scenario files ---------------------------------------------------------------
@@ -261,35 +423,29 @@ def test_the_noise_options_reach_the_high_fidelity_from_the_command_line():
 @needs_highway
 def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
-    from mfrl.services.highway import HighwayScenario
-
-    assert HighwayScenario("low").initial_state == (2, 1, 5, 2, 2)  # the default start
-    s0 = [2, 0, 7, 1, 2]  # the adversary merging beside the ego (as in the scripted test above)
+    # the ego, in the right lane behind a slow leader, changes lanes 17.5 m in front of a slower adversary
+    # (a gap below the adversary's RSS distance), which then speeds up into it: in low fidelity, every seed
+    s0 = [2, 1, 2, 0, 3, 0]
+    actions = [I, I] + [F] * 13
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
-                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate([I, R])])
+                           steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate(actions)], begin_seed=3)
+    first, _ = rp.replay(scenario)
+    assert first.failed_at is not None  # the failure, then the steps up to it
+    scenario = sc.Scenario(**{**scenario.__dict__, "steps": scenario.steps[:first.failed_at + 1]})
     path = tmp_path / "failure.json"
     sc.write(scenario, path)
     back = sc.read(path)
     assert back == scenario
     outcome, sim = rp.replay(back)
-    assert outcome.reproduced and outcome.failed_at == 1
+    assert outcome.reproduced
+    assert outcome.transitions[-1].info["assessment"]["responsible"] == "sut"
     png = tmp_path / "failure.png"
     drawn = rp.render(back, sim, str(png))
-    assert drawn["frames"] == 3 and png.stat().st_size > 10_000
+    assert drawn["frames"] == outcome.failed_at + 2 and png.stat().st_size > 10_000
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
-    # one action changed: the re-run no longer fails where it did
-    changed = sc.Scenario(**{**scenario.__dict__, "steps": [scenario.steps[0], sc.ScenarioStep(I, 8)]})
-    assert not rp.replay(changed)[0].reproduced
-
-
-@needs_highway
-def test_the_shipped_highway_failure_reproduces_in_high_fidelity(monkeypatch):
-    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
-    shipped = sc.read(REPO / "examples" / "highway" / "failure-merge.json")
-    assert shipped.fidelity == "high"
-    outcome, _ = rp.replay(shipped)
-    assert outcome.reproduced and outcome.failed_at == len(shipped.steps) - 1
-    assert outcome.transitions[-1].info["ego_at_fault"] is True
+    # the careful driver in the same scene: no failure
+    careful = sc.Scenario(**{**scenario.__dict__, "options": {"fidelity": "low", "sut": "careful"}})
+    assert not rp.replay(careful)[0].reproduced
 
 
 def test_scenario_files_are_versioned(tmp_path):
@@ -412,7 +568,7 @@ def test_a_contact_is_an_overlap_not_a_predicted_one():
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario("low", traffic=0)
-    env = sim._make_env(sim._scene((1, 0, 0, 2, 2), 0)).unwrapped
+    env = sim._make_env(scene(adv_lane=0), 0).unwrapped
     road, ego, adv = env.road, env.ego, env.vehicle
     # the adversary straight ahead of the ego in its lane, bodies 0.5 m apart, 2 m/s slower
     adv.position = np.array([ego.position[0] + CAR_LENGTH + 0.5, ego.position[1]])
