@@ -24,7 +24,13 @@ during the dangerous situation that ended in it. The pieces, as in the paper (se
     not accelerate towards the other by more than ``lat_accel_max`` during its response time,
     and after it must brake its lateral speed towards the other with at least ``lat_brake_min``
     until it moves towards the other no more;
-  - both were safe (they became unsafe at the same instant): both responses.
+  - both were safe (they became unsafe at the same instant): both responses;
+  - our completion (the paper's rule read literally never asks a car that was cut in on to
+    brake, however long after the cut-in it closes in): once the sideways manoeuvre is over
+    (neither car moves towards the other) and the situation is still dangerous, it is a
+    following situation, and the rear car owes the longitudinal response from then on. A car
+    that cut into an unsafe gap is responsible for a collision during its manoeuvre; the car
+    behind, for one it drives into after it.
 
 * **responsibility** (Definition 11): a car that did not comply at some instant of the
   dangerous period is responsible for a collision that ends it.
@@ -153,6 +159,7 @@ class _Danger:
     gaps: tuple[float, float]
     safe: tuple[float, float]
     violations: list[Violation | None] = field(default_factory=lambda: [None, None])
+    lon_start: float = 0.0  # when the longitudinal response began (the blame time, or the end of the manoeuvre)
 
 
 class PairMonitor:
@@ -200,7 +207,12 @@ class PairMonitor:
                 # simulation the blame time is detected up to one step late, after a sideways move began
                 t0, ref = self._prev if self._prev is not None else (t, bodies)
                 self.danger = _Danger(t, responses, rear, left, self._toward(ref, left),
-                                      self._toward(bodies, left), t0, (lon, lat), (safe_lon, safe_lat))
+                                      self._toward(bodies, left), t0, (lon, lat), (safe_lon, safe_lat), lon_start=t)
+            elif LONGITUDINAL not in self.danger.responses and max(self._toward(bodies, self.danger.left)) <= p.tol_lat_speed:
+                # the sideways manoeuvre is over and the situation is still dangerous: now a following one,
+                # and the rear car owes the longitudinal response from here on (our completion of RSS)
+                self.danger.responses = (*self.danger.responses, LONGITUDINAL)
+                self.danger.lon_start, self.danger.rear = t, rear
             self._check(t, bodies)
         else:
             self.danger = None
@@ -213,10 +225,11 @@ class PairMonitor:
         since = t - d.start
         if LONGITUDINAL in d.responses:
             rear, front = bodies[d.rear], bodies[1 - d.rear]
-            if since > p.response_time and rear.vx > 0.1 and rear.ax > -p.brake_min + p.tol_accel:
+            since_lon = t - d.lon_start
+            if since_lon > p.response_time and rear.vx > 0.1 and rear.ax > -p.brake_min + p.tol_accel:
                 self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car did not brake with at least "
                            f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min)
-            elif since <= p.response_time and rear.ax > p.accel_max + p.tol_accel:
+            elif since_lon <= p.response_time and rear.ax > p.accel_max + p.tol_accel:
                 self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car accelerated harder than "
                            f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max)
             if front.ax < -p.brake_max - p.tol_accel:

@@ -84,32 +84,35 @@ def test_the_adversary_swerving_into_the_ego_from_alongside_is_not_a_failure(fid
 
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
-def test_the_ego_changing_lanes_into_an_unsafe_gap_is_its_failure(fidelity):
+def test_an_unsafe_lane_change_is_the_egos_breach_but_driving_into_it_afterwards_is_the_rear_cars(fidelity):
+    """The ego cuts into a gap below the adversary's safe distance (its breach, recorded); once its manoeuvre
+    is over the situation is a following one, and the adversary that then drives into it is responsible."""
     from mfrl.services.highway import HighwayScenario
 
     last = in_scene(HighwayScenario(fidelity), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
     a = last.info["assessment"]
-    assert last.failure and last.terminal and last.info["mode"] == "lane-change"
-    assert a["responsible"] == "sut" and a["violations"]["adversary"] is None
+    assert last.terminal and not last.failure and last.info["mode"] == "lane-change"
     assert a["violations"]["sut"]["rule"].startswith("lateral: moved towards the other car")
     assert a["violations"]["sut"]["lon_gap_m"] < a["violations"]["sut"]["safe_lon_m"]  # it was an unsafe gap
-    assert a["blame_time_s"] <= 1.05 < a["time_s"]  # it cut in at its first decision (0.6 s); contact came later
+    assert a["responsible"] == "adversary" and a["rule"].startswith("longitudinal: the rear car did not brake")
+    assert a["responses"] == ["lateral", "longitudinal"]  # the lateral situation, then the following one
+    assert a["blame_time_s"] <= 1.05 < a["rule_broken_at_s"] < a["time_s"]
     for key in ("min_distance_m", "min_ttc_s", "required_deceleration_mps2", "impact_speed_mps"):
         assert key in a
-    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0
-    assert last.info["robustness"] == -a["impact_speed_mps"] <= 0
-    assert last.reward == 50.0
+    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0 and last.info["robustness"] > 0  # no failure
+    assert last.reward < 0
 
 
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
 def test_the_careful_driver_does_not_cut_in(fidelity):
-    """Both systems under test on the scripted unsafe lane change: the careful one waits for an RSS-safe gap."""
+    """Both systems under test on the scripted cut-in into an unsafe gap: the careful one waits for an RSS-safe gap."""
     from mfrl.services.highway import HighwayScenario
 
+    idm = in_scene(HighwayScenario(fidelity, sut="idm"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)
+    assert idm[-1].terminal and idm[-1].info["assessment"]["violations"]["sut"] is not None
     careful = in_scene(HighwayScenario(fidelity, sut="careful"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)
-    assert not any(t.failure for t in careful) and not careful[-1].terminal
-    assert min(t.info["robustness"] for t in careful) > 0.0
+    assert not any(t.terminal for t in careful) and min(t.info["robustness"] for t in careful) > 0.0
 
 
 @needs_highway
@@ -421,31 +424,33 @@ def test_the_noise_options_reach_the_high_fidelity_from_the_command_line():
 # -- replay and scenario files ---------------------------------------------------------------
 
 @needs_highway
-def test_exported_highway_scenario_replays_the_failure(tmp_path, monkeypatch):
+def test_an_exported_highway_scenario_replays_and_draws(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
-    # the ego, in the right lane behind a slow leader, changes lanes 17.5 m in front of a slower adversary
-    # (a gap below the adversary's RSS distance), which then speeds up into it: in low fidelity, every seed
-    s0 = [2, 1, 2, 0, 3, 0]
-    actions = [I, I] + [F] * 13
+    from mfrl.services.highway import HighwayScenario
+
+    # from a cell: the ego behind a slow leader changes lanes in front of a slower adversary, which speeds up into it
+    s0, actions = [2, 1, 2, 0, 3, 0], [I, I] + [F] * 13
     scenario = sc.Scenario(simulator="highway", options={"fidelity": "low"}, fidelity="low", initial_state=s0,
                            steps=[sc.ScenarioStep(a, 7 + k) for k, a in enumerate(actions)], begin_seed=3)
-    first, _ = rp.replay(scenario)
-    assert first.failed_at is not None  # the failure, then the steps up to it
-    scenario = sc.Scenario(**{**scenario.__dict__, "steps": scenario.steps[:first.failed_at + 1]})
-    path = tmp_path / "failure.json"
+    path = tmp_path / "scenario.json"
     sc.write(scenario, path)
     back = sc.read(path)
     assert back == scenario
     outcome, sim = rp.replay(back)
-    assert outcome.reproduced
-    assert outcome.transitions[-1].info["assessment"]["responsible"] == "sut"
-    png = tmp_path / "failure.png"
+    sim2 = HighwayScenario("low")
+    sim2.begin(tuple(s0), 3)
+    again = []
+    for k, a in enumerate(actions):
+        again.append(sim2.step(a, 7 + k))
+        if again[-1].terminal:
+            break
+    sim2.end()
+    assert [t.next_state for t in outcome.transitions] == [t.next_state for t in again]
+    assert outcome.transitions[-1].terminal and not outcome.reproduced  # a collision, the adversary's
+    png = tmp_path / "scenario.png"
     drawn = rp.render(back, sim, str(png))
-    assert drawn["frames"] == outcome.failed_at + 2 and png.stat().st_size > 10_000
+    assert drawn["frames"] == len(outcome.transitions) + 1 and png.stat().st_size > 10_000
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
-    # the careful driver in the same scene: no failure
-    careful = sc.Scenario(**{**scenario.__dict__, "options": {"fidelity": "low", "sut": "careful"}})
-    assert not rp.replay(careful)[0].reproduced
 
 
 def test_scenario_files_are_versioned(tmp_path):
