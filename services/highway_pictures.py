@@ -88,10 +88,10 @@ def render_strip(sim: Any, start: Any, steps: Sequence[tuple[int, int]], begin_s
         transitions.append(t)
         contact, label = None, f"t = {k + 1} s  {ACTION_NAMES[action]}"
         if "assessment" in t.info:
-            frozen = [m for m in u.road.monitors.values() if m.frozen and m.at_contact is not None]
-            if frozen:
-                e, o = frozen[0].at_contact
-                contact = ((e.x + o.x) / 2, (e.y + o.y) / 2)
+            hit = [v for v in u.road.vehicles if v is not u.ego and id(v) in u.road.monitors
+                   and u.road.monitors[id(v)].frozen]
+            if hit:  # where the two cars are in this frame (the impact has moved them on since)
+                contact = ((u.ego.position[0] + hit[0].position[0]) / 2, (u.ego.position[1] + hit[0].position[1]) / 2)
             label += f"   CONTACT at {t.info['assessment']['time_s']:.1f} s"
         snap(label, contact)
         if t.terminal:
