@@ -217,8 +217,22 @@ def main() -> int:
     costs = [json.loads(line) for line in costs_file.read_text().splitlines() if line.strip()] if costs_file.exists() else []
     text = report(rows, costs)
     (out / "report.md").write_text(text + "\n")
+    example_strip(out / "example-strip.png")
     print(text)
     return 0
+
+
+def example_strip(path: Path) -> None:
+    """The picture at the top of docs/highway.md: the scripted unsafe lane change of tests/test_highway.py
+    (the ego cuts in front of the adversary, which closes in once the manoeuvre is over), low fidelity."""
+    import os
+
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    from mfrl.services.highway import HighwayScenario
+
+    actions = [1, 1] + [3] * 13  # idle, idle, then faster
+    HighwayScenario("low").render_scenario((2, 1, 2, 0, 3, 0), [(a, 7 + k) for k, a in enumerate(actions)], 3,
+                                           str(path))
 
 
 if __name__ == "__main__":

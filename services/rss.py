@@ -35,6 +35,12 @@ during the dangerous situation that ended in it. The pieces, as in the paper (se
 * **responsibility** (Definition 11): a car that did not comply at some instant of the
   dangerous period is responsible for a collision that ends it.
 
+Why not ad-rss in the loop: its ``RssCheck`` judges one ego against a world model (road areas,
+lane segments, occupied regions) rebuilt for every call and returns the ego's proper response,
+not who broke it at a collision - the bookkeeping here is needed either way; its formulas cost
+about 40 us a call through the binding against about 1 us here; and its wheels are Linux x86_64
+only, where highway-env runs anywhere. It is the test oracle instead (the ``test`` extra).
+
 ``PairMonitor`` follows one pair through an episode, one simulation step at a time, and gives
 the verdict at contact (``Violation`` records per car: the rule, the time, the distances).
 Which party is *reported* responsible, when more than one broke the model, is the caller's

@@ -588,3 +588,42 @@ def test_a_contact_is_an_overlap_not_a_predicted_one():
     road.step(0.2)  # now they overlap
     assert len(road.contacts) == 1 and ego.crashed and adv.crashed
     env.close()
+
+
+# -- the user guide's commands -------------------------------------------------------------------
+
+def guide_commands() -> list[str]:
+    import re
+
+    text = (REPO / "docs" / "highway.md").read_text()
+    return [line.split("#")[0].strip().rstrip("&").strip() for block in re.findall(r"```bash\n(.*?)```", text, re.S)
+            for line in block.splitlines() if line.strip()]
+
+
+@needs_highway
+def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_path):
+    """docs/highway.md's commands: mfrl-sim's build the simulator they name, mfrl-learner's load their
+    config with the options given, the gallery's parser takes its arguments."""
+    import shlex
+
+    from mfrl.learner.campaign.config import load_config, with_overrides
+    from mfrl.services import highway_pictures
+    from mfrl.services.cli import build_parser, build_simulator
+
+    commands = guide_commands()
+    assert len(commands) >= 6
+    for line in commands:
+        argv = shlex.split(line)
+        if argv[0] == "mfrl-sim":
+            sim = build_simulator(build_parser().parse_args(argv[1:]))
+            assert sim.info().name == "highway", line
+        elif argv[:2] == ["mfrl-learner", "run"]:
+            cfg = load_config(REPO / argv[2])
+            if "--seed" in argv:
+                cfg = with_overrides(cfg, seed=int(argv[argv.index("--seed") + 1]))
+            assert cfg.fidelities[-1].name == "high", line
+        elif argv[:3] == ["python", "-m", "mfrl.services.highway_pictures"]:
+            with pytest.raises(FileNotFoundError):  # the parser takes it; there is no result here to draw
+                highway_pictures.main([str(tmp_path / "none.json"), *argv[4:]])
+        else:
+            raise AssertionError(f"a command the guide's test does not know: {line}")
