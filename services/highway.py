@@ -47,7 +47,7 @@ import numpy as np
 from mfrl.protocol.errors import ConfigError, InvalidRequest
 from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, Transition
 from mfrl.services.criticality import Criticality
-from mfrl.services.highway_scenes import CAR_LENGTH, EGO_X, RAMP_START, SCENARIOS, Scene, draw_scene, lanes_of
+from mfrl.services.highway_scenes import CAR_LENGTH, RAMP_START, SCENARIOS, Scene, draw_scene, lanes_of
 from mfrl.services.highway_vehicles import PHYSICS, SUTS, Bounds, vehicle_classes
 from mfrl.services.rss import LATERAL, Body, PairMonitor, RssParams
 

@@ -7,7 +7,6 @@ Tests that need highway-env are skipped, saying so, when it is not installed
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 
@@ -28,12 +27,8 @@ L, I, R, F, S = range(5)  # lane_left, idle, lane_right, faster, slower
 CAR_LENGTH = 5.0
 
 
-def in_scene(sim, scene, actions, seed=0):
-    """Run ``actions`` from a hand-made scene (services/highway_scenes.Scene); the transitions."""
-    sim.end()
-    sim.scene = scene
-    sim._env = sim._make_env(scene, seed)
-    sim._done, sim._first = False, True
+def steps(sim, actions, seed):
+    """Take ``actions`` in the open episode (step seeds from ``seed``) up to a terminal step; the transitions."""
     out = []
     for k, a in enumerate(actions):
         out.append(sim.step(a, seed * 1000 + k))
@@ -41,6 +36,15 @@ def in_scene(sim, scene, actions, seed=0):
             break
     sim.end()
     return out
+
+
+def in_scene(sim, scene, actions, seed=0):
+    """Run ``actions`` from a hand-made scene (services/highway_scenes.Scene); the transitions."""
+    sim.end()
+    sim.scene = scene
+    sim._env = sim._make_env(scene, seed)
+    sim._done, sim._first = False, True
+    return steps(sim, actions, seed)
 
 
 def scene(kind="cut-in", ego_lane=1, ego_speed=25.0, adv_lane=1, dx=0.0, dv=0.0, traffic=(), target=30.0):
@@ -341,13 +345,7 @@ def test_high_fidelity_traffic_varies_around_its_drivers_not_as_a_random_walk():
 
 def run(sim, state, actions, seed=0):
     sim.begin(state, seed)
-    out = []
-    for k, a in enumerate(actions):
-        out.append(sim.step(a, seed * 1000 + k))
-        if out[-1].terminal:
-            break
-    sim.end()
-    return out
+    return steps(sim, actions, seed)
 
 
 @needs_highway
