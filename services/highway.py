@@ -21,7 +21,9 @@ The user guide is docs/highway.md; this docstring is the short version.
   distances, the criticality metrics of services/criticality.py); every step carries
   ``info["robustness"]`` (the smallest gap in metres between the SUT and another car during
   the step, 10 m more when that car has broken RSS; minus the impact speed at a failure) and
-  ``info["criticality"]`` (SUT against the adversary so far).
+  ``info["criticality"]`` (SUT against the adversary so far); a step in which the SUT begins to
+  break RSS against some car carries ``info["sut_breach"]`` (the rules, "; " between them): a
+  near miss if no collision follows.
 * **Fidelities**: ``low`` - kinematic bicycle at 5 Hz, deterministic traffic, exact
   perception; ``high`` - dynamic bicycle with tyres and actuator lag at 20 Hz, noisy perception
   of the SUT and stochastic traffic (drivers drawn per episode, noise per step), all from the
@@ -146,6 +148,7 @@ def _make_env_class():
             self.metrics: dict[int, Criticality] = {}
             self.robustness = math.inf  # the smallest robustness of this decision step
             self.breaches: set[int] = set()  # cars whose RSS breach with the ego began in this decision step
+            self.sut_breaches: list[str] = []  # the ego's RSS breaches (rules) that began in this decision step
 
         def step(self, dt: float) -> None:
             self.time += dt
@@ -172,14 +175,16 @@ def _make_env_class():
                 if v is ego:
                     continue
                 mon = self.monitors.setdefault(id(v), PairMonitor(self.rss))
-                was = mon.violations()[1]
+                was_sut, was = mon.violations()
                 o = body(v)
                 mon.update(self.time, e, o)
                 if v in touching:
                     mon.freeze()  # the verdict of the contact, before the impact pushes them apart
-                now = mon.violations()[1]
+                now_sut, now = mon.violations()
                 if now is not None and was is None:
                     self.breaches.add(id(v))
+                if now_sut is not None and was_sut is None:
+                    self.sut_breaches.append(now_sut.rule)
                 self.metrics.setdefault(id(v), Criticality()).update(self.time, e, o, contact=v in touching)
                 lon = max(abs(e.x - o.x) - (e.length + o.length) / 2, 0.0)
                 lat = max(abs(e.y - o.y) - (e.width + o.width) / 2, 0.0)
@@ -403,6 +408,7 @@ class HighwayScenario:
         road = env.road
         road.contacts.clear()
         road.breaches.clear()
+        road.sut_breaches.clear()
         road.robustness = math.inf
         env.step(action)
 
@@ -434,6 +440,8 @@ class HighwayScenario:
                 reward += self.ram_penalty
             if id(adv) in road.breaches:
                 reward += self.breach_penalty
+        if road.sut_breaches:  # a near miss when nothing hits: the SUT broke RSS in this step
+            info["sut_breach"] = "; ".join(dict.fromkeys(road.sut_breaches))
         info["robustness"] = round(float(robustness), 4) if math.isfinite(robustness) else 1e6
         return Transition(next_state=state, reward=float(reward), terminal=terminal, failure=failure, info=info)
 

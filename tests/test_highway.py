@@ -115,8 +115,14 @@ def test_the_careful_driver_does_not_cut_in(fidelity):
 
     idm = in_scene(HighwayScenario(fidelity, sut="idm"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)
     assert idm[-1].terminal and idm[-1].info["assessment"]["violations"]["sut"] is not None
+    breaches = [t.info["sut_breach"] for t in idm if "sut_breach" in t.info]
+    assert any("lateral: moved towards" in b for b in breaches)  # reported when it happens (a near miss if nothing hits)
     careful = in_scene(HighwayScenario(fidelity, sut="careful"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)
     assert not any(t.terminal for t in careful) and min(t.info["robustness"] for t in careful) > 0.0
+    careful_breaches = [t.info["sut_breach"] for t in careful if "sut_breach" in t.info]
+    assert not any("lateral" in b for b in careful_breaches)  # (the hand-made leader starts too close for RSS)
+    if fidelity == "low":
+        assert careful_breaches == []
 
 
 @needs_highway
