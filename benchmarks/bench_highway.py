@@ -92,6 +92,31 @@ def assess_failure(failure: Any, scenario: str, sut: str, seed: int, tries: int)
     return {"actions": actions, "tries": tries, "failures": hits, **(first or {"mode": None, "assessment": None})}
 
 
+def near_misses(args: tuple[str, str, str, int]) -> dict[str, Any]:
+    """A random adversary for ``episodes`` episodes (15 decisions at most) in a scenario, SUT and fidelity, one
+    scene per episode (begin seeds 10,000 on, none of the held-out ones): how many episodes have the SUT
+    break RSS (a near miss unless it collides), and its collisions by who is responsible."""
+    scenario, sut, fidelity, episodes = args
+    from mfrl.services.highway import HighwayScenario
+
+    sim, rng = HighwayScenario(fidelity, scenario=scenario, sut=sut), random.Random(0)
+    counts: Counter = Counter()
+    for ep in range(episodes):
+        sim.begin(None, 10_000 + ep)
+        breach = False
+        for _ in range(15):
+            t = sim.step(rng.randrange(5), rng.getrandbits(63))
+            breach |= "sut_breach" in t.info
+            if t.terminal:
+                break
+        sim.end()
+        counts["sut breached RSS"] += breach
+        if "assessment" in t.info:
+            counts[f"collision, {t.info['assessment']['responsible']} responsible"] += 1
+        counts["failures"] += t.failure
+    return {"scenario": scenario, "sut": sut, "fidelity": fidelity, "episodes": episodes, **counts}
+
+
 def step_cost(fidelity: str, steps: int = 300) -> float:
     """Median seconds of one step of the scenario in ``fidelity`` (random adversary)."""
     from mfrl.services.highway import HighwayScenario
@@ -178,6 +203,20 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
     return "\n".join(out)
 
 
+def near_miss_table(rows: list[dict[str, Any]]) -> str:
+    """The random-adversary episodes per scenario, SUT and fidelity (``--near-misses``)."""
+    if not rows:
+        return ""
+    out = ["", "Random adversary, one new scene per episode (begin seeds 10,000 on), at most 15 decisions:", "",
+           "| scenario | SUT | fidelity | episodes | SUT broke RSS | collisions: SUT responsible (failures) | "
+           "adversary responsible | other |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in sorted(rows, key=lambda r: (r["scenario"], r["sut"], r["fidelity"])):
+        out.append(f"| {r['scenario']} | {r['sut']} | {r['fidelity']} | {r['episodes']} | {r.get('sut breached RSS', 0)} | "
+                   f"{r.get('collision, sut responsible', 0)} | {r.get('collision, adversary responsible', 0)} | "
+                   f"{r.get('collision, other responsible', 0)} |")
+    return "\n".join(out) + "\n"
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=["cut-in", "lead-braking", "merge"])
@@ -191,11 +230,21 @@ def main() -> int:
     p.add_argument("--config", default=str(CONFIG))
     p.add_argument("--out", default=str(OUT), help="directory for trials.jsonl, costs.jsonl and report.md")
     p.add_argument("--report", metavar="DIR", help="only write DIR/report.md from the trials there")
+    p.add_argument("--near-misses", type=int, metavar="N", default=0,
+                   help="instead of trials: N random-adversary episodes per scenario, SUT and fidelity (near-misses.jsonl)")
+    p.add_argument("--fidelities", nargs="+", default=["low", "high"], help="the fidelities of --near-misses")
     args = p.parse_args()
     out = Path(args.report or args.out)
     out.mkdir(parents=True, exist_ok=True)
     trials, costs_file = out / "trials.jsonl", out / "costs.jsonl"
-    if not args.report:
+    if args.near_misses:
+        jobs = [(sc, sut, f, args.near_misses) for sc in args.scenarios for sut in args.suts for f in args.fidelities]
+        with mp.get_context("spawn").Pool(args.workers) as pool:
+            for row in pool.imap_unordered(near_misses, jobs):
+                with (out / "near-misses.jsonl").open("a") as fh:
+                    fh.write(json.dumps(row) + "\n")
+                print(f"  {row}", flush=True)
+    elif not args.report:
         from mfrl.learner.results import versions
 
         cost = {f: step_cost(f) for f in ("low", "high")}
@@ -215,7 +264,9 @@ def main() -> int:
                       f"samples {row['samples']}, {row['wall_s']:.0f} s", flush=True)
     rows = [json.loads(line) for line in trials.read_text().splitlines() if line.strip()] if trials.exists() else []
     costs = [json.loads(line) for line in costs_file.read_text().splitlines() if line.strip()] if costs_file.exists() else []
-    text = report(rows, costs)
+    nm_file = out / "near-misses.jsonl"
+    nm = [json.loads(line) for line in nm_file.read_text().splitlines() if line.strip()] if nm_file.exists() else []
+    text = report(rows, costs) + near_miss_table(nm)
     (out / "report.md").write_text(text + "\n")
     example_strip(out / "example-strip.png")
     print(text)
