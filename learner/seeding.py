@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-STREAMS = {"search": 1, "plausibility": 2, "reset": 3, "baseline": 4, "trial": 5, "explore": 6}
+STREAMS = {"search": 1, "plausibility": 2, "reset": 3, "baseline": 4, "trial": 5, "explore": 6,
+           "assess": 7, "gallery": 8}  # assess, gallery: fresh-seed replays of confirmed failures (benchmark, pictures)
 _BLOCK = 4096
 
 

@@ -631,3 +631,33 @@ def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_
                 highway_pictures.main([str(tmp_path / "none.json"), *argv[4:]])
         else:
             raise AssertionError(f"a command the guide's test does not know: {line}")
+
+
+def test_the_wilson_interval_by_hand():
+    from mfrl.services.highway_pictures import wilson
+
+    lo, hi = wilson(10, 20)  # p = 0.5, z = 1.96: 0.5 -+ 1.96 * sqrt(0.25 / 20 + 1.96^2 / 1600) / (1 + 1.96^2 / 20)
+    assert (round(lo, 4), round(hi, 4)) == (0.2993, 0.7007)
+    assert wilson(0, 20)[0] == 0.0 and round(wilson(0, 20)[1], 4) == 0.1611
+    assert wilson(0, 0) == (0.0, 1.0)
+
+
+@needs_highway
+def test_a_gallery_page_replays_each_confirmed_failure_and_groups_it_by_mode(tmp_path, monkeypatch):
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    from mfrl.services.highway_pictures import gallery
+
+    # a result of a campaign from the reset scene of seed 0 with two confirmed "failures": one that never
+    # recurs in high fidelity (the adversary idling), one dropped because it was not confirmed
+    steps = [{"state": [0] * 6, "action": I, "next_state": [0] * 6, "reward": 0.0, "fidelity": "low", "seed": 1}] * 3
+    result = {"algorithm": "mf", "seed": 0, "initial_state": [0] * 6,
+              "config": {"initial_state": None, "fidelities": [
+                  {"name": "low", "simulator": "highway", "options": {"fidelity": "low", "scenario": "cut-in"}},
+                  {"name": "high", "simulator": "highway", "options": {"fidelity": "high", "scenario": "cut-in"}}]},
+              "failures": [{"plausible": True, "steps": steps}, {"plausible": False, "steps": steps}]}
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(result))
+    text = gallery(str(path), str(tmp_path / "gallery"), tries=3)
+    assert "1 confirmed failures of mf" in text
+    assert "## not recurring (1 failures)" in text and "recurs in 0 of 3 replays" in text
+    assert (tmp_path / "gallery" / "index.md").read_text() == text

@@ -10,7 +10,8 @@ from mfrl.learner.seeding import STREAMS, SeedStream, derived_seed
 
 
 def test_streams_are_numbered_once_each():
-    assert STREAMS == {"search": 1, "plausibility": 2, "reset": 3, "baseline": 4, "trial": 5, "explore": 6}
+    assert STREAMS == {"search": 1, "plausibility": 2, "reset": 3, "baseline": 4, "trial": 5, "explore": 6,
+                       "assess": 7, "gallery": 8}
 
 
 @pytest.mark.parametrize("seed, stream, first, at_4095, at_4096", [
