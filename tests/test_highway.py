@@ -611,7 +611,7 @@ def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_
     import shlex
 
     from mfrl.learner.campaign.config import load_config, with_overrides
-    from mfrl.services import highway_pictures
+    from mfrl.learner.campaign import gallery as highway_gallery
     from mfrl.services.cli import build_parser, build_simulator
 
     commands = guide_commands()
@@ -626,15 +626,15 @@ def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_
             if "--seed" in argv:
                 cfg = with_overrides(cfg, seed=int(argv[argv.index("--seed") + 1]))
             assert cfg.fidelities[-1].name == "high", line
-        elif argv[:3] == ["python", "-m", "mfrl.services.highway_pictures"]:
+        elif argv[:3] == ["python", "-m", "mfrl.learner.campaign.gallery"]:
             with pytest.raises(FileNotFoundError):  # the parser takes it; there is no result here to draw
-                highway_pictures.main([str(tmp_path / "none.json"), *argv[4:]])
+                highway_gallery.main([str(tmp_path / "none.json"), *argv[4:]])
         else:
             raise AssertionError(f"a command the guide's test does not know: {line}")
 
 
 def test_the_wilson_interval_by_hand():
-    from mfrl.services.highway_pictures import wilson
+    from mfrl.learner.campaign.gallery import wilson
 
     lo, hi = wilson(10, 20)  # p = 0.5, z = 1.96: 0.5 -+ 1.96 * sqrt(0.25 / 20 + 1.96^2 / 1600) / (1 + 1.96^2 / 20)
     assert (round(lo, 4), round(hi, 4)) == (0.2993, 0.7007)
@@ -645,7 +645,7 @@ def test_the_wilson_interval_by_hand():
 @needs_highway
 def test_a_gallery_page_replays_each_confirmed_failure_and_groups_it_by_mode(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
-    from mfrl.services.highway_pictures import gallery
+    from mfrl.learner.campaign.gallery import gallery
 
     # a result of a campaign from the reset scene of seed 0 with two confirmed "failures": one that never
     # recurs in high fidelity (the adversary idling), one dropped because it was not confirmed
