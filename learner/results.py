@@ -121,6 +121,15 @@ class Witness:
     def actions(self) -> list[int]:
         return [s.action for s in self.steps]
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Witness":
+        """A witness as ``to_dict`` wrote it (a result's ``witness``)."""
+        begin = d.get("begin") or {}
+        steps = [Step(tuple(s["state"]), s["action"], tuple(s["next_state"]), s["reward"], s["fidelity"],
+                      bool(s.get("failure", False)), s["seed"], s.get("info")) for s in d["steps"]]
+        return cls(d["fidelity"], d["kind"], steps,
+                   None if begin.get("initial_state") is None else tuple(begin["initial_state"]), begin.get("seed"))
+
     def to_dict(self) -> dict[str, Any]:
         return {"fidelity": self.fidelity, "kind": self.kind,
                 "begin": None if self.kind != "episodic" else {

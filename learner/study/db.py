@@ -172,15 +172,6 @@ def _steps_of(text: str) -> list[Step]:
             for s, a, sn, r, fid, fail, seed, info in json.loads(text)]
 
 
-def witness_of_dict(d: dict[str, Any]) -> Witness:
-    """A witness as ``Witness.to_dict`` wrote it."""
-    begin = d.get("begin") or {}
-    steps = [Step(tuple(s["state"]), s["action"], tuple(s["next_state"]), s["reward"], s["fidelity"],
-                  bool(s.get("failure", False)), s["seed"], s.get("info")) for s in d["steps"]]
-    return Witness(d["fidelity"], d["kind"], steps,
-                   None if begin.get("initial_state") is None else tuple(begin["initial_state"]), begin.get("seed"))
-
-
 def now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
@@ -425,7 +416,7 @@ class StudyDB:
                          "SELECT first_found_at_iteration, times_found, confirmed, failure_id, confirmed_at, "
                          "unconfirmed_steps, unchecked, steps FROM scenarios WHERE trial_id = ? ORDER BY scenario",
                          (tid,))]
-        failures = [ConfirmedFailure(id=fid, witness=witness_of_dict(json.loads(witness)), confirmed_at_iteration=first,
+        failures = [ConfirmedFailure(id=fid, witness=Witness.from_dict(json.loads(witness)), confirmed_at_iteration=first,
                                      high_fidelity_samples=hf, check=how, times_found=times,
                                      reproduction=Reproduction(tries, again))
                     for fid, first, hf, how, times, tries, again, witness in c.execute(
