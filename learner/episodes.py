@@ -6,8 +6,10 @@ mid-trajectory it simply samples d' from the state it was in. An episodic fideli
 episode of the fidelity it is in:
 
 * it begins with ``begin(start_state, reset_seed)`` (``start_state``: the campaign's initial
-  state, or None for the simulator's own reset; ``reset_seed`` is fixed per run, so every
-  episode begins alike);
+  state, or None for the simulator's own reset); ``reset_seed`` is the run's, so every episode
+  begins alike, or (``reset_seed = "trajectory"`` in the settings) trajectory i's own,
+  ``derived_seed(run seed, "reset", i)``: a new scene per trajectory for a simulator that
+  draws its scene from the reset seed;
 * at a switch to an episodic fidelity in mid-trajectory, the trajectory's actions and
   seeds so far are replayed there from the start, and the trajectory goes on from wherever
   that lands; the replayed steps are samples of that fidelity (counted, and learned from)
@@ -29,13 +31,26 @@ from mfrl.protocol.simulator import AnySimulator, State, Transition, is_episodic
 Learn = Callable[[int, State, int, int, Transition], tuple[Step, bool]]  # (d, s, a, seed, t) -> (step, known)
 
 
+def reset_state(sim: AnySimulator, z: int) -> State:
+    """Where ``sim``'s reset puts a trajectory for seed z: ``reset(z)``, or for an episodic simulator
+    the first state of ``begin(None, z)`` (the episode is ended at once)."""
+    if is_episodic(sim):
+        state = tuple(sim.begin(None, z))  # type: ignore[union-attr]
+        end = getattr(sim, "end", None)
+        if callable(end):
+            end()
+        return state
+    return tuple(sim.reset(z))  # type: ignore[union-attr]
+
+
 class Episodes:
     """The current trajectory's actions and seeds, and which episodic fidelity has taken them."""
 
     def __init__(self, sims: list[AnySimulator], seed: int) -> None:
         self.sims = sims
         self.episodic = [is_episodic(sim) for sim in sims]
-        self.reset_seed = derived_seed(seed, "reset")
+        self.seed = seed
+        self.reset_seed = derived_seed(seed, "reset")  # the run's; see ``trajectory_reset``
         self.start_state: State | None = None  # where episodes begin (None: the simulator's own reset)
         self.history: list[tuple[int, int]] = []  # (action, seed) of the trajectory so far
         self._taken: list[int | None] = [None] * len(sims)  # steps of history fidelity d's open episode has taken
@@ -43,6 +58,11 @@ class Episodes:
     @property
     def any(self) -> bool:
         return any(self.episodic)
+
+    def trajectory_reset(self, i: int) -> int:
+        """Trajectory i (from 1) begins its episodes with its own reset seed (a scene of its own)."""
+        self.reset_seed = derived_seed(self.seed, "reset", i)
+        return self.reset_seed
 
     def start(self, d: int, s0: State) -> State:
         """A new trajectory in fidelity d: its first state (s0 for a generative d)."""

@@ -56,7 +56,7 @@ from typing import Callable
 
 import numpy as np
 
-from mfrl.learner.episodes import Episodes
+from mfrl.learner.episodes import Episodes, reset_state
 from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold
 from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
@@ -211,7 +211,7 @@ class MFRLFalsify:
             i = p.iteration + 1
             try:
                 # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
-                f = self.evaluate_state(self.episodes.start(self.d, s0))
+                f = self.evaluate_state(self.episodes.start(self.d, self.trajectory_start(s0, i)))
                 self.episodes.finish()
                 if f.failed:
                     p.failed_iterations += 1
@@ -265,6 +265,17 @@ class MFRLFalsify:
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
 
+    def trajectory_start(self, s0: State, i: int) -> State:
+        """Where trajectory i starts: s0, or with ``reset_seed = "trajectory"`` its own reset seed for
+        episodic fidelities and - a campaign without initial state - the highest fidelity's reset
+        for that seed for generative ones."""
+        if self.settings.reset_seed != "trajectory":
+            return s0
+        z = self.episodes.trajectory_reset(i)
+        if self.begin_from_state or all(self.episodes.episodic):
+            return s0
+        return reset_state(self.sims[-1], z)
+
     def _stopping_error(self, e: Exception, i: int) -> tuple[str, str]:
         """(message, code) of the error that stops the search at iteration i; a bug is logged in full."""
         if not isinstance(e, MfrlError):
@@ -291,11 +302,12 @@ class MFRLFalsify:
                 return
         else:
             # kept, every step undecided, if a simulator error cuts its check short
+            z = self.episodes.reset_seed if self.episodes.any else None  # how its episodes began
             p.scenarios[key] = FailureScenario(steps, i, confirmed=False, unchecked=True,
-                                               unconfirmed_steps=list(range(len(steps))))
+                                               unconfirmed_steps=list(range(len(steps))), begin_seed=z)
             verdict = self.plausibility.judge(steps)
             fs = p.scenarios[key] = FailureScenario(steps, i, confirmed=False, unconfirmed_steps=verdict.open_steps,
-                                                    unchecked=verdict.cut)
+                                                    unchecked=verdict.cut, begin_seed=z)
             if not verdict.confirmed:
                 self.plausibility.watch(key, steps, verdict.open_steps)
                 return

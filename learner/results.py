@@ -199,6 +199,7 @@ class FailureScenario:
     unchecked: bool = False  # its check was cut: the HF budget ran out, or a simulator error ended the search
     failure_id: int | None = None  # the confirmed failure it became
     confirmed_at: int | None = None  # the iteration at which D confirmed it
+    begin_seed: int | None = None  # episodic fidelities: the reset seed its episodes began with
 
     @property
     def key(self) -> tuple:
@@ -213,6 +214,7 @@ class FailureScenario:
             "times_found": self.times_found,
             "unconfirmed_steps": list(self.unconfirmed_steps),
             "unchecked": self.unchecked,
+            "begin_seed": self.begin_seed,
             "fidelities": sorted({s.fidelity for s in self.steps}),
             "steps": [s.to_dict() for s in self.steps],
         }

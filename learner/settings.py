@@ -54,6 +54,9 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     fidelity_check: bool = True  # use Q_{d-1} + beta only while |Q_d - Q_{d-1}| <= beta
     convergence: Literal["met", "end"] = "met"  # a trajectory is converged if every pair was known when met, or at its end
     episodic_switch: Literal["replay", "end"] = "replay"  # at a switch into an episodic fidelity: replay the trajectory there, or end it
+    reset_seed: Literal["run", "trajectory"] = "run"  # episodes begin with the run's reset seed, or each
+    # trajectory with its own (a new scene per trajectory; a campaign without initial_state also starts
+    # each trajectory where the highest fidelity's reset puts it for that seed)
     vi_tolerance: float = 1e-6  # value iteration stops when no Q moves by more
     vi_max_sweeps: int = 10_000
     ce_population: int = 25  # cross-entropy baseline: trajectories per generation (N)

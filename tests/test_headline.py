@@ -78,7 +78,7 @@ def test_first_confirmed_failure_is_counted_after_an_unconfirmed_one():
     assert d["scenarios"][1] == {
         "confirmed": True, "failure": 1, "first_found_at_iteration": 2, "confirmed_at_iteration": 2, "times_found": 1,
         "unconfirmed_steps": [],
-        "unchecked": False, "fidelities": ["hi", "lo"],
+        "unchecked": False, "begin_seed": None, "fidelities": ["hi", "lo"],
         "steps": [{"state": [0], "action": 0, "next_state": [1], "reward": 0.0, "fidelity": "lo", "seed": z[2]},
                   {"state": [1], "action": 0, "next_state": [4], "reward": 10.0, "fidelity": "hi", "seed": z[3],
                    "failure": True, "info": {}}]}

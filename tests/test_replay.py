@@ -206,3 +206,27 @@ def test_a_discretised_gymnasium_failure_replays_from_the_reset_the_campaign_beg
     assert code == 0 and "failed again in 2 of 2" in text
     scenario = rp.scenario_from_result(result)
     assert scenario.initial_state is None and scenario.begin_seed == reset
+
+
+def test_with_a_reset_seed_per_trajectory_each_trajectory_begins_a_scene_of_its_own_and_replays(tmp_path):
+    """reset_seed = "trajectory": trajectory i begins its episodes with derived_seed(seed, "reset", i);
+    the reset-only fake starts at (that seed % 3,): the starts vary, and every confirmed failure's
+    witness carries its trajectory's begin seed and replays bit for bit."""
+    sys.path.insert(0, str(REPO / "tests"))
+    from mfrl.learner.seeding import derived_seed
+
+    cfg = parse_config({"algorithm": "sf", "iterations": 40, "seed": 3,
+                        "learner": {"profile": "product", "t_max": 10, "reset_seed": "trajectory"},
+                        "fidelities": [{"name": "high", "simulator": "episodic_fakes:ResetOnly"}]})
+    result = run_campaign(cfg, build_simulators(cfg))
+    seeds = {derived_seed(3, "reset", i) for i in range(1, 41)}
+    assert result.failures and {f.witness.begin_seed for f in result.failures} <= seeds
+    assert len({f.witness.steps[0].state for f in result.failures}) > 1  # more than one scene
+    assert all(sc.begin_seed in seeds for sc in result.scenarios)
+    path = tmp_path / "r.json"
+    write_json(result, str(path))
+    for f in result.failures:
+        code, text = replay_cli(str(path), "--failure", str(f.id), "--no-render")
+        assert code == 0 and "bit for bit" in text, text
+    code, text = replay_cli(str(path), "--scenario", "1", "--no-render")
+    assert code == 0 and "bit for bit" in text, text  # a scenario replays from its own scene too

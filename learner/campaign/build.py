@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from mfrl.learner import checkpoint as checkpoints
+from mfrl.learner.episodes import reset_state
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
@@ -106,17 +107,6 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
     from mfrl.learner.seeding import derived_seed
 
     return reset_state(sims[-1], derived_seed(cfg.seed, "reset"))
-
-
-def reset_state(hf: Simulator, z: int) -> State:
-    """The highest fidelity's reset state for seed z; for an episodic one, where its reset puts an episode."""
-    if is_episodic(hf):  # (every episode begins alike)
-        state = tuple(hf.begin(None, z))  # type: ignore[union-attr]
-        end = getattr(hf, "end", None)
-        if callable(end):
-            end()
-        return state
-    return tuple(hf.reset(z))  # type: ignore[union-attr]
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:

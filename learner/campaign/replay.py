@@ -103,7 +103,7 @@ def scenario_from_result(result: dict[str, Any], failure: int | None = None, fid
         start_from_reset = result.get("config", {}).get("initial_state") is None
         return Scenario(fidelity=fidelity, steps=_steps(fs["steps"], origin), **_spec(result["config"], fidelity),
                         initial_state=None if start_from_reset and _episodic_run(result) else list(fs["steps"][0]["state"]),
-                        begin_seed=_begin_seed(result),
+                        begin_seed=_begin_seed(result) if fs.get("begin_seed") is None else fs["begin_seed"],
                         source={"result": origin, "scenario": scenario, "confirmed": bool(fs.get("confirmed"))})
     failures = result.get("failures") or []
     if not failures:

@@ -129,6 +129,7 @@ CREATE TABLE IF NOT EXISTS scenarios (
     confirmed INTEGER NOT NULL,
     failure_id INTEGER,                 -- the confirmed failure it became (failures.failure_id)
     confirmed_at INTEGER,               -- the iteration at which it was confirmed
+    begin_seed INTEGER,                 -- episodic fidelities: the reset seed its episodes began with
     length    INTEGER NOT NULL,
     fidelities TEXT NOT NULL,           -- JSON list of the fidelities its steps came from
     unconfirmed_steps TEXT NOT NULL,    -- JSON list of step indices
@@ -347,9 +348,9 @@ class StudyDB:
                 "INSERT INTO iteration_samples VALUES (?, ?, ?, ?)",
                 [(tid, r.iteration, name, n) for r in result.log for name, n in r.samples.items()])
             c.executemany(
-                "INSERT INTO scenarios VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO scenarios VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [(tid, i, f.first_found_at_iteration, f.times_found, int(f.confirmed), f.failure_id, f.confirmed_at,
-                  len(f.steps),
+                  f.begin_seed, len(f.steps),
                   json.dumps(sorted({s.fidelity for s in f.steps})), json.dumps(list(f.unconfirmed_steps)),
                   int(f.unchecked), _steps_json(f.steps))
                  for i, f in enumerate(result.scenarios)])
@@ -411,9 +412,10 @@ class StudyDB:
                                   "ORDER BY iteration", (tid,))]
         scenarios = [FailureScenario(steps=_steps_of(steps), first_found_at_iteration=first, confirmed=bool(confirmed),
                                      times_found=times, unconfirmed_steps=json.loads(unconfirmed),
-                                     unchecked=bool(unchecked), failure_id=failure_id, confirmed_at=at)
-                     for first, times, confirmed, failure_id, at, unconfirmed, unchecked, steps in c.execute(
-                         "SELECT first_found_at_iteration, times_found, confirmed, failure_id, confirmed_at, "
+                                     unchecked=bool(unchecked), failure_id=failure_id, confirmed_at=at,
+                                     begin_seed=z)
+                     for first, times, confirmed, failure_id, at, z, unconfirmed, unchecked, steps in c.execute(
+                         "SELECT first_found_at_iteration, times_found, confirmed, failure_id, confirmed_at, begin_seed, "
                          "unconfirmed_steps, unchecked, steps FROM scenarios WHERE trial_id = ? ORDER BY scenario",
                          (tid,))]
         failures = [ConfirmedFailure(id=fid, witness=Witness.from_dict(json.loads(witness)), confirmed_at_iteration=first,

@@ -42,7 +42,8 @@ from pathlib import Path
 from typing import Any, Callable, Literal
 
 import msgspec
-from mfrl.learner.campaign.build import reset_state, build_simulators, close_simulators, make_learner, session_options
+from mfrl.learner.campaign.build import build_simulators, close_simulators, make_learner, session_options
+from mfrl.learner.episodes import reset_state
 from mfrl.learner.campaign.config import (
     Algorithm,
     CampaignConfig,
