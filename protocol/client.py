@@ -46,6 +46,9 @@ __all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "SimInstance", "Z
            "open_session", "zenoh_config"]
 
 _NONE = zenoh.ConsolidationMode.NONE
+# what a refused connection most often is on one host: the two sides hold different secrets
+AUTH_HINT = ("both sides need the same secret file: the per-user one unless --secret-file names another, "
+             "or --no-auth on both; docs/security.md")
 SILENT_RECHECK_S = 0.3  # seconds before the liveliness token is looked at again (see _no_reply)
 _SEED_MAX = 2**63 - 1
 
@@ -73,7 +76,7 @@ def connection_hint(session: zenoh.Session) -> str:
     if connected:
         return ""
     return ("; this session is connected to no peer or router: check the --connect/--listen endpoints, and "
-            "whether the service may be refusing the connection (credentials, TLS, access list)")
+            "whether the service may be refusing the connection (credentials, TLS, access list; " + AUTH_HINT + ")")
 
 
 class RemoteSimulator:

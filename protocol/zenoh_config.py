@@ -2,6 +2,7 @@
 
     --mode peer|client|router   --connect ENDPOINT (repeatable)   --listen ENDPOINT (repeatable)
     --zenoh-config FILE         --multicast-scouting IFACE
+    --secret-file FILE          --no-auth
 
 Decisions:
 
@@ -18,6 +19,13 @@ Decisions:
   free port of 127.0.0.1 (the same reach as the scouting: this host). On another interface
   it is warned about instead: which address to open there is the user's choice.
 * Options given on the command line override the same settings of the config file.
+* Authenticated by default: every session presents and demands the credentials of one
+  secret file (Zenoh user/password; mfrl.protocol.secret): the per-user secret, created on
+  first use, unless ``--secret-file`` names another, ``--no-auth`` turns it off, or the
+  config file sets up security of its own (user/password, public keys, TLS certificates
+  or an access list: then the file's settings are used as they are).
+* Listening on every interface (``0.0.0.0``, ``[::]``) is warned about: it is reachable
+  from other machines, which is what the secret (or TLS) must then protect.
 * Connect retries start at 100 ms and back off to 500 ms, so a restarted simulator is
   reached again within about 0.3 s instead of up to 4 s with Zenoh's defaults.
 
@@ -35,6 +43,7 @@ from typing import Any
 import zenoh
 
 from mfrl.protocol.errors import ConfigError
+from mfrl.protocol.secret import default_secret_path, ensure_secret
 
 log = logging.getLogger(__name__)
 
@@ -55,11 +64,14 @@ class ZenohOptions:
     multicast_scouting: str | bool | None = None  # interface name, "auto" (or True), None/False: off
     default_listen: tuple[str, ...] = ()  # where a peer or client listens if neither option nor file says
     extra: dict[str, Any] = field(default_factory=dict)  # more json5 paths -> values, set last
+    secret_file: str | None = None  # the shared secret (None: the per-user one, unless the file sets security)
+    auth: bool = True  # False: no authentication (--no-auth)
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> "ZenohOptions":
         return cls(mode=getattr(args, "mode", None), connect=tuple(args.connect or ()), listen=tuple(args.listen or ()),
-                   config_file=args.zenoh_config, multicast_scouting=args.multicast_scouting)
+                   config_file=args.zenoh_config, multicast_scouting=args.multicast_scouting,
+                   secret_file=getattr(args, "secret_file", None), auth=not getattr(args, "no_auth", False))
 
     @property
     def has_endpoints(self) -> bool:
@@ -85,6 +97,11 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, mode: bool = True) -> N
     g.add_argument("--multicast-scouting", metavar="IFACE", default=None,
                    help="turn multicast scouting on, on interface IFACE ('lo' for this host only, "
                         "'auto' for Zenoh's choice); it is off otherwise")
+    g.add_argument("--secret-file", metavar="FILE", default=None,
+                   help="authenticate with the secret in FILE (one line USER:PASSWORD, mode 0600; made if missing); "
+                        "default: the per-user secret ($MFRL_SECRET_FILE or ~/.config/mfrl-falsify/secret)")
+    g.add_argument("--no-auth", action="store_true",
+                   help="no authentication: any process that reaches this session can join (and answer calls)")
 
 
 def zenoh_config(options: ZenohOptions) -> zenoh.Config:
@@ -127,13 +144,57 @@ def zenoh_config(options: ZenohOptions) -> zenoh.Config:
             settings.append(("scouting/multicast/interface", options.multicast_scouting))
     else:
         settings.append(("scouting/multicast/enabled", False))
+    auth = _auth_settings(options, conf)
+    if auth is not None:
+        settings.append(("transport/auth/usrpwd", auth))
     settings.extend(options.extra.items())
     for path, value in settings:
         try:
             conf.insert_json5(path, json.dumps(value))
         except Exception as e:  # noqa: BLE001
             raise ConfigError(f"invalid Zenoh setting {path} = {value!r}: {e}") from e
+    _warn_wildcards(conf)
     return conf
+
+
+# settings by which a config file brings security of its own (then no secret is added)
+_SECURITY_PATHS = ("transport/auth/usrpwd", "transport/auth/pubkey", "transport/link/tls/root_ca_certificate",
+                   "transport/link/tls/listen_certificate", "transport/link/tls/connect_certificate")
+
+
+def file_sets_security(conf: zenoh.Config) -> bool:
+    """Whether a config sets authentication, TLS certificates or an access list of its own."""
+    for path in _SECURITY_PATHS:
+        value = json.loads(conf.get_json(path))
+        if any(v is not None for v in value.values()) if isinstance(value, dict) else value is not None:
+            return True
+    return json.loads(conf.get_json("access_control/enabled")) is True
+
+
+def _auth_settings(options: ZenohOptions, conf: zenoh.Config) -> dict[str, str] | None:
+    """The usrpwd settings of this session: the secret's, or None (no auth, or the file's own)."""
+    if not options.auth:
+        if options.secret_file:
+            raise ConfigError("--no-auth and --secret-file contradict each other: give one", key="--no-auth")
+        return None
+    if options.secret_file is None and options.config_file and file_sets_security(conf):
+        return None  # the file's security is used as it is
+    return ensure_secret(options.secret_file).usrpwd()
+
+
+_WILDCARDS = ("/0.0.0.0:", "/[::]:")
+
+
+def _warn_wildcards(conf: zenoh.Config) -> None:
+    """Warn about listening on every interface: other machines reach it."""
+    endpoints = json.loads(conf.get_json("listen/endpoints"))
+    if isinstance(endpoints, dict):  # per-mode form: {router: [...], peer: [...], client: [...]}
+        endpoints = [e for eps in endpoints.values() for e in eps or ()]
+    wild = [e for e in endpoints or () if any(w in e for w in _WILDCARDS)]
+    if wild:
+        log.warning("listening on every interface (%s): other machines can connect; only the shared secret "
+                    "(or TLS and an access list) keeps them out - prefer this host's address on the network it "
+                    "serves", ", ".join(wild))
 
 
 _DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")  # Zenoh's per-mode default
@@ -171,4 +232,8 @@ def describe(options: ZenohOptions) -> str:
         parts.append(f"config {options.config_file}")
     scouting = options.multicast_scouting
     parts.append("multicast scouting " + ("off" if not scouting else "on" if scouting is True else f"on {scouting}"))
+    if not options.auth:
+        parts.append("no authentication")
+    elif options.secret_file or not options.config_file:
+        parts.append(f"secret {options.secret_file or default_secret_path()}")
     return "; ".join(parts)

@@ -51,9 +51,12 @@ def start_service() -> Iterator[Callable[..., ServiceProcess]]:
 
 @pytest.fixture
 def start_foreign_sim(start_service) -> Callable[..., ServiceProcess]:
-    """Start tests/foreign_sim/foreign_sim.py (plain zenoh + msgpack) on a free port."""
+    """Start tests/foreign_sim/foreign_sim.py (plain zenoh + msgpack) on a free port, holding the run's secret."""
     def start(*args: str) -> ServiceProcess:
-        return start_service(*args, command=[sys.executable, str(FOREIGN_SIM)], ready="foreign-sim: serving")
+        from mfrl.protocol.secret import default_secret_path
+
+        return start_service("--secret-file", str(default_secret_path()), *args,
+                             command=[sys.executable, str(FOREIGN_SIM)], ready="foreign-sim: serving")
     return start
 
 
@@ -70,6 +73,22 @@ def zenoh_session() -> Iterator[Callable[..., object]]:
     yield open_
     for s in sessions:
         s.close()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def test_secret(tmp_path_factory) -> Iterator[str]:
+    """Every session of the run - in-process and in child processes - authenticates with one
+    secret of this run (``$MFRL_SECRET_FILE``), never the user's own ~/.config one."""
+    from mfrl.protocol.secret import ENV_VAR, run_secret
+
+    path = str(run_secret(tmp_path_factory.mktemp("secret")).path)
+    previous = os.environ.get(ENV_VAR)
+    os.environ[ENV_VAR] = path
+    yield path
+    if previous is None:
+        os.environ.pop(ENV_VAR, None)
+    else:
+        os.environ[ENV_VAR] = previous
 
 
 @pytest.fixture(scope="session", autouse=True)

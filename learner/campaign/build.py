@@ -82,7 +82,7 @@ def session_options(z: ZenohConfig) -> Any:
     from mfrl.protocol.zenoh_config import ZenohOptions
 
     return ZenohOptions(mode=z.mode, connect=tuple(z.connect), listen=tuple(z.listen), config_file=z.config_file,
-                        multicast_scouting=z.multicast_scouting)
+                        multicast_scouting=z.multicast_scouting, secret_file=z.secret_file, auth=z.auth)
 
 
 def load_rho(spec: str | None) -> Rho:

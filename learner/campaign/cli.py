@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import traceback
 from importlib import resources
 from pathlib import Path
@@ -25,6 +26,7 @@ from mfrl.protocol import keys
 from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
                                     exit_code_of_code, run_command)
 from mfrl.protocol.errors import ConfigError, MfrlError
+from mfrl.protocol.secret import run_secret
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 from mfrl.protocol.server import stop_on_signals
 
@@ -86,7 +88,8 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
     # without --listen or a `listen` in the Zenoh config file: this host only, a free port we can print
     return ZenohOptions(mode=cli.mode or z.mode, connect=cli.connect or tuple(z.connect), listen=listen,
                         config_file=config_file, multicast_scouting=cli.multicast_scouting or z.multicast_scouting,
-                        default_listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
+                        default_listen=(f"tcp/127.0.0.1:{free_loopback_port()}",),
+                        secret_file=cli.secret_file or z.secret_file, auth=cli.auth and z.auth)
 
 
 def reach(options: ZenohOptions) -> str:
@@ -185,6 +188,10 @@ def demo_config() -> CampaignConfig:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The embedded default: local grid-world services on loopback, MF-RL-falsify against them."""
+    if args.secret_file is None and not args.no_auth:  # a secret of this run only, for it and its services
+        with tempfile.TemporaryDirectory(prefix="mfrl-demo-") as folder:
+            args.secret_file = str(run_secret(folder).path)
+            return cmd_demo(args)
     cfg = _overridden(demo_config(), args)
     json_path = Path(cfg.output.json or "results/demo.json")
     if args.in_process:
@@ -194,7 +201,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"mfrl-learner demo: {cfg.algorithm.upper()} on the paper's grid world, in-process simulators")
         return _exit_code(run_config(cfg, args))
     log = json_path.with_name(json_path.stem + "-services.log")
-    with LocalGridWorld(log) as services:
+    with LocalGridWorld(log, secret_file=args.secret_file, auth=not args.no_auth) as services:
         print(f"mfrl-learner demo: grid-world services low and high on {', '.join(services.endpoints)} "
               f"(log: {log})")
         print(f"mfrl-learner demo: {cfg.algorithm.upper()} against them, {cfg.iterations} iterations, seed {cfg.seed}")

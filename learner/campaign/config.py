@@ -64,6 +64,8 @@ class ZenohConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_on
     listen: list[str] = []
     config_file: str | None = None
     multicast_scouting: str | None = None  # an interface ("lo"), "auto", or None: off
+    secret_file: str | None = None  # the shared secret (None: the per-user one; docs/security.md)
+    auth: bool = True  # false: no authentication (--no-auth)
 
 
 class OutputConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):

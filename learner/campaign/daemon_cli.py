@@ -12,6 +12,7 @@ one (``submit`` needs it then; the others ask every daemon and use the one that 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tomllib
 from pathlib import Path
@@ -112,8 +113,7 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="mfrl-learner daemon: %(message)s", stream=sys.stderr)
     options = ZenohOptions.from_args(args)
     if not options.listen and not options.config_file:
-        options = ZenohOptions(mode=options.mode, connect=options.connect, multicast_scouting=options.multicast_scouting,
-                               listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
+        options = dataclasses.replace(options, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
     name = args.name or keys.default_instance()
     db = Path(args.db)
     queue = CampaignQueue(db)
@@ -124,6 +124,9 @@ def cmd_daemon(args: argparse.Namespace) -> int:
         child_args += ["--connect", ep]
     if options.mode and options.mode != "router":
         child_args += ["--mode", options.mode]
+    # the children authenticate as the daemon does
+    child_args += ["--secret-file", options.secret_file] if options.secret_file else []
+    child_args += [] if options.auth else ["--no-auth"]
     try:
         with stop_on_signals() as stop, open_session(options) as session:
             service = CampaignService(session, name, queue, db.with_name(db.name + ".d"), parallel=args.parallel,

@@ -2,8 +2,9 @@
 
 ``mfrl-learner demo`` starts one ``mfrl-sim serve gridworld`` process per fidelity (new
 processes, started before this process opens any Zenoh session), each listening on a free
-127.0.0.1 port with multicast scouting off, runs the learner against them, and stops them
-whatever happens - no process is left behind.
+127.0.0.1 port with multicast scouting off, authenticated by the secret file it is given
+(the demo makes a per-run one: mfrl.protocol.secret.run_secret), runs the learner against
+them, and stops them whatever happens - no process is left behind.
 """
 from __future__ import annotations
 
@@ -34,9 +35,12 @@ class LocalService:
 class LocalGridWorld:
     """Context manager: the grid world's fidelities as service processes on loopback."""
 
-    def __init__(self, log_path: str | Path, instance_prefix: str = "embedded") -> None:
+    def __init__(self, log_path: str | Path, instance_prefix: str = "embedded", secret_file: str | None = None,
+                 auth: bool = True) -> None:
         self.log_path = Path(log_path)
         self.instance_prefix = instance_prefix
+        # the services' authentication: this secret file, the per-user one (None), or none (auth=False)
+        self.auth_args = ["--secret-file", secret_file] if secret_file else [] if auth else ["--no-auth"]
         self.services: list[LocalService] = []
         self._log: IO[str] | None = None
 
@@ -51,7 +55,7 @@ class LocalGridWorld:
             for fidelity in FIDELITIES:
                 endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"
                 cmd = [sys.executable, "-m", "mfrl.services.cli", "serve", "gridworld", "--fidelity", fidelity,
-                       "--instance", f"{self.instance_prefix}-{fidelity}", "--listen", endpoint]
+                       "--instance", f"{self.instance_prefix}-{fidelity}", "--listen", endpoint, *self.auth_args]
                 proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
                 self.services.append(LocalService(fidelity, endpoint, proc))
         except BaseException:

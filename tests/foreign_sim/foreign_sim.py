@@ -11,7 +11,7 @@ pushes the cart back by 0, 1 or 2 cells. Reaching cell 0 means it fell off the c
 failure. Reaching the goal ends the episode without one.
 
     python foreign_sim.py --listen tcp/127.0.0.1:7450 [--connect ...] [--fidelity low|high]
-                          [--name corridor] [--instance ID] [--episodic]
+                          [--name corridor] [--instance ID] [--episodic] [--secret-file FILE]
 
 With --episodic it is an episodic service (PROTOCOL.md section 9): it answers begin, step
 and end, holds at most MAX_EPISODES open episodes, forgets those idle for IDLE_TIMEOUT
@@ -261,6 +261,9 @@ def main() -> None:
     parser.add_argument("--hostile-info", action="store_true",
                         help="every sample reply's info is nested 2,000 deep (a hostile or buggy service)")
     parser.add_argument("--episodic", action="store_true", help="serve begin/step/end instead of reset/sample")
+    parser.add_argument("--secret-file", metavar="FILE",
+                        help="authenticate as the project's commands do: Zenoh user/password from FILE's one "
+                             "USER:PASSWORD line, FILE also the dictionary incoming connections are checked against")
     args = parser.parse_args()
 
     conf = zenoh.Config()
@@ -268,6 +271,11 @@ def main() -> None:
     conf.insert_json5("listen/endpoints", json.dumps(args.listen))
     conf.insert_json5("connect/endpoints", json.dumps(args.connect))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if args.secret_file:  # PROTOCOL.md section 7: an authenticated deployment
+        with open(args.secret_file) as f:
+            user, _, password = f.read().strip().partition(":")
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(
+            {"user": user, "password": password, "dictionary_file": args.secret_file}))
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
