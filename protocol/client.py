@@ -25,19 +25,21 @@ Open the session with ``open_session(ZenohOptions.from_args(args))`` (the option
 """
 from __future__ import annotations
 
+import itertools
 import sys
 import time
 from typing import Any, Callable
 
+import msgspec
 import zenoh
 
 from mfrl.protocol import keys
 from mfrl.protocol.errors import (InvalidRequest, MfrlError, ProtocolError, SimulatorError, SimulatorSilent,
-                                  SimulatorTimeout, SimulatorUnavailable, UnknownEpisode, error_from_code)
+                                  SimulatorTimeout, SimulatorUnavailable, UnknownEpisode, bounded, error_from_code)
 from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import (MAX_BATCH, BeginReply, BeginRequest, EndReply, EndRequest, ErrorReply,
                                     InfoReply, InfoRequest, Reply, ResetReply, ResetRequest, SampleBatchReply,
-                                    SampleBatchRequest, SampleReply, SampleRequest, StepReply, StepRequest,
+                                    SampleBatchRequest, SampleReply, SampleRequest, StepReply, StepRequest, UNSET,
                                     decode_reply, encode_request)
 from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
@@ -103,6 +105,10 @@ class RemoteSimulator:
         self._keys = {op: session.declare_keyexpr(keys.sim_key(self.ref, op)) for op in keys.OPERATIONS}
         self._info: SimulatorInfo | None = None
         self.episode: str | None = None  # the id of this proxy's open episode
+        self._echo = False  # the service echoes request ids (its info says echo_id)
+        self._ids = itertools.count(1)
+        self.stale_replies = 0  # replies that answered another request (their id was not ours): dropped
+        self.duplicate_replies = 0  # queries answered more than once (the same answer again: kept)
 
     @staticmethod
     def _find(session: zenoh.Session, name: str, fidelity: str, wait: float) -> str:
@@ -137,11 +143,12 @@ class RemoteSimulator:
     def info(self) -> SimulatorInfo:
         """The service's handshake (asked once, then remembered)."""
         if self._info is None:
-            info = self._call("info", InfoRequest(), InfoReply).to_info()
+            reply = self._call("info", InfoRequest(), InfoReply)
+            info = reply.to_info()
             if (info.name, info.fidelity) != (self.ref.name, self.ref.fidelity):
                 raise ProtocolError(f"simulator {self.ref} announces itself as {info.name}/{info.fidelity}; "
                                     "a service must answer under the name and fidelity of its keys")
-            self._info = info
+            self._info, self._echo = info, reply.echo_id
         return self._info
 
     def reset(self, seed: int) -> State:
@@ -198,37 +205,71 @@ class RemoteSimulator:
             raise InvalidRequest(f"{self.ref}: seed {seed!r} is not an int in [0, 2**63)")
 
     def _call(self, op: str, request: Any, expected: type) -> Any:
+        """One query, its replies read to the end: the one whose id is this request's is the answer.
+
+        A reply with another id (stale, or meant for another request) is dropped and counted; a
+        second, different answer to one query (two services on one instance key, or a service
+        answering twice) is a ``ProtocolError``; the same answer twice is counted and kept.
+        """
+        rid = next(self._ids) if self._echo else None
         try:
-            payload = encode_request(request)
+            payload = encode_request(request if rid is None else msgspec.structs.replace(request, id=rid))
         except ProtocolError as e:
             raise InvalidRequest(f"simulator {self.ref}: cannot send this {op!r} request: {e}") from None
         key = self._keys.get(op)
         if key is None:
             raise SimulatorUnavailable(f"simulator {self.ref}: this proxy was closed")
-        try:
-            reply = self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE).recv()
-        except zenoh.ZError:  # the reply channel closed without a reply: nobody answered
-            raise self._no_reply(op) from None
-        sample = reply.ok  # (each attribute access builds a new Python object: read it once)
-        if sample is not None:
-            message = self._decode(sample.payload.to_bytes(), op)
-        else:
-            err = reply.err
-            raw = err.payload.to_bytes() if err is not None else b""
-            if raw == b"Timeout":  # Zenoh's own error reply when the timeout expires
-                raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s "
-                                       "(frozen or overloaded)")
-            message = self._decode(raw, op)
-            if not isinstance(message, ErrorReply):
-                raise ProtocolError(f"simulator {self.ref}: an error reply to {op!r} holds a "
-                                    f"{type(message).__name__} instead of an error")
+        handler = self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE)
+        answers: list[Reply] = []
+        stale_id: int | None = None
+        for reply in handler:  # (ends when every queryable that got the query has finished with it)
+            try:
+                message = self._message(reply, op)
+            except SimulatorTimeout:
+                if answers:  # answered, and something else on these keys never finished: keep the answer
+                    break
+                raise
+            if rid is not None and message.id is not UNSET and message.id != rid:
+                self.stale_replies += 1
+                stale_id = message.id
+                continue
+            if answers:
+                self.duplicate_replies += 1
+                if message != answers[0]:
+                    raise ProtocolError(f"simulator {self.ref}: two different replies to one {op!r} query - two "
+                                        "services answer on this instance's keys (an instance id shared, or an "
+                                        "impostor), or the service answered twice; neither can be trusted")
+                continue
+            answers.append(message)
+        if not answers:
+            if stale_id is not None:
+                raise ProtocolError(f"simulator {self.ref}: the reply to {op!r} answers another request (id "
+                                    f"{stale_id}; this request's id is {rid}): a stale or misrouted reply")
+            raise self._no_reply(op)
+        message = answers[0]
         if isinstance(message, ErrorReply):
             error = error_from_code(message.code, f"simulator {self.ref}: {message.message}")
-            error.remote_code, error.remote_message = message.code, message.message  # type: ignore[attr-defined]
+            error.remote_message = bounded(message.message)  # type: ignore[attr-defined]
             raise error
         if not isinstance(message, expected):
             raise ProtocolError(f"simulator {self.ref}: expected a {expected.__name__} to {op!r}, "
                                 f"got a {type(message).__name__}")
+        return message
+
+    def _message(self, reply: zenoh.Reply, op: str) -> Reply:
+        """The message of one reply (an error reply holds an ``error``); a Zenoh timeout is raised."""
+        sample = reply.ok  # (each attribute access builds a new Python object: read it once)
+        if sample is not None:
+            return self._decode(sample.payload.to_bytes(), op)
+        err = reply.err
+        raw = err.payload.to_bytes() if err is not None else b""
+        if raw == b"Timeout":  # Zenoh's own error reply when the timeout expires
+            raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s "
+                                   "(frozen or overloaded)")
+        message = self._decode(raw, op)
+        if not isinstance(message, ErrorReply):
+            raise ProtocolError(f"simulator {self.ref}: an error reply to {op!r} holds a "
+                                f"{type(message).__name__} instead of an error")
         return message
 
     def _no_reply(self, op: str) -> SimulatorError:

@@ -7,6 +7,17 @@ class registered for its code, so local and remote failures look the same.
 from __future__ import annotations
 
 
+MAX_MESSAGE = 1024  # characters of a message kept from a simulator (logs, results); the rest is cut
+
+
+def bounded(text: str, limit: int = MAX_MESSAGE) -> str:
+    """``text`` cut to about ``limit`` characters, saying how much was left out (a service's
+    message, or a value it sent, must not flood a log or a result)."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters cut)"
+
+
 class MfrlError(Exception):
     """Base class: every error of this project has a code and a message."""
 
@@ -112,10 +123,22 @@ ERRORS_BY_CODE: dict[str, type[MfrlError]] = {
 }
 
 
+# the codes a service may send (PROTOCOL.md section 5); the others are raised by clients only
+WIRE_CODES = frozenset({InvalidRequest.code, UnsupportedOperation.code, UnknownEpisode.code, TooManyEpisodes.code,
+                        ProtocolError.code, SimulatorError.code, ConfigError.code, MfrlError.code})
+
+
 def error_from_code(code: str, message: str) -> MfrlError:
-    """Rebuild the error class registered for ``code`` (unknown codes keep their code)."""
-    cls = ERRORS_BY_CODE.get(code, MfrlError)
-    return cls(message, code=code)
+    """The error a service's error reply stands for: the class registered for ``code``, the
+    message bounded (``bounded``). A code no service may send - unknown, or one only clients
+    raise (``unavailable``...) - is a ``simulator`` error; ``remote_code`` keeps the original."""
+    cls = ERRORS_BY_CODE[code] if code in WIRE_CODES else SimulatorError
+    error = cls(bounded(message))
+    if cls is SimulatorError and code != SimulatorError.code:
+        error.args = (f"{error.message} (the service sent the error code {bounded(code, 64)!r}, "
+                      "which is not one of the protocol's)",)
+    error.remote_code = code  # type: ignore[attr-defined]
+    return error
 
 
 def error_code(error: BaseException) -> str:

@@ -29,7 +29,7 @@ from typing import Annotated, Any, Literal, Union
 import msgspec
 import numpy as np
 
-from mfrl.protocol.errors import InvalidRequest, MfrlError, ProtocolError, SimulatorError
+from mfrl.protocol.errors import InvalidRequest, MfrlError, ProtocolError, SimulatorError, bounded
 from mfrl.protocol.simulator import GENERATIVE, SimulatorInfo, State, StateSpace, Transition
 
 PROTOCOL_VERSION = 1
@@ -121,26 +121,42 @@ class _Message(msgspec.Struct, tag_field="type", forbid_unknown_fields=True, fro
     v: int = PROTOCOL_VERSION
 
 
+RequestId = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+UNSET = msgspec.UNSET  # a field left out of the message (never written as nil, so old receivers never see it)
+
+
+class _Request(_Message, kw_only=True):
+    """A simulator request: ``id`` (optional) is echoed by a service whose info says ``echo_id``."""
+
+    id: RequestId | msgspec.UnsetType = UNSET
+
+
+class _Reply(_Message, kw_only=True):
+    """A simulator reply: ``id`` is the request's (left out by old services and for requests without one)."""
+
+    id: RequestId | msgspec.UnsetType = UNSET
+
+
 # -- requests: learner -> simulator ------------------------------------------------------
 
-class InfoRequest(_Message, tag="info"):
+class InfoRequest(_Request, tag="info"):
     """Ask for the simulator's description (the handshake)."""
 
 
-class ResetRequest(_Message, tag="reset"):
+class ResetRequest(_Request, tag="reset"):
     seed: Seed
 
 
 StateTuple = Annotated[tuple[Int64, ...], msgspec.Meta(max_length=MAX_STATE_DIM)]
 
 
-class SampleRequest(_Message, tag="sample"):
+class SampleRequest(_Request, tag="sample"):
     state: StateTuple
     action: Int64
     seed: Seed
 
 
-class SampleBatchRequest(_Message, tag="sample_batch"):
+class SampleBatchRequest(_Request, tag="sample_batch"):
     """``n`` samples in one query: states (n, dim) int64, actions (n,) int64, seeds (n,) int64."""
 
     states: Array
@@ -179,14 +195,14 @@ class SampleBatchRequest(_Message, tag="sample_batch"):
         return list(zip(states, self.actions.numpy().tolist(), self.seeds.numpy().tolist()))
 
 
-class BeginRequest(_Message, tag="begin"):
+class BeginRequest(_Request, tag="begin"):
     """Start an episode: from ``initial_state`` if given, else from the simulator's reset drawn from ``seed``."""
 
     seed: Seed
     initial_state: tuple[Int64, ...] | None = None
 
 
-class StepRequest(_Message, tag="step"):
+class StepRequest(_Request, tag="step"):
     """Take ``action`` in the open episode ``episode``; its randomness comes from ``seed``."""
 
     episode: EpisodeId
@@ -194,7 +210,7 @@ class StepRequest(_Message, tag="step"):
     seed: Seed
 
 
-class EndRequest(_Message, tag="end"):
+class EndRequest(_Request, tag="end"):
     """The client is done with ``episode`` (ending one that is not open is not an error)."""
 
     episode: EpisodeId
@@ -230,7 +246,7 @@ class StateSpaceMsg(msgspec.Struct, forbid_unknown_fields=True, frozen=True, gc=
             raise ValueError("state_space low must not exceed high")
 
 
-class InfoReply(_Message, tag="info_reply"):
+class InfoReply(_Reply, tag="info_reply"):
     name: NonEmptyStr
     fidelity: NonEmptyStr
     state_space: StateSpaceMsg
@@ -242,6 +258,7 @@ class InfoReply(_Message, tag="info_reply"):
     deterministic: bool = False  # every seed gives the same transition (optional; old services leave it out)
     kind: Literal["generative", "episodic"] = GENERATIVE
     discretization: dict[str, Any] | None = None
+    echo_id: bool = False  # the service echoes every request's ``id`` in its reply (old services: no)
 
     def __post_init__(self) -> None:
         if self.action_names and len(self.action_names) != self.n_actions:
@@ -269,11 +286,11 @@ class InfoReply(_Message, tag="info_reply"):
                              kind=self.kind, discretization=self.discretization)
 
 
-class ResetReply(_Message, tag="reset_reply"):
+class ResetReply(_Reply, tag="reset_reply"):
     state: StateTuple
 
 
-class SampleReply(_Message, tag="sample_reply"):
+class SampleReply(_Reply, tag="sample_reply"):
     next_state: StateTuple
     reward: float
     terminal: bool
@@ -291,7 +308,7 @@ class SampleReply(_Message, tag="sample_reply"):
         return Transition(self.next_state, self.reward, self.terminal, self.failure, self.info)
 
 
-class BeginReply(_Message, tag="begin_reply"):
+class BeginReply(_Reply, tag="begin_reply"):
     """The episode's id (opaque, unique: never reused by the instance or its restarts) and first state."""
 
     episode: EpisodeId
@@ -302,13 +319,13 @@ class StepReply(SampleReply, tag="step_reply"):
     """One step of an episode: the fields of ``sample_reply``. After a terminal step the episode is over."""
 
 
-class EndReply(_Message, tag="end_reply"):
+class EndReply(_Reply, tag="end_reply"):
     """``was_open``: the episode was open until this request (false: already ended or expired)."""
 
     was_open: bool
 
 
-class SampleBatchReply(_Message, tag="sample_batch_reply"):
+class SampleBatchReply(_Reply, tag="sample_batch_reply"):
     """Results in request order: next_states (n, dim) int64, rewards float64, terminal/failure bool."""
 
     next_states: Array
@@ -349,7 +366,7 @@ class SampleBatchReply(_Message, tag="sample_batch_reply"):
             self.failure.numpy().tolist(), infos)]
 
 
-class StatsRequest(_Message, tag="stats"):
+class StatsRequest(_Request, tag="stats"):
     """Ask a service what it has served so far (no fields)."""
 
 
@@ -357,7 +374,7 @@ NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
 NonNegFloat = Annotated[float, msgspec.Meta(ge=0)]
 
 
-class StatsReply(_Message, tag="stats_reply"):
+class StatsReply(_Reply, tag="stats_reply"):
     """What one service instance has served since it started (``info`` and ``stats`` not counted)."""
 
     calls: NonNegInt  # reset, sample and sample_batch queries answered (errors included)
@@ -367,7 +384,7 @@ class StatsReply(_Message, tag="stats_reply"):
     uptime_s: NonNegFloat
 
 
-class ErrorReply(_Message, tag="error"):
+class ErrorReply(_Reply, tag="error"):
     """The request failed: ``code`` is one of the codes of mfrl.protocol.errors."""
 
     code: NonEmptyStr
@@ -477,13 +494,13 @@ def _undecodable(what: str, e: BaseException) -> ProtocolError:
     return ProtocolError(f"{what} is not valid msgpack: {text}")
 
 
-def error_reply(err: BaseException) -> bytes:
-    """The encoded error reply for an exception (an MfrlError keeps its code)."""
+def error_reply(err: BaseException, request_id: "int | msgspec.UnsetType" = UNSET) -> bytes:
+    """The encoded error reply for an exception (an MfrlError keeps its code), echoing ``request_id``."""
     if isinstance(err, MfrlError):
         code, text = err.code, str(err)
     else:
         code, text = SimulatorError.code, f"{type(err).__name__}: {err}"
-    return encode_reply(ErrorReply(code=code, message=text[:4000]))
+    return encode_reply(ErrorReply(code=code, message=bounded(text), id=request_id))
 
 
 # -- the learner daemon's status (published on .../progress, replied on .../status) ------------

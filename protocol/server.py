@@ -28,6 +28,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterator
 
+import msgspec
 import numpy as np
 import zenoh
 
@@ -36,8 +37,8 @@ from mfrl.protocol.errors import (ConfigError, InvalidRequest, MfrlError, Protoc
                                   TooManyEpisodes, UnknownEpisode, UnsupportedOperation)
 from mfrl.protocol.messages import (BeginReply, BeginRequest, EndReply, EndRequest, InfoReply, InfoRequest,
                                     ResetReply, ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
-                                    SampleRequest, StatsReply, StatsRequest, StepReply, StepRequest, decode_request,
-                                    encode_reply, error_reply)
+                                    SampleRequest, StatsReply, StatsRequest, StepReply, StepRequest, UNSET,
+                                    decode_request, encode_reply, error_reply)
 from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 
@@ -169,7 +170,8 @@ class SimulatorService:
         # The service answers under the name and fidelity it is addressed by.
         self.info = dataclasses.replace(info, name=name or info.name, fidelity=fidelity or info.fidelity)
         self.ref = keys.SimInstance(self.info.name, self.info.fidelity, instance or keys.default_instance())
-        self._info_reply = encode_reply(InfoReply.from_info(self.info))
+        self._info = msgspec.structs.replace(InfoReply.from_info(self.info), echo_id=True)  # it echoes request ids
+        self._info_reply = encode_reply(self._info)
         self._dim = self.info.state_space.dim
         self._lock = threading.Lock()
         self.warnings = RateLimitedLog(log)
@@ -199,8 +201,10 @@ class SimulatorService:
                           uptime_s=time.monotonic() - self._started)
 
     def _handle(self, op: str, payload: bytes) -> tuple[bool, bytes]:
+        rid: Any = UNSET  # the request's id, echoed in the reply (unknown until the request decodes)
         try:
             request = decode_request(payload)
+            rid = request.id
             if type(request) is not EXPECTED_REQUEST[op]:
                 raise ProtocolError(f"a {type(request).__name__} was sent to the {op!r} key; "
                                     f"that key takes a {EXPECTED_REQUEST[op].__name__}")
@@ -211,42 +215,42 @@ class SimulatorService:
                     "reset, sample, sample_batch; an episodic one begin, step, end)")
             match request:
                 case InfoRequest():
-                    return True, self._info_reply
+                    return True, self._info_reply if rid is UNSET else self._encode(self._info, rid)
                 case StatsRequest():
-                    return True, encode_reply(self.stats())
+                    return True, self._encode(self.stats(), rid)
                 case BeginRequest(seed=seed, initial_state=initial_state):
                     with self._lock:
-                        return True, self._encode(self._begin(initial_state, seed))
+                        return True, self._encode(self._begin(initial_state, seed), rid)
                 case StepRequest(episode=eid, action=action, seed=seed):
                     with self._lock:
-                        return True, self._encode(self._step(eid, action, seed))
+                        return True, self._encode(self._step(eid, action, seed), rid)
                 case EndRequest(episode=eid):
                     with self._lock:
                         was_open = self.episodes.close(eid)
                         if eid == self._live:
                             self._live = None
-                    return True, self._encode(EndReply(was_open=was_open))
+                    return True, self._encode(EndReply(was_open=was_open), rid)
                 case ResetRequest(seed=seed):
                     with self._lock:
                         state = self.sim.reset(seed)
-                    return True, self._encode(ResetReply(state=self._state(state, "reset")))
+                    return True, self._encode(ResetReply(state=self._state(state, "reset")), rid)
                 case SampleRequest(state=state, action=action, seed=seed):
                     with self._lock:
                         t = self.sim.sample(state, action, seed)
                         self.samples += 1
-                    return True, self._encode(self._build(SampleReply.from_transition, self._transition(t)))
+                    return True, self._encode(self._build(SampleReply.from_transition, self._transition(t)), rid)
                 case SampleBatchRequest():
                     with self._lock:
                         ts = [self._sample_item(i, s, a, z) for i, (s, a, z) in enumerate(request.items())]
                         self.samples += len(ts)
-                    return True, self._encode(self._build(SampleBatchReply.from_transitions, ts, self._dim))
+                    return True, self._encode(self._build(SampleBatchReply.from_transitions, ts, self._dim), rid)
         except Exception as e:  # noqa: BLE001 - every failure becomes an error reply
             if isinstance(e, ProtocolError):  # a client's fault, but worth knowing about (rate-limited)
                 self.warnings.warning(f"protocol:{op}", "%s: refused a malformed %s request: %s", self.ref, op, e)
             elif not isinstance(e, MfrlError):
                 self.warnings.warning(f"{op}:{type(e).__name__}", "%s: %s raised %s: %s", self.ref, op,
                                       type(e).__name__, e)
-            return False, error_reply(e)
+            return False, error_reply(e, rid)
         raise AssertionError("unreachable")  # pragma: no cover
 
     # -- episodes --------------------------------------------------------------------
@@ -304,9 +308,10 @@ class SimulatorService:
         except ValueError as e:
             raise SimulatorError(f"{self.ref}: sample returned an info that cannot be sent: {e}") from e
 
-    def _encode(self, reply: Any) -> bytes:
+    def _encode(self, reply: Any, rid: Any = UNSET) -> bytes:
+        """The reply's bytes, echoing the request's id ``rid`` (PROTOCOL.md section 3.5)."""
         try:
-            return encode_reply(reply)
+            return encode_reply(reply if rid is UNSET else msgspec.structs.replace(reply, id=rid))
         except ProtocolError as e:
             raise SimulatorError(f"{self.ref}: the simulator's result cannot be sent: {e}") from e
 

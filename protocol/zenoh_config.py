@@ -99,7 +99,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, mode: bool = True) -> N
                         "'auto' for Zenoh's choice); it is off otherwise")
     g.add_argument("--secret-file", metavar="FILE", default=None,
                    help="authenticate with the secret in FILE (one line USER:PASSWORD, mode 0600; made if missing); "
-                        "default: the per-user secret ($MFRL_SECRET_FILE or ~/.config/mfrl-falsify/secret)")
+                        "default: the per-user secret, made on first use ($MFRL_SECRET_FILE overrides where)")
     g.add_argument("--no-auth", action="store_true",
                    help="no authentication: any process that reaches this session can join (and answer calls)")
 

@@ -127,9 +127,13 @@ def test_payload_size_limits_are_inclusive():
         m.encode_request(m.ResetRequest(seed=object()))  # type: ignore[arg-type]
 
 
-def test_error_replies_keep_4000_characters():
+def test_error_replies_keep_max_message_characters_and_say_how_many_were_cut():
+    from mfrl.protocol.errors import MAX_MESSAGE
+
     reply = m.decode_reply(m.error_reply(ValueError("x" * 5000)))
-    assert reply.message == "ValueError: " + "x" * (4000 - len("ValueError: "))
+    kept = "ValueError: " + "x" * (MAX_MESSAGE - len("ValueError: "))
+    assert reply.message == f"{kept}... ({5012 - MAX_MESSAGE} more characters cut)"
+    assert m.decode_reply(m.error_reply(ValueError("short"))).message == "ValueError: short"
 
 
 def test_learner_status_round_trips_at_zero_and_with_an_error():
