@@ -1,22 +1,29 @@
 """What a valid transition is, checked against the simulator's own ``info`` - in one place.
 
 ``transition_problems`` is the definition (state length, types and bounds, reward type and
-bounds, terminal/failure types, a failure is terminal, info a map with str keys). The
-conformance checker (services/conformance.py) reports its problems; ``ValidatedSimulator``
-wraps any simulator for the learner and raises ``InvalidReply`` - naming the simulator, the
-field and the value - before a bad transition can enter the knowledge, so a later
-simulator is never blamed for an earlier one's garbage.
+bounds, terminal/failure types, a failure is terminal, info a map with str keys), and
+``begin_problems`` that of an episode's first state (a valid state; the initial state asked
+for, if one was). The conformance checker (services/conformance.py) reports their problems;
+``ValidatedSimulator`` wraps any simulator for the learner - generative (``reset``,
+``sample``, ``sample_batch``) or episodic (``begin``, ``step``) - and raises ``InvalidReply``
+naming the simulator, the field and the value before a bad transition can enter the
+knowledge, so a later simulator is never blamed for an earlier one's garbage.
+
+It also makes errors independent of where a simulator runs: an exception that is not one
+of the project's, raised by an in-process simulator, becomes the ``SimulatorError`` a
+service would have answered (code ``simulator``, exit code 3 either way).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
-from mfrl.protocol.errors import InvalidReply
+from mfrl.protocol.errors import InvalidReply, MfrlError, SimulatorError, bounded
 from mfrl.protocol.simulator import Simulator, SimulatorInfo, State, Transition
 
 REWARD_SLACK = 1e-9  # rounding allowed at the announced reward bounds
+MAX_VALUE_REPR = 200  # characters of a bad value shown in a problem (a 10^6-int state must not flood a log)
 
 
 @dataclass(frozen=True)
@@ -28,7 +35,7 @@ class Problem:
     why: str
 
     def __str__(self) -> str:
-        return f"{self.field} = {self.value!r}: {self.why}"
+        return f"{self.field} = {bounded(repr(self.value), MAX_VALUE_REPR)}: {self.why}"
 
 
 def state_problems(info: SimulatorInfo, state: Any, field: str) -> list[Problem]:
@@ -63,6 +70,14 @@ def transition_problems(info: SimulatorInfo, t: Any) -> list[Problem]:
     return out
 
 
+def begin_problems(info: SimulatorInfo, initial_state: Any, state: Any) -> list[Problem]:
+    """Everything wrong with ``state`` as the first state of ``begin(initial_state, ...)``."""
+    out = state_problems(info, state, "state")
+    if not out and initial_state is not None and state != tuple(initial_state):
+        out.append(Problem("state", state, f"is not the initial state {tuple(initial_state)} the episode was begun in"))
+    return out
+
+
 class ValidatedSimulator:
     """A ``Simulator`` whose every result is checked against its ``info`` (the learner's guard)."""
 
@@ -79,7 +94,7 @@ class ValidatedSimulator:
 
     def info(self) -> SimulatorInfo:
         if self._info is None:
-            info = self.sim.info()
+            info = self._run(self.sim.info, lambda: "info()")
             if not isinstance(info, SimulatorInfo):
                 raise InvalidReply(f"simulator {self.label or self.sim!r}: info() returned {type(info).__name__}, "
                                    "not a SimulatorInfo")
@@ -91,9 +106,19 @@ class ValidatedSimulator:
         return InvalidReply(f"simulator {self.label}: {call} returned {'; '.join(map(str, problems))}",
                             field=problems[0].field, value=problems[0].value)
 
+    def _run(self, call: Callable[[], Any], what: Callable[[], str]) -> Any:
+        """``call()``; an exception that is not the project's becomes the simulator's error."""
+        try:
+            return call()
+        except MfrlError:
+            raise
+        except Exception as e:  # noqa: BLE001 - what a service would answer with code "simulator"
+            raise SimulatorError(f"simulator {self.label or self.sim!r}: {what()} raised {type(e).__name__}: "
+                                 f"{bounded(str(e))}") from e
+
     def reset(self, seed: int) -> State:
         info = self.info()
-        state = self.sim.reset(seed)
+        state = self._run(lambda: self.sim.reset(seed), lambda: f"reset({seed})")
         problems = state_problems(info, state, "state")
         if problems:
             raise self._fail(f"reset({seed})", problems)
@@ -101,17 +126,34 @@ class ValidatedSimulator:
 
     def sample(self, state: State, action: int, seed: int) -> Transition:
         info = self.info()
-        t = self.sim.sample(state, action, seed)
+        t = self._run(lambda: self.sim.sample(state, action, seed), lambda: f"sample({list(state)}, {action}, {seed})")
         problems = transition_problems(info, t)
         if problems:
             raise self._fail(f"sample({list(state)}, {action}, {seed})", problems)
         return t
 
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        info = self.info()
+        where = f"begin({None if initial_state is None else list(initial_state)}, {seed})"
+        state = self._run(lambda: self.sim.begin(initial_state, seed), lambda: where)  # type: ignore[attr-defined]
+        problems = begin_problems(info, initial_state, state)
+        if problems:
+            raise self._fail(where, problems)
+        return state
+
+    def step(self, action: int, seed: int) -> Transition:
+        info = self.info()
+        t = self._run(lambda: self.sim.step(action, seed), lambda: f"step({action}, {seed})")  # type: ignore[attr-defined]
+        problems = transition_problems(info, t)
+        if problems:
+            raise self._fail(f"step({action}, {seed})", problems)
+        return t
+
     def sample_batch(self, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
         info = self.info()
         batch = getattr(self.sim, "sample_batch", None)
-        ts = batch(states, actions, seeds) if batch is not None else [
-            self.sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
+        ts = self._run(lambda: batch(states, actions, seeds) if batch is not None else [
+            self.sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)], lambda: f"sample_batch of {len(states)}")
         if len(ts) != len(states):
             raise InvalidReply(f"simulator {self.label}: sample_batch of {len(states)} returned {len(ts)} results",
                                field="transitions", value=len(ts))

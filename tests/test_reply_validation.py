@@ -143,3 +143,104 @@ def test_a_hostile_reply_ends_the_run_with_exit_3_a_protocol_error_and_the_json(
     assert "Traceback" not in p.stderr and "MAX_DEPTH" in p.stderr
     d = json.loads(out.read_text())
     assert d["error_code"] == "protocol" and "corridor/high/hostile" in d["error"]
+
+
+# -- episodic replies are validated like generative ones (one definition) ----------------------
+
+class LyingLine:
+    """tests/episodic_fakes.Line with one field of every step replaced, or a bad first state."""
+
+    def __init__(self, first=None, **change) -> None:
+        from episodic_fakes import Line
+
+        self.line, self.first, self.change = Line("high"), first, change
+
+    def info(self):
+        return self.line.info()
+
+    def begin(self, initial_state, seed):
+        state = self.line.begin(initial_state, seed)
+        return self.first if self.first is not None else state
+
+    def step(self, action, seed):
+        return dataclasses.replace(self.line.step(action, seed), **self.change)
+
+
+@pytest.mark.parametrize("change,field", [({"reward": float("nan")}, "reward"), ({"next_state": (99,)}, "next_state"),
+                                          ({"failure": True, "terminal": False}, "terminal")])
+def test_an_episodic_step_is_validated_like_a_sample(change, field):
+    sim = ValidatedSimulator(LyingLine(**change))
+    sim.begin(None, 1)
+    with pytest.raises(InvalidReply, match=r"simulator line/high: step\(1, 5\) returned") as e:
+        sim.step(1, 5)
+    assert e.value.field == field
+
+
+def test_an_episodes_first_state_must_be_a_state_and_the_one_asked_for():
+    with pytest.raises(InvalidReply, match=r"begin\(None, 1\) returned state = \(-1,\)"):
+        ValidatedSimulator(LyingLine(first=(-1,))).begin(None, 1)
+    with pytest.raises(InvalidReply, match=r"is not the initial state \(3,\)"):
+        ValidatedSimulator(LyingLine(first=(0,))).begin((3,), 1)
+    assert ValidatedSimulator(LyingLine()).begin((3,), 1) == (3,)
+
+
+def test_an_episodic_campaign_whose_steps_carry_nan_stops_with_invalid_reply(tmp_path, monkeypatch):
+    (tmp_path / "nan_line.py").write_text(
+        "import dataclasses\nfrom episodic_fakes import Line\n"
+        "class NanLine(Line):\n"
+        "    def __init__(self):\n        super().__init__('high')\n"
+        "    def step(self, action, seed):\n"
+        "        return dataclasses.replace(super().step(action, seed), reward=float('nan'))\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    cfg = parse_config({"algorithm": "sf", "iterations": 20, "fidelities": [{"name": "high", "simulator": "nan_line:NanLine"}]})
+    result = run_campaign(cfg, build_simulators(cfg))
+    assert result.error_code == "invalid_reply" and "reward = nan" in result.error and result.samples["high"] == 0
+
+
+def test_a_short_sample_batch_is_an_invalid_reply():
+    class Short(GridWorld):
+        def sample_batch(self, states, actions, seeds):
+            return [self.sample(s, a, z) for s, a, z in zip(states, actions, seeds)][:-1]
+
+    with pytest.raises(InvalidReply, match="sample_batch of 2 returned 1 results"):
+        ValidatedSimulator(Short("high")).sample_batch([S0, S0], [0, 1], [1, 2])
+
+
+# -- exit codes independent of where a simulator runs -------------------------------------------
+
+def test_a_simulators_own_exception_is_a_simulator_error_in_process_as_remotely():
+    class Broken(GridWorld):
+        def sample(self, state, action, seed):
+            raise ZeroDivisionError("the plug-in's own bug")
+
+    from mfrl.protocol.errors import SimulatorError
+
+    with pytest.raises(SimulatorError) as e:
+        ValidatedSimulator(Broken("high")).sample(S0, 1, 7)
+    assert e.value.code == "simulator"  # what a service answers for the same exception: exit 3 both ways
+    assert "sample([0, 0, 3, 0], 1, 7) raised ZeroDivisionError: the plug-in's own bug" in str(e.value)
+    cfg = parse_config(campaign("gridworld"))
+    result = run_campaign(cfg, [ValidatedSimulator(GridWorld("low")), ValidatedSimulator(Broken("high"))])
+    assert result.error_code == "simulator"
+
+
+def test_an_initial_state_an_episodic_fidelity_cannot_begin_in_is_a_config_error():
+    from episodic_fakes import Line
+
+    from mfrl.protocol.errors import ConfigError, InvalidRequest
+
+    class StartsAtZero(Line):  # as a Gymnasium environment: an episode begins where its reset puts it
+        def begin(self, initial_state, seed):
+            if initial_state is not None and tuple(initial_state) != (0,):
+                raise InvalidRequest(f"cannot begin in {list(initial_state)}: episodes begin where reset puts them")
+            return super().begin(initial_state, seed)
+
+    cfg = parse_config({"algorithm": "sf", "iterations": 5, "initial_state": [3],
+                        "fidelities": [{"name": "high", "simulator": "gridworld"}]})
+    sim = StartsAtZero("high")
+    with pytest.raises(ConfigError, match=r"initial_state \[3\]: fidelity 'high' cannot begin an episode there") as e:
+        run_campaign(cfg, [ValidatedSimulator(sim)])
+    assert e.value.key == "initial_state" and not [c for c in sim.calls if c[0] == "step"]  # before any sample
+    ok = parse_config({"algorithm": "sf", "iterations": 5, "initial_state": [0],
+                       "fidelities": [{"name": "high", "simulator": "gridworld"}]})
+    assert run_campaign(ok, [ValidatedSimulator(StartsAtZero("high"))]).error is None

@@ -13,7 +13,7 @@ from mfrl.learner import checkpoint as checkpoints
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
-from mfrl.protocol.errors import ConfigError, MfrlError, error_code
+from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, error_code
 from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.protocol.validation import ValidatedSimulator
 from mfrl.services.loader import import_spec, load_simulator
@@ -102,10 +102,30 @@ def initial_state(cfg: CampaignConfig, sims: list[Simulator]) -> State:
         if not space.contains(state):
             raise ConfigError(f"initial_state {list(state)} is not a state of {sims[-1].info().name}: "
                               f"{space.dim} ints within {list(space.low)}..{list(space.high)}")
+        _check_episodes_begin(cfg, sims, state)
         return state
     from mfrl.learner.seeding import derived_seed
 
     return reset_state(sims[-1], derived_seed(cfg.seed, "reset"))
+
+
+def _check_episodes_begin(cfg: CampaignConfig, sims: list[Simulator], state: State) -> None:
+    """Every episodic fidelity the search uses must begin an episode in ``initial_state`` (as the
+    search will, with the same seed): one that refuses is a configuration error, before any sample."""
+    from mfrl.learner.seeding import derived_seed
+
+    used = sims[-1:] if cfg.algorithm in HIGHEST_ONLY else sims
+    for fid, sim in zip(cfg.fidelities[-len(used):], used):
+        if not is_episodic(sim):
+            continue
+        try:
+            sim.begin(state, derived_seed(cfg.seed, "reset"))  # type: ignore[attr-defined]
+        except InvalidRequest as e:
+            raise ConfigError(f"initial_state {list(state)}: fidelity {fid.name!r} cannot begin an episode there "
+                              f"({e})", key="initial_state") from None
+        end = getattr(sim, "end", None)
+        if callable(end):
+            end()
 
 
 def reset_state(hf: Simulator, z: int) -> State:
