@@ -15,8 +15,9 @@ one-key map naming its kind - ``list``, ``tuple``, ``map`` (any keys, order kept
 shared objects stay shared), ``keep``. Restoring is exact: the same bytes of every float, the
 same order of every dict, so a resumed search continues bit for bit.
 
-A checkpoint is versioned (``FORMAT``, ``VERSION``) and records the config it belongs to;
-``load`` refuses another version or a config that differs (except where the result goes).
+A checkpoint is versioned (``FORMAT``, ``VERSION``), carries the SHA-256 of its body and
+records the config it belongs to; ``read`` refuses another version, a damaged file, or a
+config that differs (except where the result goes).
 """
 from __future__ import annotations
 
@@ -34,10 +35,11 @@ import msgpack
 import msgspec
 import numpy as np
 
+from mfrl.learner.output import write_atomic
 from mfrl.protocol.errors import ConfigError
 
 FORMAT = "mfrl-falsify learner checkpoint"
-VERSION = 1
+VERSION = 2  # 2: the body is bytes with its SHA-256 beside it
 _INT64 = (-(2**63), 2**63 - 1)
 _ALLOWED_PREFIX = "mfrl.learner."
 
@@ -225,34 +227,23 @@ def config_hash(config: dict[str, Any]) -> str:
 def save(path: str | Path, learner: Any, config: dict[str, Any], extra: dict[str, Any] | None = None) -> None:
     """Write ``learner``'s state atomically: a temporary file, fsync, rename (then fsync the folder).
 
-    Killed at any moment, ``path`` holds either the previous checkpoint or this one, whole.
+    Killed at any moment, ``path`` holds either the previous checkpoint or this one, whole; a
+    write that fails leaves no temporary file. The body carries its SHA-256, so a file damaged
+    later (a flipped bit anywhere, the raw array bytes included) is refused, never loaded.
     """
     path = Path(path)
-    data = msgpack.packb({"format": FORMAT, "version": VERSION, "config_hash": config_hash(config),
-                          "config": json.dumps(config_key(config), sort_keys=True), "extra": extra or {},
-                          "learner": to_plain(learner)}, use_bin_type=True)
-    tmp = path.with_name(f".{path.name}.tmp")  # one writer per checkpoint; a killed write is overwritten
+    body = msgpack.packb({"config_hash": config_hash(config), "config": json.dumps(config_key(config), sort_keys=True),
+                          "extra": extra or {}, "learner": to_plain(learner)}, use_bin_type=True)
+    data = msgpack.packb({"format": FORMAT, "version": VERSION, "sha256": hashlib.sha256(body).hexdigest(),
+                          "body": body}, use_bin_type=True)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_atomic(path, data)
     except OSError as e:
         raise CheckpointError(f"cannot write the checkpoint {str(path)!r}: {e}") from e
-    try:
-        fd = os.open(path.parent, os.O_RDONLY)
-    except OSError:  # pragma: no cover - a folder that cannot be opened (not on Linux)
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def read(path: str | Path, config: dict[str, Any]) -> dict[str, Any]:
-    """The checkpoint at ``path``, checked: our format and version, the same config."""
+    """The checkpoint at ``path``, checked: our format and version, its checksum, the same config."""
     try:
         raw = Path(path).read_bytes()
         doc = msgpack.unpackb(raw, raw=False, strict_map_key=False)
@@ -265,6 +256,11 @@ def read(path: str | Path, config: dict[str, Any]) -> dict[str, Any]:
     if doc.get("version") != VERSION:
         raise CheckpointError(f"{path} is a checkpoint of format version {doc.get('version')!r}; this "
                               f"version of mfrl-falsify reads version {VERSION} only")
+    body = doc.get("body")
+    if not isinstance(body, bytes) or hashlib.sha256(body).hexdigest() != doc.get("sha256"):
+        raise CheckpointError(f"{path} is damaged: its content does not match its SHA-256 checksum; "
+                              "start afresh without --resume (or from a copy)")
+    doc = msgpack.unpackb(body, raw=False, strict_map_key=False)
     if doc.get("config_hash") != config_hash(config):
         theirs = json.loads(doc.get("config") or "{}")
         ours = config_key(config)

@@ -109,7 +109,7 @@ def test_the_checkpoint_refuses_another_config_and_another_version(tmp_path):
     doc = msgpack.unpackb(path.read_bytes(), strict_map_key=False)
     doc["version"] = checkpoint.VERSION + 1
     path.write_bytes(msgpack.packb(doc, use_bin_type=True))
-    with pytest.raises(checkpoint.CheckpointError, match="format version 2"):
+    with pytest.raises(checkpoint.CheckpointError, match=f"format version {checkpoint.VERSION + 1}"):
         run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(path, resume=True))
     path.write_bytes(b"\x80\x03not a checkpoint")  # e.g. a pickle
     with pytest.raises(checkpoint.CheckpointError):
@@ -124,7 +124,8 @@ def learner_cmd(config: Path, out: Path, ck: Path, *extra: str) -> list[str]:
 def checkpoint_iteration(ck: Path) -> int | None:
     """The iteration the checkpoint at ``ck`` stands at (None: none written yet)."""
     try:
-        return msgpack.unpackb(ck.read_bytes(), strict_map_key=False)["extra"]["iteration"]
+        body = msgpack.unpackb(ck.read_bytes(), strict_map_key=False)["body"]
+        return msgpack.unpackb(body, strict_map_key=False)["extra"]["iteration"]
     except (OSError, ValueError, KeyError):
         return None
 
@@ -225,7 +226,7 @@ def test_sigterm_writes_the_checkpoint_and_the_result_and_resume_finishes_it(tmp
             proc.kill()
         proc.stderr.close()
     stopped = json.loads(out.read_text())
-    doc = msgpack.unpackb(ck.read_bytes(), strict_map_key=False)
+    doc = msgpack.unpackb(msgpack.unpackb(ck.read_bytes(), strict_map_key=False)["body"], strict_map_key=False)
     assert stopped["stopped_early"] and stopped["error"] is None and 100 <= stopped["iterations"] < 800
     assert doc["extra"]["final"] is True and doc["extra"]["iteration"] == stopped["iterations"]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=marked_env(), cwd=REPO)

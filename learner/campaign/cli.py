@@ -19,26 +19,19 @@ from mfrl.learner.campaign.build import CheckpointPlan, build_simulators, failed
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
 from mfrl.learner.campaign.daemon import LearnerDaemon
 from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
+from mfrl.learner.output import check_writable, save_text
 from mfrl.learner.results import SearchResult, diversity
 from mfrl.learner.campaign.daemon_cli import add_daemon_commands, iteration_text, print_daemon_status
 from mfrl.learner.study.cli import add_study_commands
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand, add_verbose_argument,
-                                    exit_code_of_code, run_command)
+from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_UNREACHABLE, add_subcommand,
+                                    add_verbose_argument, exit_code_of_code, run_command)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.secret import run_secret
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 from mfrl.protocol.server import stop_on_signals
 
 PROG = "mfrl-learner"
-
-
-def write_json(result: SearchResult, path: str, with_log: bool = True) -> None:
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps(result.to_dict(with_log=with_log), indent=1) + "\n")
-    tmp.replace(out)  # never leave a half-written result behind
 
 
 def summary(result: SearchResult, json_path: str | None) -> str:
@@ -108,27 +101,54 @@ def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     return names[-1:] if cfg.algorithm in HIGHEST_ONLY else names
 
 
-def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
-    """Run a campaign as the learner daemon: a Zenoh session, liveliness, progress, status.
+def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> int:
+    """Run a campaign as the learner daemon (a Zenoh session, liveliness, progress, status); its exit code.
 
-    Every way out writes the result (``output.json``) and the summary: done, stopped by
-    SIGINT / SIGTERM after the current iteration (what was found so far), or failed - a
-    simulator, a plug-in, a setting - with the error in the result and everything found up
-    to it. The exit code follows the result's ``error_code`` (mfrl.protocol.commands).
+    Every output path is checked before the first sample (exit 2 naming it). Every way out
+    writes the result (``output.json``) and the summary: done, stopped by SIGINT / SIGTERM
+    after the current iteration (what was found so far), or failed - a simulator, a plug-in,
+    a setting - with the error in the result and everything found up to it. The exit code
+    follows the result's ``error_code`` (mfrl.protocol.commands); a result that cannot be
+    written where asked is written to a fallback (the message says where) and exits 2 if
+    the campaign itself succeeded.
     """
+    try:
+        check_outputs(cfg, args)
+    except ConfigError as e:
+        print(f"{PROG}: configuration error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
     try:
         result = _run_daemon(cfg, args)
     except Exception as e:  # noqa: BLE001 - the result is written whatever went wrong
         if not isinstance(e, MfrlError):
             traceback.print_exc()
         result = failed_result(cfg, e)
+    code = exit_code_of_code(result.error_code)
+    where: Path | None = None
     if cfg.output.json:
-        write_json(result, cfg.output.json, with_log=cfg.output.log)
-    print(summary(result, cfg.output.json))
+        text = json.dumps(result.to_dict(with_log=cfg.output.log), indent=1) + "\n"
+        try:
+            where, error = save_text(text, cfg.output.json, beside=getattr(args, "checkpoint", None))
+        except OSError as e:
+            where, error = None, e
+        if error is not None:
+            print(f"{PROG}: cannot write the result to {cfg.output.json} ({error.strerror or error}); "
+                  + (f"saved it to {where} instead" if where else "no fallback could be written either"),
+                  file=sys.stderr)
+            code = code or EXIT_CONFIG
+    print(summary(result, None if where is None else str(where)))
     if result.error:
         what = "configuration error" if result.error_code == ConfigError.code else "search stopped"
-        print(f"mfrl-learner: {what}: {result.error}", file=sys.stderr)
-    return result
+        print(f"{PROG}: {what}: {result.error}", file=sys.stderr)
+    return code
+
+
+def check_outputs(cfg: CampaignConfig, args: argparse.Namespace) -> None:
+    """Every file the campaign will write can be written (ConfigError naming the option and path)."""
+    if cfg.output.json:
+        check_writable(cfg.output.json, "--json" if getattr(args, "json", None) else "output.json")
+    if getattr(args, "checkpoint", None):
+        check_writable(args.checkpoint, "--checkpoint")
 
 
 def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
@@ -172,12 +192,8 @@ def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig
                           hf_budget=args.hf_budget, temperature=args.temperature)
 
 
-def _exit_code(result: SearchResult) -> int:
-    return exit_code_of_code(result.error_code)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
-    return _exit_code(run_config(_overridden(load_config(args.config), args), args))
+    return run_config(_overridden(load_config(args.config), args), args)
 
 
 def demo_config() -> CampaignConfig:
@@ -199,17 +215,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
                                                "options": {"fidelity": f.remote.fidelity}}
                                               for f in cfg.fidelities if f.remote is not None])
         print(f"mfrl-learner demo: {cfg.algorithm.upper()} on the paper's grid world, in-process simulators")
-        return _exit_code(run_config(cfg, args))
+        return run_config(cfg, args)
     log = json_path.with_name(json_path.stem + "-services.log")
     with LocalGridWorld(log, secret_file=args.secret_file, auth=not args.no_auth) as services:
         print(f"mfrl-learner demo: grid-world services low and high on {', '.join(services.endpoints)} "
               f"(log: {log})")
         print(f"mfrl-learner demo: {cfg.algorithm.upper()} against them, {cfg.iterations} iterations, seed {cfg.seed}")
         args.connect = list(args.connect) + services.endpoints
-        result = run_config(cfg, args)
+        code = run_config(cfg, args)
         services.check_alive()
     print("mfrl-learner demo: services stopped")
-    return _exit_code(result)
+    return code
 
 
 def cmd_status(args: argparse.Namespace) -> int:

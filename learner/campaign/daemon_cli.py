@@ -115,6 +115,9 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     if not options.listen and not options.config_file:
         options = dataclasses.replace(options, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
     name = args.name or keys.default_instance()
+    from mfrl.learner.output import check_writable
+
+    check_writable(args.db, "--db")
     db = Path(args.db)
     queue = CampaignQueue(db)
     # the children connect to this daemon (it hears their progress) and to where it connects

@@ -18,7 +18,7 @@ import threading
 import time
 from pathlib import Path
 
-from mfrl.learner.campaign.cli import _exit_code, run_config
+from mfrl.learner.campaign.cli import run_config
 from mfrl.protocol.commands import EXIT_CONFIG
 from mfrl.learner.campaign.config import parse_config, with_overrides
 from mfrl.protocol.errors import ConfigError
@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_CONFIG
     args.quiet, args.wait_for_simulators = True, None
     args.resume = args.checkpoint is not None  # a restarted daemon's campaign goes on from its last checkpoint
-    return _exit_code(run_config(cfg, args))
+    return run_config(cfg, args)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         with_study_overrides,
     )
 
+    from mfrl.learner.output import check_writable
+
+    check_writable(args.db, "--db")  # before the first trial, not after hours of them
     cfg = with_study_overrides(load_study_config(args.config), trials=args.trials, iterations=args.iterations,
                                high_fidelity_delay_s=args.hf_delay, workers=args.workers, hf_budget=args.hf_budget)
     s = cfg.study
