@@ -26,6 +26,7 @@ Open the session with ``open_session(ZenohOptions.from_args(args))`` (the option
 from __future__ import annotations
 
 import itertools
+import random
 import sys
 import time
 from typing import Any, Callable
@@ -211,6 +212,8 @@ class RemoteSimulator:
         second, different answer to one query (two services on one instance key, or a service
         answering twice) is a ``ProtocolError``; the same answer twice is counted and kept.
         """
+        if self._info is None and op != "info":
+            self.info()  # the handshake first: whether the service echoes ids, that it is the one named
         rid = next(self._ids) if self._echo else None
         try:
             payload = encode_request(request if rid is None else msgspec.structs.replace(request, id=rid))
@@ -308,14 +311,22 @@ class RetryingSimulator:
     dead (or its episode forgotten) begins the episode again on the instance that takes
     over, replays its steps (``replayed_steps`` counts them; they are not samples of the
     learner), and takes the step: the same seeds give the same episode.
+
+    Retries back off: a pause from ``pause`` doubling up to ``max_pause``, each drawn with
+    jitter (a random share of it, so that learners that lost one service do not come back
+    in step; the jitter moves only wall time, never a result). The log says it once at the
+    start, then at most once per ``LOG_EVERY_S`` with the count of failed attempts.
     """
 
+    LOG_EVERY_S = 5.0  # seconds between two lines of one retry loop
+
     def __init__(self, connect: Callable[[], AnySimulator], retry_for: float, *, label: str = "simulator",
-                 pause: float = 0.2, log: Callable[[str], None] | None = None) -> None:
+                 pause: float = 0.2, max_pause: float = 5.0, log: Callable[[str], None] | None = None,
+                 jitter: Callable[[], float] = random.random) -> None:
         self._connect = connect
         self.retry_for = retry_for
         self.label = label
-        self.pause = pause
+        self.pause, self.max_pause, self.jitter = pause, max_pause, jitter
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.sim = connect()
         self.retries = 0
@@ -327,40 +338,49 @@ class RetryingSimulator:
 
     def _call(self, op: str, *args: Any, replay: bool = False) -> Any:
         """``op(*args)`` on the proxy; on a dead instance (or, with ``replay``, a forgotten
-        episode) reconnect, replay the open episode if ``replay``, and call again."""
+        episode) back off, reconnect, replay the open episode if ``replay``, and call again."""
         recoverable: tuple[type[MfrlError], ...] = (SimulatorUnavailable, UnknownEpisode) if replay else (SimulatorUnavailable,)
         try:
             return getattr(self.sim, op)(*args)
         except recoverable as first:
             if self.retry_for <= 0:
                 raise
-            self.log(f"mfrl-learner: {first}; retrying on a live instance for up to {self.retry_for:g} s")
-            deadline, last = time.monotonic() + self.retry_for, first
-            while time.monotonic() < deadline:
+            self.log(f"mfrl-learner: {bounded(str(first))}; retrying on a live instance for up to {self.retry_for:g} s")
+            start = logged = time.monotonic()
+            deadline, last, pause, failed = start + self.retry_for, first, self.pause, 0
+            while True:
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                time.sleep(min(pause * (0.5 + 0.5 * self.jitter()), deadline - now))
+                pause = min(self.max_pause, 2 * pause)
                 try:
                     if isinstance(last, SimulatorUnavailable):
-                        time.sleep(self.pause)
                         self._reconnect()
-                    if replay:
-                        self._replay()
+                    replayed = self._replay() if replay else 0
                     result = getattr(self.sim, op)(*args)
                 except recoverable as e:
-                    last = e
+                    last, failed = e, failed + 1
+                    if time.monotonic() - logged >= self.LOG_EVERY_S:
+                        self.log(f"mfrl-learner: {self.label}: {failed} more attempts failed in "
+                                 f"{time.monotonic() - logged:.0f} s (last: {bounded(str(e))}); still retrying")
+                        logged, failed = time.monotonic(), 0
                     continue
                 self.retries += 1
-                self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})")
+                self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})"
+                         + (f", replayed the open episode ({replayed} steps)" if replay else ""))
                 return result
-            raise type(last)(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
+            raise type(last)(f"{bounded(str(last))} (gave up after retrying for {self.retry_for:g} s)") from None
 
-    def _replay(self) -> None:
-        """Begin the open episode again on the current proxy and replay its steps."""
+    def _replay(self) -> int:
+        """Begin the open episode again on the current proxy and replay its steps; how many."""
         assert self._episode is not None
         initial_state, seed, steps = self._episode
         self.sim.begin(initial_state, seed)  # type: ignore[union-attr]
         for action, z in steps:
             self.sim.step(action, z)  # type: ignore[union-attr]
             self.replayed_steps += 1
-        self.log(f"mfrl-learner: {self.label}: replayed the open episode ({len(steps)} steps) on {self.sim!r}")
+        return len(steps)
 
     def _reconnect(self) -> None:
         old, self.sim = self.sim, self._connect()

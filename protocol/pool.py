@@ -14,7 +14,9 @@ uses that to keep every instance busy:
   instance's; the gap decays with time
   unused (``forget_s``), so a slow instance is skipped and retried later;
 * a *dead* instance (no reply, or no reply in time) is set aside for a back-off that
-  doubles from ``backoff_s`` up to ``max_backoff_s``, and the call is repeated at once on
+  doubles from ``backoff_s`` up to ``max_backoff_s`` (each period drawn with jitter, between
+  half and all of it, so that pools that lost one instance do not all come back to it at
+  once; it moves only wall time, never a result), and the call is repeated at once on
   another instance; with no instance left, the pool waits up to ``retry_for`` seconds for
   one to appear before it gives up with ``SimulatorUnavailable``;
 * ``sample_batch`` splits a batch over the idle instances and sends the parts concurrently
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import random
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -37,7 +40,7 @@ import zenoh
 
 from mfrl.protocol import keys
 from mfrl.protocol.client import RemoteSimulator, connection_hint, discover
-from mfrl.protocol.errors import InvalidRequest, ProtocolError, SimulatorTimeout, SimulatorUnavailable
+from mfrl.protocol.errors import InvalidRequest, ProtocolError, SimulatorTimeout, SimulatorUnavailable, bounded
 from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import ErrorReply, StatsReply, StatsRequest, decode_reply, encode_request
 from mfrl.protocol.simulator import SimulatorInfo, State, Transition
@@ -78,7 +81,7 @@ class InstancePool:
     def __init__(self, session: zenoh.Session, name: str, fidelity: str, *, timeout: float = 10.0,
                  wait: float = 5.0, retry_for: float = 30.0, home: int = 0, slow_factor: float = 3.0,
                  forget_s: float = 5.0, backoff_s: float = 0.5, max_backoff_s: float = 10.0,
-                 log_fn: Callable[[str], None] | None = None) -> None:
+                 log_fn: Callable[[str], None] | None = None, jitter: Callable[[], float] = random.random) -> None:
         keys.check_chunk(name, "simulator name")
         keys.check_chunk(fidelity, "fidelity")
         if timeout <= 0:
@@ -86,7 +89,7 @@ class InstancePool:
         self.session, self.name, self.fidelity = session, name, fidelity
         self.timeout, self.retry_for, self.home = float(timeout), float(retry_for), int(home)
         self.slow_factor, self.forget_s = slow_factor, forget_s
-        self.backoff_s, self.max_backoff_s = backoff_s, max_backoff_s
+        self.backoff_s, self.max_backoff_s, self.jitter = backoff_s, max_backoff_s, jitter
         self.log = log_fn or log.warning
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)
@@ -193,9 +196,10 @@ class InstancePool:
             m.inflight -= 1
             m.failures += 1
             m.backoff = min(self.max_backoff_s, max(self.backoff_s, 2 * m.backoff))
-            m.down_until = time.monotonic() + m.backoff
+            pause = m.backoff * (0.5 + 0.5 * self.jitter())
+            m.down_until = time.monotonic() + pause
             m.last_used = time.monotonic()
-        self.log(f"mfrl: {why}; set aside for {m.backoff:g} s, the call goes to another instance")
+        self.log(f"mfrl: {bounded(str(why))}; set aside for {pause:.2g} s, the call goes to another instance")
 
     def _proxy(self, m: _Member) -> RemoteSimulator:
         if m.proxy is None:
