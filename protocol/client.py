@@ -199,6 +199,22 @@ class RemoteSimulator:
             eid, self.episode = self.episode, None
             self._call("end", EndRequest(episode=eid), EndReply)
 
+    def raw(self, op: str, payload: bytes) -> tuple[bool, bytes] | None:
+        """Send ``payload`` as it is as a request of ``op`` (the conformance checker's malformed
+        requests): (True, reply bytes), (False, error reply bytes), or None when no reply came."""
+        key = self._keys.get(op)
+        if key is None:
+            raise SimulatorUnavailable(f"simulator {self.ref}: this proxy was closed")
+        for reply in self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE):
+            sample = reply.ok
+            if sample is not None:
+                return True, sample.payload.to_bytes()
+            data = reply.err.payload.to_bytes() if reply.err is not None else b""
+            if data == b"Timeout":
+                raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s")
+            return False, data
+        return None
+
     # -- one query -----------------------------------------------------------------------
 
     def _check_seed(self, seed: Any) -> None:

@@ -322,11 +322,14 @@ def cmd_check(args: argparse.Namespace) -> int:
         report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
         from mfrl.services.gym_adapter import GymSimulator
 
-        if isinstance(sim, GymSimulator):  # does set-state agree with episodes?
+        if isinstance(sim, GymSimulator) and sim.mode == "set-state":  # does set-state agree with episodes?
             checks, problems = sim.hidden_state_problems(episodes=args.starts, seed=args.seed)
             report.checks += checks
+            report.kinds["set-state agrees with episodes (no hidden state)"] = [checks - len(problems), len(problems)]
             report.problems.extend(problems)
     print(report)
+    if args.verbose:
+        print(report.listing())
     return EXIT_OK if report.ok else EXIT_FAILED
 
 

@@ -51,6 +51,9 @@ SET_STATE_SAFE: dict[str, tuple[str, ...]] = {
 }
 
 
+NEVER_KEY = "\0mfrl: never"  # an info key no environment sets: a failure rule that never holds
+
+
 @dataclass(frozen=True)
 class FailurePredicate:
     """Which steps are failures of the system under test; any rule that holds makes one."""
@@ -339,9 +342,9 @@ class GymSimulator:
 
     # -- hidden state ----------------------------------------------------------------------
 
-    def sibling(self, mode: str) -> "GymSimulator":
-        """A fresh environment made the same way, in ``mode``."""
-        return GymSimulator(**self._args, mode=mode)  # type: ignore[arg-type]
+    def sibling(self, mode: str, **changes: Any) -> "GymSimulator":
+        """A fresh environment made the same way (but for ``changes``), in ``mode``."""
+        return GymSimulator(**{**self._args, **changes}, mode=mode)  # type: ignore[arg-type]
 
     def hidden_state_problems(self, episodes: int = 20, seed: int = 0, max_steps: int = 200) -> tuple[int, list[str]]:
         """Compare set-state transitions with the same steps reached through an episode.
@@ -349,12 +352,17 @@ class GymSimulator:
         Returns (checks, problems); a problem names an observation, action and seed for
         which the two differ: the observation is not the whole state, and set-state mode
         would serve wrong transitions. Nothing to compare when set-state does not apply.
+        Both sides are compared without the failure rule (one that never holds), so the
+        episodes run as long as the environment's own do, whatever rule this simulator has:
+        hidden state that shows only late in an episode (Taxi's fickle passenger changes its
+        mind after the first move with it) is reached even when the rule ends episodes early.
         """
+        never = {"failure": FailurePredicate(info_key=NEVER_KEY), "failure_reward": None}
         try:
-            by_state = self.sibling("set-state")
+            by_state = self.sibling("set-state", **never)
         except ConfigError:
             return 0, []
-        episode = self.sibling("episodic")
+        episode = self.sibling("episodic", **never)
         rng = np.random.default_rng(seed)
         checks, problems = 0, []
         for k in range(episodes):

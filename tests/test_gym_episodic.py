@@ -94,15 +94,26 @@ def test_hidden_state_is_reported() -> None:
     assert check_simulator(hidden).ok  # episodes are reproducible: the hidden counter is not a problem there
 
 
-def test_mfrl_sim_check_reports_hidden_state_of_taxi_with_a_fickle_passenger() -> None:
-    common = ["--failure-info-key", "never", "--reward-min", "-10", "--reward-max", "20", "--starts", "20"]
-    out = subprocess.run([sys.executable, "-m", "mfrl.services.cli", "check", "--gym", "Taxi-v4",
-                          "--gym-kwargs", '{"fickle_passenger": true}', *common], capture_output=True, text=True,
-                         timeout=300)
+def check_taxi(*extra: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mfrl.services.cli", "check", "--gym", "Taxi-v4", "--reward-min", "-10",
+                           "--reward-max", "20", "--starts", "20", *extra], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize("rule", [["--failure-info-key", "never"], ["--failure-reward-below", "-5"]])
+def test_mfrl_sim_check_reports_hidden_state_of_taxi_with_a_fickle_passenger_served_set_state(rule) -> None:
+    """Whatever the failure rule: Taxi's natural one (an illegal pick-up or drop-off, -10) ends
+    most random episodes within a few steps, before the passenger's fickleness shows; the
+    hidden-state check runs the environment's own episodes, without the rule."""
+    fickle = ["--gym-kwargs", '{"fickle_passenger": true}']
+    out = check_taxi(*fickle, "--gym-mode", "set-state", *rule)
     assert out.returncode == 1 and "hidden state" in out.stdout, out
-    out = subprocess.run([sys.executable, "-m", "mfrl.services.cli", "check", "--gym", "Taxi-v4", *common],
-                         capture_output=True, text=True, timeout=300)
+    out = check_taxi("--gym-mode", "set-state", *rule)  # no fickle passenger: the observation is the state
     assert out.returncode == 0 and "0 problems" in out.stdout, out
+
+
+def test_mfrl_sim_check_of_fickle_taxi_served_episodic_finds_nothing_to_fix() -> None:
+    out = check_taxi("--gym-kwargs", '{"fickle_passenger": true}', "--failure-reward-below", "-5")
+    assert out.returncode == 0 and "0 problems" in out.stdout, out  # episodic (the default): no set-state to doubt
 
 
 # -- discretisation ---------------------------------------------------------------------------

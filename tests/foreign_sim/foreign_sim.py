@@ -44,6 +44,23 @@ FAILURE_REWARD, GOAL_REWARD, STEP_REWARD = 10.0, -10.0, -1.0
 MASK64 = (1 << 64) - 1
 MAX_EPISODES, IDLE_TIMEOUT = 16, 60.0
 EPISODES: dict[str, dict] = {}  # episode id -> {"cell": int, "used": monotonic time}
+# deliberate breaks of the contract, for the conformance checker's tests (all off by default)
+FAULTS: set[str] = set()
+SLIP_BEYOND = 0  # fidelity "high" slips only in cells beyond this one (0: everywhere)
+DECLARED_HIGH = LENGTH  # the state space's declared high bound
+
+
+KNOWN_FAULTS = {
+    "same-episode-id": "every begin answers the same episode id",
+    "wrong-unknown-code": "an episode that is not open is invalid_request, not unknown_episode",
+    "terminal-stays-open": "a terminal step leaves its episode open",
+    "claim-deterministic": "info says deterministic (false for fidelity high)",
+    "accept-unknown-fields": "requests with unknown fields are accepted",
+    "any-version": "requests of any protocol version are accepted",
+    "bad-discretization": "info declares a malformed discretization",
+    "end-always-open": "end always answers was_open: true",
+    "fixed-start": "every reset and begin starts in cell 2",
+}
 
 
 class Reject(Exception):
@@ -65,6 +82,8 @@ def uniform(seed: int) -> float:
 
 
 def reset(seed: int) -> list[int]:
+    if "fixed-start" in FAULTS:
+        return [2]
     return [2 + int(uniform(seed) * 3)]  # start in cells 2..4
 
 
@@ -78,7 +97,7 @@ def sample(fidelity: str, state: list[int], action: int, seed: int) -> tuple[lis
         return [0], FAILURE_REWARD, True, True, {"slipped": False}
     if cell == LENGTH:
         return [LENGTH], GOAL_REWARD, True, False, {"slipped": False}
-    slipped = fidelity == "high" and uniform(seed) < SLIP
+    slipped = fidelity == "high" and cell > SLIP_BEYOND and uniform(seed) < SLIP
     nxt = max(0, min(LENGTH, cell + (0 if slipped else 1) - action))
     if nxt == 0:
         return [0], FAILURE_REWARD, True, True, {"slipped": slipped}
@@ -98,10 +117,10 @@ def is_seed(x: object) -> bool:
 
 
 def fields(msg: dict, required: set[str], optional: set[str] = frozenset()) -> None:
-    keys = set(msg) - {"type", "v"}
+    keys = set(msg) - {"type", "v", "id"}  # id: optional in every request, echoed in the reply
     if required - keys:
         raise Reject("protocol", f"missing field(s) {sorted(required - keys)}")
-    if keys - required - optional:
+    if keys - required - optional and "accept-unknown-fields" not in FAULTS:
         raise Reject("protocol", f"unknown field(s) {sorted(keys - required - optional)}")
 
 
@@ -149,7 +168,7 @@ def handle_episodic(fidelity: str, op: str, msg: dict) -> dict:
         if len(EPISODES) >= MAX_EPISODES:
             raise Reject("too_many_episodes", f"{len(EPISODES)} episodes are open, the most this service allows")
         state = initial if initial is not None else reset(msg["seed"])
-        eid = uuid.uuid4().hex
+        eid = "the-episode" if "same-episode-id" in FAULTS else uuid.uuid4().hex
         EPISODES[eid] = {"cell": state[0], "used": now}
         return {"type": "begin_reply", "v": VERSION, "episode": eid, "state": state}
     if op == "step":
@@ -160,17 +179,19 @@ def handle_episodic(fidelity: str, op: str, msg: dict) -> dict:
         if not is_seed(seed):
             raise Reject("protocol", f"seed must be an int in [0, 2**63), got {seed!r}")
         if eid not in EPISODES:
-            raise Reject("unknown_episode", f"episode {eid!r} is not open on this instance")
+            code = "invalid_request" if "wrong-unknown-code" in FAULTS else "unknown_episode"
+            raise Reject(code, f"episode {eid!r} is not open on this instance")
         ep = EPISODES[eid]
         nxt, reward, terminal, failure, info = sample(fidelity, [ep["cell"]], action, seed)
-        if terminal:
+        if terminal and "terminal-stays-open" not in FAULTS:
             del EPISODES[eid]
         else:
             ep["cell"], ep["used"] = nxt[0], now
         return {"type": "step_reply", "v": VERSION, "next_state": nxt, "reward": reward,
                 "terminal": terminal, "failure": failure, "info": info}
     fields(msg, {"episode"})
-    return {"type": "end_reply", "v": VERSION, "was_open": EPISODES.pop(episode_id(msg), None) is not None}
+    was_open = EPISODES.pop(episode_id(msg), None) is not None
+    return {"type": "end_reply", "v": VERSION, "was_open": was_open or "end-always-open" in FAULTS}
 
 
 def handle(fidelity: str, name: str, op: str, payload: bytes, episodic: bool = False) -> dict:
@@ -185,7 +206,7 @@ def handle(fidelity: str, name: str, op: str, payload: bytes, episodic: bool = F
         raise Reject("protocol", "request must be a msgpack map")
     if "v" not in msg:
         raise Reject("protocol", "request has no protocol version field 'v'")
-    if msg["v"] != VERSION or type(msg["v"]) is not int:
+    if (msg["v"] != VERSION or type(msg["v"]) is not int) and "any-version" not in FAULTS:
         raise Reject("protocol", f"protocol version mismatch: the request has v={msg['v']!r}, this side speaks v={VERSION}")
     if msg.get("type") != op:
         raise Reject("protocol", f"a {msg.get('type')!r} request was sent to the {op!r} key")
@@ -195,12 +216,17 @@ def handle(fidelity: str, name: str, op: str, payload: bytes, episodic: bool = F
         return handle_episodic(fidelity, op, msg)
     if op == "info":
         fields(msg, set())
-        return {"type": "info_reply", "v": VERSION, "name": name, "fidelity": fidelity,
-                "state_space": {"names": ["cell"], "low": [0], "high": [LENGTH]},
+        info = {"type": "info_reply", "v": VERSION, "name": name, "fidelity": fidelity,
+                "state_space": {"names": ["cell"], "low": [0], "high": [DECLARED_HIGH]},
                 "n_actions": len(ACTIONS), "reward_min": GOAL_REWARD, "reward_max": FAILURE_REWARD,
                 "action_names": list(ACTIONS),
                 "description": f"corridor of {LENGTH} cells with a cliff at 0 (written from PROTOCOL.md)",
-                "kind": "episodic" if episodic else "generative"}
+                "kind": "episodic" if episodic else "generative", "echo_id": True}
+        if "claim-deterministic" in FAULTS:
+            info["deterministic"] = True
+        if "bad-discretization" in FAULTS:
+            info["discretization"] = {"method": "bins", "low": [0.0], "high": [0.0], "bins": [0]}
+        return info
     if op == "reset":
         fields(msg, {"seed"})
         if not is_seed(msg["seed"]):
@@ -246,6 +272,24 @@ def handle(fidelity: str, name: str, op: str, payload: bytes, episodic: bool = F
     raise Reject("protocol", f"unknown operation {op!r}")
 
 
+def request_id_of(payload: bytes) -> int | None:
+    """The request's ``id`` (an int), if it is a map that has one."""
+    try:
+        msg = msgpack.unpackb(payload)
+    except Exception:  # noqa: BLE001
+        return None
+    rid = msg.get("id") if isinstance(msg, dict) else None
+    return rid if type(rid) is int and 0 <= rid < 2**63 else None
+
+
+def error(code: str, message: str, payload: bytes) -> bytes:
+    reply = {"type": "error", "v": VERSION, "code": code, "message": message}
+    request_id = request_id_of(payload)
+    if request_id is not None:
+        reply["id"] = request_id
+    return msgpack.packb(reply)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--listen", action="append", default=[])
@@ -261,10 +305,21 @@ def main() -> None:
     parser.add_argument("--hostile-info", action="store_true",
                         help="every sample reply's info is nested 2,000 deep (a hostile or buggy service)")
     parser.add_argument("--episodic", action="store_true", help="serve begin/step/end instead of reset/sample")
+    parser.add_argument("--fault", action="append", default=[], choices=sorted(KNOWN_FAULTS),
+                        help="break the contract on purpose (repeatable): " + "; ".join(
+                            f"{k}: {v}" for k, v in sorted(KNOWN_FAULTS.items())))
+    parser.add_argument("--slip-beyond", type=int, default=0, metavar="CELL",
+                        help="fidelity high slips only in cells beyond CELL (default 0: everywhere)")
+    parser.add_argument("--declared-high", type=int, default=LENGTH, metavar="CELL",
+                        help=f"declare the cells up to CELL only (default {LENGTH}: all; less: cells beyond it "
+                             "are reached outside the declared bounds)")
     parser.add_argument("--secret-file", metavar="FILE",
                         help="authenticate as the project's commands do: Zenoh user/password from FILE's one "
                              "USER:PASSWORD line, FILE also the dictionary incoming connections are checked against")
     args = parser.parse_args()
+    global SLIP_BEYOND, DECLARED_HIGH
+    FAULTS.update(args.fault)
+    SLIP_BEYOND, DECLARED_HIGH = args.slip_beyond, args.declared_high
 
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(args.mode))
@@ -293,6 +348,9 @@ def main() -> None:
                     raise Reject("simulator", "this service's batches always fail (--fail-batch)")
                 with lock:
                     reply = handle(args.fidelity, args.name, op, payload, args.episodic)
+                request_id = request_id_of(payload)
+                if request_id is not None:  # echo the request's id (PROTOCOL.md section 3.5)
+                    reply["id"] = request_id
                 data = msgpack.packb(reply)
                 if args.hostile_info and op == "sample":  # too deep for msgpack.packb: written by hand
                     reply.pop("info")
@@ -300,10 +358,9 @@ def main() -> None:
                         b"\x81\xa1a" * 2000 + b"\xc0"
                 query.reply(f"{base}/{op}", data)
             except Reject as e:
-                query.reply_err(msgpack.packb({"type": "error", "v": VERSION, "code": e.code, "message": str(e)}))
+                query.reply_err(error(e.code, str(e), payload))
             except Exception as e:  # noqa: BLE001
-                query.reply_err(msgpack.packb({"type": "error", "v": VERSION, "code": "simulator",
-                                               "message": f"{type(e).__name__}: {e}"}))
+                query.reply_err(error("simulator", f"{type(e).__name__}: {e}", payload))
         return on_query
 
     with zenoh.open(conf) as session:
