@@ -138,6 +138,11 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
     c.info = info
     report.simulator = f"{info.name}/{info.fidelity}"
     _check_info(c, info)
+    raw = getattr(sim, "raw", None)
+    if callable(raw):  # first: the episode table is probed while it is fresh
+        _check_wire(c, raw)
+    else:
+        report.skipped.append("the wire (malformed requests, versions, the episode table): only with --remote")
     if info.episodic:
         if c.check("episodic: begin and step exist", isinstance(sim, EpisodicSimulator),
                    "an episodic simulator must implement begin(initial_state, seed) and step(action, seed)"):
@@ -145,11 +150,6 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
     elif c.check("generative: reset and sample exist", isinstance(sim, Simulator),
                  "does not implement info(), reset(seed), sample(state, action, seed)"):
         _check_generative(c, sim, n_starts, seed)  # type: ignore[arg-type]
-    raw = getattr(sim, "raw", None)
-    if callable(raw):
-        _check_wire(c, raw)
-    else:
-        report.skipped.append("the wire (malformed requests, versions, the episode table): only with --remote")
     return report
 
 
@@ -229,6 +229,7 @@ def _check_generative(c: _Checker, sim: Simulator, n_starts: int, seed: int) -> 
     info = c.info
     starts: list[State] = []
     visited: list[State] = []
+    broken = False  # a call failed outside the contract: what depends on sampling is skipped
     for k in range(n_starts):
         z = seed + k
         ok, s = c.call("reset gives a valid state", f"reset({z})", lambda: sim.reset(z))
@@ -240,18 +241,21 @@ def _check_generative(c: _Checker, sim: Simulator, n_starts: int, seed: int) -> 
         c.check("reset is a function of its seed", sim.reset(z) == s, f"reset({z}) is not a function of its seed")
         starts.append(s)
         if not _every_action(c, sim, s, k):
-            return
-    for k, s in enumerate(starts):  # the declared bounds far from reset, and the states to try a claim from
+            broken = True
+            break
+    for k, s in enumerate([] if broken else starts):  # the bounds far from reset, and states to try a claim from
         walked = _walk(c, sim, s, k)
         if walked is None:
-            return
+            broken = True
+            break
         visited += walked
-    if not _random_states(c, sim):
+    if not broken and _random_states(c, sim):
+        if info.deterministic:
+            _claim(c, sim, starts + visited)
+        _check_batch(c, sim, starts, seed)
+    if not starts:
         return
-    if info.deterministic:
-        _claim(c, sim, starts + visited)
-    _check_batch(c, sim, starts, seed)
-    s0 = starts[0] if starts else sim.reset(seed)
+    s0 = starts[0]
     for bad_action in (-1, info.n_actions):
         c.refused("an out-of-range action is refused", lambda: sim.sample(s0, bad_action, 0),
                   f"sample accepted the out-of-range action {bad_action}", f"out-of-range action {bad_action}")
@@ -356,6 +360,35 @@ def _check_batch(c: _Checker, sim: Simulator, starts: list[State], seed: int) ->
 
 # -- episodic ---------------------------------------------------------------------------------
 
+def _one_episode(c: _Checker, sim: EpisodicSimulator, z: int, plan: list[tuple[int, int]]) -> None:
+    """The episode of begin seed ``z`` and ``plan``: valid, reproducible, its claims true."""
+    info = c.info
+    s0, first = _run_episode(sim, z, plan)
+    if not c.check("begin gives a valid state", not begin_problems(info, None, s0),
+                   f"begin(None, {z}) returned {s0!r}, not a valid state"):
+        return
+    if not all([c.transition("every step gives a valid transition", t, f"episode {z} step {i}")
+                for i, t in enumerate(first)]):
+        return
+    _run_episode(sim, z + 7919, plan[::-1])  # another episode in between: none of its state may carry over
+    again_s0, again = _run_episode(sim, z, plan)
+    c.check("begin is a function of its seed", again_s0 == s0,
+            f"begin(None, {z}) is not a function of its seed: {s0} then {again_s0}")
+    c.check("the same seeds give the same episode", again == first,
+            f"episode of begin seed {z}: the same (action, seed) steps gave different transitions")
+    if info.deterministic:
+        _, other = _run_episode(sim, z, [(a, s + 104729) for a, s in plan])
+        c.check("a deterministic claim holds for other step seeds",
+                [_outcome(t) for t in other] == [_outcome(t) for t in first],
+                f"info says deterministic, but the episode of begin seed {z} differs when its steps take other seeds")
+    try:  # an episode may start in a state it reached, or refuse to: nothing else
+        started = sim.begin(s0, z)
+        c.check("begin in a given state starts there", started == s0,
+                f"begin({s0}, {z}) started elsewhere than the initial state it was given: {started}")
+    except InvalidRequest:
+        c.check("begin in a given state starts there", True)
+
+
 def _run_episode(sim: EpisodicSimulator, z: int, plan: list[tuple[int, int]],
                  initial_state: State | None = None) -> tuple[Any, list[Transition]]:
     """Begin with seed ``z`` and take the planned (action, seed) steps until a terminal one."""
@@ -373,37 +406,9 @@ def _check_episodes(c: _Checker, sim: EpisodicSimulator, n_starts: int, seed: in
     for k in range(n_starts):
         z = seed + k
         plan = [(c.rng.randrange(info.n_actions), c.rng.randrange(2**62)) for _ in range(EPISODE_LENGTH)]
-        ok, run = c.call("an episode runs", f"the episode of begin seed {z}", lambda: _run_episode(sim, z, plan))
+        ok, _ = c.call("an episode runs", f"the episodes of begin seed {z}", lambda: _one_episode(c, sim, z, plan))
         if not ok:
-            return
-        s0, first = run
-        if not c.check("begin gives a valid state", not begin_problems(info, None, s0),
-                       f"begin(None, {z}) returned {s0!r}, not a valid state"):
-            continue
-        if not all([c.transition("every step gives a valid transition", t, f"episode {z} step {i}")
-                    for i, t in enumerate(first)]):
-            continue
-        _run_episode(sim, z + 7919, plan[::-1])  # another episode in between: none of its state may carry over
-        again_s0, again = _run_episode(sim, z, plan)
-        c.check("begin is a function of its seed", again_s0 == s0,
-                f"begin(None, {z}) is not a function of its seed: {s0} then {again_s0}")
-        c.check("the same seeds give the same episode", again == first,
-                f"episode of begin seed {z}: the same (action, seed) steps gave different transitions")
-        if info.deterministic:
-            reseeded = [(a, s + 104729) for a, s in plan]
-            _, other = _run_episode(sim, z, reseeded)
-            c.check("a deterministic claim holds for other step seeds",
-                    [_outcome(t) for t in other] == [_outcome(t) for t in first],
-                    f"info says deterministic, but the episode of begin seed {z} differs when its steps take other "
-                    "seeds")
-        try:  # an episode may start in a state it reached, or refuse to: nothing else
-            started = sim.begin(s0, z)
-            c.check("begin in a given state starts there", started == s0,
-                    f"begin({s0}, {z}) started elsewhere than the initial state it was given: {started}")
-        except InvalidRequest:
-            c.check("begin in a given state starts there", True)
-        except Exception as e:  # noqa: BLE001
-            c.check("begin in a given state starts there", False, f"begin({s0}, {z}) raised {type(e).__name__}: {e}")
+            break  # (the same failure again and again says nothing more; the refusals below still apply)
     for bad_action in (-1, info.n_actions):
         ok, _ = c.call("an out-of-range action is refused", f"begin(None, {seed})", lambda: sim.begin(None, seed))
         if ok:

@@ -1,0 +1,256 @@
+"""The conformance checker flags every broken variant of a service, and lists what it checked.
+
+Two halves. In this process: simulators (and a Python service's wire, through its
+``handle``) broken one way each - fast, so the mutation run can use them. Across the wire:
+the outside episodic and generative service (tests/foreign_sim/foreign_sim.py) started as a
+real process with one ``--fault`` each, checked as ``mfrl-sim check --remote`` checks it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+
+import msgpack
+import pytest
+from procs import REPO, mfrl_sim_command
+
+from mfrl.protocol.client import RemoteSimulator
+from mfrl.protocol.errors import InvalidRequest
+from mfrl.protocol.messages import decode_request
+from mfrl.protocol.server import EpisodeTable, SimulatorService
+from mfrl.protocol.simulator import SimulatorInfo, StateSpace, Transition
+from mfrl.services.conformance import check_simulator, discretization_problem
+from mfrl.services.episodic import EpisodicView
+from mfrl.services.gridworld import GridWorld
+
+
+def problems_of(report) -> str:
+    return "\n".join(report.problems)
+
+
+# -- generative, in this process -----------------------------------------------------------------
+
+class Corridor:
+    """The foreign service's corridor as a Python simulator; ``slip_beyond``: fidelity high slips
+    only in cells beyond it; ``fixed_start``: reset is always cell 2; ``high``: the declared bound."""
+
+    def __init__(self, *, slip_beyond: int = 0, fixed_start: bool = False, high: int = 8,
+                 deterministic: bool = False, discretization=None) -> None:
+        self.slip_beyond, self.fixed_start = slip_beyond, fixed_start
+        self._info = SimulatorInfo("corridor", "high", StateSpace(("cell",), (0,), (high,)), 3, -10.0, 10.0,
+                                   deterministic=deterministic, discretization=discretization)
+
+    def info(self):
+        return self._info
+
+    def reset(self, seed):
+        return (2,) if self.fixed_start else (2 + seed % 3,)
+
+    def sample(self, state, action, seed):
+        if len(state) != 1 or not 0 <= state[0] <= 8 or action not in (0, 1, 2):
+            raise InvalidRequest(f"corridor: {state}, {action}")
+        cell = state[0]
+        if cell in (0, 8):
+            return Transition((cell,), 10.0 if cell == 0 else -10.0, True, cell == 0)
+        slipped = cell > self.slip_beyond and (seed * 2654435761) % 10 < 3
+        nxt = max(0, min(8, cell + (0 if slipped else 1) - action))
+        return Transition((nxt,), 10.0 if nxt == 0 else -10.0 if nxt == 8 else -1.0, nxt in (0, 8), nxt == 0)
+
+
+def test_the_reference_corridor_passes_and_the_listing_names_every_check():
+    report = check_simulator(Corridor())
+    assert report.ok, report
+    listing = report.listing()
+    for name in ("sample gives a valid transition", "the declared bounds hold far from reset",
+                 "any declared state: refused or a valid transition", "reset is a function of its seed",
+                 "an out-of-range action is refused", "info: discretization"):
+        assert name in listing, name
+    assert sum(p + f for p, f in report.kinds.values()) == report.checks
+    assert "skip  the wire" in listing  # a local simulator has no wire
+
+
+def test_a_false_deterministic_claim_from_a_fixed_start_is_flagged():
+    """Deterministic at its start and one step after (cells 2, 3): only a check from farther away sees it."""
+    report = check_simulator(Corridor(slip_beyond=3, fixed_start=True, deterministic=True))
+    assert not report.ok and "info says deterministic" in problems_of(report)
+    assert check_simulator(Corridor(slip_beyond=9, fixed_start=True, deterministic=True)).ok  # true: never slips
+
+
+def test_cells_outside_the_declared_bounds_far_from_reset_are_flagged():
+    report = check_simulator(Corridor(high=5))  # starts 2..4, one step after at most 5: only a walk reaches 6
+    assert not report.ok and "is outside [0, 5]" in problems_of(report)
+    assert report.kinds["the declared bounds hold far from reset"][1] > 0
+
+
+@pytest.mark.parametrize("declaration,why", [
+    ({"method": "bins", "low": [0.0], "high": [0.0], "bins": [0]}, "low < high"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [0]}, "bins >= 1"),
+    ({"method": "bins", "low": [0.0], "high": [1.0]}, "same, non-zero length"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [4]}, "not [0, 3]"),
+    ({"method": "bins", "low": [0.0, 0.0], "high": [1.0, 1.0], "bins": [9, 2]}, "2 binned dimensions"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [9], "out_of_range": "wrap"}, "must be 'clip'"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [9], "names": []}, "name every binned"),
+    ({"method": "magic"}, "'bins' or 'function'"),
+    ({"method": "function", "function": "nocolon"}, "module:function"),
+    ("bins", "must be a map"),
+])
+def test_a_malformed_discretization_is_flagged(declaration, why):
+    sim = Corridor(discretization=declaration)
+    assert why in (discretization_problem(sim.info()) or "")
+    report = check_simulator(sim, n_starts=2)
+    assert any("info.discretization" in p and why in p for p in report.problems), report
+
+
+def test_well_formed_discretizations_pass():
+    for ok in ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [9], "out_of_range": "clip", "names": ["x"]},
+               {"method": "function", "function": "pkg.mod:cells"}, None):
+        assert discretization_problem(Corridor(discretization=ok).info()) is None, ok
+
+
+def test_an_exception_of_the_simulator_is_a_reported_problem_not_a_crash():
+    class Raises(Corridor):
+        def sample(self, state, action, seed):
+            if state[0] == 3:
+                raise ZeroDivisionError("boom")
+            return super().sample(state, action, seed)
+
+    report = check_simulator(Raises())
+    assert not report.ok and "raised ZeroDivisionError: boom" in problems_of(report)
+
+
+# -- episodic and the wire, in this process --------------------------------------------------------
+
+class Wired:
+    """A simulator checked through a Python service's request handling (``raw``), as a remote proxy
+    is; ``faults`` break the wire the way the foreign service's --fault options do."""
+
+    def __init__(self, sim, *faults: str, table: EpisodeTable | None = None) -> None:
+        self.sim, self.faults = sim, set(faults)
+        self.service = SimulatorService(sim, name="corridor", fidelity="high", instance="w", episodes=table)
+        self.closed: set[str] = set()  # episodes a terminal step closed ("terminal-stays-open")
+
+    def __getattr__(self, name):
+        return getattr(self.sim, name)
+
+    def raw(self, op, payload):
+        raw = msgpack.unpackb(payload) if payload[:1] != b"\xc1" else None
+        if isinstance(raw, dict):
+            if "accept-unknown-fields" in self.faults:
+                raw.pop("no_such_field", None)
+            if "any-version" in self.faults:
+                raw["v"] = 1
+            payload = msgpack.packb(raw)
+        ok, data = self.service.handle(op, payload)
+        reply = msgpack.unpackb(data)
+        if "terminal-stays-open" in self.faults and op == "step":
+            episode = decode_request(payload).episode
+            if ok and reply["terminal"]:
+                self.closed.add(episode)
+            elif not ok and episode in self.closed:  # as if the terminal step had left it open
+                return True, msgpack.packb({"type": "step_reply", "v": 1, "next_state": [1], "reward": -1.0,
+                                            "terminal": False, "failure": False})
+        if "wrong-unknown-code" in self.faults and not ok and reply["code"] == "unknown_episode":
+            reply["code"] = "invalid_request"
+        if "end-always-open" in self.faults and ok and reply["type"] == "end_reply":
+            reply["was_open"] = True
+        return ok, msgpack.packb(reply)
+
+
+def episodic_corridor(**kw) -> EpisodicView:
+    return EpisodicView(Corridor(**kw))
+
+
+@pytest.mark.parametrize("faults,table,expected", [
+    ((), None, None),
+    ((), EpisodeTable(new_id=lambda: "the-episode"), "an id must never be reused"),
+    (("wrong-unknown-code",), None, "answered with invalid_request, expected unknown_episode"),
+    (("terminal-stays-open",), None, "a terminal step left the episode open"),
+    (("end-always-open",), None, "was_open must be false"),
+    (("accept-unknown-fields",), None, "info with an unknown field was answered with a InfoReply"),
+    (("any-version",), None, "info with another protocol version (v=2) was answered with a InfoReply"),
+    ((), EpisodeTable(max_episodes=8), None),  # a limit, and too_many_episodes beyond it: fine
+])
+def test_the_wire_and_the_episode_table_of_an_episodic_service(faults, table, expected):
+    report = check_simulator(Wired(episodic_corridor(), *faults, table=table), n_starts=4)
+    if expected is None:
+        assert report.ok, report
+        assert report.kinds["a malformed request is a protocol error"] == [5, 0]
+        assert "a step after a terminal step is unknown_episode" in report.kinds
+    else:
+        assert expected in problems_of(report), report
+
+
+def test_a_false_deterministic_claim_of_an_episodic_simulator_is_flagged():
+    report = check_simulator(episodic_corridor(deterministic=True), n_starts=6)
+    assert "info says deterministic, but the episode of begin seed" in problems_of(report)
+    assert check_simulator(episodic_corridor(slip_beyond=9, deterministic=True), n_starts=6).ok
+
+
+def test_an_episodic_simulator_whose_steps_raise_is_reported_and_the_check_goes_on():
+    class Breaks(EpisodicView):
+        def step(self, action, seed):
+            raise RuntimeError("the stack fell over")
+
+    report = check_simulator(Breaks(Corridor()), n_starts=3)
+    assert "raised RuntimeError: the stack fell over" in problems_of(report)
+    assert "an invalid initial state is refused" in report.kinds  # later checks still ran
+
+
+def test_the_gridworld_passes_served_and_checked_through_its_wire():
+    assert check_simulator(Wired(EpisodicView(GridWorld("high"))), n_starts=3).ok
+    generative = Wired(GridWorld("high"))
+    report = check_simulator(generative, n_starts=3)
+    assert report.ok and report.kinds["a malformed request is a protocol error"] == [5, 0], report
+
+
+# -- across the wire: the outside service as a process, one fault each --------------------------------
+
+def check_foreign_across_the_wire(start_foreign_sim, zenoh_session, *args: str):
+    service = start_foreign_sim(*args)
+    session = zenoh_session(service.endpoint)
+    fidelity = "low" if "low" in args else "high"
+    return check_simulator(RemoteSimulator(session, "corridor", fidelity, wait=10))
+
+
+EPISODIC_FAULTS = [
+    (["--fault", "same-episode-id"], "an id must never be reused"),
+    (["--fault", "wrong-unknown-code"], "expected unknown_episode"),
+    (["--fault", "terminal-stays-open"], "a terminal step left the episode open"),
+    (["--fault", "claim-deterministic"], "info says deterministic"),
+    (["--declared-high", "5"], "is outside [0, 5]"),
+    (["--fault", "accept-unknown-fields"], "info with an unknown field was answered with a InfoReply"),
+    (["--fault", "any-version"], "info with another protocol version (v=2) was answered with a InfoReply"),
+    (["--fault", "bad-discretization"], "info.discretization"),
+    (["--fault", "end-always-open"], "was_open must be false"),
+]
+
+
+@pytest.mark.parametrize("fault,expected", EPISODIC_FAULTS, ids=[" ".join(f) for f, _ in EPISODIC_FAULTS])
+def test_each_broken_variant_of_the_outside_episodic_service_is_flagged_across_the_wire(
+        start_foreign_sim, zenoh_session, fault, expected):
+    report = check_foreign_across_the_wire(start_foreign_sim, zenoh_session, "--episodic", *fault)
+    assert not report.ok and expected in problems_of(report), report
+
+
+def test_the_outside_service_unbroken_passes_every_check_across_the_wire(start_foreign_sim, zenoh_session):
+    for kind in ((), ("--episodic",)):
+        report = check_foreign_across_the_wire(start_foreign_sim, zenoh_session, *kind)
+        assert report.ok, report
+        assert report.kinds["a malformed request is a protocol error"] == [5, 0]
+
+
+def test_a_false_claim_from_a_fixed_start_of_a_generative_service_is_flagged_across_the_wire(
+        start_foreign_sim, zenoh_session):
+    report = check_foreign_across_the_wire(start_foreign_sim, zenoh_session, "--fault", "claim-deterministic",
+                                           "--fault", "fixed-start", "--slip-beyond", "3")
+    assert "info says deterministic" in problems_of(report), report
+
+
+def test_a_handler_that_gives_no_reply_is_a_reported_problem_across_the_wire(start_foreign_sim, zenoh_session, repo):
+    service = start_foreign_sim("--silent", "sample")
+    p = subprocess.run([*mfrl_sim_command(), "check", "--remote", "corridor/high", "--connect", service.endpoint, "-v",
+                        "--timeout", "10"], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert p.returncode == 1, p  # a problem of the service, not "nothing answered" (3)
+    assert "gave no reply to 'sample'" in p.stdout and "SimulatorSilent" in p.stdout, p.stdout
+    assert "the checks" in p.stdout and "passed" in p.stdout and "a malformed request is a protocol error" in p.stdout
