@@ -41,7 +41,7 @@ from typing import Any, Callable
 
 import msgpack
 
-from mfrl.protocol.errors import InvalidRequest, MfrlError
+from mfrl.protocol.errors import InvalidRequest, MfrlError, SimulatorUnavailable
 from mfrl.protocol.messages import (BeginReply, BeginRequest, EndReply, EndRequest, ErrorReply, InfoRequest,
                                     StepReply, StepRequest, decode_reply, encode_request)
 from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition
@@ -131,8 +131,14 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
     """Run the conformance checks; collect every problem rather than stop at the first."""
     report = ConformanceReport(simulator=type(sim).__name__)
     c = _Checker(sim, report, seed)
-    ok, info = c.call("info answers", "info()", sim.info)
-    if not ok or not c.check("info is a SimulatorInfo", isinstance(info, SimulatorInfo),
+    try:
+        info = sim.info()
+    except SimulatorUnavailable:  # nothing answered at all (no such service, or unreachable): not a check
+        raise
+    except Exception as e:  # noqa: BLE001 - a handshake that fails otherwise is the first problem
+        c.check("info answers", False, f"info() raised {type(e).__name__}: {e}")
+        return report
+    if not c.check("info is a SimulatorInfo", isinstance(info, SimulatorInfo),
                              f"info() returned {type(info).__name__}, expected SimulatorInfo"):
         return report
     c.info = info
