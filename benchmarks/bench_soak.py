@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""Soak: 10^4 malformed queries against a live service; its memory before and after.
+"""Soak: 10^4 malformed queries against a live service, then rounds of heavy payloads; its memory.
 
-    python benchmarks/bench_soak.py [--n 10000] [--warmup 1000]
+    python benchmarks/bench_soak.py [--n 10000] [--warmup 1000] [--heavy-rounds 8] [--out FILE.json]
 
 Starts ``mfrl-sim serve gridworld --fidelity high`` on a free 127.0.0.1 port (multicast
 scouting off) and sends, one at a time, ``--n`` malformed queries spread over the four
@@ -11,11 +11,20 @@ an error reply of code ``protocol``; a valid ``sample`` must still be answered a
 The service's RSS (VmRSS of /proc/PID/status) is read after ``--warmup`` queries (the
 reference, same run) and at the end. Target: growth under 20 MB after warm-up, no crash,
 every query answered. It also counts the service's log lines (rate-limited warnings).
-This is a benchmark, never a test: it prints.
+
+Then ``--heavy-rounds`` rounds of heavy payloads, each ``--heavy-per-round`` of every kind:
+a valid ``sample_batch`` of the largest batch (MAX_BATCH items, a reply of about 1.5 MB), a
+15 MiB request whose unknown field is a 15 MiB bin (read, then refused), a request over
+MAX_PAYLOAD_BYTES (refused unread) and a 2,000-deep one. The RSS after each round shows
+whether memory plateaus: target, the RSS of the last half of the rounds within
+``PLATEAU_MB`` of the round in the middle. ``--out`` writes every figure as JSON
+(docs/results/soak.json is that file). This is a benchmark, never a test: it prints.
 """
 from __future__ import annotations
 
 import argparse
+import json
+import platform
 import random
 import signal
 import subprocess
@@ -29,10 +38,12 @@ import zenoh
 from mfrl.learner.campaign.embedded import free_loopback_port
 from mfrl.protocol import keys
 from mfrl.protocol.client import RemoteSimulator
-from mfrl.protocol.messages import ErrorReply, decode_reply
+from mfrl.protocol.messages import (MAX_BATCH, MAX_PAYLOAD_BYTES, ErrorReply, SampleBatchReply, SampleBatchRequest,
+                                    decode_reply, encode_request)
 from mfrl.protocol.zenoh_config import ZenohOptions, open_session
 
 TARGET_MB = 20.0
+PLATEAU_MB = 10.0  # the last half of the heavy rounds stays within this of the middle round
 REPLY_HEAD = b"\x87" + msgpack.packb({"type": "sample_reply", "v": 1, "next_state": [0, 0, 0, 0], "reward": 0.0,
                                       "terminal": False, "failure": False})[1:] + b"\xa4info"
 
@@ -61,6 +72,22 @@ def malformed(rng: random.Random, i: int) -> bytes:
     return REPLY_HEAD + b"\x91" * 3000 + b"\xc0"  # a reply sent as a request, and deep
 
 
+def heavy(kind: int, rng: random.Random) -> tuple[str, bytes, str]:
+    """(operation, payload, expected reply: "ok" or an error code) of a heavy query of ``kind``."""
+    if kind == 0:
+        states = [(rng.randrange(4), rng.randrange(4), rng.randrange(4), rng.randrange(4)) for _ in range(MAX_BATCH)]
+        request = SampleBatchRequest.from_lists(states, [rng.randrange(5) for _ in states],
+                                                [rng.randrange(2**62) for _ in states])
+        return "sample_batch", encode_request(request), "ok"
+    if kind == 1:
+        big = {"type": "sample", "v": 1, "state": [0, 0, 3, 0], "action": 1, "seed": 1,
+               "padding": rng.randbytes(15 * 1024 * 1024)}
+        return "sample", msgpack.packb(big), "protocol"
+    if kind == 2:
+        return "reset", b"\x82" + rng.randbytes(MAX_PAYLOAD_BYTES + 1024), "protocol"
+    return "sample", malformed(rng, 0), "protocol"
+
+
 def rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -73,6 +100,9 @@ def main() -> int:
     ap.add_argument("--n", type=int, default=10_000)
     ap.add_argument("--warmup", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--heavy-rounds", type=int, default=8)
+    ap.add_argument("--heavy-per-round", type=int, default=10)
+    ap.add_argument("--out", metavar="FILE.json", help="write every figure there (e.g. docs/results/soak.json)")
     args = ap.parse_args()
     port = free_loopback_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -114,6 +144,22 @@ def main() -> int:
                         other[code] = other.get(code, 0) + 1
             elapsed = time.perf_counter() - t0
             rss_end = rss_mb(proc.pid)
+            heavy_rss, heavy_bad, t1 = [], 0, time.perf_counter()
+            for r in range(args.heavy_rounds):
+                for k in range(args.heavy_per_round * 4):
+                    op, payload, expected = heavy(k % 4, rng)
+                    replies = list(session.get(key_of[op], payload=payload, timeout=60.0,
+                                               consolidation=zenoh.ConsolidationMode.NONE))
+                    got = "no reply"
+                    if replies:
+                        reply = replies[0]
+                        msg = decode_reply((reply.err or reply.ok).payload.to_bytes())
+                        got = msg.code if isinstance(msg, ErrorReply) else "ok" if isinstance(
+                            msg, SampleBatchReply) and msg.rewards.shape[0] == MAX_BATCH else type(msg).__name__
+                    heavy_bad += got != expected
+                heavy_rss.append(rss_mb(proc.pid))
+                print(f"  heavy round {r + 1}: RSS {heavy_rss[-1]:.1f} MB", flush=True)
+            heavy_s = time.perf_counter() - t1
             still_serves = sim.sample((0, 0, 3, 0), 1, 7).next_state is not None
             sim.close()
         alive = proc.poll() is None
@@ -133,9 +179,33 @@ def main() -> int:
           f"{rss_end:.1f} MB at the end: growth after warm-up {growth:+.1f} MB (target < {TARGET_MB:g} MB)")
     print(f"  service alive after the soak: {alive}; answers a valid sample: {still_serves}; "
           f"log lines written: {log_lines} ({log})")
+    middle = heavy_rss[len(heavy_rss) // 2 - 1] if len(heavy_rss) > 1 else rss_end
+    late = heavy_rss[len(heavy_rss) // 2:]
+    drift = max(abs(x - middle) for x in late) if late else 0.0
+    print(f"  heavy payloads: {args.heavy_rounds} rounds of {args.heavy_per_round} x 4 kinds in {heavy_s:.1f} s, "
+          f"{heavy_bad} answered otherwise than expected; RSS by round "
+          + ", ".join(f"{x:.1f}" for x in heavy_rss) + f" MB: the last half within {drift:.1f} MB of round "
+          f"{len(heavy_rss) // 2} (target < {PLATEAU_MB:g} MB: a plateau)")
     ok = answered == args.n == protocol_errors and alive and still_serves and growth < TARGET_MB
-    print("  target met" if ok else "  TARGET MISSED")
-    return 0 if ok else 1
+    plateau = heavy_bad == 0 and drift < PLATEAU_MB
+    print("  targets met" if ok and plateau else "  TARGET MISSED")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({
+            "malformed": {"n": args.n, "answered": answered, "protocol_errors": protocol_errors, "other": other,
+                          "seconds": round(elapsed, 1)},
+            "rss_mb": {"start": round(rss_start, 1), "after_warmup": round(rss_warm, 1),
+                       "after_malformed": round(rss_end, 1), "growth_after_warmup": round(growth, 1),
+                       "target_growth": TARGET_MB},
+            "heavy": {"rounds": args.heavy_rounds, "per_round_per_kind": args.heavy_per_round,
+                      "kinds": ["sample_batch of MAX_BATCH (ok)", "15 MiB unknown field (protocol)",
+                                "over MAX_PAYLOAD_BYTES (protocol)", "2,000 deep (protocol)"],
+                      "answered_otherwise": heavy_bad, "rss_mb_by_round": [round(x, 1) for x in heavy_rss],
+                      "late_drift_mb": round(drift, 1), "target_drift_mb": PLATEAU_MB, "seconds": round(heavy_s, 1)},
+            "alive": alive, "still_serves": still_serves, "log_lines": log_lines, "targets_met": ok and plateau,
+            "python": platform.python_version()}, indent=1) + "\n")
+        print(f"  figures written to {args.out}")
+    return 0 if ok and plateau else 1
 
 
 if __name__ == "__main__":

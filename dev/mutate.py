@@ -61,6 +61,13 @@ MODULES: dict[str, list[str]] = {
     "services/gridworld.py": ["tests/test_gridworld.py", "tests/test_dead_end.py", "tests/test_deterministic.py",
                               "tests/test_baselines.py", "tests/test_paper_golden.py"],
     "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py", "tests/test_deterministic.py"],
+    # (issue 20) services of these tests run in this process, on loopback sessions of their own
+    "protocol/pool.py": ["tests/test_pool_choice.py", "tests/test_bounded.py"],
+    "protocol/validation.py": ["tests/test_reply_validation.py", "tests/test_conformance.py"],
+    "learner/checkpoint.py": ["tests/test_output.py", "tests/test_checkpoint.py"],  # one child killed in the write
+    "learner/output.py": ["tests/test_output.py", "tests/test_checkpoint.py"],
+    "services/conformance.py": ["tests/test_conformance.py", "tests/test_deterministic.py", "tests/test_gridworld.py",
+                                "tests/test_episodic.py", "tests/test_reply_validation.py", "tests/test_crossing.py"],
 }
 # modules run when present (added after this script was written)
 OPTIONAL_MODULES: dict[str, list[str]] = {"learner/exploration.py": LEARNER_TESTS}

@@ -9,6 +9,11 @@
 # uid 1000 and must be able to write there). Swap `sim-high` for your own high-fidelity
 # simulator service (any language; see protocol/PROTOCOL.md): nothing else changes.
 # Without access to the eclipse/zenoh image, add -f docker/compose.router-local.yaml.
+#
+# Every session authenticates with one secret file (docs/security.md): make it first, readable
+# by the containers' user (uid 1000) only, e.g.
+#   mfrl-sim secret docker/secret && chown 1000 docker/secret     (MFRL_SECRET: another path)
+# The router checks every connection against it; nothing without it can join.
 x-mfrl: &mfrl
   build:
     context: ..
@@ -17,6 +22,10 @@ x-mfrl: &mfrl
   depends_on:
     - router
   restart: on-failure
+  environment:
+    MFRL_SECRET_FILE: /run/mfrl/secret
+  volumes:
+    - ${MFRL_SECRET:-./secret}:/run/mfrl/secret:ro
 
 services:
   router:
@@ -24,6 +33,9 @@ services:
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./zenoh-router.json5:/etc/zenoh/router.json5:ro
+      - ${MFRL_SECRET:-./secret}:/run/mfrl/secret:ro
+    environment:
+      MFRL_SECRET_FILE: /run/mfrl/secret   # (for the local router of compose.router-local.yaml)
     ports:
       - "127.0.0.1:${MFRL_ROUTER_PORT:-7447}:7447"   # reach it from the host only
 
@@ -50,4 +62,5 @@ services:
               "--mode", "client", "--connect", "tcp/router:7447",
               "--wait-for-simulators", "60", "--json", "/results/gridworld-mf-remote.json"]
     volumes:
+      - ${MFRL_SECRET:-./secret}:/run/mfrl/secret:ro
       - ${MFRL_RESULTS:-../results}:/results

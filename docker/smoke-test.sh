@@ -12,21 +12,24 @@
 # 4. docker/compose.yaml: the router (eclipse/zenoh if it can be pulled, else the project's
 #    `mfrl-sim router` via docker/compose.router-local.yaml), sim-low, two sim-high replicas,
 #    the learner; waits for the learner's result.
-# 5. The result must equal the in-process run of examples/gridworld-mf.toml (same seed).
-# Everything it made (containers, network, images, the base rootfs, dockerd) is removed at
-# the end, whatever happened. Exit 0 only if all of that held.
+#    Every container authenticates with a secret file made for this run (mode 0600, owned by
+#    the containers' uid 1000), mounted into each; the router refuses everything else.
+# 5. The result must equal the in-process run of examples/gridworld-mf.toml (same seed), run
+#    in a container of the same image (no Python of the host is used, no .venv needed).
+# Everything it made (containers, network, images, the base rootfs, the secret, dockerd - and,
+# if it started dockerd, the docker0 bridge and the firewall chains dockerd added) is removed
+# at the end, whatever happened. Exit 0 only if all of that held.
 set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$REPO"
-PYTHON="${PYTHON:-$(command -v python3 || echo python3)}"
-[ -x "$REPO/.venv/bin/python" ] && PYTHON="${PYTHON_OVERRIDE:-$REPO/.venv/bin/python}"
 TAG="smoke-$$"
 PROJECT="mfrl-smoke-$$"
 IMAGE="mfrl-falsify:$TAG"
 LOCAL_BASE="mfrl-base:bookworm-$TAG"
 WORK="$(mktemp -d /tmp/mfrl-smoke.XXXXXX)"
 DOCKERD_PID=""
+HAD_DOCKER0=""
 MADE_BASE=""
 COMPOSE_FILES=(-f docker/compose.yaml)
 START=$(date +%s)
@@ -42,21 +45,44 @@ cleanup() {
     set +e
     if [ ${#COMPOSE[@]} -gt 0 ] && [ -n "${COMPOSE_UP:-}" ]; then
         MFRL_IMAGE="$IMAGE" MFRL_RESULTS="$WORK/results" MFRL_ROUTER_PORT="${ROUTER_PORT:-7447}" \
-            "${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}" down --volumes --remove-orphans >/dev/null 2>&1
+            MFRL_SECRET="$WORK/secret" "${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}" down --volumes --remove-orphans >/dev/null 2>&1
     fi
     if [ -n "${IMAGE_BUILT:-}" ]; then docker rmi -f "$IMAGE" >/dev/null 2>&1; fi
     if [ -n "$MADE_BASE" ]; then docker rmi -f "$LOCAL_BASE" >/dev/null 2>&1; fi
     docker image prune -f --filter "label=mfrl-smoke=$TAG" >/dev/null 2>&1
     rm -f "$REPO/docker/certs/host-ca.crt"
-    rm -rf "$WORK"
     if [ -n "$DOCKERD_PID" ]; then
         kill "$DOCKERD_PID" 2>/dev/null
         for _ in $(seq 1 30); do kill -0 "$DOCKERD_PID" 2>/dev/null || break; sleep 1; done
         kill -9 "$DOCKERD_PID" 2>/dev/null
         log "stopped dockerd (pid $DOCKERD_PID)"
+        restore_network
     fi
+    rm -rf "$WORK"
     log "done, exit $rc"
     exit $rc
+}
+# The firewall as it was before dockerd started (iptables-save of every table), and whether
+# docker0 existed: a dockerd started here leaves both changed when it stops.
+save_network() {
+    for tool in iptables ip6tables; do
+        if command -v "$tool-save" >/dev/null 2>&1; then "$tool-save" >"$WORK/$tool.before" 2>/dev/null || true; fi
+    done
+    if ip link show docker0 >/dev/null 2>&1; then HAD_DOCKER0=1; fi
+}
+restore_network() {
+    local tool table
+    for tool in iptables ip6tables; do
+        [ -f "$WORK/$tool.before" ] && command -v "$tool-restore" >/dev/null 2>&1 || continue
+        # tables dockerd brought in that had no rules before: emptied (restore only rewrites the saved ones)
+        for table in $("$tool-save" 2>/dev/null | sed -n 's/^\*//p'); do
+            grep -qx "\*$table" "$WORK/$tool.before" || { "$tool" -t "$table" -F; "$tool" -t "$table" -X; } 2>/dev/null
+        done
+        "$tool-restore" <"$WORK/$tool.before" 2>/dev/null && log "$tool: the rules of before dockerd restored"
+    done
+    if [ -z "$HAD_DOCKER0" ] && ip link show docker0 >/dev/null 2>&1; then
+        ip link delete docker0 && log "removed the docker0 bridge dockerd made"
+    fi
 }
 trap cleanup EXIT
 trap 'exit 130' INT TERM
@@ -70,6 +96,7 @@ if ! docker info >/dev/null 2>&1; then
         echo "smoke-test: no Docker engine is running and none can be started here (needs root and dockerd); skipped" >&2
         exit 77
     fi
+    save_network
     dockerd >"$WORK/dockerd.log" 2>&1 &
     DOCKERD_PID=$!
     log "started dockerd, pid $DOCKERD_PID (log $WORK/dockerd.log)"
@@ -113,8 +140,15 @@ if ! timeout 60 docker pull eclipse/zenoh:1.10.2 >/dev/null 2>&1; then
     log "eclipse/zenoh cannot be pulled: the router is the project's mfrl-sim router"
 fi
 mkdir -p "$WORK/results" && chmod 777 "$WORK/results"
-ROUTER_PORT=$("$PYTHON" -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-export MFRL_IMAGE="$IMAGE" MFRL_RESULTS="$WORK/results" MFRL_ROUTER_PORT="$ROUTER_PORT"
+# the deployment's secret: one USER:PASSWORD line (protocol/secret.py's format), for the containers' user
+( umask 077 && printf 'mfrl:%s\n' "$(od -An -tx1 -N32 /dev/urandom | tr -d ' \n')" >"$WORK/secret" )
+chown 1000:1000 "$WORK/secret" 2>/dev/null || true
+ROUTER_PORT=""
+for p in $(seq 20000 20 60000 | shuf -n 50); do  # a free loopback port, without any Python of the host
+    if ! (exec 3<>"/dev/tcp/127.0.0.1/$p") 2>/dev/null; then ROUTER_PORT=$p; break; fi
+done
+[ -n "$ROUTER_PORT" ] || { echo "smoke-test: no free port on 127.0.0.1" >&2; exit 1; }
+export MFRL_IMAGE="$IMAGE" MFRL_RESULTS="$WORK/results" MFRL_ROUTER_PORT="$ROUTER_PORT" MFRL_SECRET="$WORK/secret"
 COMPOSE_UP=1
 log "compose up (${COMPOSE_FILES[*]}, sim-high x2)"
 C=("${COMPOSE[@]}" -p "$PROJECT" "${COMPOSE_FILES[@]}")
@@ -135,9 +169,11 @@ cat "$WORK/list.txt" >&2
 HIGH_ROWS=$(grep -c '^simulator  *gridworld  *high' "$WORK/list.txt" || true)
 [ "$HIGH_ROWS" = 2 ] || { echo "smoke-test: expected 2 live sim-high replicas, found $HIGH_ROWS" >&2; exit 1; }
 
-# -- 5. the same result as in-process ----------------------------------------------------
-"$PYTHON" -m mfrl.learner run examples/gridworld-mf.toml --quiet --json "$WORK/local.json" >/dev/null
-"$PYTHON" - "$WORK/results/gridworld-mf-remote.json" "$WORK/local.json" <<'EOF'
+# -- 5. the same result as in-process, in a container of the same image --------------------
+docker run --rm --network none -v "$WORK/results:/results" "$IMAGE" \
+    mfrl-learner run examples/gridworld-mf.toml --quiet --no-auth --json /results/local.json >/dev/null
+docker run --rm -i --network none -v "$WORK/results:/results:ro" "$IMAGE" \
+    python - /results/gridworld-mf-remote.json /results/local.json <<'EOF'
 import json, sys
 remote, local = (json.load(open(p)) for p in sys.argv[1:3])
 keys = ("samples", "plausibility_samples", "failures", "first_failure_high_fidelity_samples",

@@ -8,6 +8,7 @@
     mfrl-sim check SIMULATOR-OPTIONS    conformance check of a local simulator
     mfrl-sim check --remote NAME/FIDELITY[/INSTANCE]   ... of a running service
     mfrl-sim router                     a Zenoh router (for machines that reach each other through it)
+    mfrl-sim secret [FILE]              where the secret every session authenticates with is (made if missing)
 
 Every command takes the shared Zenoh options (--mode, --connect, --listen, --zenoh-config,
 --multicast-scouting). Exit codes (mfrl.protocol.commands): 0 done, 1 check found problems,
@@ -343,6 +344,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_secret(args: argparse.Namespace) -> int:
+    """Where the secret is (made if missing): the per-user one, or FILE."""
+    from mfrl.protocol.secret import ensure_secret
+
+    secret = ensure_secret(args.file)
+    print(secret.path)
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.",
                                      epilog="Exit codes: 0 done, 1 check found problems, 2 bad options or "
@@ -382,6 +392,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--remote: seconds to wait for the service to appear, and per call (default 10)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_check)
+
+    p = add_subcommand(sub, "secret", "print the path of the secret every session authenticates with (made if "
+                                      "missing, mode 0600); copy it to share a deployment (docs/security.md)")
+    p.add_argument("file", nargs="?", help="this secret file instead of the per-user one")
+    p.set_defaults(func=cmd_secret)
 
     p = add_subcommand(sub, "router", "run a Zenoh router that clients and peers connect to")
     add_zenoh_arguments(p, mode=False)

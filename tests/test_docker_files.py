@@ -85,3 +85,22 @@ def test_the_smoke_test_exits_77_without_a_docker_engine(tmp_path):
     p = subprocess.run([str(bin_ / "bash"), str(DOCKER / "smoke-test.sh")], capture_output=True, text=True,
                        env={"PATH": str(bin_)}, timeout=60)
     assert p.returncode == 77 and "no docker command" in p.stderr, p.stderr
+
+
+def test_every_container_holds_the_deployments_secret_and_the_router_demands_it(compose):
+    for name, service in compose["services"].items():
+        assert any(v.endswith(":/run/mfrl/secret:ro") for v in service["volumes"]), name
+        assert service["environment"]["MFRL_SECRET_FILE"] == "/run/mfrl/secret", name
+    text = (DOCKER / "zenoh-router.json5").read_text()
+    assert re.search(r'usrpwd:\s*\{\s*dictionary_file:\s*"/run/mfrl/secret"', text)
+
+
+def test_the_smoke_test_needs_no_python_of_the_host_and_undoes_what_dockerd_did():
+    script = (DOCKER / "smoke-test.sh").read_text()
+    code = "\n".join(line for line in script.replace("\\\n", " ").splitlines() if not line.lstrip().startswith("#"))
+    assert ".venv" not in code and "PYTHON" not in code
+    host_python = [line for line in code.splitlines() if re.match(r"\s*(\S*/)?python3?\s", line)]
+    assert host_python == [], host_python  # python runs only in the image (a `docker run ... python` line)
+    assert 'docker run --rm --network none' in code and "mfrl-learner run examples/gridworld-mf.toml" in code
+    assert "save_network" in code and "iptables-restore" not in code.split("save_network()")[0]
+    assert 'ip link delete docker0' in code and '"$tool-restore"' in code
