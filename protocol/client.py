@@ -42,6 +42,7 @@ from mfrl.protocol.messages import (MAX_BATCH, BeginReply, BeginRequest, EndRepl
                                     InfoReply, InfoRequest, Reply, ResetReply, ResetRequest, SampleBatchReply,
                                     SampleBatchRequest, SampleReply, SampleRequest, StepReply, StepRequest, UNSET,
                                     decode_reply, encode_request)
+from mfrl.protocol.secret import AUTH_HINT
 from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
 
@@ -49,9 +50,6 @@ __all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "SimInstance", "Z
            "open_session", "zenoh_config"]
 
 _NONE = zenoh.ConsolidationMode.NONE
-# what a refused connection most often is on one host: the two sides hold different secrets
-AUTH_HINT = ("both sides need the same secret file: the per-user one unless --secret-file names another, "
-             "or --no-auth on both; docs/security.md")
 SILENT_RECHECK_S = 0.3  # seconds before the liveliness token is looked at again (see _no_reply)
 _SEED_MAX = 2**63 - 1
 

@@ -35,6 +35,9 @@ from mfrl.protocol.errors import ConfigError
 USER = "mfrl"  # the user name of every session; the password is the secret
 ENV_VAR = "MFRL_SECRET_FILE"  # overrides the per-user path (containers, services of a supervisor)
 SECRET_BYTES = 32  # 256 bits, written as 64 hex digits
+# what a refused connection most often is on one host: the two sides hold different secrets
+AUTH_HINT = ("both sides need the same secret file: the per-user one unless --secret-file names another, "
+             "or --no-auth on both; docs/security.md")
 
 
 @dataclass(frozen=True)

@@ -42,8 +42,8 @@ from typing import Any
 
 import zenoh
 
-from mfrl.protocol.errors import ConfigError
-from mfrl.protocol.secret import default_secret_path, ensure_secret
+from mfrl.protocol.errors import ConfigError, SimulatorUnavailable
+from mfrl.protocol.secret import AUTH_HINT, default_secret_path, ensure_secret
 
 log = logging.getLogger(__name__)
 
@@ -216,7 +216,12 @@ def open_session(options: ZenohOptions) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as e:  # noqa: BLE001 - zenoh raises ZError with the reason
-        raise ConfigError(f"cannot open a Zenoh session ({describe(options)}): {e}") from e
+        text = str(e).split("  at ")[0]  # (the rest is a source location inside Zenoh)
+        if "Unable to connect" in text:  # a client (or a config that says so) reached nothing: exit 3, not 2
+            raise SimulatorUnavailable(f"cannot open a Zenoh session ({describe(options)}): {text} - nothing at "
+                                       "those endpoints accepted this session: not running, unreachable, or refusing "
+                                       f"it (credentials, TLS, access list; {AUTH_HINT})") from e
+        raise ConfigError(f"cannot open a Zenoh session ({describe(options)}): {text}") from e
 
 
 def describe(options: ZenohOptions) -> str:

@@ -183,3 +183,33 @@ def test_without_authentication_the_same_impostor_gets_calls(tmp_path, secret_en
     calls, result, impostor_log = _deployment(tmp_path, auth=False)
     assert calls > 0, impostor_log  # what the default prevents: a forger answering the high fidelity
     assert not secret_env.exists()  # --no-auth makes no secret
+
+
+def test_the_quick_setup_of_docs_security_md_through_a_router_and_a_refused_stranger(tmp_path, secret_env):
+    """docs/security.md's shared-secret deployment, on loopback: `mfrl-sim secret FILE`, a router,
+    a service and the learner as clients naming the file; a learner with its own secret is refused
+    with the documented hint (exit 3)."""
+    shared = tmp_path / "campaign.secret"
+    p = subprocess.run([*mfrl_sim_command(), "secret", str(shared)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == str(shared) and stat.S_IMODE(shared.stat().st_mode) == 0o600
+    port = free_port()
+    router = spawn([*mfrl_sim_command(), "router", "--listen", endpoint(port), "--secret-file", str(shared)], port)
+    service = spawn([*mfrl_sim_command(), "serve", "gridworld", "--fidelity", "high", "--instance", "shared",
+                     "--mode", "client", "--connect", endpoint(port), "--secret-file", str(shared)])
+    try:
+        router.wait_for_line("mfrl-sim: router running")
+        service.wait_for_line("mfrl-sim: serving")
+        cfg = tmp_path / "sf.toml"
+        cfg.write_text('algorithm = "sf"\niterations = 20\ninitial_state = [0, 0, 3, 0]\n[[fidelities]]\nname = "high"\n'
+                       'remote = { name = "gridworld", fidelity = "high", wait = 5, retry_for = 0 }\n')
+        run = [sys.executable, "-m", "mfrl.learner", "run", str(cfg), "--quiet", "--mode", "client",
+               "--connect", endpoint(port), "--json", str(tmp_path / "r.json")]
+        ok = subprocess.run([*run, "--secret-file", str(shared)], cwd=REPO, env=marked_env(), capture_output=True,
+                            text=True, timeout=300)
+        assert ok.returncode == 0 and json.loads((tmp_path / "r.json").read_text())["samples"]["high"] > 0, ok.stderr
+        stranger = subprocess.run(run, cwd=REPO, env=marked_env(), capture_output=True, text=True, timeout=300)
+        assert stranger.returncode == 3, stranger.stderr  # its own per-user secret: the router refuses it
+        assert "both sides need the same secret file" in stranger.stderr and "docs/security.md" in stranger.stderr
+    finally:
+        service.cleanup()
+        router.cleanup()
