@@ -26,7 +26,6 @@ import functools
 import hashlib
 import importlib
 import json
-import os
 import types
 from pathlib import Path
 from typing import Any

@@ -9,7 +9,6 @@ the same deployment with ``--no-auth`` hands it calls (so the test can fail).
 from __future__ import annotations
 
 import json
-import os
 import stat
 import subprocess
 import sys

@@ -7,9 +7,7 @@ real process with one ``--fault`` each, checked as ``mfrl-sim check --remote`` c
 """
 from __future__ import annotations
 
-import dataclasses
 import subprocess
-import sys
 
 import msgpack
 import pytest
