@@ -216,14 +216,20 @@ def test_instances_that_each_failed_once_are_tried_again_within_retry_for(world)
 
 def test_an_instance_whose_info_differs_is_left_out(world):
     instances, make = world
-    instances.start("a")
+    a = instances.start("a", sim=Freezable())
     instances.start("b", sim=GridWorld("low"))  # announced as gridworld/high, but another simulator
     logs: list[str] = []
-    pool = make(home=0, log_fn=logs.append)
+    pool = make(home=0, timeout=0.3, backoff_s=0.2, max_backoff_s=0.2, log_fn=logs.append, jitter=lambda: 1.0)
     pool.sample(S[0], 0, 1)  # a's info is the pool's
-    got = pool.sample_batch(S, [1] * len(S), list(range(len(S))))  # split over a and b: b's part goes to a
-    assert got == [HIGH.sample(s, 1, k) for k, s in enumerate(S)]
+    a.frozen.set()  # a times out: the call goes to b, whose info differs: left out, and a answers once thawed
+    timer = threading.Timer(0.8, a.frozen.clear)
+    timer.start()
+    try:
+        assert pool.sample(S[1], 1, 2) == HIGH.sample(S[1], 1, 2)
+    finally:
+        timer.join()
     assert [r.instance for r in pool.instances()] == ["a"] and any("its info differs" in line for line in logs)
+    assert pool.stats().calls.get("b", 0) == 0
 
 
 def test_instance_stats_asks_every_instance_at_once_and_says_why_one_did_not_answer(world):

@@ -2,6 +2,8 @@
 through RemoteSimulator or plain Zenoh, compared with the same simulators in-process."""
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import signal
 import subprocess
@@ -125,7 +127,8 @@ def test_absent_simulator_is_unavailable_and_named(start_service, zenoh_session)
         RemoteSimulator(session, "gridworld", "high", wait=0.3)
     assert not isinstance(err.value, SimulatorTimeout)
     ghost = RemoteSimulator(session, "gridworld", "low", instance="ghost")
-    with pytest.raises(SimulatorUnavailable, match=r"gridworld/low/ghost did not answer 'sample'") as err:
+    # (a proxy's first call is preceded by the handshake: it is the one that finds nobody)
+    with pytest.raises(SimulatorUnavailable, match=r"gridworld/low/ghost did not answer 'info'") as err:
         ghost.sample((0, 0, 3, 3), 0, 1)
     assert not isinstance(err.value, SimulatorTimeout)
 
@@ -208,12 +211,16 @@ def test_bad_replies_are_protocol_errors_naming_the_simulator(zenoh_session) -> 
     port = free_port()
     future, liar = keys.SimInstance("future", "high", "v2"), keys.SimInstance("liar", "high", "x")
     liar_info = m.encode_reply(m.InfoReply.from_info(GridWorld("high").info()))
+    confused_info = m.encode_reply(m.InfoReply.from_info(dataclasses.replace(GridWorld("high").info(), name="liar2")))
+    confused = keys.SimInstance("liar2", "high", "y")
     with zenoh.open(_peer_config(endpoint(port))) as fake:
         queryables = [
             fake.declare_queryable(keys.sim_key(future, "info"),
                                    lambda q: q.reply(q.key_expr, msgpack.packb({"type": "info_reply", "v": 2}))),
             fake.declare_queryable(keys.sim_key(liar, "info"), lambda q: q.reply(q.key_expr, liar_info)),
             fake.declare_queryable(keys.sim_key(liar, "reset"), lambda q: q.reply(q.key_expr, liar_info)),
+            fake.declare_queryable(keys.sim_key(confused, "info"), lambda q: q.reply(q.key_expr, confused_info)),
+            fake.declare_queryable(keys.sim_key(confused, "reset"), lambda q: q.reply(q.key_expr, confused_info)),
         ]
         try:
             session = zenoh_session(endpoint(port))
@@ -224,7 +231,10 @@ def test_bad_replies_are_protocol_errors_naming_the_simulator(zenoh_session) -> 
             remote = RemoteSimulator(session, "liar", "high", instance="x")
             with pytest.raises(ProtocolError, match=r"liar/high/x announces itself as gridworld/high"):
                 remote.info()
-            with pytest.raises(ProtocolError, match=r"liar/high/x: expected a ResetReply to 'reset', got a InfoReply"):
+            with pytest.raises(ProtocolError, match=r"liar/high/x announces itself as gridworld/high"):
+                remote.reset(0)  # never used: the handshake before its first call refuses it again
+            remote = RemoteSimulator(session, "liar2", "high", instance="y")
+            with pytest.raises(ProtocolError, match=r"liar2/high/y: expected a ResetReply to 'reset', got a InfoReply"):
                 remote.reset(0)
         finally:
             for q in queryables:
