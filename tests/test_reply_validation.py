@@ -244,3 +244,25 @@ def test_an_initial_state_an_episodic_fidelity_cannot_begin_in_is_a_config_error
     ok = parse_config({"algorithm": "sf", "iterations": 5, "initial_state": [0],
                        "fidelities": [{"name": "high", "simulator": "gridworld"}]})
     assert run_campaign(ok, [ValidatedSimulator(StartsAtZero("high"))]).error is None
+
+
+def test_the_reward_bounds_allow_rounding_only():
+    from mfrl.protocol.validation import REWARD_SLACK
+
+    info = GridWorld("high").info()
+    for reward, ok in ((info.reward_max, True), (info.reward_max + REWARD_SLACK / 2, True), (info.reward_min, True),
+                       (info.reward_min - REWARD_SLACK / 2, True), (info.reward_max + 1e-6, False),
+                       (info.reward_min - 1e-6, False), (info.reward_max + 0.5, False)):
+        problems = transition_problems(info, Transition(S0, reward, False, False))
+        assert (problems == []) is ok, (reward, problems)
+
+
+def test_a_bad_value_is_shown_cut_to_a_few_hundred_characters():
+    from mfrl.protocol.validation import MAX_VALUE_REPR, Problem
+
+    huge = tuple(range(10**6))
+    text = str(Problem("next_state", huge, "has 1000000 components, the state space 4"))
+    shown = repr(huge)[:MAX_VALUE_REPR]
+    assert text == (f"next_state = {shown}... ({len(repr(huge)) - MAX_VALUE_REPR} more characters cut): "
+                    "has 1000000 components, the state space 4")
+    assert MAX_VALUE_REPR == 200 and str(Problem("x", 1, "why")) == "x = 1: why"
