@@ -283,6 +283,7 @@ class Workspace:
         for src, dst in PACKAGES.items():
             shutil.copytree(ROOT / src, self.dir / dst, ignore=ignore)
         shutil.copytree(ROOT / "tests", self.dir / "tests", ignore=ignore)
+        shutil.copytree(ROOT / "examples", self.dir / "examples", ignore=ignore)  # campaign configs tests run
         shutil.copy(ROOT / "pyproject.toml", self.dir / "pyproject.toml")
         env = dict(os.environ, PYTHONPATH=str(self.dir), PYTHONDONTWRITEBYTECODE="1", PYTHONHASHSEED="0",
                    OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
