@@ -2,10 +2,14 @@
 asks and logs; and the request echo that detects stale and duplicate replies."""
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import threading
 
 import msgpack
 import pytest
+from procs import REPO, marked_env
 
 from mfrl.protocol import messages as m
 from mfrl.protocol.client import RemoteSimulator, RetryingSimulator
@@ -196,3 +200,33 @@ def test_an_old_service_without_echo_gets_no_id_and_its_replies_are_taken():
         finally:
             for q in queryables:
                 q.undeclare()
+
+
+# -- across the wire: what the outside service sends is bounded in the learner's log and result ----
+
+def run_corridor(tmp_path, service, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
+    cfg = tmp_path / "corridor.toml"
+    out = tmp_path / "out.json"
+    cfg.write_text('algorithm = "sf"\niterations = 50\n[[fidelities]]\nname = "high"\n'
+                   'remote = { name = "corridor", fidelity = "high", wait = 10, retry_for = 4 }\n')
+    p = subprocess.run([sys.executable, "-m", "mfrl.learner", "run", str(cfg), "--quiet", "--connect", service.endpoint,
+                        "--json", str(out), *extra], capture_output=True, text=True, timeout=300, env=marked_env(),
+                       cwd=REPO)
+    return p, json.loads(out.read_text())
+
+
+def test_a_weird_code_and_a_megabyte_message_are_bounded_across_the_wire(start_foreign_sim, tmp_path):
+    p, result = run_corridor(tmp_path, start_foreign_sim("--fault", "weird-error"))
+    assert p.returncode == 3 and result["error_code"] == "simulator", p.stderr
+    assert "'weird_code', which is not one of the protocol's" in result["error"]
+    assert len(result["error"]) < 2 * MAX_MESSAGE and "more characters cut" in result["error"]
+    assert len(p.stderr) < 8 * MAX_MESSAGE, len(p.stderr)
+
+
+def test_a_forgetful_episodic_service_is_retried_with_pauses_and_logged_with_counts_across_the_wire(
+        start_foreign_sim, tmp_path):
+    p, result = run_corridor(tmp_path, start_foreign_sim("--episodic", "--fault", "forget-episodes"))
+    assert p.returncode == 3 and result["error_code"] == "unknown_episode", p.stderr
+    assert "gave up after retrying for 4 s" in result["error"]
+    lines = [line for line in p.stderr.splitlines() if line.startswith("mfrl-learner:")]
+    assert len(lines) <= 6, p.stderr  # the first line, at most one per 5 s, the verdict: not thousands

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE,
+from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE,
                                     add_subcommand)
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
 from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
@@ -177,11 +177,13 @@ def cmd_result(args: argparse.Namespace) -> int:
     c = answer.campaign
     code = RESULT_EXIT[c.state]
     if c.state in ("done", "failed") and answer.json is not None:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(answer.json)
-        tmp.replace(out)
+        from mfrl.learner.output import save_text
+
+        out, error = save_text(answer.json, args.json)  # (atomic; no temporary file left if it fails)
+        if error is not None:
+            print(f"mfrl-learner: cannot write {args.json} ({error.strerror or error}); wrote {out} instead",
+                  file=sys.stderr)
+            code = code or EXIT_CONFIG
         print(f"mfrl-learner: campaign {c.id} {c.state}; result written to {out}", file=sys.stderr)
     else:
         print(f"mfrl-learner: campaign {c.id} is {c.state}" + (f": {c.error}" if c.error else "")

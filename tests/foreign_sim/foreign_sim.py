@@ -60,6 +60,8 @@ KNOWN_FAULTS = {
     "bad-discretization": "info declares a malformed discretization",
     "end-always-open": "end always answers was_open: true",
     "fixed-start": "every reset and begin starts in cell 2",
+    "weird-error": "every sample and step is answered with the error code weird_code and a 1,000,055-character message",
+    "forget-episodes": "every step is answered unknown_episode (a service that forgets its episodes at once)",
 }
 
 
@@ -212,6 +214,10 @@ def handle(fidelity: str, name: str, op: str, payload: bytes, episodic: bool = F
         raise Reject("protocol", f"a {msg.get('type')!r} request was sent to the {op!r} key")
     if op != "info" and (op in ("begin", "step", "end")) != episodic:
         raise Reject("unsupported", f"corridor is {'episodic' if episodic else 'generative'}: it does not answer {op!r}")
+    if op in ("sample", "step") and "weird-error" in FAULTS:
+        raise Reject("weird_code", "x" * 1_000_055)
+    if op == "step" and "forget-episodes" in FAULTS:
+        raise Reject("unknown_episode", "episode is not open on this instance (forgotten at once)")
     if op in ("begin", "step", "end"):
         return handle_episodic(fidelity, op, msg)
     if op == "info":
