@@ -31,7 +31,7 @@ class Freezable(GridWorld):
     """The grid world, which holds every sample for ``HOLD_S`` while ``frozen`` is set (a frozen
     instance: its liveliness token stays up, its answers come after the pool's timeout)."""
 
-    HOLD_S = 0.6
+    HOLD_S = 3.0
 
     def __init__(self) -> None:
         super().__init__("high")
@@ -152,7 +152,7 @@ def test_a_frozen_instance_is_set_aside_for_a_back_off_that_starts_small_and_dou
     instances, make = world
     a = instances.start("a", sim=Freezable())
     logs: list[str] = []
-    pool = make("b", home=0, timeout=0.3, backoff_s=0.2, max_backoff_s=0.8, log_fn=logs.append, jitter=lambda: 1.0)
+    pool = make("b", home=0, timeout=1.0, backoff_s=0.2, max_backoff_s=0.8, log_fn=logs.append, jitter=lambda: 1.0)
     pool.sample(S[0], 0, 1)
     a.frozen.set()
     pauses = []
@@ -162,20 +162,18 @@ def test_a_frozen_instance_is_set_aside_for_a_back_off_that_starts_small_and_dou
         logs.clear()
         time.sleep(0.9)  # every pause so far is over: a is tried first again, and times out again
     assert pauses == ["0.2", "0.4", "0.8", "0.8"]
-    a.frozen.clear()
-    half = make(home=0, timeout=0.3, backoff_s=0.2, jitter=lambda: 0.0, log_fn=logs.append)
-    half.sample(S[0], 0, 1)
-    a.frozen.set()
+    c = instances.start("c", sim=Freezable())  # frozen from the start, and first for home 2 of [a, b, c]
+    c.frozen.set()
     logs.clear()
-    half.sample(S[1], 0, 1)
-    a.frozen.clear()
-    assert any("set aside for 0.1 s" in line for line in logs), logs  # jitter: between half and all of it
+    half = make(home=2, timeout=1.0, backoff_s=0.2, jitter=lambda: 0.0, log_fn=logs.append)
+    assert half.sample(S[1], 0, 1) == HIGH.sample(S[1], 0, 1)
+    assert any("gridworld/high/c" in line and "set aside for 0.1 s" in line for line in logs), logs  # jitter: half
 
 
 def test_a_restarted_instance_starts_afresh_without_its_back_off(world):
     instances, make = world
     a = instances.start("a", sim=Freezable())
-    pool = make("b", home=0, timeout=0.3, backoff_s=30.0, max_backoff_s=30.0)
+    pool = make("b", home=0, timeout=1.0, backoff_s=30.0, max_backoff_s=30.0)
     pool.sample(S[0], 0, 1)
     a.frozen.set()
     pool.sample(S[1], 0, 1)  # a timed out: set aside for 15-30 s
@@ -194,7 +192,7 @@ def test_a_restarted_instance_starts_afresh_without_its_back_off(world):
 def test_instances_that_each_failed_once_are_tried_again_within_retry_for(world):
     instances, make = world
     a = instances.start("a", sim=Freezable())
-    pool = make(home=0, retry_for=10.0, timeout=0.3, backoff_s=0.05, max_backoff_s=0.05)
+    pool = make(home=0, retry_for=10.0, timeout=1.0, backoff_s=0.05, max_backoff_s=0.05)
     pool.sample(S[0], 0, 1)
     a.frozen.set()
     timer = threading.Timer(1.0, a.frozen.clear)
@@ -205,7 +203,7 @@ def test_instances_that_each_failed_once_are_tried_again_within_retry_for(world)
         assert time.monotonic() - start < 8 and pool.stats().failures["a"] >= 1
     finally:
         timer.join()
-    short = make(retry_for=0.8, timeout=0.3, backoff_s=0.05)
+    short = make(retry_for=0.8, timeout=1.0, backoff_s=0.05)
     a.frozen.set()
     try:
         with pytest.raises(SimulatorTimeout, match="no instance answered 'sample'.*gave up after 0.8 s"):
@@ -219,7 +217,7 @@ def test_an_instance_whose_info_differs_is_left_out(world):
     a = instances.start("a", sim=Freezable())
     instances.start("b", sim=GridWorld("low"))  # announced as gridworld/high, but another simulator
     logs: list[str] = []
-    pool = make(home=0, timeout=0.3, backoff_s=0.2, max_backoff_s=0.2, log_fn=logs.append, jitter=lambda: 1.0)
+    pool = make(home=0, timeout=1.0, backoff_s=0.2, max_backoff_s=0.2, log_fn=logs.append, jitter=lambda: 1.0)
     pool.sample(S[0], 0, 1)  # a's info is the pool's
     a.frozen.set()  # a times out: the call goes to b, whose info differs: left out, and a answers once thawed
     timer = threading.Timer(0.8, a.frozen.clear)
