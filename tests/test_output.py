@@ -222,3 +222,47 @@ def test_a_study_database_that_cannot_be_written_is_refused_before_any_trial(tmp
     code = learner_main(["experiment", str(REPO / "examples" / "paper-study.toml"), "--db", str(tmp_path / "db-folder"),
                          "--trials", "1", "--quiet"])
     assert code == 2 and f"--db {tmp_path / 'db-folder'}: is a folder" in capsys.readouterr().err
+
+
+def open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_the_output_helpers_at_their_edges(tmp_path, monkeypatch):
+    """Each rule of check_writable, write_atomic and save_text alone (the mutation run's survivors)."""
+    before = open_fds()
+    output.check_writable(str(tmp_path / "as-a-str.json"), "--json")  # a str path, like a Path
+    output.write_atomic(str(tmp_path / "new" / "folder" / "r.json"), b"whole")
+    assert (tmp_path / "new" / "folder" / "r.json").read_bytes() == b"whole" and open_fds() == before  # no fd left
+    (tmp_path / "a-dir").mkdir()
+    with pytest.raises(IsADirectoryError):
+        output.write_atomic(tmp_path / "a-dir", b"x")  # the rename fails: raised, the temporary file gone
+    assert leftovers(tmp_path) == []
+
+    def refuse(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    with monkeypatch.context() as m:
+        m.setattr(output.tempfile, "mkstemp", refuse)
+        with pytest.raises(ConfigError, match=r"--json .*: cannot write there \(Read-only file system\)"):
+            output.check_writable(tmp_path / "r.json", "--json")
+
+    class Free:
+        f_frsize = 4096
+
+        def __init__(self, free: int) -> None:
+            self.f_bavail = free // 4096
+
+    for free, ok in ((output.MIN_FREE_BYTES, True), (output.MIN_FREE_BYTES - 4096, False), (2**20, True)):
+        monkeypatch.setattr(output.os, "statvfs", lambda _, free=free: Free(free))
+        if ok:
+            output.check_writable(tmp_path / "r.json", "--json")
+        else:
+            with pytest.raises(ConfigError, match=r"the file system is full \(1044480 bytes free\)"):
+                output.check_writable(tmp_path / "r.json", "--json")
+    monkeypatch.undo()
+    blocked = tmp_path / "file"
+    blocked.write_text("a file where a folder should be")
+    monkeypatch.setattr(output.tempfile, "gettempdir", lambda: str(tmp_path / "tmp"))
+    where, error = output.save_text("z", blocked / "out.json", beside=blocked / "c.ck")  # beside fails too: the temp
+    assert where == tmp_path / "tmp" / f"out-{os.getpid()}.json" and error is not None

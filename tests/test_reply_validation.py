@@ -266,3 +266,35 @@ def test_a_bad_value_is_shown_cut_to_a_few_hundred_characters():
     assert text == (f"next_state = {shown}... ({len(repr(huge)) - MAX_VALUE_REPR} more characters cut): "
                     "has 1000000 components, the state space 4")
     assert MAX_VALUE_REPR == 200 and str(Problem("x", 1, "why")) == "x = 1: why"
+
+
+def test_the_validator_at_its_edges():
+    """Each rule of transition_problems and ValidatedSimulator alone (the mutation run's survivors)."""
+    from mfrl.protocol.validation import REWARD_SLACK, state_problems
+
+    info = GridWorld("high").info()
+    two_out = state_problems(info, (9, 0, 3, 9), "next_state")
+    assert len(two_out) == 1 and "sut_x = 9" in two_out[0].why  # the first component out of bounds only
+    assert [p.field for p in transition_problems(info, "not a transition")] == ["transition"]
+    edge = (info.reward_max + REWARD_SLACK, info.reward_min - REWARD_SLACK)
+    assert all(transition_problems(info, Transition(S0, r, False, False)) == [] for r in edge)
+    assert [p.field for p in transition_problems(info, Transition(S0, -1.0, False, 1))] == ["failure"]
+    sim = ValidatedSimulator(GridWorld("high"))
+    assert repr(sim) == f"ValidatedSimulator({sim.sim!r})" and sim.reset(3) == GridWorld("high").reset(3)
+    sim.sim.extra_attribute = 7
+    assert sim.extra_attribute == 7  # what the wrapped simulator has passes through (close(), retries...)
+
+    class InfoOfAnotherKind(GridWorld):
+        def info(self):
+            return {"name": "gridworld"}
+
+    with pytest.raises(InvalidReply, match="info\\(\\) returned dict, not a SimulatorInfo"):
+        ValidatedSimulator(InfoOfAnotherKind("high")).info()
+
+    class BadItem(GridWorld):
+        def sample_batch(self, states, actions, seeds):
+            out = [self.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
+            return [out[0], dataclasses.replace(out[1], reward=1e9)]
+
+    with pytest.raises(InvalidReply, match=r"sample_batch item 1, sample\(\[0, 0, 3, 0\], 1, 2\), returned reward"):
+        ValidatedSimulator(BadItem("high")).sample_batch([S0, S0], [0, 1], [1, 2])
