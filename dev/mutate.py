@@ -64,7 +64,7 @@ MODULES: dict[str, list[str]] = {
     # (issue 20) services of these tests run in this process, on loopback sessions of their own
     "protocol/pool.py": ["tests/test_pool_choice.py", "tests/test_bounded.py"],
     "protocol/validation.py": ["tests/test_reply_validation.py", "tests/test_conformance.py"],
-    "learner/checkpoint.py": ["tests/test_output.py", "tests/test_checkpoint.py"],  # one child killed in the write
+    "learner/checkpoint.py": ["tests/test_checkpoint_plain.py", "tests/test_output.py", "tests/test_checkpoint.py"],
     "learner/output.py": ["tests/test_output.py", "tests/test_checkpoint.py"],
     "services/conformance.py": ["tests/test_conformance.py", "tests/test_deterministic.py", "tests/test_gridworld.py",
                                 "tests/test_episodic.py", "tests/test_reply_validation.py", "tests/test_crossing.py"],
