@@ -25,20 +25,24 @@ Open the session with ``open_session(ZenohOptions.from_args(args))`` (the option
 """
 from __future__ import annotations
 
+import itertools
+import random
 import sys
 import time
 from typing import Any, Callable
 
+import msgspec
 import zenoh
 
 from mfrl.protocol import keys
 from mfrl.protocol.errors import (InvalidRequest, MfrlError, ProtocolError, SimulatorError, SimulatorSilent,
-                                  SimulatorTimeout, SimulatorUnavailable, UnknownEpisode, error_from_code)
+                                  SimulatorTimeout, SimulatorUnavailable, UnknownEpisode, bounded, error_from_code)
 from mfrl.protocol.keys import SimInstance
 from mfrl.protocol.messages import (MAX_BATCH, BeginReply, BeginRequest, EndReply, EndRequest, ErrorReply,
                                     InfoReply, InfoRequest, Reply, ResetReply, ResetRequest, SampleBatchReply,
-                                    SampleBatchRequest, SampleReply, SampleRequest, StepReply, StepRequest,
+                                    SampleBatchRequest, SampleReply, SampleRequest, StepReply, StepRequest, UNSET,
                                     decode_reply, encode_request)
+from mfrl.protocol.secret import AUTH_HINT
 from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
 
@@ -73,7 +77,7 @@ def connection_hint(session: zenoh.Session) -> str:
     if connected:
         return ""
     return ("; this session is connected to no peer or router: check the --connect/--listen endpoints, and "
-            "whether the service may be refusing the connection (credentials, TLS, access list)")
+            "whether the service may be refusing the connection (credentials, TLS, access list; " + AUTH_HINT + ")")
 
 
 class RemoteSimulator:
@@ -100,6 +104,10 @@ class RemoteSimulator:
         self._keys = {op: session.declare_keyexpr(keys.sim_key(self.ref, op)) for op in keys.OPERATIONS}
         self._info: SimulatorInfo | None = None
         self.episode: str | None = None  # the id of this proxy's open episode
+        self._echo = False  # the service echoes request ids (its info says echo_id)
+        self._ids = itertools.count(1)
+        self.stale_replies = 0  # replies that answered another request (their id was not ours): dropped
+        self.duplicate_replies = 0  # queries answered more than once (the same answer again: kept)
 
     @staticmethod
     def _find(session: zenoh.Session, name: str, fidelity: str, wait: float) -> str:
@@ -138,11 +146,12 @@ class RemoteSimulator:
     def info(self) -> SimulatorInfo:
         """The service's handshake (asked once, then remembered)."""
         if self._info is None:
-            info = self._call("info", InfoRequest(), InfoReply).to_info()
+            reply = self._call("info", InfoRequest(), InfoReply)
+            info = reply.to_info()
             if (info.name, info.fidelity) != (self.ref.name, self.ref.fidelity):
                 raise ProtocolError(f"simulator {self.ref} announces itself as {info.name}/{info.fidelity}; "
                                     "a service must answer under the name and fidelity of its keys")
-            self._info = info
+            self._info, self._echo = info, reply.echo_id
         return self._info
 
     def reset(self, seed: int) -> State:
@@ -192,6 +201,22 @@ class RemoteSimulator:
             eid, self.episode = self.episode, None
             self._call("end", EndRequest(episode=eid), EndReply)
 
+    def raw(self, op: str, payload: bytes) -> tuple[bool, bytes] | None:
+        """Send ``payload`` as it is as a request of ``op`` (the conformance checker's malformed
+        requests): (True, reply bytes), (False, error reply bytes), or None when no reply came."""
+        key = self._keys.get(op)
+        if key is None:
+            raise SimulatorUnavailable(f"simulator {self.ref}: this proxy was closed")
+        for reply in self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE):
+            sample = reply.ok
+            if sample is not None:
+                return True, sample.payload.to_bytes()
+            data = reply.err.payload.to_bytes() if reply.err is not None else b""
+            if data == b"Timeout":
+                raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s")
+            return False, data
+        return None
+
     # -- one query -----------------------------------------------------------------------
 
     def _check_seed(self, seed: Any) -> None:
@@ -199,37 +224,73 @@ class RemoteSimulator:
             raise InvalidRequest(f"{self.ref}: seed {seed!r} is not an int in [0, 2**63)")
 
     def _call(self, op: str, request: Any, expected: type) -> Any:
+        """One query, its replies read to the end: the one whose id is this request's is the answer.
+
+        A reply with another id (stale, or meant for another request) is dropped and counted; a
+        second, different answer to one query (two services on one instance key, or a service
+        answering twice) is a ``ProtocolError``; the same answer twice is counted and kept.
+        """
+        if self._info is None and op != "info":
+            self.info()  # the handshake first: whether the service echoes ids, that it is the one named
+        rid = next(self._ids) if self._echo else None
         try:
-            payload = encode_request(request)
+            payload = encode_request(request if rid is None else msgspec.structs.replace(request, id=rid))
         except ProtocolError as e:
             raise InvalidRequest(f"simulator {self.ref}: cannot send this {op!r} request: {e}") from None
         key = self._keys.get(op)
         if key is None:
             raise SimulatorUnavailable(f"simulator {self.ref}: this proxy was closed")
-        try:
-            reply = self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE).recv()
-        except zenoh.ZError:  # the reply channel closed without a reply: nobody answered
-            raise self._no_reply(op) from None
-        sample = reply.ok  # (each attribute access builds a new Python object: read it once)
-        if sample is not None:
-            message = self._decode(sample.payload.to_bytes(), op)
-        else:
-            err = reply.err
-            raw = err.payload.to_bytes() if err is not None else b""
-            if raw == b"Timeout":  # Zenoh's own error reply when the timeout expires
-                raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s "
-                                       "(frozen or overloaded)")
-            message = self._decode(raw, op)
-            if not isinstance(message, ErrorReply):
-                raise ProtocolError(f"simulator {self.ref}: an error reply to {op!r} holds a "
-                                    f"{type(message).__name__} instead of an error")
+        handler = self.session.get(key, payload=payload, timeout=self.timeout, consolidation=_NONE)
+        answers: list[Reply] = []
+        stale_id: int | None = None
+        for reply in handler:  # (ends when every queryable that got the query has finished with it)
+            try:
+                message = self._message(reply, op)
+            except SimulatorTimeout:
+                if answers:  # answered, and something else on these keys never finished: keep the answer
+                    break
+                raise
+            if rid is not None and message.id is not UNSET and message.id != rid:
+                self.stale_replies += 1
+                stale_id = message.id
+                continue
+            if answers:
+                self.duplicate_replies += 1
+                if message != answers[0]:
+                    raise ProtocolError(f"simulator {self.ref}: two different replies to one {op!r} query - two "
+                                        "services answer on this instance's keys (an instance id shared, or an "
+                                        "impostor), or the service answered twice; neither can be trusted")
+                continue
+            answers.append(message)
+        if not answers:
+            if stale_id is not None:
+                raise ProtocolError(f"simulator {self.ref}: the reply to {op!r} answers another request (id "
+                                    f"{stale_id}; this request's id is {rid}): a stale or misrouted reply")
+            raise self._no_reply(op)
+        message = answers[0]
         if isinstance(message, ErrorReply):
             error = error_from_code(message.code, f"simulator {self.ref}: {message.message}")
-            error.remote_code, error.remote_message = message.code, message.message  # type: ignore[attr-defined]
+            error.remote_message = bounded(message.message)  # type: ignore[attr-defined]
             raise error
         if not isinstance(message, expected):
             raise ProtocolError(f"simulator {self.ref}: expected a {expected.__name__} to {op!r}, "
                                 f"got a {type(message).__name__}")
+        return message
+
+    def _message(self, reply: zenoh.Reply, op: str) -> Reply:
+        """The message of one reply (an error reply holds an ``error``); a Zenoh timeout is raised."""
+        sample = reply.ok  # (each attribute access builds a new Python object: read it once)
+        if sample is not None:
+            return self._decode(sample.payload.to_bytes(), op)
+        err = reply.err
+        raw = err.payload.to_bytes() if err is not None else b""
+        if raw == b"Timeout":  # Zenoh's own error reply when the timeout expires
+            raise SimulatorTimeout(f"simulator {self.ref}: no reply to {op!r} within {self.timeout:g} s "
+                                   "(frozen or overloaded)")
+        message = self._decode(raw, op)
+        if not isinstance(message, ErrorReply):
+            raise ProtocolError(f"simulator {self.ref}: an error reply to {op!r} holds a "
+                                f"{type(message).__name__} instead of an error")
         return message
 
     def _no_reply(self, op: str) -> SimulatorError:
@@ -268,14 +329,22 @@ class RetryingSimulator:
     dead (or its episode forgotten) begins the episode again on the instance that takes
     over, replays its steps (``replayed_steps`` counts them; they are not samples of the
     learner), and takes the step: the same seeds give the same episode.
+
+    Retries back off: a pause from ``pause`` doubling up to ``max_pause``, each drawn with
+    jitter (a random share of it, so that learners that lost one service do not come back
+    in step; the jitter moves only wall time, never a result). The log says it once at the
+    start, then at most once per ``LOG_EVERY_S`` with the count of failed attempts.
     """
 
+    LOG_EVERY_S = 5.0  # seconds between two lines of one retry loop
+
     def __init__(self, connect: Callable[[], AnySimulator], retry_for: float, *, label: str = "simulator",
-                 pause: float = 0.2, log: Callable[[str], None] | None = None) -> None:
+                 pause: float = 0.2, max_pause: float = 5.0, log: Callable[[str], None] | None = None,
+                 jitter: Callable[[], float] = random.random) -> None:
         self._connect = connect
         self.retry_for = retry_for
         self.label = label
-        self.pause = pause
+        self.pause, self.max_pause, self.jitter = pause, max_pause, jitter
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.sim = connect()
         self._used: set[str] = set()  # instances of proxies replaced after a crash
@@ -288,40 +357,49 @@ class RetryingSimulator:
 
     def _call(self, op: str, *args: Any, replay: bool = False) -> Any:
         """``op(*args)`` on the proxy; on a dead instance (or, with ``replay``, a forgotten
-        episode) reconnect, replay the open episode if ``replay``, and call again."""
+        episode) back off, reconnect, replay the open episode if ``replay``, and call again."""
         recoverable: tuple[type[MfrlError], ...] = (SimulatorUnavailable, UnknownEpisode) if replay else (SimulatorUnavailable,)
         try:
             return getattr(self.sim, op)(*args)
         except recoverable as first:
             if self.retry_for <= 0:
                 raise
-            self.log(f"mfrl-learner: {first}; retrying on a live instance for up to {self.retry_for:g} s")
-            deadline, last = time.monotonic() + self.retry_for, first
-            while time.monotonic() < deadline:
+            self.log(f"mfrl-learner: {bounded(str(first))}; retrying on a live instance for up to {self.retry_for:g} s")
+            start = logged = time.monotonic()
+            deadline, last, pause, failed = start + self.retry_for, first, self.pause, 0
+            while True:
+                now = time.monotonic()
+                if now >= deadline:
+                    break
+                time.sleep(min(pause * (0.5 + 0.5 * self.jitter()), deadline - now))
+                pause = min(self.max_pause, 2 * pause)
                 try:
                     if isinstance(last, SimulatorUnavailable):
-                        time.sleep(self.pause)
                         self._reconnect()
-                    if replay:
-                        self._replay()
+                    replayed = self._replay() if replay else 0
                     result = getattr(self.sim, op)(*args)
                 except recoverable as e:
-                    last = e
+                    last, failed = e, failed + 1
+                    if time.monotonic() - logged >= self.LOG_EVERY_S:
+                        self.log(f"mfrl-learner: {self.label}: {failed} more attempts failed in "
+                                 f"{time.monotonic() - logged:.0f} s (last: {bounded(str(e))}); still retrying")
+                        logged, failed = time.monotonic(), 0
                     continue
                 self.retries += 1
-                self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})")
+                self.log(f"mfrl-learner: {self.label} answers again ({self.sim!r})"
+                         + (f", replayed the open episode ({replayed} steps)" if replay else ""))
                 return result
-            raise type(last)(f"{last} (gave up after retrying for {self.retry_for:g} s)") from None
+            raise type(last)(f"{bounded(str(last))} (gave up after retrying for {self.retry_for:g} s)") from None
 
-    def _replay(self) -> None:
-        """Begin the open episode again on the current proxy and replay its steps."""
+    def _replay(self) -> int:
+        """Begin the open episode again on the current proxy and replay its steps; how many."""
         assert self._episode is not None
         initial_state, seed, steps = self._episode
         self.sim.begin(initial_state, seed)  # type: ignore[union-attr]
         for action, z in steps:
             self.sim.step(action, z)  # type: ignore[union-attr]
             self.replayed_steps += 1
-        self.log(f"mfrl-learner: {self.label}: replayed the open episode ({len(steps)} steps) on {self.sim!r}")
+        return len(steps)
 
     def instances_used(self) -> list[str]:
         """Every instance this simulator has talked to, across reconnects."""

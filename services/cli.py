@@ -8,6 +8,7 @@
     mfrl-sim check SIMULATOR-OPTIONS    conformance check of a local simulator
     mfrl-sim check --remote NAME/FIDELITY[/INSTANCE]   ... of a running service
     mfrl-sim router                     a Zenoh router (for machines that reach each other through it)
+    mfrl-sim secret [FILE]              where the secret every session authenticates with is (made if missing)
 
 Every command takes the shared Zenoh options (--mode, --connect, --listen, --zenoh-config,
 --multicast-scouting). Exit codes (mfrl.protocol.commands): 0 done, 1 check found problems,
@@ -328,11 +329,14 @@ def cmd_check(args: argparse.Namespace) -> int:
         report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
         from mfrl.services.gym_adapter import GymSimulator
 
-        if isinstance(sim, GymSimulator):  # does set-state agree with episodes?
+        if isinstance(sim, GymSimulator) and sim.mode == "set-state":  # does set-state agree with episodes?
             checks, problems = sim.hidden_state_problems(episodes=args.starts, seed=args.seed)
             report.checks += checks
+            report.kinds["set-state agrees with episodes (no hidden state)"] = [checks - len(problems), len(problems)]
             report.problems.extend(problems)
     print(report)
+    if args.verbose:
+        print(report.listing())
     return EXIT_OK if report.ok else EXIT_FAILED
 
 
@@ -343,6 +347,15 @@ def cmd_router(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop, open_session(options):
         print(f"{PROG}: router running ({describe(options)})", flush=True)
         wait_for(stop)
+    return EXIT_OK
+
+
+def cmd_secret(args: argparse.Namespace) -> int:
+    """Where the secret is (made if missing): the per-user one, or FILE."""
+    from mfrl.protocol.secret import ensure_secret
+
+    secret = ensure_secret(args.file)
+    print(secret.path)
     return EXIT_OK
 
 
@@ -385,6 +398,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--remote: seconds to wait for the service to appear, and per call (default 10)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_check)
+
+    p = add_subcommand(sub, "secret", "print the path of the secret every session authenticates with (made if "
+                                      "missing, mode 0600); copy it to share a deployment (docs/security.md)")
+    p.add_argument("file", nargs="?", help="this secret file instead of the per-user one")
+    p.set_defaults(func=cmd_secret)
 
     p = add_subcommand(sub, "router", "run a Zenoh router that clients and peers connect to")
     add_zenoh_arguments(p, mode=False)

@@ -12,13 +12,14 @@ one (``submit`` needs it then; the others ask every daemon and use the one that 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from mfrl.protocol import keys
-from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE,
+from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE,
                                     add_subcommand)
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
 from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
@@ -112,9 +113,11 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="mfrl-learner daemon: %(message)s", stream=sys.stderr)
     options = ZenohOptions.from_args(args)
     if not options.listen and not options.config_file:
-        options = ZenohOptions(mode=options.mode, connect=options.connect, multicast_scouting=options.multicast_scouting,
-                               listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
+        options = dataclasses.replace(options, listen=(f"tcp/127.0.0.1:{free_loopback_port()}",))
     name = args.name or keys.default_instance()
+    from mfrl.learner.output import check_writable
+
+    check_writable(args.db, "--db")
     db = Path(args.db)
     queue = CampaignQueue(db)
     # the children connect to this daemon (it hears their progress) and to where it connects
@@ -124,6 +127,9 @@ def cmd_daemon(args: argparse.Namespace) -> int:
         child_args += ["--connect", ep]
     if options.mode and options.mode != "router":
         child_args += ["--mode", options.mode]
+    # the children authenticate as the daemon does
+    child_args += ["--secret-file", options.secret_file] if options.secret_file else []
+    child_args += [] if options.auth else ["--no-auth"]
     try:
         with stop_on_signals() as stop, open_session(options) as session:
             service = CampaignService(session, name, queue, db.with_name(db.name + ".d"), parallel=args.parallel,
@@ -171,11 +177,13 @@ def cmd_result(args: argparse.Namespace) -> int:
     c = answer.campaign
     code = RESULT_EXIT[c.state]
     if c.state in ("done", "failed") and answer.json is not None:
-        out = Path(args.json)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(answer.json)
-        tmp.replace(out)
+        from mfrl.learner.output import save_text
+
+        out, error = save_text(answer.json, args.json)  # (atomic; no temporary file left if it fails)
+        if error is not None:
+            print(f"mfrl-learner: cannot write {args.json} ({error.strerror or error}); wrote {out} instead",
+                  file=sys.stderr)
+            code = code or EXIT_CONFIG
         print(f"mfrl-learner: campaign {c.id} {c.state}; result written to {out}", file=sys.stderr)
     else:
         print(f"mfrl-learner: campaign {c.id} is {c.state}" + (f": {c.error}" if c.error else "")
