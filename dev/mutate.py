@@ -13,16 +13,27 @@ reported as documented; the kill rate counts them as survivors all the same.
     python dev/mutate.py                       # every core module, 2 workers
     python dev/mutate.py learner/mfrl.py -j 1  # one module
     python dev/mutate.py --list learner/planner.py   # list the mutants, run nothing
+    python dev/mutate.py protocol/pool.py -j 1 --record dev/pool.jsonl   # stopped? the same again goes on
 
 Per module it prints the rate (killed / mutants) and the score (killed / mutants that are not
 documented as equivalent). Exit status 0 when every module's score reaches ``--target``
 (default 0.9) and every survivor is documented, 1 otherwise.
+
+``--record FILE`` appends each mutant's outcome to FILE as it is known (one JSON line: id,
+outcome, the digest of the tree it ran on) and takes the outcomes FILE already holds for the
+same tree (the packages, tests, examples and this script, byte for byte): a run that was
+stopped goes on where it was, and the same command on the same tree re-runs nothing. With
+``--reuse-killed`` it also takes the *killed* outcomes recorded for the same sources (the
+packages and this script) whatever the tests were then: after tests were only added, a
+re-run costs the survivors only. The summary says how many outcomes were taken, and from
+what. A run stopped by SIGINT or SIGTERM prints the summary of what it ran, marked partial.
 """
 from __future__ import annotations
 
 import argparse
 import ast
 import copy
+import hashlib
 import json
 import os
 import re
@@ -388,6 +399,42 @@ def _worker() -> int:
     return 0
 
 
+def tree_digest(parts: list[str]) -> str:
+    """SHA-256 of the files a mutant's outcome depends on: every file under ``parts`` (folders
+    or files of the repository, caches left out), by relative path and content."""
+    h = hashlib.sha256()
+    for part in sorted(parts):
+        top = ROOT / part
+        files = [top] if top.is_file() else sorted(f for f in top.rglob("*") if f.is_file()
+                                                   and "__pycache__" not in f.parts and f.suffix != ".pyc")
+        for f in files:
+            h.update(str(f.relative_to(ROOT)).encode() + b"\0" + hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()
+
+
+SOURCES = [*PACKAGES, "dev/mutate.py"]  # what a mutant is made from
+TREE = [*SOURCES, "tests", "examples", "pyproject.toml"]  # what its outcome depends on
+
+
+def recorded(path: Path, tree: str, sources: str, reuse_killed: bool) -> dict[str, tuple[str, str]]:
+    """Outcomes in the record at ``path`` that hold for this tree: id -> (outcome, why taken)."""
+    out: dict[str, tuple[str, str]] = {}
+    if not path.exists():
+        return out
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            rec = json.loads(line)
+            rid, status, rtree, rsources = rec["id"], rec["status"], rec["tree"], rec["sources"]
+        except (ValueError, KeyError, TypeError):
+            print(f"{path}:{n}: not a record line, ignored", file=sys.stderr)
+            continue
+        if rtree == tree:
+            out[rid] = (status, "same tree")
+        elif reuse_killed and rsources == sources and status in ("killed", "timeout") and rid not in out:
+            out[rid] = (status, "killed, same sources")
+    return out
+
+
 def documented() -> set[str]:
     """Mutant ids listed (in backticks) in dev/equivalent-mutants.md."""
     path = ROOT / "dev" / "equivalent-mutants.md"
@@ -410,6 +457,10 @@ def _statement_lines(module: str) -> dict[int, tuple[int, int]]:
     return spans
 
 
+class _Nothing(Exception):
+    """Nothing is left to run."""
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("modules", nargs="*", help="modules to mutate (default: every core module)")
@@ -417,6 +468,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--target", type=float, default=0.9, help="kill rate each module must reach")
     p.add_argument("--timeout", type=float, default=0.0, help="seconds per mutant (default: 3x its tests' traced time + 15)")
     p.add_argument("--list", action="store_true", help="list the mutants and stop")
+    p.add_argument("--record", type=Path, metavar="FILE",
+                   help="append each outcome to FILE (JSON lines); take those it holds for the same tree")
+    p.add_argument("--reuse-killed", action="store_true",
+                   help="with --record: also take killed outcomes recorded for the same sources (tests since added)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
@@ -433,14 +488,28 @@ def main(argv: list[str] | None = None) -> int:
             print(m.id)
         print(f"{len(todo)} mutants")
         return 0
+    if args.reuse_killed and not args.record:
+        p.error("--reuse-killed needs --record FILE")
+    tree, source_digest = tree_digest(TREE), tree_digest(SOURCES)
+    taken = recorded(args.record, tree, source_digest, args.reuse_killed) if args.record else {}
+    record_file = args.record.open("a") if args.record else None
 
+    results: dict[Mutant, str] = {m: taken[m.id][0] for m in todo if m.id in taken}
+    if results:
+        why: dict[str, int] = {}
+        for m in results:
+            why[taken[m.id][1]] = why.get(taken[m.id][1], 0) + 1
+        print(f"outcomes taken from {args.record}: " + ", ".join(f"{n} ({w})" for w, n in sorted(why.items())),
+              flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # clean up the copies when stopped
+    stopped: BaseException | None = None
     started = time.perf_counter()
-    spaces = [Workspace() for _ in range(max(1, args.jobs))]
+    spaces = [Workspace() for _ in range(max(1, args.jobs))] if len(results) < len(todo) else []
     free = list(spaces)
     lock = threading.Lock()
-    results: dict[Mutant, str] = {}
     try:
+        if not spaces:
+            raise _Nothing  # every outcome is taken from the record
         # every module's tests must pass unmutated; the same run records which lines each test runs
         tests = sorted({t for module in chosen for t in all_modules[module] if (ROOT / t).exists()})
         trace = spaces[0].dir / "lines.json"
@@ -474,14 +543,25 @@ def main(argv: list[str] | None = None) -> int:
             ids = [t for t, ls in lines.items() if where & ls and t.split("::")[0] in order]
             return sorted(ids, key=lambda t: seconds.get(t, 0.0)) or None  # fastest first: -x stops early
 
+        def note(m: Mutant, status: str) -> None:
+            with lock:
+                results[m] = status
+                if record_file is not None:
+                    record_file.write(json.dumps({"id": m.id, "status": status, "tree": tree,
+                                                  "sources": source_digest}) + "\n")
+                    record_file.flush()
+                done = len(results)
+                if done % 100 == 0:
+                    print(f"  {done}/{len(todo)} ({time.perf_counter() - started:.0f} s)", flush=True)
+
         def work(m: Mutant) -> None:
             text = mutated_source(m, sources[m.module])
             if text is None:
-                results[m] = "invalid"
+                note(m, "invalid")
                 return
             chosen_tests = selected(m)
             if chosen_tests is None:
-                results[m] = "survived"  # no test runs this line
+                note(m, "survived")  # no test runs this line
                 return
             with lock:
                 ws = free.pop()
@@ -496,20 +576,30 @@ def main(argv: list[str] | None = None) -> int:
                 target.write_text(sources[m.module])
                 with lock:
                     free.append(ws)
-            results[m] = status
-            with lock:
-                done = len(results)
-                if done % 100 == 0:
-                    print(f"  {done}/{len(todo)} ({time.perf_counter() - started:.0f} s)", flush=True)
+            note(m, status)
 
-        with ThreadPoolExecutor(len(spaces)) as pool:
-            list(pool.map(work, todo))
+        pool = ThreadPoolExecutor(len(spaces))
+        try:
+            list(pool.map(work, [m for m in todo if m not in results]))
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)  # stopped: the queued mutants are not run
+    except _Nothing:
+        pass
+    except (KeyboardInterrupt, SystemExit) as stop:
+        stopped = stop
     finally:
         for ws in spaces:
             ws.close()
+        if record_file is not None:
+            record_file.close()
 
+    if stopped is not None and not results:
+        raise stopped
+    todo = [m for m in todo if m in results]
+    if stopped is not None:
+        print(f"\nstopped: the summary is partial ({len(todo)} mutants had an outcome)")
     known = documented()
-    ok = True
+    ok = stopped is None
     # rate: killed / mutants; score: killed / (mutants - survivors documented as equivalent)
     print(f"\n{'module':28} {'mutants':>7} {'killed':>7} {'rate':>6} {'score':>6}  survivors (undocumented)")
     survivors: list[Mutant] = []
