@@ -3,8 +3,9 @@
 #
 #   docker/smoke-test.sh            (from anywhere; needs root or a running Docker engine)
 #
-# 1. A Docker engine: the running one, else `dockerd` started here as root (its pid is
-#    recorded and it is stopped by that pid at the end). None to be had: exit 77.
+# 1. A Docker engine: the running one, else `dockerd` started here as root, its data, state
+#    and socket in this run's own folder (nothing in /var/lib/docker or /run/docker; its
+#    pid is recorded and it is stopped by that pid at the end). None to be had: exit 77.
 # 2. The base image: $BASE_IMAGE (default python:3.11-slim) if present or pullable, else
 #    made here: debootstrap of Debian bookworm with python3, python3-venv, python3-pip piped
 #    into `docker import` (about a minute).
@@ -17,8 +18,9 @@
 # 5. The result must equal the in-process run of examples/gridworld-mf.toml (same seed), run
 #    in a container of the same image (no Python of the host is used, no .venv needed).
 # Everything it made (containers, network, images, the base rootfs, the secret, dockerd - and,
-# if it started dockerd, the docker0 bridge and the firewall chains dockerd added) is removed
-# at the end, whatever happened. Exit 0 only if all of that held.
+# if it started dockerd, its folders and mounts, the docker0 bridge, the firewall tables,
+# chains and policies dockerd set, containerd's shim folder) is removed at the end, whatever
+# happened. Exit 0 only if all of that held.
 set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -30,6 +32,7 @@ LOCAL_BASE="mfrl-base:bookworm-$TAG"
 WORK="$(mktemp -d /tmp/mfrl-smoke.XXXXXX)"
 DOCKERD_PID=""
 HAD_DOCKER0=""
+HAD_RUN_CONTAINERD=""
 MADE_BASE=""
 COMPOSE_FILES=(-f docker/compose.yaml)
 START=$(date +%s)
@@ -57,6 +60,11 @@ cleanup() {
         kill -9 "$DOCKERD_PID" 2>/dev/null
         log "stopped dockerd (pid $DOCKERD_PID)"
         restore_network
+        # the mounts it left in its folder (its network namespaces), innermost first; containerd's shims' folder
+        awk -v w="$WORK/" 'index($2, w) == 1 {print $2}' /proc/self/mounts | sort -r | while read -r m; do
+            umount "$m" || umount -l "$m"
+        done
+        if [ -z "$HAD_RUN_CONTAINERD" ] && [ -d /run/containerd ]; then rm -rf /run/containerd; fi
     fi
     rm -rf "$WORK"
     log "done, exit $rc"
@@ -68,18 +76,32 @@ save_network() {
     for tool in iptables ip6tables; do
         if command -v "$tool-save" >/dev/null 2>&1; then "$tool-save" >"$WORK/$tool.before" 2>/dev/null || true; fi
     done
+    if command -v nft >/dev/null 2>&1; then nft list tables >"$WORK/nft-tables.before" 2>/dev/null || true; fi
     if ip link show docker0 >/dev/null 2>&1; then HAD_DOCKER0=1; fi
+    if [ -e /run/containerd ]; then HAD_RUN_CONTAINERD=1; fi
 }
 restore_network() {
-    local tool table
+    local tool table chain family name
     for tool in iptables ip6tables; do
         [ -f "$WORK/$tool.before" ] && command -v "$tool-restore" >/dev/null 2>&1 || continue
-        # tables dockerd brought in that had no rules before: emptied (restore only rewrites the saved ones)
+        # a table dockerd brought in (restore only rewrites the saved ones): emptied, its chains'
+        # policies back to ACCEPT, as a table that does not exist behaves (dockerd sets FORWARD to DROP)
         for table in $("$tool-save" 2>/dev/null | sed -n 's/^\*//p'); do
-            grep -qx "\*$table" "$WORK/$tool.before" || { "$tool" -t "$table" -F; "$tool" -t "$table" -X; } 2>/dev/null
+            grep -qx "\*$table" "$WORK/$tool.before" && continue
+            "$tool" -t "$table" -F 2>/dev/null; "$tool" -t "$table" -X 2>/dev/null
+            for chain in $("$tool" -t "$table" -S 2>/dev/null | sed -n 's/^-P \([^ ]*\) .*/\1/p'); do
+                "$tool" -t "$table" -P "$chain" ACCEPT 2>/dev/null
+            done
         done
         "$tool-restore" <"$WORK/$tool.before" 2>/dev/null && log "$tool: the rules of before dockerd restored"
     done
+    # iptables over nf_tables: the tables themselves, where there were none before
+    if [ -f "$WORK/nft-tables.before" ]; then
+        nft list tables 2>/dev/null | while read -r _ family name; do
+            grep -qx "table $family $name" "$WORK/nft-tables.before" && continue
+            nft delete table "$family" "$name" && log "removed the nftables table $family $name dockerd made"
+        done
+    fi
     if [ -z "$HAD_DOCKER0" ] && ip link show docker0 >/dev/null 2>&1; then
         ip link delete docker0 && log "removed the docker0 bridge dockerd made"
     fi
@@ -97,7 +119,10 @@ if ! docker info >/dev/null 2>&1; then
         exit 77
     fi
     save_network
-    dockerd >"$WORK/dockerd.log" 2>&1 &
+    mkdir -p "$WORK/docker"
+    export DOCKER_HOST="unix://$WORK/docker/docker.sock"  # this engine only, for every docker command below
+    dockerd --data-root "$WORK/docker/data" --exec-root "$WORK/docker/exec" --pidfile "$WORK/docker/dockerd.pid" \
+        --host "$DOCKER_HOST" >"$WORK/dockerd.log" 2>&1 &
     DOCKERD_PID=$!
     log "started dockerd, pid $DOCKERD_PID (log $WORK/dockerd.log)"
     for _ in $(seq 1 60); do docker info >/dev/null 2>&1 && break; sleep 1; done
@@ -176,12 +201,16 @@ docker run --rm -i --network none -v "$WORK/results:/results:ro" "$IMAGE" \
     python - /results/gridworld-mf-remote.json /results/local.json <<'EOF'
 import json, sys
 remote, local = (json.load(open(p)) for p in sys.argv[1:3])
-keys = ("samples", "plausibility_samples", "failures", "first_failure_high_fidelity_samples",
-        "first_failure_iteration", "initial_state", "log", "iterations", "seed")
+keys = ("samples", "plausibility_samples", "reproduction_samples", "failures", "scenarios",
+        "first_failure_high_fidelity_samples", "first_failure_iteration", "initial_state", "log", "iterations", "seed")
+missing = sorted({k for k in keys for r in (remote, local) if k not in r})
+if missing:
+    sys.exit(f"smoke-test: the results lack {missing} (the result format changed: update this list)")
 bad = [k for k in keys if remote[k] != local[k]]
 if bad:
     sys.exit(f"smoke-test: the Docker result differs from the in-process run in {bad}")
 print(f"smoke-test: the Docker result equals the in-process run ({remote['iterations']} iterations, "
-      f"samples {remote['samples']}, {remote['n_plausible_failures']} plausible failures)")
+      f"samples {remote['samples']}, {len(remote['failures'])} confirmed failures, "
+      f"{len(remote['scenarios'])} failure scenarios)")
 EOF
 log "all checks held"

@@ -104,3 +104,31 @@ def test_the_smoke_test_needs_no_python_of_the_host_and_undoes_what_dockerd_did(
     assert 'docker run --rm --network none' in code and "mfrl-learner run examples/gridworld-mf.toml" in code
     assert "save_network" in code and "iptables-restore" not in code.split("save_network()")[0]
     assert 'ip link delete docker0' in code and '"$tool-restore"' in code
+
+
+def test_the_smoke_tests_comparison_reads_what_a_result_holds(tmp_path):
+    """The comparison the smoke test runs in its image, run here on a real result: a key the
+    result format dropped would fail only after a whole Docker deployment otherwise."""
+    import json
+    import subprocess
+    import sys
+
+    script = (DOCKER / "smoke-test.sh").read_text()
+    compare = script.split("<<'EOF'\n", 1)[1].split("\nEOF\n", 1)[0]
+    local, remote = tmp_path / "local.json", tmp_path / "remote.json"
+    subprocess.run([sys.executable, "-m", "mfrl.learner", "run", str(REPO / "examples" / "gridworld-mf.toml"),
+                    "--quiet", "--no-auth", "--json", str(local)], check=True, capture_output=True, timeout=120)
+    result = json.loads(local.read_text())
+
+    def run(doc: dict) -> subprocess.CompletedProcess:
+        remote.write_text(json.dumps(doc))
+        return subprocess.run([sys.executable, "-", str(remote), str(local)], input=compare, capture_output=True,
+                              text=True, timeout=60)
+
+    same = run(result)
+    assert same.returncode == 0 and "the Docker result equals the in-process run (1000 iterations" in same.stdout, same
+    assert f"{len(result['failures'])} confirmed failures" in same.stdout
+    other = run({**result, "samples": {**result["samples"], "high": result["samples"]["high"] + 1}})
+    assert other.returncode == 1 and "differs from the in-process run in ['samples']" in other.stderr, other
+    lacking = run({k: v for k, v in result.items() if k != "scenarios"})
+    assert lacking.returncode == 1 and "the results lack ['scenarios']" in lacking.stderr, lacking
