@@ -4,7 +4,7 @@
 #   docker/smoke-test.sh            (from anywhere; needs root or a running Docker engine)
 #
 # 1. A Docker engine: the running one, else `dockerd` started here as root, its data, state
-#    and socket in this run's own folder (nothing in /var/lib/docker or /run/docker; its
+#    and socket in this run's own folder (nothing left in /var/lib/docker or /run; its
 #    pid is recorded and it is stopped by that pid at the end). None to be had: exit 77.
 # 2. The base image: $BASE_IMAGE (default python:3.11-slim) if present or pullable, else
 #    made here: debootstrap of Debian bookworm with python3, python3-venv, python3-pip piped
@@ -19,7 +19,7 @@
 #    in a container of the same image (no Python of the host is used, no .venv needed).
 # Everything it made (containers, network, images, the base rootfs, the secret, dockerd - and,
 # if it started dockerd, its folders and mounts, the docker0 bridge, the firewall tables,
-# chains and policies dockerd set, containerd's shim folder) is removed at the end, whatever
+# chains and policies dockerd set, the folders it makes in /run) is removed at the end, whatever
 # happened. Exit 0 only if all of that held.
 set -euo pipefail
 
@@ -32,7 +32,7 @@ LOCAL_BASE="mfrl-base:bookworm-$TAG"
 WORK="$(mktemp -d /tmp/mfrl-smoke.XXXXXX)"
 DOCKERD_PID=""
 HAD_DOCKER0=""
-HAD_RUN_CONTAINERD=""
+MADE_RUN_DIRS=()  # /run/docker (its plugins folder), /run/containerd (the shims'): where dockerd makes them whatever its roots
 MADE_BASE=""
 COMPOSE_FILES=(-f docker/compose.yaml)
 START=$(date +%s)
@@ -64,7 +64,7 @@ cleanup() {
         awk -v w="$WORK/" 'index($2, w) == 1 {print $2}' /proc/self/mounts | sort -r | while read -r m; do
             umount "$m" || umount -l "$m"
         done
-        if [ -z "$HAD_RUN_CONTAINERD" ] && [ -d /run/containerd ]; then rm -rf /run/containerd; fi
+        for d in "${MADE_RUN_DIRS[@]}"; do rm -rf "$d"; done
     fi
     rm -rf "$WORK"
     log "done, exit $rc"
@@ -78,7 +78,7 @@ save_network() {
     done
     if command -v nft >/dev/null 2>&1; then nft list tables >"$WORK/nft-tables.before" 2>/dev/null || true; fi
     if ip link show docker0 >/dev/null 2>&1; then HAD_DOCKER0=1; fi
-    if [ -e /run/containerd ]; then HAD_RUN_CONTAINERD=1; fi
+    for d in /run/docker /run/containerd; do [ -e "$d" ] || MADE_RUN_DIRS+=("$d"); done
 }
 restore_network() {
     local tool table chain family name
