@@ -81,3 +81,14 @@ def test_the_file_its_version_and_its_refusals(tmp_path):
     ck.save(str(tmp_path / "str.ck"), learner, cfg.to_dict())  # a str path, like a Path
     assert ck.restore(tmp_path / "str.ck", make_learner(cfg, build_simulators(cfg)), cfg.to_dict()) == {}
     assert initial_state(cfg, sims) is not None
+
+
+def test_a_checkpoint_of_another_kind_of_object_is_refused_by_restore(tmp_path):
+    """A file of our format and config whose body is not a learner (here its seed stream, a
+    class of mfrl.learner) is refused by name, and the learner is not handed back as restored."""
+    cfg = with_overrides(load_config(MF), iterations=10)
+    learner = make_learner(cfg, build_simulators(cfg))
+    ck.save(tmp_path / "part.ck", learner.search_seeds, cfg.to_dict(), extra={"iteration": 3})
+    assert type(ck.read(tmp_path / "part.ck", cfg.to_dict())["learner"]) is dict  # it reads as a checkpoint
+    with pytest.raises(ck.CheckpointError, match=r"part\.ck holds a SeedStream, not a MFRLFalsify"):
+        ck.restore(tmp_path / "part.ck", make_learner(cfg, build_simulators(cfg)), cfg.to_dict())
