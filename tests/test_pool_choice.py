@@ -244,3 +244,49 @@ def test_instance_stats_asks_every_instance_at_once_and_says_why_one_did_not_ans
     assert isinstance(stats[refs[0]], StatsReply) and stats[refs[0]].calls == 3 and stats[refs[0]].samples == 3
     assert isinstance(stats[refs[1]], StatsReply) and stats[refs[1]].calls == 0
     assert stats[refs[2]] == "no reply"
+
+
+def test_the_defaults_and_the_rules_of_choosing_at_their_edges(world):
+    """The pool's defaults (the README's: slow at more than 3x the best latency, a back-off of
+    0.5 s doubling to 10 s; a reply's timeout 10 s, 5 s to wait for a first instance, 30 s of
+    retrying) and the edges of choosing: an instance is judged slow from its third answer on
+    (``MIN_CALLS``), and its excess latency fades as exp(-unused / forget_s)."""
+    import inspect
+    import math
+
+    params = inspect.signature(InstancePool).parameters
+    assert {k: params[k].default for k in ("timeout", "wait", "retry_for", "home", "slow_factor", "forget_s",
+                                           "backoff_s", "max_backoff_s")} == {
+        "timeout": 10.0, "wait": 5.0, "retry_for": 30.0, "home": 0, "slow_factor": 3.0, "forget_s": 5.0,
+        "backoff_s": 0.5, "max_backoff_s": 10.0}
+    instances, make = world
+    pool = make("a", "b", "c", log_fn=lambda _: None)  # every default but wait (the fixture's 5 s) and the log
+    a, b, c = (pool._members[n] for n in "abc")
+    pool.jitter = lambda: 1.0  # the whole period, to read it
+    backoffs = []
+    for _ in range(7):
+        a.inflight += 1  # as a call that _pick reserved
+        pool._set_aside(a, SimulatorTimeout("no reply"))
+        backoffs.append(a.backoff)
+    assert backoffs == [0.5, 1.0, 2.0, 4.0, 8.0, 10.0, 10.0] and a.inflight == 0
+    a.down_until = 0.0
+
+    def pick(b_latency: float, b_calls: int = 3, unused_s: float = 0.0) -> str:
+        now = time.monotonic()
+        for m, latency, calls in ((a, 1.0, 3), (b, b_latency, b_calls), (c, 2.9, 3)):
+            m.latency, m.calls, m.last_used, m.inflight = latency, calls, now, 0
+        b.last_used = now - unused_s
+        a.inflight = 1  # home is busy: the first idle instance that is not slow is chosen
+        with pool._lock:
+            chosen = pool._pick(set())
+        chosen.inflight -= 1
+        return chosen.ref.instance
+
+    assert pick(3.5) == "c"  # b is slow (3.5 > 3 x 1.0); c (2.9) is not
+    assert pick(2.9) == "b"
+    assert pick(3.5, b_calls=2) == "b"  # too few answers (MIN_CALLS, 3) to be judged slow
+    assert pick(3.5, unused_s=1.0) == "c"  # 1 + 2.5 exp(-1/5) = 3.05: still slow
+    assert pick(3.5, unused_s=1.2) == "b"  # 1 + 2.5 exp(-1.2/5) = 2.97: forgiven
+    now = time.monotonic()
+    b.latency, b.last_used = 3.5, now - 5.0
+    assert pool._effective_latency(b, 1.0, now) == pytest.approx(1.0 + 2.5 * math.exp(-1.0))
