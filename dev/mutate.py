@@ -24,7 +24,8 @@ outcome, the digest of the tree it ran on) and takes the outcomes FILE already h
 same tree (the packages, tests, examples and this script, byte for byte): a run that was
 stopped goes on where it was, and the same command on the same tree re-runs nothing. With
 ``--reuse-killed`` it also takes the *killed* outcomes recorded for the same sources (the
-packages and this script) whatever the tests were then: after tests were only added, a
+packages and the definitions of this script that make the mutants, ``MAKER``) whatever the
+tests were then, or how this script chose and ran them: after tests were only added, a
 re-run costs the survivors only. The summary says how many outcomes were taken, and from
 what. A run stopped by SIGINT or SIGTERM prints the summary of what it ran, marked partial.
 """
@@ -319,8 +320,14 @@ class Workspace:
 
     def close(self) -> None:
         if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGKILL)
-            self.proc.wait()
+            self.proc.terminate()  # the worker kills the child running a mutant's tests (its own session)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                pass
+            if self.proc.poll() is None:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait()
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
@@ -346,6 +353,7 @@ class _LineTrace:
 
     def start(self) -> None:
         sys.settrace(self._global)
+        threading.settrace(self._global)  # threads the tests start (services, pools' executors) too
 
     def pytest_runtest_setup(self, item) -> None:
         self.current = self.lines.setdefault(item.nodeid, set())
@@ -365,11 +373,22 @@ def _worker() -> int:
     import pytest
     import zenoh  # noqa: F401  (no session is opened here: forking stays safe)
     sys.path.insert(0, os.getcwd())
+    running: list[int] = []  # the child running a test run, if any
+
+    def stop(*_: object) -> None:  # the child is in a session of its own: the worker's group misses it
+        for child in running:
+            try:
+                os.killpg(child, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        os._exit(143)
+    signal.signal(signal.SIGTERM, stop)
     for line in sys.stdin:
         req = json.loads(line)
         start = time.perf_counter()
         pid = os.fork()
         if pid == 0:  # the child: run pytest, exit with its code
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
             os.setsid()
             signal.alarm(max(1, int(req["timeout"])))
             devnull = os.open(os.devnull, os.O_WRONLY)
@@ -386,10 +405,13 @@ def _worker() -> int:
                                 *req["args"]], plugins=plugins)
             if req["trace"]:
                 sys.settrace(None)
+                threading.settrace(None)
                 Path(req["trace"]).write_text(json.dumps({"lines": {k: sorted(v) for k, v in tracer.lines.items()},
                                                           "seconds": tracer.seconds}))
             os._exit(int(code))
+        running.append(pid)
         _, status = os.waitpid(pid, 0)
+        running.clear()
         seconds = time.perf_counter() - start
         if os.WIFSIGNALED(status):
             result = "timeout" if os.WTERMSIG(status) == signal.SIGALRM else "killed"
@@ -412,8 +434,34 @@ def tree_digest(parts: list[str]) -> str:
     return h.hexdigest()
 
 
-SOURCES = [*PACKAGES, "dev/mutate.py"]  # what a mutant is made from
-TREE = [*SOURCES, "tests", "examples", "pyproject.toml"]  # what its outcome depends on
+SOURCES = [*PACKAGES, "dev/mutate.py"]
+TREE = [*SOURCES, "tests", "examples", "pyproject.toml"]  # what a mutant's outcome depends on
+# the definitions of this script that make the mutants (which changes, applied how): with the
+# packages, what a mutant is made from; the rest of the script (which tests run, how) leaves a
+# kill a kill
+MAKER = ("BINOP", "CMPOP", "SWAP_CALLS", "Mutant", "_is_docstring", "_struct_classes", "_sites", "_negative_number",
+         "_number", "_const", "_variants", "mutants", "mutated_source")
+
+
+def source_digest() -> str:
+    """SHA-256 of what the mutants are made from: the packages and this script's ``MAKER``
+    definitions (by text), so that a change of how tests are chosen or run keeps the kills
+    recorded before it usable with ``--reuse-killed``."""
+    script = (ROOT / "dev" / "mutate.py").read_text()
+    found: dict[str, str] = {}
+    for node in ast.parse(script).body:
+        names = ([t.id for t in node.targets if isinstance(t, ast.Name)] if isinstance(node, ast.Assign)
+                 else [node.name] if isinstance(node, (ast.FunctionDef, ast.ClassDef)) else [])
+        for name in names:
+            if name in MAKER:
+                found[name] = ast.get_source_segment(script, node) or ""
+    missing = sorted(set(MAKER) - set(found))
+    if missing:
+        raise RuntimeError(f"dev/mutate.py: MAKER names {missing}, which it does not define")
+    h = hashlib.sha256(tree_digest(list(PACKAGES)).encode())
+    for name in MAKER:
+        h.update(name.encode() + b"\0" + found[name].encode() + b"\0")
+    return h.hexdigest()
 
 
 def recorded(path: Path, tree: str, sources: str, reuse_killed: bool) -> dict[str, tuple[str, str]]:
@@ -490,8 +538,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.reuse_killed and not args.record:
         p.error("--reuse-killed needs --record FILE")
-    tree, source_digest = tree_digest(TREE), tree_digest(SOURCES)
-    taken = recorded(args.record, tree, source_digest, args.reuse_killed) if args.record else {}
+    tree, sources_made_from = tree_digest(TREE), source_digest()
+    taken = recorded(args.record, tree, sources_made_from, args.reuse_killed) if args.record else {}
     record_file = args.record.open("a") if args.record else None
 
     results: dict[Mutant, str] = {m: taken[m.id][0] for m in todo if m.id in taken}
@@ -532,8 +580,11 @@ def main(argv: list[str] | None = None) -> int:
         sources = {module: (ROOT / module).read_text() for module in chosen}
         spans = {module: _statement_lines(module) for module in chosen}
 
-        def selected(m: Mutant) -> list[str] | None:
-            """The tests that run the mutated statement (all of the module's if it runs at import)."""
+        def selected(m: Mutant) -> list[str]:
+            """The tests that run the mutated statement, fastest first (-x stops early); all of the
+            module's when it runs at import, or when no test's trace shows it: code that runs only
+            on threads Python did not start (Zenoh's callbacks) escapes the tracer, so a line no
+            trace shows is never taken for one no test runs."""
             lo, hi = spans[m.module].get(m.line, (m.line, m.line))
             where = {(m.module, n) for n in range(lo, hi + 1)}
             files = [t for t in all_modules[m.module] if (ROOT / t).exists()]
@@ -541,14 +592,14 @@ def main(argv: list[str] | None = None) -> int:
                 return files
             order = {f: i for i, f in enumerate(files)}
             ids = [t for t, ls in lines.items() if where & ls and t.split("::")[0] in order]
-            return sorted(ids, key=lambda t: seconds.get(t, 0.0)) or None  # fastest first: -x stops early
+            return sorted(ids, key=lambda t: seconds.get(t, 0.0)) or files
 
         def note(m: Mutant, status: str) -> None:
             with lock:
                 results[m] = status
                 if record_file is not None:
                     record_file.write(json.dumps({"id": m.id, "status": status, "tree": tree,
-                                                  "sources": source_digest}) + "\n")
+                                                  "sources": sources_made_from}) + "\n")
                     record_file.flush()
                 done = len(results)
                 if done % 100 == 0:
@@ -560,9 +611,6 @@ def main(argv: list[str] | None = None) -> int:
                 note(m, "invalid")
                 return
             chosen_tests = selected(m)
-            if chosen_tests is None:
-                note(m, "survived")  # no test runs this line
-                return
             with lock:
                 ws = free.pop()
             target = ws.path(m.module)

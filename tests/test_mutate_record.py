@@ -84,3 +84,50 @@ def test_reuse_killed_needs_a_record(capsys):
     with pytest.raises(SystemExit) as e:
         mutate.main(["protocol/pool.py", "--reuse-killed"])
     assert e.value.code == 2 and "--reuse-killed needs --record FILE" in capsys.readouterr().err
+
+
+def test_the_sources_digest_follows_how_mutants_are_made_not_how_tests_are_chosen(tmp_path, monkeypatch):
+    """A kill stays a kill when only the choosing or running of tests changes (``--reuse-killed``
+    takes it); a change of the packages or of an operator makes other mutants (it does not)."""
+    (tmp_path / "dev").mkdir()
+    script = (REPO / "dev" / "mutate.py").read_text()
+    (tmp_path / "dev" / "mutate.py").write_text(script)
+    for folder in mutate.PACKAGES:
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "m.py").write_text("x = 1\n")
+    monkeypatch.setattr(mutate, "ROOT", tmp_path)
+    first = mutate.source_digest()
+    assert len(first) == 64 and mutate.source_digest() == first
+    (tmp_path / "dev" / "mutate.py").write_text(script.replace("FIRST = 6", "FIRST = 7"))
+    assert mutate.source_digest() == first  # how many tests run first: not how a mutant is made
+    (tmp_path / "dev" / "mutate.py").write_text(script.replace('"min": "max"', '"min": "sum"'))
+    assert mutate.source_digest() != first  # an operator
+    (tmp_path / "dev" / "mutate.py").write_text(script)
+    (tmp_path / "protocol" / "m.py").write_text("x = 2\n")
+    assert mutate.source_digest() != first  # a package
+    (tmp_path / "protocol" / "m.py").write_text("x = 1\n")
+    (tmp_path / "dev" / "mutate.py").write_text(script.replace("def mutated_source(", "def mutated_text("))
+    with pytest.raises(RuntimeError, match=r"MAKER names \['mutated_source'\]"):
+        mutate.source_digest()
+
+
+def test_the_line_trace_follows_threads_the_tests_start(tmp_path):
+    """Lines run on a thread a test starts (a service, a pool's executor) are in that test's
+    trace, not taken for lines no test runs."""
+    import threading
+
+    module = tmp_path / "traced.py"
+    module.write_text("def f(out):\n    out.append(1)\n    return out\n")
+    spec = importlib.util.spec_from_file_location("traced", module)
+    traced = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(traced)
+    tracer = mutate._LineTrace({str(module): "protocol/traced.py"})
+    tracer.start()
+    try:
+        thread = threading.Thread(target=traced.f, args=([],))
+        thread.start()
+        thread.join()
+    finally:
+        sys.settrace(None)
+        threading.settrace(None)
+    assert {("protocol/traced.py", 2), ("protocol/traced.py", 3)} <= tracer.lines["<collect>"]
