@@ -352,8 +352,8 @@ class _LineTrace:
         return local
 
     def start(self) -> None:
-        sys.settrace(self._global)
-        threading.settrace(self._global)  # threads the tests start (services, pools' executors) too
+        sys.settrace(self._global)  # this thread only: tracing every thread slows the services the
+        # timing tests start enough to fail them; what runs on other threads only is caught below
 
     def pytest_runtest_setup(self, item) -> None:
         self.current = self.lines.setdefault(item.nodeid, set())
@@ -405,7 +405,6 @@ def _worker() -> int:
                                 *req["args"]], plugins=plugins)
             if req["trace"]:
                 sys.settrace(None)
-                threading.settrace(None)
                 Path(req["trace"]).write_text(json.dumps({"lines": {k: sorted(v) for k, v in tracer.lines.items()},
                                                           "seconds": tracer.seconds}))
             os._exit(int(code))
@@ -582,9 +581,9 @@ def main(argv: list[str] | None = None) -> int:
 
         def selected(m: Mutant) -> list[str]:
             """The tests that run the mutated statement, fastest first (-x stops early); all of the
-            module's when it runs at import, or when no test's trace shows it: code that runs only
-            on threads Python did not start (Zenoh's callbacks) escapes the tracer, so a line no
-            trace shows is never taken for one no test runs."""
+            module's when it runs at import, or when no test's trace shows it: the tracer follows the
+            test's own thread only (Zenoh's callbacks, the services and executors tests start run
+            on others), so a line no trace shows is never taken for one no test runs."""
             lo, hi = spans[m.module].get(m.line, (m.line, m.line))
             where = {(m.module, n) for n in range(lo, hi + 1)}
             files = [t for t in all_modules[m.module] if (ROOT / t).exists()]

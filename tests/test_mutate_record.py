@@ -110,24 +110,3 @@ def test_the_sources_digest_follows_how_mutants_are_made_not_how_tests_are_chose
     with pytest.raises(RuntimeError, match=r"MAKER names \['mutated_source'\]"):
         mutate.source_digest()
 
-
-def test_the_line_trace_follows_threads_the_tests_start(tmp_path):
-    """Lines run on a thread a test starts (a service, a pool's executor) are in that test's
-    trace, not taken for lines no test runs."""
-    import threading
-
-    module = tmp_path / "traced.py"
-    module.write_text("def f(out):\n    out.append(1)\n    return out\n")
-    spec = importlib.util.spec_from_file_location("traced", module)
-    traced = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(traced)
-    tracer = mutate._LineTrace({str(module): "protocol/traced.py"})
-    tracer.start()
-    try:
-        thread = threading.Thread(target=traced.f, args=([],))
-        thread.start()
-        thread.join()
-    finally:
-        sys.settrace(None)
-        threading.settrace(None)
-    assert {("protocol/traced.py", 2), ("protocol/traced.py", 3)} <= tracer.lines["<collect>"]

@@ -290,3 +290,67 @@ def test_the_defaults_and_the_rules_of_choosing_at_their_edges(world):
     now = time.monotonic()
     b.latency, b.last_used = 3.5, now - 5.0
     assert pool._effective_latency(b, 1.0, now) == pytest.approx(1.0 + 2.5 * math.exp(-1.0))
+
+
+def test_the_pool_as_a_simulator_and_what_it_refuses(world):
+    """Every call of the Simulator protocol goes through the pool (info before any call, reset);
+    a pool is refused a bad name or a non-positive timeout, and sample_batch lists of unequal
+    lengths; repr, instances_used and close say and do what they claim."""
+    from mfrl.protocol.errors import ConfigError, InvalidRequest
+
+    instances, make = world
+    pool = make("a", "b", home=0, timeout=0.5)  # a timeout below 1 s is a timeout
+    assert repr(pool) == "InstancePool(gridworld/high: a, b)"
+    assert pool.info() == HIGH.info() and pool.info() is pool.info()  # asked once, before any other call
+    assert pool.reset(7) == HIGH.reset(7) and pool.reset(8) == HIGH.reset(8)
+    assert pool.instances_used() == ["a"]  # b never answered
+    with pytest.raises(InvalidRequest, match=r"needs as many actions and seeds as states, got 2, 1, 2"):
+        pool.sample_batch(S[:2], [0], [1, 2])
+    with pytest.raises(InvalidRequest, match=r"got 2, 2, 3"):
+        pool.sample_batch(S[:2], [0, 1], [1, 2, 3])
+    assert pool.sample_batch([S[0]], [1], [2]) == [HIGH.sample(S[0], 1, 2)]
+    session = pool.session
+    for bad in (0.0, -1.0):
+        with pytest.raises(ValueError, match=f"timeout must be positive, got {bad}"):
+            InstancePool(session, "gridworld", "high", timeout=bad, wait=0)
+    with pytest.raises(ConfigError, match="simulator name 'grid/world'"):
+        InstancePool(session, "grid/world", "high", wait=0)
+    with pytest.raises(ConfigError, match="fidelity 'hi gh'"):
+        InstancePool(session, "gridworld", "hi gh", wait=0)
+    pool.close()
+    assert all(m.proxy is None for m in pool._members.values()) and pool._executor is None
+    pool.close()  # twice: nothing left to close
+
+
+def test_latency_is_an_exponential_average_per_item_and_an_answer_ends_the_back_off(world):
+    """_release: the latency of a call (per item of a batch) enters as 0.3 of the new average; an
+    answer counts a call and clears the back-off, a failed call (no elapsed time) neither; a
+    restarted instance's next back-off starts again from backoff_s."""
+    instances, make = world
+    pool = make("a", log_fn=lambda _: None, jitter=lambda: 1.0)
+    a = pool._members["a"]
+    a.inflight, a.latency, a.calls, a.backoff = 1, None, 0, 4.0
+    pool._release(a, 2.0, items=4)
+    assert (a.latency, a.calls, a.backoff, a.inflight) == (0.5, 1, 0.0, 0)
+    a.inflight, a.backoff = 1, 4.0
+    pool._release(a, 1.5)
+    assert a.latency == pytest.approx(0.7 * 0.5 + 0.3 * 1.5) and a.calls == 2 and a.backoff == 0.0
+    a.inflight = 1
+    pool._release(a, 0.0, items=0)  # (an empty batch counts as one item)
+    assert a.latency == pytest.approx(0.7 * 0.8) and a.calls == 3
+    a.inflight, a.backoff = 1, 4.0
+    pool._release(a, None)
+    assert a.calls == 3 and a.backoff == 4.0 and a.latency == pytest.approx(0.56) and a.inflight == 0
+    for _ in range(3):
+        a.inflight += 1
+        pool._set_aside(a, SimulatorTimeout("no reply"))
+    assert a.backoff == 10.0 and pool.stats().failures["a"] == 3  # 8, then the cap
+    instances.stop("a")
+    instances.start("a")  # its token goes and comes back: a fresh start
+    deadline = time.monotonic() + 5
+    while a.backoff and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert (a.alive, a.backoff, a.down_until, a.latency) == (True, 0.0, 0.0, None)
+    a.inflight += 1
+    pool._set_aside(a, SimulatorTimeout("no reply"))
+    assert a.backoff == 0.5  # from backoff_s again, not doubled from what it had
