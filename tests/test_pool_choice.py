@@ -354,3 +354,58 @@ def test_latency_is_an_exponential_average_per_item_and_an_answer_ends_the_back_
     a.inflight += 1
     pool._set_aside(a, SimulatorTimeout("no reply"))
     assert a.backoff == 0.5  # from backoff_s again, not doubled from what it had
+
+
+class _Payload:
+    def __init__(self, raw: bytes) -> None:
+        self.raw = raw
+
+    def to_bytes(self) -> bytes:
+        return self.raw
+
+
+class _Reply:
+    """A zenoh Reply as instance_stats reads it: ``ok`` (a sample) or ``err``, each with a payload."""
+
+    def __init__(self, raw: bytes, ok: bool) -> None:
+        sample = type("Sample", (), {"payload": _Payload(raw)})()
+        self.ok, self.err = (sample, None) if ok else (None, sample)
+
+
+class _StatsSession:
+    """A session whose gets answer with the replies given per key (a unit test of how
+    instance_stats reads each kind of answer; the across-the-wire cases are the test above)."""
+
+    def __init__(self, replies: dict[str, "_Reply | None"]) -> None:
+        self.replies, self.gets = replies, []
+
+    def get(self, key, payload, timeout, consolidation):
+        import zenoh
+
+        self.gets.append((str(key), timeout))
+        reply = self.replies[str(key).split("/")[-2]]  # .../{instance}/stats
+
+        class Handler:
+            def recv(self):
+                if reply is None:
+                    raise zenoh.ZError("no reply")
+                return reply
+        return Handler()
+
+
+def test_instance_stats_names_each_kind_of_answer_it_cannot_use():
+    from mfrl.protocol import keys
+    from mfrl.protocol.keys import SimInstance
+    from mfrl.protocol.messages import ErrorReply, ResetReply, encode_reply
+    from mfrl.protocol.pool import instance_stats
+
+    session = _StatsSession({"t": _Reply(b"Timeout", ok=False), "g": _Reply(b"\xc1garbage", ok=True),
+                             "e": _Reply(encode_reply(ErrorReply(code="internal", message="it broke")), ok=False),
+                             "r": _Reply(encode_reply(ResetReply(state=(1, 2, 3, 0))), ok=True), "n": None})
+    refs = [SimInstance("gridworld", "high", n) for n in "tgern"]
+    out = instance_stats(session, refs, timeout=0.7)
+    assert [k for k, _ in session.gets] == [str(keys.sim_key(r, "stats")) for r in refs]
+    assert {t for _, t in session.gets} == {0.7}
+    assert out[refs[0]] == "timeout"
+    assert out[refs[1]].startswith("bad reply: ")
+    assert out[refs[2]] == "it broke" and out[refs[3]] == "unexpected ResetReply" and out[refs[4]] == "no reply"
