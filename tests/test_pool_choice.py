@@ -313,10 +313,11 @@ def test_the_pool_as_a_simulator_and_what_it_refuses(world):
     for bad in (0.0, -1.0):
         with pytest.raises(ValueError, match=f"timeout must be positive, got {bad}"):
             InstancePool(session, "gridworld", "high", timeout=bad, wait=0)
-    with pytest.raises(ConfigError, match="simulator name 'grid/world'"):
-        InstancePool(session, "grid/world", "high", wait=0)
-    with pytest.raises(ConfigError, match="fidelity 'hi gh'"):
-        InstancePool(session, "gridworld", "hi gh", wait=0)
+    for timeout in (1.0, 0.0):  # a bad name is named first, whatever else is wrong
+        with pytest.raises(ConfigError, match="simulator name 'grid/world'"):
+            InstancePool(session, "grid/world", "high", wait=0, timeout=timeout)
+        with pytest.raises(ConfigError, match="fidelity 'hi gh'"):
+            InstancePool(session, "gridworld", "hi gh", wait=0, timeout=timeout)
     pool.close()
     assert all(m.proxy is None for m in pool._members.values()) and pool._executor is None
     pool.close()  # twice: nothing left to close
