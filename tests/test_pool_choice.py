@@ -410,3 +410,25 @@ def test_instance_stats_names_each_kind_of_answer_it_cannot_use():
     assert out[refs[0]] == "timeout"
     assert out[refs[1]].startswith("bad reply: ")
     assert out[refs[2]] == "it broke" and out[refs[3]] == "unexpected ResetReply" and out[refs[4]] == "no reply"
+
+
+def test_a_new_pool_knows_every_live_instance_before_its_first_call_and_refuses_to_start_without_one(world):
+    """The constructor's liveliness get: the first call of a new pool already goes to its home
+    (not to whichever instance's token the subscriber happened to deliver first: without the get,
+    a pool on a new session often knows one instance only at its first call - a race, so this
+    catches its loss most times, not every time); with no live instance at all, the constructor
+    gives up after ``wait`` naming what it waited for."""
+    from mfrl.protocol.errors import SimulatorUnavailable
+
+    instances, make = world
+    session = make("a", "b", "c").session  # (starts the three instances)
+    for home in (2, 1, 2, 1, 2):  # each on a new session (a subscriber alone often knows one instance first)
+        with open_session(ZenohOptions(connect=tuple(instances.endpoints.values()))) as fresh:
+            pool = InstancePool(fresh, "gridworld", "high", home=home, wait=5)
+            try:
+                assert pool.sample(S[0], 0, home) == HIGH.sample(S[0], 0, home)
+                assert calls(pool) == {NAMES[home]: 1}, (home, calls(pool))
+            finally:
+                pool.close()
+    with pytest.raises(SimulatorUnavailable, match=r"gridworld/nobody: no live instance at start .* after 0.3 s"):
+        InstancePool(session, "gridworld", "nobody", wait=0.3)
