@@ -111,8 +111,13 @@ def test_sequential_calls_go_home_and_the_rotation_reaches_instances_sorted_befo
     assert calls(pool) == {"b": 1}  # home 1 of the sorted [a, b, c]
     instances.stop("b")
     instances.stop("c")
+    deadline = time.monotonic() + 10  # their liveliness tokens go: the pool no longer counts them live
+    while len(pool.instances()) > 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert [r.instance for r in pool.instances()] == ["a"]
     assert [pool.sample(s, 2, 5) for s in S[:4]] == [HIGH.sample(s, 2, 5) for s in S[:4]]
     assert calls(pool)["a"] == 4  # the one before home takes over when the others are gone
+    assert pool.stats().failures.get("b", 0) == 0  # (never tried: known gone, not found dead)
     home2 = make(home=2)
     instances.start("b")
     instances.start("c")
@@ -428,6 +433,7 @@ def test_a_new_pool_knows_every_live_instance_before_its_first_call_and_refuses_
             try:
                 assert pool.sample(S[0], 0, home) == HIGH.sample(S[0], 0, home)
                 assert calls(pool) == {NAMES[home]: 1}, (home, calls(pool))
+                assert pool.instances_used() == [NAMES[home]]  # one answered call is enough
             finally:
                 pool.close()
     with pytest.raises(SimulatorUnavailable, match=r"gridworld/nobody: no live instance at start .* after 0.3 s"):
