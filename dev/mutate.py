@@ -483,11 +483,13 @@ def recorded(path: Path, tree: str, sources: str, reuse_killed: bool) -> dict[st
 
 
 def documented() -> set[str]:
-    """Mutant ids listed (in backticks) in dev/equivalent-mutants.md."""
+    """Mutant ids listed (in backticks) in dev/equivalent-mutants.md as equivalent: those named
+    under its "Not shown equivalent" heading are known survivors, never left out of a score."""
     path = ROOT / "dev" / "equivalent-mutants.md"
     if not path.exists():
         return set()
-    return set(re.findall(r"`([^`]+\.py:\d+:[^`]+)`", path.read_text()))
+    text = re.split(r"^## Not shown equivalent", path.read_text(), maxsplit=1, flags=re.M)[0]
+    return set(re.findall(r"`([^`]+\.py:\d+:[^`]+)`", text))
 
 
 def _statement_lines(module: str) -> dict[int, tuple[int, int]]:

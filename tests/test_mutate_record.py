@@ -110,3 +110,15 @@ def test_the_sources_digest_follows_how_mutants_are_made_not_how_tests_are_chose
     with pytest.raises(RuntimeError, match=r"MAKER names \['mutated_source'\]"):
         mutate.source_digest()
 
+
+
+def test_only_survivors_documented_as_equivalent_leave_the_score(tmp_path, monkeypatch):
+    (tmp_path / "dev").mkdir()
+    (tmp_path / "dev" / "equivalent-mutants.md").write_text(
+        "## Equivalent\n\n- `a/b.py:3:< -> <=`: why.\n\n## Not shown equivalent (a test could kill them)\n\n"
+        "- `a/b.py:9:drop statement`: a timing test would.\n")
+    monkeypatch.setattr(mutate, "ROOT", tmp_path)
+    assert mutate.documented() == {"a/b.py:3:< -> <="}
+    assert {"learner/checkpoint.py:110:drop statement", "protocol/pool.py:61:0.0 -> 1.0"} <= (
+        monkeypatch.undo() or mutate.documented())
+    assert "protocol/pool.py:157:0 -> 1" not in mutate.documented()  # named, but not shown equivalent
