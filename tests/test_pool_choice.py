@@ -438,3 +438,29 @@ def test_a_new_pool_knows_every_live_instance_before_its_first_call_and_refuses_
                 pool.close()
     with pytest.raises(SimulatorUnavailable, match=r"gridworld/nobody: no live instance at start .* after 0.3 s"):
         InstancePool(session, "gridworld", "nobody", wait=0.3)
+
+
+def test_choosing_among_busy_slow_and_barely_measured_instances(world):
+    """_pick when the simple cases do not decide: a latency measured on fewer than MIN_CALLS
+    answers does not set the best; within 1 ms of the slow bound an instance is not slow (the
+    bound of very fast instances); with none idle, the least busy instance that is not slow."""
+    instances, make = world
+    pool = make("a", "b", "c", log_fn=lambda _: None)
+
+    def pick(**members: tuple[float, int, int]) -> str:  # name: (latency, calls, calls in flight)
+        now = time.monotonic()
+        for name, (latency, n, inflight) in members.items():
+            m = pool._members[name]
+            m.latency, m.calls, m.inflight, m.last_used = latency, n, inflight, now
+        with pool._lock:
+            chosen = pool._pick(set())
+        chosen.inflight -= 1
+        return chosen.ref.instance
+
+    # b answered twice, fast: not yet the best, so c (2.9x a's) is not slow, and the idle one
+    assert pick(a=(1.0, 3, 1), b=(0.2, 2, 1), c=(2.9, 3, 0)) == "c"
+    # 0.9 ms against a best of 0.1 ms: more than 3x, but within 1 ms of it (2 ms is slow)
+    assert pick(a=(1e-4, 3, 1), b=(2e-3, 3, 0), c=(9e-4, 3, 0)) == "c"
+    # all busy: the least busy one that is not slow (b is the least busy, but slow)
+    assert pick(a=(1.0, 3, 2), b=(5.0, 3, 1), c=(1.0, 3, 3)) == "a"
+    assert pick(a=(1.0, 3, 3), b=(1.0, 3, 1), c=(1.0, 3, 2)) == "b"
