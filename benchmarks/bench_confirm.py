@@ -165,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=10, help="seeds 0 .. N-1 (default 10)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--parts", default="all", help=f"comma-separated parts of {PARTS} (default all)")
+    ap.add_argument("--mode-domains", default=",".join(MODE_DOMAINS), help="domains of the modes part (default: all)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
     args = ap.parse_args(argv)
     parts = PARTS if args.parts == "all" else tuple(args.parts.split(","))
@@ -230,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
         lines += ["", f"Target: MF's median at most 1/5 of SF's and random's (ratios: {ratios}): "
                   f"**{'met' if met else 'MISSED'}**.", ""]
     if "modes" in parts:
-        domains = [d for d in MODE_DOMAINS if d != "highway" or _has_highway()]
+        domains = [d for d in args.mode_domains.split(",") if d != "highway" or _has_highway()]
         tasks = [(d, m, s) for d in domains for m in MODES for s in MODE_DOMAINS[d][2]]
         rows = run_all(modes_run, tasks, args.workers)
         data["modes"] = rows
