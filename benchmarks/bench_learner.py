@@ -12,6 +12,8 @@ Targets on a 2-core machine: 4x4 <= 2 ms, 10x10 <= 50 ms, 1000-iteration MF sear
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
 import argparse
 import itertools
 import json
@@ -121,4 +123,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from record import run
+    sys.exit(run(main))

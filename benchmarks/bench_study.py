@@ -13,6 +13,7 @@ Target on a 2-core machine: the full study in at most 5 minutes.
 """
 from __future__ import annotations
 
+import sys
 import argparse
 import json
 import statistics
@@ -75,4 +76,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from record import run
+    sys.exit(run(main))

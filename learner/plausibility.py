@@ -54,12 +54,15 @@ then "open-loop"):
   leaves them it goes on with ``policy`` - the learner's own greedy choice - from the state D
   reached, up to ``t_max`` steps in all, in up to ``max_samples`` tries.
 
-Why this default, measured (MF product defaults; median HF samples to the first confirmed
-failure; the selection seeds 1000-1002 of FrozenLake, seeds 0-1 of highway, HF budgets 10,000
-and 1,000):
+Why this default, measured (MF product defaults; HF samples to the first confirmed failure).
+FrozenLake's figures are ``docs/results/confirm-modes.md``, written by ``python
+benchmarks/bench_confirm.py --parts modes --mode-domains frozenlake`` (selection seeds
+1000-1002, HF budget 10,000); highway's were measured once by hand on its old high fidelity
+(seeds 0-1, HF budget 1,000; the benchmark's highway modes take hours at ~330 ms a step):
 
-* FrozenLake 8x8 slippery, served episodic, the three far holes as failures: "steps" 310,
-  closed-loop 1,904, open-loop with 3 tries 6,541 (SF 5,038). When two moves in three slip, a
+* FrozenLake 8x8 slippery, served episodic, the three far holes as failures: "steps" (and the
+  default) 310 median, closed-loop 1,904, open-loop 8,819 (one seed none in 10,000). When two
+  moves in three slip, a
   whole episode almost never follows a path: from the first scenario MF finds, closed-loop
   tries fail in 99.75% of cases, and even the best policy (exact dynamic programming on the
   slippery lake) reaches a far hole within 20 steps in only 2-3%. "steps" asks D for the

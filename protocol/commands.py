@@ -1,6 +1,6 @@
 """What the two command lines (``mfrl-sim``, ``mfrl-learner``) share: exit codes, ``--verbose``, a closed pipe.
 
-Exit codes (the README's table is this one; ``exit_code`` is the one mapping from an error):
+Exit codes (the docs' table is generated from EXIT_MEANINGS below; ``exit_code`` is the one mapping from an error):
 
     0    done, or stopped by SIGINT / SIGTERM (a campaign writes what it found so far)
     1    the command ran and its answer is "no": a conformance check found problems,
@@ -44,6 +44,38 @@ EXIT_CODES: dict[int, str] = {
     EXIT_INTERRUPTED: "interrupted before the command finished (resumable)",
     EXIT_BROKEN_PIPE: "the output's reader went away",
 }
+# What each code means to each command: the docs' exit-code table is generated from this
+# (docs/generated/exit-codes.md, by dev/gen_docs.py; a test keeps the file equal to it).
+EXIT_MEANINGS: dict[int, tuple[str, str]] = {  # code -> (mfrl-sim, mfrl-learner)
+    EXIT_OK: ("done; a service or router stopped by SIGINT / SIGTERM",
+              "done; a campaign stopped by SIGINT / SIGTERM (it still writes what it found)"),
+    EXIT_FAILED: ("`check` found problems (the report lists them)",
+                  "`experiment` ended with failed trials (the trials table says why); an internal error (a bug: "
+                  "the traceback says where; the result is still written)"),
+    EXIT_CONFIG: ("bad option or configuration; the message names it",
+                  "bad option or config key, a plug-in that cannot be imported, a plug-in's or Gymnasium's options: "
+                  "the message names the key (`fidelities[1].options`); `report` without matplotlib "
+                  "(`pip install 'mfrl-falsify[report]'`)"),
+    EXIT_UNREACHABLE: ("nothing live answered: `list` found no instance, `check --remote` found no service within "
+                       "`--timeout`; or the simulator failed",
+                       "a simulator: absent, refused the connection, timed out, gave no reply, rejected a request, "
+                       "failed for good, or answered something invalid (`protocol`, `invalid_reply`); `status` found "
+                       "no learner"),
+    EXIT_PENDING: ("-", "`result`: the campaign is queued or running (ask again later)"),
+    EXIT_CANCELLED: ("-", "`result`: the campaign was cancelled"),
+    EXIT_INTERRUPTED: ("-", "`experiment` interrupted (Ctrl-C); rerun the same command to resume"),
+    EXIT_BROKEN_PIPE: ("the reader of the output went away (`mfrl-sim ... \\| head`), as a shell reports SIGPIPE",
+                       "the same (`mfrl-learner studies --json DB \\| head`)"),
+}
+
+
+def exit_code_table() -> str:
+    """The exit codes of both commands as a Markdown table (the docs include it)."""
+    rows = ["| code | `mfrl-sim` | `mfrl-learner` |", "| --- | --- | --- |"]
+    rows += [f"| {code} | {sim} | {learner} |" for code, (sim, learner) in sorted(EXIT_MEANINGS.items())]
+    return "\n".join(rows) + "\n"
+
+
 # error codes (MfrlError.code) that are not about a simulator; every other code exits 3
 _CODE_EXITS = {ConfigError.code: EXIT_CONFIG, MfrlError.code: EXIT_FAILED}
 

@@ -218,3 +218,31 @@ def test_a_campaign_without_an_iteration_limit_is_shown_as_such_not_as_slash_zer
                            submitted="2026-12-15T06:00:00Z", attempts=2)
     assert format_campaign(limited, "d") == ("c-2: queued, SF 50 iterations, seed 0, submitted "
                                              "2026-12-15T06:00:00Z to d, started 2 times")
+
+
+def test_submit_waits_for_a_daemon_that_is_still_starting(start_service, tmp_path):
+    """`daemon ... &` then `submit` at once (the README's order): submit waits up to --timeout
+    for a daemon to appear, says that it waits, and hands the campaign to it."""
+    low, high = gridworld_services(start_service)
+    port = free_port()
+    early = subprocess.Popen([sys.executable, "-m", "mfrl.learner", "submit", config(tmp_path, 20), "--connect",
+                              endpoint(port), "--timeout", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, cwd=REPO)
+    time.sleep(2.0)  # submit is already looking; no daemon yet
+    assert early.poll() is None, early.communicate()
+    d = start_daemon(tmp_path, [low, high], port=port)
+    try:
+        out, err = early.communicate(timeout=90)
+        assert early.returncode == 0, err
+        assert "waiting up to 60 s for a campaign daemon" in err
+        assert wait_result(out.strip(), endpoint(port), tmp_path / "r.json") == 0
+    finally:
+        d.proc.send_signal(signal.SIGTERM)
+        assert finish(d, 30) == 0, d.text
+
+
+def test_submit_without_a_daemon_gives_up_after_its_timeout():
+    started = time.monotonic()
+    p = cli("submit", str(REMOTE), "--connect", endpoint(free_port()), "--timeout", "1")
+    assert p.returncode == EXIT_NO_DAEMON and "no campaign daemon answered" in p.stderr
+    assert time.monotonic() - started < 30  # a bound on giving up, not a timing test

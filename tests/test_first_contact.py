@@ -52,8 +52,8 @@ def plugin_folder(tmp_path) -> Path:
 
 
 def test_the_example_plugin_checks_and_runs_from_its_folder(plugin_folder) -> None:
-    # the README's plug-in section runs these very commands, from examples/plugin
-    readme = (REPO / "README.md").read_text()
+    # the plug-in page runs these very commands, from examples/plugin
+    readme = (REPO / "docs" / "plugin.md").read_text()
     assert "cd examples/plugin\nmfrl-sim check --plugin crossing:Crossing --plugin-args '{\"lanes\": 3}'\n" in readme
     assert "\nmfrl-learner run crossing-mf.toml " in readme
     out = run([*mfrl_sim_command(), "check", "--plugin", "crossing:Crossing", "--plugin-args", '{"lanes": 3}'],
@@ -220,9 +220,9 @@ def test_study_outputs_go_under_results_by_default(tmp_path, monkeypatch, capsys
 
 
 def readme_commands() -> list[tuple[Path, str]]:
-    """Every command line in a code block of the README and the examples' READMEs."""
+    """Every command line in a code block of the README, the docs pages and the examples' READMEs."""
     found = []
-    for path in [REPO / "README.md", *sorted((REPO / "examples").glob("*/README.md"))]:
+    for path in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "examples").glob("*/README.md"))]:
         for block in re.findall(r"```[a-z]*\n(.*?)```", path.read_text(), flags=re.S):
             found += [(path, line) for line in block.replace("\\\n", " ").splitlines() if "mfrl-" in line]
     return found
@@ -260,10 +260,10 @@ def test_a_service_scouting_on_lo_without_listen_is_reachable(start_service) -> 
     assert found
 
 
-# -- the README's file map -----------------------------------------------------------------
+# -- the file map (docs/development.md) -----------------------------------------------------------------
 
-def test_the_readme_file_map_is_the_tree() -> None:
-    text = (REPO / "README.md").read_text()
+def test_the_file_map_is_the_tree() -> None:
+    text = (REPO / "docs" / "development.md").read_text()
     block = text[text.index("protocol/             the contract"):]
     block = block[:block.index("```")]
     listed, folder = set(), None

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -53,7 +54,17 @@ def ask(session: Any, daemon: str, op: str, request: Any, timeout: float) -> Any
 
 
 def _pick(session: Any, args: argparse.Namespace) -> list[str]:
-    found = [args.daemon] if args.daemon else daemons(session, args.timeout)
+    """The daemons to ask: --daemon, or every live one, waiting up to --timeout for one to appear
+    (a daemon started a moment ago, or a connection still being made, is waited for, and said so)."""
+    if args.daemon:
+        return [args.daemon]
+    deadline = time.monotonic() + args.timeout
+    found = daemons(session, min(1.0, args.timeout))
+    if not found and time.monotonic() < deadline:
+        print(f"mfrl-learner: waiting up to {args.timeout:g} s for a campaign daemon ...", file=sys.stderr)
+        while not found and time.monotonic() < deadline:
+            time.sleep(0.2)
+            found = daemons(session, max(0.1, min(1.0, deadline - time.monotonic())))
     if not found:
         raise SimulatorUnavailable(f"no campaign daemon answered ({describe(ZenohOptions.from_args(args))}); "
                                    "start one with `mfrl-learner daemon` and give its endpoint with --connect")
@@ -231,7 +242,8 @@ def add_daemon_commands(sub: Any) -> None:
         if with_id:
             c.add_argument("id", help="the campaign id `submit` printed")
         c.add_argument("--daemon", help="the daemon's name (default: any live daemon)")
-        c.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for answers (default 5)")
+        c.add_argument("--timeout", type=float, default=5.0,
+                       help="seconds to wait for a daemon to appear and for its answers (default 5)")
         add_zenoh_arguments(c)
         c.set_defaults(func=func)
         return c
