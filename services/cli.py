@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import sys
 import time
 from typing import Any
@@ -32,6 +33,7 @@ from mfrl.protocol.simulator import AnySimulator
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
 
 PROG = "mfrl-sim"
+log = logging.getLogger(__name__)
 
 # gridworld options: argparse dest -> GridWorld keyword
 GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weight", "puddle_penalty",
@@ -256,6 +258,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
         from mfrl.services.costly import CostlySimulator
 
         sim = CostlySimulator(sim, args.delay_ms / 1000.0)
+    own = sim.info().fidelity
+    if args.fidelity and own and args.fidelity != own:
+        # allowed (a class may be served under another fidelity's name), but most often a slip:
+        # the high-fidelity class served as "low" because its own options were left out
+        log.warning("serving a simulator whose info says fidelity %r under --fidelity %r: if that is not "
+                    "meant, give the simulator its fidelity in its own options (e.g. --plugin-args "
+                    "'{\"fidelity\": \"%s\"}')", own, args.fidelity, args.fidelity)
     episodes = EpisodeTable(max_episodes=args.max_episodes, idle_timeout=args.idle_timeout)
     service = SimulatorService(sim, name=args.name, fidelity=args.fidelity, instance=args.instance, episodes=episodes)
     return run_service(service, ZenohOptions.from_args(args), ready=print_ready)

@@ -236,3 +236,13 @@ def test_the_site_navigation_names_every_page_once() -> None:
     nav = re.findall(r":\s*([\w-]+\.md)\s*$", (REPO / "mkdocs.yml").read_text(), re.M)
     pages = {p.name for p in DOCS.glob("*.md")}
     assert sorted(nav) == sorted(pages), (set(pages) - set(nav), set(nav) - set(pages))
+
+
+def test_the_guides_code_is_the_example_files() -> None:
+    """The README and the 10-minute page show examples/guide/'s files verbatim (a reader of the
+    raw page sees them; the files are what the commands run)."""
+    guide = REPO / "examples" / "guide"
+    shown = {name: [body for lang, body, _ in blocks(REPO / name)] for name in ("README.md", "docs/your-simulator.md")}
+    assert (guide / "mysim.py").read_text() in shown["README.md"]
+    assert (guide / "mysim.py").read_text() in shown["docs/your-simulator.md"]
+    assert (guide / "mysim-mf.toml").read_text() in shown["docs/your-simulator.md"]

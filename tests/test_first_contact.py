@@ -275,3 +275,34 @@ def test_the_file_map_is_the_tree() -> None:
     tree = {str(p.relative_to(REPO)) for folder in ("protocol", "services", "learner")
             for p in (REPO / folder).rglob("*") if p.suffix in (".py", ".md", ".toml") and p.name != "__init__.py"}
     assert tree == listed, f"in the tree only: {sorted(tree - listed)}; in the map only: {sorted(listed - tree)}"
+
+
+def test_a_campaign_that_cannot_start_says_so_instead_of_printing_an_empty_summary(tmp_path, monkeypatch, capsys):
+    """A misspelt plug-in class: exit 2, the error named, no summary that looks like a run, the
+    result (with its error) still written."""
+    guide = REPO / "examples" / "guide"
+    shutil.copy(guide / "mysim.py", tmp_path)
+    (tmp_path / "typo.toml").write_text((guide / "mysim-mf.toml").read_text().replace("mysim:Shuttle", "mysim:Shutle"))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert learner_main(["run", "typo.toml", "--quiet"]) == EXIT_CONFIG
+    out, err = capsys.readouterr()
+    assert "module 'mysim' has no attribute 'Shutle'" in err
+    assert "MF search" not in out and "replay" not in out and "no search ran" in out
+    assert json.loads((tmp_path / "results" / "mysim-mf.json").read_text())["error_code"] == "config"
+
+
+def test_serving_a_class_under_another_fidelity_s_name_is_warned_about(tmp_path) -> None:
+    """`serve --plugin mysim:Shuttle --fidelity low` without the class's own fidelity option:
+    the high-fidelity class would answer as "low"; the service says so (and still serves)."""
+    shutil.copy(REPO / "examples" / "guide" / "mysim.py", tmp_path)
+    proc = subprocess.Popen([*mfrl_sim_command(), "serve", "--plugin", "mysim:Shuttle", "--fidelity", "low",
+                             "--listen", endpoint(free_port())], cwd=tmp_path, env=plain_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        served = proc.stdout.readline() + proc.stderr.readline()  # the warning comes before it serves
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=30)
+    text = served + err
+    assert "fidelity 'high' under --fidelity 'low'" in text and '--plugin-args \'{"fidelity": "low"}\'' in text, text

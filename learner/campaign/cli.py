@@ -152,9 +152,15 @@ def run_config(cfg: CampaignConfig, args: argparse.Namespace) -> int:
                   + (f"saved it to {where} instead" if where else "no fallback could be written either"),
                   file=sys.stderr)
             code = code or EXIT_CONFIG
+    what = "configuration error" if result.error_code == ConfigError.code else "search stopped"
+    if result.error and result.iterations == 0 and not result.scenarios:
+        # nothing was searched (a plug-in that cannot be built, a simulator absent at start): the
+        # error is the whole story, said first, not after an empty summary that looks like a run
+        print(f"{PROG}: {what}: {result.error}", file=sys.stderr)
+        print("no search ran" + (f"; the result, with its error, is in {where}" if where else ""))
+        return code
     print(summary(result, None if where is None else str(where)))
     if result.error:
-        what = "configuration error" if result.error_code == ConfigError.code else "search stopped"
         print(f"{PROG}: {what}: {result.error}", file=sys.stderr)
     return code
 
