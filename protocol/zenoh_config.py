@@ -242,3 +242,14 @@ def describe(options: ZenohOptions) -> str:
     elif options.secret_file or not options.config_file:
         parts.append(f"secret {options.secret_file or default_secret_path()}")
     return "; ".join(parts)
+
+
+def reach(options: ZenohOptions) -> str:
+    """The ``--connect`` options that reach this session from another command, as printed for users:
+    where it listens (an unspecified address becomes this host's name), else where it connects."""
+    import socket
+
+    listen = options.listen or (options.default_listen if not options.config_file else ())
+    eps = [ep.replace("0.0.0.0", socket.gethostname()).replace("[::]", socket.gethostname())
+           for ep in listen] or list(options.connect)
+    return " ".join(f"--connect {ep}" for ep in eps)

@@ -223,7 +223,7 @@ def _build_simulator(args: argparse.Namespace) -> AnySimulator:
                                states=args.failure_states or ())
     wrapper = None
     if args.gym_wrapper is not None:
-        from mfrl.services.loader import load_callable
+        from mfrl.services.specs import load_callable
 
         wrapper = load_callable(args.gym_wrapper, "--gym-wrapper")
     return load_simulator("gym", {

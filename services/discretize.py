@@ -112,7 +112,7 @@ def parse_discretization(text: str) -> Discretizer:
     if any(c.isdigit() for c in text.split(":")[0][:1]) or text.strip().startswith("-"):
         bad = [p for p, m in zip(parts, matches) if not m]
         raise ConfigError(f"--discretize {text!r}: {bad[0]!r} is not LOW:HIGH:BINS (e.g. -1.2:0.6:12)")
-    from mfrl.services.loader import import_spec
+    from mfrl.services.specs import import_spec
 
     fn = import_spec(text, "--discretize")
     if isinstance(fn, Discretizer):

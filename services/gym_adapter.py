@@ -178,7 +178,7 @@ class GymSimulator:
         if mode not in MODES:
             raise ConfigError(f"gym mode must be one of {MODES}, got {mode!r}")
         if isinstance(wrapper, str):
-            from mfrl.services.loader import load_callable
+            from mfrl.services.specs import load_callable
 
             wrapper = load_callable(wrapper, "wrapper")
         if isinstance(discretize, str):

@@ -1,18 +1,15 @@
 """Build a simulator object from a name: a built-in, or ``package.module:Class``.
 
-A ``module:attr`` spec is imported with the current folder importable, as ``python -m``
-does (it goes first on ``sys.path``), so a plug-in next to the config or the shell needs no
-``PYTHONPATH``.
+A ``module:Class`` spec is imported by specs.py (the current folder importable, as
+``python -m`` does).
 """
 from __future__ import annotations
 
-import importlib
-import os
-import sys
 from typing import Any, Callable
 
 from mfrl.protocol.errors import ConfigError
 from mfrl.protocol.simulator import EPISODIC, AnySimulator, EpisodicSimulator, Simulator
+from mfrl.services.specs import import_spec
 
 
 def _gridworld(**options: Any) -> Simulator:
@@ -34,29 +31,6 @@ def _highway(**options: Any) -> Simulator:
 
 
 BUILTINS: dict[str, Callable[..., Simulator]] = {"gridworld": _gridworld, "gym": _gym, "highway": _highway}
-
-
-def import_spec(spec: str, what: str) -> Any:
-    """The object ``attr`` of ``module`` that ``"module:attr"`` names; ConfigError says what is missing.
-
-    ``what`` names the spec in messages (``simulator plug-in``, ``rho``). The current folder
-    is put first on ``sys.path`` (once), as ``python -m`` does.
-    """
-    module_name, sep, attr = spec.partition(":")
-    if not sep or not module_name or not attr:
-        raise ConfigError(f"{what} {spec!r} must be 'package.module:name'")
-    cwd = os.getcwd()
-    if cwd not in sys.path:
-        sys.path.insert(0, cwd)
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as e:  # noqa: BLE001 - an import runs the module: anything can fail
-        raise ConfigError(f"{what} {spec!r}: cannot import module {module_name!r}: {type(e).__name__}: {e} "
-                          f"(looked in the current folder {cwd} and the installed packages)") from e
-    try:
-        return getattr(module, attr)
-    except AttributeError as e:
-        raise ConfigError(f"{what} {spec!r}: module {module_name!r} has no attribute {attr!r}") from e
 
 
 def load_simulator(spec: str, options: dict[str, Any] | None = None) -> AnySimulator:
@@ -93,11 +67,3 @@ def _kind(sim: Any) -> str | None:
         return sim.info().kind
     except Exception:  # noqa: BLE001 - a broken info() is reported by whoever uses it
         return None
-
-
-def load_callable(spec: str, what: str) -> Callable[..., Any]:
-    """The callable ``module:attribute`` names; ConfigError (naming ``what``) if it is not one."""
-    fn = import_spec(spec, what)
-    if not callable(fn):
-        raise ConfigError(f"{what} {spec!r} is not callable")
-    return fn

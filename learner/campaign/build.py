@@ -17,7 +17,8 @@ from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, error_code
 from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.protocol.validation import ValidatedSimulator
-from mfrl.services.loader import import_spec, load_simulator
+from mfrl.services.loader import load_simulator
+from mfrl.services.specs import import_spec
 
 
 def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:

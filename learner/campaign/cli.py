@@ -17,7 +17,7 @@ from typing import Sequence
 
 from mfrl.learner.campaign.build import CheckpointPlan, build_simulators, failed_result, run_campaign
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
-from mfrl.learner.campaign.daemon import LearnerDaemon
+from mfrl.learner.campaign.presence import LearnerPresence
 from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
 from mfrl.learner.output import check_writable, save_text, write_atomic
 from mfrl.learner.results import SearchResult, failure_diversity, failure_state, wilson
@@ -28,7 +28,7 @@ from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_UNRE
                                     add_verbose_argument, exit_code_of_code, run_command)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.secret import run_secret
-from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session, reach
 from mfrl.protocol.server import stop_on_signals
 
 PROG = "mfrl-learner"
@@ -101,17 +101,6 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
                         secret_file=cli.secret_file or z.secret_file, auth=cli.auth and z.auth)
 
 
-def reach(options: ZenohOptions) -> str:
-    """The ``--connect`` options that reach this session from another command, as printed for users:
-    where it listens (an unspecified address becomes this host's name), else where it connects."""
-    import socket
-
-    listen = options.listen or (options.default_listen if not options.config_file else ())
-    eps = [ep.replace("0.0.0.0", socket.gethostname()).replace("[::]", socket.gethostname())
-           for ep in listen] or list(options.connect)
-    return " ".join(f"--connect {ep}" for ep in eps)
-
-
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     names = [f.name for f in cfg.fidelities]
     return names[-1:] if cfg.algorithm in HIGHEST_ONLY else names
@@ -172,23 +161,23 @@ def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     instance = args.instance or keys.default_instance()
     with stop_on_signals() as stop, open_session(options) as session:
         sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
-        daemon = LearnerDaemon(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
-                               seed=cfg.seed, fidelities=campaign_fidelities(cfg))
-        with daemon:
+        presence = LearnerPresence(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
+                                   seed=cfg.seed, fidelities=campaign_fidelities(cfg))
+        with presence:
             if not args.quiet:
                 print(f"mfrl-learner: learner {instance} running ({describe(options)}); "
                       f"status: mfrl-learner status --instance {instance} {reach(options)}", file=sys.stderr)
             bar, update = _progress(cfg, enabled=not args.quiet)
             try:
                 result = run_campaign(cfg, sims, should_stop=stop.is_set,
-                                      on_iteration=lambda r: (update(r), daemon.on_iteration(r)),
+                                      on_iteration=lambda r: (update(r), presence.on_iteration(r)),
                                       checkpoint=checkpoint_plan(args))
             except BaseException as e:
-                daemon.finish(None, error=f"{type(e).__name__}: {e}")
+                presence.finish(None, error=f"{type(e).__name__}: {e}")
                 raise
             finally:
                 bar.close()
-            daemon.finish(result)
+            presence.finish(result)
     return result
 
 

@@ -24,7 +24,7 @@ from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_CONFIG, EXIT_FAILED, EX
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
 from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
                                     ErrorReply, decode_daemon, encode_daemon)
-from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session, reach
 
 # exit codes of `mfrl-learner result` (protocol/commands.py): written, the campaign failed (its JSON
 # is written if it has one), no daemon knows the campaign, not finished yet, cancelled
@@ -105,9 +105,9 @@ def format_campaign(c: CampaignInfo, daemon: str) -> str:
 def cmd_daemon(args: argparse.Namespace) -> int:
     import logging
 
-    from mfrl.learner.campaign.cli import free_loopback_port, reach
+    from mfrl.learner.campaign.embedded import free_loopback_port
     from mfrl.learner.campaign.queue import CampaignQueue
-    from mfrl.learner.campaign.service import CampaignService
+    from mfrl.learner.campaign.campaign_daemon import CampaignDaemon
     from mfrl.protocol.server import stop_on_signals
 
     logging.basicConfig(level=logging.INFO, format="mfrl-learner daemon: %(message)s", stream=sys.stderr)
@@ -132,7 +132,7 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     child_args += [] if options.auth else ["--no-auth"]
     try:
         with stop_on_signals() as stop, open_session(options) as session:
-            service = CampaignService(session, name, queue, db.with_name(db.name + ".d"), parallel=args.parallel,
+            service = CampaignDaemon(session, name, queue, db.with_name(db.name + ".d"), parallel=args.parallel,
                                       allow_modules=set(args.allow_module), child_args=child_args)
             with service:
                 print(f"mfrl-learner daemon {name}: ready ({describe(options)}; queue {db})", flush=True)

@@ -67,7 +67,7 @@ class _Running:
     log_path: Path
 
 
-class CampaignService:
+class CampaignDaemon:
     """Queryables, liveliness, progress and the run loop of one campaign daemon."""
 
     def __init__(self, session: Any, name: str, queue: CampaignQueue, workdir: Path, *, parallel: int = 1,
@@ -87,7 +87,7 @@ class CampaignService:
 
     # -- Zenoh -------------------------------------------------------------------------------
 
-    def __enter__(self) -> "CampaignService":
+    def __enter__(self) -> "CampaignDaemon":
         handlers: dict[str, Callable[[Any], Any]] = {"submit": self._submit, "status": self._status,
                                                      "result": self._result, "cancel": self._cancel}
         self._publisher = self.session.declare_publisher(keys.daemon_key(self.name, "progress"))

@@ -1,4 +1,7 @@
-"""The learner as a Zenoh service while a campaign runs (the learner daemon).
+"""A running learner's presence on Zenoh: liveliness, progress and status of one campaign run.
+
+(Not the campaign daemon, which is campaign_daemon.py: this is what every running learner
+shows, started by ``mfrl-learner run`` or by the daemon's worker.)
 
 While it runs, a learner
 
@@ -21,7 +24,7 @@ from mfrl.protocol import keys
 from mfrl.protocol.messages import LearnerStatus, encode_learner_status, error_reply
 
 
-class LearnerDaemon:
+class LearnerPresence:
     """Liveliness token, progress publisher and status queryable of one learner run."""
 
     def __init__(self, session: Any, instance: str, *, algorithm: str, iterations: int, seed: int,
@@ -38,7 +41,7 @@ class LearnerDaemon:
             confirmed_failures=0, fidelity=fidelities[0], elapsed_s=0.0)
         self._declared: list[Any] = []
 
-    def __enter__(self) -> "LearnerDaemon":
+    def __enter__(self) -> "LearnerPresence":
         self._publisher = self.session.declare_publisher(keys.learner_progress_key(self.instance))
         self._declared = [
             self._publisher,
