@@ -46,7 +46,7 @@ from mfrl.protocol.secret import AUTH_HINT
 from mfrl.protocol.simulator import AnySimulator, SimulatorInfo, State, Transition
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, open_session, zenoh_config
 
-__all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "SimInstance", "ZenohOptions", "add_zenoh_arguments",
+__all__ = ["RemoteSimulator", "RetryingSimulator", "discover", "wait_for_instances", "SimInstance", "ZenohOptions", "add_zenoh_arguments",
            "open_session", "zenoh_config"]
 
 _NONE = zenoh.ConsolidationMode.NONE
@@ -65,6 +65,42 @@ def discover(session: zenoh.Session, name: str | None = None, fidelity: str | No
             if sim is not None:
                 found.add(sim)
     return sorted(found)
+
+
+WAIT_REPORT_EVERY_S = 5.0  # how often wait_for_instances tells its caller it is still waiting
+
+
+def wait_for_instances(session: zenoh.Session, name: str, fidelity: str, wait: float, instance: str | None = None,
+                       on_wait: Callable[[float], None] | None = None) -> list[SimInstance]:
+    """The live instances of ``name/fidelity`` (only ``instance``, if given), waiting up to ``wait``
+    seconds for one to appear; ``SimulatorUnavailable`` if none does.
+
+    A service declares its liveliness token once its simulator is built, so the token is its
+    readiness signal; building one can take tens of seconds (highway-env's imports on a loaded
+    machine). ``on_wait(seconds_waited)`` is called about every ``WAIT_REPORT_EVERY_S`` while
+    nothing is live, so a command can show that it waits rather than look stuck.
+    """
+    start = time.monotonic()
+    deadline = start + wait
+    reported = 0
+    while True:
+        live = [s for s in discover(session, name, fidelity, timeout=min(2.0, max(wait, 0.1)))
+                if instance is None or s.instance == instance]
+        if live:
+            return live
+        now = time.monotonic()
+        if now >= deadline:
+            what = f"{name}/{fidelity}" + (f"/{instance}" if instance else "")
+            raise SimulatorUnavailable(
+                f"simulator {what}: no live instance (no liveliness token on "
+                f"{keys.sim_alive_pattern(name, fidelity)} after {wait:g} s); start one with "
+                f"`mfrl-sim serve ...` and check the --connect/--listen endpoints"
+                + (connection_hint(session) or "; if it runs, the service may be refusing this learner "
+                   "(credentials, TLS, access list)"))
+        if on_wait is not None and int((now - start) // WAIT_REPORT_EVERY_S) > reported:
+            reported = int((now - start) // WAIT_REPORT_EVERY_S)
+            on_wait(now - start)
+        time.sleep(0.05)
 
 
 def connection_hint(session: zenoh.Session) -> str:
@@ -111,19 +147,7 @@ class RemoteSimulator:
 
     @staticmethod
     def _find(session: zenoh.Session, name: str, fidelity: str, wait: float) -> str:
-        deadline = time.monotonic() + wait
-        while True:
-            live = discover(session, name, fidelity, timeout=min(2.0, max(wait, 0.1)))
-            if live:
-                return live[0].instance
-            if time.monotonic() >= deadline:
-                raise SimulatorUnavailable(
-                    f"simulator {name}/{fidelity}: no live instance (no liveliness token on "
-                    f"{keys.sim_alive_pattern(name, fidelity)} after {wait:g} s); start one with "
-                    f"`mfrl-sim serve ...` and check the --connect/--listen endpoints"
-                    + (connection_hint(session) or "; if it runs, the service may be refusing this learner "
-                       "(credentials, TLS, access list)"))
-            time.sleep(0.05)
+        return wait_for_instances(session, name, fidelity, wait)[0].instance
 
     def __repr__(self) -> str:
         return f"RemoteSimulator({self.ref})"

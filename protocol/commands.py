@@ -10,6 +10,8 @@ Exit codes (the README's table is this one; ``exit_code`` is the one mapping fro
     3    a simulator: no live simulator or learner answered (``list``, ``status``,
          ``check --remote``, a campaign's remote fidelities), a refused connection, a timeout,
          no reply, a rejected request, a simulator failure, an invalid or malformed reply
+    (``mfrl-learner result`` of a failed campaign exits as its ``run`` did: the code of the
+    result's ``error_code``, 1 if it left no result: ``campaign_result_exit``)
     4    ``mfrl-learner result``: the campaign is queued or running (ask again later)
     5    ``mfrl-learner result``: the campaign was cancelled
     130  interrupted (Ctrl-C) before the command finished (``experiment``; resumable)
@@ -58,6 +60,20 @@ def exit_code_of_code(code: str | None) -> int:
 def exit_code(error: BaseException | None) -> int:
     """The exit code for an error (None: success)."""
     return EXIT_OK if error is None else exit_code_of_code(error_code(error))
+
+
+def campaign_result_exit(state: str, error_code: str | None = None) -> int:
+    """``mfrl-learner result``'s exit code for a campaign in ``state`` (the daemon's queue states).
+
+    A failed campaign exits with the code ``mfrl-learner run`` gave it - the daemon runs exactly
+    that - so a script sees the same code wherever the campaign ran: its result's ``error_code``
+    decides (3 for a simulator, 2 for configuration); a failure that left no error code (the
+    worker died, or wrote no result) is 1.
+    """
+    if state == "failed":
+        code = exit_code_of_code(error_code)
+        return EXIT_FAILED if code == EXIT_OK else code
+    return {"done": EXIT_OK, "queued": EXIT_PENDING, "running": EXIT_PENDING, "cancelled": EXIT_CANCELLED}[state]
 
 
 def add_verbose_argument(parser: argparse.ArgumentParser, top: bool = False) -> None:

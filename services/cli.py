@@ -83,8 +83,43 @@ def _json_object(text: str) -> dict[str, Any]:
     return value
 
 
-def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options that say which simulator to build (for ``serve`` and ``check``)."""
+SIMULATOR_KINDS = ("gridworld", "highway", "gym", "plugin")
+
+
+def help_kind(argv: list[str]) -> str | None:
+    """The simulator kind a ``--help`` asks about (``serve highway --help``), None if none is named."""
+    if not any(a in ("-h", "--help") for a in argv):
+        return None
+    for a in argv:
+        if a in ("gridworld", "highway"):
+            return a
+        if a == "--gym" or a.startswith("--gym="):
+            return "gym"
+        if a == "--plugin" or a.startswith("--plugin="):
+            return "plugin"
+    return None
+
+
+def add_simulator_arguments(parser: argparse.ArgumentParser, kind: str | None = None) -> None:
+    """Options that say which simulator to build (for ``serve`` and ``check``).
+
+    Every option parses whatever ``kind`` is; ``kind`` only chooses which kind's options the
+    help shows (``serve highway --help``: highway's alone), so one kind's options never read as
+    another's. Without a kind the help lists none of them and says how to ask for each."""
+    def group(of: str, title: str) -> Any:
+        g = parser.add_argument_group(title)
+        if kind == of:
+            return g
+
+        class Hidden:  # parses as usual, hidden from this help
+            @staticmethod
+            def add_argument(*a: Any, **k: Any) -> Any:
+                return g.add_argument(*a, **{**k, "help": argparse.SUPPRESS})
+        return Hidden
+
+    if kind is None:
+        parser.epilog = (f"the options of each simulator: {parser.prog} gridworld --help, {parser.prog} highway "
+                         f"--help, {parser.prog} --gym ENV_ID --help, {parser.prog} --plugin MODULE:CLASS --help")
     parser.add_argument("builtin", nargs="?", choices=["gridworld", "highway"], help="a built-in simulator")
     parser.add_argument("--plugin", metavar="MODULE:CLASS", help="a simulator class (or factory) to import")
     parser.add_argument("--plugin-args", type=_json_object, default=None, metavar="JSON",
@@ -97,7 +132,8 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
                         help="see a generative simulator (gridworld, --plugin) as an episodic one: begin/step only")
     parser.add_argument("--failure-reward", type=float, default=None,
                         help="reward of a failure step (gridworld: default 50; gym: replaces the env's reward)")
-    g = parser.add_argument_group("gridworld (see mfrl.services.gridworld; defaults: the paper's world)")
+    g = group("gridworld", "gridworld (see mfrl.services.gridworld; defaults: the paper's world)")
+    highway = group("highway", "highway (highway-env; needs mfrl-falsify[highway])")
     g.add_argument("--size", type=int, metavar="N", help="an N x N grid (default 4)")
     g.add_argument("--goal", type=_cell, metavar="X,Y", help="the system under test's goal cell (default 3,3)")
     g.add_argument("--puddles", type=_cells, metavar='"X,Y X,Y ..."',
@@ -109,9 +145,14 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--puddle-penalty", type=float, metavar="R", help="reward of the adversary in a puddle (default -5)")
     g.add_argument("--goal-penalty", type=float, metavar="R",
                    help="reward when the system under test reaches its goal (default -25)")
-    g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY",
-                   help="gridworld: the state reset() returns (default: a random start from the seed); "
-                   "highway: the initial cell (see mfrl.services.highway)")
+    if kind == "highway":
+        highway.add_argument(
+            "--initial-state", type=_ints, metavar="I,J,...",
+            help="the cell every episode begins in, one index per state dimension (default: the scene drawn "
+                 "from the begin seed; see mfrl.services.highway)")
+    else:
+        g.add_argument("--initial-state", type=_ints, metavar="SX,SY,AX,AY",
+                       help="the state reset() returns (default: a random start from the seed)")
     g.add_argument("--horizon", type=int, metavar="T", help="steps within which a failure must be reachable: for "
                    "random starts and the dead-end terminal (default 20)")
     g.add_argument("--failure-distance", type=int, metavar="K", help="a failure: the agents within Manhattan "
@@ -119,7 +160,7 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--dead-end-terminal", action=argparse.BooleanOptionalAction, default=None,
                    help="end a trajectory in a state from which no failure is reachable within --horizon "
                    "(the paper's third terminal; default on)")
-    g = parser.add_argument_group("highway (highway-env; needs mfrl-falsify[highway])")
+    g = highway
     g.add_argument("--lanes", type=int, help="lanes of the highway (default 3)")
     g.add_argument("--traffic", type=int, help="traffic cars besides the ego and the adversary (default 4)")
     g.add_argument("--scenario", choices=["cut-in", "lead-braking", "merge"],
@@ -134,7 +175,7 @@ def add_simulator_arguments(parser: argparse.ArgumentParser) -> None:
                    help="high fidelity: every decision's target speed up to MPS off the driver's (default 0.5)")
     g.add_argument("--start-jitter", type=float, metavar="M",
                    help="high fidelity: traffic start positions jittered by up to M metres (default 1)")
-    g = parser.add_argument_group("gymnasium (see mfrl.services.gym_adapter)")
+    g = group("gym", "gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
     g.add_argument("--gym-mode", choices=["episodic", "set-state", "auto"], default=None,
                    help="episodic (default): begin/step the wrapped environment; set-state: sample any state by "
@@ -359,7 +400,8 @@ def cmd_secret(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(kind: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; ``kind`` (a simulator kind) chooses whose options ``--help`` shows."""
     parser = argparse.ArgumentParser(prog=PROG, description="Simulator services of mfrl-falsify over Zenoh.",
                                      epilog="Exit codes: 0 done, 1 check found problems, 2 bad options or "
                                             "configuration, 3 nothing live answered or the simulator failed.")
@@ -367,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = add_subcommand(sub, "serve", "serve one simulator instance over Zenoh")
-    add_simulator_arguments(p)
+    add_simulator_arguments(p, kind)
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
     p.add_argument("--delay-ms", type=float, default=None, metavar="MS",
@@ -388,7 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_list)
 
     p = add_subcommand(sub, "check", "run the conformance checker on a local simulator or a running service")
-    add_simulator_arguments(p)
+    add_simulator_arguments(p, kind)
     p.add_argument("--name", help=argparse.SUPPRESS)
     p.add_argument("--remote", metavar="NAME/FIDELITY[/INSTANCE]", help="check a running service instead")
     p.add_argument("--starts", type=int, default=20, help="initial states to check from (default 20)")
@@ -414,8 +456,30 @@ def _say(e: MfrlError) -> str:
     return f"error: {e}" if isinstance(e, ConfigError) else f"{e.code} error: {e}"
 
 
+# options whose value may begin with a minus sign that argparse would take for an option
+NEGATIVE_VALUE_OPTIONS = ("--discretize",)
+
+
+def attach_negative_values(argv: list[str]) -> list[str]:
+    """``--discretize -1.2:0.6:10`` as ``--discretize=-1.2:0.6:10``: argparse takes a value that
+    begins with ``-`` and is not a plain number for an option and says "expected one argument"."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        nxt = argv[i + 1] if i + 1 < len(argv) else ""
+        if arg in NEGATIVE_VALUE_OPTIONS and nxt[:1] == "-" and (nxt[1:2].isdigit() or nxt[1:2] == "."):
+            out.append(f"{arg}={nxt}")
+            i += 2
+            continue
+        out.append(arg)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_command(PROG, build_parser(), argv, _say)
+    args = attach_negative_values(list(sys.argv[1:] if argv is None else argv))
+    return run_command(PROG, build_parser(help_kind(args)), args, _say)
 
 
 if __name__ == "__main__":

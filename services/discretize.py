@@ -12,7 +12,8 @@ its info (``discretization``), so that what the learner's model is over is never
   ``StateSpace``), mapping an observation to a tuple of ints within it.
 
 ``parse_discretization("LOW:HIGH:N,LOW:HIGH:N,...")`` or ``("module:function")`` builds
-one from the command line (``--discretize``).
+one from the command line (``--discretize``); ``as_discretizer`` also takes a config's forms:
+that string, or a list with one ``[LOW, HIGH, N]`` (or ``"LOW:HIGH:N"``) per dimension.
 """
 from __future__ import annotations
 
@@ -118,3 +119,32 @@ def parse_discretization(text: str) -> Discretizer:
     if isinstance(fn, Discretizer):
         return fn  # a ready discretizer object
     return FunctionDiscretizer(fn, text)
+
+
+DISCRETIZE_FORMS = ('"LOW:HIGH:BINS,..." (one triple per dimension), "module:function", '
+                    "or a list with one [LOW, HIGH, BINS] per dimension")
+
+
+def as_discretizer(value: Any, what: str = "discretize") -> Discretizer:
+    """A discretizer from any of its forms: a ``Discretizer``, a string ``parse_discretization``
+    reads, or (a TOML or JSON config) a list with one ``[LOW, HIGH, BINS]`` or ``"LOW:HIGH:BINS"``
+    per dimension. Anything else is a ConfigError that names the forms."""
+    if isinstance(value, Discretizer):
+        return value
+    if isinstance(value, str):
+        return parse_discretization(value)
+    if isinstance(value, (list, tuple)) and value:
+        if all(isinstance(d, str) for d in value):
+            return parse_discretization(",".join(value))
+        low, high, bins = [], [], []
+        for i, d in enumerate(value):
+            if not (isinstance(d, (list, tuple)) and len(d) == 3
+                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in d)):
+                raise ConfigError(f"{what}: dimension {i} is {d!r}, not [LOW, HIGH, BINS]; give {DISCRETIZE_FORMS}")
+            if not float(d[2]).is_integer():
+                raise ConfigError(f"{what}: dimension {i} needs a whole number of bins, got {d[2]!r}")
+            low.append(float(d[0]))
+            high.append(float(d[1]))
+            bins.append(int(d[2]))
+        return Bins(low, high, bins)
+    raise ConfigError(f"{what}: {value!r} is not a discretisation; give {DISCRETIZE_FORMS}")

@@ -41,7 +41,7 @@ import numpy as np
 
 from mfrl.protocol.errors import ConfigError, InvalidRequest
 from mfrl.protocol.simulator import EPISODIC, GENERATIVE, SimulatorInfo, State, StateSpace, Transition
-from mfrl.services.discretize import Discretizer, parse_discretization
+from mfrl.services.discretize import Discretizer, as_discretizer
 
 MODES = ("episodic", "set-state", "auto")
 # environments whose observation is their whole state (no hidden variable), with the
@@ -165,10 +165,11 @@ class GymSimulator:
         reward_range: tuple[float, float] | None = None,
         action_names: tuple[str, ...] | None = None,
         wrapper: Callable[[Any], Any] | str | None = None,
-        discretize: Discretizer | str | None = None,
+        discretize: Discretizer | str | list[Any] | None = None,
     ) -> None:
         """``wrapper`` and ``discretize`` may also be given as their command-line strings
-        (``module:function``; ``LOW:HIGH:BINS,...``), as a campaign config does."""
+        (``module:function``; ``LOW:HIGH:BINS,...``), as a campaign config does; ``discretize``
+        also as a list with one ``[LOW, HIGH, BINS]`` per dimension (services/discretize.py)."""
         try:
             import gymnasium as gym
             from gymnasium import spaces
@@ -181,8 +182,8 @@ class GymSimulator:
             from mfrl.services.specs import load_callable
 
             wrapper = load_callable(wrapper, "wrapper")
-        if isinstance(discretize, str):
-            discretize = parse_discretization(discretize)
+        if discretize is not None:
+            discretize = as_discretizer(discretize)
         self._args = dict(env_id=env_id, env_kwargs=env_kwargs, name=name, fidelity=fidelity, state_attr=state_attr,
                           failure=failure, failure_reward=failure_reward, reward_scale=reward_scale,
                           reward_range=reward_range, action_names=action_names, wrapper=wrapper, discretize=discretize)

@@ -218,3 +218,32 @@ def test_a_campaign_without_an_iteration_limit_is_shown_as_such_not_as_slash_zer
                            submitted="2026-12-15T06:00:00Z", attempts=2)
     assert format_campaign(limited, "d") == ("c-2: queued, SF 50 iterations, seed 0, submitted "
                                              "2026-12-15T06:00:00Z to d, started 2 times")
+
+
+def test_result_of_a_failed_campaign_exits_as_its_run_did(tmp_path):
+    """No service answers: the campaign fails with SimulatorUnavailable, and `result` exits 3 as `run` does."""
+    daemon = start_daemon(tmp_path, [], name="d-failed")
+    try:
+        text = REMOTE.read_text().replace('fidelity = "low" }', 'fidelity = "low", wait = 1 }')
+        assert "wait = 1" in text
+        path = tmp_path / "absent.toml"
+        path.write_text(text)
+        out = tmp_path / "failed.json"
+        cid = submit(str(path), daemon.endpoint)
+        assert wait_result(cid, daemon.endpoint, out) == 3
+        result = json.loads(out.read_text())
+        assert result["error_code"] == "unavailable" and "gridworld/low" in result["error"]
+        p = cli("run", str(path), "--json", str(tmp_path / "run.json"), "--quiet")
+        assert p.returncode == 3, p.stderr
+    finally:
+        daemon.proc.send_signal(signal.SIGTERM)
+        assert finish(daemon, 60) == 0, daemon.text
+
+
+def test_campaign_result_exit_follows_the_results_error_code():
+    from mfrl.protocol.commands import campaign_result_exit
+
+    assert campaign_result_exit("failed", "unavailable") == 3
+    assert campaign_result_exit("failed", "config") == 2
+    assert campaign_result_exit("failed", None) == 1
+    assert [campaign_result_exit(s) for s in ("done", "queued", "running", "cancelled")] == [0, 4, 4, 5]

@@ -21,13 +21,24 @@ from mfrl.services.loader import load_simulator
 from mfrl.services.specs import import_spec
 
 
-def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:
-    """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
-    names through a proxy that survives its crash. ``home``: the pool's first choice of instance."""
-    from mfrl.protocol.client import RemoteSimulator
-    from mfrl.protocol.client import RetryingSimulator
+WaitReport = Callable[[str, float, float], None]  # (simulator name/fidelity, seconds waited, seconds it may wait)
 
-    waits = iter([ref.wait if wait is None else wait])
+
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0,
+                     on_wait: WaitReport | None = None) -> Simulator:
+    """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
+    names through a proxy that survives its crash. ``home``: the pool's first choice of instance.
+
+    It first waits up to ``wait`` (default ``ref.wait``) seconds for a live instance, calling
+    ``on_wait`` every few seconds while it waits (a service that is starting can take a while)."""
+    from mfrl.protocol.client import RemoteSimulator, RetryingSimulator, wait_for_instances
+
+    limit = ref.wait if wait is None else wait
+    label = f"{ref.name}/{ref.fidelity}" + (f"/{ref.instance}" if ref.instance else "")
+    wait_for_instances(session, ref.name, ref.fidelity, limit, instance=ref.instance,
+                       on_wait=None if on_wait is None else (lambda waited: on_wait(label, waited, limit)))
+    # an instance is live: the pool or proxy finds it at once (a few seconds if it just left)
+    waits = iter([min(limit, _FOUND_WAIT_S)])
     if ref.instance is None:
         from mfrl.protocol.pool import InstancePool
 
@@ -39,7 +50,6 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
         # replay the episode on another when it dies)
         pool.close()
 
-
     def connect() -> Simulator:
         # The first connection waits for an instance to appear; a reconnect looks briefly
         # (the retry loop repeats it until retry_for runs out).
@@ -49,16 +59,20 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
     return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
 
 
+_FOUND_WAIT_S = 5.0
+
+
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
-                     home: int = 0) -> list[Simulator]:
-    """One simulator per configured fidelity, lowest first (remote ones need ``session``), each
-    wrapped so that a result that breaks its own ``info`` is an ``InvalidReply`` naming it."""
+                     home: int = 0, on_wait: WaitReport | None = None) -> list[Simulator]:
+    """One simulator per configured fidelity, lowest first (remote ones need ``session``; ``wait``
+    and ``on_wait`` as in ``remote_simulator``), each wrapped so that a result that breaks its own
+    ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
     for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
-            sim = remote_simulator(session, fid.remote, wait, home)
+            sim = remote_simulator(session, fid.remote, wait, home, on_wait)
         else:
             assert fid.simulator is not None
             try:

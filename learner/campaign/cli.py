@@ -101,6 +101,12 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
                         secret_file=cli.secret_file or z.secret_file, auth=cli.auth and z.auth)
 
 
+def say_waiting(simulator: str, waited: float, limit: float) -> None:
+    """Shown every few seconds while the learner waits for a service that is not live yet."""
+    print(f"mfrl-learner: waiting for simulator {simulator} ({waited:.0f} s of at most {limit:g} s; "
+          "is its mfrl-sim serve started and reachable?)", file=sys.stderr, flush=True)
+
+
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
     names = [f.name for f in cfg.fidelities]
     return names[-1:] if cfg.algorithm in HIGHEST_ONLY else names
@@ -160,7 +166,8 @@ def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     options = zenoh_options(cfg, args)
     instance = args.instance or keys.default_instance()
     with stop_on_signals() as stop, open_session(options) as session:
-        sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
+        sims = build_simulators(cfg, session, wait=args.wait_for_simulators,
+                                on_wait=None if args.quiet else say_waiting)
         presence = LearnerPresence(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
                                    seed=cfg.seed, fidelities=campaign_fidelities(cfg))
         with presence:
@@ -274,7 +281,8 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
                  "override the config's iterations (0: no limit, needs an HF budget)",
                  "override the config's [learner] r_inc (the marginal update's R_inc)",
                  "write the result as JSON to this path (default: the config's [output] json)",
-                 "seconds to wait at start for remote simulators to appear (default: each remote's wait)",
+                 "seconds to wait at start for remote simulators to appear (default: each remote's wait, 120 s "
+                 "unless the config says; the learner says every few seconds that it waits)",
                  "override the config's [learner] temperature (softmax of the action choice; 0: the paper's "
                  "greedy choice)"]
     else:

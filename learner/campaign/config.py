@@ -23,6 +23,9 @@ Algorithm = Literal["mf", "sf", "random", "cross-entropy", "unidirectional"]  # 
 HIGHEST_ONLY = ("sf", "random", "cross-entropy")  # algorithms that use the highest fidelity alone
 
 
+DEFAULT_WAIT_S = 120.0
+
+
 class RemoteRef(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
     """A simulator service found on Zenoh by name and fidelity."""
 
@@ -30,7 +33,9 @@ class RemoteRef(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only
     fidelity: str
     instance: str | None = None  # None: every live instance, the load spread over them (InstancePool)
     timeout: float = 10.0  # seconds to wait for one reply
-    wait: float = 10.0  # seconds to wait at start for a live instance to appear
+    # seconds to wait at start for a live instance to appear: a service declares itself once its
+    # simulator is built, which can take tens of seconds (highway-env's imports on a loaded machine)
+    wait: float = DEFAULT_WAIT_S
     retry_for: float = 30.0  # seconds to keep retrying a call when the instance dies (0: never)
 
     def __post_init__(self) -> None:

@@ -3,7 +3,7 @@
     mfrl-learner daemon [--db PATH] [--name NAME] [--parallel N] [--allow-module MOD ...] [zenoh options]
     mfrl-learner submit CONFIG.toml [--daemon NAME] [zenoh options]      prints the campaign id alone
     mfrl-learner status [zenoh options]                                 daemons' queues and running learners
-    mfrl-learner result ID --json PATH [zenoh options]                  exit codes: RESULT_EXIT
+    mfrl-learner result ID --json PATH [zenoh options]                  exit codes: commands.campaign_result_exit
     mfrl-learner cancel ID [zenoh options]
 
 Clients find daemons by their liveliness tokens; with several daemons, ``--daemon`` picks
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import sys
 import tomllib
 from pathlib import Path
@@ -20,17 +21,15 @@ from typing import Any
 
 from mfrl.protocol import keys
 from mfrl.protocol.commands import (EXIT_CANCELLED, EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_PENDING, EXIT_UNREACHABLE,
-                                    add_subcommand)
+                                    add_subcommand, campaign_result_exit)
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, SimulatorUnavailable, error_from_code
 from mfrl.protocol.messages import (CampaignInfo, CampaignList, CampaignQuery, CampaignResult, CampaignSubmit,
                                     ErrorReply, decode_daemon, encode_daemon)
 from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session, reach
 
-# exit codes of `mfrl-learner result` (protocol/commands.py): written, the campaign failed (its JSON
-# is written if it has one), no daemon knows the campaign, not finished yet, cancelled
+# exit codes of `mfrl-learner result` beside campaign_result_exit's (protocol/commands.py): written,
+# no daemon knows the campaign
 EXIT_DONE, EXIT_NO_DAEMON = EXIT_OK, EXIT_UNREACHABLE
-RESULT_EXIT = {"done": EXIT_DONE, "failed": EXIT_FAILED, "queued": EXIT_PENDING, "running": EXIT_PENDING,
-               "cancelled": EXIT_CANCELLED}
 
 
 def daemons(session: Any, timeout: float) -> list[str]:
@@ -175,7 +174,7 @@ def cmd_result(args: argparse.Namespace) -> int:
         return EXIT_NO_DAEMON
     assert isinstance(answer, CampaignResult)
     c = answer.campaign
-    code = RESULT_EXIT[c.state]
+    code = campaign_result_exit(c.state, _error_code(answer.json))
     if c.state in ("done", "failed") and answer.json is not None:
         from mfrl.learner.output import save_text
 
@@ -189,6 +188,18 @@ def cmd_result(args: argparse.Namespace) -> int:
         print(f"mfrl-learner: campaign {c.id} is {c.state}" + (f": {c.error}" if c.error else "")
               + ("; ask again later" if code == EXIT_PENDING else ""), file=sys.stderr)
     return code
+
+
+def _error_code(result_json: str | None) -> str | None:
+    """The ``error_code`` of a campaign's result JSON (None without one, or if it is not a result)."""
+    if result_json is None:
+        return None
+    try:
+        result = json.loads(result_json)
+    except ValueError:
+        return None
+    code = result.get("error_code") if isinstance(result, dict) else None
+    return code if isinstance(code, str) else None
 
 
 def cmd_cancel(args: argparse.Namespace) -> int:
@@ -239,7 +250,8 @@ def add_daemon_commands(sub: Any) -> None:
     s = client("submit", "hand a campaign config to a learner daemon (prints its id)", cmd_submit, with_id=False)
     s.add_argument("config", help="campaign config (TOML)")
     r = client("result", f"write a campaign's result JSON (exit {EXIT_DONE}: written, {EXIT_PENDING}: queued or "
-                         f"running, {EXIT_FAILED}: failed, {EXIT_CANCELLED}: cancelled, {EXIT_NO_DAEMON}: "
+                         f"running, failed: as its run exited ({EXIT_UNREACHABLE}: a simulator, {EXIT_CONFIG}: configuration, "
+                         f"{EXIT_FAILED}: no result), {EXIT_CANCELLED}: cancelled, {EXIT_NO_DAEMON}: "
                          "no daemon knows it)", cmd_result)
     r.add_argument("--json", required=True, metavar="PATH", help="where to write the result")
     client("cancel", "cancel a queued or running campaign", cmd_cancel)
