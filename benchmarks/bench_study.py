@@ -43,8 +43,16 @@ def bench(trials: int | None, iterations: int | None, workers: int | None, db_pa
         "trials": len(rows), "iterations": cfg.study.iterations, "workers": run.workers, "wall_s": wall,
         "median_trial_s": statistics.median(times), "p90_trial_s": statistics.quantiles(times, n=10)[-1] if len(times) > 1 else times[0],
         "serial_s": sum(times), "median_by_algorithm_s": {a: statistics.median(v) for a, v in sorted(per_alg.items())},
-        "database_mb": db_bytes / 1e6, "outcome": run.outcome,
+        "database_mb": db_bytes / 1e6, "outcome": run.outcome, "total": run.total,
     }
+
+
+def verdict(r: dict) -> str:
+    """The "met" column: a run that did not finish every trial does not meet the target,
+    however fast it stopped (a run stopped at 257 of 400 trials is not a 400-trial study)."""
+    if r["outcome"] != "complete" or r["trials"] < r["total"]:
+        return f"NO (incomplete: {r['trials']}/{r['total']} trials, outcome {r['outcome']})"
+    return "yes" if r["wall_s"] <= TARGET_S else "NO"
 
 
 def main() -> None:
@@ -67,7 +75,7 @@ def main() -> None:
     print(f"{'figure':34} {'measured':>10} {'reference (same run)':>26} {'target':>10}  met")
     print(f"{'study wall time, ' + str(r['trials']) + ' trials':34} {r['wall_s']:>9.1f}s "
           f"{r['serial_s']:>17.1f}s serial {('<= 300 s' if full else '-'):>10}  "
-          f"{('yes' if r['wall_s'] <= TARGET_S else 'NO') if full else '-'}")
+          f"{verdict(r) if full else '-'}")
     print(f"{'median wall time per trial':34} {r['median_trial_s']:>9.3f}s {r['p90_trial_s']:>20.3f}s p90 {'-':>10}  -")
     print(f"workers {r['workers']}, speed-up {r['serial_s'] / r['wall_s']:.2f}x over serial, "
           f"{r['iterations']} iterations per trial, database {r['database_mb']:.1f} MB, outcome {r['outcome']}")

@@ -61,7 +61,8 @@ def secure(tmp_path):
     for name in ("service.json5", "learner.json5", "credentials.txt"):
         text = (SECURE / name).read_text()
         text = text.replace("examples/secure/certs/", f"{certs}/").replace(
-            "examples/secure/credentials.txt", str(tmp_path / "credentials.txt")).replace("7460", str(port))
+            "examples/secure/credentials.txt", str(tmp_path / "credentials.txt")).replace("7460", str(port)).replace(
+            "7461", str(free_port()) if name == "learner.json5" else "7461")
         (tmp_path / name).write_text(text)
         out[name] = tmp_path / name
     learner = out["learner.json5"].read_text()
@@ -99,3 +100,56 @@ def test_tls_password_and_access_list_admit_the_learner_and_refuse_everyone_else
         assert result["error_code"] == "unavailable" and result["iterations"] == 0, refused
         assert "no live instance" in p.stderr, refused
         assert "may be refusing" in p.stderr and "credentials, TLS, access list" in p.stderr, (refused, p.stderr)
+
+
+def documented_commands(path) -> list[str]:
+    """The commands a config's header comment prints under "From the repository root:"."""
+    lines = path.read_text().splitlines()
+    start = lines.index("# From the repository root:") + 1
+    commands = []
+    for line in lines[start:]:
+        if not line.startswith("#   "):
+            break
+        commands.append(line[4:].strip())
+    return commands
+
+
+def test_the_secure_example_runs_both_fidelities_as_printed(start_service, tmp_path):
+    """examples/secure/gridworld-mf-secure.toml's commands, in a copy of examples/secure whose
+    paths are absolute and whose two ports are free ones: the campaign reaches both services
+    over mutual TLS with its password and finds what the in-process run finds."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is needed to make the certificates")
+    from test_learner_remote import in_process, same_search
+    from procs import mfrl_sim_command
+
+    copy = tmp_path / "examples" / "secure"
+    shutil.copytree(SECURE, copy, ignore=shutil.ignore_patterns("certs"))
+    ports = {"7460": str(free_port()), "7461": str(free_port())}
+
+    def rewrite(text: str) -> str:
+        text = text.replace("examples/secure/", f"{copy}/")
+        for old, new in ports.items():
+            text = text.replace(old, new)
+        return text
+
+    for f in copy.iterdir():
+        if f.suffix in (".json5", ".toml"):
+            f.write_text(rewrite(f.read_text()))
+    commands = [rewrite(c) for c in documented_commands(SECURE / "gridworld-mf-secure.toml")]
+    assert len(commands) == 4 and commands[0].endswith("make-certs.sh"), commands
+    subprocess.run(["sh", commands[0]], check=True, capture_output=True, timeout=60)
+    for command in commands[1:3]:
+        argv = command.rstrip("&").split()
+        assert argv[:2] == ["mfrl-sim", "serve"], command
+        start_service(*argv[2:], listen=False, command=[*mfrl_sim_command(), "serve"])
+    argv = commands[3].split()
+    assert argv[:2] == ["mfrl-learner", "run"], commands[3]
+    p = subprocess.run([sys.executable, "-m", "mfrl.learner", "run", *argv[2:], "--iterations", "60", "--quiet"],
+                       capture_output=True, text=True, timeout=300, env=marked_env(), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    result = json.loads((tmp_path / "results" / "gridworld-mf-secure.json").read_text())
+    assert result["error"] is None and result["samples"]["low"] > 0
+    # both services answered (the high fidelity's first sample comes later than 60 iterations)
+    assert [(s["fidelity"], s["description"] != "") for s in result["simulators"]] == [("low", True), ("high", True)]
+    same_search(result, in_process(60))

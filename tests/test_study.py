@@ -319,7 +319,9 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
     assert main(["experiment", str(cfg_path), "--db", str(db), "--quiet"]) == 0
     assert "(0 in this run" in capsys.readouterr().out  # nothing is run twice
     assert main(["experiment", str(cfg_path), "--db", str(db), "--quiet", "--trials", "2"]) == 0
-    assert "study 2 (t, created)" in capsys.readouterr().out  # a smaller study is another study
+    said = capsys.readouterr()
+    assert "study 2 (t, created)" in said.out  # a smaller study is another study
+    assert "warning: 2 trials per point" in said.err and "12.7 standard errors" in said.err  # bands too wide
     assert main(["studies", str(db)]) == 0
     listing = capsys.readouterr().out.strip().splitlines()
     # 3 trials x (3 learners x 2 R_inc + random) = 21; 2 trials: 14
@@ -354,3 +356,10 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
                            "WHERE t.study_id = 1").fetchone()[0]
     assert n == 21 * 30
     assert len((csvs / "iterations.csv").read_text().strip().splitlines()) == n + 1
+
+
+def test_fewer_than_five_trials_are_warned_about():
+    from mfrl.learner.study.stats import MIN_TRIALS_FOR_BANDS, few_trials_warning
+
+    assert MIN_TRIALS_FOR_BANDS == 5 and few_trials_warning(5) is None and few_trials_warning(25) is None
+    assert "3.2 standard errors" in few_trials_warning(4) and "no 95% confidence band" in few_trials_warning(1)

@@ -38,6 +38,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     cfg = with_study_overrides(load_study_config(args.config), trials=args.trials, iterations=args.iterations,
                                high_fidelity_delay_s=args.hf_delay, workers=args.workers, hf_budget=args.hf_budget)
     s = cfg.study
+    from mfrl.learner.study.stats import few_trials_warning
+
+    warning = few_trials_warning(s.trials)
+    if warning:
+        print(f"mfrl-learner: warning: {warning}", file=sys.stderr)
     try:
         run = run_study(cfg, args.db, progress=not args.quiet)
     except KeyboardInterrupt:

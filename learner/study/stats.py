@@ -22,6 +22,21 @@ from dataclasses import dataclass
 import numpy as np
 
 
+MIN_TRIALS_FOR_BANDS = 5  # fewer: the t factor is 3.2 (4 trials) to 12.7 (2), bands too wide to read
+
+
+def few_trials_warning(trials: int, confidence: float = 0.95) -> str | None:
+    """What to tell a user whose study has fewer than ``MIN_TRIALS_FOR_BANDS`` trials per point."""
+    if trials >= MIN_TRIALS_FOR_BANDS:
+        return None
+    if trials < 2:
+        return (f"{trials} trial per point: no {confidence:.0%} confidence band can be computed "
+                f"(at least 2 are needed; {MIN_TRIALS_FOR_BANDS} or more give bands worth reading)")
+    factor = t_quantile(1 - (1 - confidence) / 2, trials - 1)
+    return (f"{trials} trials per point: the {confidence:.0%} bands are mean +- {factor:.1f} standard errors "
+            f"(Student's t): too wide to tell algorithms apart; use {MIN_TRIALS_FOR_BANDS} or more trials for figures")
+
+
 def _betacf(a: float, b: float, x: float) -> float:
     """Continued fraction of the incomplete beta function (modified Lentz)."""
     tiny, eps = 1e-300, 1e-15
