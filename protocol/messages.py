@@ -309,15 +309,37 @@ class SampleReply(_Reply, tag="sample_reply"):
         return Transition(self.next_state, self.reward, self.terminal, self.failure, self.info)
 
 
+Observation = Annotated[tuple[float, ...], msgspec.Meta(max_length=MAX_STATE_DIM)]
+
+
 class BeginReply(_Reply, tag="begin_reply"):
-    """The episode's id (opaque, unique: never reused by the instance or its restarts) and first state."""
+    """The episode's id (opaque, unique: never reused by the instance or its restarts) and first state.
+
+    A service whose info says ``discretization.binned_by == "learner"`` sends ``state: []`` and
+    its raw ``observation`` instead (PROTOCOL.md 9.4); the learner bins it."""
 
     episode: EpisodeId
     state: tuple[Int64, ...]
+    observation: Observation | None = None
 
 
 class StepReply(SampleReply, tag="step_reply"):
-    """One step of an episode: the fields of ``sample_reply``. After a terminal step the episode is over."""
+    """One step of an episode: the fields of ``sample_reply``. After a terminal step the episode is over.
+
+    With ``discretization.binned_by == "learner"``: ``next_state: []`` and the raw ``observation``."""
+
+    observation: Observation | None = None
+
+    @classmethod
+    def from_observation(cls, t: Transition) -> "StepReply":
+        """The reply of a service that leaves binning to the learner: ``t.next_state`` is the observation."""
+        return cls(next_state=(), reward=t.reward, terminal=t.terminal, failure=t.failure, info=t.info,
+                   observation=tuple(float(x) for x in t.next_state))
+
+    def to_transition(self) -> Transition:
+        """The transition; its next_state is the observation when the service sent one (the learner bins it)."""
+        state = self.next_state if self.observation is None else self.observation
+        return Transition(state, self.reward, self.terminal, self.failure, self.info)  # type: ignore[arg-type]
 
 
 class EndReply(_Reply, tag="end_reply"):

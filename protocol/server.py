@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import signal
 import threading
 import time
@@ -35,6 +36,7 @@ import zenoh
 from mfrl.protocol import keys
 from mfrl.protocol.errors import (ConfigError, InvalidRequest, MfrlError, ProtocolError, SimulatorError,
                                   TooManyEpisodes, UnknownEpisode, UnsupportedOperation)
+from mfrl.protocol.discretization import learner_bins
 from mfrl.protocol.messages import (BeginReply, BeginRequest, EndReply, EndRequest, InfoReply, InfoRequest,
                                     ResetReply, ResetRequest, SampleBatchReply, SampleBatchRequest, SampleReply,
                                     SampleRequest, StatsReply, StatsRequest, StepReply, StepRequest, UNSET,
@@ -173,6 +175,9 @@ class SimulatorService:
         self._info = msgspec.structs.replace(InfoReply.from_info(self.info), echo_id=True)  # it echoes request ids
         self._info_reply = encode_reply(self._info)
         self._dim = self.info.state_space.dim
+        # the learner bins this simulator's observations (PROTOCOL.md 9.4): replies carry them raw
+        self._learner_bins = learner_bins(self.info)
+        self._obs_dim = len(self.info.discretization["low"]) if self._learner_bins else 0  # type: ignore[index]
         self._lock = threading.Lock()
         self.warnings = RateLimitedLog(log)
         self._started = time.monotonic()
@@ -256,18 +261,23 @@ class SimulatorService:
     # -- episodes --------------------------------------------------------------------
 
     def _begin(self, initial_state: State | None, seed: int) -> BeginReply:
+        if initial_state is not None and self._learner_bins:
+            raise InvalidRequest(f"{self.ref}: the learner bins this service's observations, so a cell cannot be "
+                                 "an initial state; begin with none (the scene the seed draws)")
         if initial_state is not None and not self.info.state_space.contains(initial_state):
             raise InvalidRequest(f"{self.ref}: initial state {list(initial_state)} is not in the state space "
                                  f"{list(zip(self.info.state_space.low, self.info.state_space.high))}")
         eid = self.episodes.open(initial_state, seed)
         try:
             self._live = None
-            state = self._state(self.sim.begin(initial_state, seed), "begin")  # type: ignore[union-attr]
+            raw = self.sim.begin(initial_state, seed)  # type: ignore[union-attr]
+            observation = self._observation(raw, "begin") if self._learner_bins else None
+            state = () if self._learner_bins else self._state(raw, "begin")
         except BaseException:
             self.episodes.close(eid)
             raise
         self._live = eid
-        return BeginReply(episode=eid, state=state)
+        return BeginReply(episode=eid, state=state, observation=observation)
 
     def _step(self, eid: str, action: int, seed: int) -> StepReply:
         ep = self.episodes.get(eid)
@@ -281,12 +291,12 @@ class SimulatorService:
                 for a, z in ep.steps:
                     sim.step(a, z)  # type: ignore[union-attr]
                 self._live = eid
-            t = self._transition(sim.step(action, seed))  # type: ignore[union-attr]
+            t = self._transition(sim.step(action, seed), "step")  # type: ignore[union-attr]
         except BaseException:
             self._live = None  # where the simulator stands is unknown now
             raise
         ep.steps.append((action, seed))
-        reply = self._build(StepReply.from_transition, t)
+        reply = self._build(StepReply.from_observation if self._learner_bins else StepReply.from_transition, t)
         if t.terminal:
             self.episodes.close(eid)
             self._live = None
@@ -324,15 +334,28 @@ class SimulatorService:
                                  f"not a tuple of {dim} ints")
         return tuple(int(x) for x in state)
 
-    def _transition(self, t: Any) -> Transition:
+    def _observation(self, obs: Any, where: str) -> tuple[float, ...]:
+        """An observation the learner bins (``discretization.binned_by == "learner"``): finite numbers."""
+        try:
+            values = tuple(float(x) for x in np.asarray(obs, dtype=np.float64).reshape(-1))
+        except (TypeError, ValueError):
+            raise SimulatorError(f"{self.ref}: {where} returned the observation {obs!r}, not a vector of numbers") from None
+        if len(values) != self._obs_dim or not all(math.isfinite(x) for x in values):
+            raise SimulatorError(f"{self.ref}: {where} returned the observation {list(values)}, not {self._obs_dim} "
+                                 "finite numbers (its discretization's dimensions)")
+        return values
+
+    def _transition(self, t: Any, where: str = "sample") -> Transition:
         """Check what the simulator returned before it goes on the wire; say what is wrong."""
         if not isinstance(t, Transition):
-            raise SimulatorError(f"{self.ref}: sample returned a {type(t).__name__}, expected a Transition")
+            raise SimulatorError(f"{self.ref}: {where} returned a {type(t).__name__}, expected a Transition")
+        if self._learner_bins:  # the next state is an observation; the other fields as usual
+            t = Transition(self._observation(t.next_state, where), t.reward, t.terminal, t.failure, t.info)
         if not isinstance(t.info, dict):  # (its content is checked when the reply is built)
             raise SimulatorError(f"{self.ref}: sample returned an info that is a {type(t.info).__name__}, not a dict")
         if (type(t.reward) is float and type(t.terminal) is bool and type(t.failure) is bool
-                and type(t.next_state) is tuple and len(t.next_state) == self._dim
-                and all(type(x) is int for x in t.next_state)):
+                and (self._learner_bins or (type(t.next_state) is tuple and len(t.next_state) == self._dim
+                                            and all(type(x) is int for x in t.next_state)))):
             return t  # plain Python values already: the common case, and the cheap one
         reward = t.reward
         if isinstance(reward, (bool, np.bool_)) or not isinstance(reward, (float, int, np.floating, np.integer)):
@@ -340,7 +363,8 @@ class SimulatorService:
         if not all(isinstance(flag, (bool, np.bool_)) for flag in (t.terminal, t.failure)):
             raise SimulatorError(f"{self.ref}: sample returned terminal={t.terminal!r}, failure={t.failure!r}; "
                                  "both must be bools")
-        return Transition(self._state(t.next_state, "sample"), float(reward), bool(t.terminal), bool(t.failure), t.info)
+        state = t.next_state if self._learner_bins else self._state(t.next_state, where)
+        return Transition(state, float(reward), bool(t.terminal), bool(t.failure), t.info)
 
     # -- Zenoh ---------------------------------------------------------------------------
 

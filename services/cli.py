@@ -38,7 +38,7 @@ GRIDWORLD_OPTIONS = ("size", "goal", "puddles", "puddle_success", "distance_weig
                      "goal_penalty", "initial_state", "horizon", "dead_end_terminal", "failure_distance")
 HIGHWAY_OPTIONS = ("lanes", "traffic", "scenario", "sut", "driver_variation", "traffic_speed_noise", "start_jitter",
                    "perception_noise")
-GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "discretize", "state_attr", "failure_terminal_reward_below",
+GYM_OPTIONS = ("gym_kwargs", "gym_mode", "gym_wrapper", "state_attr", "failure_terminal_reward_below",
                "failure_reward_below", "failure_info_key", "failure_states", "reward_scale", "reward_min", "reward_max")
 
 
@@ -106,9 +106,9 @@ def add_simulator_arguments(parser: argparse.ArgumentParser, kind: str | None = 
     Every option parses whatever ``kind`` is; ``kind`` only chooses which kind's options the
     help shows (``serve highway --help``: highway's alone), so one kind's options never read as
     another's. Without a kind the help lists none of them and says how to ask for each."""
-    def group(of: str, title: str) -> Any:
+    def group(of: str | tuple[str, ...], title: str) -> Any:
         g = parser.add_argument_group(title)
-        if kind == of:
+        if kind == of or (isinstance(of, tuple) and kind in of):
             return g
 
         class Hidden:  # parses as usual, hidden from this help
@@ -175,6 +175,14 @@ def add_simulator_arguments(parser: argparse.ArgumentParser, kind: str | None = 
                    help="high fidelity: every decision's target speed up to MPS off the driver's (default 0.5)")
     g.add_argument("--start-jitter", type=float, metavar="M",
                    help="high fidelity: traffic start positions jittered by up to M metres (default 1)")
+    cells = group(("gym", "plugin"), "observations as cells (--gym, --plugin; see mfrl.services.discretize)")
+    cells.add_argument("--discretize", metavar="LOW:HIGH:BINS,...|MODULE:FUNCTION",
+                       help="map continuous observations to cells: one LOW:HIGH:BINS per dimension (out-of-range "
+                            "values are clipped), or a function with a state_space attribute; a --plugin must be "
+                            "episodic, its begin/step returning observation vectors")
+    cells.add_argument("--binned-by", choices=["service", "learner"], default=None,
+                       help="--plugin: who applies the bins (default service: the replies carry cells; learner: "
+                            "they carry the observations and the learner bins them, PROTOCOL.md 9.4)")
     g = group("gym", "gymnasium (see mfrl.services.gym_adapter)")
     g.add_argument("--gym-kwargs", type=_json_object, default=None, metavar="JSON", help="gym.make keyword arguments")
     g.add_argument("--gym-mode", choices=["episodic", "set-state", "auto"], default=None,
@@ -183,9 +191,6 @@ def add_simulator_arguments(parser: argparse.ArgumentParser, kind: str | None = 
                         "state); auto: set-state for the environments known to keep no hidden state")
     g.add_argument("--gym-wrapper", metavar="MODULE:FUNCTION", help="a function env -> wrapped env, applied after "
                                                                     "gym.make (presets then do not apply)")
-    g.add_argument("--discretize", metavar="LOW:HIGH:BINS,...|MODULE:FUNCTION",
-                   help="map continuous observations to cells: one LOW:HIGH:BINS per dimension (out-of-range "
-                        "values are clipped), or a function with a state_space attribute")
     g.add_argument("--state-attr", default=None, help="unwrapped attribute holding the state (default s)")
     g.add_argument("--failure-terminal-reward-below", type=float, metavar="X",
                    help="failure: the episode ends with a reward below X (FrozenLake hole: 0.5)")
@@ -233,6 +238,10 @@ def _build_simulator(args: argparse.Namespace) -> AnySimulator:
         raise ConfigError(f"{', '.join(_given(args, HIGHWAY_OPTIONS))} are for highway only")
     if not args.gym and _given(args, GYM_OPTIONS):
         raise ConfigError(f"{', '.join(_given(args, GYM_OPTIONS))} are for --gym only")
+    if args.discretize is not None and not (args.gym or args.plugin):
+        raise ConfigError("--discretize is for --gym and --plugin only")
+    if args.binned_by is not None and not (args.plugin and args.discretize is not None):
+        raise ConfigError("--binned-by is for --plugin with --discretize only (a Gymnasium adapter bins itself)")
 
     if args.builtin == "gridworld":
         if args.fidelity not in ("low", "high"):
@@ -251,7 +260,13 @@ def _build_simulator(args: argparse.Namespace) -> AnySimulator:
     if args.plugin:
         if ":" not in args.plugin:
             raise ConfigError(f"--plugin must be MODULE:CLASS, got {args.plugin!r}")
-        return load_simulator(args.plugin, args.plugin_args or {})
+        sim = load_simulator(args.plugin, args.plugin_args or {})
+        if args.discretize is None:
+            return sim
+        from mfrl.services.discretize import Binned, LeftToLearner, parse_discretization
+
+        cells = parse_discretization(args.discretize)
+        return LeftToLearner(sim, cells) if args.binned_by == "learner" else Binned(sim, cells)  # type: ignore[arg-type]
 
     from mfrl.services.gym_adapter import FailurePredicate
 

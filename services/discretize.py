@@ -17,14 +17,16 @@ that string, or a list with one ``[LOW, HIGH, N]`` (or ``"LOW:HIGH:N"``) per dim
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from mfrl.protocol.errors import ConfigError, SimulatorError
-from mfrl.protocol.simulator import State, StateSpace
+from mfrl.protocol.discretization import learner_bins
+from mfrl.protocol.errors import ConfigError, InvalidRequest, SimulatorError
+from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, Transition
 
 
 @runtime_checkable
@@ -72,6 +74,16 @@ class Bins:
     def describe(self) -> dict[str, Any]:
         return {"method": "bins", "low": self.low.tolist(), "high": self.high.tolist(),
                 "bins": self.bins.tolist(), "out_of_range": "clip"}
+
+    @classmethod
+    def from_description(cls, d: dict[str, Any]) -> "Bins":
+        """The bins an ``info.discretization`` of method ``bins`` declares (ConfigError if malformed)."""
+        if d.get("method") != "bins":
+            raise ConfigError(f"discretization: method {d.get('method')!r} is not 'bins'")
+        try:
+            return cls([float(x) for x in d["low"]], [float(x) for x in d["high"]], list(d["bins"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ConfigError(f"discretization {d}: needs lists low, high and bins ({type(e).__name__}: {e})") from None
 
 
 class FunctionDiscretizer:
@@ -148,3 +160,100 @@ def as_discretizer(value: Any, what: str = "discretize") -> Discretizer:
             bins.append(int(d[2]))
         return Bins(low, high, bins)
     raise ConfigError(f"{what}: {value!r} is not a discretisation; give {DISCRETIZE_FORMS}")
+
+
+class Binned:
+    """An episodic simulator whose ``begin``/``step`` give observation vectors, seen as one whose
+    states are cells: the one way observations become cells, wherever it runs.
+
+    * a plug-in or a Python service wraps its simulator: ``Binned(MySim(), Bins(...))`` (its
+      info then declares the cells as ``state_space`` and ``discretization``, ``binned_by``
+      ``"service"``); ``mfrl-sim serve --plugin M:C --discretize ...`` does this;
+    * the learner wraps a remote service whose info says ``binned_by: "learner"``
+      (``Binned.for_learner``): the service sends observations, the learner bins them.
+
+    Episodes begin from the seed's scene (a cell cannot be set as a start); an observation out
+    of the bounds is clipped and the step's info says ``obs_clipped: true``.
+    """
+
+    def __init__(self, sim: Any, discretizer: Discretizer, *, binned_by: str = "service") -> None:
+        inner = sim.info()
+        if inner.kind != EPISODIC:
+            raise ConfigError(f"{inner.name}/{inner.fidelity}: binning observations needs an episodic simulator "
+                              f"(begin/step), this one is {inner.kind}")
+        self.sim, self.discretizer = sim, discretizer
+        self._info = dataclasses.replace(inner, state_space=discretizer.state_space,
+                                         discretization={**discretizer.describe(), "binned_by": binned_by})
+
+    @classmethod
+    def for_learner(cls, sim: Any) -> Any:
+        """``sim`` as the learner sees it: binned here if its info leaves binning to the learner,
+        else unchanged. The service's own ``state_space`` (the cells' ranges) is kept."""
+        info = sim.info()
+        if not learner_bins(info):
+            return sim
+        binned = cls(sim, Bins.from_description(info.discretization), binned_by="learner")
+        binned._info = dataclasses.replace(binned._info, state_space=info.state_space)
+        return binned
+
+    def info(self) -> SimulatorInfo:
+        return self._info
+
+    def begin(self, initial_state: State | None, seed: int) -> State:
+        if initial_state is not None:
+            raise InvalidRequest(f"{self._info.name}/{self._info.fidelity}: its observations are binned, so a "
+                                 "cell cannot be an initial state; begin with none (the scene the seed draws)")
+        cell, _ = self.discretizer.cell(self.sim.begin(None, seed))
+        return cell
+
+    def step(self, action: int, seed: int) -> Transition:
+        t = self.sim.step(action, seed)
+        cell, clipped = self.discretizer.cell(t.next_state)
+        return Transition(cell, t.reward, t.terminal, t.failure, {**t.info, "obs_clipped": True} if clipped else t.info)
+
+    def end(self) -> None:
+        end = getattr(self.sim, "end", None)
+        if end is not None:
+            end()
+
+    def close(self) -> None:
+        close = getattr(self.sim, "close", None)
+        if close is not None:
+            close()
+
+    def __getattr__(self, name: str) -> Any:  # instances_used, stats, ... of the wrapped simulator
+        if name == "sim":
+            raise AttributeError(name)
+        return getattr(self.sim, name)
+
+
+class LeftToLearner:
+    """An episodic simulator whose observations a service sends raw, declaring the bins the learner
+    applies (``binned_by: "learner"``; its ``state_space`` the cells' ranges): for a Python service
+    that wants the learner to bin (``mfrl-sim serve --plugin M:C --discretize ... --binned-by learner``),
+    as a service in another language would. The learner's side is ``Binned.for_learner``."""
+
+    def __init__(self, sim: Any, bins: Bins) -> None:
+        inner = sim.info()
+        if inner.kind != EPISODIC:
+            raise ConfigError(f"{inner.name}/{inner.fidelity}: leaving binning to the learner needs an episodic "
+                              f"simulator (begin/step), this one is {inner.kind}")
+        if not isinstance(bins, Bins):
+            raise ConfigError("the learner applies bins only (LOW:HIGH:BINS per dimension), not a function")
+        self.sim = sim
+        self._info = dataclasses.replace(inner, state_space=bins.state_space,
+                                         discretization={**bins.describe(), "binned_by": "learner"})
+
+    def info(self) -> SimulatorInfo:
+        return self._info
+
+    def begin(self, initial_state: State | None, seed: int) -> Any:
+        return self.sim.begin(initial_state, seed)
+
+    def step(self, action: int, seed: int) -> Transition:
+        return self.sim.step(action, seed)
+
+    def end(self) -> None:
+        end = getattr(self.sim, "end", None)
+        if end is not None:
+            end()

@@ -62,6 +62,14 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
 _FOUND_WAIT_S = 5.0
 
 
+def learner_view(sim: Simulator) -> Simulator:
+    """A remote simulator as the learner uses it: its observations binned here when its info
+    leaves binning to the learner (``discretization.binned_by == "learner"``, PROTOCOL.md 9.4)."""
+    from mfrl.services.discretize import Binned
+
+    return Binned.for_learner(sim)
+
+
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
                      home: int = 0, on_wait: WaitReport | None = None) -> list[Simulator]:
     """One simulator per configured fidelity, lowest first (remote ones need ``session``; ``wait``
@@ -72,7 +80,7 @@ def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | Non
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
-            sim = remote_simulator(session, fid.remote, wait, home, on_wait)
+            sim = learner_view(remote_simulator(session, fid.remote, wait, home, on_wait))
         else:
             assert fid.simulator is not None
             try:

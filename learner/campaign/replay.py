@@ -141,7 +141,7 @@ def _begin_seed(result: dict[str, Any]) -> int:
 def open_simulator(scenario: Scenario, session: Any = None) -> Any:
     """The scenario's simulator, validated like a campaign's (a remote one needs ``session``)."""
     if scenario.remote is not None:
-        from mfrl.learner.campaign.build import remote_simulator
+        from mfrl.learner.campaign.build import learner_view, remote_simulator
         from mfrl.learner.campaign.config import RemoteRef as CampaignRemote
 
         if session is None:
@@ -150,7 +150,7 @@ def open_simulator(scenario: Scenario, session: Any = None) -> Any:
         r = scenario.remote
         ref = CampaignRemote(name=r.name, fidelity=r.fidelity, instance=r.instance, timeout=r.timeout, wait=r.wait,
                              retry_for=0.0)
-        return ValidatedSimulator(remote_simulator(session, ref))
+        return ValidatedSimulator(learner_view(remote_simulator(session, ref)))
     from mfrl.services.loader import load_simulator
 
     assert scenario.simulator is not None
