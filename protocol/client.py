@@ -208,7 +208,7 @@ class RemoteSimulator:
         reply = self._call("begin", BeginRequest(seed=seed, initial_state=state), BeginReply)
         self.episode = reply.episode
         # a service that leaves binning to the learner sends its observation (PROTOCOL.md 9.4)
-        return reply.state if reply.observation is None else reply.observation  # type: ignore[return-value]
+        return reply.state if reply.observation is UNSET else reply.observation  # type: ignore[return-value]
 
     def step(self, action: int, seed: int) -> Transition:
         """One step of the open episode; after a terminal step the episode is over."""

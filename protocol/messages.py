@@ -320,7 +320,7 @@ class BeginReply(_Reply, tag="begin_reply"):
 
     episode: EpisodeId
     state: tuple[Int64, ...]
-    observation: Observation | None = None
+    observation: Observation | msgspec.UnsetType = UNSET  # (left out unless sent: old peers never see it)
 
 
 class StepReply(SampleReply, tag="step_reply"):
@@ -328,7 +328,7 @@ class StepReply(SampleReply, tag="step_reply"):
 
     With ``discretization.binned_by == "learner"``: ``next_state: []`` and the raw ``observation``."""
 
-    observation: Observation | None = None
+    observation: Observation | msgspec.UnsetType = UNSET  # (left out unless sent: old peers never see it)
 
     @classmethod
     def from_observation(cls, t: Transition) -> "StepReply":
@@ -338,7 +338,7 @@ class StepReply(SampleReply, tag="step_reply"):
 
     def to_transition(self) -> Transition:
         """The transition; its next_state is the observation when the service sent one (the learner bins it)."""
-        state = self.next_state if self.observation is None else self.observation
+        state = self.next_state if self.observation is UNSET else self.observation
         return Transition(state, self.reward, self.terminal, self.failure, self.info)  # type: ignore[arg-type]
 
 

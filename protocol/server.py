@@ -271,7 +271,7 @@ class SimulatorService:
         try:
             self._live = None
             raw = self.sim.begin(initial_state, seed)  # type: ignore[union-attr]
-            observation = self._observation(raw, "begin") if self._learner_bins else None
+            observation = self._observation(raw, "begin") if self._learner_bins else UNSET
             state = () if self._learner_bins else self._state(raw, "begin")
         except BaseException:
             self.episodes.close(eid)

@@ -18,7 +18,7 @@ from mfrl.learner.campaign.build import build_simulators, learner_view, run_camp
 from mfrl.learner.campaign.config import parse_config
 from mfrl.protocol.discretization import learner_binning_problems, learner_bins
 from mfrl.protocol.errors import ConfigError, InvalidRequest
-from mfrl.protocol.messages import BeginReply, StepReply, decode_reply, encode_reply
+from mfrl.protocol.messages import UNSET, BeginReply, StepReply, decode_reply, encode_reply
 from mfrl.services.discretize import Binned, Bins, LeftToLearner, parse_discretization
 
 TESTS = REPO / "tests"
@@ -67,7 +67,8 @@ def test_an_observation_travels_in_begin_and_step_replies():
                                                observation=(0.25,))))
     assert step.to_transition().next_state == (0.25,)
     old = decode_reply(encode_reply(BeginReply(episode="e" * 32, state=(1, 2))))
-    assert old.observation is None  # a service that bins (or an old one) sends none
+    assert old.observation is UNSET  # a service that bins (or an old one) sends none
+    assert b"observation" not in encode_reply(BeginReply(episode="e" * 32, state=(1, 2)))
 
 
 def served(start_service, fidelity: str, *binning: str):
