@@ -343,8 +343,9 @@ class GridWorld:
             if t.terminal:
                 break
         text = self.text_paths(states)
-        _draw_paths(self.params, states, path, f"grid world ({self.fidelity} fidelity): SUT (blue) vs adversary (red)")
-        return {"path": path, "text": text, "states": states}
+        drawn = _draw_paths(self.params, states, path,
+                            f"grid world ({self.fidelity} fidelity): SUT (blue) vs adversary (red)")
+        return {"path": path, "text": text, "states": states, "drawn": drawn}
 
     def text_paths(self, states: list[State]) -> str:
         n, p = self.params.size, self.params
@@ -363,34 +364,59 @@ class GridWorld:
         return "\n".join(" ".join(row) for row in reversed(grid))
 
 
-def _draw_paths(p: GridWorldParams, states: list[State], path: str, title: str) -> None:
-    """Both agents' paths on the grid, one PNG (matplotlib, no display)."""
+def _draw_paths(p: GridWorldParams, states: list[State], path: str, title: str) -> dict:
+    """Both agents' paths on the grid, one PNG (matplotlib, no display).
+
+    Every state is numbered with its step (0 the start; a cell visited again lists each step,
+    so a 16-step and a 7-step failure look different); the legend - the agents, puddles, the
+    goal, the failure - sits outside the grid, so it never covers a cell. Returns what was
+    drawn: the legend's labels, the step labels per agent, and whether the legend is clear of
+    the grid (checked on the rendered figure)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
-    fig, ax = plt.subplots(figsize=(4, 4))
+    fig, ax = plt.subplots(figsize=(5.6, 4))
     for x, y in p.puddles:
         ax.add_patch(plt.Rectangle((x - 0.5, y - 0.5), 1, 1, color="#9ecae1", alpha=0.6))
     ax.add_patch(plt.Rectangle((p.goal[0] - 0.5, p.goal[1] - 0.5), 1, 1, color="#a1d99b"))
-    ax.text(p.goal[0], p.goal[1] + 0.3, "goal", ha="center", fontsize=7)
-    for (i, colour, label) in ((0, "tab:blue", "SUT"), (2, "tab:red", "adversary")):
-        xs = [s[i] + (0.08 if i else -0.08) for s in states]
-        ys = [s[i + 1] + (0.08 if i else -0.08) for s in states]
-        ax.plot(xs, ys, "-o", color=colour, label=label, markersize=4)
-        ax.annotate("start", (xs[0], ys[0]), fontsize=7, color=colour)
+    handles = []
+    numbers: dict[str, list[str]] = {}
+    for (i, colour, label, offset) in ((0, "tab:blue", "SUT", -0.08), (2, "tab:red", "adversary", 0.08)):
+        xs = [s[i] + offset for s in states]
+        ys = [s[i + 1] + offset for s in states]
+        (line,) = ax.plot(xs, ys, "-o", color=colour, label=label, markersize=4)
+        handles.append(line)
+        steps_at: dict[tuple[int, int], list[int]] = {}
+        for k, s in enumerate(states):
+            steps_at.setdefault((s[i], s[i + 1]), []).append(k)
+        numbers[label] = []
+        for (x, y), ks in steps_at.items():
+            text = ",".join(str(k) for k in ks)
+            numbers[label].append(text)
+            ax.annotate(text, (x + offset, y + offset), xytext=(4 if i else -4, 4 if i else -9),
+                        textcoords="offset points", fontsize=7, color=colour, ha="left" if i else "right")
+    if p.puddles:
+        handles.append(Patch(color="#9ecae1", alpha=0.6, label="puddle"))
+    handles.append(Patch(color="#a1d99b", label="SUT's goal"))
     last = states[-1]
     if (last[0], last[1]) == (last[2], last[3]):
-        ax.plot(last[0], last[1], "kx", markersize=14, mew=3, label="failure")
+        (cross,) = ax.plot(last[0], last[1], "kx", markersize=14, mew=3, label=f"failure (step {len(states) - 1})")
+        handles.append(cross)
     ax.set_xlim(-0.5, p.size - 0.5)
     ax.set_ylim(-0.5, p.size - 0.5)
     ax.set_xticks(range(p.size))
     ax.set_yticks(range(p.size))
     ax.grid(True, alpha=0.3)
     ax.set_aspect("equal")
-    ax.legend(fontsize=7, loc="upper left")
+    legend = ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
+                       title="numbers: steps", title_fontsize=7)
     ax.set_title(title, fontsize=8)
     fig.tight_layout()
+    fig.canvas.draw()
+    outside = legend.get_window_extent().x0 >= ax.get_window_extent().x1
     fig.savefig(path, dpi=100)
     plt.close(fig)
+    return {"legend": [h.get_label() for h in handles], "steps": numbers, "legend_outside_grid": bool(outside)}

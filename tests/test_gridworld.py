@@ -288,8 +288,21 @@ def test_render_scenario_stops_at_the_failure_and_marks_it(tmp_path):
     (1, 1), the SUT's start S (0, 0), the meeting X (0, 1)."""
     png = str(tmp_path / "g.png")
     drawn = GridWorld("low").render_scenario((0, 0, 1, 1), [(W, 0), (N, 0), (E, 0)], 0, png)
-    assert drawn == {"path": png, "states": [(0, 0, 1, 1), (0, 1, 0, 1)],
-                     "text": ". . . G\n. ~ ~ .\nX A ~ .\nS . . ."}
+    assert {k: drawn[k] for k in ("path", "states", "text")} == {
+        "path": png, "states": [(0, 0, 1, 1), (0, 1, 0, 1)], "text": ". . . G\n. ~ ~ .\nX A ~ .\nS . . ."}
+    # the picture: steps numbered, puddles and the failure's step in the legend, the legend beside the grid
+    assert drawn["drawn"] == {"legend": ["SUT", "adversary", "puddle", "SUT's goal",
+                                         "failure (step 1)"],
+                              "steps": {"SUT": ["0", "1"], "adversary": ["0", "1"]}, "legend_outside_grid": True}
+
+
+def test_a_cell_visited_again_lists_each_step_and_a_longer_failure_looks_longer(tmp_path):
+    """Low grid, no dead-end terminal: the SUT (0, 0) goes N three times; the adversary (3, 0)
+    stays twice at (3, 0), so its cell lists steps 0, 1 and 2; the last state is step 3."""
+    g = GridWorld("low", dead_end_terminal=False)
+    drawn = g.render_scenario((0, 0, 3, 0), [(STAY, 1), (STAY, 2), (W, 3)], 0, str(tmp_path / "g.png"))["drawn"]
+    assert drawn["steps"] == {"SUT": ["0", "1", "2", "3"], "adversary": ["0,1,2", "3"]}
+    assert "failure (step 3)" not in drawn["legend"] and drawn["legend_outside_grid"]
 
 
 def test_text_paths_marks_both_paths(tmp_path):
@@ -308,7 +321,7 @@ def test_text_paths_marks_both_paths(tmp_path):
 
 def test_the_png_draws_puddles_goal_both_paths_and_the_failure(tmp_path, monkeypatch):
     """The figure of the failure above (SUT (0, 0) -> (0, 1), adversary (1, 1) -> (0, 1)), read
-    back before it is closed: a 4x4-inch, 100-dpi PNG (400 x 400 pixels); cells are unit squares
+    back before it is closed: a 5.6x4-inch, 100-dpi PNG (560 x 400 pixels); cells are unit squares
     centred on integer coordinates; the SUT's path is drawn 0.08 below-left of the cell centres,
     the adversary's 0.08 above-right, so that shared cells show both."""
     import struct
@@ -324,31 +337,35 @@ def test_the_png_draws_puddles_goal_both_paths_and_the_failure(tmp_path, monkeyp
     png = tmp_path / "g.png"
     GridWorld("low").render_scenario((0, 0, 1, 1), [(W, 0)], 0, str(png))
     assert matplotlib.get_backend().lower() == "agg"
-    assert struct.unpack(">II", png.read_bytes()[16:24]) == (400, 400)  # the PNG header's width, height
+    assert struct.unpack(">II", png.read_bytes()[16:24]) == (560, 400)  # the PNG header's width, height
     [fig] = figures
-    assert tuple(fig.get_size_inches()) == (4.0, 4.0)
+    assert tuple(fig.get_size_inches()) == (5.6, 4.0)  # wider than tall: the legend sits right of the grid
     assert fig.subplotpars.left != matplotlib.rcParams["figure.subplot.left"]  # the layout was tightened
     [ax] = fig.axes
     cells = [(p.get_xy(), p.get_width(), p.get_height(), p.get_facecolor()) for p in ax.patches]
     puddle, goal = to_rgba("#9ecae1", 0.6), to_rgba("#a1d99b")
     assert cells == [((0.5, 0.5), 1, 1, puddle), ((0.5, 1.5), 1, 1, puddle), ((1.5, 0.5), 1, 1, puddle),
                      ((1.5, 1.5), 1, 1, puddle), ((2.5, 2.5), 1, 1, goal)]
-    labels = [(t.get_text(), tuple(map(float, t.get_position())), t.get_fontsize(), t.get_ha(), t.get_color())
-              for t in ax.texts]
-    assert labels == [("goal", (3.0, 3.3), 7.0, "center", "black"), ("start", (-0.08, -0.08), 7.0, "left", "tab:blue"),
-                      ("start", (1.08, 1.08), 7.0, "left", "tab:red")]
+    labels = [(t.get_text(), tuple(map(float, t.xy)), t.get_fontsize(), t.get_ha(), t.get_color()) for t in ax.texts]
+    assert labels == [("0", (-0.08, -0.08), 7.0, "right", "tab:blue"), ("1", (-0.08, 0.92), 7.0, "right", "tab:blue"),
+                      ("0", (1.08, 1.08), 7.0, "left", "tab:red"), ("1", (0.08, 1.08), 7.0, "left", "tab:red")]
     lines = [(list(map(float, ln.get_xdata())), list(map(float, ln.get_ydata())), ln.get_color(), ln.get_marker(),
               ln.get_linestyle(), ln.get_markersize(), ln.get_markeredgewidth(), ln.get_label()) for ln in ax.lines]
     assert lines == [([-0.08, -0.08], [-0.08, 0.92], "tab:blue", "o", "-", 4.0, 1.0, "SUT"),
                      ([1.08, 0.08], [1.08, 1.08], "tab:red", "o", "-", 4.0, 1.0, "adversary"),
-                     ([0.0], [1.0], "k", "x", "None", 14.0, 3.0, "failure")]
+                     ([0.0], [1.0], "k", "x", "None", 14.0, 3.0, "failure (step 1)")]
     assert ax.get_xlim() == (-0.5, 3.5) and ax.get_ylim() == (-0.5, 3.5)
     assert list(ax.get_xticks()) == [0, 1, 2, 3] and list(ax.get_yticks()) == [0, 1, 2, 3]
     grid = ax.xaxis.get_gridlines()[0]
     assert grid.get_visible() and grid.get_alpha() == 0.3 and ax.get_aspect() == 1.0
     legend = ax.get_legend()
-    assert [t.get_text() for t in legend.get_texts()] == ["SUT", "adversary", "failure"]
-    assert legend._loc == 2 and legend.get_texts()[0].get_fontsize() == 7.0  # 2: "upper left"
+    assert [t.get_text() for t in legend.get_texts()] == ["SUT", "adversary",
+                                                          "puddle", "SUT's goal", "failure (step 1)"]
+    assert legend._loc == 2 and legend.get_texts()[0].get_fontsize() == 7.0  # 2: "upper left" ...
+    assert legend.get_title().get_text() == "numbers: steps"
+    assert legend.get_window_extent().x1 <= fig.bbox.x1  # and inside the picture
+    assert tuple(legend.get_bbox_to_anchor().transformed(ax.transAxes.inverted()).p0) == pytest.approx((1.02, 1.0))
+    assert legend.get_window_extent().x0 >= ax.get_window_extent().x1  # beside the grid, over no cell
     assert (ax.get_title(), ax.title.get_fontsize()) == (
         "grid world (low fidelity): SUT (blue) vs adversary (red)", 8.0)
     assert plt.get_fignums() == []
@@ -370,8 +387,10 @@ def test_the_png_of_a_path_without_failure_has_no_cross(tmp_path, monkeypatch):
         g.render_scenario((0, 0, 2, 2), [(STAY, 0)], 0, str(tmp_path / "g.png"))
     [ax] = figures[0].axes
     assert [(p.get_xy(), p.get_width(), p.get_height()) for p in ax.patches] == [((1.5, -0.5), 1, 1)]
-    assert [(t.get_text(), tuple(map(float, t.get_position()))) for t in ax.texts][0] == ("goal", (2.0, 0.3))
+    assert [t.get_text() for t in ax.texts] == ["0", "1", "0,1"]  # the adversary stays: both its steps in one cell
     assert [ln.get_label() for ln in ax.lines] == ["SUT", "adversary"]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+        "SUT", "adversary", "SUT's goal"]  # no puddles here: none in the legend
     assert list(map(float, ax.lines[0].get_xdata())) == [-0.08, 0.92]
     assert ax.get_xlim() == (-0.5, 2.5) and list(ax.get_xticks()) == [0, 1, 2]
     assert ax.get_title() == "grid world (high fidelity): SUT (blue) vs adversary (red)"
