@@ -367,6 +367,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from mfrl.services.conformance import check_simulator
+    from mfrl.services.discretize import Binned
 
     if args.remote:
         if args.builtin or args.plugin or args.gym:
@@ -379,10 +380,11 @@ def cmd_check(args: argparse.Namespace) -> int:
         with open_session(ZenohOptions.from_args(args)) as session:
             sim = RemoteSimulator(session, parts[0], parts[1], parts[2] if len(parts) == 3 else None,
                                   timeout=args.timeout, wait=args.timeout)
-            report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
+            # checked as the learner sees it: binned here if it leaves binning to the learner
+            report = check_simulator(Binned.for_learner(sim), n_starts=args.starts, seed=args.seed)
     else:
         sim = build_simulator(args)
-        report = check_simulator(sim, n_starts=args.starts, seed=args.seed)
+        report = check_simulator(Binned.for_learner(sim), n_starts=args.starts, seed=args.seed)
         from mfrl.services.gym_adapter import GymSimulator
 
         if isinstance(sim, GymSimulator) and sim.mode == "set-state":  # does set-state agree with episodes?

@@ -128,3 +128,16 @@ def _as_toml(c: dict) -> str:
 def test_learner_view_leaves_a_binning_service_alone():
     here = Binned(Wall(), parse_discretization(BINS))
     assert learner_view(here) is here
+
+
+def test_the_checker_sees_the_plugin_as_the_learner_does(monkeypatch, capsys):
+    from mfrl.services.cli import main
+
+    monkeypatch.syspath_prepend(str(TESTS))
+    plugin = ["check", "--plugin", "continuous_sim:Wall", "--starts", "4"]
+    assert main([*plugin, "--discretize", BINS]) == 0
+    assert main([*plugin, "--discretize", BINS, "--binned-by", "learner"]) == 0
+    assert main(plugin) == 1  # raw observations are not states
+    assert "not a valid state" in capsys.readouterr().out
+    assert main([*plugin, "--binned-by", "learner"]) == 2  # --binned-by needs --discretize
+    assert "--binned-by is for --plugin with --discretize only" in capsys.readouterr().err
