@@ -49,6 +49,10 @@ class Recorder:
             self.tests[item.nodeid] = {"seconds": 0.0, "outcome": "not run", "slow": item.get_closest_marker("slow")
                                        is not None}
 
+    def pytest_deselected(self, items: list[pytest.Item]) -> None:  # -m "not slow": not part of this run
+        for item in items:
+            self.tests.pop(item.nodeid, None)
+
     def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
         t = self.tests.setdefault(report.nodeid, {"seconds": 0.0, "outcome": "not run", "slow": False})
         t["seconds"] += report.duration
@@ -96,7 +100,9 @@ def markdown(runs: dict[str, dict[str, Any]]) -> str:
     lines = ["# How long the tests take", "",
              "Written by `benchmarks/suite_durations.py` (do not edit by hand): the wall time of each run, the",
              "machine's cores and its load average (1, 5, 15 min) before and after, which the figures depend",
-             "on - the same suite takes several times longer on a loaded machine than on a quiet one.", "",
+             "on - the same suite takes several times longer on a loaded machine than on a quiet one.",
+             "Tests marked `slow` (`@pytest.mark.slow`) are those whose runs took 2 s or more in all in a full",
+             "run on such a machine; the quick subset leaves them out, CI (`.ci/run`) runs every test.", "",
              "| run | command | tests | passed | failed | skipped | wall time | cores | load before | load after | finished |",
              "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- | --- |"]
     for name in ("full", "quick"):

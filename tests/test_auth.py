@@ -39,6 +39,7 @@ def _reaches(server: ZenohOptions, client: ZenohOptions) -> bool:
             queryable.undeclare()
 
 
+@pytest.mark.slow
 def test_zenoh_refuses_a_session_without_the_secret_whichever_side_listens(tmp_path):
     ours, other = str(tmp_path / "ours"), str(tmp_path / "other")
     ensure_secret(ours), ensure_secret(other)
@@ -164,6 +165,7 @@ def secret_env(tmp_path, monkeypatch):
     return tmp_path / "home-config" / "mfrl-falsify" / "secret"
 
 
+@pytest.mark.slow
 def test_an_impostor_peer_gets_no_call_of_the_default_deployment(tmp_path, secret_env):
     calls, result, impostor_log = _deployment(tmp_path, auth=True)
     assert calls == 0, impostor_log
@@ -178,12 +180,14 @@ def test_an_impostor_peer_gets_no_call_of_the_default_deployment(tmp_path, secre
         assert result[key] == expected[key], key
 
 
+@pytest.mark.slow
 def test_without_authentication_the_same_impostor_gets_calls(tmp_path, secret_env):
     calls, result, impostor_log = _deployment(tmp_path, auth=False)
     assert calls > 0, impostor_log  # what the default prevents: a forger answering the high fidelity
     assert not secret_env.exists()  # --no-auth makes no secret
 
 
+@pytest.mark.slow
 def test_the_quick_setup_of_docs_security_md_through_a_router_and_a_refused_stranger(tmp_path, secret_env):
     """docs/security.md's shared-secret deployment, on loopback: `mfrl-sim secret FILE`, a router,
     a service and the learner as clients naming the file; a learner with its own secret is refused

@@ -43,6 +43,7 @@ def run_counted(algorithm, r_inc=0.0, iterations=150):
     return learner, result, sims
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["sf", "mf", "unidirectional", "random"])
 @pytest.mark.parametrize("r_inc", [0.0, 5.0])
 def test_every_algorithm_counts_every_simulator_call_the_same_way(algorithm, r_inc):
@@ -91,6 +92,7 @@ def test_random_search_acts_uniformly_in_high_fidelity_and_learns_nothing():
     assert again.comparable() == result.comparable()
 
 
+@pytest.mark.slow
 def test_unidirectional_moves_up_once_after_a_converged_low_fidelity_trajectory_and_never_comes_back():
     learner, result, _ = run_counted("unidirectional", iterations=1000)
     assert isinstance(learner, UnidirectionalMF)

@@ -223,6 +223,7 @@ def test_a_weird_code_and_a_megabyte_message_are_bounded_across_the_wire(start_f
     assert len(p.stderr) < 8 * MAX_MESSAGE, len(p.stderr)
 
 
+@pytest.mark.slow
 def test_a_forgetful_episodic_service_is_retried_with_pauses_and_logged_with_counts_across_the_wire(
         start_foreign_sim, tmp_path):
     p, result = run_corridor(tmp_path, start_foreign_sim("--episodic", "--fault", "forget-episodes"))

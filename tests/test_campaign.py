@@ -34,6 +34,7 @@ def test_examples_find_confirmed_failures_and_mf_needs_fewer_high_fidelity_sampl
     assert mf.samples["high"] + mf.plausibility_samples < sf.samples["high"]
 
 
+@pytest.mark.slow
 def test_same_config_and_seed_give_identical_results(repo):
     a, b = run(repo, "mf", iterations=300), run(repo, "mf", iterations=300)
     assert a.comparable() == b.comparable()
@@ -87,6 +88,7 @@ def cli(*args, cwd):
                           text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_cli_run_overrides_and_writes_json(repo, tmp_path):
     out = tmp_path / "r.json"
     p = cli("run", str(repo / "examples/gridworld-mf.toml"), "--iterations", "50", "--seed", "3",
@@ -102,6 +104,7 @@ def test_cli_run_overrides_and_writes_json(repo, tmp_path):
         assert f["witness"]["steps"] and f["witness"]["steps"][-1]["failure"] is True
 
 
+@pytest.mark.slow
 def test_cli_config_error_names_the_key(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('algorithm = "sf"\nitertions = 5\n[[fidelities]]\nname = "high"\nsimulator = "gridworld"\n')

@@ -68,6 +68,7 @@ def test_a_checkpoint_names_only_learner_classes():
         checkpoint.to_plain({"x": np.array([object()], dtype=object)})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm,more", [
     ("mf", {}), ("sf", {}), ("unidirectional", {}), ("random", {}), ("cross-entropy", {}),
     ("mf", {"temperature": 0.5}),  # the softmax choice draws from a seed stream of its own
@@ -189,12 +190,14 @@ def check_kills(config: Path, tmp_path: Path, seed: int, iterations: int, *extra
     return points
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_then_resume_gives_the_uninterrupted_result(tmp_path):
     cfg = tmp_path / "mf.toml"
     cfg.write_text(MF.read_text().replace("iterations = 1000", "iterations = 600"))
     check_kills(cfg, tmp_path, 11, 600)
 
 
+@pytest.mark.slow
 def test_sigkill_with_remote_fidelities_then_resume_gives_the_uninterrupted_result(start_service, tmp_path):
     low = start_service("gridworld", "--fidelity", "low", "--instance", "ck-low")
     high = start_service("gridworld", "--fidelity", "high", "--instance", "ck-high")
@@ -206,6 +209,7 @@ def test_sigkill_with_remote_fidelities_then_resume_gives_the_uninterrupted_resu
     check_kills(cfg, tmp_path, 23, 300, "--connect", low.endpoint, "--connect", high.endpoint)
 
 
+@pytest.mark.slow
 def test_sigterm_writes_the_checkpoint_and_the_result_and_resume_finishes_it(tmp_path):
     cfg = tmp_path / "mf.toml"
     cfg.write_text(MF.read_text().replace("iterations = 1000", "iterations = 800"))
@@ -243,6 +247,7 @@ def test_a_checkpoint_that_cannot_be_written_stops_the_search_keeping_the_result
     assert "cannot write the checkpoint" in result.error and "c.ck" in result.error
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["mf", "sf"])
 def test_resumed_over_episodic_fidelities_the_search_ends_as_the_uninterrupted_one(algorithm, tmp_path):
     """Both fidelities episodic (Gymnasium's FrozenLake through the adapter's default mode): a

@@ -224,6 +224,7 @@ EPISODIC_FAULTS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault,expected", EPISODIC_FAULTS, ids=[" ".join(f) for f, _ in EPISODIC_FAULTS])
 def test_each_broken_variant_of_the_outside_episodic_service_is_flagged_across_the_wire(
         start_foreign_sim, zenoh_session, fault, expected):
@@ -245,6 +246,7 @@ def test_a_false_claim_from_a_fixed_start_of_a_generative_service_is_flagged_acr
     assert "info says deterministic" in problems_of(report), report
 
 
+@pytest.mark.slow
 def test_a_handler_that_gives_no_reply_is_a_reported_problem_across_the_wire(start_foreign_sim, zenoh_session, repo):
     service = start_foreign_sim("--silent", "sample")
     p = subprocess.run([*mfrl_sim_command(), "check", "--remote", "corridor/high", "--connect", service.endpoint, "-v",

@@ -68,6 +68,7 @@ def test_cross_entropy_ranks_by_robustness_where_given_and_by_return_else(robust
         assert all(ce.P[t, 0] > 0.9 for t in range(4))
 
 
+@pytest.mark.slow
 def test_cross_entropy_finds_the_grid_worlds_failure_in_every_seed():
     """issue 17: from examples/gridworld-mf.toml's start with the dead-end terminal on, ranking by
     return found no failure in 5 of 10 seeds (a two-step dead end out-pays every approach)."""

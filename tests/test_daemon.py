@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from procs import REPO, endpoint, free_port, spawn
 
 from mfrl.learner.campaign.daemon_cli import EXIT_CANCELLED, EXIT_NO_DAEMON, EXIT_PENDING
@@ -56,6 +57,7 @@ def wait_result(cid: str, ep: str, out, timeout: float = 240) -> int:
         time.sleep(0.5)
 
 
+@pytest.mark.slow
 def test_submit_queue_status_result_and_the_printed_commands_work(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     daemon = start_daemon(tmp_path, [low, high])
@@ -82,6 +84,7 @@ def test_submit_queue_status_result_and_the_printed_commands_work(start_service,
         assert finish(daemon, 30) == 0, daemon.text
 
 
+@pytest.mark.slow
 def test_sigkilled_daemon_resumes_its_queue_and_its_running_campaign(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     port = free_port()
@@ -118,6 +121,7 @@ def test_sigkilled_daemon_resumes_its_queue_and_its_running_campaign(start_servi
         assert finish(again, 30) == 0, again.text
 
 
+@pytest.mark.slow
 def test_cancel_a_running_and_a_queued_campaign(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     daemon = start_daemon(tmp_path, [low, high])
@@ -138,6 +142,7 @@ def test_cancel_a_running_and_a_queued_campaign(start_service, tmp_path):
         assert finish(daemon, 30) == 0, daemon.text
 
 
+@pytest.mark.slow
 def test_a_config_naming_python_code_is_refused_unless_its_module_is_allowed(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     plugin = config(tmp_path, 10, "p.toml")
@@ -162,6 +167,7 @@ def test_a_config_naming_python_code_is_refused_unless_its_module_is_allowed(sta
         assert finish(allowed, 30) == 0, allowed.text
 
 
+@pytest.mark.slow
 def test_the_status_command_a_learner_prints_works_as_printed(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     sp = spawn([sys.executable, "-m", "mfrl.learner", "run", str(REMOTE), "--iterations", "100000", "--instance",
@@ -220,6 +226,7 @@ def test_a_campaign_without_an_iteration_limit_is_shown_as_such_not_as_slash_zer
                                              "2026-12-15T06:00:00Z to d, started 2 times")
 
 
+@pytest.mark.slow
 def test_result_of_a_failed_campaign_exits_as_its_run_did(tmp_path):
     """No service answers: the campaign fails with SimulatorUnavailable, and `result` exits 3 as `run` does."""
     daemon = start_daemon(tmp_path, [], name="d-failed")

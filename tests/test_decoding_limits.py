@@ -87,6 +87,7 @@ def test_generated_messages_decode_or_raise_protocol_error(fields, kind):
     decoded_or_protocol_error(msgpack.packb(fields))
 
 
+@pytest.mark.slow
 @settings(max_examples=600, deadline=None)
 @given(st.sampled_from(VALID), st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1,
                                         max_size=6), st.integers(0, 10**6), st.binary(max_size=8))

@@ -222,6 +222,7 @@ def test_plausibility_by_replay_counts_every_step() -> None:
     assert checker.samples == len(high.steps)  # sampled in high itself: no episode needed
 
 
+@pytest.mark.slow
 def test_a_campaign_can_mix_generative_and_episodic_fidelities() -> None:
     class Counting(EpisodicView):
         steps = 0

@@ -60,6 +60,7 @@ def wait_for_status(session, instance: str, iteration: int, sp, timeout: float =
     raise AssertionError(f"learner {instance} did not reach iteration {iteration}")
 
 
+@pytest.mark.slow
 def test_episodic_fidelities_give_the_in_process_result(start_service, tmp_path) -> None:
     low = start_service(*serve_args("low", "e-low"))
     high = start_service(*serve_args("high", "e-high"))
@@ -72,6 +73,7 @@ def test_episodic_fidelities_give_the_in_process_result(start_service, tmp_path)
     assert remote["versions"]["gymnasium"] == gym.__version__
 
 
+@pytest.mark.slow
 def test_kill_and_restart_of_the_episodic_service_in_use_gives_the_same_result(start_service, zenoh_session,
                                                                                 tmp_path) -> None:
     services = {f: start_service(*serve_args(f, f"r-{f}")) for f in ("low", "high")}
@@ -92,6 +94,7 @@ def test_kill_and_restart_of_the_episodic_service_in_use_gives_the_same_result(s
     assert restarted.proc.poll() is None
 
 
+@pytest.mark.slow
 def test_fail_over_to_a_second_live_instance_gives_the_same_result(start_service, zenoh_session, tmp_path) -> None:
     services = {(f, k): start_service(*serve_args(f, f"f-{f}-{k}")) for f in ("low", "high") for k in ("a", "b")}
     learner_ep, out = endpoint(free_port()), tmp_path / "failover.json"
@@ -104,6 +107,7 @@ def test_fail_over_to_a_second_live_instance_gives_the_same_result(start_service
     assert comparable(json.loads(out.read_text())) == in_process(400)
 
 
+@pytest.mark.slow
 def test_the_episode_table_stays_bounded_however_long_the_run() -> None:
     """A service in this process (real Zenoh between two sessions) counts its open episodes."""
     table = EpisodeTable()
@@ -142,6 +146,7 @@ def test_the_episode_table_stays_bounded_however_long_the_run() -> None:
             thread.join(10)
 
 
+@pytest.mark.slow
 def test_episodic_service_written_from_the_protocol_document_conforms_and_is_falsified(
         start_foreign_sim, zenoh_session, tmp_path) -> None:
     low = start_foreign_sim("--fidelity", "low", "--instance", "fe-low", "--episodic")
@@ -160,6 +165,7 @@ def test_episodic_service_written_from_the_protocol_document_conforms_and_is_fal
     assert result["samples"]["high"] + result["plausibility_samples"] > 0
 
 
+@pytest.mark.slow
 def test_a_mixed_campaign_over_the_wire_gives_the_in_process_result(start_service, zenoh_session) -> None:
     """Generative low grid world, episodic high one (mfrl-sim serve --episodic): as in-process."""
     from mfrl.learner.settings import LearnerSettings

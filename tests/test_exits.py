@@ -100,6 +100,7 @@ def config(tmp_path, high: str, iterations: int = 50) -> str:
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("high,key,words", [
     ('simulator = "gridworld"\noptions = { fidelity = "high", sise = 4 }', "fidelities[1].options", "sise"),
     ('simulator = "no_such_module_xyz:Sim"', "fidelities[1].simulator", "cannot import"),

@@ -16,6 +16,7 @@ from mfrl.learner.settings import LearnerSettings, profile_settings, resolve_pro
 Q_ROW = np.array([0.0, 1.0, 2.0, 0.5, -1.0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("temperature", [0.5, 1.0, 5.0])
 def test_softmax_frequencies_match_the_temperature_within_a_binomial_bound(temperature):
     n = 20_000

@@ -166,6 +166,7 @@ def test_list_waits_up_to_its_timeout_for_a_service_that_is_still_starting() -> 
     assert ["simulator", "gridworld", "low", "late-riser", "0", "0.00"] in [line.split() for line in out.splitlines()]
 
 
+@pytest.mark.slow
 def test_check_remote_with_nothing_live_exits_unreachable_after_its_timeout() -> None:
     out = run([*mfrl_sim_command(), "check", "--remote", "gridworld/high/nobody-here", "--timeout", "1"])
     assert out.returncode == EXIT_UNREACHABLE, out
@@ -207,6 +208,7 @@ def test_a_closed_pipe_ends_the_command_quietly(tmp_path, argv) -> None:
 
 # -- study outputs -------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_study_outputs_go_under_results_by_default(tmp_path, monkeypatch, capsys) -> None:
     cfg = write_config(tmp_path, trials=1, iterations=10)
     monkeypatch.chdir(tmp_path)

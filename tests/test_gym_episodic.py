@@ -99,6 +99,7 @@ def check_taxi(*extra: str) -> subprocess.CompletedProcess:
                            "--reward-max", "20", "--starts", "20", *extra], capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rule", [["--failure-info-key", "never"], ["--failure-reward-below", "-5"]])
 def test_mfrl_sim_check_reports_hidden_state_of_taxi_with_a_fickle_passenger_served_set_state(rule) -> None:
     """Whatever the failure rule: Taxi's natural one (an illegal pick-up or drop-off, -10) ends
@@ -210,6 +211,7 @@ def test_failure_states_of_several_components() -> None:
     assert lake.failure.states == ((5,), (7,))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ["sf", "mf", "random"])
 def test_episodic_gymnasium_fidelities_run_every_iteration_from_initial_state(algorithm: str) -> None:
     """The old replay mode stopped SF after 0 iterations and failed MF's first low sample."""

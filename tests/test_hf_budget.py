@@ -35,6 +35,7 @@ def learner(algorithm: str, budget: int):
 ALGORITHMS = ("mf", "sf", "unidirectional", "random", "cross-entropy")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 @pytest.mark.parametrize("budget", [37, 401])
 def test_the_budget_is_spent_exactly_and_never_exceeded(algorithm, budget):

@@ -153,6 +153,7 @@ def test_the_ego_alone_never_fails_without_an_adversary_move():
 
 # -- the bounds ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
 def test_every_car_keeps_within_the_bounds(fidelity):
@@ -313,6 +314,7 @@ def test_the_ego_decides_on_lane_changes_every_second_at_any_frequency(hz):
     assert sorted(set(times)) == [0.6, 1.6, 2.6, 3.6, 4.6]
 
 
+@pytest.mark.slow
 @needs_highway
 def test_high_fidelity_traffic_varies_around_its_drivers_not_as_a_random_walk():
     from mfrl.services.highway import HighwayScenario
@@ -354,6 +356,7 @@ def run(sim, state, actions, seed=0):
     return steps(sim, actions, seed)
 
 
+@pytest.mark.slow
 @needs_highway
 def test_same_seeds_same_episode_and_high_fidelity_draws_from_them():
     from mfrl.services.highway import HighwayScenario
@@ -433,6 +436,7 @@ def replayed(scenario):
     return rp.replay(scenario, sim), sim
 
 
+@pytest.mark.slow
 @needs_highway
 def test_an_exported_highway_scenario_replays_and_draws(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
@@ -476,6 +480,7 @@ def test_scenario_files_are_versioned(tmp_path):
         sc.from_dict({**good, "steps": [{"action": 1}]})
 
 
+@pytest.mark.slow
 def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_path):
     result = tmp_path / "gw.json"
     run_cmd = [sys.executable, "-m", "mfrl.learner", "run", str(REPO / "examples" / "gridworld-mf.toml"),
@@ -535,6 +540,7 @@ def test_grid_world_text_rendering_marks_paths_and_the_interception(tmp_path):
 
 # -- a short campaign against two real services ----------------------------------------------
 
+@pytest.mark.slow
 @needs_highway
 def test_short_campaign_against_two_highway_services(start_service, tmp_path):
     low = start_service("highway", "--fidelity", "low", "--instance", "hw-low")
@@ -561,6 +567,7 @@ def test_short_campaign_against_two_highway_services(start_service, tmp_path):
         assert result[key] == local[key], key
 
 
+@pytest.mark.slow
 @needs_highway
 def test_the_example_highway_study_runs_over_an_episodic_highest_fidelity(tmp_path):
     """The study takes each trial's initial state where the episodic high fidelity's reset puts
@@ -641,6 +648,7 @@ def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_
             raise AssertionError(f"a command the guide's test does not know: {line}")
 
 
+@pytest.mark.slow
 @needs_highway
 def test_a_gallery_page_groups_the_confirmed_failures_by_mode_with_their_likelihood(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")

@@ -55,6 +55,7 @@ def gridworld_services(start_service):
     return low, high
 
 
+@pytest.mark.slow
 def test_remote_run_gives_the_in_process_result(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     out = tmp_path / "remote.json"
@@ -70,6 +71,7 @@ def test_remote_run_gives_the_in_process_result(start_service, tmp_path):
     assert remote["simulators"][0]["description"].startswith("4x4 adversary/SUT grid world")
 
 
+@pytest.mark.slow
 def test_daemon_announces_publishes_answers_status_and_stops_cleanly(start_service, zenoh_session, tmp_path):
     low, high = gridworld_services(start_service)
     learner_ep = endpoint(free_port())
@@ -117,6 +119,7 @@ def alive_learners(session) -> list:
     return [r for r in session.liveliness().get(keys.learner_alive_pattern(), timeout=2) if r.ok is not None]
 
 
+@pytest.mark.slow
 def test_absent_simulator_is_a_typed_error_naming_it(tmp_path):
     sp = learner("run", str(REMOTE), "--wait-for-simulators", "1", connect=[endpoint(free_port())])
     assert finish(sp, 60) == 3
@@ -134,6 +137,7 @@ def wait_for_iteration(session, instance: str, n: int, sp) -> None:
     raise AssertionError(f"learner {instance} did not reach iteration {n}")
 
 
+@pytest.mark.slow
 def test_learner_survives_a_simulator_crash_and_restart(start_service, zenoh_session, tmp_path):
     low, high = gridworld_services(start_service)
     learner_ep, out = endpoint(free_port()), tmp_path / "survived.json"
@@ -174,6 +178,7 @@ def long_run_with_low_fidelity(start_service, zenoh_session, tmp_path, instance:
     return low, sp, out
 
 
+@pytest.mark.slow
 def test_dead_simulator_ends_the_search_keeping_its_failures(start_service, zenoh_session, tmp_path):
     low, sp, out = long_run_with_low_fidelity(start_service, zenoh_session, tmp_path, "t-orphan", "retry_for = 1.0")
     low.proc.kill()
@@ -208,6 +213,7 @@ def falsify_corridor(tmp_path, low, high) -> dict:
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign_sim, tmp_path):
     low = start_foreign_sim("--fidelity", "low", "--instance", "f-low")
     high = start_foreign_sim("--fidelity", "high", "--instance", "f-high")
@@ -216,6 +222,7 @@ def test_simulator_written_from_the_protocol_document_is_falsified(start_foreign
     assert result["samples"]["low"] > 0 and result["first_failure_high_fidelity_samples"] is not None
 
 
+@pytest.mark.slow
 def test_demo_runs_the_embedded_default_and_leaves_no_process(tmp_path):
     out = tmp_path / "demo.json"
     sp = spawn([sys.executable, "-m", "mfrl.learner", "demo", "--iterations", "150", "--json", str(out), "--quiet"])
@@ -252,6 +259,7 @@ def test_remote_ref_needs_name_and_fidelity(missing, tmp_path):
         parse_config({"algorithm": "sf", "fidelities": [{"name": "x", "remote": ref}]})
 
 
+@pytest.mark.slow
 def test_through_a_router_in_client_mode(start_service, tmp_path):
     """The Docker topology without Docker: a router, services and learner as its clients."""
     from procs import mfrl_sim_command
@@ -268,6 +276,7 @@ def test_through_a_router_in_client_mode(start_service, tmp_path):
     same_search(json.loads(out.read_text()), in_process(120))
 
 
+@pytest.mark.slow
 def test_frozenlake_served_as_two_fidelities_is_falsified(start_service, tmp_path):
     pytest.importorskip("gymnasium")
     common = ["--gym", "FrozenLake-v1", "--name", "frozenlake", "--failure-reward", "1", "--reward-scale", "-1"]
@@ -287,6 +296,7 @@ def test_frozenlake_served_as_two_fidelities_is_falsified(start_service, tmp_pat
     same_search(remote, local)
 
 
+@pytest.mark.slow
 def test_frozen_simulator_is_a_typed_timeout_naming_it(start_service, zenoh_session, tmp_path):
     low, sp, out = long_run_with_low_fidelity(start_service, zenoh_session, tmp_path, "t-frozen",
                                               "timeout = 1.0, retry_for = 1.0")

@@ -87,6 +87,7 @@ def py(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
+@pytest.mark.slow
 def test_a_campaign_across_five_hosts_survives_losing_a_high_fidelity_host(namespaces, tmp_path):
     ns = namespaces
     client = ("--mode", "client", "--connect", ROUTER)

@@ -63,6 +63,7 @@ def _mount_tmpfs(where: Path, options: str) -> None:
         pytest.skip(f"cannot mount a tmpfs here: {p.stderr.strip()}")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["read-only", "full"])
 def test_a_read_only_or_full_file_system_is_refused_up_front(tmp_path, kind):
     mnt = tmp_path / kind

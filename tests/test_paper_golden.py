@@ -42,6 +42,7 @@ def in_todays_terms(new: dict) -> dict:
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("spec", RUNS, ids=[key(*r) for r in RUNS])
 def test_paper_profile_reproduces_the_recorded_runs(spec):
     from mfrl.services.gridworld import GridWorld

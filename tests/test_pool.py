@@ -7,6 +7,7 @@ import threading
 import time
 from contextlib import contextmanager
 
+import pytest
 from procs import REPO, endpoint
 
 from mfrl.learner.plausibility import TransitionCheck
@@ -48,6 +49,7 @@ def served(session, n: int) -> dict[str, StatsReply]:
     return {ref.instance: st for ref, st in stats.items()}
 
 
+@pytest.mark.slow
 def test_a_batch_is_split_over_every_instance_and_equals_the_local_results(start_service, zenoh_session):
     with pool_seeing(start_service, zenoh_session, 3) as (services, session, pool):
         assert [r.instance for r in pool.instances()] == ["h0", "h1", "h2"]
@@ -59,6 +61,7 @@ def test_a_batch_is_split_over_every_instance_and_equals_the_local_results(start
         assert sorted(stats[f"h{i}"].samples for i in range(3)) == [42, 43, 43]  # 128 items in three parts
 
 
+@pytest.mark.slow
 def test_concurrent_callers_use_different_instances(start_service, zenoh_session):
     services = highs(start_service, 2, "--delay-ms", "20")
     session = zenoh_session(*[s.endpoint for s in services])
@@ -86,6 +89,7 @@ def test_concurrent_callers_use_different_instances(start_service, zenoh_session
         pool.close()
 
 
+@pytest.mark.slow
 def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service, zenoh_session):
     with pool_seeing(start_service, zenoh_session, 2, home=0, backoff_s=0.2, max_backoff_s=0.5) as (services, _, pool):
         assert pool.sample(STATES[3], 2, 9) == HIGH.sample(STATES[3], 2, 9)
@@ -107,6 +111,7 @@ def test_a_dead_instance_is_skipped_and_a_restarted_one_used_again(start_service
         assert pool.stats().calls["h0"] > before, (pool.stats(), pool._members)  # back home
 
 
+@pytest.mark.slow
 def test_a_frozen_instance_times_out_and_the_call_goes_elsewhere(start_service, zenoh_session):
     # a generous timeout for the live instances (a loaded machine may be slow to answer), a short
     # one only for the instance that will be frozen
@@ -121,6 +126,7 @@ def test_a_frozen_instance_times_out_and_the_call_goes_elsewhere(start_service, 
             services[0].thaw()
 
 
+@pytest.mark.slow
 def test_mfrl_sim_list_shows_served_calls_and_mean_latency(start_service, zenoh_session):
     with pool_seeing(start_service, zenoh_session, 2, home=1) as (services, _, pool):
         for s in STATES[:7]:
@@ -194,6 +200,7 @@ name = "high"
 """
 
 
+@pytest.mark.slow
 def test_a_study_over_remote_instances_equals_the_in_process_study(start_service, tmp_path):
     low = start_service("gridworld", "--fidelity", "low", "--instance", "l0")
     services = highs(start_service, 2)

@@ -122,6 +122,7 @@ def test_sequential_calls_go_home_and_the_rotation_reaches_instances_sorted_befo
     assert set(calls(home2)) == {"a", "b", "c"}  # the batch's parts went to every idle instance
 
 
+@pytest.mark.slow
 def test_a_slow_instance_is_passed_over_by_the_slow_factor_only(world):
     instances, make = world
     instances.start("a", delay_s=0.1)  # home, but 100 ms a call
@@ -148,6 +149,7 @@ def test_a_slow_instance_is_passed_over_by_the_slow_factor_only(world):
         assert after[expect] - before.get(expect, 0) == 6, (factor, before, after)
 
 
+@pytest.mark.slow
 def test_a_frozen_instance_is_set_aside_for_a_back_off_that_starts_small_and_doubles(world):
     instances, make = world
     a = instances.start("a", sim=Freezable())
@@ -170,6 +172,7 @@ def test_a_frozen_instance_is_set_aside_for_a_back_off_that_starts_small_and_dou
     assert any("gridworld/high/c" in line and "set aside for 0.1 s" in line for line in logs), logs  # jitter: half
 
 
+@pytest.mark.slow
 def test_a_restarted_instance_starts_afresh_without_its_back_off(world):
     instances, make = world
     a = instances.start("a", sim=Freezable())
@@ -189,6 +192,7 @@ def test_a_restarted_instance_starts_afresh_without_its_back_off(world):
     assert pool.stats().calls["a"] == before + 1  # home again at once, not after the back-off
 
 
+@pytest.mark.slow
 def test_instances_that_each_failed_once_are_tried_again_within_retry_for(world):
     instances, make = world
     a = instances.start("a", sim=Freezable())
@@ -212,6 +216,7 @@ def test_instances_that_each_failed_once_are_tried_again_within_retry_for(world)
         a.frozen.clear()
 
 
+@pytest.mark.slow
 def test_an_instance_whose_info_differs_is_left_out(world):
     instances, make = world
     a = instances.start("a", sim=Freezable())

@@ -136,6 +136,7 @@ def test_a_scenario_file_can_begin_from_the_simulators_reset(tmp_path):
     assert code == 0 and "reproduced" in text and "[1] --1--> [3]" in text, text
 
 
+@pytest.mark.slow
 def test_a_remote_simulators_failure_replays_over_zenoh(start_service, tmp_path):
     """A campaign against grid-world services (real processes on 127.0.0.1); its failures replay
     through Zenoh with the result's own [zenoh] table, or --connect, whatever language served it."""

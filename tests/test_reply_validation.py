@@ -84,6 +84,7 @@ def campaign(high_spec: str, iterations: int = 300) -> dict:
                            {"name": "high", "simulator": high_spec}]}
 
 
+@pytest.mark.slow
 def test_a_failure_reported_as_not_terminal_stops_the_campaign_naming_the_simulator(tmp_path, monkeypatch):
     (tmp_path / "liar_plugin.py").write_text(
         "import dataclasses\nfrom mfrl.services.gridworld import GridWorld\n"
@@ -112,6 +113,7 @@ def test_a_low_fidelity_out_of_bounds_state_is_blamed_on_low_not_on_high():
     assert result.samples["low"] == 0  # rejected before it entered the knowledge
 
 
+@pytest.mark.slow
 def test_check_exercises_sample_batch_of_a_remote_service(start_foreign_sim, start_service):
     broken = start_foreign_sim("--fail-batch", "--instance", "nobatch")
     p = subprocess.run([*mfrl_sim_command(), "check", "--remote", "corridor/high/nobatch", "--connect",
@@ -132,6 +134,7 @@ remote = { name = "corridor", fidelity = "high", retry_for = 0 }
 '''
 
 
+@pytest.mark.slow
 def test_a_hostile_reply_ends_the_run_with_exit_3_a_protocol_error_and_the_json(start_foreign_sim, tmp_path):
     hostile = start_foreign_sim("--hostile-info", "--instance", "hostile")
     cfg = tmp_path / "corridor.toml"

@@ -88,6 +88,7 @@ def run_learner(tmp_path, zenoh_file, tag: str) -> tuple[subprocess.CompletedPro
     return p, json.loads(result.read_text())
 
 
+@pytest.mark.slow
 def test_tls_password_and_access_list_admit_the_learner_and_refuse_everyone_else(secure, start_service, tmp_path):
     start_service("gridworld", "--fidelity", "high", "--instance", "secure", "--zenoh-config",
                   str(secure["service.json5"]), listen=False)
@@ -114,6 +115,7 @@ def documented_commands(path) -> list[str]:
     return commands
 
 
+@pytest.mark.slow
 def test_the_secure_example_runs_both_fidelities_as_printed(start_service, tmp_path):
     """examples/secure/gridworld-mf-secure.toml's commands, in a copy of examples/secure whose
     paths are absolute and whose two ports are free ones: the campaign reaches both services

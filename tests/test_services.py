@@ -52,6 +52,7 @@ def wait_until(predicate, timeout: float = 20.0, what: str = "condition") -> Non
 
 # -- local and remote are the same simulator ----------------------------------------------
 
+@pytest.mark.slow
 def test_remote_gridworld_gives_exactly_the_local_transitions(start_service, zenoh_session) -> None:
     low = start_service("gridworld", "--fidelity", "low", "--instance", "eq-low")
     high = start_service("gridworld", "--fidelity", "high", "--instance", "eq-high")
@@ -69,6 +70,7 @@ def test_remote_gridworld_gives_exactly_the_local_transitions(start_service, zen
         assert any(t.failure for t in got)
 
 
+@pytest.mark.slow
 def test_sample_batch_equals_per_sample(start_service, zenoh_session) -> None:
     service = start_service("gridworld", "--fidelity", "high", "--instance", "batch")
     remote = RemoteSimulator(zenoh_session(service.endpoint), "gridworld", "high")
@@ -109,6 +111,7 @@ def test_learner_results_are_identical_locally_and_remotely(start_service, zenoh
     assert remote.comparable() == local.comparable()
 
 
+@pytest.mark.slow
 def test_plugin_service_is_the_plugin(start_service, zenoh_session) -> None:
     service = start_service("--plugin", "mfrl.services.gridworld:GridWorld",
                             "--plugin-args", json.dumps({"fidelity": "low", "puddle_success": 0.7}),
@@ -147,6 +150,7 @@ def test_killed_simulator_is_unavailable_and_named(start_service, zenoh_session)
     assert err.value.code == "unavailable"
 
 
+@pytest.mark.slow
 def test_frozen_simulator_times_out_and_is_named(start_service, zenoh_session) -> None:
     service = start_service("gridworld", "--fidelity", "high", "--instance", "frozen")
     session = zenoh_session(service.endpoint)
@@ -180,6 +184,7 @@ def test_error_replies_raise_the_class_of_their_code(start_service, zenoh_sessio
     assert remote.sample((0, 0, 3, 3), 0, 1) == GridWorld("low").sample((0, 0, 3, 3), 0, 1)
 
 
+@pytest.mark.slow
 def test_service_survives_malformed_requests(start_service, zenoh_session) -> None:
     service = start_service("gridworld", "--fidelity", "high", "--instance", "garbage")
     session = zenoh_session(service.endpoint)
@@ -249,6 +254,7 @@ def _peer_config(listen: str) -> zenoh.Config:
 
 # -- the process: signals, listing, options -----------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_signal_shuts_the_service_down_cleanly(start_service, zenoh_session, signum) -> None:
     service = start_service("gridworld", "--fidelity", "low", "--instance", f"sig{int(signum)}")
@@ -259,6 +265,7 @@ def test_signal_shuts_the_service_down_cleanly(start_service, zenoh_session, sig
     wait_until(lambda: not discover(session, "gridworld", "low", timeout=1.0), what="liveliness token gone")
 
 
+@pytest.mark.slow
 def test_list_shows_the_live_instances(start_service) -> None:
     a = start_service("gridworld", "--fidelity", "low", "--instance", "list-a")
     b = start_service("gridworld", "--fidelity", "high", "--instance", "list-b")
@@ -281,6 +288,7 @@ def test_a_second_service_on_the_same_instance_is_refused(start_service) -> None
     assert "gridworld/low/dup is already being served" in second.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, problem", [
     (["gridworld", "--fidelity", "medium"], "gridworld needs --fidelity low or high"),
     (["gridworld", "--fidelity", "low", "--size", "1"], "size must be at least 2"),
@@ -300,6 +308,7 @@ def test_bad_options_exit_non_zero_with_a_clear_error(args, problem) -> None:
     assert problem in out.stderr
 
 
+@pytest.mark.slow
 def test_check_runs_the_conformance_checker(start_service) -> None:
     out = run_cli("check", "gridworld", "--fidelity", "low")
     assert out.returncode == 0 and "gridworld/low" in out.stdout and "0 problems" in out.stdout
@@ -311,6 +320,7 @@ def test_check_runs_the_conformance_checker(start_service) -> None:
     assert out.returncode == 0 and "0 problems" in out.stdout, out
 
 
+@pytest.mark.slow
 def test_services_reached_through_a_router(start_service, zenoh_session) -> None:
     router_port = free_port()
     router = spawn([*mfrl_sim_command(), "router", "--listen", endpoint(router_port)], router_port)
@@ -360,6 +370,7 @@ def test_foreign_simulator_rejects_garbage_with_protocol_errors(start_foreign_si
 
 # -- Gymnasium ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_frozenlake_services_answer_as_the_local_adapter(start_service, zenoh_session) -> None:
     """A set-state service samples as the local adapter; an episodic one gives the same episodes."""
     pytest.importorskip("gymnasium")
@@ -427,6 +438,7 @@ def test_gym_adapter_modes_agree_and_predicates_work() -> None:
         GymSimulator("NoSuchEnv-v0")
 
 
+@pytest.mark.slow
 def test_gym_options_are_checked_by_the_cli() -> None:
     pytest.importorskip("gymnasium")
     out = run_cli("check", "--gym", "FrozenLake-v1", "--fidelity", "high", "--gym-kwargs", '{"is_slippery": true}')

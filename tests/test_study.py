@@ -134,6 +134,7 @@ def test_the_study_identity_ignores_only_the_worker_count(repo):
         assert with_study_overrides(cfg, **change).config_hash() != cfg.config_hash()
 
 
+@pytest.mark.slow
 def test_a_trial_is_the_campaign_it_names(tmp_path):
     cfg = load_study_config(write_config(tmp_path, iterations=80))
     for spec in enumerate_trials(cfg)[:8]:
@@ -164,6 +165,7 @@ def test_costly_high_fidelity_changes_wall_time_only(tmp_path, monkeypatch):
 
 # -- running and resuming -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     cfg = load_study_config(write_config(tmp_path))
     expected = reference(cfg)
@@ -174,6 +176,7 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
         assert_complete_and_equal(db, cfg, expected)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_midway_loses_only_unfinished_trials_and_a_rerun_completes(tmp_path):
     cfg = load_study_config(write_config(tmp_path))
     db = tmp_path / "r.sqlite"
@@ -191,6 +194,7 @@ def test_a_worker_killed_midway_loses_only_unfinished_trials_and_a_rerun_complet
     assert_complete_and_equal(db, cfg, reference(cfg))
 
 
+@pytest.mark.slow
 def test_a_trial_that_raises_is_marked_failed_and_rerun(tmp_path):
     cfg = load_study_config(write_config(tmp_path))
     db = tmp_path / "r.sqlite"
@@ -241,6 +245,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds worker processes through /proc")
 @pytest.mark.parametrize("kill", ["group", "main", "worker", "sigint"])
 def test_a_killed_or_interrupted_study_resumes_with_every_trial_exactly_once(tmp_path, kill):
@@ -311,6 +316,7 @@ def test_a_killed_or_interrupted_study_resumes_with_every_trial_exactly_once(tmp
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
     cfg_path = write_config(tmp_path, trials=3, iterations=30)
     db, out, csvs = tmp_path / "r.sqlite", tmp_path / "report", tmp_path / "csv"
