@@ -77,6 +77,8 @@ def run_suite(suite: str, log: Path | None) -> dict[str, Any]:
     code = pytest.main(["-q", "-p", "no:cacheprovider", str(REPO / "tests"), *SUITES[suite]], plugins=[recorder])
     wall = time.monotonic() - start
     after = machine()
+    if recorder.log:
+        recorder.log.close()
     counts: dict[str, int] = {}
     for t in recorder.tests.values():
         counts[t["outcome"]] = counts.get(t["outcome"], 0) + 1
