@@ -334,6 +334,7 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
     assert len(listing) == 2 and "21/21 done" in listing[0] and "14/14 done" in listing[1]
 
     assert main(["report", str(db), "--out", str(out), "--study", "1"]) == 0
+    assert "warning: 3 trials per point" in capsys.readouterr().err  # the figures' bands are too wide to read
     names = {"fig3_sample_ratio.png", "fig4_high_fidelity_samples.png", "fig5_failures.png",
              "fig6_failures_per_sample.png", "fig7_baselines.png"}
     assert names <= {p.name for p in out.iterdir()}

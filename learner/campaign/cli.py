@@ -397,7 +397,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                           "reaches it (--connect ENDPOINT, --zenoh-config FILE, or a result whose [zenoh] says)",
                           key="--connect")
     with open_session(options) as session:
-        sim = rp.open_simulator(scenario, session)
+        sim = rp.open_simulator(scenario, session, on_wait=say_waiting)
         try:
             return _replay_on(args, scenario, sim)
         finally:

@@ -138,8 +138,9 @@ def _begin_seed(result: dict[str, Any]) -> int:
     return derived_seed(int(result.get("seed", 0)), "reset")
 
 
-def open_simulator(scenario: Scenario, session: Any = None) -> Any:
-    """The scenario's simulator, validated like a campaign's (a remote one needs ``session``)."""
+def open_simulator(scenario: Scenario, session: Any = None, on_wait: Any = None) -> Any:
+    """The scenario's simulator, validated like a campaign's (a remote one needs ``session``;
+    ``on_wait`` is told while it waits for the service, as in build.remote_simulator)."""
     if scenario.remote is not None:
         from mfrl.learner.campaign.build import learner_view, remote_simulator
         from mfrl.learner.campaign.config import RemoteRef as CampaignRemote
@@ -150,7 +151,7 @@ def open_simulator(scenario: Scenario, session: Any = None) -> Any:
         r = scenario.remote
         ref = CampaignRemote(name=r.name, fidelity=r.fidelity, instance=r.instance, timeout=r.timeout, wait=r.wait,
                              retry_for=0.0)
-        return ValidatedSimulator(learner_view(remote_simulator(session, ref)))
+        return ValidatedSimulator(learner_view(remote_simulator(session, ref, on_wait=on_wait)))
     from mfrl.services.loader import load_simulator
 
     assert scenario.simulator is not None

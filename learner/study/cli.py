@@ -73,6 +73,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     out = write_report(args.db, args.out or default_out(args.db), study_id=args.study)
     print(f"report: {out}")
+    from mfrl.learner.study.db import StudyDB
+    from mfrl.learner.study.stats import few_trials_warning
+
+    with StudyDB(args.db) as db:
+        rows = [r for r in db.studies() if args.study is None or r.study_id == args.study]
+    warning = few_trials_warning(rows[-1].config["study"]["trials"]) if rows else None
+    if warning:
+        print(f"mfrl-learner: warning: {warning}", file=sys.stderr)
     return EXIT_OK
 
 
