@@ -17,7 +17,7 @@ from typing import Sequence
 
 from mfrl.learner.campaign.build import CheckpointPlan, build_simulators, failed_result, run_campaign
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, load_config, with_overrides
-from mfrl.learner.campaign.daemon import LearnerDaemon
+from mfrl.learner.campaign.presence import LearnerPresence
 from mfrl.learner.campaign.embedded import LocalGridWorld, free_loopback_port
 from mfrl.learner.output import check_writable, save_text, write_atomic
 from mfrl.learner.results import SearchResult, failure_diversity, failure_state, wilson
@@ -28,7 +28,7 @@ from mfrl.protocol.commands import (EXIT_CONFIG, EXIT_FAILED, EXIT_OK, EXIT_UNRE
                                     add_verbose_argument, exit_code_of_code, run_command)
 from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.secret import run_secret
-from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session
+from mfrl.protocol.zenoh_config import ZenohOptions, add_zenoh_arguments, describe, open_session, reach
 from mfrl.protocol.server import stop_on_signals
 
 PROG = "mfrl-learner"
@@ -101,15 +101,10 @@ def zenoh_options(cfg: CampaignConfig, args: argparse.Namespace) -> ZenohOptions
                         secret_file=cli.secret_file or z.secret_file, auth=cli.auth and z.auth)
 
 
-def reach(options: ZenohOptions) -> str:
-    """The ``--connect`` options that reach this session from another command, as printed for users:
-    where it listens (an unspecified address becomes this host's name), else where it connects."""
-    import socket
-
-    listen = options.listen or (options.default_listen if not options.config_file else ())
-    eps = [ep.replace("0.0.0.0", socket.gethostname()).replace("[::]", socket.gethostname())
-           for ep in listen] or list(options.connect)
-    return " ".join(f"--connect {ep}" for ep in eps)
+def say_waiting(simulator: str, waited: float, limit: float) -> None:
+    """Shown every few seconds while the learner waits for a service that is not live yet."""
+    print(f"mfrl-learner: waiting for simulator {simulator} ({waited:.0f} s of at most {limit:g} s; "
+          "is its mfrl-sim serve started and reachable?)", file=sys.stderr, flush=True)
 
 
 def campaign_fidelities(cfg: CampaignConfig) -> list[str]:
@@ -177,24 +172,25 @@ def _run_daemon(cfg: CampaignConfig, args: argparse.Namespace) -> SearchResult:
     options = zenoh_options(cfg, args)
     instance = args.instance or keys.default_instance()
     with stop_on_signals() as stop, open_session(options) as session:
-        sims = build_simulators(cfg, session, wait=args.wait_for_simulators)
-        daemon = LearnerDaemon(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
-                               seed=cfg.seed, fidelities=campaign_fidelities(cfg))
-        with daemon:
+        sims = build_simulators(cfg, session, wait=args.wait_for_simulators,
+                                on_wait=None if args.quiet else say_waiting)
+        presence = LearnerPresence(session, instance, algorithm=cfg.algorithm, iterations=cfg.iterations,
+                                   seed=cfg.seed, fidelities=campaign_fidelities(cfg))
+        with presence:
             if not args.quiet:
                 print(f"mfrl-learner: learner {instance} running ({describe(options)}); "
                       f"status: mfrl-learner status --instance {instance} {reach(options)}", file=sys.stderr)
             bar, update = _progress(cfg, enabled=not args.quiet)
             try:
                 result = run_campaign(cfg, sims, should_stop=stop.is_set,
-                                      on_iteration=lambda r: (update(r), daemon.on_iteration(r)),
+                                      on_iteration=lambda r: (update(r), presence.on_iteration(r)),
                                       checkpoint=checkpoint_plan(args))
             except BaseException as e:
-                daemon.finish(None, error=f"{type(e).__name__}: {e}")
+                presence.finish(None, error=f"{type(e).__name__}: {e}")
                 raise
             finally:
                 bar.close()
-            daemon.finish(result)
+            presence.finish(result)
     return result
 
 
@@ -291,7 +287,8 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
                  "override the config's iterations (0: no limit, needs an HF budget)",
                  "override the config's [learner] r_inc (the marginal update's R_inc)",
                  "write the result as JSON to this path (default: the config's [output] json)",
-                 "seconds to wait at start for remote simulators to appear (default: each remote's wait)",
+                 "seconds to wait at start for remote simulators to appear (default: each remote's wait, 120 s "
+                 "unless the config says; the learner says every few seconds that it waits)",
                  "override the config's [learner] temperature (softmax of the action choice; 0: the paper's "
                  "greedy choice)"]
     else:
@@ -406,7 +403,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
                           "reaches it (--connect ENDPOINT, --zenoh-config FILE, or a result whose [zenoh] says)",
                           key="--connect")
     with open_session(options) as session:
-        sim = rp.open_simulator(scenario, session)
+        sim = rp.open_simulator(scenario, session, on_wait=say_waiting)
         try:
             return _replay_on(args, scenario, sim)
         finally:
