@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 from procs import REPO, endpoint, free_port, spawn
 
 from mfrl.learner.campaign.daemon_cli import EXIT_CANCELLED, EXIT_NO_DAEMON, EXIT_PENDING
@@ -56,6 +57,7 @@ def wait_result(cid: str, ep: str, out, timeout: float = 240) -> int:
         time.sleep(0.5)
 
 
+@pytest.mark.slow
 def test_submit_queue_status_result_and_the_printed_commands_work(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     daemon = start_daemon(tmp_path, [low, high])
@@ -82,6 +84,7 @@ def test_submit_queue_status_result_and_the_printed_commands_work(start_service,
         assert finish(daemon, 30) == 0, daemon.text
 
 
+@pytest.mark.slow
 def test_sigkilled_daemon_resumes_its_queue_and_its_running_campaign(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     port = free_port()
@@ -118,6 +121,7 @@ def test_sigkilled_daemon_resumes_its_queue_and_its_running_campaign(start_servi
         assert finish(again, 30) == 0, again.text
 
 
+@pytest.mark.slow
 def test_cancel_a_running_and_a_queued_campaign(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     daemon = start_daemon(tmp_path, [low, high])
@@ -138,6 +142,7 @@ def test_cancel_a_running_and_a_queued_campaign(start_service, tmp_path):
         assert finish(daemon, 30) == 0, daemon.text
 
 
+@pytest.mark.slow
 def test_a_config_naming_python_code_is_refused_unless_its_module_is_allowed(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     plugin = config(tmp_path, 10, "p.toml")
@@ -162,6 +167,7 @@ def test_a_config_naming_python_code_is_refused_unless_its_module_is_allowed(sta
         assert finish(allowed, 30) == 0, allowed.text
 
 
+@pytest.mark.slow
 def test_the_status_command_a_learner_prints_works_as_printed(start_service, tmp_path):
     low, high = gridworld_services(start_service)
     sp = spawn([sys.executable, "-m", "mfrl.learner", "run", str(REMOTE), "--iterations", "100000", "--instance",
@@ -218,3 +224,62 @@ def test_a_campaign_without_an_iteration_limit_is_shown_as_such_not_as_slash_zer
                            submitted="2026-12-15T06:00:00Z", attempts=2)
     assert format_campaign(limited, "d") == ("c-2: queued, SF 50 iterations, seed 0, submitted "
                                              "2026-12-15T06:00:00Z to d, started 2 times")
+
+
+@pytest.mark.slow
+def test_submit_waits_for_a_daemon_that_is_still_starting(start_service, tmp_path):
+    """`daemon ... &` then `submit` at once (the README's order): submit waits up to --timeout
+    for a daemon to appear, says that it waits, and hands the campaign to it."""
+    low, high = gridworld_services(start_service)
+    port = free_port()
+    early = subprocess.Popen([sys.executable, "-m", "mfrl.learner", "submit", config(tmp_path, 20), "--connect",
+                              endpoint(port), "--timeout", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, cwd=REPO)
+    time.sleep(2.0)  # submit is already looking; no daemon yet
+    assert early.poll() is None, early.communicate()
+    d = start_daemon(tmp_path, [low, high], port=port)
+    try:
+        out, err = early.communicate(timeout=90)
+        assert early.returncode == 0, err
+        assert "waiting up to 60 s for a campaign daemon" in err
+        assert wait_result(out.strip(), endpoint(port), tmp_path / "r.json") == 0
+    finally:
+        d.proc.send_signal(signal.SIGTERM)
+        assert finish(d, 30) == 0, d.text
+
+
+def test_submit_without_a_daemon_gives_up_after_its_timeout():
+    started = time.monotonic()
+    p = cli("submit", str(REMOTE), "--connect", endpoint(free_port()), "--timeout", "1")
+    assert p.returncode == EXIT_NO_DAEMON and "no campaign daemon answered" in p.stderr
+    assert time.monotonic() - started < 30  # a bound on giving up, not a timing test
+
+
+@pytest.mark.slow
+def test_result_of_a_failed_campaign_exits_as_its_run_did(tmp_path):
+    """No service answers: the campaign fails with SimulatorUnavailable, and `result` exits 3 as `run` does."""
+    daemon = start_daemon(tmp_path, [], name="d-failed")
+    try:
+        text = REMOTE.read_text().replace('fidelity = "low" }', 'fidelity = "low", wait = 1 }')
+        assert "wait = 1" in text
+        path = tmp_path / "absent.toml"
+        path.write_text(text)
+        out = tmp_path / "failed.json"
+        cid = submit(str(path), daemon.endpoint)
+        assert wait_result(cid, daemon.endpoint, out) == 3
+        result = json.loads(out.read_text())
+        assert result["error_code"] == "unavailable" and "gridworld/low" in result["error"]
+        p = cli("run", str(path), "--json", str(tmp_path / "run.json"), "--quiet")
+        assert p.returncode == 3, p.stderr
+    finally:
+        daemon.proc.send_signal(signal.SIGTERM)
+        assert finish(daemon, 60) == 0, daemon.text
+
+
+def test_campaign_result_exit_follows_the_results_error_code():
+    from mfrl.protocol.commands import campaign_result_exit
+
+    assert campaign_result_exit("failed", "unavailable") == 3
+    assert campaign_result_exit("failed", "config") == 2
+    assert campaign_result_exit("failed", None) == 1
+    assert [campaign_result_exit(s) for s in ("done", "queued", "running", "cancelled")] == [0, 4, 4, 5]

@@ -17,16 +17,28 @@ from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, error_code
 from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.protocol.validation import ValidatedSimulator
-from mfrl.services.loader import import_spec, load_simulator
+from mfrl.services.loader import load_simulator
+from mfrl.services.specs import import_spec
 
 
-def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0) -> Simulator:
+WaitReport = Callable[[str, float, float], None]  # (simulator name/fidelity, seconds waited, seconds it may wait)
+
+
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0,
+                     on_wait: WaitReport | None = None) -> Simulator:
     """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
-    names through a proxy that survives its crash. ``home``: the pool's first choice of instance."""
-    from mfrl.protocol.client import RemoteSimulator
-    from mfrl.protocol.client import RetryingSimulator
+    names through a proxy that survives its crash. ``home``: the pool's first choice of instance.
 
-    waits = iter([ref.wait if wait is None else wait])
+    It first waits up to ``wait`` (default ``ref.wait``) seconds for a live instance, calling
+    ``on_wait`` every few seconds while it waits (a service that is starting can take a while)."""
+    from mfrl.protocol.client import RemoteSimulator, RetryingSimulator, wait_for_instances
+
+    limit = ref.wait if wait is None else wait
+    label = f"{ref.name}/{ref.fidelity}" + (f"/{ref.instance}" if ref.instance else "")
+    wait_for_instances(session, ref.name, ref.fidelity, limit, instance=ref.instance,
+                       on_wait=None if on_wait is None else (lambda waited: on_wait(label, waited, limit)))
+    # an instance is live: the pool or proxy finds it at once (a few seconds if it just left)
+    waits = iter([min(limit, _FOUND_WAIT_S)])
     if ref.instance is None:
         from mfrl.protocol.pool import InstancePool
 
@@ -38,7 +50,6 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
         # replay the episode on another when it dies)
         pool.close()
 
-
     def connect() -> Simulator:
         # The first connection waits for an instance to appear; a reconnect looks briefly
         # (the retry loop repeats it until retry_for runs out).
@@ -48,16 +59,28 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
     return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
 
 
+_FOUND_WAIT_S = 5.0
+
+
+def learner_view(sim: Simulator) -> Simulator:
+    """A remote simulator as the learner uses it: its observations binned here when its info
+    leaves binning to the learner (``discretization.binned_by == "learner"``, PROTOCOL.md 9.4)."""
+    from mfrl.services.discretize import Binned
+
+    return Binned.for_learner(sim)
+
+
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
-                     home: int = 0) -> list[Simulator]:
-    """One simulator per configured fidelity, lowest first (remote ones need ``session``), each
-    wrapped so that a result that breaks its own ``info`` is an ``InvalidReply`` naming it."""
+                     home: int = 0, on_wait: WaitReport | None = None) -> list[Simulator]:
+    """One simulator per configured fidelity, lowest first (remote ones need ``session``; ``wait``
+    and ``on_wait`` as in ``remote_simulator``), each wrapped so that a result that breaks its own
+    ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
     for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
-            sim = remote_simulator(session, fid.remote, wait, home)
+            sim = learner_view(remote_simulator(session, fid.remote, wait, home, on_wait))
         else:
             assert fid.simulator is not None
             try:

@@ -38,6 +38,11 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     cfg = with_study_overrides(load_study_config(args.config), trials=args.trials, iterations=args.iterations,
                                high_fidelity_delay_s=args.hf_delay, workers=args.workers, hf_budget=args.hf_budget)
     s = cfg.study
+    from mfrl.learner.study.stats import few_trials_warning
+
+    warning = few_trials_warning(s.trials)
+    if warning:
+        print(f"mfrl-learner: warning: {warning}", file=sys.stderr)
     try:
         run = run_study(cfg, args.db, progress=not args.quiet)
     except KeyboardInterrupt:
@@ -68,6 +73,14 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     out = write_report(args.db, args.out or default_out(args.db), study_id=args.study)
     print(f"report: {out}")
+    from mfrl.learner.study.db import StudyDB
+    from mfrl.learner.study.stats import few_trials_warning
+
+    with StudyDB(args.db) as db:
+        rows = [r for r in db.studies() if args.study is None or r.study_id == args.study]
+    warning = few_trials_warning(rows[-1].config["study"]["trials"]) if rows else None
+    if warning:
+        print(f"mfrl-learner: warning: {warning}", file=sys.stderr)
     return EXIT_OK
 
 
