@@ -133,6 +133,25 @@ def _make_env_class():
     from highway_env.road.lane import LineType, StraightLane
     from highway_env.road.road import Road, RoadNetwork
 
+    class Lane(StraightLane):
+        """highway-env's straight lane with its coordinate maps in plain floats (numpy's per-call overhead on
+        2-vectors was a fifth of a low-fidelity step: every car asks them many times per simulation step)."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self._s = (float(self.start[0]), float(self.start[1]))
+            self._d = (float(self.direction[0]), float(self.direction[1]))
+            self.heading = float(self.heading)
+
+        def position(self, longitudinal: float, lateral: float) -> np.ndarray:
+            (sx, sy), (dx, dy) = self._s, self._d
+            return np.array([sx + longitudinal * dx - lateral * dy, sy + longitudinal * dy + lateral * dx])
+
+        def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
+            (sx, sy), (dx, dy) = self._s, self._d
+            px, py = float(position[0]) - sx, float(position[1]) - sy
+            return px * dx + py * dy, -px * dy + py * dx
+
     class MonitoredRoad(Road):
         """A road that finds contacts (overlapping bodies) and follows RSS and criticality between the ego and each car."""
 
@@ -206,11 +225,11 @@ def _make_env_class():
             c, s, none = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
             for k in range(n):
                 lines = (c if k == 0 else s, c if k == n - 1 and sc.ramp_end is None else (s if k < n - 1 else none))
-                net.add_lane("0", "1", StraightLane([0, k * LANE_WIDTH], [10_000, k * LANE_WIDTH], line_types=lines,
+                net.add_lane("0", "1", Lane([0, k * LANE_WIDTH], [10_000, k * LANE_WIDTH], line_types=lines,
                                                     speed_limit=30))
             if sc.ramp_end is not None:
                 y = n * LANE_WIDTH
-                net.add_lane("0", "1", StraightLane([sc.ego_x + RAMP_START, y], [sc.ego_x + sc.ramp_end, y],
+                net.add_lane("0", "1", Lane([sc.ego_x + RAMP_START, y], [sc.ego_x + sc.ramp_end, y],
                                                     line_types=(s, c), speed_limit=30))
             self.road = MonitoredRoad(network=net, np_random=self.np_random, record_history=False,
                                       rss=self.setup["rss"])

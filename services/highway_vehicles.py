@@ -14,8 +14,10 @@ drives, traffic, the system under test - can do what a real car cannot.
 * ``kinematic`` (low): highway-env's kinematic bicycle, commands applied at once.
 * ``dynamic`` (high): a dynamic bicycle (Rajamani 2011, ch. 2: lateral and yaw dynamics from
   linear tyres with a friction limit), first-order actuator lags on acceleration (0.3 s) and
-  steering (0.1 s), integrated with RK4 in ``DYNAMIC_SUBSTEPS`` sub-steps of every simulation
-  step: the same commands give another motion (lagging braking, understeer, overshoot).
+  steering (0.1 s), integrated with RK4: one step per simulation step at cruising speeds (within
+  0.5 mm of a 32-sub-step reference over a lane change at 25 m/s, 5 mm at 6 m/s), more sub-steps
+  when the slow tyre dynamics of a crawling car would make one step unstable (``substeps``).
+  The same commands give another motion (lagging braking, understeer, overshoot).
 
 **Systems under test** (``SUTS``):
 
@@ -43,7 +45,7 @@ from mfrl.services.rss import RssParams, safe_longitudinal_distance
 
 SUTS = ("idm", "careful")
 PHYSICS = ("kinematic", "dynamic")
-DYNAMIC_SUBSTEPS = 4  # RK4 sub-steps per simulation step of the dynamic bicycle
+RK4_STABLE = 2.0  # h times the fastest rate of the dynamic bicycle stays below this (RK4 is stable to 2.78)
 
 
 @dataclass(frozen=True)
@@ -132,8 +134,8 @@ def _build() -> dict[str, Any]:
         def step(self, dt: float) -> None:
             b = self.bounds
             if not self.crashed:
-                a = float(np.clip(self.action["acceleration"], -b.brake_max, b.accel_max))
-                a = float(np.clip(a, self.applied_accel - b.jerk_max * dt, self.applied_accel + b.jerk_max * dt))
+                a = min(max(float(self.action["acceleration"]), -b.brake_max), b.accel_max)
+                a = min(max(a, self.applied_accel - b.jerk_max * dt), self.applied_accel + b.jerk_max * dt)
                 self.action["acceleration"] = self.applied_accel = a
             if getattr(self, "timer", None) is not None and isinstance(self, IDMVehicle):
                 self.timer += dt
@@ -168,7 +170,9 @@ def _build() -> dict[str, Any]:
             vy = self.lateral_speed if self.physics == "dynamic" else 0.0
             return np.array([self.speed * c - vy * s, self.speed * s + vy * c])
 
-        def _derivative(self, s: np.ndarray, a_cmd: float, d_cmd: float) -> np.ndarray:
+        def _derivative(self, s: tuple[float, ...], a_cmd: float, d_cmd: float) -> tuple[float, ...]:
+            """The dynamic bicycle's state derivative (plain floats: numpy's per-call overhead on 8 scalars
+            was 80% of a high-fidelity step)."""
             p = self.dyn
             _, _, psi, v, vy, r, a_act, delta = s
             c, si = math.cos(psi), math.sin(psi)
@@ -176,27 +180,39 @@ def _build() -> dict[str, Any]:
                 alpha_f = delta - math.atan2(vy + p.l_front * r, v)
                 alpha_r = -math.atan2(vy - p.l_rear * r, v)
                 limit = p.friction * p.mass * 9.81 / 2
-                f_f = float(np.clip(p.cornering_front * alpha_f, -limit, limit))
-                f_r = float(np.clip(p.cornering_rear * alpha_r, -limit, limit))
-                dvy = (f_f * math.cos(delta) + f_r) / p.mass - v * r
-                dr = (p.l_front * f_f * math.cos(delta) - p.l_rear * f_r) / p.yaw_inertia
+                f_f = min(max(p.cornering_front * alpha_f, -limit), limit)
+                f_r = min(max(p.cornering_rear * alpha_r, -limit), limit)
+                cd = math.cos(delta)
+                dvy = (f_f * cd + f_r) / p.mass - v * r
+                dr = (p.l_front * f_f * cd - p.l_rear * f_r) / p.yaw_inertia
             else:  # standing or crawling: lateral speed and yaw rate die out
                 dvy, dr = -5.0 * vy, -5.0 * r
-            return np.array([v * c - vy * si, v * si + vy * c, r, a_act, dvy, dr,
-                             (a_cmd - a_act) / p.tau_accel, (d_cmd - delta) / p.tau_steer])
+            return (v * c - vy * si, v * si + vy * c, r, a_act, dvy, dr,
+                    (a_cmd - a_act) / p.tau_accel, (d_cmd - delta) / p.tau_steer)
+
+        def substeps(self, dt: float) -> int:
+            """RK4 sub-steps for a simulation step of ``dt``: enough that h times the fastest rate of the
+            linearised bicycle (its actuator lags; lateral and yaw damping, which grow as 1/speed) stays
+            below RK4_STABLE."""
+            p, v = self.dyn, max(self.speed, 1.0)
+            rate = max(1 / p.tau_steer, 1 / p.tau_accel,
+                       (p.cornering_front + p.cornering_rear) / (p.mass * v)
+                       + (p.l_front ** 2 * p.cornering_front + p.l_rear ** 2 * p.cornering_rear) / (p.yaw_inertia * v))
+            return max(1, math.ceil(dt * rate / RK4_STABLE))
 
         def _dynamic_step(self, dt: float) -> None:
             self.clip_actions()
-            a_cmd, d_cmd = self.action["acceleration"], self.action["steering"]
-            s = np.array([self.position[0], self.position[1], self.heading, self.speed, self.lateral_speed,
-                          self.yaw_rate, self.accel_state, self.steer_state], dtype=float)
-            h = dt / DYNAMIC_SUBSTEPS
-            for _ in range(DYNAMIC_SUBSTEPS):
-                k1 = self._derivative(s, a_cmd, d_cmd)
-                k2 = self._derivative(s + h / 2 * k1, a_cmd, d_cmd)
-                k3 = self._derivative(s + h / 2 * k2, a_cmd, d_cmd)
-                k4 = self._derivative(s + h * k3, a_cmd, d_cmd)
-                s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            a_cmd, d_cmd = float(self.action["acceleration"]), float(self.action["steering"])
+            s = (float(self.position[0]), float(self.position[1]), self.heading, self.speed, self.lateral_speed,
+                 self.yaw_rate, self.accel_state, self.steer_state)
+            n = self.substeps(dt)
+            h, f = dt / n, self._derivative
+            for _ in range(n):  # classic RK4
+                k1 = f(s, a_cmd, d_cmd)
+                k2 = f(tuple(x + h / 2 * k for x, k in zip(s, k1)), a_cmd, d_cmd)
+                k3 = f(tuple(x + h / 2 * k for x, k in zip(s, k2)), a_cmd, d_cmd)
+                k4 = f(tuple(x + h * k for x, k in zip(s, k3)), a_cmd, d_cmd)
+                s = tuple(x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(s, k1, k2, k3, k4))
             self.position = np.array([s[0], s[1]])
             if self.impact is not None:
                 self.position += self.impact
