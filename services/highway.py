@@ -51,7 +51,7 @@ from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, 
 from mfrl.services.criticality import Criticality
 from mfrl.services.highway_scenes import CAR_LENGTH, RAMP_START, SCENARIOS, Scene, draw_scene, lanes_of
 from mfrl.services.highway_vehicles import PHYSICS, SUTS, Bounds, vehicle_classes
-from mfrl.services.rss import LATERAL, Body, PairMonitor, RssParams
+from mfrl.services.rss import LATERAL, NOBODY, OTHER, SUT, Body, PairMonitor, RssParams, responsibility
 
 FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
@@ -166,7 +166,8 @@ def _make_env_class():
             self.monitors: dict[int, PairMonitor] = {}
             self.metrics: dict[int, Criticality] = {}
             self.robustness = math.inf  # the smallest robustness of this decision step
-            self.breaches: set[int] = set()  # cars whose RSS breach with the ego began in this decision step
+            self._blamed: set[int] = set()  # cars that would be responsible for a collision with the ego now
+            self.blamed: set[int] = set()  # ... and became so in this decision step
             self.sut_breaches: list[str] = []  # the ego's RSS breaches (rules) that began in this decision step
 
         def step(self, dt: float) -> None:
@@ -194,21 +195,27 @@ def _make_env_class():
                 if v is ego:
                     continue
                 mon = self.monitors.setdefault(id(v), PairMonitor(self.rss))
-                was_sut, was = mon.violations()
+                was_sut, was_blamed = mon.violations()[0], id(v) in self._blamed
                 o = body(v)
                 mon.update(self.time, e, o)
                 if v in touching:
                     mon.freeze()  # the verdict of the contact, before the impact pushes them apart
-                now_sut, now = mon.violations()
-                if now is not None and was is None:
-                    self.breaches.add(id(v))
+                now_sut = mon.violations()[0]
+                # the car would be responsible for a collision now (so closing in on it is no progress)
+                blamed = mon.danger is not None and responsibility(mon.breaches(0), mon.breaches(1))[0] == OTHER
+                if blamed:
+                    self._blamed.add(id(v))
+                    if not was_blamed:
+                        self.blamed.add(id(v))
+                else:
+                    self._blamed.discard(id(v))
                 if now_sut is not None and was_sut is None:
                     self.sut_breaches.append(now_sut.rule)
                 self.metrics.setdefault(id(v), Criticality()).update(self.time, e, o, contact=v in touching)
                 lon = max(abs(e.x - o.x) - (e.length + o.length) / 2, 0.0)
                 lat = max(abs(e.y - o.y) - (e.width + o.width) / 2, 0.0)
                 r = 0.0 if v in touching else math.hypot(lon, lat)
-                if now is not None:
+                if blamed:
                     r += BREACH_MARGIN_M
                 self.robustness = min(self.robustness, r)
 
@@ -426,7 +433,7 @@ class HighwayScenario:
         env.ego.rng = rng if self.perception_noise > 0 else None
         road = env.road
         road.contacts.clear()
-        road.breaches.clear()
+        road.blamed.clear()
         road.sut_breaches.clear()
         road.robustness = math.inf
         env.step(action)
@@ -457,7 +464,7 @@ class HighwayScenario:
         else:
             if terminal:
                 reward += self.ram_penalty
-            if id(adv) in road.breaches:
+            if id(adv) in road.blamed:
                 reward += self.breach_penalty
         if road.sut_breaches:  # a near miss when nothing hits: the SUT broke RSS in this step
             info["sut_breach"] = "; ".join(dict.fromkeys(road.sut_breaches))
@@ -467,28 +474,23 @@ class HighwayScenario:
     def assess(self, road: Any, other: Any) -> tuple[str, dict[str, Any]]:
         """The verdict on a collision of the ego with ``other``: its mode and assessment."""
         mon, metrics = road.monitors[id(other)], road.metrics[id(other)]
-        v_sut, v_other = mon.violations()
         party = "adversary" if other is road.adversary else "other"
-        if v_other is not None:
-            responsible, rule = party, v_other.rule
-        elif v_sut is not None:
-            responsible, rule = "sut", v_sut.rule
-        else:
-            responsible, rule = "other", "no car broke RSS's proper response"
+        b_sut, b_other = mon.breaches(0), mon.breaches(1)
+        verdict, rule, decisive = responsibility(b_sut, b_other)
+        responsible = {SUT: "sut", OTHER: party, NOBODY: "other"}[verdict]
         d = mon.danger
         ego_toward = other_toward = 0.0
         if d is not None:
             ego_toward, other_toward = d.toward_b
         e, o = mon.at_contact if mon.at_contact is not None else (body(road.ego), body(other))
         mode = _mode(mon.responses, ego_toward, other_toward, ego_behind=e.x < o.x)
-        decisive = v_other if responsible == party else v_sut
         assessment: dict[str, Any] = {
             "responsible": responsible, "rule": rule, "counterpart": party if party == "adversary" else "traffic",
             "time_s": round(road.time, 3), "blame_time_s": None if mon.blame_time is None else round(mon.blame_time, 3),
             "rule_broken_at_s": None if decisive is None else round(decisive.time_s, 3),
             "responses": list(mon.responses),
-            "violations": {"sut": None if v_sut is None else v_sut.to_dict(),
-                           party: None if v_other is None else v_other.to_dict()},
+            "violations": {name: [v.to_dict() for v in sorted(b.values(), key=lambda v: v.time_s)]
+                           for name, b in (("sut", b_sut), (party, b_other))},
             **metrics.to_dict(),
             "scene": self.scene.describe() if self.scene is not None else None,
             "sut": self.sut, "fidelity": self.fidelity,

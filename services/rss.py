@@ -33,7 +33,9 @@ during the dangerous situation that ended in it. The pieces, as in the paper (se
     behind, for one it drives into after it.
 
 * **responsibility** (Definition 11): a car that did not comply at some instant of the
-  dangerous period is responsible for a collision that ends it.
+  dangerous period is responsible for a collision that ends it - RSS can make both responsible.
+  ``responsibility`` turns the two cars' breaches into the one verdict the falsifier reports
+  (the reasons in its docstring and docs/highway.md).
 
 Why not ad-rss in the loop: its ``RssCheck`` judges one ego against a world model (road areas,
 lane segments, occupied regions) rebuilt for every call and returns the ego's proper response,
@@ -41,10 +43,9 @@ not who broke it at a collision - the bookkeeping here is needed either way; its
 about 40 us a call through the binding against about 1 us here; and its wheels are Linux x86_64
 only, where highway-env runs anywhere. It is the test oracle instead (the ``test`` extra).
 
-``PairMonitor`` follows one pair through an episode, one simulation step at a time, and gives
-the verdict at contact (``Violation`` records per car: the rule, the time, the distances).
-Which party is *reported* responsible, when more than one broke the model, is the caller's
-decision (services/highway.py: the system under test only when no other car broke it).
+``PairMonitor`` follows one pair through an episode, one simulation step at a time, and keeps
+each car's breaches at contact (``Violation`` records: the kind, the rule, the time, the
+distances); ``responsibility`` gives the verdict.
 """
 from __future__ import annotations
 
@@ -53,6 +54,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 LONGITUDINAL, LATERAL = "longitudinal", "lateral"
+# the kinds of breach: moving sideways towards the other car (a cut-in, a lane change into an unsafe gap, a swerve),
+# not braking (or accelerating) as the rear car, braking harder than brake_max as the front car
+SIDEWAYS, REAR, FRONT = "sideways", "rear", "front"
 
 
 @dataclass(frozen=True)
@@ -136,6 +140,7 @@ def gaps(a: Body, b: Body) -> tuple[float, float]:
 class Violation:
     """A car broke its proper response: which rule, when, and the situation at the blame time."""
 
+    kind: str  # SIDEWAYS, REAR or FRONT
     rule: str  # e.g. "lateral: moved towards the other car after its response time"
     response: str  # LONGITUDINAL or LATERAL
     time_s: float  # when it broke it
@@ -164,7 +169,8 @@ class _Danger:
     t0: float  # the last instant before the blame time (the blame time itself at an episode's start)
     gaps: tuple[float, float]
     safe: tuple[float, float]
-    violations: list[Violation | None] = field(default_factory=lambda: [None, None])
+    violations: list[Violation | None] = field(default_factory=lambda: [None, None])  # each car's first breach
+    by_kind: list[dict[str, Violation]] = field(default_factory=lambda: [{}, {}])  # ... and first of each kind
     lon_start: float = 0.0  # when the longitudinal response began (the blame time, or the end of the manoeuvre)
 
 
@@ -233,13 +239,13 @@ class PairMonitor:
             rear, front = bodies[d.rear], bodies[1 - d.rear]
             since_lon = t - d.lon_start
             if since_lon > p.response_time and rear.vx > 0.1 and rear.ax > -p.brake_min + p.tol_accel:
-                self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car did not brake with at least "
+                self._note(d.rear, t, REAR, "longitudinal: the rear car did not brake with at least "
                            f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min)
             elif since_lon <= p.response_time and rear.ax > p.accel_max + p.tol_accel:
-                self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car accelerated harder than "
+                self._note(d.rear, t, REAR, "longitudinal: the rear car accelerated harder than "
                            f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max)
             if front.ax < -p.brake_max - p.tol_accel:
-                self._note(1 - d.rear, t, LONGITUDINAL, f"longitudinal: the front car braked harder than "
+                self._note(1 - d.rear, t, FRONT, f"longitudinal: the front car braked harder than "
                            f"{p.brake_max:g} m/s^2", front.ax, -p.brake_max)
         if LATERAL in d.responses:
             toward = self._toward(bodies, d.left)
@@ -254,20 +260,28 @@ class PairMonitor:
                     rule = (f"lateral: kept moving towards the other car after its response time (braking its "
                             f"lateral speed with less than {p.lat_brake_min:g} m/s^2)")
                 if toward[i] > limit + p.tol_lat_speed and toward[i] > p.tol_lat_speed:
-                    self._note(i, t, LATERAL, rule, toward[i], limit)
+                    self._note(i, t, SIDEWAYS, rule, toward[i], limit)
 
-    def _note(self, car: int, t: float, response: str, rule: str, value: float, limit: float) -> None:
+    def _note(self, car: int, t: float, kind: str, rule: str, value: float, limit: float) -> None:
         d = self.danger
         assert d is not None
-        if d.violations[car] is None:  # the first breach of this dangerous period is the one reported
-            d.violations[car] = Violation(rule, response, t, d.start, d.gaps[0], d.gaps[1], d.safe[0], d.safe[1],
-                                          float(value), float(limit))
+        if kind in d.by_kind[car]:  # the first breach of each kind in this dangerous period is the one reported
+            return
+        v = Violation(kind, rule, LATERAL if kind == SIDEWAYS else LONGITUDINAL, t, d.start, d.gaps[0], d.gaps[1],
+                      d.safe[0], d.safe[1], float(value), float(limit))
+        d.by_kind[car][kind] = v
+        if d.violations[car] is None:
+            d.violations[car] = v
 
     def violations(self) -> tuple[Violation | None, Violation | None]:
         """Each car's first breach of the proper response in the open dangerous period (None: it complied)."""
         if self.danger is None:
             return None, None
         return self.danger.violations[0], self.danger.violations[1]
+
+    def breaches(self, car: int) -> dict[str, Violation]:
+        """Car ``car``'s (0 or 1, as passed to ``update``) first breach of each kind in the open dangerous period."""
+        return {} if self.danger is None else dict(self.danger.by_kind[car])
 
     @property
     def blame_time(self) -> float | None:
@@ -276,3 +290,42 @@ class PairMonitor:
     @property
     def responses(self) -> tuple[str, ...]:
         return () if self.danger is None else self.danger.responses
+
+
+SUT, OTHER, NOBODY = "sut", "other", "nobody"
+
+
+def responsibility(sut: dict[str, Violation], other: dict[str, Violation]) -> tuple[str, str, Violation | None]:
+    """The verdict on a collision of the system under test with another car, from each one's breaches
+    (``PairMonitor.breaches``) in the dangerous period that ended in it: (SUT | OTHER | NOBODY, the
+    reason, the decisive breach).
+
+    RSS makes every car that broke its proper response responsible (Definition 11), so both can be.
+    The verdict reports one, from RSS and the issue's rule ("an adversary cutting into a gap below its
+    own safe distance, or swerving from alongside, is the adversary's responsibility and never a
+    failure of the system under test"), in this order:
+
+    1. the other car moved sideways towards the SUT in breach of the lateral response (it cut into an
+       unsafe gap, swerved from alongside), or braked harder than ``brake_max`` as the front car (a
+       brake the SUT was entitled to rule out): OTHER, whatever the SUT did - these are breaches no
+       proper response of the SUT's can be asked to absorb;
+    2. the SUT broke its proper response (a lane change into a gap below the other's safe distance, a
+       swerve, not braking as the rear car): SUT - the other car's only breach, if any, is a rear car's
+       failure to brake after the SUT made the situation dangerous or while it kept it so, which RSS
+       counts against both and which a careful SUT would not have exposed itself to;
+    3. only the other car broke it (as the rear car, closing in or not braking): OTHER;
+    4. nobody did: NOBODY (an accident within RSS's assumptions, e.g. both braking as allowed).
+    """
+    exonerating = [other[k] for k in (SIDEWAYS, FRONT) if k in other]
+    if exonerating:
+        first = min(exonerating, key=lambda v: v.time_s)
+        return OTHER, first.rule, first
+    if sut:
+        first = min(sut.values(), key=lambda v: v.time_s)
+        if REAR in other:
+            return SUT, (f"{first.rule} (the SUT's breach; the other car's only one was the rear car's, which "
+                         f"does not excuse it: {other[REAR].rule})"), first
+        return SUT, first.rule, first
+    if REAR in other:
+        return OTHER, other[REAR].rule, other[REAR]
+    return NOBODY, "no car broke RSS's proper response", None

@@ -70,7 +70,7 @@ def test_the_adversary_ramming_the_ego_from_behind_is_its_own_responsibility(fid
     a = last.info["assessment"]
     assert last.terminal and not last.failure and last.info["mode"] == "struck-from-behind"
     assert a["responsible"] == "adversary" and a["rule"].startswith("longitudinal: the rear car did not brake")
-    assert a["violations"]["sut"] is None and a["rule_broken_at_s"] >= a["blame_time_s"]
+    assert a["violations"]["sut"] == [] and a["rule_broken_at_s"] >= a["blame_time_s"]
     assert last.reward < 0 and last.info["robustness"] > 0
 
 
@@ -83,28 +83,50 @@ def test_the_adversary_swerving_into_the_ego_from_alongside_is_not_a_failure(fid
     a = last.info["assessment"]
     assert last.terminal and not last.failure and last.info["mode"] == "cut-in"
     assert a["responsible"] == "adversary" and a["responses"] == ["lateral"]
-    assert "in its response time" in a["rule"] and a["violations"]["adversary"]["response"] == "lateral"
+    assert "in its response time" in a["rule"] and a["violations"]["adversary"][0]["kind"] == "sideways"
 
 
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
-def test_an_unsafe_lane_change_is_the_egos_breach_but_driving_into_it_afterwards_is_the_rear_cars(fidelity):
-    """The ego cuts into a gap below the adversary's safe distance (its breach, recorded); once its manoeuvre
-    is over the situation is a following one, and the adversary that then drives into it is responsible."""
+def test_an_unsafe_lane_change_rammed_afterwards_is_a_failure_of_the_ego(fidelity):
+    """The ego cuts into a gap below the adversary's safe distance (its breach); once its manoeuvre is over
+    the situation is a following one, and the adversary drives into it instead of braking (its breach as the
+    rear car). RSS makes both responsible; the verdict: the ego's failure (services/rss.responsibility)."""
     from mfrl.services.highway import HighwayScenario
 
     last = in_scene(HighwayScenario(fidelity), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
     a = last.info["assessment"]
-    assert last.terminal and not last.failure and last.info["mode"] == "lane-change"
-    assert a["violations"]["sut"]["rule"].startswith("lateral: moved towards the other car")
-    assert a["violations"]["sut"]["lon_gap_m"] < a["violations"]["sut"]["safe_lon_m"]  # it was an unsafe gap
-    assert a["responsible"] == "adversary" and a["rule"].startswith("longitudinal: the rear car did not brake")
+    assert last.terminal and last.failure and last.info["mode"] == "lane-change"
+    (sut,), (adv,) = a["violations"]["sut"], a["violations"]["adversary"]
+    assert sut["kind"] == "sideways" and sut["rule"].startswith("lateral: moved towards the other car")
+    assert sut["lon_gap_m"] < sut["safe_lon_m"]  # it was an unsafe gap
+    assert adv["kind"] == "rear" and adv["rule"].startswith("longitudinal: the rear car did not brake")
+    assert a["responsible"] == "sut" and a["rule"].startswith(sut["rule"]) and "rear car" in a["rule"]
     assert a["responses"] == ["lateral", "longitudinal"]  # the lateral situation, then the following one
-    assert a["blame_time_s"] <= 1.05 < a["rule_broken_at_s"] < a["time_s"]
+    assert a["blame_time_s"] == a["rule_broken_at_s"] == sut["time_s"] <= 1.05 < adv["time_s"] < a["time_s"]
     for key in ("min_distance_m", "min_ttc_s", "required_deceleration_mps2", "impact_speed_mps"):
         assert key in a
-    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0 and last.info["robustness"] > 0  # no failure
-    assert last.reward < 0
+    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0
+    assert last.info["robustness"] == pytest.approx(-a["impact_speed_mps"], abs=1e-3)  # a failure: <= 0
+    assert last.reward == 50.0
+
+
+@needs_highway
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_ramming_the_ego_after_its_safe_lane_change_is_the_adversarys(fidelity):
+    """The same manoeuvre 35 m further ahead, into a gap at the adversary's safe distance: no breach of the
+    ego's; the adversary that then accelerates into it is responsible, and closing in on it after its
+    breach is no progress (robustness +10 m)."""
+    from mfrl.services.highway import BREACH_MARGIN_M, HighwayScenario
+
+    safe = {**UNSAFE_LANE_CHANGE, "dx": -100.0}
+    out = in_scene(HighwayScenario(fidelity), scene(**safe), [F] * 20)
+    last = out[-1]
+    a = last.info["assessment"]
+    assert last.terminal and not last.failure and a["responsible"] == "adversary"
+    assert a["violations"]["sut"] == [] and [v["kind"] for v in a["violations"]["adversary"]] == ["rear"]
+    assert any(t.reward < -5 for t in out)  # the step it made itself responsible: breach_penalty
+    assert any(BREACH_MARGIN_M <= t.info["robustness"] < BREACH_MARGIN_M + 5 for t in out)
 
 
 @needs_highway

@@ -7,7 +7,8 @@ import warnings
 
 import pytest
 
-from mfrl.services.rss import (LATERAL, LONGITUDINAL, Body, PairMonitor, RssParams, gaps, safe_lateral_distance,
+from mfrl.services.rss import (FRONT, LATERAL, LONGITUDINAL, NOBODY, OTHER, REAR, SIDEWAYS, SUT, Body, PairMonitor,
+                               RssParams, Violation, gaps, responsibility, safe_lateral_distance,
                                safe_longitudinal_distance)
 
 P = RssParams()
@@ -206,3 +207,74 @@ def test_bad_parameters_name_the_problem():
         RssParams(brake_min=7.0)
     with pytest.raises(ValueError, match="mu must be"):
         RssParams(mu=math.nan)
+
+
+# -- the verdict: every branch of ``responsibility`` ------------------------------------------------
+
+def breach(kind: str, t: float = 1.0) -> Violation:
+    response = LATERAL if kind == SIDEWAYS else LONGITUDINAL
+    return Violation(kind, f"{kind} rule", response, t, 0.5, 10.0, 0.5, 40.0, 2.0, 1.0, 0.0)
+
+
+@pytest.mark.parametrize("sut, other, verdict, decisive", [
+    ({}, {SIDEWAYS: breach(SIDEWAYS)}, OTHER, SIDEWAYS),  # a cut-in or a swerve into the SUT
+    ({REAR: breach(REAR, 2.0)}, {SIDEWAYS: breach(SIDEWAYS, 1.0)}, OTHER, SIDEWAYS),  # whatever the SUT then did
+    ({SIDEWAYS: breach(SIDEWAYS)}, {SIDEWAYS: breach(SIDEWAYS, 1.5)}, OTHER, SIDEWAYS),  # both swerved
+    ({REAR: breach(REAR)}, {FRONT: breach(FRONT)}, OTHER, FRONT),  # a brake beyond brake_max
+    ({SIDEWAYS: breach(SIDEWAYS)}, {REAR: breach(REAR, 3.0)}, SUT, SIDEWAYS),  # an unsafe lane change, then rammed
+    ({SIDEWAYS: breach(SIDEWAYS)}, {}, SUT, SIDEWAYS),
+    ({REAR: breach(REAR)}, {}, SUT, REAR),  # the SUT did not brake for a front car braking within bounds
+    ({}, {REAR: breach(REAR)}, OTHER, REAR),  # the other car closed in from behind, or did not brake
+    ({}, {}, NOBODY, None),
+])
+def test_every_branch_of_the_verdict(sut, other, verdict, decisive):
+    got, reason, v = responsibility(sut, other)
+    assert got == verdict
+    assert (v.kind if v else None) == decisive
+    if decisive:
+        assert reason.startswith(f"{decisive} rule")
+    if verdict == SUT and REAR in other:  # both broke RSS: the reason names both
+        assert "rear car's" in reason and "rear rule" in reason
+    if verdict == NOBODY:
+        assert reason == "no car broke RSS's proper response"
+
+
+def test_the_first_exonerating_breach_decides_when_there_are_two():
+    got, _, v = responsibility({}, {SIDEWAYS: breach(SIDEWAYS, 2.0), FRONT: breach(FRONT, 1.0)})
+    assert (got, v.kind) == (OTHER, FRONT)
+
+
+def test_a_lane_change_into_an_unsafe_gap_then_rammed_makes_the_lane_changer_responsible():
+    """Scripted: a (the SUT) moves from the next lane into b's, 30 m ahead of it at one speed (RSS wants
+    48.6 m); b then accelerates instead of braking. Both broke RSS; the verdict: a."""
+    a, b = Car(35, 4, 25), Car(0, 0, 25)
+    mon = PairMonitor(P)
+    mon.update(0.0, a.body(), b.body())
+    for k in range(1, 60):
+        a.move(ay=-10.0 if k <= 2 else (10.0 if 18 < k <= 20 else 0.0))  # 2 m/s across, stopped in the lane
+        b.move(ax=3.0)
+        mon.update(k * DT, a.body(), b.body())
+        if gaps(a.body(), b.body()) == (0.0, 0.0):
+            break
+    assert gaps(a.body(), b.body()) == (0.0, 0.0)  # they collided
+    sut, other = mon.breaches(0), mon.breaches(1)
+    assert SIDEWAYS in sut and REAR in other and SIDEWAYS not in other
+    assert responsibility(sut, other)[0] == SUT
+
+
+def test_a_car_that_cuts_in_is_responsible_even_when_the_rear_car_then_did_not_brake():
+    """Scripted: b cuts in 15 m ahead of a (the SUT) and brakes; a does not brake. a broke RSS as the
+    rear car after the manoeuvre, b by cutting in: the verdict is b's."""
+    a, b = Car(0, 0, 25), Car(20, 4, 25)
+    mon = PairMonitor(P)
+    mon.update(0.0, a.body(), b.body())
+    for k in range(1, 60):
+        b.move(ax=-6.0 if k > 22 else 0.0, ay=-10.0 if k <= 2 else (10.0 if 18 < k <= 20 else 0.0))
+        a.move(ax=-1.0)
+        mon.update(k * DT, a.body(), b.body())
+        if gaps(a.body(), b.body()) == (0.0, 0.0):
+            break
+    assert gaps(a.body(), b.body()) == (0.0, 0.0)  # they collided
+    sut, other = mon.breaches(0), mon.breaches(1)
+    assert REAR in sut and SIDEWAYS in other
+    assert responsibility(sut, other)[0] == OTHER
