@@ -41,10 +41,13 @@ OUT = ROOT / "docs" / "results" / "highway"
 ALGORITHMS = ("mf", "sf", "random", "cross-entropy")
 
 
-def trial(args: tuple[str, str, str, int, int, int, str]) -> dict[str, Any]:
-    """One (scenario, sut, algorithm, seed) trial, stopped once the HF budget is spent."""
-    scenario, sut, algorithm, seed, budget, assess, config_path = args
+def trial(args: tuple[str, str, str, int, int, int, str, str]) -> dict[str, Any]:
+    """One (scenario, sut, algorithm, seed) trial, stopped once the HF budget is spent; its result is written
+    to ``RESULTS/scenario-sut-algorithm-seed.json`` and each confirmed failure re-run from it with
+    ``mfrl-learner replay RESULT --failure ID`` (issue 16: exit 0 is a failure reproduced from its witness)."""
+    scenario, sut, algorithm, seed, budget, assess, config_path, results_dir = args
     from mfrl.learner.campaign.build import build_simulators, run_campaign
+    from mfrl.learner.campaign.cli import write_json
     from mfrl.learner.campaign.config import load_config, with_overrides
 
     cfg = with_overrides(load_config(Path(config_path)), seed=seed, iterations=0, hf_budget=budget,
@@ -55,6 +58,10 @@ def trial(args: tuple[str, str, str, int, int, int, str]) -> dict[str, Any]:
     result = run_campaign(cfg, build_simulators(cfg))
     wall = time.perf_counter() - start
     confirmed = result.failures
+    path = Path(results_dir) / f"{scenario}-{sut}-{algorithm}-{seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(result, str(path), with_log=False)
+    replays = [replay_exit(path, f.id) for f in confirmed]
     assessed = [assess_failure(f, scenario, sut, seed, assess) for f in confirmed]
     return {
         "scenario": scenario, "sut": sut, "algorithm": algorithm, "seed": seed, "budget": budget,
@@ -64,8 +71,21 @@ def trial(args: tuple[str, str, str, int, int, int, str]) -> dict[str, Any]:
         "first_failure_hf": result.first_failure_high_fidelity_samples,
         "first_failure_wall_s": result.first_failure_wall_s,
         "confirmed_failures": len(confirmed), "failures": len(result.scenarios), "assessed": assessed,
-        "wall_s": wall, "error": result.error,
+        "wall_s": wall, "error": result.error, "result": path.name,
+        "replays": len(replays), "replays_exit_0": sum(code == 0 for code in replays),
     }
+
+
+def replay_exit(path: Path, failure_id: int) -> int:
+    """The exit code of ``mfrl-learner replay PATH --failure ID --no-render`` (run in this process: the
+    command's own entry point, its printout discarded)."""
+    import contextlib
+    import io
+
+    from mfrl.learner.campaign.cli import main as learner
+
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        return learner(["replay", str(path), "--failure", str(failure_id), "--no-render"])
 
 
 def assess_failure(failure: Any, scenario: str, sut: str, seed: int, tries: int) -> dict[str, Any]:
@@ -137,6 +157,17 @@ def median_or_none(values: list[float | None]) -> float | None:
     return None if math.isinf(m) else m
 
 
+def other_breaches(assessed: dict[str, Any]) -> list[dict[str, Any]]:
+    """The breaches of RSS of the car the SUT collided with, in an assessed failure's verdict."""
+    a = assessed.get("assessment") or {}
+    return [v for party, vs in (a.get("violations") or {}).items() if party != "sut" for v in vs or []]
+
+
+def other_caused(assessed: dict[str, Any]) -> bool:
+    """The other car cut in, swerved from alongside or braked beyond brake_max (the issue's "adversary-caused")."""
+    return any(v.get("kind") in ("sideways", "front") for v in other_breaches(assessed))
+
+
 def fmt(v: float | None, unit: str = "") -> str:
     return "-" if v is None else (f"{v:.1f}{unit}" if isinstance(v, float) else f"{v:,}{unit}")
 
@@ -162,11 +193,14 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
                 continue
             hf = [r["first_failure_hf"] for r in rs]
             wall = [r["first_failure_wall_s"] for r in rs]
-            modes = Counter(x["mode"] or "not recurring" for r in rs for x in r["assessed"])
+            assessed = [x for r in rs for x in r["assessed"]]
+            modes = Counter(x["mode"] or "not recurring" for x in assessed)
             summary[a] = {"found": sum(h is not None for h in hf), "n": len(rs), "median_hf": median_or_none(hf),
                           "median_wall": median_or_none(wall), "budget": rs[0]["budget"],
-                          "adversary_fault": sum(1 for r in rs for x in r["assessed"] if x["assessment"] and
-                                                 x["assessment"]["violations"].get("adversary"))}
+                          "adversary_fault": sum(map(other_caused, assessed)),
+                          "both": sum(1 for x in assessed if other_breaches(x) and not other_caused(x)),
+                          "replays": sum(r.get("replays", 0) for r in rs),
+                          "replays_ok": sum(r.get("replays_exit_0", 0) for r in rs)}
             per_seed = ", ".join("-" if h is None else f"{h:,}" for h in hf)
             out.append(f"| {scenario} | {sut} | {a} | {rs[0]['budget']:,} | {summary[a]['found']} / {len(rs)} | "
                        f"{fmt(summary[a]['median_hf'])} [{per_seed}] | {fmt(summary[a]['median_wall'], ' s')} | "
@@ -188,8 +222,11 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
             sf = summary.get("sf")
             if sf:
                 line += f", SF {fmt(sf['median_wall'], ' s')}"
-            line += (f"; confirmed failures with an adversary breach of RSS: "
-                     f"{sum(s['adversary_fault'] for s in summary.values())} (target 0)")
+            line += (f"; confirmed failures in which the other car cut in, swerved or braked beyond brake_max: "
+                     f"{sum(s['adversary_fault'] for s in summary.values())} (target 0), in which it also failed "
+                     f"to brake as the rear car: {sum(s['both'] for s in summary.values())}; "
+                     f"`mfrl-learner replay RESULT --failure ID` exit 0: "
+                     f"{sum(s['replays_ok'] for s in summary.values())} / {sum(s['replays'] for s in summary.values())}")
             checks.append(line)
     out += ["", "Targets:", "", *checks, ""]
     return "\n".join(out)
@@ -244,7 +281,8 @@ def main() -> int:
               f"(high/low {cost['high'] / cost['low']:.1f}x)", flush=True)
         with costs_file.open("a") as fh:
             fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
-        jobs = [(sc, sut, a, s, args.random_budget if a == "random" else args.budget, args.assess, args.config)
+        jobs = [(sc, sut, a, s, args.random_budget if a == "random" else args.budget, args.assess, args.config,
+                 str(out / "results"))
                 for sc in args.scenarios for sut in args.suts for a in args.algorithms for s in args.seeds]
         with mp.get_context("spawn").Pool(args.workers) as pool:
             for row in pool.imap_unordered(trial, jobs):
