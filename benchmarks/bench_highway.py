@@ -283,7 +283,8 @@ def main() -> int:
             fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
         jobs = [(sc, sut, a, s, args.random_budget if a == "random" else args.budget, args.assess, args.config,
                  str(out / "results"))
-                for sc in args.scenarios for sut in args.suts for a in args.algorithms for s in args.seeds]
+                for s in args.seeds for sut in args.suts for a in args.algorithms for sc in args.scenarios]
+        # seed-major: a run stopped early has covered every scenario, SUT and algorithm on the first seeds
         with mp.get_context("spawn").Pool(args.workers) as pool:
             for row in pool.imap_unordered(trial, jobs):
                 with trials.open("a") as fh:  # every finished trial, as it finishes

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from mfrl.services.rss import Body, gaps
+from mfrl.services.rss import Body, gaps, required_deceleration
 
 
 class Criticality:
@@ -50,8 +50,7 @@ class Criticality:
         if closing > 0 and lon > 0:
             self.min_ttc = min(self.min_ttc, lon / closing)
         if lon > 0:
-            need = -front.ax + closing * abs(closing) / (2 * lon)
-            self.required_deceleration = max(self.required_deceleration, need)
+            self.required_deceleration = max(self.required_deceleration, required_deceleration(rear, front))
 
     def to_dict(self) -> dict[str, Any]:
         """The measures as plain data (msgpack/JSON; None where undefined)."""

@@ -50,7 +50,7 @@ distances); ``responsibility`` gives the verdict.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 LONGITUDINAL, LATERAL = "longitudinal", "lateral"
@@ -129,6 +129,17 @@ class Body:
     width: float = 2.0
 
 
+def required_deceleration(rear: Body, front: Body) -> float:
+    """The deceleration [m/s^2] the rear car needs to stop closing in before contact, the front car
+    keeping its acceleration: ``-a_front + dv * |dv| / (2 * gap)`` (commonroad-crime's a_req, as a
+    deceleration; may be negative: no braking needed); infinite at contact."""
+    lon = gaps(rear, front)[0]
+    if lon <= 0.0:
+        return math.inf
+    closing = rear.vx - front.vx
+    return -front.ax + closing * abs(closing) / (2 * lon)
+
+
 def gaps(a: Body, b: Body) -> tuple[float, float]:
     """(longitudinal, lateral) gaps between the two bodies [m], 0 where they overlap."""
     lon = max(abs(a.x - b.x) - (a.length + b.length) / 2, 0.0)
@@ -151,6 +162,13 @@ class Violation:
     safe_lat_m: float
     value: float  # what it did (an acceleration [m/s^2] or a lateral speed [m/s])
     limit: float  # what the rule allowed
+    # REAR only: the deceleration the rear car needed, when it broke the rule, to avoid contact (the
+    # front car keeping its acceleration); and the counterfactual: had it braked with brake_min from
+    # then on, the front car moving as it did, the smallest gap it would have kept until now
+    # (``avoidable``: always more than 0, so its proper response would have avoided the contact)
+    required_decel_mps2: float | None = None
+    counterfactual_gap_m: float | None = None
+    avoidable: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
@@ -172,6 +190,9 @@ class _Danger:
     violations: list[Violation | None] = field(default_factory=lambda: [None, None])  # each car's first breach
     by_kind: list[dict[str, Violation]] = field(default_factory=lambda: [{}, {}])  # ... and first of each kind
     lon_start: float = 0.0  # when the longitudinal response began (the blame time, or the end of the manoeuvre)
+    # per car with a REAR breach: (its time, position, speed then; the smallest gap it would have kept by
+    # braking with brake_min from then, the other car moving as it did)
+    counterfactual: dict[int, list[float]] = field(default_factory=dict)
 
 
 class PairMonitor:
@@ -226,6 +247,7 @@ class PairMonitor:
                 self.danger.responses = (*self.danger.responses, LONGITUDINAL)
                 self.danger.lon_start, self.danger.rear = t, rear
             self._check(t, bodies)
+            self._follow_counterfactual(t, bodies)
         else:
             self.danger = None
         self.prev_unsafe = unsafe
@@ -240,13 +262,13 @@ class PairMonitor:
             since_lon = t - d.lon_start
             if since_lon > p.response_time and rear.vx > 0.1 and rear.ax > -p.brake_min + p.tol_accel:
                 self._note(d.rear, t, REAR, "longitudinal: the rear car did not brake with at least "
-                           f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min)
+                           f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min, bodies)
             elif since_lon <= p.response_time and rear.ax > p.accel_max + p.tol_accel:
                 self._note(d.rear, t, REAR, "longitudinal: the rear car accelerated harder than "
-                           f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max)
+                           f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max, bodies)
             if front.ax < -p.brake_max - p.tol_accel:
                 self._note(1 - d.rear, t, FRONT, f"longitudinal: the front car braked harder than "
-                           f"{p.brake_max:g} m/s^2", front.ax, -p.brake_max)
+                           f"{p.brake_max:g} m/s^2", front.ax, -p.brake_max, bodies)
         if LATERAL in d.responses:
             toward = self._toward(bodies, d.left)
             for i in (0, 1):
@@ -260,18 +282,36 @@ class PairMonitor:
                     rule = (f"lateral: kept moving towards the other car after its response time (braking its "
                             f"lateral speed with less than {p.lat_brake_min:g} m/s^2)")
                 if toward[i] > limit + p.tol_lat_speed and toward[i] > p.tol_lat_speed:
-                    self._note(i, t, SIDEWAYS, rule, toward[i], limit)
+                    self._note(i, t, SIDEWAYS, rule, toward[i], limit, bodies)
 
-    def _note(self, car: int, t: float, kind: str, rule: str, value: float, limit: float) -> None:
+    def _note(self, car: int, t: float, kind: str, rule: str, value: float, limit: float,
+              bodies: tuple[Body, Body]) -> None:
         d = self.danger
         assert d is not None
         if kind in d.by_kind[car]:  # the first breach of each kind in this dangerous period is the one reported
             return
+        need = None
+        if kind == REAR:
+            need = required_deceleration(bodies[car], bodies[1 - car])
+            need = need if math.isfinite(need) else None
+            d.counterfactual[car] = [t, bodies[car].x, bodies[car].vx, gaps(*bodies)[0]]
         v = Violation(kind, rule, LATERAL if kind == SIDEWAYS else LONGITUDINAL, t, d.start, d.gaps[0], d.gaps[1],
-                      d.safe[0], d.safe[1], float(value), float(limit))
+                      d.safe[0], d.safe[1], float(value), float(limit), need)
         d.by_kind[car][kind] = v
         if d.violations[car] is None:
             d.violations[car] = v
+
+    def _follow_counterfactual(self, t: float, bodies: tuple[Body, Body]) -> None:
+        """Where each car with a REAR breach would be now had it braked with brake_min since (straight
+        along the road, to a stop), and the smallest gap to the other car it would have kept."""
+        assert self.danger is not None
+        for car, cf in self.danger.counterfactual.items():
+            t0, x0, v0, _ = cf
+            tau, b = min(max(t - t0, 0.0), max(v0, 0.0) / self.p.brake_min), self.p.brake_min
+            x = x0 + v0 * tau - 0.5 * b * tau ** 2
+            me, other = bodies[car], bodies[1 - car]
+            gap = (other.x - x) - (me.length + other.length) / 2  # it was the rear car: the other is ahead
+            cf[3] = min(cf[3], gap)
 
     def violations(self) -> tuple[Violation | None, Violation | None]:
         """Each car's first breach of the proper response in the open dangerous period (None: it complied)."""
@@ -281,7 +321,13 @@ class PairMonitor:
 
     def breaches(self, car: int) -> dict[str, Violation]:
         """Car ``car``'s (0 or 1, as passed to ``update``) first breach of each kind in the open dangerous period."""
-        return {} if self.danger is None else dict(self.danger.by_kind[car])
+        if self.danger is None:
+            return {}
+        out = dict(self.danger.by_kind[car])
+        cf = self.danger.counterfactual.get(car)
+        if REAR in out and cf is not None:
+            out[REAR] = replace(out[REAR], counterfactual_gap_m=cf[3], avoidable=cf[3] > 0.0)
+        return out
 
     @property
     def blame_time(self) -> float | None:
@@ -309,23 +355,32 @@ def responsibility(sut: dict[str, Violation], other: dict[str, Violation]) -> tu
        unsafe gap, swerved from alongside), or braked harder than ``brake_max`` as the front car (a
        brake the SUT was entitled to rule out): OTHER, whatever the SUT did - these are breaches no
        proper response of the SUT's can be asked to absorb;
-    2. the SUT broke its proper response (a lane change into a gap below the other's safe distance, a
-       swerve, not braking as the rear car): SUT - the other car's only breach, if any, is a rear car's
-       failure to brake after the SUT made the situation dangerous or while it kept it so, which RSS
-       counts against both and which a careful SUT would not have exposed itself to;
-    3. only the other car broke it (as the rear car, closing in or not braking): OTHER;
-    4. nobody did: NOBODY (an accident within RSS's assumptions, e.g. both braking as allowed).
+    2. the other car, as the rear car, did not brake (or accelerated beyond ``accel_max`` in its
+       response time) when braking with ``brake_min`` from then would still have avoided the contact
+       (``Violation.avoidable``: had it braked so, the SUT moving as it did, it would have kept a gap
+       until the contact): OTHER, even after an unsafe lane change of the SUT's -
+       the rear car's own breach, not the SUT's, made the collision (a car that changes lanes 37 m ahead
+       of another and is rammed 9 s later by a car accelerating all the way is not at fault);
+    3. the SUT broke its proper response (a lane change into a gap below the other's safe distance, a
+       swerve, not braking as the rear car): SUT - when the other car also broke it as the rear car, its
+       proper response came too late to avoid the contact (2 did not apply), so the SUT's breach made it;
+    4. only the other car broke it (as the rear car, closing in or not braking): OTHER;
+    5. nobody did: NOBODY (an accident within RSS's assumptions, e.g. both braking as allowed).
     """
     exonerating = [other[k] for k in (SIDEWAYS, FRONT) if k in other]
     if exonerating:
         first = min(exonerating, key=lambda v: v.time_s)
         return OTHER, first.rule, first
+    rear = other.get(REAR)
+    if rear is not None and rear.avoidable:
+        return OTHER, (f"{rear.rule}, when braking with it would still have avoided the contact (by "
+                       f"{rear.counterfactual_gap_m:.1f} m)"), rear
     if sut:
         first = min(sut.values(), key=lambda v: v.time_s)
-        if REAR in other:
-            return SUT, (f"{first.rule} (the SUT's breach; the other car's only one was the rear car's, which "
-                         f"does not excuse it: {other[REAR].rule})"), first
+        if rear is not None:
+            return SUT, (f"{first.rule} (the SUT's breach; the other car also broke RSS as the rear car, but braking "
+                         f"with brake_min from then would not have avoided the contact: {rear.rule})"), first
         return SUT, first.rule, first
-    if REAR in other:
-        return OTHER, other[REAR].rule, other[REAR]
+    if rear is not None:
+        return OTHER, rear.rule, rear
     return NOBODY, "no car broke RSS's proper response", None
