@@ -88,27 +88,28 @@ def test_the_adversary_swerving_into_the_ego_from_alongside_is_not_a_failure(fid
 
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
-def test_an_unsafe_lane_change_rammed_afterwards_is_a_failure_of_the_ego(fidelity):
+def test_an_unsafe_lane_change_rammed_by_a_car_that_could_have_braked_is_the_rear_cars(fidelity):
     """The ego cuts into a gap below the adversary's safe distance (its breach); once its manoeuvre is over
     the situation is a following one, and the adversary drives into it instead of braking (its breach as the
-    rear car). RSS makes both responsible; the verdict: the ego's failure (services/rss.responsibility)."""
+    rear car). RSS makes both responsible; braking with brake_min would have kept the adversary clear (its
+    counterfactual gap), so the verdict is the adversary's (services/rss.responsibility), not a failure."""
     from mfrl.services.highway import HighwayScenario
 
     last = in_scene(HighwayScenario(fidelity), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
     a = last.info["assessment"]
-    assert last.terminal and last.failure and last.info["mode"] == "lane-change"
+    assert last.terminal and not last.failure and last.info["mode"] == "lane-change"
     (sut,), (adv,) = a["violations"]["sut"], a["violations"]["adversary"]
     assert sut["kind"] == "sideways" and sut["rule"].startswith("lateral: moved towards the other car")
     assert sut["lon_gap_m"] < sut["safe_lon_m"]  # it was an unsafe gap
     assert adv["kind"] == "rear" and adv["rule"].startswith("longitudinal: the rear car did not brake")
-    assert a["responsible"] == "sut" and a["rule"].startswith(sut["rule"]) and "rear car" in a["rule"]
+    assert adv["avoidable"] is True and adv["counterfactual_gap_m"] > 1.0
+    assert a["responsible"] == "adversary" and a["rule"].startswith(adv["rule"]) and "would still have avoided" in a["rule"]
     assert a["responses"] == ["lateral", "longitudinal"]  # the lateral situation, then the following one
-    assert a["blame_time_s"] == a["rule_broken_at_s"] == sut["time_s"] <= 1.05 < adv["time_s"] < a["time_s"]
+    assert sut["time_s"] <= 1.05 < a["rule_broken_at_s"] == adv["time_s"] < a["time_s"]
     for key in ("min_distance_m", "min_ttc_s", "required_deceleration_mps2", "impact_speed_mps"):
         assert key in a
-    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0
-    assert last.info["robustness"] == pytest.approx(-a["impact_speed_mps"], abs=1e-3)  # a failure: <= 0
-    assert last.reward == 50.0
+    assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0 and last.info["robustness"] > 0  # no failure
+    assert last.reward < 0
 
 
 @needs_highway

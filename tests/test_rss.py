@@ -211,21 +211,25 @@ def test_bad_parameters_name_the_problem():
 
 # -- the verdict: every branch of ``responsibility`` ------------------------------------------------
 
-def breach(kind: str, t: float = 1.0) -> Violation:
+def breach(kind: str, t: float = 1.0, avoidable: bool | None = None) -> Violation:
     response = LATERAL if kind == SIDEWAYS else LONGITUDINAL
-    return Violation(kind, f"{kind} rule", response, t, 0.5, 10.0, 0.5, 40.0, 2.0, 1.0, 0.0)
+    gap = None if avoidable is None else (3.0 if avoidable else -1.0)
+    return Violation(kind, f"{kind} rule", response, t, 0.5, 10.0, 0.5, 40.0, 2.0, 1.0, 0.0,
+                     None if kind != REAR else 5.0, gap, avoidable)
 
 
 @pytest.mark.parametrize("sut, other, verdict, decisive", [
-    ({}, {SIDEWAYS: breach(SIDEWAYS)}, OTHER, SIDEWAYS),  # a cut-in or a swerve into the SUT
-    ({REAR: breach(REAR, 2.0)}, {SIDEWAYS: breach(SIDEWAYS, 1.0)}, OTHER, SIDEWAYS),  # whatever the SUT then did
+    ({}, {SIDEWAYS: breach(SIDEWAYS)}, OTHER, SIDEWAYS),  # 1: a cut-in or a swerve into the SUT
+    ({REAR: breach(REAR, 2.0, False)}, {SIDEWAYS: breach(SIDEWAYS, 1.0)}, OTHER, SIDEWAYS),  # whatever the SUT then did
     ({SIDEWAYS: breach(SIDEWAYS)}, {SIDEWAYS: breach(SIDEWAYS, 1.5)}, OTHER, SIDEWAYS),  # both swerved
-    ({REAR: breach(REAR)}, {FRONT: breach(FRONT)}, OTHER, FRONT),  # a brake beyond brake_max
-    ({SIDEWAYS: breach(SIDEWAYS)}, {REAR: breach(REAR, 3.0)}, SUT, SIDEWAYS),  # an unsafe lane change, then rammed
+    ({REAR: breach(REAR, 1.0, False)}, {FRONT: breach(FRONT)}, OTHER, FRONT),  # a brake beyond brake_max
+    ({SIDEWAYS: breach(SIDEWAYS)}, {REAR: breach(REAR, 3.0, True)}, OTHER, REAR),  # 2: it could have braked in time
+    ({SIDEWAYS: breach(SIDEWAYS)}, {REAR: breach(REAR, 3.0, False)}, SUT, SIDEWAYS),  # 3: too close: the SUT's cut-in
     ({SIDEWAYS: breach(SIDEWAYS)}, {}, SUT, SIDEWAYS),
-    ({REAR: breach(REAR)}, {}, SUT, REAR),  # the SUT did not brake for a front car braking within bounds
-    ({}, {REAR: breach(REAR)}, OTHER, REAR),  # the other car closed in from behind, or did not brake
-    ({}, {}, NOBODY, None),
+    ({REAR: breach(REAR, 1.0, False)}, {}, SUT, REAR),  # the SUT did not brake for a front car braking within bounds
+    ({}, {REAR: breach(REAR, 1.0, False)}, OTHER, REAR),  # 4: the other car closed in from behind
+    ({}, {REAR: breach(REAR, 1.0, True)}, OTHER, REAR),  # ... or did not brake
+    ({}, {}, NOBODY, None),  # 5
 ])
 def test_every_branch_of_the_verdict(sut, other, verdict, decisive):
     got, reason, v = responsibility(sut, other)
@@ -234,7 +238,9 @@ def test_every_branch_of_the_verdict(sut, other, verdict, decisive):
     if decisive:
         assert reason.startswith(f"{decisive} rule")
     if verdict == SUT and REAR in other:  # both broke RSS: the reason names both
-        assert "rear car's" in reason and "rear rule" in reason
+        assert "would not have avoided" in reason and "rear rule" in reason
+    if verdict == OTHER and sut and decisive == REAR:
+        assert "would still have avoided the contact (by 3.0 m)" in reason
     if verdict == NOBODY:
         assert reason == "no car broke RSS's proper response"
 
@@ -244,22 +250,53 @@ def test_the_first_exonerating_breach_decides_when_there_are_two():
     assert (got, v.kind) == (OTHER, FRONT)
 
 
-def test_a_lane_change_into_an_unsafe_gap_then_rammed_makes_the_lane_changer_responsible():
-    """Scripted: a (the SUT) moves from the next lane into b's, 30 m ahead of it at one speed (RSS wants
-    48.6 m); b then accelerates instead of braking. Both broke RSS; the verdict: a."""
-    a, b = Car(35, 4, 25), Car(0, 0, 25)
+def lane_change_then_rammed(gap: float, dv: float, brake_b: float = 0.0) -> PairMonitor:
+    """Scripted: a (the SUT) moves from the next lane into b's, ``gap`` m (centres) ahead of it, b ``dv``
+    faster; b keeps its speed (or brakes with ``brake_b`` once a's manoeuvre is over) until they collide
+    or 6 s pass."""
+    a, b = Car(gap, 4, 25), Car(0, 0, 25 + dv)
     mon = PairMonitor(P)
     mon.update(0.0, a.body(), b.body())
     for k in range(1, 60):
         a.move(ay=-10.0 if k <= 2 else (10.0 if 18 < k <= 20 else 0.0))  # 2 m/s across, stopped in the lane
-        b.move(ax=3.0)
+        b.move(ax=-brake_b if k > 20 else 0.0)
         mon.update(k * DT, a.body(), b.body())
         if gaps(a.body(), b.body()) == (0.0, 0.0):
             break
-    assert gaps(a.body(), b.body()) == (0.0, 0.0)  # they collided
+    return mon
+
+
+def test_a_lane_change_into_a_gap_too_short_to_brake_in_is_the_lane_changers_failure():
+    """a cuts in 23 m (centres) ahead of b, which is 6 m/s faster (RSS wants 96 m): when b's response time
+    after a's manoeuvre runs out (2.6 s) 2.4 m are left, and braking with brake_min from then needs
+    6^2/8 = 4.5 m - it would not have avoided the contact. Both broke RSS; the verdict: a."""
+    mon = lane_change_then_rammed(23.0, 6.0)
     sut, other = mon.breaches(0), mon.breaches(1)
     assert SIDEWAYS in sut and REAR in other and SIDEWAYS not in other
+    assert other[REAR].avoidable is False and other[REAR].counterfactual_gap_m <= 0.0
     assert responsibility(sut, other)[0] == SUT
+
+
+def test_a_rear_car_that_could_have_braked_in_time_is_responsible_after_an_unsafe_lane_change():
+    """a cuts in 30 m (centres) ahead of b at one speed (RSS wants 48.6 m: a's breach); b does not brake
+    and closes in 3 m/s faster: braking with brake_min would have kept it clear, so the verdict is b's."""
+    mon = lane_change_then_rammed(30.0, 3.0)
+    sut, other = mon.breaches(0), mon.breaches(1)
+    assert SIDEWAYS in sut and REAR in other
+    assert other[REAR].avoidable is True and other[REAR].counterfactual_gap_m > 5.0
+    assert responsibility(sut, other)[0] == OTHER
+
+
+def test_the_counterfactual_follows_the_front_car_as_it_moved():
+    """The same cut-in at 30 m, b 3 m/s faster, but b brakes with 4.5 m/s^2 (more than brake_min) after
+    the manoeuvre: no breach of b's, so no counterfactual; and without braking its counterfactual gap
+    is the gap braking with brake_min keeps, by hand: gap 25 m at t=2.1 s minus 3^2/8 m while closing."""
+    assert REAR not in lane_change_then_rammed(30.0, 3.0, brake_b=4.5).breaches(1)
+    mon = lane_change_then_rammed(30.0, 3.0)
+    rear = mon.breaches(1)[REAR]
+    # b's breach when its response time after the end of a's manoeuvre (2.0 s) ran out: gap then
+    lon_then = 30.0 - 5.0 - 3.0 * rear.time_s
+    assert rear.counterfactual_gap_m == pytest.approx(lon_then - 3.0 ** 2 / (2 * P.brake_min), abs=0.35)
 
 
 def test_a_car_that_cuts_in_is_responsible_even_when_the_rear_car_then_did_not_brake():
