@@ -689,3 +689,33 @@ def test_a_gallery_page_groups_the_confirmed_failures_by_mode_with_their_likelih
     assert "## cut-in (1 failures)" in text and "recurs in 0 of 2 fresh re-runs" in text
     assert "| responsible | sut |" in text and (tmp_path / "gallery" / "cut-in.png").stat().st_size > 5_000
     assert (tmp_path / "gallery" / "index.md").read_text() == text
+
+
+@needs_highway
+def test_the_high_fidelity_integrates_within_half_a_millimetre_of_a_fine_reference():
+    """The dynamic bicycle's RK4 sub-steps (services/highway_vehicles.py ``substeps``: one per 20 Hz step at
+    cruising speed) against 32 times as many, over the scripted lane change: every car within 0.5 mm."""
+    from mfrl.services import highway_vehicles as hv
+    from mfrl.services.highway import HighwayScenario
+
+    def positions(stable: float) -> list[list[tuple[float, float]]]:
+        old, hv.RK4_STABLE = hv.RK4_STABLE, stable
+        try:
+            sim = HighwayScenario("high")
+            in_scene(sim, scene(**UNSAFE_LANE_CHANGE), [])
+            sim._env, sim._done, sim._first = sim._make_env(sim.scene, 0), False, True
+            out = []
+            for k in range(8):
+                t = sim.step(I if k < 1 else F, k)
+                out.append([(float(v.position[0]), float(v.position[1])) for v in sim._env.road.vehicles])
+                if t.terminal:
+                    break
+            sim.end()
+            return out
+        finally:
+            hv.RK4_STABLE = old
+
+    coarse, fine = positions(hv.RK4_STABLE), positions(hv.RK4_STABLE / 32)
+    assert len(coarse) == len(fine) >= 5
+    assert abs(coarse[2][0][1] - fine[2][0][1]) < 1e-3 and 4.0 < coarse[2][0][1] < 8.0  # the ego mid-lane-change
+    assert max(abs(p - q) for a, b in zip(coarse, fine) for ca, cb in zip(a, b) for p, q in zip(ca, cb)) < 5e-4
