@@ -124,7 +124,10 @@ def near_misses(args: tuple[str, str, str, int]) -> dict[str, Any]:
         sim.end()
         counts["sut breached RSS"] += breach
         if "assessment" in t.info:
-            counts[f"collision, {t.info['assessment']['responsible']} responsible"] += 1
+            a = t.info["assessment"]
+            counts[f"collision, {a['responsible']} responsible"] += 1
+            if a["responsible"] != "sut" and a["violations"]["sut"]:  # RSS makes both responsible; the verdict not
+                counts["collision, sut broke RSS too"] += 1
         counts["failures"] += t.failure
     return {"scenario": scenario, "sut": sut, "fidelity": fidelity, "episodes": episodes, **counts}
 
@@ -238,11 +241,12 @@ def near_miss_table(rows: list[dict[str, Any]]) -> str:
         return ""
     out = ["", "Random adversary, one new scene per episode (begin seeds 10,000 on), at most 15 decisions:", "",
            "| scenario | SUT | fidelity | episodes | SUT broke RSS | collisions: SUT responsible (failures) | "
-           "adversary responsible | other |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+           "adversary responsible | other | not the SUT's, though it broke RSS too |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in sorted(rows, key=lambda r: (r["scenario"], r["sut"], r["fidelity"])):
         out.append(f"| {r['scenario']} | {r['sut']} | {r['fidelity']} | {r['episodes']} | {r.get('sut breached RSS', 0)} | "
                    f"{r.get('collision, sut responsible', 0)} | {r.get('collision, adversary responsible', 0)} | "
-                   f"{r.get('collision, other responsible', 0)} |")
+                   f"{r.get('collision, other responsible', 0)} | {r.get('collision, sut broke RSS too', '-')} |")
     return "\n".join(out) + "\n"
 
 

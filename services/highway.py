@@ -13,14 +13,15 @@ The user guide is docs/highway.md; this docstring is the short version.
   seed (the same scene in both fidelities); ``begin(cell, seed)`` puts the ego and adversary at
   the cell's centre and draws the traffic.
 * **Failure** = a collision of the SUT *for which the SUT is responsible* under RSS
-  (services/rss.py): it broke its proper response in the dangerous situation that ended in the
-  collision, and no other car broke its own. A collision of the SUT for which another car is
-  responsible (the adversary cut into a gap below its safe distance, swerved from alongside,
-  ...) or nobody is, is terminal but no failure. Every collision of the SUT carries
+  (services/rss.py ``responsibility``): it broke its proper response in the dangerous situation
+  that ended in the collision, the other car did not cut in, swerve or brake beyond brake_max,
+  and its proper response (if it broke it as the rear car) could not have avoided the contact. A
+  collision of the SUT for which another car is responsible or nobody is, is terminal but no
+  failure. Every collision of the SUT carries
   ``info["mode"]`` and ``info["assessment"]`` (who is responsible, the rule, when, the
   distances, the criticality metrics of services/criticality.py); every step carries
   ``info["robustness"]`` (the smallest gap in metres between the SUT and another car during
-  the step, 10 m more when that car has broken RSS; minus the impact speed at a failure) and
+  the step, 10 m more while a collision with that car would be its own; minus the impact speed at a failure) and
   ``info["criticality"]`` (SUT against the adversary so far); a step in which the SUT begins to
   break RSS against some car carries ``info["sut_breach"]`` (the rules, "; " between them): a
   near miss if no collision follows.
