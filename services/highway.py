@@ -52,7 +52,7 @@ from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, 
 from mfrl.services.criticality import Criticality
 from mfrl.services.highway_scenes import CAR_LENGTH, RAMP_START, SCENARIOS, Scene, draw_scene, lanes_of
 from mfrl.services.highway_vehicles import PHYSICS, SUTS, Bounds, vehicle_classes
-from mfrl.services.rss import LATERAL, NOBODY, OTHER, SUT, Body, PairMonitor, RssParams, responsibility
+from mfrl.services.rss import LATERAL, NOBODY, OTHER, SUT, VERDICTS, Body, PairMonitor, RssParams, responsibility
 
 FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
@@ -156,9 +156,9 @@ def _make_env_class():
     class MonitoredRoad(Road):
         """A road that finds contacts (overlapping bodies) and follows RSS and criticality between the ego and each car."""
 
-        def __init__(self, *args: Any, rss: RssParams, **kwargs: Any) -> None:
+        def __init__(self, *args: Any, rss: RssParams, verdict: str, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
-            self.rss = rss
+            self.rss, self.verdict = rss, verdict
             self.time = 0.0
             self.contacts: list[tuple[Any, Any]] = []  # new contacts of this decision step
             self._touching: set[tuple[int, int]] = set()
@@ -203,7 +203,7 @@ def _make_env_class():
                     mon.freeze()  # the verdict of the contact, before the impact pushes them apart
                 now_sut = mon.violations()[0]
                 # the car would be responsible for a collision now (so closing in on it is no progress)
-                blamed = mon.danger is not None and responsibility(mon.breaches(0), mon.breaches(1))[0] == OTHER
+                blamed = mon.danger is not None and responsibility(mon.breaches(0), mon.breaches(1), self.verdict)[0] == OTHER
                 if blamed:
                     self._blamed.add(id(v))
                     if not was_blamed:
@@ -240,7 +240,7 @@ def _make_env_class():
                 net.add_lane("0", "1", Lane([sc.ego_x + RAMP_START, y], [sc.ego_x + sc.ramp_end, y],
                                                     line_types=(s, c), speed_limit=30))
             self.road = MonitoredRoad(network=net, np_random=self.np_random, record_history=False,
-                                      rss=self.setup["rss"])
+                                      rss=self.setup["rss"], verdict=self.setup["verdict"])
 
         def _create_vehicles(self) -> None:
             sc, road, st = self.scene, self.road, self.setup
@@ -302,7 +302,7 @@ class HighwayScenario:
                  breach_penalty: float = -5.0, driver_variation: float | None = None,
                  traffic_speed_noise: float | None = None, start_jitter: float | None = None,
                  perception_noise: float | None = None, simulation_hz: int | None = None,
-                 physics: str | None = None) -> None:
+                 physics: str | None = None, verdict: str = "counterfactual") -> None:
         _require_highway_env()
         if fidelity not in FIDELITIES:
             raise ValueError(f"highway fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -316,6 +316,9 @@ class HighwayScenario:
             raise ValueError(f"highway traffic must be in 0..5 cars (or unset: drawn per scene), got {traffic}")
         if physics is not None and physics not in PHYSICS:
             raise ValueError(f"highway physics must be one of {PHYSICS}, got {physics!r}")
+        if verdict not in VERDICTS:
+            raise ValueError(f"highway verdict must be one of {VERDICTS}, got {verdict!r}")
+        self.verdict = verdict
         self.fidelity, self.scenario, self.sut = fidelity, scenario, sut
         self.lanes = int(lanes)
         self.n_traffic = None if traffic is None else int(traffic)
@@ -477,7 +480,7 @@ class HighwayScenario:
         mon, metrics = road.monitors[id(other)], road.metrics[id(other)]
         party = "adversary" if other is road.adversary else "other"
         b_sut, b_other = mon.breaches(0), mon.breaches(1)
-        verdict, rule, decisive = responsibility(b_sut, b_other)
+        verdict, rule, decisive = responsibility(b_sut, b_other, self.verdict)
         responsible = {SUT: "sut", OTHER: party, NOBODY: "other"}[verdict]
         d = mon.danger
         ego_toward = other_toward = 0.0
@@ -518,7 +521,7 @@ class HighwayScenario:
         rng = np.random.default_rng((seed ^ 0x5EED) & 0xFFFFFFFFFFFFFFFF)
         traffic = [(lane, x + self.start_jitter * float(rng.uniform(-1.0, 1.0)), speed)
                    for lane, x, speed in scene.traffic]
-        return {"rss": self.rss, "bounds": self.bounds, "physics": self.physics, "sut": self.sut,
+        return {"rss": self.rss, "verdict": self.verdict, "bounds": self.bounds, "physics": self.physics, "sut": self.sut,
                 "perception": (self.perception_noise, self.perception_noise / 2), "traffic": traffic}
 
     def _make_env(self, scene: Scene, seed: int, render: bool = False) -> Any:

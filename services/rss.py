@@ -341,7 +341,11 @@ class PairMonitor:
 SUT, OTHER, NOBODY = "sut", "other", "nobody"
 
 
-def responsibility(sut: dict[str, Violation], other: dict[str, Violation]) -> tuple[str, str, Violation | None]:
+VERDICTS = ("counterfactual", "literal")  # ``responsibility``'s readings: with its row 2 (the default), or without
+
+
+def responsibility(sut: dict[str, Violation], other: dict[str, Violation],
+                   verdict: str = "counterfactual") -> tuple[str, str, Violation | None]:
     """The verdict on a collision of the system under test with another car, from each one's breaches
     (``PairMonitor.breaches``) in the dangerous period that ended in it: (SUT | OTHER | NOBODY, the
     reason, the decisive breach).
@@ -366,20 +370,26 @@ def responsibility(sut: dict[str, Violation], other: dict[str, Violation]) -> tu
        proper response came too late to avoid the contact (2 did not apply), so the SUT's breach made it;
     4. only the other car broke it (as the rear car, closing in or not braking): OTHER;
     5. nobody did: NOBODY (an accident within RSS's assumptions, e.g. both braking as allowed).
+
+    ``verdict = "literal"`` leaves out 2 (an ablation: the SUT's breach then decides against any rear
+    car's), to measure what the counterfactual changes.
     """
     exonerating = [other[k] for k in (SIDEWAYS, FRONT) if k in other]
     if exonerating:
         first = min(exonerating, key=lambda v: v.time_s)
         return OTHER, first.rule, first
     rear = other.get(REAR)
-    if rear is not None and rear.avoidable:
+    if rear is not None and rear.avoidable and verdict == "counterfactual":
         return OTHER, (f"{rear.rule}, when braking with it would still have avoided the contact (by "
                        f"{rear.counterfactual_gap_m:.1f} m)"), rear
     if sut:
         first = min(sut.values(), key=lambda v: v.time_s)
         if rear is not None:
-            return SUT, (f"{first.rule} (the SUT's breach; the other car also broke RSS as the rear car, but braking "
-                         f"with brake_min from then would not have avoided the contact: {rear.rule})"), first
+            why = ("and braking with brake_min from then would have avoided the contact, which the literal verdict "
+                   "does not weigh" if rear.avoidable else
+                   "but braking with brake_min from then would not have avoided the contact")
+            return SUT, (f"{first.rule} (the SUT's breach; the other car also broke RSS as the rear car, {why}: "
+                         f"{rear.rule})"), first
         return SUT, first.rule, first
     if rear is not None:
         return OTHER, rear.rule, rear

@@ -113,6 +113,20 @@ def test_an_unsafe_lane_change_rammed_by_a_car_that_could_have_braked_is_the_rea
 
 
 @needs_highway
+def test_the_literal_verdict_makes_the_same_lane_change_the_egos_failure():
+    """The ablation ``verdict = "literal"`` (no counterfactual): the SUT's unsafe lane change decides against
+    the rear car's breach, so the same scene is a failure; a verdict it does not know names the option."""
+    from mfrl.services.highway import HighwayScenario
+
+    last = in_scene(HighwayScenario("low", verdict="literal"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
+    a = last.info["assessment"]
+    assert last.failure and a["responsible"] == "sut" and a["rule"].startswith("lateral: moved towards")
+    assert "literal verdict does not weigh" in a["rule"] and a["violations"]["adversary"][0]["avoidable"] is True
+    with pytest.raises(ValueError, match="highway verdict must be one of"):
+        HighwayScenario("low", verdict="lenient")
+
+
+@needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
 def test_ramming_the_ego_after_its_safe_lane_change_is_the_adversarys(fidelity):
     """The same manoeuvre 35 m further ahead, into a gap at the adversary's safe distance: no breach of the

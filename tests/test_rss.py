@@ -245,6 +245,13 @@ def test_every_branch_of_the_verdict(sut, other, verdict, decisive):
         assert reason == "no car broke RSS's proper response"
 
 
+def test_the_literal_verdict_leaves_out_the_counterfactual():
+    sut, other = {SIDEWAYS: breach(SIDEWAYS)}, {REAR: breach(REAR, 3.0, True)}
+    assert responsibility(sut, other)[0] == OTHER
+    got, reason, v = responsibility(sut, other, "literal")
+    assert (got, v.kind) == (SUT, SIDEWAYS) and "literal verdict does not weigh" in reason
+
+
 def test_the_first_exonerating_breach_decides_when_there_are_two():
     got, _, v = responsibility({}, {SIDEWAYS: breach(SIDEWAYS, 2.0), FRONT: breach(FRONT, 1.0)})
     assert (got, v.kind) == (OTHER, FRONT)
