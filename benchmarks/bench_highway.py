@@ -39,13 +39,14 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "examples" / "highway" / "highway-mf.toml"
 OUT = ROOT / "docs" / "results" / "highway"
 ALGORITHMS = ("mf", "sf", "random", "cross-entropy")
+DEFAULT_VERDICT = "counterfactual"
 
 
-def trial(args: tuple[str, str, str, int, int, int, str, str]) -> dict[str, Any]:
+def trial(args: tuple[str, str, str, int, int, int, str, str, str]) -> dict[str, Any]:
     """One (scenario, sut, algorithm, seed) trial, stopped once the HF budget is spent; its result is written
     to ``RESULTS/scenario-sut-algorithm-seed.json`` and each confirmed failure re-run from it with
     ``mfrl-learner replay RESULT --failure ID`` (issue 16: exit 0 is a failure reproduced from its witness)."""
-    scenario, sut, algorithm, seed, budget, assess, config_path, results_dir = args
+    scenario, sut, algorithm, seed, budget, assess, config_path, results_dir, verdict = args
     from mfrl.learner.campaign.build import build_simulators, run_campaign
     from mfrl.learner.campaign.cli import write_json
     from mfrl.learner.campaign.config import load_config, with_overrides
@@ -54,17 +55,20 @@ def trial(args: tuple[str, str, str, int, int, int, str, str]) -> dict[str, Any]
                          algorithm=algorithm)
     for fid in cfg.fidelities:
         fid.options.update(scenario=scenario, sut=sut)
+        if verdict != DEFAULT_VERDICT:  # the ablation (services/rss.py responsibility)
+            fid.options["verdict"] = verdict
     start = time.perf_counter()
     result = run_campaign(cfg, build_simulators(cfg))
     wall = time.perf_counter() - start
     confirmed = result.failures
-    path = Path(results_dir) / f"{scenario}-{sut}-{algorithm}-{seed}.json"
+    tag = "" if verdict == DEFAULT_VERDICT else f"-{verdict}"
+    path = Path(results_dir) / f"{scenario}-{sut}-{algorithm}{tag}-{seed}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(result, str(path), with_log=False)
     replays = [replay_exit(path, f.id) for f in confirmed]
     assessed = [assess_failure(f, scenario, sut, seed, assess) for f in confirmed]
     return {
-        "scenario": scenario, "sut": sut, "algorithm": algorithm, "seed": seed, "budget": budget,
+        "scenario": scenario, "sut": sut, "algorithm": algorithm, "seed": seed, "budget": budget, "verdict": verdict,
         "iterations": result.iterations,
         "hf_samples": result.samples[result.fidelities[-1]] + result.plausibility_samples, "samples": result.samples,
         "plausibility_samples": result.plausibility_samples,
@@ -160,6 +164,12 @@ def median_or_none(values: list[float | None]) -> float | None:
     return None if math.isinf(m) else m
 
 
+def label(row: dict[str, Any]) -> str:
+    """A trial's algorithm, and the verdict when it is the ablation's (those rows count for no target)."""
+    verdict = row.get("verdict", DEFAULT_VERDICT)
+    return row["algorithm"] if verdict == DEFAULT_VERDICT else f"{row['algorithm']}, {verdict} verdict"
+
+
 def other_breaches(assessed: dict[str, Any]) -> list[dict[str, Any]]:
     """The breaches of RSS of the car the SUT collided with, in an assessed failure's verdict."""
     a = assessed.get("assessment") or {}
@@ -189,8 +199,8 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
     checks = []
     for scenario, sut in keys:
         summary = {}
-        for a in ALGORITHMS:
-            rs = sorted((r for r in rows if (r["scenario"], r["sut"], r["algorithm"]) == (scenario, sut, a)),
+        for a in [*ALGORITHMS, *(f"{x}, literal verdict" for x in ALGORITHMS)]:
+            rs = sorted((r for r in rows if (r["scenario"], r["sut"], label(r)) == (scenario, sut, a)),
                         key=lambda r: r["seed"])
             if not rs:
                 continue
@@ -202,6 +212,8 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
                           "median_wall": median_or_none(wall), "budget": rs[0]["budget"],
                           "adversary_fault": sum(map(other_caused, assessed)),
                           "both": sum(1 for x in assessed if other_breaches(x) and not other_caused(x)),
+                          "failures": len(assessed),
+                          "avoidable": sum(1 for x in assessed if any(v.get("avoidable") for v in other_breaches(x))),
                           "replays": sum(r.get("replays", 0) for r in rs),
                           "replays_ok": sum(r.get("replays_exit_0", 0) for r in rs)}
             per_seed = ", ".join("-" if h is None else f"{h:,}" for h in hf)
@@ -211,6 +223,7 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
                        f"{', '.join(f'{m} {n}' for m, n in modes.most_common()) or '-'} | "
                        f"{statistics.median(r['samples'].get('low', 0) for r in rs):,.0f} |")
         mf, rnd = summary.get("mf"), summary.get("random")
+        targets = [summary[k] for k in ALGORITHMS if k in summary]  # the ablation's rows count for no target
         if mf:
             line = f"- {scenario} / {sut}: MF found a confirmed failure in {mf['found']} / {mf['n']} scenes (target >= 4 / 5)"
             if rnd:
@@ -226,11 +239,16 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
             if sf:
                 line += f", SF {fmt(sf['median_wall'], ' s')}"
             line += (f"; confirmed failures in which the other car cut in, swerved or braked beyond brake_max: "
-                     f"{sum(s['adversary_fault'] for s in summary.values())} (target 0), in which it also failed "
-                     f"to brake as the rear car: {sum(s['both'] for s in summary.values())}; "
+                     f"{sum(s['adversary_fault'] for s in targets)} (target 0), in which it also failed "
+                     f"to brake as the rear car: {sum(s['both'] for s in targets)}; "
                      f"`mfrl-learner replay RESULT --failure ID` exit 0: "
-                     f"{sum(s['replays_ok'] for s in summary.values())} / {sum(s['replays'] for s in summary.values())}")
+                     f"{sum(s['replays_ok'] for s in targets)} / {sum(s['replays'] for s in targets)}")
             checks.append(line)
+        for a, sm in summary.items():
+            if a not in ALGORITHMS:
+                checks.append(f"- {scenario} / {sut}, {a} (an ablation): {sm['failures']} confirmed failures, in "
+                              f"{sm['avoidable']} of which the other car, as the rear car, could still have avoided the "
+                              f"contact by braking with brake_min (the counterfactual verdict gives those to it)")
     out += ["", "Targets:", "", *checks, ""]
     return "\n".join(out)
 
@@ -261,6 +279,9 @@ def main() -> int:
     p.add_argument("--assess", type=int, default=10, help="fresh-seed HF replays of each confirmed failure")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--config", default=str(CONFIG))
+    p.add_argument("--verdict", default=DEFAULT_VERDICT, choices=["counterfactual", "literal"],
+                   help="the highway option verdict of every trial (literal: the ablation without the rear car's "
+                        "counterfactual; its rows count for no target)")
     p.add_argument("--out", default=str(OUT), help="directory for trials.jsonl, costs.jsonl and report.md")
     p.add_argument("--report", metavar="DIR", help="only write DIR/report.md from the trials there")
     p.add_argument("--near-misses", type=int, metavar="N", default=0,
@@ -286,7 +307,7 @@ def main() -> int:
         with costs_file.open("a") as fh:
             fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
         jobs = [(sc, sut, a, s, args.random_budget if a == "random" else args.budget, args.assess, args.config,
-                 str(out / "results"))
+                 str(out / "results"), args.verdict)
                 for s in args.seeds for sut in args.suts for a in args.algorithms for sc in args.scenarios]
         # seed-major: a run stopped early has covered every scenario, SUT and algorithm on the first seeds
         with mp.get_context("spawn").Pool(args.workers) as pool:
