@@ -264,7 +264,7 @@ def near_miss_table(rows: list[dict[str, Any]]) -> str:
     for r in sorted(rows, key=lambda r: (r["scenario"], r["sut"], r["fidelity"])):
         out.append(f"| {r['scenario']} | {r['sut']} | {r['fidelity']} | {r['episodes']} | {r.get('sut breached RSS', 0)} | "
                    f"{r.get('collision, sut responsible', 0)} | {r.get('collision, adversary responsible', 0)} | "
-                   f"{r.get('collision, other responsible', 0)} | {r.get('collision, sut broke RSS too', '-')} |")
+                   f"{r.get('collision, other responsible', 0)} | {r.get('collision, sut broke RSS too', 0)} |")
     return "\n".join(out) + "\n"
 
 
