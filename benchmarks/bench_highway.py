@@ -136,8 +136,9 @@ def near_misses(args: tuple[str, str, str, int]) -> dict[str, Any]:
     return {"scenario": scenario, "sut": sut, "fidelity": fidelity, "episodes": episodes, **counts}
 
 
-def step_cost(fidelity: str, steps: int = 300) -> float:
-    """Median seconds of one step of the scenario in ``fidelity`` (random adversary)."""
+def step_cost(fidelity: str, steps: int = 300, clock: Any = time.perf_counter) -> float:
+    """Median seconds of one step of the scenario in ``fidelity`` (random adversary), on ``clock``
+    (``time.process_time``: this process's CPU time, which other jobs on a shared machine do not inflate)."""
     from mfrl.services.highway import HighwayScenario
 
     sim, rng, times = HighwayScenario(fidelity), random.Random(0), []
@@ -146,9 +147,9 @@ def step_cost(fidelity: str, steps: int = 300) -> float:
         sim.begin(None, episode)
         episode += 1
         for _ in range(15):
-            t0 = time.perf_counter()
+            t0 = clock()
             t = sim.step(rng.randrange(5), rng.getrandbits(63))
-            times.append(time.perf_counter() - t0)
+            times.append(clock() - t0)
             if t.terminal:
                 break
         sim.end()
@@ -190,8 +191,15 @@ def report(rows: list[dict[str, Any]], costs: list[dict[str, float]]) -> str:
     out = ["# highway benchmark (written by benchmarks/bench_highway.py --report; do not edit)", ""]
     if costs:
         lo, hi = statistics.median(c["low"] for c in costs), statistics.median(c["high"] for c in costs)
-        out += [f"One step, median over the runs' reference measurements: low {lo * 1e3:.1f} ms, high {hi * 1e3:.1f} ms "
-                f"(high / low {hi / lo:.1f}x).", ""]
+        ratios = ", ".join(f"{c['high'] / c['low']:.1f}" for c in costs)
+        out += [f"One step, median over the runs' reference measurements ({len(costs)}): low {lo * 1e3:.1f} ms, "
+                f"high {hi * 1e3:.1f} ms (high / low {hi / lo:.1f}x; each run's ratio {ratios}x; wall clock)."]
+        cpu = [c for c in costs if "high_cpu" in c]
+        if cpu:
+            lo, hi = statistics.median(c["low_cpu"] for c in cpu), statistics.median(c["high_cpu"] for c in cpu)
+            out += [f"In CPU time (the process's own, which other jobs on a shared machine do not inflate; "
+                    f"{len(cpu)} runs): low {lo * 1e3:.1f} ms, high {hi * 1e3:.1f} ms (high / low {hi / lo:.1f}x)."]
+        out += [""]
     keys = sorted({(r["scenario"], r["sut"]) for r in rows})
     out += ["| scenario | SUT | algorithm | budget | scenes with a confirmed failure | HF samples to it, median "
             "[per seed] | wall time to it, median | confirmed failures, median | modes | low-fidelity samples, median |",
@@ -287,6 +295,8 @@ def main() -> int:
     p.add_argument("--near-misses", type=int, metavar="N", default=0,
                    help="instead of trials: N random-adversary episodes per scenario, SUT and fidelity (near-misses.jsonl)")
     p.add_argument("--fidelities", nargs="+", default=["low", "high"], help="the fidelities of --near-misses")
+    p.add_argument("--step-costs", action="store_true", help="instead of trials: only the reference (one step of each "
+                   "fidelity, wall clock and CPU time), appended to costs.jsonl")
     args = p.parse_args()
     out = Path(args.report or args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -298,10 +308,20 @@ def main() -> int:
                 with (out / "near-misses.jsonl").open("a") as fh:
                     fh.write(json.dumps(row) + "\n")
                 print(f"  {row}", flush=True)
+    elif args.step_costs:
+        from mfrl.learner.results import versions
+
+        cost = {f: step_cost(f) for f in ("low", "high")}
+        cost.update({f"{f}_cpu": step_cost(f, clock=time.process_time) for f in ("low", "high")})
+        print(f"one step: low {cost['low_cpu'] * 1e3:.1f} ms, high {cost['high_cpu'] * 1e3:.1f} ms CPU "
+              f"(high/low {cost['high_cpu'] / cost['low_cpu']:.1f}x)", flush=True)
+        with costs_file.open("a") as fh:
+            fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
     elif not args.report:
         from mfrl.learner.results import versions
 
         cost = {f: step_cost(f) for f in ("low", "high")}
+        cost.update({f"{f}_cpu": step_cost(f, clock=time.process_time) for f in ("low", "high")})
         print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
               f"(high/low {cost['high'] / cost['low']:.1f}x)", flush=True)
         with costs_file.open("a") as fh:
