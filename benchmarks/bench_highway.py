@@ -276,7 +276,8 @@ def near_miss_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out) + "\n"
 
 
-def main() -> int:
+def parser() -> argparse.ArgumentParser:
+    """The command line (tests/test_highway.py parses docs/highway.md's benchmark commands with it)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenarios", nargs="+", default=["cut-in", "lead-braking", "merge"])
     p.add_argument("--suts", nargs="+", default=["idm", "careful"])
@@ -297,7 +298,11 @@ def main() -> int:
     p.add_argument("--fidelities", nargs="+", default=["low", "high"], help="the fidelities of --near-misses")
     p.add_argument("--step-costs", action="store_true", help="instead of trials: only the reference (one step of each "
                    "fidelity, wall clock and CPU time), appended to costs.jsonl")
-    args = p.parse_args()
+    return p
+
+
+def main() -> int:
+    args = parser().parse_args()
     out = Path(args.report or args.out)
     out.mkdir(parents=True, exist_ok=True)
     trials, costs_file = out / "trials.jsonl", out / "costs.jsonl"

@@ -678,6 +678,26 @@ def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_
             raise AssertionError(f"a command the guide's test does not know: {line}")
 
 
+def test_the_guides_benchmark_commands_parse():
+    """docs/highway.md's benchmark commands (its plain ``` block after "## Benchmark") are ones
+    benchmarks/bench_highway.py's command line takes, with the values they give."""
+    import importlib.util
+    import re
+    import shlex
+
+    spec = importlib.util.spec_from_file_location("bench_highway", REPO / "benchmarks" / "bench_highway.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    text = (REPO / "docs" / "highway.md").read_text()
+    block = re.search(r"## Benchmark.*?```\n(.*?)```", text, re.S).group(1)
+    lines = [line for line in block.splitlines() if line.strip()]
+    assert len(lines) >= 3 and all(line.startswith("python benchmarks/bench_highway.py") for line in lines)
+    parsed = [bench.parser().parse_args(shlex.split(line)[2:]) for line in lines]
+    assert parsed[0].scenarios == ["cut-in"] and parsed[0].random_budget == 2000
+    assert parsed[1].near_misses == 200 and parsed[1].fidelities == ["low"]
+    assert parsed[2].report == "docs/results/highway"
+
+
 @needs_highway
 def test_a_gallery_page_groups_the_confirmed_failures_by_mode_with_their_likelihood(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
