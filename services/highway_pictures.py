@@ -122,9 +122,12 @@ def render_strip(sim: Any, start: Any, steps: Sequence[tuple[int, int]], begin_s
     return {"path": path, "frames": len(frames), "transitions": transitions}
 
 
-def _assessment_text(info: dict[str, Any]) -> str:
+def _assessment_text(info: dict[str, Any], width: int = 140) -> str:
+    """The assessment under the strip, its verdict wrapped at ``width`` characters (the rule may name both cars' breaches)."""
+    import textwrap
+
     a = info["assessment"]
-    lines = [f"{info['mode']}: responsible {a['responsible']} - {a['rule']}",
+    lines = [*textwrap.wrap(f"{info['mode']}: responsible {a['responsible']} - {a['rule']}", width),
              f"dangerous from {a['blame_time_s']} s, rule broken at {a['rule_broken_at_s']} s, contact at {a['time_s']} s",
              f"min distance {a['min_distance_m']} m, min TTC {a['min_ttc_s']} s, required deceleration "
              f"{a['required_deceleration_mps2']} m/s^2, impact speed {a['impact_speed_mps']} m/s"]
