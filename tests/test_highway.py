@@ -501,6 +501,28 @@ def test_an_exported_highway_scenario_replays_and_draws(tmp_path, monkeypatch):
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
 
 
+def benchmark_failures() -> list[tuple[str, int]]:
+    """(result file, failure id) of every confirmed failure in the highway benchmark's committed results."""
+    found = []
+    for path in sorted((REPO / "docs" / "results" / "highway" / "results").glob("*.json")):
+        found += [(path.name, f["id"]) for f in json.loads(path.read_text())["failures"]]
+    return found
+
+
+@needs_highway
+@pytest.mark.parametrize("name, failure", benchmark_failures() or [pytest.param("-", 0, marks=pytest.mark.skip(
+    reason="the committed highway benchmark results hold no confirmed failure"))])
+def test_the_benchmarks_highway_failures_replay_from_their_witness(name, failure):
+    """Issue 16 for highway: each confirmed failure the benchmark recorded (docs/results/highway/results/)
+    re-runs from its witness with ``mfrl-learner replay RESULT --failure ID``: exit 0, bit for bit. (A change
+    to the simulator that changes these episodes must re-run the benchmark.)"""
+    result = REPO / "docs" / "results" / "highway" / "results" / name
+    sp = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", str(failure), "--no-render"])
+    assert sp.proc.wait(120) == 0, sp.text
+    time.sleep(0.2)
+    assert "reproduced" in sp.text and "bit for bit" in sp.text, sp.text
+
+
 def test_scenario_files_are_versioned(tmp_path):
     good = sc.Scenario(simulator="gridworld", options={"fidelity": "high"}, fidelity="high", initial_state=[0, 0, 3, 0],
                        steps=[sc.ScenarioStep(action=1, seed=2)]).to_dict()
