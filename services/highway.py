@@ -495,6 +495,8 @@ class HighwayScenario:
             "responses": list(mon.responses),
             "violations": {name: [v.to_dict() for v in sorted(b.values(), key=lambda v: v.time_s)]
                            for name, b in (("sut", b_sut), (party, b_other))},
+            "earlier_violations": {name: [v.to_dict() for v in mon.earlier_breaches(car)]
+                                   for name, car in (("sut", 0), (party, 1))},
             **metrics.to_dict(),
             "scene": self.scene.describe() if self.scene is not None else None,
             "sut": self.sut, "fidelity": self.fidelity,

@@ -202,6 +202,7 @@ class PairMonitor:
         self.p = params
         self.prev_unsafe: tuple[bool, bool] | None = None  # (lon, lat) unsafe at the previous update
         self.danger: _Danger | None = None
+        self.past: list[_Danger] = []  # the dangerous periods that ended safely, earliest first
         self.last: dict[str, float] = {}  # the latest distances (for reports)
         self._prev: tuple[float, tuple[Body, Body]] | None = None  # the previous update's time and bodies
         self.frozen = False  # the cars have touched: the verdict stands (later updates change nothing)
@@ -249,6 +250,8 @@ class PairMonitor:
             self._check(t, bodies)
             self._follow_counterfactual(t, bodies)
         else:
+            if self.danger is not None:
+                self.past.append(self.danger)
             self.danger = None
         self.prev_unsafe = unsafe
         self._prev = (t, bodies)
@@ -318,6 +321,11 @@ class PairMonitor:
         if self.danger is None:
             return None, None
         return self.danger.violations[0], self.danger.violations[1]
+
+    def earlier_breaches(self, car: int) -> list[Violation]:
+        """Car ``car``'s breaches in the dangerous periods before the open one (they ended safely, so RSS
+        holds them against no later collision; reported beside the verdict, for the reader to weigh)."""
+        return [v for d in self.past for v in sorted(d.by_kind[car].values(), key=lambda v: v.time_s)]
 
     def breaches(self, car: int) -> dict[str, Violation]:
         """Car ``car``'s (0 or 1, as passed to ``update``) first breach of each kind in the open dangerous period."""

@@ -322,3 +322,23 @@ def test_a_car_that_cuts_in_is_responsible_even_when_the_rear_car_then_did_not_b
     sut, other = mon.breaches(0), mon.breaches(1)
     assert REAR in sut and SIDEWAYS in other
     assert responsibility(sut, other)[0] == OTHER
+
+
+def test_breaches_of_a_dangerous_period_that_ended_safely_are_kept_apart():
+    """b swerves towards a from alongside and back (a breach, then safe again); later a moves into b: the open
+    period holds a's breach only, the earlier one b's."""
+    a, b = Car(0, 0, 25), Car(2, 4, 25)
+    mon = PairMonitor(P)
+    mon.update(0.0, a.body(), b.body())
+    plan = {1: -10.0, 2: -10.0, 5: 10.0, 6: 20.0, 7: 10.0, 9: -10.0, 10: -10.0}  # b: 2 m/s left, back, stop
+    for k in range(1, 25):
+        b.move(ay=plan.get(k, 0.0) if k < 15 else 0.0)
+        if k >= 15:
+            a.move(ay=10.0 if k <= 16 else 0.0)  # a: 2 m/s right, into b's lane
+        else:
+            a.move()
+        mon.update(k * DT, a.body(), b.body())
+        if gaps(a.body(), b.body()) == (0.0, 0.0):
+            break
+    assert [v.kind for v in mon.earlier_breaches(1)] == [SIDEWAYS] and mon.earlier_breaches(0) == []
+    assert SIDEWAYS in mon.breaches(0) and mon.breaches(1) == {}
