@@ -52,8 +52,8 @@ def plugin_folder(tmp_path) -> Path:
 
 
 def test_the_example_plugin_checks_and_runs_from_its_folder(plugin_folder) -> None:
-    # the README's plug-in section runs these very commands, from examples/plugin
-    readme = (REPO / "README.md").read_text()
+    # the plug-in page runs these very commands, from examples/plugin
+    readme = (REPO / "docs" / "plugin.md").read_text()
     assert "cd examples/plugin\nmfrl-sim check --plugin crossing:Crossing --plugin-args '{\"lanes\": 3}'\n" in readme
     assert "\nmfrl-learner run crossing-mf.toml " in readme
     out = run([*mfrl_sim_command(), "check", "--plugin", "crossing:Crossing", "--plugin-args", '{"lanes": 3}'],
@@ -166,6 +166,7 @@ def test_list_waits_up_to_its_timeout_for_a_service_that_is_still_starting() -> 
     assert ["simulator", "gridworld", "low", "late-riser", "0", "0.00"] in [line.split() for line in out.splitlines()]
 
 
+@pytest.mark.slow
 def test_check_remote_with_nothing_live_exits_unreachable_after_its_timeout() -> None:
     out = run([*mfrl_sim_command(), "check", "--remote", "gridworld/high/nobody-here", "--timeout", "1"])
     assert out.returncode == EXIT_UNREACHABLE, out
@@ -207,6 +208,7 @@ def test_a_closed_pipe_ends_the_command_quietly(tmp_path, argv) -> None:
 
 # -- study outputs -------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_study_outputs_go_under_results_by_default(tmp_path, monkeypatch, capsys) -> None:
     cfg = write_config(tmp_path, trials=1, iterations=10)
     monkeypatch.chdir(tmp_path)
@@ -220,9 +222,9 @@ def test_study_outputs_go_under_results_by_default(tmp_path, monkeypatch, capsys
 
 
 def readme_commands() -> list[tuple[Path, str]]:
-    """Every command line in a code block of the README and the examples' READMEs."""
+    """Every command line in a code block of the README, the docs pages and the examples' READMEs."""
     found = []
-    for path in [REPO / "README.md", *sorted((REPO / "examples").glob("*/README.md"))]:
+    for path in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md")), *sorted((REPO / "examples").glob("*/README.md"))]:
         for block in re.findall(r"```[a-z]*\n(.*?)```", path.read_text(), flags=re.S):
             found += [(path, line) for line in block.replace("\\\n", " ").splitlines() if "mfrl-" in line]
     return found
@@ -260,10 +262,10 @@ def test_a_service_scouting_on_lo_without_listen_is_reachable(start_service) -> 
     assert found
 
 
-# -- the README's file map -----------------------------------------------------------------
+# -- the file map (docs/development.md) -----------------------------------------------------------------
 
-def test_the_readme_file_map_is_the_tree() -> None:
-    text = (REPO / "README.md").read_text()
+def test_the_file_map_is_the_tree() -> None:
+    text = (REPO / "docs" / "development.md").read_text()
     block = text[text.index("protocol/             the contract"):]
     block = block[:block.index("```")]
     listed, folder = set(), None
@@ -275,3 +277,34 @@ def test_the_readme_file_map_is_the_tree() -> None:
     tree = {str(p.relative_to(REPO)) for folder in ("protocol", "services", "learner")
             for p in (REPO / folder).rglob("*") if p.suffix in (".py", ".md", ".toml") and p.name != "__init__.py"}
     assert tree == listed, f"in the tree only: {sorted(tree - listed)}; in the map only: {sorted(listed - tree)}"
+
+
+def test_a_campaign_that_cannot_start_says_so_instead_of_printing_an_empty_summary(tmp_path, monkeypatch, capsys):
+    """A misspelt plug-in class: exit 2, the error named, no summary that looks like a run, the
+    result (with its error) still written."""
+    guide = REPO / "examples" / "guide"
+    shutil.copy(guide / "mysim.py", tmp_path)
+    (tmp_path / "typo.toml").write_text((guide / "mysim-mf.toml").read_text().replace("mysim:Shuttle", "mysim:Shutle"))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert learner_main(["run", "typo.toml", "--quiet"]) == EXIT_CONFIG
+    out, err = capsys.readouterr()
+    assert "module 'mysim' has no attribute 'Shutle'" in err
+    assert "MF search" not in out and "replay" not in out and "no search ran" in out
+    assert json.loads((tmp_path / "results" / "mysim-mf.json").read_text())["error_code"] == "config"
+
+
+def test_serving_a_class_under_another_fidelity_s_name_is_warned_about(tmp_path) -> None:
+    """`serve --plugin mysim:Shuttle --fidelity low` without the class's own fidelity option:
+    the high-fidelity class would answer as "low"; the service says so (and still serves)."""
+    shutil.copy(REPO / "examples" / "guide" / "mysim.py", tmp_path)
+    proc = subprocess.Popen([*mfrl_sim_command(), "serve", "--plugin", "mysim:Shuttle", "--fidelity", "low",
+                             "--listen", endpoint(free_port())], cwd=tmp_path, env=plain_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        served = proc.stdout.readline() + proc.stderr.readline()  # the warning comes before it serves
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=30)
+    text = served + err
+    assert "fidelity 'high' under --fidelity 'low'" in text and '--plugin-args \'{"fidelity": "low"}\'' in text, text

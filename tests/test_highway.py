@@ -190,6 +190,7 @@ def test_the_ego_alone_never_fails_without_an_adversary_move():
 
 # -- the bounds ------------------------------------------------------------------------------
 
+@pytest.mark.slow
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
 def test_every_car_keeps_within_the_bounds(fidelity):
@@ -350,6 +351,7 @@ def test_the_ego_decides_on_lane_changes_every_second_at_any_frequency(hz):
     assert sorted(set(times)) == [0.6, 1.6, 2.6, 3.6, 4.6]
 
 
+@pytest.mark.slow
 @needs_highway
 def test_high_fidelity_traffic_varies_around_its_drivers_not_as_a_random_walk():
     from mfrl.services.highway import HighwayScenario
@@ -391,6 +393,7 @@ def run(sim, state, actions, seed=0):
     return steps(sim, actions, seed)
 
 
+@pytest.mark.slow
 @needs_highway
 def test_same_seeds_same_episode_and_high_fidelity_draws_from_them():
     from mfrl.services.highway import HighwayScenario
@@ -470,6 +473,7 @@ def replayed(scenario):
     return rp.replay(scenario, sim), sim
 
 
+@pytest.mark.slow
 @needs_highway
 def test_an_exported_highway_scenario_replays_and_draws(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
@@ -535,6 +539,7 @@ def test_scenario_files_are_versioned(tmp_path):
         sc.from_dict({**good, "steps": [{"action": 1}]})
 
 
+@pytest.mark.slow
 def test_replay_command_reproduces_a_campaign_failure_and_draws_the_grid(tmp_path):
     result = tmp_path / "gw.json"
     run_cmd = [sys.executable, "-m", "mfrl.learner", "run", str(REPO / "examples" / "gridworld-mf.toml"),
@@ -594,6 +599,7 @@ def test_grid_world_text_rendering_marks_paths_and_the_interception(tmp_path):
 
 # -- a short campaign against two real services ----------------------------------------------
 
+@pytest.mark.slow
 @needs_highway
 def test_short_campaign_against_two_highway_services(start_service, tmp_path):
     low = start_service("highway", "--fidelity", "low", "--instance", "hw-low")
@@ -620,6 +626,7 @@ def test_short_campaign_against_two_highway_services(start_service, tmp_path):
         assert result[key] == local[key], key
 
 
+@pytest.mark.slow
 @needs_highway
 def test_the_example_highway_study_runs_over_an_episodic_highest_fidelity(tmp_path):
     """The study takes each trial's initial state where the episodic high fidelity's reset puts
@@ -720,6 +727,7 @@ def test_the_guides_benchmark_commands_parse():
     assert parsed[2].report == "docs/results/highway"
 
 
+@pytest.mark.slow
 @needs_highway
 def test_a_gallery_page_groups_the_confirmed_failures_by_mode_with_their_likelihood(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")

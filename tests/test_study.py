@@ -134,6 +134,7 @@ def test_the_study_identity_ignores_only_the_worker_count(repo):
         assert with_study_overrides(cfg, **change).config_hash() != cfg.config_hash()
 
 
+@pytest.mark.slow
 def test_a_trial_is_the_campaign_it_names(tmp_path):
     cfg = load_study_config(write_config(tmp_path, iterations=80))
     for spec in enumerate_trials(cfg)[:8]:
@@ -164,6 +165,7 @@ def test_costly_high_fidelity_changes_wall_time_only(tmp_path, monkeypatch):
 
 # -- running and resuming -----------------------------------------------------------------
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     cfg = load_study_config(write_config(tmp_path))
     expected = reference(cfg)
@@ -174,6 +176,7 @@ def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
         assert_complete_and_equal(db, cfg, expected)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_midway_loses_only_unfinished_trials_and_a_rerun_completes(tmp_path):
     cfg = load_study_config(write_config(tmp_path))
     db = tmp_path / "r.sqlite"
@@ -191,6 +194,7 @@ def test_a_worker_killed_midway_loses_only_unfinished_trials_and_a_rerun_complet
     assert_complete_and_equal(db, cfg, reference(cfg))
 
 
+@pytest.mark.slow
 def test_a_trial_that_raises_is_marked_failed_and_rerun(tmp_path):
     cfg = load_study_config(write_config(tmp_path))
     db = tmp_path / "r.sqlite"
@@ -241,6 +245,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds worker processes through /proc")
 @pytest.mark.parametrize("kill", ["group", "main", "worker", "sigint"])
 def test_a_killed_or_interrupted_study_resumes_with_every_trial_exactly_once(tmp_path, kill):
@@ -311,6 +316,7 @@ def test_a_killed_or_interrupted_study_resumes_with_every_trial_exactly_once(tmp
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
     cfg_path = write_config(tmp_path, trials=3, iterations=30)
     db, out, csvs = tmp_path / "r.sqlite", tmp_path / "report", tmp_path / "csv"
@@ -319,13 +325,16 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
     assert main(["experiment", str(cfg_path), "--db", str(db), "--quiet"]) == 0
     assert "(0 in this run" in capsys.readouterr().out  # nothing is run twice
     assert main(["experiment", str(cfg_path), "--db", str(db), "--quiet", "--trials", "2"]) == 0
-    assert "study 2 (t, created)" in capsys.readouterr().out  # a smaller study is another study
+    said = capsys.readouterr()
+    assert "study 2 (t, created)" in said.out  # a smaller study is another study
+    assert "warning: 2 trials per point" in said.err and "12.7 standard errors" in said.err  # bands too wide
     assert main(["studies", str(db)]) == 0
     listing = capsys.readouterr().out.strip().splitlines()
     # 3 trials x (3 learners x 2 R_inc + random) = 21; 2 trials: 14
     assert len(listing) == 2 and "21/21 done" in listing[0] and "14/14 done" in listing[1]
 
     assert main(["report", str(db), "--out", str(out), "--study", "1"]) == 0
+    assert "warning: 3 trials per point" in capsys.readouterr().err  # the figures' bands are too wide to read
     names = {"fig3_sample_ratio.png", "fig4_high_fidelity_samples.png", "fig5_failures.png",
              "fig6_failures_per_sample.png", "fig7_baselines.png"}
     assert names <= {p.name for p in out.iterdir()}
@@ -354,3 +363,10 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
                            "WHERE t.study_id = 1").fetchone()[0]
     assert n == 21 * 30
     assert len((csvs / "iterations.csv").read_text().strip().splitlines()) == n + 1
+
+
+def test_fewer_than_five_trials_are_warned_about():
+    from mfrl.learner.study.stats import MIN_TRIALS_FOR_BANDS, few_trials_warning
+
+    assert MIN_TRIALS_FOR_BANDS == 5 and few_trials_warning(5) is None and few_trials_warning(25) is None
+    assert "3.2 standard errors" in few_trials_warning(4) and "no 95% confidence band" in few_trials_warning(1)
