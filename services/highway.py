@@ -13,14 +13,15 @@ The user guide is docs/highway.md; this docstring is the short version.
   seed (the same scene in both fidelities); ``begin(cell, seed)`` puts the ego and adversary at
   the cell's centre and draws the traffic.
 * **Failure** = a collision of the SUT *for which the SUT is responsible* under RSS
-  (services/rss.py): it broke its proper response in the dangerous situation that ended in the
-  collision, and no other car broke its own. A collision of the SUT for which another car is
-  responsible (the adversary cut into a gap below its safe distance, swerved from alongside,
-  ...) or nobody is, is terminal but no failure. Every collision of the SUT carries
+  (services/rss.py ``responsibility``): it broke its proper response in the dangerous situation
+  that ended in the collision, the other car did not cut in, swerve or brake beyond brake_max,
+  and its proper response (if it broke it as the rear car) could not have avoided the contact. A
+  collision of the SUT for which another car is responsible or nobody is, is terminal but no
+  failure. Every collision of the SUT carries
   ``info["mode"]`` and ``info["assessment"]`` (who is responsible, the rule, when, the
   distances, the criticality metrics of services/criticality.py); every step carries
   ``info["robustness"]`` (the smallest gap in metres between the SUT and another car during
-  the step, 10 m more when that car has broken RSS; minus the impact speed at a failure) and
+  the step, 10 m more while a collision with that car would be its own; minus the impact speed at a failure) and
   ``info["criticality"]`` (SUT against the adversary so far); a step in which the SUT begins to
   break RSS against some car carries ``info["sut_breach"]`` (the rules, "; " between them): a
   near miss if no collision follows.
@@ -51,7 +52,7 @@ from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, 
 from mfrl.services.criticality import Criticality
 from mfrl.services.highway_scenes import CAR_LENGTH, RAMP_START, SCENARIOS, Scene, draw_scene, lanes_of
 from mfrl.services.highway_vehicles import PHYSICS, SUTS, Bounds, vehicle_classes
-from mfrl.services.rss import LATERAL, Body, PairMonitor, RssParams
+from mfrl.services.rss import LATERAL, NOBODY, OTHER, SUT, VERDICTS, Body, PairMonitor, RssParams, responsibility
 
 FIDELITIES = ("low", "high")
 ACTION_NAMES = ("lane_left", "idle", "lane_right", "faster", "slower")  # highway-env's DiscreteMetaAction order
@@ -133,12 +134,31 @@ def _make_env_class():
     from highway_env.road.lane import LineType, StraightLane
     from highway_env.road.road import Road, RoadNetwork
 
+    class Lane(StraightLane):
+        """highway-env's straight lane with its coordinate maps in plain floats (numpy's per-call overhead on
+        2-vectors was a fifth of a low-fidelity step: every car asks them many times per simulation step)."""
+
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self._s = (float(self.start[0]), float(self.start[1]))
+            self._d = (float(self.direction[0]), float(self.direction[1]))
+            self.heading = float(self.heading)
+
+        def position(self, longitudinal: float, lateral: float) -> np.ndarray:
+            (sx, sy), (dx, dy) = self._s, self._d
+            return np.array([sx + longitudinal * dx - lateral * dy, sy + longitudinal * dy + lateral * dx])
+
+        def local_coordinates(self, position: np.ndarray) -> tuple[float, float]:
+            (sx, sy), (dx, dy) = self._s, self._d
+            px, py = float(position[0]) - sx, float(position[1]) - sy
+            return px * dx + py * dy, -px * dy + py * dx
+
     class MonitoredRoad(Road):
         """A road that finds contacts (overlapping bodies) and follows RSS and criticality between the ego and each car."""
 
-        def __init__(self, *args: Any, rss: RssParams, **kwargs: Any) -> None:
+        def __init__(self, *args: Any, rss: RssParams, verdict: str, **kwargs: Any) -> None:
             super().__init__(*args, **kwargs)
-            self.rss = rss
+            self.rss, self.verdict = rss, verdict
             self.time = 0.0
             self.contacts: list[tuple[Any, Any]] = []  # new contacts of this decision step
             self._touching: set[tuple[int, int]] = set()
@@ -147,7 +167,8 @@ def _make_env_class():
             self.monitors: dict[int, PairMonitor] = {}
             self.metrics: dict[int, Criticality] = {}
             self.robustness = math.inf  # the smallest robustness of this decision step
-            self.breaches: set[int] = set()  # cars whose RSS breach with the ego began in this decision step
+            self._blamed: set[int] = set()  # cars that would be responsible for a collision with the ego now
+            self.blamed: set[int] = set()  # ... and became so in this decision step
             self.sut_breaches: list[str] = []  # the ego's RSS breaches (rules) that began in this decision step
 
         def step(self, dt: float) -> None:
@@ -175,21 +196,27 @@ def _make_env_class():
                 if v is ego:
                     continue
                 mon = self.monitors.setdefault(id(v), PairMonitor(self.rss))
-                was_sut, was = mon.violations()
+                was_sut, was_blamed = mon.violations()[0], id(v) in self._blamed
                 o = body(v)
                 mon.update(self.time, e, o)
                 if v in touching:
                     mon.freeze()  # the verdict of the contact, before the impact pushes them apart
-                now_sut, now = mon.violations()
-                if now is not None and was is None:
-                    self.breaches.add(id(v))
+                now_sut = mon.violations()[0]
+                # the car would be responsible for a collision now (so closing in on it is no progress)
+                blamed = mon.danger is not None and responsibility(mon.breaches(0), mon.breaches(1), self.verdict)[0] == OTHER
+                if blamed:
+                    self._blamed.add(id(v))
+                    if not was_blamed:
+                        self.blamed.add(id(v))
+                else:
+                    self._blamed.discard(id(v))
                 if now_sut is not None and was_sut is None:
                     self.sut_breaches.append(now_sut.rule)
                 self.metrics.setdefault(id(v), Criticality()).update(self.time, e, o, contact=v in touching)
                 lon = max(abs(e.x - o.x) - (e.length + o.length) / 2, 0.0)
                 lat = max(abs(e.y - o.y) - (e.width + o.width) / 2, 0.0)
                 r = 0.0 if v in touching else math.hypot(lon, lat)
-                if now is not None:
+                if blamed:
                     r += BREACH_MARGIN_M
                 self.robustness = min(self.robustness, r)
 
@@ -206,14 +233,14 @@ def _make_env_class():
             c, s, none = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
             for k in range(n):
                 lines = (c if k == 0 else s, c if k == n - 1 and sc.ramp_end is None else (s if k < n - 1 else none))
-                net.add_lane("0", "1", StraightLane([0, k * LANE_WIDTH], [10_000, k * LANE_WIDTH], line_types=lines,
+                net.add_lane("0", "1", Lane([0, k * LANE_WIDTH], [10_000, k * LANE_WIDTH], line_types=lines,
                                                     speed_limit=30))
             if sc.ramp_end is not None:
                 y = n * LANE_WIDTH
-                net.add_lane("0", "1", StraightLane([sc.ego_x + RAMP_START, y], [sc.ego_x + sc.ramp_end, y],
+                net.add_lane("0", "1", Lane([sc.ego_x + RAMP_START, y], [sc.ego_x + sc.ramp_end, y],
                                                     line_types=(s, c), speed_limit=30))
             self.road = MonitoredRoad(network=net, np_random=self.np_random, record_history=False,
-                                      rss=self.setup["rss"])
+                                      rss=self.setup["rss"], verdict=self.setup["verdict"])
 
         def _create_vehicles(self) -> None:
             sc, road, st = self.scene, self.road, self.setup
@@ -275,7 +302,7 @@ class HighwayScenario:
                  breach_penalty: float = -5.0, driver_variation: float | None = None,
                  traffic_speed_noise: float | None = None, start_jitter: float | None = None,
                  perception_noise: float | None = None, simulation_hz: int | None = None,
-                 physics: str | None = None) -> None:
+                 physics: str | None = None, verdict: str = "counterfactual") -> None:
         _require_highway_env()
         if fidelity not in FIDELITIES:
             raise ValueError(f"highway fidelity must be one of {FIDELITIES}, got {fidelity!r}")
@@ -289,6 +316,9 @@ class HighwayScenario:
             raise ValueError(f"highway traffic must be in 0..5 cars (or unset: drawn per scene), got {traffic}")
         if physics is not None and physics not in PHYSICS:
             raise ValueError(f"highway physics must be one of {PHYSICS}, got {physics!r}")
+        if verdict not in VERDICTS:
+            raise ValueError(f"highway verdict must be one of {VERDICTS}, got {verdict!r}")
+        self.verdict = verdict
         self.fidelity, self.scenario, self.sut = fidelity, scenario, sut
         self.lanes = int(lanes)
         self.n_traffic = None if traffic is None else int(traffic)
@@ -407,7 +437,7 @@ class HighwayScenario:
         env.ego.rng = rng if self.perception_noise > 0 else None
         road = env.road
         road.contacts.clear()
-        road.breaches.clear()
+        road.blamed.clear()
         road.sut_breaches.clear()
         road.robustness = math.inf
         env.step(action)
@@ -438,7 +468,7 @@ class HighwayScenario:
         else:
             if terminal:
                 reward += self.ram_penalty
-            if id(adv) in road.breaches:
+            if id(adv) in road.blamed:
                 reward += self.breach_penalty
         if road.sut_breaches:  # a near miss when nothing hits: the SUT broke RSS in this step
             info["sut_breach"] = "; ".join(dict.fromkeys(road.sut_breaches))
@@ -448,28 +478,25 @@ class HighwayScenario:
     def assess(self, road: Any, other: Any) -> tuple[str, dict[str, Any]]:
         """The verdict on a collision of the ego with ``other``: its mode and assessment."""
         mon, metrics = road.monitors[id(other)], road.metrics[id(other)]
-        v_sut, v_other = mon.violations()
         party = "adversary" if other is road.adversary else "other"
-        if v_other is not None:
-            responsible, rule = party, v_other.rule
-        elif v_sut is not None:
-            responsible, rule = "sut", v_sut.rule
-        else:
-            responsible, rule = "other", "no car broke RSS's proper response"
+        b_sut, b_other = mon.breaches(0), mon.breaches(1)
+        verdict, rule, decisive = responsibility(b_sut, b_other, self.verdict)
+        responsible = {SUT: "sut", OTHER: party, NOBODY: "other"}[verdict]
         d = mon.danger
         ego_toward = other_toward = 0.0
         if d is not None:
             ego_toward, other_toward = d.toward_b
         e, o = mon.at_contact if mon.at_contact is not None else (body(road.ego), body(other))
         mode = _mode(mon.responses, ego_toward, other_toward, ego_behind=e.x < o.x)
-        decisive = v_other if responsible == party else v_sut
         assessment: dict[str, Any] = {
             "responsible": responsible, "rule": rule, "counterpart": party if party == "adversary" else "traffic",
             "time_s": round(road.time, 3), "blame_time_s": None if mon.blame_time is None else round(mon.blame_time, 3),
             "rule_broken_at_s": None if decisive is None else round(decisive.time_s, 3),
             "responses": list(mon.responses),
-            "violations": {"sut": None if v_sut is None else v_sut.to_dict(),
-                           party: None if v_other is None else v_other.to_dict()},
+            "violations": {name: [v.to_dict() for v in sorted(b.values(), key=lambda v: v.time_s)]
+                           for name, b in (("sut", b_sut), (party, b_other))},
+            "earlier_violations": {name: [v.to_dict() for v in mon.earlier_breaches(car)]
+                                   for name, car in (("sut", 0), (party, 1))},
             **metrics.to_dict(),
             "scene": self.scene.describe() if self.scene is not None else None,
             "sut": self.sut, "fidelity": self.fidelity,
@@ -496,7 +523,7 @@ class HighwayScenario:
         rng = np.random.default_rng((seed ^ 0x5EED) & 0xFFFFFFFFFFFFFFFF)
         traffic = [(lane, x + self.start_jitter * float(rng.uniform(-1.0, 1.0)), speed)
                    for lane, x, speed in scene.traffic]
-        return {"rss": self.rss, "bounds": self.bounds, "physics": self.physics, "sut": self.sut,
+        return {"rss": self.rss, "verdict": self.verdict, "bounds": self.bounds, "physics": self.physics, "sut": self.sut,
                 "perception": (self.perception_noise, self.perception_noise / 2), "traffic": traffic}
 
     def _make_env(self, scene: Scene, seed: int, render: bool = False) -> Any:

@@ -33,7 +33,9 @@ during the dangerous situation that ended in it. The pieces, as in the paper (se
     behind, for one it drives into after it.
 
 * **responsibility** (Definition 11): a car that did not comply at some instant of the
-  dangerous period is responsible for a collision that ends it.
+  dangerous period is responsible for a collision that ends it - RSS can make both responsible.
+  ``responsibility`` turns the two cars' breaches into the one verdict the falsifier reports
+  (the reasons in its docstring and docs/highway.md).
 
 Why not ad-rss in the loop: its ``RssCheck`` judges one ego against a world model (road areas,
 lane segments, occupied regions) rebuilt for every call and returns the ego's proper response,
@@ -41,18 +43,20 @@ not who broke it at a collision - the bookkeeping here is needed either way; its
 about 40 us a call through the binding against about 1 us here; and its wheels are Linux x86_64
 only, where highway-env runs anywhere. It is the test oracle instead (the ``test`` extra).
 
-``PairMonitor`` follows one pair through an episode, one simulation step at a time, and gives
-the verdict at contact (``Violation`` records per car: the rule, the time, the distances).
-Which party is *reported* responsible, when more than one broke the model, is the caller's
-decision (services/highway.py: the system under test only when no other car broke it).
+``PairMonitor`` follows one pair through an episode, one simulation step at a time, and keeps
+each car's breaches at contact (``Violation`` records: the kind, the rule, the time, the
+distances); ``responsibility`` gives the verdict.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 LONGITUDINAL, LATERAL = "longitudinal", "lateral"
+# the kinds of breach: moving sideways towards the other car (a cut-in, a lane change into an unsafe gap, a swerve),
+# not braking (or accelerating) as the rear car, braking harder than brake_max as the front car
+SIDEWAYS, REAR, FRONT = "sideways", "rear", "front"
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,17 @@ class Body:
     width: float = 2.0
 
 
+def required_deceleration(rear: Body, front: Body) -> float:
+    """The deceleration [m/s^2] the rear car needs to stop closing in before contact, the front car
+    keeping its acceleration: ``-a_front + dv * |dv| / (2 * gap)`` (commonroad-crime's a_req, as a
+    deceleration; may be negative: no braking needed); infinite at contact."""
+    lon = gaps(rear, front)[0]
+    if lon <= 0.0:
+        return math.inf
+    closing = rear.vx - front.vx
+    return -front.ax + closing * abs(closing) / (2 * lon)
+
+
 def gaps(a: Body, b: Body) -> tuple[float, float]:
     """(longitudinal, lateral) gaps between the two bodies [m], 0 where they overlap."""
     lon = max(abs(a.x - b.x) - (a.length + b.length) / 2, 0.0)
@@ -136,6 +151,7 @@ def gaps(a: Body, b: Body) -> tuple[float, float]:
 class Violation:
     """A car broke its proper response: which rule, when, and the situation at the blame time."""
 
+    kind: str  # SIDEWAYS, REAR or FRONT
     rule: str  # e.g. "lateral: moved towards the other car after its response time"
     response: str  # LONGITUDINAL or LATERAL
     time_s: float  # when it broke it
@@ -146,6 +162,13 @@ class Violation:
     safe_lat_m: float
     value: float  # what it did (an acceleration [m/s^2] or a lateral speed [m/s])
     limit: float  # what the rule allowed
+    # REAR only: the deceleration the rear car needed, when it broke the rule, to avoid contact (the
+    # front car keeping its acceleration); and the counterfactual: had it braked with brake_min from
+    # then on, the front car moving as it did, the smallest gap it would have kept until now
+    # (``avoidable``: always more than 0, so its proper response would have avoided the contact)
+    required_decel_mps2: float | None = None
+    counterfactual_gap_m: float | None = None
+    avoidable: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}
@@ -164,8 +187,12 @@ class _Danger:
     t0: float  # the last instant before the blame time (the blame time itself at an episode's start)
     gaps: tuple[float, float]
     safe: tuple[float, float]
-    violations: list[Violation | None] = field(default_factory=lambda: [None, None])
+    violations: list[Violation | None] = field(default_factory=lambda: [None, None])  # each car's first breach
+    by_kind: list[dict[str, Violation]] = field(default_factory=lambda: [{}, {}])  # ... and first of each kind
     lon_start: float = 0.0  # when the longitudinal response began (the blame time, or the end of the manoeuvre)
+    # per car with a REAR breach: (its time, position, speed then; the smallest gap it would have kept by
+    # braking with brake_min from then, the other car moving as it did)
+    counterfactual: dict[int, list[float]] = field(default_factory=dict)
 
 
 class PairMonitor:
@@ -175,6 +202,7 @@ class PairMonitor:
         self.p = params
         self.prev_unsafe: tuple[bool, bool] | None = None  # (lon, lat) unsafe at the previous update
         self.danger: _Danger | None = None
+        self.past: list[_Danger] = []  # the dangerous periods that ended safely, earliest first
         self.last: dict[str, float] = {}  # the latest distances (for reports)
         self._prev: tuple[float, tuple[Body, Body]] | None = None  # the previous update's time and bodies
         self.frozen = False  # the cars have touched: the verdict stands (later updates change nothing)
@@ -220,7 +248,10 @@ class PairMonitor:
                 self.danger.responses = (*self.danger.responses, LONGITUDINAL)
                 self.danger.lon_start, self.danger.rear = t, rear
             self._check(t, bodies)
+            self._follow_counterfactual(t, bodies)
         else:
+            if self.danger is not None:
+                self.past.append(self.danger)
             self.danger = None
         self.prev_unsafe = unsafe
         self._prev = (t, bodies)
@@ -233,14 +264,14 @@ class PairMonitor:
             rear, front = bodies[d.rear], bodies[1 - d.rear]
             since_lon = t - d.lon_start
             if since_lon > p.response_time and rear.vx > 0.1 and rear.ax > -p.brake_min + p.tol_accel:
-                self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car did not brake with at least "
-                           f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min)
+                self._note(d.rear, t, REAR, "longitudinal: the rear car did not brake with at least "
+                           f"{p.brake_min:g} m/s^2 after its response time", rear.ax, -p.brake_min, bodies)
             elif since_lon <= p.response_time and rear.ax > p.accel_max + p.tol_accel:
-                self._note(d.rear, t, LONGITUDINAL, "longitudinal: the rear car accelerated harder than "
-                           f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max)
+                self._note(d.rear, t, REAR, "longitudinal: the rear car accelerated harder than "
+                           f"{p.accel_max:g} m/s^2 in its response time", rear.ax, p.accel_max, bodies)
             if front.ax < -p.brake_max - p.tol_accel:
-                self._note(1 - d.rear, t, LONGITUDINAL, f"longitudinal: the front car braked harder than "
-                           f"{p.brake_max:g} m/s^2", front.ax, -p.brake_max)
+                self._note(1 - d.rear, t, FRONT, f"longitudinal: the front car braked harder than "
+                           f"{p.brake_max:g} m/s^2", front.ax, -p.brake_max, bodies)
         if LATERAL in d.responses:
             toward = self._toward(bodies, d.left)
             for i in (0, 1):
@@ -254,20 +285,57 @@ class PairMonitor:
                     rule = (f"lateral: kept moving towards the other car after its response time (braking its "
                             f"lateral speed with less than {p.lat_brake_min:g} m/s^2)")
                 if toward[i] > limit + p.tol_lat_speed and toward[i] > p.tol_lat_speed:
-                    self._note(i, t, LATERAL, rule, toward[i], limit)
+                    self._note(i, t, SIDEWAYS, rule, toward[i], limit, bodies)
 
-    def _note(self, car: int, t: float, response: str, rule: str, value: float, limit: float) -> None:
+    def _note(self, car: int, t: float, kind: str, rule: str, value: float, limit: float,
+              bodies: tuple[Body, Body]) -> None:
         d = self.danger
         assert d is not None
-        if d.violations[car] is None:  # the first breach of this dangerous period is the one reported
-            d.violations[car] = Violation(rule, response, t, d.start, d.gaps[0], d.gaps[1], d.safe[0], d.safe[1],
-                                          float(value), float(limit))
+        if kind in d.by_kind[car]:  # the first breach of each kind in this dangerous period is the one reported
+            return
+        need = None
+        if kind == REAR:
+            need = required_deceleration(bodies[car], bodies[1 - car])
+            need = need if math.isfinite(need) else None
+            d.counterfactual[car] = [t, bodies[car].x, bodies[car].vx, gaps(*bodies)[0]]
+        v = Violation(kind, rule, LATERAL if kind == SIDEWAYS else LONGITUDINAL, t, d.start, d.gaps[0], d.gaps[1],
+                      d.safe[0], d.safe[1], float(value), float(limit), need)
+        d.by_kind[car][kind] = v
+        if d.violations[car] is None:
+            d.violations[car] = v
+
+    def _follow_counterfactual(self, t: float, bodies: tuple[Body, Body]) -> None:
+        """Where each car with a REAR breach would be now had it braked with brake_min since (straight
+        along the road, to a stop), and the smallest gap to the other car it would have kept."""
+        assert self.danger is not None
+        for car, cf in self.danger.counterfactual.items():
+            t0, x0, v0, _ = cf
+            tau, b = min(max(t - t0, 0.0), max(v0, 0.0) / self.p.brake_min), self.p.brake_min
+            x = x0 + v0 * tau - 0.5 * b * tau ** 2
+            me, other = bodies[car], bodies[1 - car]
+            gap = (other.x - x) - (me.length + other.length) / 2  # it was the rear car: the other is ahead
+            cf[3] = min(cf[3], gap)
 
     def violations(self) -> tuple[Violation | None, Violation | None]:
         """Each car's first breach of the proper response in the open dangerous period (None: it complied)."""
         if self.danger is None:
             return None, None
         return self.danger.violations[0], self.danger.violations[1]
+
+    def earlier_breaches(self, car: int) -> list[Violation]:
+        """Car ``car``'s breaches in the dangerous periods before the open one (they ended safely, so RSS
+        holds them against no later collision; reported beside the verdict, for the reader to weigh)."""
+        return [v for d in self.past for v in sorted(d.by_kind[car].values(), key=lambda v: v.time_s)]
+
+    def breaches(self, car: int) -> dict[str, Violation]:
+        """Car ``car``'s (0 or 1, as passed to ``update``) first breach of each kind in the open dangerous period."""
+        if self.danger is None:
+            return {}
+        out = dict(self.danger.by_kind[car])
+        cf = self.danger.counterfactual.get(car)
+        if REAR in out and cf is not None:
+            out[REAR] = replace(out[REAR], counterfactual_gap_m=cf[3], avoidable=cf[3] > 0.0)
+        return out
 
     @property
     def blame_time(self) -> float | None:
@@ -276,3 +344,61 @@ class PairMonitor:
     @property
     def responses(self) -> tuple[str, ...]:
         return () if self.danger is None else self.danger.responses
+
+
+SUT, OTHER, NOBODY = "sut", "other", "nobody"
+
+
+VERDICTS = ("counterfactual", "literal")  # ``responsibility``'s readings: with its row 2 (the default), or without
+
+
+def responsibility(sut: dict[str, Violation], other: dict[str, Violation],
+                   verdict: str = "counterfactual") -> tuple[str, str, Violation | None]:
+    """The verdict on a collision of the system under test with another car, from each one's breaches
+    (``PairMonitor.breaches``) in the dangerous period that ended in it: (SUT | OTHER | NOBODY, the
+    reason, the decisive breach).
+
+    RSS makes every car that broke its proper response responsible (Definition 11), so both can be.
+    The verdict reports one, from RSS and the issue's rule ("an adversary cutting into a gap below its
+    own safe distance, or swerving from alongside, is the adversary's responsibility and never a
+    failure of the system under test"), in this order:
+
+    1. the other car moved sideways towards the SUT in breach of the lateral response (it cut into an
+       unsafe gap, swerved from alongside), or braked harder than ``brake_max`` as the front car (a
+       brake the SUT was entitled to rule out): OTHER, whatever the SUT did - these are breaches no
+       proper response of the SUT's can be asked to absorb;
+    2. the other car, as the rear car, did not brake (or accelerated beyond ``accel_max`` in its
+       response time) when braking with ``brake_min`` from then would still have avoided the contact
+       (``Violation.avoidable``: had it braked so, the SUT moving as it did, it would have kept a gap
+       until the contact): OTHER, even after an unsafe lane change of the SUT's -
+       the rear car's own breach, not the SUT's, made the collision (a car that changes lanes 37 m ahead
+       of another and is rammed 9 s later by a car accelerating all the way is not at fault);
+    3. the SUT broke its proper response (a lane change into a gap below the other's safe distance, a
+       swerve, not braking as the rear car): SUT - when the other car also broke it as the rear car, its
+       proper response came too late to avoid the contact (2 did not apply), so the SUT's breach made it;
+    4. only the other car broke it (as the rear car, closing in or not braking): OTHER;
+    5. nobody did: NOBODY (an accident within RSS's assumptions, e.g. both braking as allowed).
+
+    ``verdict = "literal"`` leaves out 2 (an ablation: the SUT's breach then decides against any rear
+    car's), to measure what the counterfactual changes.
+    """
+    exonerating = [other[k] for k in (SIDEWAYS, FRONT) if k in other]
+    if exonerating:
+        first = min(exonerating, key=lambda v: v.time_s)
+        return OTHER, first.rule, first
+    rear = other.get(REAR)
+    if rear is not None and rear.avoidable and verdict == "counterfactual":
+        return OTHER, (f"{rear.rule}, when braking with it would still have avoided the contact (by "
+                       f"{rear.counterfactual_gap_m:.1f} m)"), rear
+    if sut:
+        first = min(sut.values(), key=lambda v: v.time_s)
+        if rear is not None:
+            why = ("and braking with brake_min from then would have avoided the contact, which the literal verdict "
+                   "does not weigh" if rear.avoidable else
+                   "but braking with brake_min from then would not have avoided the contact")
+            return SUT, (f"{first.rule} (the SUT's breach; the other car also broke RSS as the rear car, {why}: "
+                         f"{rear.rule})"), first
+        return SUT, first.rule, first
+    if rear is not None:
+        return OTHER, rear.rule, rear
+    return NOBODY, "no car broke RSS's proper response", None

@@ -70,7 +70,7 @@ def test_the_adversary_ramming_the_ego_from_behind_is_its_own_responsibility(fid
     a = last.info["assessment"]
     assert last.terminal and not last.failure and last.info["mode"] == "struck-from-behind"
     assert a["responsible"] == "adversary" and a["rule"].startswith("longitudinal: the rear car did not brake")
-    assert a["violations"]["sut"] is None and a["rule_broken_at_s"] >= a["blame_time_s"]
+    assert a["violations"]["sut"] == [] and a["rule_broken_at_s"] >= a["blame_time_s"]
     assert last.reward < 0 and last.info["robustness"] > 0
 
 
@@ -83,28 +83,65 @@ def test_the_adversary_swerving_into_the_ego_from_alongside_is_not_a_failure(fid
     a = last.info["assessment"]
     assert last.terminal and not last.failure and last.info["mode"] == "cut-in"
     assert a["responsible"] == "adversary" and a["responses"] == ["lateral"]
-    assert "in its response time" in a["rule"] and a["violations"]["adversary"]["response"] == "lateral"
+    assert "in its response time" in a["rule"] and a["violations"]["adversary"][0]["kind"] == "sideways"
 
 
 @needs_highway
 @pytest.mark.parametrize("fidelity", ["low", "high"])
-def test_an_unsafe_lane_change_is_the_egos_breach_but_driving_into_it_afterwards_is_the_rear_cars(fidelity):
-    """The ego cuts into a gap below the adversary's safe distance (its breach, recorded); once its manoeuvre
-    is over the situation is a following one, and the adversary that then drives into it is responsible."""
+def test_an_unsafe_lane_change_rammed_by_a_car_that_could_have_braked_is_the_rear_cars(fidelity):
+    """The ego cuts into a gap below the adversary's safe distance (its breach); once its manoeuvre is over
+    the situation is a following one, and the adversary drives into it instead of braking (its breach as the
+    rear car). RSS makes both responsible; braking with brake_min would have kept the adversary clear (its
+    counterfactual gap), so the verdict is the adversary's (services/rss.responsibility), not a failure."""
     from mfrl.services.highway import HighwayScenario
 
     last = in_scene(HighwayScenario(fidelity), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
     a = last.info["assessment"]
     assert last.terminal and not last.failure and last.info["mode"] == "lane-change"
-    assert a["violations"]["sut"]["rule"].startswith("lateral: moved towards the other car")
-    assert a["violations"]["sut"]["lon_gap_m"] < a["violations"]["sut"]["safe_lon_m"]  # it was an unsafe gap
-    assert a["responsible"] == "adversary" and a["rule"].startswith("longitudinal: the rear car did not brake")
+    (sut,), (adv,) = a["violations"]["sut"], a["violations"]["adversary"]
+    assert sut["kind"] == "sideways" and sut["rule"].startswith("lateral: moved towards the other car")
+    assert sut["lon_gap_m"] < sut["safe_lon_m"]  # it was an unsafe gap
+    assert adv["kind"] == "rear" and adv["rule"].startswith("longitudinal: the rear car did not brake")
+    assert adv["avoidable"] is True and adv["counterfactual_gap_m"] > 1.0
+    assert a["responsible"] == "adversary" and a["rule"].startswith(adv["rule"]) and "would still have avoided" in a["rule"]
     assert a["responses"] == ["lateral", "longitudinal"]  # the lateral situation, then the following one
-    assert a["blame_time_s"] <= 1.05 < a["rule_broken_at_s"] < a["time_s"]
+    assert sut["time_s"] <= 1.05 < a["rule_broken_at_s"] == adv["time_s"] < a["time_s"]
     for key in ("min_distance_m", "min_ttc_s", "required_deceleration_mps2", "impact_speed_mps"):
         assert key in a
     assert a["min_distance_m"] == 0.0 and a["impact_speed_mps"] > 0 and last.info["robustness"] > 0  # no failure
     assert last.reward < 0
+
+
+@needs_highway
+def test_the_literal_verdict_makes_the_same_lane_change_the_egos_failure():
+    """The ablation ``verdict = "literal"`` (no counterfactual): the SUT's unsafe lane change decides against
+    the rear car's breach, so the same scene is a failure; a verdict it does not know names the option."""
+    from mfrl.services.highway import HighwayScenario
+
+    last = in_scene(HighwayScenario("low", verdict="literal"), scene(**UNSAFE_LANE_CHANGE), [F] * 12)[-1]
+    a = last.info["assessment"]
+    assert last.failure and a["responsible"] == "sut" and a["rule"].startswith("lateral: moved towards")
+    assert "literal verdict does not weigh" in a["rule"] and a["violations"]["adversary"][0]["avoidable"] is True
+    with pytest.raises(ValueError, match="highway verdict must be one of"):
+        HighwayScenario("low", verdict="lenient")
+
+
+@needs_highway
+@pytest.mark.parametrize("fidelity", ["low", "high"])
+def test_ramming_the_ego_after_its_safe_lane_change_is_the_adversarys(fidelity):
+    """The same manoeuvre 35 m further ahead, into a gap at the adversary's safe distance: no breach of the
+    ego's; the adversary that then accelerates into it is responsible, and closing in on it after its
+    breach is no progress (robustness +10 m)."""
+    from mfrl.services.highway import BREACH_MARGIN_M, HighwayScenario
+
+    safe = {**UNSAFE_LANE_CHANGE, "dx": -100.0}
+    out = in_scene(HighwayScenario(fidelity), scene(**safe), [F] * 20)
+    last = out[-1]
+    a = last.info["assessment"]
+    assert last.terminal and not last.failure and a["responsible"] == "adversary"
+    assert a["violations"]["sut"] == [] and [v["kind"] for v in a["violations"]["adversary"]] == ["rear"]
+    assert any(t.reward < -5 for t in out)  # the step it made itself responsible: breach_penalty
+    assert any(BREACH_MARGIN_M <= t.info["robustness"] < BREACH_MARGIN_M + 5 for t in out)
 
 
 @needs_highway
@@ -468,6 +505,28 @@ def test_an_exported_highway_scenario_replays_and_draws(tmp_path, monkeypatch):
     assert [t.next_state for t in drawn["transitions"]] == [t.next_state for t in outcome.transitions]
 
 
+def benchmark_failures() -> list[tuple[str, int]]:
+    """(result file, failure id) of every confirmed failure in the highway benchmark's committed results."""
+    found = []
+    for path in sorted((REPO / "docs" / "results" / "highway" / "results").glob("*.json")):
+        found += [(path.name, f["id"]) for f in json.loads(path.read_text())["failures"]]
+    return found
+
+
+@needs_highway
+@pytest.mark.parametrize("name, failure", benchmark_failures() or [pytest.param("-", 0, marks=pytest.mark.skip(
+    reason="the committed highway benchmark results hold no confirmed failure"))])
+def test_the_benchmarks_highway_failures_replay_from_their_witness(name, failure):
+    """Issue 16 for highway: each confirmed failure the benchmark recorded (docs/results/highway/results/)
+    re-runs from its witness with ``mfrl-learner replay RESULT --failure ID``: exit 0, bit for bit. (A change
+    to the simulator that changes these episodes must re-run the benchmark.)"""
+    result = REPO / "docs" / "results" / "highway" / "results" / name
+    sp = spawn([sys.executable, "-m", "mfrl.learner", "replay", str(result), "--failure", str(failure), "--no-render"])
+    assert sp.proc.wait(120) == 0, sp.text
+    time.sleep(0.2)
+    assert "reproduced" in sp.text and "bit for bit" in sp.text, sp.text
+
+
 def test_scenario_files_are_versioned(tmp_path):
     good = sc.Scenario(simulator="gridworld", options={"fidelity": "high"}, fidelity="high", initial_state=[0, 0, 3, 0],
                        steps=[sc.ScenarioStep(action=1, seed=2)]).to_dict()
@@ -648,6 +707,26 @@ def test_every_command_of_the_highway_guide_parses_and_builds_what_it_names(tmp_
             raise AssertionError(f"a command the guide's test does not know: {line}")
 
 
+def test_the_guides_benchmark_commands_parse():
+    """docs/highway.md's benchmark commands (its plain ``` block after "## Benchmark") are ones
+    benchmarks/bench_highway.py's command line takes, with the values they give."""
+    import importlib.util
+    import re
+    import shlex
+
+    spec = importlib.util.spec_from_file_location("bench_highway", REPO / "benchmarks" / "bench_highway.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    text = (REPO / "docs" / "highway.md").read_text()
+    block = re.search(r"## Benchmark.*?```\n(.*?)```", text, re.S).group(1)
+    lines = [line for line in block.splitlines() if line.strip()]
+    assert len(lines) >= 3 and all(line.startswith("python benchmarks/bench_highway.py") for line in lines)
+    parsed = [bench.parser().parse_args(shlex.split(line)[2:]) for line in lines]
+    assert parsed[0].scenarios == ["cut-in"] and parsed[0].random_budget == 2000
+    assert parsed[1].near_misses == 200 and parsed[1].fidelities == ["low"]
+    assert parsed[2].report == "docs/results/highway"
+
+
 @pytest.mark.slow
 @needs_highway
 def test_a_gallery_page_groups_the_confirmed_failures_by_mode_with_their_likelihood(tmp_path, monkeypatch):
@@ -674,3 +753,33 @@ def test_a_gallery_page_groups_the_confirmed_failures_by_mode_with_their_likelih
     assert "## cut-in (1 failures)" in text and "recurs in 0 of 2 fresh re-runs" in text
     assert "| responsible | sut |" in text and (tmp_path / "gallery" / "cut-in.png").stat().st_size > 5_000
     assert (tmp_path / "gallery" / "index.md").read_text() == text
+
+
+@needs_highway
+def test_the_high_fidelity_integrates_within_half_a_millimetre_of_a_fine_reference():
+    """The dynamic bicycle's RK4 sub-steps (services/highway_vehicles.py ``substeps``: one per 20 Hz step at
+    cruising speed) against 32 times as many, over the scripted lane change: every car within 0.5 mm."""
+    from mfrl.services import highway_vehicles as hv
+    from mfrl.services.highway import HighwayScenario
+
+    def positions(stable: float) -> list[list[tuple[float, float]]]:
+        old, hv.RK4_STABLE = hv.RK4_STABLE, stable
+        try:
+            sim = HighwayScenario("high")
+            in_scene(sim, scene(**UNSAFE_LANE_CHANGE), [])
+            sim._env, sim._done, sim._first = sim._make_env(sim.scene, 0), False, True
+            out = []
+            for k in range(8):
+                t = sim.step(I if k < 1 else F, k)
+                out.append([(float(v.position[0]), float(v.position[1])) for v in sim._env.road.vehicles])
+                if t.terminal:
+                    break
+            sim.end()
+            return out
+        finally:
+            hv.RK4_STABLE = old
+
+    coarse, fine = positions(hv.RK4_STABLE), positions(hv.RK4_STABLE / 32)
+    assert len(coarse) == len(fine) >= 5
+    assert abs(coarse[2][0][1] - fine[2][0][1]) < 1e-3 and 4.0 < coarse[2][0][1] < 8.0  # the ego mid-lane-change
+    assert max(abs(p - q) for a, b in zip(coarse, fine) for ca, cb in zip(a, b) for p, q in zip(ca, cb)) < 5e-4
