@@ -57,9 +57,9 @@ class RandomSearch(MFRLFalsify):
 
     def __init__(self, simulator: Simulator, fidelity_name: str | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, hf_budget: int | None = None,
-                 algorithm: str = "random") -> None:
+                 algorithm: str = "random", time_budget_s: float | None = None) -> None:
         super().__init__([simulator], None if fidelity_name is None else [fidelity_name], settings,
-                         seed=seed, algorithm=algorithm, hf_budget=hf_budget)
+                         seed=seed, algorithm=algorithm, hf_budget=hf_budget, time_budget_s=time_budget_s)
         self.action_seeds = SeedStream(seed, "baseline")
 
     def evaluate_state(self, s: State) -> Trajectory:
@@ -82,8 +82,10 @@ class CrossEntropy(RandomSearch):
     """The cross-entropy method over open-loop action sequences in the highest fidelity."""
 
     def __init__(self, simulator: Simulator, fidelity_name: str | None = None,
-                 settings: LearnerSettings | None = None, seed: int = 0, hf_budget: int | None = None) -> None:
-        super().__init__(simulator, fidelity_name, settings, seed=seed, hf_budget=hf_budget, algorithm="cross-entropy")
+                 settings: LearnerSettings | None = None, seed: int = 0, hf_budget: int | None = None,
+                 time_budget_s: float | None = None) -> None:
+        super().__init__(simulator, fidelity_name, settings, seed=seed, hf_budget=hf_budget, algorithm="cross-entropy",
+                         time_budget_s=time_budget_s)
         s = self.settings
         self.population, self.alpha = s.ce_population, s.ce_smoothing
         self.n_elite = max(1, math.ceil(s.ce_elite_fraction * s.ce_population))
@@ -154,11 +156,13 @@ class UnidirectionalMF(MFRLFalsify):
 
     def __init__(self, simulators: list[Simulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
-                 known_samples: list[int | None] | None = None, hf_budget: int | None = None) -> None:
+                 known_samples: list[int | None] | None = None, hf_budget: int | None = None,
+                 lf_budget: int | None = None, time_budget_s: float | None = None) -> None:
         if len(simulators) < 2:
             raise ValueError("unidirectional multi-fidelity needs at least two simulators")
         super().__init__(simulators, fidelity_names, settings, seed=seed, rho=rho, algorithm="unidirectional",
-                         known_samples=known_samples, hf_budget=hf_budget)
+                         known_samples=known_samples, hf_budget=hf_budget, lf_budget=lf_budget,
+                         time_budget_s=time_budget_s)
         self.switch_iterations: list[int] = []  # trajectories completed before each move up
         self._trajectories = 0
 
@@ -188,13 +192,17 @@ class UnidirectionalMF(MFRLFalsify):
 
 def make_baseline(algorithm: str, simulators: list[Simulator], names: list[str],
                   settings: LearnerSettings, seed: int, rho: Rho = identity_rho,
-                  known_samples: list[int | None] | None = None, hf_budget: int | None = None) -> MFRLFalsify:
-    """The baseline ``algorithm`` on the configured fidelities (random, cross-entropy: the highest only)."""
+                  known_samples: list[int | None] | None = None, hf_budget: int | None = None,
+                  lf_budget: int | None = None, time_budget_s: float | None = None) -> MFRLFalsify:
+    """The baseline ``algorithm`` on the configured fidelities (random, cross-entropy: the highest only,
+    so an LF budget does not apply to them)."""
     if algorithm == "random":
-        return RandomSearch(simulators[-1], names[-1], settings, seed=seed, hf_budget=hf_budget)
+        return RandomSearch(simulators[-1], names[-1], settings, seed=seed, hf_budget=hf_budget,
+                            time_budget_s=time_budget_s)
     if algorithm == "cross-entropy":
-        return CrossEntropy(simulators[-1], names[-1], settings, seed=seed, hf_budget=hf_budget)
+        return CrossEntropy(simulators[-1], names[-1], settings, seed=seed, hf_budget=hf_budget,
+                            time_budget_s=time_budget_s)
     if algorithm == "unidirectional":
         return UnidirectionalMF(simulators, names, settings, seed=seed, rho=rho, known_samples=known_samples,
-                                hf_budget=hf_budget)
+                                hf_budget=hf_budget, lf_budget=lf_budget, time_budget_s=time_budget_s)
     raise ValueError(f"unknown baseline {algorithm!r}; use one of {BASELINES}")

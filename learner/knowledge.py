@@ -6,6 +6,14 @@ a running average of the reward (R-hat). A pair is *known* once its count reache
 KWIK threshold ``m`` of its fidelity; until then it is unknown (the KWIK "bottom"). The
 threshold may differ per fidelity (a deterministic one needs a single sample).
 
+**Learned determinism** (``m_single``, beyond the paper): a pair whose samples so far all gave
+one outcome - the same next state, terminal flag, failure flag and reward - is known after
+``m_single`` = ceil(ln(1/delta) / epsilon) samples (``single_outcome_threshold``) instead of m.
+It stays *watched*: its samples are still learned until it has m of them, and the sample that
+shows a second outcome (or reward) makes it unknown again, back to the full threshold m - the
+learner replans the fidelity on the spot (``MFRLFalsify.learn``), so every value built on the
+single outcome is recomputed from the model with the pair unknown (optimistic).
+
 The highest fidelity's knowledge also keeps, for each distinct outcome (pair, next state,
 terminal, failure) it observed, the seed and reward of its first sample and the info of a
 failing one (``witnesses``): evidence a failure check can cite, so that a failure confirmed
@@ -25,6 +33,24 @@ import math
 import numpy as np
 
 from mfrl.protocol.simulator import State
+
+
+def single_outcome_threshold(epsilon: float, delta: float) -> int:
+    """Samples after which a pair that gave one outcome every time is known: ceil(ln(1/delta) / epsilon).
+
+    If the pair had another outcome (or reward) of total probability at least epsilon, n
+    independent samples would all miss it with probability (1 - epsilon)^n <= exp(-epsilon n),
+    which is at most delta once n >= ln(1/delta) / epsilon. So after that many identical
+    outcomes, with confidence at least 1 - delta, the unseen outcomes weigh less than epsilon:
+    T-hat (mass 1 on the one outcome) is within epsilon of T, the accuracy the Hoeffding
+    threshold asks for. With the paper's epsilon = 0.25, delta = 0.5: ceil(2.77) = 3 (against
+    m = 12). A single sample of another outcome refutes it (back to m).
+    """
+    if not 0.0 < epsilon:
+        raise ValueError(f"epsilon must be positive, got {epsilon}")
+    if not 0.0 < delta < 1.0:
+        raise ValueError(f"delta must be in (0, 1), got {delta}")
+    return max(1, math.ceil(math.log(1.0 / delta) / epsilon))
 
 
 def known_threshold(epsilon: float, delta: float) -> int:
@@ -84,15 +110,22 @@ class Knowledge:
     is the sparse transition model value iteration consumes without a Python loop.
     """
 
-    def __init__(self, n_actions: int, m: int, capacity: int = 64, record_witnesses: bool = False) -> None:
+    def __init__(self, n_actions: int, m: int, capacity: int = 64, record_witnesses: bool = False,
+                 m_single: int | None = None) -> None:
+        """``m``: the known threshold; ``m_single`` (< m, or None: off): the threshold of a pair
+        whose samples all gave one outcome (learned determinism)."""
         self.n_actions = n_actions
         self.m = m
+        self.m_single = m_single if m_single is not None and m_single < m else None
         # (pair, next, terminal, failure) -> (seed, reward, info of a failure) of its first sample
         self.record_witnesses = record_witnesses
         self.witnesses: dict[tuple[int, int, bool, bool], tuple[int, float, dict | None]] = {}
         self.fresh: list[tuple[int, int, bool, bool]] = []  # witnesses added since the last ``take_fresh``
         self.count = np.zeros((capacity, n_actions), dtype=np.int64)
         self.reward_sum = np.zeros((capacity, n_actions), dtype=np.float64)
+        self.first_reward = np.zeros((capacity, n_actions), dtype=np.float64)  # the reward of each pair's first sample
+        self.first_failure = np.zeros((capacity, n_actions), dtype=bool)  # and its failure flag
+        self.mixed = np.zeros((capacity, n_actions), dtype=bool)  # the pair gave two outcomes (or two rewards)
         self._slots: dict[tuple[int, int, bool], int] = {}
         self._by_pair: dict[int, list[int]] = {}
         self.out_pair = np.zeros(capacity, dtype=np.int64)  # flat pair s * A + a
@@ -105,16 +138,29 @@ class Knowledge:
         if rows > self.count.shape[0]:
             self.count = _grown(self.count, rows)
             self.reward_sum = _grown(self.reward_sum, rows)
+            self.first_reward = _grown(self.first_reward, rows)
+            self.first_failure = _grown(self.first_failure, rows)
+            self.mixed = _grown(self.mixed, rows)
 
     def known(self, s: int, a: int) -> bool:
-        return bool(self.count[s, a] >= self.m)
+        n = self.count[s, a]
+        return bool(n >= self.m or (self.m_single is not None and n >= self.m_single and not self.mixed[s, a]))
 
     def known_mask(self, rows: int) -> np.ndarray:
-        return self.count[:rows] >= self.m
+        known = self.count[:rows] >= self.m
+        if self.m_single is not None:
+            known |= (self.count[:rows] >= self.m_single) & ~self.mixed[:rows]
+        return known
+
+    def watched(self, s: int, a: int) -> bool:
+        """Known on a single outcome but short of m samples: its samples are still learned, and a
+        second outcome makes it unknown again."""
+        return self.m_single is not None and self.m_single <= self.count[s, a] < self.m and not self.mixed[s, a]
 
     def update(self, s: int, a: int, s_next: int, reward: float, terminal: bool, failure: bool = False,
                seed: int | None = None, info: dict | None = None) -> bool:
-        """Add one sample of (s, a); return True if this sample made the pair known.
+        """Add one sample of (s, a); return True if this sample made the pair known (a sample that
+        makes a watched pair unknown again returns False: compare ``known`` before and after).
 
         ``failure``, ``seed`` and ``info`` are kept as evidence (``witnesses``) when this
         knowledge records witnesses and the sample has a seed."""
@@ -126,6 +172,10 @@ class Knowledge:
                 self.fresh.append(evidence)
         key = (pair, s_next, bool(terminal))
         slot = self._slots.get(key)
+        if self.count[s, a] == 0:
+            self.first_reward[s, a], self.first_failure[s, a] = reward, failure
+        elif slot is None or reward != self.first_reward[s, a] or bool(failure) != self.first_failure[s, a]:
+            self.mixed[s, a] = True  # a second outcome: not deterministic
         if slot is None:
             slot = self._slots[key] = self.n_outcomes
             self.n_outcomes += 1
@@ -140,7 +190,10 @@ class Knowledge:
         self.out_count[slot] += 1
         self.count[s, a] += 1
         self.reward_sum[s, a] += reward
-        return bool(self.count[s, a] == self.m)
+        n = self.count[s, a]
+        if self.m_single is not None and not self.mixed[s, a]:
+            return bool(n == self.m_single)
+        return bool(n == self.m)
 
     def observed(self, s: int, a: int, s_next: int) -> bool:
         """Has (s, a) -> s_next ever been sampled in this fidelity?"""
@@ -177,14 +230,20 @@ class Knowledge:
 class KnowledgeBase:
     """K over all fidelities (index 0 = lowest), the shared state index, and the shaping term."""
 
-    def __init__(self, n_fidelities: int, n_actions: int, m: int | list[int]) -> None:
-        """``m``: the known threshold, one for every fidelity or one per fidelity (lowest first)."""
+    def __init__(self, n_fidelities: int, n_actions: int, m: int | list[int],
+                 m_single: list[int | None] | None = None) -> None:
+        """``m``: the known threshold, one for every fidelity or one per fidelity (lowest first);
+        ``m_single``: per fidelity, the threshold of a pair with a single outcome (None: off)."""
         ms = [m] * n_fidelities if isinstance(m, int) else list(m)
         if len(ms) != n_fidelities or any(k < 1 for k in ms):
             raise ValueError(f"need {n_fidelities} known thresholds of at least 1, got {m}")
+        singles = list(m_single) if m_single is not None else [None] * n_fidelities
+        if len(singles) != n_fidelities or any(k is not None and k < 1 for k in singles):
+            raise ValueError(f"need {n_fidelities} single-outcome thresholds (None or at least 1), got {m_single}")
         self.states = StateIndex()
         self.n_actions = n_actions
-        self.levels = [Knowledge(n_actions, k, record_witnesses=d == n_fidelities - 1) for d, k in enumerate(ms)]
+        self.levels = [Knowledge(n_actions, k, record_witnesses=d == n_fidelities - 1, m_single=one)
+                       for d, (k, one) in enumerate(zip(ms, singles))]
         self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
 
     @property

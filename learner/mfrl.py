@@ -58,7 +58,7 @@ import numpy as np
 
 from mfrl.learner.episodes import Episodes, reset_state
 from mfrl.learner.exploration import ActionChoice
-from mfrl.learner.knowledge import KnowledgeBase, known_threshold
+from mfrl.learner.knowledge import KnowledgeBase, known_threshold, single_outcome_threshold
 from mfrl.learner.planner import PlannerSettings, PlanningModel, PlanResult, greedy, marginal, value_iteration
 from mfrl.learner.plausibility import BudgetExhausted, EpisodeCheck, TransitionCheck, Verdict
 from mfrl.learner.reproduction import reproduce
@@ -77,6 +77,13 @@ Rho = Callable[[int, State], State]  # rho(d, s): state s of fidelity d as seen 
 
 def identity_rho(d: int, state: State) -> State:
     return state
+
+
+def reward_unit(infos: list) -> float:
+    """The largest reward magnitude the simulators announce (1 if they announce only 0): the unit of
+    every reward-valued setting under ``reward_units = "relative"``."""
+    u = max(max(abs(i.reward_min), abs(i.reward_max)) for i in infos)
+    return float(u) if u > 0 else 1.0
 
 
 @dataclass
@@ -115,7 +122,8 @@ class MFRLFalsify:
     def __init__(self, simulators: list[AnySimulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
                  algorithm: str | None = None, known_samples: list[int | None] | None = None,
-                 hf_budget: int | None = None, begin_from_state: bool = True) -> None:
+                 hf_budget: int | None = None, begin_from_state: bool = True, lf_budget: int | None = None,
+                 time_budget_s: float | None = None) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -133,18 +141,26 @@ class MFRLFalsify:
         self.seed = seed
         self.rho = rho
         s = self.settings
+        # every value the planner and the action choice see is in units of ``unit``: 1 (rewards as
+        # the simulators give them, the paper's) or the largest announced reward magnitude
+        # (reward_units = "relative": rewards x10 give the very same search)
+        self.unit = reward_unit(infos) if s.reward_units == "relative" else 1.0
         self.beta = s.betas(self.D)
         self.planner = PlannerSettings(gamma=s.gamma, tolerance=s.vi_tolerance, max_sweeps=s.vi_max_sweeps)
-        self.r_max = max(i.reward_max for i in infos)
+        self.r_max = max(i.reward_max for i in infos) / self.unit
         self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
         self.m = known_threshold(s.epsilon, s.delta)
         self.known_samples = self.thresholds(infos, known_samples)
-        if hf_budget is not None and hf_budget < 0:
-            raise ValueError(f"hf_budget must be non-negative, got {hf_budget}")
+        for name, limit in (("hf_budget", hf_budget), ("lf_budget", lf_budget), ("time_budget_s", time_budget_s)):
+            if limit is not None and limit < 0:
+                raise ValueError(f"{name} must be non-negative, got {limit}")
         self.hf_budget = hf_budget
+        self.lf_budget = lf_budget if self.D > 1 else None  # (one fidelity: nothing below it to budget)
+        self.time_budget_s = time_budget_s
+        self._clock: float | None = None  # perf_counter() at the search's start, earlier sessions included
 
         # initialize: K, Q_d, change_d = false, d = 1, m_k = m_u = 0
-        self.K = KnowledgeBase(self.D, self.A, self.known_samples)
+        self.K = KnowledgeBase(self.D, self.A, self.known_samples, self.single_thresholds(infos, known_samples))
         self.in_fidelity = [True] * self.D  # per d > 0: d and d-1 in fidelity (Delta <= beta_{d-1})
         self.gap = [0.0] * self.D  # per d > 0: the last Delta measured
         self.Q = [np.full((self.K.capacity, self.A), self._unknown_fill(d)) for d in range(self.D)]
@@ -187,8 +203,8 @@ class MFRLFalsify:
         learner's state is a consistent checkpoint. ``resume`` continues ``self.progress``
         (restored from a checkpoint) instead of starting afresh.
         """
-        if n is None and self.hf_budget is None:
-            raise ValueError("a search without an iteration limit needs an HF budget")
+        if n is None and self.hf_budget is None and self.time_budget_s is None and self.lf_budget is None:
+            raise ValueError("a search without an iteration limit needs a budget (hf_budget, lf_budget or time_budget_s)")
         if resume and self.progress is not None:
             p = self.progress
             if (tuple(p.s0), p.n) != (tuple(s0), n):
@@ -196,14 +212,15 @@ class MFRLFalsify:
                                  f"{n} from {list(s0)}")
         else:
             p = self.progress = SearchProgress(s0=tuple(s0), n=n)
-        start = time.perf_counter() - p.elapsed_s  # earlier sessions count towards the wall time
+        start = self._clock = time.perf_counter() - p.elapsed_s  # earlier sessions count towards the wall time
         stopped_on = "iterations"
         error: str | None = None
         error_code: str | None = None
         self.episodes.start_state = s0 if self.begin_from_state else None
         while n is None or p.iteration < n:
-            if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
-                stopped_on = "hf_budget"
+            spent = self.spent_budget()
+            if spent is not None:
+                stopped_on = spent
                 break
             if should_stop is not None and should_stop():
                 stopped_on = "signal"
@@ -217,8 +234,8 @@ class MFRLFalsify:
                     p.failed_iterations += 1
                     self.record_failure(p, f.steps, i, start)
                 rechecked = self.recheck(p, i, start)
-            except BudgetExhausted:
-                stopped_on = "hf_budget"  # the cut trajectory is dropped; its samples count
+            except BudgetExhausted as e:
+                stopped_on = e.budget or self.spent_budget() or "hf_budget"  # the cut trajectory is dropped
                 break
             except Exception as e:  # noqa: BLE001 - whatever fails, the result so far is kept
                 # A simulator died, refused or answered garbage, or planning failed: stop here.
@@ -263,7 +280,8 @@ class MFRLFalsify:
             first_failure_wall_s=p.first_wall, log=list(p.log), check=self.check_description(),
             simulators=[simulator_record(name, sim) for name, sim in zip(self.names, self.sims)],
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
-            error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget)
+            error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget, lf_budget=self.lf_budget,
+            time_budget_s=self.time_budget_s)
 
     def trajectory_start(self, s0: State, i: int) -> State:
         """Where trajectory i starts: s0, or with ``reset_seed = "trajectory"`` its own reset seed for
@@ -442,9 +460,15 @@ class MFRLFalsify:
         K = self.K
         sn = K.index(t.next_state)
         info = dict(t.info) if t.failure else None  # what the simulator said about a failure (mode, ...)
-        if not known and K.levels[d].update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info):
-            self.change_d = True  # a pair became known at d
-            self.Q[d] = self.plan(d)
+        level = K.levels[d]
+        if not known:
+            if level.update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info):
+                self.change_d = True  # a pair became known at d
+                self.Q[d] = self.plan(d)
+        elif level.watched(si, a):  # known on a single outcome so far (learned determinism): still learned
+            level.update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info)
+            if not level.known(si, a):  # a second outcome: unknown again, every value built on it replanned
+                self.Q[d] = self.plan(d)
         return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed, info), sn, t.terminal, known
 
     def draw(self, d: int, s: State, a: int) -> Transition:
@@ -457,9 +481,32 @@ class MFRLFalsify:
         return t
 
     def check_budget(self, d: int) -> None:
-        """Raise BudgetExhausted if one more sample of fidelity d would exceed the HF budget."""
-        if d == self.D - 1 and not self.hf_sample_allowed():
-            raise BudgetExhausted
+        """Raise BudgetExhausted if one more sample of fidelity d would exceed its budget (HF: the
+        highest fidelity; LF: all lower ones together) or the wall-clock budget is spent."""
+        if d == self.D - 1:
+            if not self.hf_sample_allowed():
+                raise BudgetExhausted("hf_budget" if self.out_of_time() is None else "time_budget")
+        elif self.lf_budget is not None and self.low_fidelity_samples >= self.lf_budget:
+            raise BudgetExhausted("lf_budget")
+        elif self.out_of_time() is not None:
+            raise BudgetExhausted("time_budget")
+
+    def spent_budget(self) -> str | None:
+        """Which budget is spent before the next iteration (its ``stopped_on`` reason), or None.
+
+        The LF budget stops the search once every lower-fidelity sample it allows is taken (an MF
+        search samples them from its first step; one of SF's never does)."""
+        if self.hf_budget is not None and self.high_fidelity_samples >= self.hf_budget:
+            return "hf_budget"
+        if self.lf_budget is not None and self.low_fidelity_samples >= self.lf_budget:
+            return "lf_budget"
+        return self.out_of_time()
+
+    def out_of_time(self) -> str | None:
+        """"time_budget" once the wall clock of the search (earlier sessions included) reaches its budget."""
+        if self.time_budget_s is None or self._clock is None:
+            return None
+        return "time_budget" if time.perf_counter() - self._clock >= self.time_budget_s else None
 
     def _replay(self, d: int, f: list[Step]) -> tuple[State, int, bool, bool]:
         """Replay the trajectory in episodic fidelity d; f becomes d's episode (learner/episodes.py)."""
@@ -477,8 +524,8 @@ class MFRLFalsify:
         return float("inf") if self.hf_budget is None else self.hf_budget - self.high_fidelity_samples
 
     def hf_sample_allowed(self) -> bool:
-        """May one more fidelity-D sample be taken within the HF budget?"""
-        return self.hf_budget is None or self.high_fidelity_samples < self.hf_budget
+        """May one more fidelity-D sample be taken within the HF budget (and the wall-clock budget)?"""
+        return (self.hf_budget is None or self.high_fidelity_samples < self.hf_budget) and self.out_of_time() is None
 
     def _switch(self, d: int) -> None:
         self.d = d
@@ -532,7 +579,7 @@ class MFRLFalsify:
         for dd in range(d, self.D):
             level = K.levels[dd]
             mine = src == dd
-            reward[mine] = level.r_hat(rows)[mine]
+            reward[mine] = level.r_hat(rows)[mine] / self.unit
             pair, nxt, term, count = level.outcomes()
             keep = src_flat[pair] == dd
             pairs.append(pair[keep])
@@ -616,10 +663,25 @@ class MFRLFalsify:
             out.append(k if k is not None else 1 if deterministic else self.m)
         return out
 
+    def single_thresholds(self, infos: list, known_samples: list[int | None] | None) -> list[int | None]:
+        """Per fidelity, the learned-determinism threshold (``learn_determinism``): ceil(ln(1/delta) /
+        epsilon) samples of one outcome; None where a pair's threshold is configured or trusted
+        deterministic, or the rule is off."""
+        if not self.settings.learn_determinism:
+            return [None] * self.D
+        given = list(known_samples) if known_samples is not None else [None] * self.D
+        one = single_outcome_threshold(self.settings.epsilon, self.settings.delta)
+        return [one if k is None and m > one else None for k, m in zip(given, self.known_samples)]
+
     @property
     def high_fidelity_samples(self) -> int:
         """Every sample of fidelity D so far: search, checks and reproduction re-runs together."""
         return self.samples[-1] + self.check_samples
+
+    @property
+    def low_fidelity_samples(self) -> int:
+        """Every sample of the fidelities below D so far (all search samples: checks draw in D only)."""
+        return sum(self.samples[:-1])
 
     @property
     def check_samples(self) -> int:

@@ -20,7 +20,12 @@ from mfrl.protocol.simulator import AnySimulator, Transition, is_episodic
 
 
 class BudgetExhausted(Exception):
-    """The next fidelity-D sample would exceed the HF budget (never leaves the search)."""
+    """The next sample would exceed a budget (never leaves the search). ``budget`` names it
+    ("hf_budget", "lf_budget", "time_budget"; None: the learner's budgets say which)."""
+
+    def __init__(self, budget: str | None = None) -> None:
+        super().__init__(budget or "budget")
+        self.budget = budget
 
 
 def rerun(sim: AnySimulator, witness: Witness, seeds: Sequence[int],

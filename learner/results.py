@@ -299,8 +299,10 @@ class SearchResult:
     stopped_early: bool = False
     error: str | None = None  # why the search stopped early, if something failed
     error_code: str | None = None  # that error's code (mfrl.protocol.errors; sets the exit code)
-    stopped_on: str = "iterations"  # "iterations", "hf_budget", "signal" or "error"
+    stopped_on: str = "iterations"  # "iterations", "hf_budget", "lf_budget", "time_budget", "signal" or "error"
     hf_budget: int | None = None  # the budget of fidelity-D samples (search + checks), if any
+    lf_budget: int | None = None  # the budget of samples of all lower fidelities together, if any
+    time_budget_s: float | None = None  # the wall-clock budget of the search, if any
 
     @property
     def confirmed_scenarios(self) -> list[FailureScenario]:
@@ -336,6 +338,8 @@ class SearchResult:
             "stopped_early": self.stopped_early,
             "stopped_on": self.stopped_on,
             "hf_budget": self.hf_budget,
+            "lf_budget": self.lf_budget,
+            "time_budget_s": self.time_budget_s,
             "error": self.error,
             "error_code": self.error_code,
             "wall_time_s": round(self.wall_time_s, 4),

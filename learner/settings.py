@@ -43,6 +43,10 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     temperature: float = 0.0  # softmax temperature of the action choice over Q_d (0: greedy, the paper's)
     optimism: Literal["values", "model"] = "values"  # unknown pairs: fixed optimistic values, or the uniform R_max model
     trust_deterministic: bool = False  # a fidelity whose info says deterministic knows a pair after one sample
+    learn_determinism: bool = False  # a pair whose samples all gave one outcome is known after ceil(ln(1/delta) /
+    # epsilon) of them (learner/knowledge.py), and unknown again at a second outcome
+    reward_units: Literal["absolute", "relative"] = "absolute"  # beta, r_inc, r_inc_max, temperature and
+    # vi_tolerance in the simulators' reward units, or in units of the largest announced |reward| (scale-free)
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition (episodic D: most tries)
     confirmation: Literal["failure", "transitions"] = "failure"  # D must give each step with its flags (the last
     # a failure), or - the paper's literal check - each next state alone (learner/plausibility.py)

@@ -57,7 +57,7 @@ def test_without_an_iteration_limit_the_budget_ends_the_run(algorithm):
 
 def test_no_limit_at_all_is_refused():
     l = MFRLFalsify([GridWorld("high")], ["high"], SETTINGS)
-    with pytest.raises(ValueError, match="HF budget"):
+    with pytest.raises(ValueError, match=r"needs a budget \(hf_budget, lf_budget or time_budget_s\)"):
         l.search(S0, None)
 
 

@@ -136,14 +136,16 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
         from mfrl.learner.baselines import make_baseline
 
         learner = make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
-                                known_samples=known, hf_budget=cfg.hf_budget)
+                                known_samples=known, hf_budget=cfg.hf_budget, lf_budget=cfg.lf_budget,
+                                time_budget_s=cfg.time_budget_s)
         learner.begin_from_state = cfg.initial_state is not None
         return learner
     if cfg.algorithm == "sf":
         sims, names, known = sims[-1:], names[-1:], known[-1:]
     try:
         return MFRLFalsify(sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho), algorithm=cfg.algorithm,
-                           known_samples=known, hf_budget=cfg.hf_budget, begin_from_state=cfg.initial_state is not None)
+                           known_samples=known, hf_budget=cfg.hf_budget, begin_from_state=cfg.initial_state is not None,
+                           lf_budget=cfg.lf_budget, time_budget_s=cfg.time_budget_s)
     except ValueError as e:  # settings that fit no simulator (beta of the wrong length, unlike actions)
         raise ConfigError(f"learner: {e}", key="learner") from e
 
@@ -159,7 +161,8 @@ def failed_result(cfg: CampaignConfig, error: BaseException) -> SearchResult:
         fidelities=names, samples={n: 0 for n in names}, plausibility_samples=0, scenarios=[], failures=[],
         first_failure_high_fidelity_samples=None, first_failure_iteration=None, log=[],
         config=cfg.to_dict(), versions=versions(), stopped_early=True, stopped_on="error",
-        error=f"{type(error).__name__} [{code}]: {error}", error_code=code, hf_budget=cfg.hf_budget)
+        error=f"{type(error).__name__} [{code}]: {error}", error_code=code, hf_budget=cfg.hf_budget,
+        lf_budget=cfg.lf_budget, time_budget_s=cfg.time_budget_s)
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,17 @@ def write_json(result: SearchResult, path: str, with_log: bool = True) -> None:
     write_atomic(path, (json.dumps(result.to_dict(with_log=with_log), indent=1) + "\n").encode())
 
 
+def stop_reason(result: SearchResult) -> str:
+    """" (stopped on ...)" for a search a budget stopped, else ""."""
+    if result.stopped_on == "hf_budget":
+        return f" (stopped on the HF budget of {result.hf_budget} samples)"
+    if result.stopped_on == "lf_budget":
+        return f" (stopped on the LF budget of {result.lf_budget} samples)"
+    if result.stopped_on == "time_budget":
+        return f" (stopped on the time budget of {result.time_budget_s:g} s)"
+    return ""
+
+
 def summary(result: SearchResult, json_path: str | None, top: int = 5) -> str:
     """What a campaign found, in a few lines: its confirmed failures most likely first."""
     high = result.fidelities[-1]
@@ -46,7 +57,7 @@ def summary(result: SearchResult, json_path: str | None, top: int = 5) -> str:
     lines = [
         f"{result.algorithm.upper()} search: {result.iterations} iterations, seed {result.seed}, "
         f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else "")
-        + (f" (stopped on the HF budget of {result.hf_budget})" if result.stopped_on == "hf_budget" else ""),
+        + stop_reason(result),
         "samples: " + ", ".join(f"{k} {v}" for k, v in result.samples.items())
         + f"; checks and re-runs in {high}: {result.plausibility_samples}",
         f"failure scenarios found: {len(result.scenarios)}; confirmed by {high}: {len(result.confirmed_scenarios)}",
@@ -205,7 +216,8 @@ def checkpoint_plan(args: argparse.Namespace) -> CheckpointPlan | None:
 
 def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig:
     return with_overrides(cfg, seed=args.seed, iterations=args.iterations, r_inc=args.r_inc, json=args.json,
-                          hf_budget=args.hf_budget, temperature=args.temperature)
+                          hf_budget=args.hf_budget, lf_budget=args.lf_budget, time_budget_s=args.time_budget,
+                          temperature=args.temperature)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -301,6 +313,10 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
     p.add_argument("--iterations", type=int, help=helps[1])
     p.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
                    help="stop before the highest fidelity's samples (search, checks, re-runs) would exceed N")
+    p.add_argument("--lf-budget", type=int, dest="lf_budget", metavar="N",
+                   help="stop before the samples of all lower fidelities together would exceed N")
+    p.add_argument("--time-budget", type=float, dest="time_budget", metavar="S",
+                   help="stop the search once it has run for S seconds of wall time")
     p.add_argument("--temperature", type=float, help=helps[5])
     p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
     p.add_argument("--json", metavar="PATH", help=helps[3])

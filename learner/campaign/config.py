@@ -80,6 +80,8 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
     algorithm: Algorithm = "mf"
     iterations: int = 1000  # 0: no iteration limit (needs hf_budget)
     hf_budget: int | None = None  # most fidelity-D samples: search, checks and reproduction re-runs together
+    lf_budget: int | None = None  # most samples of all lower fidelities together (search samples)
+    time_budget_s: float | None = None  # most wall-clock seconds of the search
     seed: int = 0
     initial_state: list[int] | None = None  # None: reset(seed) of the highest fidelity
     rho: str | None = None  # "package.module:function" mapping (d, state) -> state of d-1
@@ -95,10 +97,14 @@ class CampaignConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw
             raise ValueError(f"fidelity names must be distinct, got {names}")
         if self.iterations < 0:
             raise ValueError(f"iterations must be non-negative, got {self.iterations}")
-        if self.hf_budget is not None and self.hf_budget < 0:
-            raise ValueError(f"hf_budget must be non-negative, got {self.hf_budget}")
-        if self.iterations == 0 and self.hf_budget is None:
-            raise ValueError("iterations = 0 means no iteration limit, which needs an hf_budget")
+        for name, limit in (("hf_budget", self.hf_budget), ("lf_budget", self.lf_budget),
+                            ("time_budget_s", self.time_budget_s)):
+            if limit is not None and limit < 0:
+                raise ValueError(f"{name} must be non-negative, got {limit}")
+        if self.iterations == 0 and self.hf_budget is None and self.time_budget_s is None and (
+                self.lf_budget is None or self.algorithm in HIGHEST_ONLY):
+            raise ValueError("iterations = 0 means no iteration limit, which needs a budget: hf_budget or "
+                             "time_budget_s (or lf_budget, for an algorithm that samples the lower fidelities)")
         if self.seed < 0:
             raise ValueError(f"seed must be non-negative, got {self.seed}")
         if self.algorithm in ("mf", "unidirectional") and len(self.fidelities) < 2:
