@@ -53,8 +53,9 @@ from mfrl.services.gridworld import uniforms
 
 FIDELITIES = ("low", "mid", "high")
 ACTION_NAMES = ("wait", "forward", "back")
-NEAR_KERB, FAR_KERB = 0, 3
-ROAD = (1, 2)
+RUN_ACTION_NAMES = ACTION_NAMES + ("run forward", "run back")  # with ``run``: two cells at once
+STEPS = (0, 1, -1, 2, -2)  # each action's move of the pedestrian
+NEAR_KERB = 0
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,9 @@ class CrossingParams:
     failure_reward: float = 50.0
     pass_penalty: float = -25.0
     initial_state: tuple[int, int, int] | None = (0, 2, 0)
+    lanes: int = 2
+    run: bool = False
+    declare_deterministic: bool = True
 
 
 class Crossing:
@@ -75,11 +79,14 @@ class Crossing:
 
     def __init__(self, fidelity: str = "high", crosswalk: int = 14, v_max: int = 4, brake: int = 2,
                  caution_range: int = 8, occlusion_near: int = 3, step_success: float = 0.8, failure_reward: float = 50.0,
-                 pass_penalty: float = -25.0, initial_state: tuple | list | None = (0, 2, 0)) -> None:
+                 pass_penalty: float = -25.0, initial_state: tuple | list | None = (0, 2, 0), lanes: int = 2,
+                 run: bool = False, declare_deterministic: bool = True) -> None:
         if fidelity not in FIDELITIES:
             raise ValueError(f"crossing fidelity must be one of {FIDELITIES}, got {fidelity!r}")
         if crosswalk < 6 or v_max < 1 or brake < 1:
             raise ValueError(f"crossing needs crosswalk >= 6, v_max >= 1 and brake >= 1, got {crosswalk}, {v_max}, {brake}")
+        if lanes < 1:
+            raise ValueError(f"crossing needs lanes >= 1, got {lanes}")
         if not 0.0 <= step_success <= 1.0:
             raise ValueError(f"step_success must be in [0, 1], got {step_success}")
         self.fidelity = fidelity
@@ -87,9 +94,13 @@ class Crossing:
             crosswalk=int(crosswalk), v_max=int(v_max), brake=int(brake), caution_range=int(caution_range),
             occlusion_near=int(occlusion_near), step_success=float(step_success),
             failure_reward=float(failure_reward), pass_penalty=float(pass_penalty),
-            initial_state=None if initial_state is None else tuple(int(v) for v in initial_state))  # type: ignore[arg-type]
+            initial_state=None if initial_state is None else tuple(int(v) for v in initial_state),  # type: ignore[arg-type]
+            lanes=int(lanes), run=bool(run), declare_deterministic=bool(declare_deterministic))
         p = self.params
-        self._space = StateSpace(("car_x", "car_v", "ped_y"), (0, 0, 0), (p.crosswalk + p.v_max, p.v_max, FAR_KERB))
+        self.far_kerb = p.lanes + 1
+        self.road = tuple(range(1, p.lanes + 1))
+        self.action_names = RUN_ACTION_NAMES if p.run else ACTION_NAMES
+        self._space = StateSpace(("car_x", "car_v", "ped_y"), (0, 0, 0), (p.crosswalk + p.v_max, p.v_max, self.far_kerb))
         if p.initial_state is not None and not self._valid_start(p.initial_state):
             raise ValueError(f"initial_state {p.initial_state} is not a state before the crosswalk")
 
@@ -98,12 +109,13 @@ class Crossing:
     def info(self) -> SimulatorInfo:
         p = self.params
         return SimulatorInfo(
-            name="crossing", fidelity=self.fidelity, state_space=self._space, n_actions=len(ACTION_NAMES),
-            reward_min=min(p.pass_penalty, 0.0), reward_max=max(p.failure_reward, 0.0), action_names=ACTION_NAMES,
+            name="crossing", fidelity=self.fidelity, state_space=self._space, n_actions=len(self.action_names),
+            reward_min=min(p.pass_penalty, 0.0), reward_max=max(p.failure_reward, 0.0), action_names=self.action_names,
             description=(f"pedestrian crossing, crosswalk at cell {p.crosswalk}, "
                          + {"low": "deterministic", "mid": "pedestrian noise",
                             "high": "pedestrian noise and an occluding van"}[self.fidelity]),
-            deterministic=self.fidelity == "low" or (self.fidelity == "mid" and p.step_success in (0.0, 1.0)))
+            deterministic=p.declare_deterministic and (
+                self.fidelity == "low" or (self.fidelity == "mid" and p.step_success in (0.0, 1.0))))
 
     def reset(self, seed: int) -> State:
         """The configured initial state, or one drawn uniformly from ``seed`` (car well before the crosswalk)."""
@@ -111,25 +123,37 @@ class Crossing:
             return self.params.initial_state
         p = self.params
         x, v, y = uniforms(seed, 3)
-        return (int(x * (p.crosswalk - 5)), int(v * (p.v_max + 1)), int(y * 4))
+        return (int(x * (p.crosswalk - 5)), int(v * (p.v_max + 1)), int(y * (self.far_kerb + 1)))
 
     def sample(self, state: State, action: int, seed: int) -> Transition:
         self._check(state, action)
         p = self.params
-        x, v, y = state
-        move = (0, 1, -1)[action]
+        move = STEPS[action]
         if move and self.fidelity != "low" and uniforms(seed, 1)[0] >= p.step_success:
             move = 0  # the pedestrian hesitates
-        y2 = min(max(y + move, NEAR_KERB), FAR_KERB)
+        return self._outcome(state, move)
+
+    def possible_steps(self, state: State, action: int) -> list[Transition]:
+        """Every transition ``sample`` can give for (state, action): the step, or (mid, high) a hesitation."""
+        self._check(state, action)
+        move, p = STEPS[action], self.params
+        moves = {move} if self.fidelity == "low" or move == 0 or p.step_success == 1.0 else \
+            {0} if p.step_success == 0.0 else {move, 0}
+        return [self._outcome(state, m) for m in sorted(moves)]
+
+    def _outcome(self, state: State, move: int) -> Transition:
+        p = self.params
+        x, v, y = state
+        y2 = min(max(y + move, NEAR_KERB), self.far_kerb)
         occluded = self.fidelity == "high" and y2 == NEAR_KERB and p.crosswalk - x >= p.occlusion_near
         v2 = self.car_speed(x, v, None if occluded else y2)
         x2 = x + v2
-        failure = y2 in ROAD and x < p.crosswalk <= x2
+        failure = y2 in self.road and x < p.crosswalk <= x2
         passed = x2 >= p.crosswalk
         reward = p.failure_reward if failure else (p.pass_penalty if passed else 0.0)
         info = {"occluded": occluded, "car_passed": passed and not failure}
         if failure:  # the failure's mode: where the pedestrian was hit
-            info["mode"] = "pedestrian in the near lane" if y2 == min(ROAD) else "pedestrian in the far lane"
+            info["mode"] = self.lane_name(y2)
         return Transition((x2, v2, y2), float(reward), terminal=passed, failure=failure, info=info)
 
     # -- the model ---------------------------------------------------------------------
@@ -137,11 +161,17 @@ class Crossing:
     def car_speed(self, x: int, v: int, seen_y: int | None) -> int:
         """The controller's speed for the next step, given where it sees the pedestrian (None: nowhere)."""
         p = self.params
-        if seen_y in ROAD:
+        if seen_y in self.road:
             return max(v - p.brake, 0)
         if seen_y == NEAR_KERB and p.crosswalk - x <= p.caution_range:
             return max(v - 1, 1)
         return min(v + 1, p.v_max)
+
+    def lane_name(self, y: int) -> str:
+        """The failure mode of a pedestrian hit in lane y: the near or far lane (two lanes), else lane y."""
+        if self.params.lanes == 2:
+            return "pedestrian in the near lane" if y == 1 else "pedestrian in the far lane"
+        return f"pedestrian in lane {y}"
 
     # -- helpers -----------------------------------------------------------------------
 
@@ -151,7 +181,8 @@ class Crossing:
     def _check(self, state: State, action: object) -> None:
         if not self._valid_start(state):
             raise InvalidRequest(f"crossing: state {state!r} is not (car_x, car_v, ped_y) with car_x < "
-                                 f"{self.params.crosswalk}, car_v in [0, {self.params.v_max}], ped_y in [0, 3]")
-        if type(action) is not int or not 0 <= action < len(ACTION_NAMES):
-            raise InvalidRequest(f"crossing: action {action!r} is not an int in [0, {len(ACTION_NAMES) - 1}]")
+                                 f"{self.params.crosswalk}, car_v in [0, {self.params.v_max}], ped_y in "
+                                 f"[0, {self.far_kerb}]")
+        if type(action) is not int or not 0 <= action < len(self.action_names):
+            raise InvalidRequest(f"crossing: action {action!r} is not an int in [0, {len(self.action_names) - 1}]")
 

@@ -193,10 +193,7 @@ class GridWorld:
                 adx, ady = 0, 0
         nsx, nsy = self._clip(sx + sdx, sy + sdy)
         nax, nay = self._clip(ax + adx, ay + ady)
-        t = self._outcome((nsx, nsy, nax, nay))
-        if self.params.dead_end_terminal and not t.terminal and self.dead_end(t.next_state):
-            t = Transition(t.next_state, t.reward, terminal=True, failure=False, info={**t.info, "dead_end": True})
-        return t
+        return self._dead_end_marked(self._outcome((nsx, nsy, nax, nay)))
 
     # -- the model ---------------------------------------------------------------------
 
@@ -227,8 +224,14 @@ class GridWorld:
         return state not in self._can_fail
 
     def possible_steps(self, state: State, action: int) -> list[Transition]:
-        """Every transition (state, action) can have in this fidelity (puddles: move or be held)."""
-        return self._steps(state, action, self.fidelity == "high")
+        """Every transition ``sample`` can give for (state, action) in this fidelity (puddles: move or
+        be held; a step into a dead end terminal, as ``sample`` makes it)."""
+        return [self._dead_end_marked(t) for t in self._steps(state, action, self.fidelity == "high")]
+
+    def _dead_end_marked(self, t: Transition) -> Transition:
+        if self.params.dead_end_terminal and not t.terminal and self.dead_end(t.next_state):
+            return Transition(t.next_state, t.reward, terminal=True, failure=False, info={**t.info, "dead_end": True})
+        return t
 
     def _steps(self, state: State, action: int, puddles_hold: bool) -> list[Transition]:
         """The possible transitions, with puddles able to hold an agent or not (then exactly one)."""
@@ -251,7 +254,7 @@ class GridWorld:
         n = self.params.size
         states = [(a, b, c, d) for a in range(n) for b in range(n) for c in range(n) for d in range(n)]
         live = [s for s in states if not self.is_terminal(s)]
-        succ = {s: [self.possible_steps(s, a) for a in range(len(MOVES))] for s in live}
+        succ = {s: [self._steps(s, a, self.fidelity == "high") for a in range(len(MOVES))] for s in live}
         reach: set[State] = set()
         for _ in range(self.params.horizon):
             new = {s for s in live if s not in reach and any(
