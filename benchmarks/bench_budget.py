@@ -11,7 +11,20 @@ Domains (all in-process simulators):
 * ``frozenlake8x8-rare``: FrozenLake 8x8, low not slippery, high slippery, only three far
   holes are failures (examples/frozenlake/frozenlake8x8-rare.toml);
 * ``crossing``: the three-fidelity pedestrian crossing (examples/crossing/crossing-mf.toml),
-  where only the high fidelity has the occlusion that creates some failures.
+  where only the high fidelity has the occlusion that creates some failures;
+* ``crossing-undeclared``: a larger crossing (three lanes, a pedestrian that can run, a 40-cell
+  road) whose three fidelities do not declare ``deterministic``
+  (examples/crossing/crossing-undeclared.toml);
+* ``pursuit``: the learner's pursuer with a scripted chaser and patroller against an evading
+  robot, high-fidelity sensor and hesitation noise (examples/pursuit/pursuit-mf.toml);
+* ``pursuit-x10``: the same with every reward x10 (the scale-free check);
+* ``lock``: a combination lock of 10 precise digits whose low fidelity is wrong at one
+  position (examples/lock/lock-mf.toml).
+
+Every algorithm gets the same re-run policy (``COMMON``: the product's reproduction re-runs).
+Where the highest fidelity can list its transitions (``possible_steps``) the benchmark also
+counts the limit - every distinct failure state path within the horizon from the run's start
+(services/failure_space.py) - and each algorithm's share of it.
 
 Each (domain, algorithm, seed) is one run up to the largest budget (10,000 HF samples:
 search, checks and reproduction re-runs together); the figures at the smaller budgets are
@@ -43,8 +56,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+State = tuple[int, ...]
+
 ROOT = Path(__file__).resolve().parent.parent
 BUDGETS = (1_000, 2_500, 10_000)
+EARLY = 1_000  # iterations: the undeclared three-fidelity target reads search samples here
 SEED_SETS = {"table": 0, "selection": 1000}
 
 DOMAINS: dict[str, dict[str, Any]] = {
@@ -52,6 +68,10 @@ DOMAINS: dict[str, dict[str, Any]] = {
     "grid-random": {"config": "examples/gridworld-mf.toml", "override": {"initial_state": None}},
     "frozenlake8x8-rare": {"config": "examples/frozenlake/frozenlake8x8-rare.toml", "override": {}},
     "crossing": {"config": "examples/crossing/crossing-mf.toml", "override": {}},
+    "crossing-undeclared": {"config": "examples/crossing/crossing-undeclared.toml", "override": {}},
+    "pursuit": {"config": "examples/pursuit/pursuit-mf.toml", "override": {}},
+    "pursuit-x10": {"config": "examples/pursuit/pursuit-mf.toml", "override": {}, "options": {"reward_scale": 10.0}},
+    "lock": {"config": "examples/lock/lock-mf.toml", "override": {}},
 }
 # Keys of a domain's [learner] table that describe the domain (its horizon), kept by every
 # profile; the paper's profile keeps the whole example table (every domain's rewards are on the
@@ -66,6 +86,11 @@ ALGORITHMS: dict[str, dict[str, Any]] = {
     "cross-entropy": {"algorithm": "cross-entropy", "profile": "paper"},
 }
 BASELINES = ("SF", "random", "cross-entropy")
+# Every algorithm gets the same re-run policy: the product's reproduction_tries fresh re-runs in
+# the highest fidelity per new confirmed failure, counted in the HF budget. A baseline run with
+# the paper's 0 would get those samples for search that MF (product) pays for evidence; the fair
+# comparison spends them alike (docs/defaults.md).
+COMMON: dict[str, Any] = {"reproduction_tries": 3}
 
 
 def campaign_data(domain: str, alg: dict[str, Any], seed: int) -> dict[str, Any]:
@@ -73,12 +98,15 @@ def campaign_data(domain: str, alg: dict[str, Any], seed: int) -> dict[str, Any]
     spec = DOMAINS[domain]
     data = tomllib.loads((ROOT / spec["config"]).read_text())
     data.update(spec["override"])
+    if spec.get("options"):  # options every fidelity's simulator gets (pursuit-x10: rewards x10)
+        data["fidelities"] = [{**f, "options": {**f.get("options", {}), **spec["options"]}} for f in data["fidelities"]]
     data = {k: v for k, v in data.items() if v is not None and k != "output"}
     learner = dict(data.get("learner", {}))
     if alg["profile"] == "paper":
         learner = {**learner, "profile": "paper"}
     else:  # the product defaults: whatever a config gets when it says nothing
         learner = {k: v for k, v in learner.items() if k in DOMAIN_KEYS}
+    learner.update(COMMON)
     learner.update(alg.get("learner", {}))
     data.update(algorithm=alg["algorithm"], seed=seed, learner=learner, hf_budget=max(BUDGETS))
     return data
@@ -94,6 +122,7 @@ class RunSummary:
     states: dict[int, int]  # budget -> distinct failure states among them
     modes: dict[int, int]  # budget -> distinct named failure modes among them
     search_samples: dict[str, int]  # per fidelity, at the largest budget
+    early_samples: dict[str, int]  # per fidelity, after the first EARLY iterations (or the run, if shorter)
     hf_total: int
     iterations: int
     wall_s: float
@@ -126,9 +155,44 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
         d = failure_diversity(found)
         paths[b], states[b], modes[b] = d["paths"], d["failure_states"], d["modes"]
     first = result.first_failure_high_fidelity_samples
+    early = dict(result.log[min(EARLY, len(result.log)) - 1].samples) if result.log else dict(result.samples)
     capped = "" if result.stopped_on == "hf_budget" else "wall" if result.stopped_on == "signal" else result.stopped_on
     return RunSummary(domain, algorithm, seed, math.inf if first is None else float(first), paths, states, modes,
-                      dict(result.samples), learner.high_fidelity_samples, result.iterations, wall, capped)
+                      dict(result.samples), early, learner.high_fidelity_samples, result.iterations, wall, capped)
+
+
+def run_start(domain: str, seed: int) -> tuple[State, int, str, dict[str, Any]]:
+    """Where a run of ``domain`` with ``seed`` starts, its horizon, and its highest fidelity (spec, options)."""
+    from mfrl.learner.campaign.build import build_simulators, initial_state
+    from mfrl.learner.campaign.config import parse_config
+
+    cfg = parse_config(campaign_data(domain, ALGORITHMS["MF paper"], seed), domain)
+    top = cfg.fidelities[-1]
+    return tuple(initial_state(cfg, build_simulators(cfg))), cfg.learner.t_max, top.simulator, dict(top.options)
+
+
+def count_space(task: tuple[str, State, int, str, dict[str, Any]]) -> tuple[str, State, Any]:
+    """In a worker: the failure space of one (domain, start) - every distinct failure state path of
+    at most the horizon in the highest fidelity (services/failure_space.py) - or None where the
+    simulator cannot list its transitions."""
+    from mfrl.services.failure_space import countable, failure_space
+    from mfrl.services.loader import load_simulator
+
+    domain, start, horizon, spec, options = task
+    sim = load_simulator(spec, options)
+    return domain, start, failure_space(sim, start, horizon) if countable(sim) else None
+
+
+def failure_spaces(domains: list[str], seeds: list[int], workers: int, quiet: bool = False) -> dict[tuple[str, int], Any]:
+    """(domain, seed) -> the FailureSpace its run searches (None: not countable), each distinct start counted once."""
+    starts = {(d, s): run_start(d, s) for d in domains for s in seeds}
+    tasks = list({(d, st[0]): (d, *st) for (d, _s), st in starts.items()}.values())
+    start = time.perf_counter()
+    with mp.get_context("spawn").Pool(workers) as pool:
+        counted = {(d, st): fs for d, st, fs in pool.imap_unordered(count_space, tasks)}
+    if not quiet:
+        print(f"failure spaces of {len(tasks)} (domain, start)s counted in {time.perf_counter() - start:.0f} s", flush=True)
+    return {(d, s): counted[(d, st[0])] for (d, s), st in starts.items()}
 
 
 def quartiles(values: list[float]) -> tuple[float, float, float]:
@@ -174,7 +238,7 @@ def cache_key(task: tuple) -> str:
 
     domain, label, spec, seed, max_iterations, _wall = task
     resolved = {**spec, "product": PRODUCT} if spec.get("profile") == "default" else spec
-    return json.dumps([domain, label, resolved, seed, max_iterations], sort_keys=True)
+    return json.dumps([domain, label, resolved, COMMON, DOMAINS[domain], seed, max_iterations], sort_keys=True)
 
 
 def load_cache(path: Path | None) -> dict[str, RunSummary]:
@@ -222,10 +286,44 @@ def table(runs: list[RunSummary]) -> list[str]:
     return lines
 
 
-def targets(runs: list[RunSummary], mf: str = "MF default") -> list[tuple[bool, str]]:
+def limit_table(runs: list[RunSummary], spaces: dict[tuple[str, int], Any]) -> list[str]:
+    """Where the failures can be counted: how many distinct failure state paths and modes exist
+    within the horizon from each run's start, and each algorithm's share at every budget (median
+    over seeds of found / existing)."""
+    bs = " / ".join(f"{b // 1000 if b % 1000 == 0 else b / 1000:g}k" for b in BUDGETS)
+    lines = [f"| domain | start | horizon | failure paths that exist | modes that exist | algorithm "
+             f"| share of the paths found {bs} | modes found at {max(BUDGETS) // 1000}k |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (domain, alg), rs in group(runs).items():
+        fs = [spaces.get((domain, r.seed)) for r in rs]
+        if any(f is None for f in fs):
+            continue
+        starts = {f.start for f in fs}
+        where = str(list(next(iter(starts)))) if len(starts) == 1 else f"{len(starts)} (one per seed)"
+        exist = [f.paths for f in fs]
+        ex = fmt(exist[0]) if len(set(exist)) == 1 else f"median {fmt(statistics.median(exist))}"
+        shares = " / ".join(f"{100 * statistics.median(r.paths[b] / f.paths for r, f in zip(rs, fs)):.3g}%"
+                            for b in BUDGETS)
+        modes = statistics.median(r.modes[max(BUDGETS)] for r in rs)
+        lines.append(f"| {domain} | {where} | {fs[0].horizon} | {ex} | {statistics.median(len(f.modes) for f in fs):g} "
+                     f"| {alg} | {shares} | {fmt(modes)} |")
+        over = [r.seed for r, f in zip(rs, fs) if r.paths[max(BUDGETS)] > f.paths]
+        if over:  # cannot happen if both counts are right: say so loudly
+            lines.append(f"| {domain} | | | | | {alg} | COUNTING ERROR: seeds {over} found more than exist | |")
+    return lines
+
+
+def targets(runs: list[RunSummary], mf: str = "MF default",
+            spaces: dict[tuple[str, int], Any] | None = None) -> list[tuple[bool, str]]:
     """The issue's targets, for ``mf`` against every baseline present, per domain."""
     g = group(runs)
     out: list[tuple[bool, str]] = []
+    if spaces and ("grid-fixed", mf) in g:
+        rs = g[("grid-fixed", mf)]
+        share = statistics.median(r.paths[max(BUDGETS)] / spaces[("grid-fixed", r.seed)].paths for r in rs)
+        out.append((share >= 0.25, f"grid-fixed: {mf} finds {100 * share:.1f}% of the "
+                                   f"{spaces[('grid-fixed', rs[0].seed)].paths:,} failure state paths that exist "
+                                   f"at {max(BUDGETS):,} HF (median; target >= 25%)"))
     for domain in dict.fromkeys(r.domain for r in runs):
         if (domain, mf) not in g:
             continue
@@ -245,15 +343,16 @@ def targets(runs: list[RunSummary], mf: str = "MF default") -> list[tuple[bool, 
                                      f"baseline's ({best_alg}) {fmt(best)} (difference {mp_ - best:+g})"))
         fids = list(mine[0].search_samples)
         if len(fids) > 2:
-            idle = {f: sum(r.search_samples[f] == 0 for r in mine) for f in fids}
+            idle = {f: sum(r.early_samples.get(f, 0) == 0 for r in mine) for f in fids}
             ok = not any(idle.values())
-            med_s = ", ".join(f"{f} {statistics.median(r.search_samples[f] for r in mine):,.0f}" for f in fids)
-            out.append((ok, f"{domain}: every fidelity takes search samples in every seed (median {med_s}; "
-                            f"seeds with none: {idle})"))
+            med_s = ", ".join(f"{f} {statistics.median(r.early_samples.get(f, 0) for r in mine):,.0f}" for f in fids)
+            out.append((ok, f"{domain}: every fidelity takes search samples within {EARLY:,} iterations in every "
+                            f"seed (median {med_s}; seeds with none: {idle})"))
     return out
 
 
-def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float, reused: int = 0) -> str:
+def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float, reused: int = 0,
+           spaces: dict[tuple[str, int], Any] | None = None) -> str:
     lines = [f"# Budgeted benchmark: distinct failures per high-fidelity budget ({seed_set} seeds)", "",
              f"Generated by `python benchmarks/bench_budget.py --seeds {seed_set}`: seeds {seeds[0]}..{seeds[-1]} "
              f"({len(seeds)} per cell), HF budgets {', '.join(f'{b:,}' for b in BUDGETS)} (HF = high-fidelity "
@@ -264,9 +363,14 @@ def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float,
              f"(other work running), so it is only indicative; the runs took {sum(r.wall_s for r in runs):.0f} s in all "
              f"(on 2 workers: about half that in wall time). This invocation: {wall:.0f} s"
              + (f" ({reused} of {len(runs)} runs reused from the --cache file, run earlier by the same code)" if reused else "")
-             + ".", "", *table(runs), "",
-             "Targets (MF with the product defaults against every baseline, every domain):", ""]
-    lines += [f"- **{'PASS' if ok else 'FAIL'}** {text}" for ok, text in targets(runs)]
+             + ".", "", *table(runs), ""]
+    if spaces:
+        lines += ["The limit: every distinct failure state path of at most the horizon from each run's start that "
+                  "the highest fidelity can produce, counted exactly from its `possible_steps` "
+                  "(services/failure_space.py; a domain whose simulator cannot list its transitions is left out), "
+                  "and the share each algorithm found (median over seeds):", "", *limit_table(runs, spaces), ""]
+    lines += ["Targets (MF with the product defaults against every baseline, every domain):", ""]
+    lines += [f"- **{'PASS' if ok else 'FAIL'}** {text}" for ok, text in targets(runs, spaces=spaces)]
     return "\n".join(lines) + "\n"
 
 
@@ -292,9 +396,10 @@ def main(argv: list[str] | None = None) -> int:
     seeds = list(range(SEED_SETS[args.seeds], SEED_SETS[args.seeds] + args.n_seeds))
     start = time.perf_counter()
     reused = len(load_cache(args.cache))
+    spaces = failure_spaces(domains, seeds, args.workers)
     runs = run_all(domains, {a: ALGORITHMS[a] for a in algorithms}, seeds, args.workers, args.max_iterations,
                    args.max_wall, cache=args.cache)
-    text = report(runs, seeds, args.seeds, time.perf_counter() - start, min(reused, len(runs)))
+    text = report(runs, seeds, args.seeds, time.perf_counter() - start, min(reused, len(runs)), spaces)
     print("\n" + text)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -16,13 +16,17 @@ Profile = Literal["paper", "product"]
 
 # The product defaults, where they differ from the paper's (all other keys: the paper's).
 # Chosen by benchmarks/select_defaults.py on the budgeted benchmark's selection seeds
-# (1000-1004, never the table's 0-9), on all four domains (README, "Product defaults versus
-# the paper's profile"): a softmax action choice at temperature 5 gave the most distinct
-# failure state paths at every budget with the first failure as early as greedy; with it,
-# m = 12 in a deterministic fidelity beat one sample (more low-fidelity variety), and
-# R_inc = 0 beat R_inc = 5 (bounded or not) and optimism "values" beat "model".
+# (1000.., never the table's 0..9); docs/defaults.md says how and shows the figures.
+# Every reward-valued key is in units of the largest reward magnitude the simulators announce
+# (reward_units = "relative"), so a simulator with rewards x10 gets the very same search: on
+# the home domains (|reward| <= 50) beta = 25 is the paper's 1,250 and temperature 0.1 the
+# earlier product's 5. A pair whose samples all gave one outcome is known after
+# ceil(ln(1/delta) / epsilon) = 3 of them (learn_determinism), whatever the simulator declares.
 PRODUCT: dict[str, Any] = {
-    "temperature": 5.0,
+    "reward_units": "relative",
+    "beta": 25.0,
+    "temperature": 0.1,
+    "learn_determinism": True,
     "reproduction_tries": 3,
 }
 
