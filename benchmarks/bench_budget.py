@@ -123,6 +123,7 @@ class RunSummary:
     modes: dict[int, int]  # budget -> distinct named failure modes among them
     search_samples: dict[str, int]  # per fidelity, at the largest budget
     early_samples: dict[str, int]  # per fidelity, after the first EARLY iterations (or the run, if shorter)
+    first_sampled: dict[str, int | None]  # per fidelity, the iteration of its first search sample (None: never)
     hf_total: int
     iterations: int
     wall_s: float
@@ -156,9 +157,11 @@ def run_one(task: tuple[str, str, dict[str, Any], int, int, float]) -> RunSummar
         paths[b], states[b], modes[b] = d["paths"], d["failure_states"], d["modes"]
     first = result.first_failure_high_fidelity_samples
     early = dict(result.log[min(EARLY, len(result.log)) - 1].samples) if result.log else dict(result.samples)
+    first_sampled = {f: next((i + 1 for i, rec in enumerate(result.log) if rec.samples[f] > 0), None)
+                     for f in result.samples}
     capped = "" if result.stopped_on == "hf_budget" else "wall" if result.stopped_on == "signal" else result.stopped_on
     return RunSummary(domain, algorithm, seed, math.inf if first is None else float(first), paths, states, modes,
-                      dict(result.samples), early, learner.high_fidelity_samples, result.iterations, wall, capped)
+                      dict(result.samples), early, first_sampled, learner.high_fidelity_samples, result.iterations, wall, capped)
 
 
 def run_start(domain: str, seed: int) -> tuple[State, int, str, dict[str, Any]]:
@@ -336,7 +339,7 @@ def targets(runs: list[RunSummary], mf: str = "MF default",
             ratio = "inf" if math.isinf(other) and not math.isinf(med) else f"{med / other:.2f}" if other else "-"
             out.append((ok, f"{domain}: {mf} median HF to first failure {fmt(med)} <= 1/5 of {b}'s {fmt(other)} "
                             f"(ratio {ratio}, target <= 0.20)"))
-        for budget in BUDGETS:
+        for budget in BUDGETS if bases else ():
             mp_ = statistics.median(r.paths[budget] for r in mine)
             best, best_alg = max((statistics.median(r.paths[budget] for r in g[(domain, b)]), b) for b in bases)
             out.append((mp_ >= best, f"{domain}: {mf} confirmed failures at {budget:,} HF {fmt(mp_)} >= best "
@@ -346,8 +349,10 @@ def targets(runs: list[RunSummary], mf: str = "MF default",
             idle = {f: sum(r.early_samples.get(f, 0) == 0 for r in mine) for f in fids}
             ok = not any(idle.values())
             med_s = ", ".join(f"{f} {statistics.median(r.early_samples.get(f, 0) for r in mine):,.0f}" for f in fids)
+            firsts = ", ".join(f"{f} {[r.first_sampled.get(f) for r in mine]}" for f in fids)
             out.append((ok, f"{domain}: every fidelity takes search samples within {EARLY:,} iterations in every "
-                            f"seed (median {med_s}; seeds with none: {idle})"))
+                            f"seed (median {med_s}; seeds with none: {idle}; iteration of each fidelity's first "
+                            f"search sample, per seed: {firsts})"))
     return out
 
 
