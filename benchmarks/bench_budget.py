@@ -186,15 +186,33 @@ def count_space(task: tuple[str, State, int, str, dict[str, Any]]) -> tuple[str,
     return domain, start, failure_space(sim, start, horizon) if countable(sim) else None
 
 
-def failure_spaces(domains: list[str], seeds: list[int], workers: int, quiet: bool = False) -> dict[tuple[str, int], Any]:
-    """(domain, seed) -> the FailureSpace its run searches (None: not countable), each distinct start counted once."""
+def failure_spaces(domains: list[str], seeds: list[int], workers: int, quiet: bool = False,
+                   cache: Path | None = None) -> dict[tuple[str, int], Any]:
+    """(domain, seed) -> the FailureSpace its run searches (None: not countable), each distinct start
+    counted once (and kept in ``cache``, a JSON file, for the next invocation)."""
+    from mfrl.services.failure_space import FailureSpace
+
     starts = {(d, s): run_start(d, s) for d in domains for s in seeds}
     tasks = list({(d, st[0]): (d, *st) for (d, _s), st in starts.items()}.values())
+    key = lambda t: json.dumps([t[0], list(t[1]), *t[2:]], sort_keys=True)  # noqa: E731
+    stored = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    todo = [t for t in tasks if key(t) not in stored]
     start = time.perf_counter()
-    with mp.get_context("spawn").Pool(workers) as pool:
-        counted = {(d, st): fs for d, st, fs in pool.imap_unordered(count_space, tasks)}
+    if todo:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for t, (_d, _st, fs) in zip(todo, pool.imap(count_space, todo)):
+                stored[key(t)] = None if fs is None else {**asdict(fs), "start": list(fs.start), "modes": sorted(fs.modes)}
+        if cache is not None:
+            cache.write_text(json.dumps(stored))
     if not quiet:
-        print(f"failure spaces of {len(tasks)} (domain, start)s counted in {time.perf_counter() - start:.0f} s", flush=True)
+        print(f"failure spaces of {len(tasks)} (domain, start)s: {len(todo)} counted in "
+              f"{time.perf_counter() - start:.0f} s", flush=True)
+    counted = {}
+    for t in tasks:
+        v = stored[key(t)]
+        counted[(t[0], t[1])] = None if v is None else FailureSpace(
+            start=tuple(v["start"]), horizon=v["horizon"], paths=v["paths"], modes=frozenset(v["modes"]),
+            failure_states=v["failure_states"], states=v["states"])
     return {(d, s): counted[(d, st[0])] for (d, s), st in starts.items()}
 
 
@@ -401,7 +419,8 @@ def main(argv: list[str] | None = None) -> int:
     seeds = list(range(SEED_SETS[args.seeds], SEED_SETS[args.seeds] + args.n_seeds))
     start = time.perf_counter()
     reused = len(load_cache(args.cache))
-    spaces = failure_spaces(domains, seeds, args.workers)
+    spaces = failure_spaces(domains, seeds, args.workers,
+                            cache=None if args.cache is None else args.cache.with_suffix(".spaces.json"))
     runs = run_all(domains, {a: ALGORITHMS[a] for a in algorithms}, seeds, args.workers, args.max_iterations,
                    args.max_wall, cache=args.cache)
     text = report(runs, seeds, args.seeds, time.perf_counter() - start, min(reused, len(runs)), spaces)

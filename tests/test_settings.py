@@ -60,8 +60,10 @@ def test_the_action_choice_refuses_a_negative_temperature_itself():
 def test_profiles_fill_only_unset_keys():
     from mfrl.learner.settings import resolve_profile
 
-    assert resolve_profile({}) == {"temperature": 5.0, "reproduction_tries": 3, "profile": "product"}
+    product = {"reward_units": "relative", "beta": 25.0, "temperature": 0.1, "learn_determinism": True,
+               "reproduction_tries": 3}
+    assert resolve_profile({}) == {**product, "profile": "product"}
     assert resolve_profile({}, default="paper") == {"profile": "paper"}
     assert resolve_profile({"profile": "paper", "gamma": 0.9}) == {"profile": "paper", "gamma": 0.9}
-    assert resolve_profile({"temperature": 0.0}) == {"temperature": 0.0, "reproduction_tries": 3, "profile": "product"}
+    assert resolve_profile({"temperature": 0.0}) == {**product, "temperature": 0.0, "profile": "product"}
     assert resolve_profile(3) == 3
