@@ -72,6 +72,16 @@ def manhattan(ax: int, ay: int, bx: int, by: int) -> int:
     return abs(ax - bx) + abs(ay - by)
 
 
+def on_grid(x: int, y: int, size: int) -> bool:
+    return 0 <= x < size and 0 <= y < size
+
+
+def clip(x: int, y: int, size: int) -> tuple[int, int]:
+    """A move off the ``size`` x ``size`` grid is a stay: clipping a one-cell move does exactly that."""
+    n = size - 1
+    return min(max(x, 0), n), min(max(y, 0), n)
+
+
 @dataclass(frozen=True)
 class GridWorldParams:
     size: int = 4
@@ -315,12 +325,10 @@ class GridWorld:
         )
 
     def _on_grid(self, x: int, y: int) -> bool:
-        return 0 <= x < self.params.size and 0 <= y < self.params.size
+        return on_grid(x, y, self.params.size)
 
     def _clip(self, x: int, y: int) -> tuple[int, int]:
-        """A move off the grid is a stay: clipping a one-cell move does exactly that."""
-        n = self.params.size - 1
-        return min(max(x, 0), n), min(max(y, 0), n)
+        return clip(x, y, self.params.size)
 
     def _check(self, state: State, action: object) -> None:
         if not self._space.contains(state):

@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 from mfrl.protocol.errors import InvalidRequest
 from mfrl.protocol.simulator import SimulatorInfo, State, StateSpace, Transition
-from mfrl.services.gridworld import manhattan, uniforms
+from mfrl.services.gridworld import clip, manhattan, on_grid, uniforms
 
 FIDELITIES = ("low", "high")
 MOVES = ((0, 1), (1, 0), (0, -1), (-1, 0), (0, 0))  # N, E, S, W, stay
@@ -227,11 +227,10 @@ class Pursuit:
         return (ex, ey) == self.params.home or (ex, ey) in ((px, py), (cx, cy), self.loop[r])
 
     def _on_grid(self, x: int, y: int) -> bool:
-        return 0 <= x < self.params.size and 0 <= y < self.params.size
+        return on_grid(x, y, self.params.size)
 
     def _clip(self, x: int, y: int) -> tuple[int, int]:
-        n = self.params.size - 1
-        return min(max(x, 0), n), min(max(y, 0), n)
+        return clip(x, y, self.params.size)
 
     def _check(self, state: State, action: object) -> None:
         if not self._space.contains(state) or self._terminal_state(state):
