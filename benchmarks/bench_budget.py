@@ -357,6 +357,10 @@ def targets(runs: list[RunSummary], mf: str = "MF default",
             ratio = "inf" if math.isinf(other) and not math.isinf(med) else f"{med / other:.2f}" if other else "-"
             out.append((ok, f"{domain}: {mf} median HF to first failure {fmt(med)} <= 1/5 of {b}'s {fmt(other)} "
                             f"(ratio {ratio}, target <= 0.20)"))
+        if bases:
+            best_first, best_b = min((statistics.median(r.first_hf for r in g[(domain, b)]), b) for b in bases)
+            out.append((med <= best_first, f"{domain}: {mf} first to the first failure: median HF {fmt(med)} <= "
+                                           f"the best baseline's ({best_b}) {fmt(best_first)}"))
         for budget in BUDGETS if bases else ():
             mp_ = statistics.median(r.paths[budget] for r in mine)
             best, best_alg = max((statistics.median(r.paths[budget] for r in g[(domain, b)]), b) for b in bases)

@@ -48,7 +48,8 @@ def stage2(base: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def stage3() -> list[dict[str, Any]]:
-    return [{}, {"learn_determinism": False}, {"temperature": 0.0}, {"temperature": 0.3}]
+    rel = {"reward_units": "relative"}  # (a key set without it would be taken in reward units)
+    return [{}, {"learn_determinism": False}, {**rel, "temperature": 0.0}, {**rel, "temperature": 0.3}]
 
 
 def label(c: dict[str, Any]) -> str:

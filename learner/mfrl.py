@@ -145,8 +145,10 @@ class MFRLFalsify:
         # the simulators give them, the paper's) or the largest announced reward magnitude
         # (reward_units = "relative": rewards x10 give the very same search)
         self.unit = reward_unit(infos) if s.reward_units == "relative" else 1.0
-        self.beta = s.betas(self.D)
-        self.planner = PlannerSettings(gamma=s.gamma, tolerance=s.vi_tolerance, max_sweeps=s.vi_max_sweeps)
+        self.beta = [self.in_units("beta", b) for b in s.betas(self.D)]
+        self.r_inc, self.r_inc_max = self.in_units("r_inc", s.r_inc), self.in_units("r_inc_max", s.r_inc_max)
+        self.planner = PlannerSettings(gamma=s.gamma, tolerance=self.in_units("vi_tolerance", s.vi_tolerance),
+                                       max_sweeps=s.vi_max_sweeps)
         self.r_max = max(i.reward_max for i in infos) / self.unit
         self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
         self.m = known_threshold(s.epsilon, s.delta)
@@ -170,7 +172,7 @@ class MFRLFalsify:
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
-        self.choose = ActionChoice(s.temperature, seed)  # greedy at temperature 0 (Alg. 1)
+        self.choose = ActionChoice(self.in_units("temperature", s.temperature), seed)  # greedy at temperature 0 (Alg. 1)
         # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
         # the simulator's own reset puts them
         self.episodes = Episodes(simulators, seed)
@@ -282,6 +284,11 @@ class MFRLFalsify:
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget, lf_budget=self.lf_budget,
             time_budget_s=self.time_budget_s)
+
+    def in_units(self, key: str, value: float) -> float:
+        """A reward-valued setting in the units the learner plans in (``self.unit``): as given, or -
+        for a key the config gave in the simulators' reward units (``absolute_keys``) - divided by it."""
+        return value / self.unit if key in self.settings.absolute_keys else value
 
     def trajectory_start(self, s0: State, i: int) -> State:
         """Where trajectory i starts: s0, or with ``reset_seed = "trajectory"`` its own reset seed for
@@ -632,7 +639,7 @@ class MFRLFalsify:
         bound nothing changes.
         """
         q = self._q(self.d)
-        bound = self.settings.r_inc_max
+        bound = self.r_inc_max
         m_max, target = 0.0, None
         for st in f:
             si = self.K.states.get(st.state)
@@ -642,9 +649,9 @@ class MFRLFalsify:
         if target is None:
             return None
         if bound == 0:
-            self.K.shaping[target] -= self.settings.r_inc
+            self.K.shaping[target] -= self.r_inc
         else:
-            self.K.shaping[target] = max(self.K.shaping[target] - self.settings.r_inc, -bound)
+            self.K.shaping[target] = max(self.K.shaping[target] - self.r_inc, -bound)
         self.Q[self.d] = self.plan(self.d)
         return self.K.states.states[target[0]], target[1]
 

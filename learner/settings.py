@@ -14,6 +14,9 @@ import msgspec
 
 Profile = Literal["paper", "product"]
 
+# The settings compared with rewards or values: what ``reward_units`` measures.
+REWARD_KEYS = ("beta", "r_inc", "r_inc_max", "temperature", "vi_tolerance")
+
 # The product defaults, where they differ from the paper's (all other keys: the paper's).
 # Chosen by benchmarks/select_defaults.py on the budgeted benchmark's selection seeds
 # (1000.., never the table's 0..9); docs/defaults.md says how and shows the figures.
@@ -51,6 +54,8 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     # epsilon) of them (learner/knowledge.py), and unknown again at a second outcome
     reward_units: Literal["absolute", "relative"] = "absolute"  # beta, r_inc, r_inc_max, temperature and
     # vi_tolerance in the simulators' reward units, or in units of the largest announced |reward| (scale-free)
+    absolute_keys: tuple[str, ...] = ()  # with reward_units = "relative": the reward-valued keys given in the
+    # simulators' reward units all the same (resolve_profile: the ones a product table sets without naming reward_units)
     plausibility_samples: int = 20  # most samples of fidelity D to check one transition (episodic D: most tries)
     confirmation: Literal["failure", "transitions"] = "failure"  # D must give each step with its flags (the last
     # a failure), or - the paper's literal check - each next state alone (learner/plausibility.py)
@@ -87,6 +92,8 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (len(self.episodic_check) >= 1 and len(set(self.episodic_check)) == len(self.episodic_check),
              f"episodic_check must name one or more checks, each once, got {self.episodic_check}"),
             (self.vi_tolerance > 0, f"vi_tolerance must be positive, got {self.vi_tolerance}"),
+            (set(self.absolute_keys) <= set(REWARD_KEYS),
+             f"absolute_keys must name reward-valued keys {list(REWARD_KEYS)}, got {list(self.absolute_keys)}"),
             (self.vi_max_sweeps >= 1, f"vi_max_sweeps must be at least 1, got {self.vi_max_sweeps}"),
             (self.ce_population >= 1, f"ce_population must be at least 1, got {self.ce_population}"),
             (0.0 < self.ce_elite_fraction <= 1.0, f"ce_elite_fraction must be in (0, 1], got {self.ce_elite_fraction}"),
@@ -109,13 +116,21 @@ def resolve_profile(table: Any, default: Profile = "product") -> Any:
     """A [learner] table with every unset key filled from its profile (``default`` if unnamed).
 
     Keys the table sets always win; anything that is not a table is returned unchanged for
-    the validator to reject with a message naming it.
+    the validator to reject with a message naming it. The product profile's reward-valued keys
+    are relative (``reward_units = "relative"``); one the table sets itself, without naming
+    ``reward_units``, is in the simulators' reward units as in the paper's profile - it is
+    listed in ``absolute_keys`` - so a config written for the paper's units means the same
+    under either profile.
     """
     if not isinstance(table, dict):
         return table
     profile = table.get("profile", default)
     base = PRODUCT if profile == "product" else {}
-    return {**base, **table, "profile": profile}
+    out = {**base, **table, "profile": profile}
+    given = [k for k in REWARD_KEYS if k in table]
+    if profile == "product" and given and "reward_units" not in table and "absolute_keys" not in table:
+        out["absolute_keys"] = given
+    return out
 
 
 def profile_settings(profile: Profile, **overrides: Any) -> LearnerSettings:

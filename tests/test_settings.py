@@ -65,5 +65,26 @@ def test_profiles_fill_only_unset_keys():
     assert resolve_profile({}) == {**product, "profile": "product"}
     assert resolve_profile({}, default="paper") == {"profile": "paper"}
     assert resolve_profile({"profile": "paper", "gamma": 0.9}) == {"profile": "paper", "gamma": 0.9}
-    assert resolve_profile({"temperature": 0.0}) == {**product, "temperature": 0.0, "profile": "product"}
+    assert resolve_profile({"temperature": 0.0}) == {**product, "temperature": 0.0, "profile": "product",
+                                                     "absolute_keys": ["temperature"]}
     assert resolve_profile(3) == 3
+
+
+def test_a_reward_valued_key_a_product_table_sets_is_in_reward_units():
+    """profile = "product" with beta = 100: the profile's temperature stays relative (0.1 of the
+    largest |reward|), the table's beta is in reward units (100, as under the paper's profile);
+    naming reward_units makes every key follow it."""
+    from mfrl.learner.mfrl import MFRLFalsify
+    from mfrl.learner.settings import profile_settings
+    from mfrl.services.gridworld import GridWorld
+
+    sims = [GridWorld("low"), GridWorld("high")]  # largest |reward|: 50
+    mixed = MFRLFalsify(sims, ["low", "high"], profile_settings("product", beta=100.0))
+    assert mixed.settings.absolute_keys == ("beta",)
+    assert mixed.beta == [100.0 / 50.0] and mixed.choose.temperature == 0.1  # both in units of 50
+    relative = MFRLFalsify(sims, ["low", "high"], profile_settings("product", beta=2.0, reward_units="relative"))
+    assert relative.beta == [2.0] and relative.settings.absolute_keys == ()
+    paper = MFRLFalsify(sims, ["low", "high"], profile_settings("paper", beta=100.0, temperature=5.0))
+    assert paper.beta == [100.0] and paper.choose.temperature == 5.0 and paper.unit == 1.0
+    with pytest.raises(ValueError, match="absolute_keys"):
+        profile_settings("product", absolute_keys=("gamma",))
