@@ -146,7 +146,6 @@ class MFRLFalsify:
         # (reward_units = "relative": rewards x10 give the very same search)
         self.unit = reward_unit(infos) if s.reward_units == "relative" else 1.0
         self.beta = [self.in_units("beta", b) for b in s.betas(self.D)]
-        self.r_inc, self.r_inc_max = self.in_units("r_inc", s.r_inc), self.in_units("r_inc_max", s.r_inc_max)
         self.planner = PlannerSettings(gamma=s.gamma, tolerance=self.in_units("vi_tolerance", s.vi_tolerance),
                                        max_sweeps=s.vi_max_sweeps)
         self.r_max = max(i.reward_max for i in infos) / self.unit
@@ -284,6 +283,16 @@ class MFRLFalsify:
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget, lf_budget=self.lf_budget,
             time_budget_s=self.time_budget_s)
+
+    @property
+    def r_inc(self) -> float:
+        """R_inc in the units the learner plans in."""
+        return self.in_units("r_inc", self.settings.r_inc)
+
+    @property
+    def r_inc_max(self) -> float:
+        """The bound on one pair's total shaping, in the units the learner plans in."""
+        return self.in_units("r_inc_max", self.settings.r_inc_max)
 
     def in_units(self, key: str, value: float) -> float:
         """A reward-valued setting in the units the learner plans in (``self.unit``): as given, or -
