@@ -49,6 +49,7 @@ nav:
   - Results:
       - The paper's study: study.md
       - Budgeted benchmark: budgeted-benchmark.md
+      - Product defaults: defaults.md
       - Benchmarks: benchmarks.md
   - Operations:
       - Daemons: daemons.md

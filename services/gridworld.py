@@ -72,6 +72,16 @@ def manhattan(ax: int, ay: int, bx: int, by: int) -> int:
     return abs(ax - bx) + abs(ay - by)
 
 
+def on_grid(x: int, y: int, size: int) -> bool:
+    return 0 <= x < size and 0 <= y < size
+
+
+def clip(x: int, y: int, size: int) -> tuple[int, int]:
+    """A move off the ``size`` x ``size`` grid is a stay: clipping a one-cell move does exactly that."""
+    n = size - 1
+    return min(max(x, 0), n), min(max(y, 0), n)
+
+
 @dataclass(frozen=True)
 class GridWorldParams:
     size: int = 4
@@ -193,10 +203,7 @@ class GridWorld:
                 adx, ady = 0, 0
         nsx, nsy = self._clip(sx + sdx, sy + sdy)
         nax, nay = self._clip(ax + adx, ay + ady)
-        t = self._outcome((nsx, nsy, nax, nay))
-        if self.params.dead_end_terminal and not t.terminal and self.dead_end(t.next_state):
-            t = Transition(t.next_state, t.reward, terminal=True, failure=False, info={**t.info, "dead_end": True})
-        return t
+        return self._dead_end_marked(self._outcome((nsx, nsy, nax, nay)))
 
     # -- the model ---------------------------------------------------------------------
 
@@ -227,8 +234,14 @@ class GridWorld:
         return state not in self._can_fail
 
     def possible_steps(self, state: State, action: int) -> list[Transition]:
-        """Every transition (state, action) can have in this fidelity (puddles: move or be held)."""
-        return self._steps(state, action, self.fidelity == "high")
+        """Every transition ``sample`` can give for (state, action) in this fidelity (puddles: move or
+        be held; a step into a dead end terminal, as ``sample`` makes it)."""
+        return [self._dead_end_marked(t) for t in self._steps(state, action, self.fidelity == "high")]
+
+    def _dead_end_marked(self, t: Transition) -> Transition:
+        if self.params.dead_end_terminal and not t.terminal and self.dead_end(t.next_state):
+            return Transition(t.next_state, t.reward, terminal=True, failure=False, info={**t.info, "dead_end": True})
+        return t
 
     def _steps(self, state: State, action: int, puddles_hold: bool) -> list[Transition]:
         """The possible transitions, with puddles able to hold an agent or not (then exactly one)."""
@@ -251,7 +264,7 @@ class GridWorld:
         n = self.params.size
         states = [(a, b, c, d) for a in range(n) for b in range(n) for c in range(n) for d in range(n)]
         live = [s for s in states if not self.is_terminal(s)]
-        succ = {s: [self.possible_steps(s, a) for a in range(len(MOVES))] for s in live}
+        succ = {s: [self._steps(s, a, self.fidelity == "high") for a in range(len(MOVES))] for s in live}
         reach: set[State] = set()
         for _ in range(self.params.horizon):
             new = {s for s in live if s not in reach and any(
@@ -312,12 +325,10 @@ class GridWorld:
         )
 
     def _on_grid(self, x: int, y: int) -> bool:
-        return 0 <= x < self.params.size and 0 <= y < self.params.size
+        return on_grid(x, y, self.params.size)
 
     def _clip(self, x: int, y: int) -> tuple[int, int]:
-        """A move off the grid is a stay: clipping a one-cell move does exactly that."""
-        n = self.params.size - 1
-        return min(max(x, 0), n), min(max(y, 0), n)
+        return clip(x, y, self.params.size)
 
     def _check(self, state: State, action: object) -> None:
         if not self._space.contains(state):
