@@ -100,10 +100,13 @@ def test_fail_over_to_a_second_live_instance_gives_the_same_result(start_service
     learner_ep, out = endpoint(free_port()), tmp_path / "failover.json"
     sp = learner("run", str(REMOTE), "--iterations", "400", "--instance", "t-failover", "--listen", learner_ep,
                  "--json", str(out), connect=[s.endpoint for s in services.values()])
-    status = wait_for_status(zenoh_session(learner_ep), "t-failover", 30, sp)
-    services[(status.fidelity, "a")].proc.kill()  # the instance in use (the first in sorted order) dies
+    wait_for_status(zenoh_session(learner_ep), "t-failover", 30, sp)
+    # the high fidelity's instance in use (the first in sorted order) dies: the highest fidelity is
+    # called until the end (search, checks, re-runs), whereas a search that has learned the low
+    # fidelity may never call it again (with learned determinism it leaves low early)
+    services[("high", "a")].proc.kill()
     assert finish(sp) == 0, sp.text
-    assert f"frozenlake/{status.fidelity}/f-{status.fidelity}-b" in sp.text  # it went on there
+    assert "frozenlake/high/f-high-b" in sp.text  # it went on there
     assert comparable(json.loads(out.read_text())) == in_process(400)
 
 
