@@ -71,7 +71,8 @@ class ConformanceReport:
         return not self.problems
 
     def __str__(self) -> str:
-        head = f"{self.simulator}: {self.checks} checks, {len(self.problems)} problems"
+        n = len(self.problems)
+        head = f"{self.simulator}: {self.checks} checks, {n} problem{'' if n == 1 else 's'}"
         return "\n".join([head, *("  - " + p for p in self.problems)])
 
     def listing(self) -> str:
@@ -285,7 +286,8 @@ def _every_action(c: _Checker, sim: Simulator, s: State, k: int) -> bool:
         sim.sample(s, (a + 1) % info.n_actions, 7 + k)
         t2, t3 = sim.sample(s, a, z), sim.sample(s, a, z)
         c.check("the same seed gives the same transition", t1 == t2 == t3,
-                f"sample({s}, {a}, seed) gave different transitions for the same seed")
+                f"sample({s}, {a}, {z}) gave different transitions for the same seed {z} (once before and "
+                f"twice after another call): {t1} / {t2} / {t3}; is all randomness drawn from the seed?")
         if not t1.terminal:
             t4 = sim.sample(t1.next_state, a, 3 + k)
             c.transition("sample gives a valid transition", t4, f"sample({t1.next_state}, {a}, {3 + k})")
@@ -299,10 +301,10 @@ def _walk(c: _Checker, sim: Simulator, s: State, k: int) -> list[State] | None:
     for i in range(WALK_LENGTH):
         a, z = c.rng.randrange(c.info.n_actions), c.rng.randrange(2**62)
         where = f"sample({state}, {a}, {z}) (step {i} of a random walk from {s})"
-        ok, t = c.call("the declared bounds hold far from reset", where, lambda: sim.sample(state, a, z))
+        ok, t = c.call("transitions are valid far from reset", where, lambda: sim.sample(state, a, z))
         if not ok:
             return None
-        if not c.transition("the declared bounds hold far from reset", t, where):
+        if not c.transition("transitions are valid far from reset", t, where):
             return out
         out.append(state)
         state = s if t.terminal else t.next_state

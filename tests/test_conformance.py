@@ -60,7 +60,7 @@ def test_the_reference_corridor_passes_and_the_listing_names_every_check():
     report = check_simulator(Corridor())
     assert report.ok, report
     listing = report.listing()
-    for name in ("sample gives a valid transition", "the declared bounds hold far from reset",
+    for name in ("sample gives a valid transition", "transitions are valid far from reset",
                  "any declared state: refused or a valid transition", "reset is a function of its seed",
                  "an out-of-range action is refused", "info: discretization"):
         assert name in listing, name
@@ -78,7 +78,7 @@ def test_a_false_deterministic_claim_from_a_fixed_start_is_flagged():
 def test_cells_outside_the_declared_bounds_far_from_reset_are_flagged():
     report = check_simulator(Corridor(high=5))  # starts 2..4, one step after at most 5: only a walk reaches 6
     assert not report.ok and "is outside [0, 5]" in problems_of(report)
-    assert report.kinds["the declared bounds hold far from reset"][1] > 0
+    assert report.kinds["transitions are valid far from reset"][1] > 0
 
 
 @pytest.mark.parametrize("declaration,why", [
@@ -254,3 +254,35 @@ def test_a_handler_that_gives_no_reply_is_a_reported_problem_across_the_wire(sta
     assert p.returncode == 1, p  # a problem of the service, not "nothing answered" (3)
     assert "gave no reply to 'sample'" in p.stdout and "SimulatorSilent" in p.stdout, p.stdout
     assert "the checks" in p.stdout and "passed" in p.stdout and "a malformed request is a protocol error" in p.stdout
+
+
+class Unseeded(Corridor):
+    """Draws its slip from a generator of its own, not from the seed."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        import random
+        self.own = random.Random(0)
+
+    def sample(self, state, action, seed):
+        t = super().sample(state, action, seed)
+        if self.own.random() < 0.5 and not t.terminal:
+            return Transition(state, t.reward, t.terminal, t.failure, t.info)
+        return t
+
+
+def test_randomness_not_from_the_seed_is_named_with_the_seed_and_the_transitions() -> None:
+    report = check_simulator(Unseeded(), seed=0)
+    text = problems_of(report)
+    assert "gave different transitions for the same seed" in text and "is all randomness drawn from the seed" in text
+    line = next(p for p in report.problems if "for the same seed" in p)
+    assert "seed)" not in line and " / " in line  # the seed's value and the transitions, not the word 'seed'
+
+
+def test_one_problem_is_one_problem_in_the_report() -> None:
+    report = check_simulator(Corridor(deterministic=True, slip_beyond=0), seed=0)
+    head = str(report).splitlines()[0]
+    n = len(report.problems)
+    assert head.endswith(f"{n} problem" + ("" if n == 1 else "s"))
+    report.problems[:] = report.problems[:1]
+    assert str(report).splitlines()[0].endswith(", 1 problem")

@@ -356,6 +356,11 @@ def test_the_whole_pipeline_on_a_tiny_study(tmp_path, capsys):
     assert "Time to the first confirmed failure" in text
     for name in names:
         assert f"]({name})" in text
+    # the docs include the claims and the first-failure table by these markers (pymdownx.snippets)
+    claims_part = text[text.index("<!-- --8<-- [start:claims] -->"):text.index("<!-- --8<-- [end:claims] -->")]
+    assert "## Claims of the paper" in claims_part and "## Figures" not in claims_part
+    first = text[text.index("<!-- --8<-- [start:first-failure] -->"):text.index("<!-- --8<-- [end:first-failure] -->")]
+    assert first.count("\n|") >= 2
 
     assert main(["export", str(db), "--out", str(csvs), "--study", "1"]) == 0
     with StudyDB(db) as d:

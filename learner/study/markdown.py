@@ -109,7 +109,8 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
              "the seeds: trials of one algorithm and index at different R_inc coincide until their first marginal "
              "update, which is why their early curves overlap (a paired design). The x axes are logarithmic. "
              "Verdicts follow criteria fixed before the full study was run.", ""]
-    lines += ["## Claims of the paper", ""]
+    # section markers: the docs include these parts of a report (pymdownx.snippets), never retype them
+    lines += ["<!-- --8<-- [start:claims] -->", "## Claims of the paper", ""]
     for c in cl:
         why = "; ".join(c.why)
         lines += [f"### {c.title}: {c.verdict}", "", f"*Paper:* {c.paper}. *Criterion:* {c.criterion}.", "",
@@ -117,7 +118,7 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
     bp = baseline_paragraph(st)
     if bp:
         lines += ["### All algorithms", "", bp, ""]
-    lines += ["## Figures", ""]
+    lines += ["<!-- --8<-- [end:claims] -->", "", "## Figures", ""]
     for name in figs:
         lines += [f"![{name}]({name})", ""]
     lines += ["## Tables (mean [95% CI] over trials)", ""]
@@ -129,7 +130,8 @@ def render(st: Study, figs: dict[str, Path], cl: list[Claim]) -> str:
               + ". Medians are over every trial, one without a confirmed failure counting as later than all others; "
               "means and intervals are over the trials that found one (so they flatter an algorithm that sometimes "
               "finds none).", "",
-              first_failure_table(st), ""]
+              "<!-- --8<-- [start:first-failure] -->", first_failure_table(st), "<!-- --8<-- [end:first-failure] -->",
+              ""]
     return "\n".join(lines)
 
 
