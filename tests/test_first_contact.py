@@ -67,6 +67,9 @@ def test_the_example_plugin_checks_and_runs_from_its_folder(plugin_folder) -> No
     assert result["config"]["rho"] == "crossing:rho"
     assert result["samples"]["low"] > 0 and result["samples"]["high"] > 0
     assert result["failures"] and any(f["confirmed"] for f in result["scenarios"])
+    # the summary says which samples the search took and which the checks and re-runs took
+    line = next(l for l in out.stdout.splitlines() if "samples:" in l)
+    assert line.startswith("search samples: low ") and "; checks and re-runs in high: " in line
 
 
 def test_a_plugin_elsewhere_is_not_found_and_the_error_says_where_it_looked(plugin_folder, tmp_path) -> None:

@@ -58,7 +58,7 @@ def summary(result: SearchResult, json_path: str | None, top: int = 5) -> str:
         f"{result.algorithm.upper()} search: {result.iterations} iterations, seed {result.seed}, "
         f"initial state {list(result.initial_state)}" + (" (stopped early)" if result.stopped_early else "")
         + stop_reason(result),
-        "samples: " + ", ".join(f"{k} {v}" for k, v in result.samples.items())
+        "search samples: " + ", ".join(f"{k} {v}" for k, v in result.samples.items())
         + f"; checks and re-runs in {high}: {result.plausibility_samples}",
         f"failure scenarios found: {len(result.scenarios)}; confirmed by {high}: {len(result.confirmed_scenarios)}",
         f"failures of {high} (each confirmed by {high} itself, counted once per state path): {len(result.failures)}; "
