@@ -80,14 +80,15 @@ def test_kill_and_restart_of_the_episodic_service_in_use_gives_the_same_result(s
     learner_ep, out = endpoint(free_port()), tmp_path / "restarted.json"
     sp = learner("run", str(REMOTE), "--iterations", "400", "--instance", "t-episodic", "--listen", learner_ep,
                  "--json", str(out), connect=[s.endpoint for s in services.values()])
-    status = wait_for_status(zenoh_session(learner_ep), "t-episodic", 30, sp)
-    victim = services[status.fidelity]  # the service the search is stepping now
+    wait_for_status(zenoh_session(learner_ep), "t-episodic", 30, sp)
+    # the high fidelity's service dies: it is called to the end (search, checks, re-runs),
+    # whereas a search that has learned the low fidelity may never call it again
+    victim = services["high"]
     victim.proc.kill()
     victim.proc.wait()
     time.sleep(1.0)
     restarted = start_service(listen=False, command=[
-        *mfrl_sim_command(), "serve", *serve_args(status.fidelity, f"r-{status.fidelity}-again"),
-        "--listen", victim.endpoint])
+        *mfrl_sim_command(), "serve", *serve_args("high", "r-high-again"), "--listen", victim.endpoint])
     assert finish(sp) == 0, sp.text
     assert "retrying" in sp.text and "answers again" in sp.text
     assert comparable(json.loads(out.read_text())) == in_process(400)  # not one step lost or changed
