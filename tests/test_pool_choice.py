@@ -130,7 +130,7 @@ def test_sequential_calls_go_home_and_the_rotation_reaches_instances_sorted_befo
 @pytest.mark.slow
 def test_a_slow_instance_is_passed_over_by_the_slow_factor_only(world):
     instances, make = world
-    instances.start("a", delay_s=0.1)  # home, but 100 ms a call
+    instances.start("a", delay_s=0.5)  # home, but 500 ms a call: over 3x a fast one even on a loaded machine
     instances.start("b")
     for factor, expect in ((3.0, "b"), (1e6, "a")):
         pool = make(home=0, slow_factor=factor, forget_s=1e6)
