@@ -301,6 +301,20 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def record_step_costs(costs_file: Path, shown: str = "", unit: str = "") -> dict[str, float]:
+    """Both fidelities' step cost, wall clock and CPU, printed (``shown``: "" wall, "_cpu" CPU)
+    and appended with the versions to ``costs_file`` (the report's reference)."""
+    from mfrl.learner.results import versions
+
+    cost = {f: step_cost(f) for f in ("low", "high")}
+    cost.update({f"{f}_cpu": step_cost(f, clock=time.process_time) for f in ("low", "high")})
+    low, high = cost["low" + shown], cost["high" + shown]
+    print(f"one step: low {low * 1e3:.1f} ms, high {high * 1e3:.1f} ms{unit} (high/low {high / low:.1f}x)", flush=True)
+    with costs_file.open("a") as fh:
+        fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
+    return cost
+
+
 def main() -> int:
     args = parser().parse_args()
     out = Path(args.report or args.out)
@@ -314,23 +328,9 @@ def main() -> int:
                     fh.write(json.dumps(row) + "\n")
                 print(f"  {row}", flush=True)
     elif args.step_costs:
-        from mfrl.learner.results import versions
-
-        cost = {f: step_cost(f) for f in ("low", "high")}
-        cost.update({f"{f}_cpu": step_cost(f, clock=time.process_time) for f in ("low", "high")})
-        print(f"one step: low {cost['low_cpu'] * 1e3:.1f} ms, high {cost['high_cpu'] * 1e3:.1f} ms CPU "
-              f"(high/low {cost['high_cpu'] / cost['low_cpu']:.1f}x)", flush=True)
-        with costs_file.open("a") as fh:
-            fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
+        record_step_costs(costs_file, shown="_cpu", unit=" CPU")
     elif not args.report:
-        from mfrl.learner.results import versions
-
-        cost = {f: step_cost(f) for f in ("low", "high")}
-        cost.update({f"{f}_cpu": step_cost(f, clock=time.process_time) for f in ("low", "high")})
-        print(f"one step: low {cost['low'] * 1e3:.1f} ms, high {cost['high'] * 1e3:.1f} ms "
-              f"(high/low {cost['high'] / cost['low']:.1f}x)", flush=True)
-        with costs_file.open("a") as fh:
-            fh.write(json.dumps({**cost, "versions": versions()}) + "\n")
+        record_step_costs(costs_file)
         jobs = [(sc, sut, a, s, args.random_budget if a == "random" else args.budget, args.assess, args.config,
                  str(out / "results"), args.verdict)
                 for s in args.seeds for sut in args.suts for a in args.algorithms for sc in args.scenarios]
