@@ -21,6 +21,11 @@
 # if it started dockerd, its folders and mounts, the docker0 bridge, the firewall tables,
 # chains and policies dockerd set, the folders it makes in /run) is removed at the end, whatever
 # happened. Exit 0 only if all of that held.
+#
+#   RECORD=docs/results/docker-smoke.md docker/smoke-test.sh
+# also writes what this run did (every step with its time, the engine's and compose's versions,
+# the replicas' calls, the comparison, what was left after the clean-up) to that file, which
+# docs/docker.md includes: the page's figures come from the last recorded run, never retyped.
 set -euo pipefail
 
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -37,7 +42,49 @@ MADE_BASE=""
 COMPOSE_FILES=(-f docker/compose.yaml)
 START=$(date +%s)
 
-log() { echo "smoke-test [$(( $(date +%s) - START )) s]: $*" >&2; }
+log() {
+    echo "smoke-test [$(( $(date +%s) - START )) s]: $*" >&2
+    [ -d "$WORK" ] && echo "- [$(( $(date +%s) - START )) s] $*" >>"$WORK/steps.md"
+    return 0
+}
+RECORD="${RECORD:-}"
+[ -z "$RECORD" ] || RECORD="$(cd "$(dirname "$RECORD")" && pwd)/$(basename "$RECORD")"
+# what exists before this run that a dockerd started here would make: the record says what is left after
+LEFT_PATHS=(/run/docker /run/containerd /var/lib/docker /sys/class/net/docker0)
+BEFORE=()
+for f in "${LEFT_PATHS[@]}"; do if [ -e "$f" ]; then BEFORE+=("$f"); fi; done
+write_record() {  # $1: the exit status; called by cleanup after everything it made is gone
+    local rc=$1 f was now
+    {
+        echo "# Docker smoke test: the last recorded run"
+        echo
+        echo "Written by \`RECORD=docs/results/docker-smoke.md docker/smoke-test.sh\` on $(date -u '+%Y-%m-%d %H:%M UTC'),"
+        echo "commit $(git -C "$REPO" rev-parse --short HEAD 2>/dev/null || echo unknown)$(git -C "$REPO" diff --quiet 2>/dev/null || echo ' (with uncommitted changes)'),"
+        echo "$(nproc) cores, load average $(cut -d' ' -f1-3 /proc/loadavg) at the end. Exit status $rc, in $(( $(date +%s) - START )) s."
+        echo
+        echo "Steps (seconds since the start):"
+        echo
+        cat "$WORK/steps.md" 2>/dev/null
+        if [ -s "$WORK/list.txt" ]; then
+            echo
+            echo "The high-fidelity replicas as \`mfrl-sim list\` showed them after the learner's run:"
+            echo
+            echo '```'
+            cat "$WORK/list.txt"
+            echo '```'
+        fi
+        echo
+        echo "Left after the clean-up (compared with before the run):"
+        echo
+        for f in "${LEFT_PATHS[@]}"; do
+            was=absent; now=absent
+            for b in "${BEFORE[@]}"; do [ "$b" = "$f" ] && was=present; done
+            [ -e "$f" ] && now=present
+            echo "- \`$f\`: $now (before: $was)"
+        done
+    } >"$RECORD.tmp" && mv "$RECORD.tmp" "$RECORD"
+    echo "smoke-test: wrote $RECORD" >&2
+}
 
 if command -v docker-compose >/dev/null 2>&1; then COMPOSE=(docker-compose)
 elif docker compose version >/dev/null 2>&1; then COMPOSE=(docker compose)
@@ -53,6 +100,9 @@ cleanup() {
     if [ -n "${IMAGE_BUILT:-}" ]; then docker rmi -f "$IMAGE" >/dev/null 2>&1; fi
     if [ -n "$MADE_BASE" ]; then docker rmi -f "$LOCAL_BASE" >/dev/null 2>&1; fi
     docker image prune -f --filter "label=mfrl-smoke=$TAG" >/dev/null 2>&1
+    if docker info >/dev/null 2>&1; then
+        log "after the clean-up the engine holds $(docker ps -aq --filter "label=com.docker.compose.project=$PROJECT" | wc -l) containers and $(docker images -q --filter "label=mfrl-smoke=$TAG" | wc -l) images of this run"
+    fi
     rm -f "$REPO/docker/certs/host-ca.crt"
     if [ -n "$DOCKERD_PID" ]; then
         kill "$DOCKERD_PID" 2>/dev/null
@@ -66,8 +116,9 @@ cleanup() {
         done
         for d in "${MADE_RUN_DIRS[@]}"; do rm -rf "$d"; done
     fi
-    rm -rf "$WORK"
     log "done, exit $rc"
+    if [ -n "$RECORD" ]; then write_record "$rc"; fi
+    rm -rf "$WORK"
     exit $rc
 }
 # The firewall as it was before dockerd started (iptables-save of every table), and whether
@@ -133,6 +184,7 @@ fi
 if [ ${#COMPOSE[@]} -eq 0 ]; then
     echo "smoke-test: neither docker-compose nor the docker compose plugin is installed; skipped" >&2; exit 77
 fi
+log "$(docker version --format 'Docker engine {{.Server.Version}}' 2>/dev/null), $("${COMPOSE[@]}" version --short 2>/dev/null | sed 's/^/compose /')"
 
 # -- 2. the base image ------------------------------------------------------------------
 BASE_IMAGE="${BASE_IMAGE:-python:3.11-slim}"
@@ -198,7 +250,7 @@ HIGH_ROWS=$(grep -c '^simulator  *gridworld  *high' "$WORK/list.txt" || true)
 docker run --rm --network none -v "$WORK/results:/results" "$IMAGE" \
     mfrl-learner run examples/gridworld-mf.toml --quiet --no-auth --json /results/local.json >/dev/null
 docker run --rm -i --network none -v "$WORK/results:/results:ro" "$IMAGE" \
-    python - /results/gridworld-mf-remote.json /results/local.json <<'EOF'
+    python - /results/gridworld-mf-remote.json /results/local.json >"$WORK/compare.txt" <<'EOF'
 import json, sys
 remote, local = (json.load(open(p)) for p in sys.argv[1:3])
 keys = ("samples", "plausibility_samples", "reproduction_samples", "failures", "scenarios",
@@ -213,4 +265,6 @@ print(f"smoke-test: the Docker result equals the in-process run ({remote['iterat
       f"samples {remote['samples']}, {len(remote['failures'])} confirmed failures, "
       f"{len(remote['scenarios'])} failure scenarios)")
 EOF
+cat "$WORK/compare.txt" >&2
+log "$(sed 's/^smoke-test: //' "$WORK/compare.txt")"
 log "all checks held"

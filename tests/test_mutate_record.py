@@ -122,3 +122,37 @@ def test_only_survivors_documented_as_equivalent_leave_the_score(tmp_path, monke
     assert {"learner/checkpoint.py:110:drop statement", "protocol/pool.py:61:0.0 -> 1.0"} <= (
         monkeypatch.undo() or mutate.documented())
     assert "protocol/pool.py:157:0 -> 1" not in mutate.documented()  # named, but not shown equivalent
+
+
+def _report():
+    spec = importlib.util.spec_from_file_location("mutation_report", REPO / "dev" / "mutation_report.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["mutation_report"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_report_tables_the_latest_outcome_of_the_mutants_a_module_makes_now(tmp_path, capsys):
+    report = _report()
+    made = [m.id for m in mutate.mutants("learner/seeding.py")]
+    documented = sorted(mutate.documented())
+    sources = mutate.source_digest()
+    lines = [rec(made[0], "survived", sources=sources), rec(made[0], "killed", sources=sources),  # the later wins
+             rec(made[1], "timeout", sources=sources), rec(made[2], "survived", sources=sources),
+             rec(made[3], "invalid", sources=sources), rec("learner/seeding.py:99999:gone", "killed", sources=sources),
+             "{not json"]
+    row, = report.rows(write(tmp_path / "r.jsonl", *lines))
+    assert (row.module, row.made, row.run, row.killed, row.survived, row.documented, row.gone, row.current) == \
+        ("learner/seeding.py", len(made), 3, 2, 1, int(made[2] in documented), 1, True)
+    assert "r.jsonl:7: not a record line" in capsys.readouterr().err
+    text = report.markdown([row])
+    assert f"| learner/seeding.py | {len(made)} | 3 (partial) | 2 | 1 (0) | 2/3 = 66.7% | 2/3 = 66.7% | as now |" in text
+    # outcomes recorded on other sources are marked older; a documented survivor leaves the score
+    doc = next(d for d in documented if d.startswith("learner/")
+               and d in {m.id for m in mutate.mutants(d.split(":", 1)[0])})
+    module = doc.split(":", 1)[0]
+    row, = report.rows(write(tmp_path / "o.jsonl", rec(doc, "survived", sources="older"),
+                             *[rec(m.id, "killed", sources="older") for m in mutate.mutants(module) if m.id != doc]))
+    assert not row.current and row.run == row.made and row.documented == 1
+    assert f"| {row.made - 1} | 1 (1) | " in report.markdown([row]) and "| 100.0% | older |" not in report.markdown([row])
+    assert f"{row.made - 1}/{row.made - 1} = 100.0% | older |" in report.markdown([row])
