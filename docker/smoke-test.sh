@@ -241,7 +241,7 @@ fi
 log "learner finished"
 # the two high-fidelity replicas, as the learner saw them (served calls, mean latency)
 "${C[@]}" run --rm --no-deps -T learner mfrl-sim list --fidelity high --mode client --connect tcp/router:7447 \
-    >"$WORK/list.txt" 2>&1 || true
+    >"$WORK/list.txt" 2>"$WORK/list.err" || true
 cat "$WORK/list.txt" >&2
 HIGH_ROWS=$(grep -c '^simulator  *gridworld  *high' "$WORK/list.txt" || true)
 [ "$HIGH_ROWS" = 2 ] || { echo "smoke-test: expected 2 live sim-high replicas, found $HIGH_ROWS" >&2; exit 1; }

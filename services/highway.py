@@ -550,4 +550,4 @@ class HighwayScenario:
 
         os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         start = self.initial_state if initial_state is None else tuple(initial_state)
-        return render_strip(self, start, steps, begin_seed, path)
+        return render_strip(self, start, steps, begin_seed, path, body=body, action_names=ACTION_NAMES)

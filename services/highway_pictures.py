@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -40,16 +40,15 @@ def _crop(img: np.ndarray, surface: Any, cars: list[Any], margin_m: float = 15.0
 
 
 def render_strip(sim: Any, start: Any, steps: Sequence[tuple[int, int]], begin_seed: int, path: str,
-                 title: str | None = None) -> dict[str, Any]:
+                 title: str | None = None, *, body: Callable[[Any], Any], action_names: Sequence[str]) -> dict[str, Any]:
     """Replay ``steps`` ((action, seed)) of ``sim`` (a HighwayScenario) from ``start`` (a cell, or None:
-    the scene of ``begin_seed``) and save the annotated strip as PNG."""
+    the scene of ``begin_seed``) and save the annotated strip as PNG. ``body`` (a car as RSS sees it)
+    and ``action_names`` are the scenario's own, given by it (this module draws, it does not simulate)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
-
-    from mfrl.services.highway import ACTION_NAMES, body
 
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     scene = sim.make_scene(start, begin_seed)
@@ -80,7 +79,7 @@ def render_strip(sim: Any, start: Any, steps: Sequence[tuple[int, int]], begin_s
         sim._advance(u, action, seed, first=k == 0)
         t = sim._outcome(u)
         transitions.append(t)
-        contact, label = None, f"t = {k + 1} s  {ACTION_NAMES[action]}"
+        contact, label = None, f"t = {k + 1} s  {action_names[action]}"
         if "assessment" in t.info:
             hit = [v for v in u.road.vehicles if v is not u.ego and id(v) in u.road.monitors
                    and u.road.monitors[id(v)].frozen]

@@ -11,9 +11,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"mfrl.protocol": ROOT / "protocol", "mfrl.services": ROOT / "services", "mfrl.learner": ROOT / "learner"}
 
-# Circles in modules another issue owns; the test fails when one of these is gone too, so the
-# entry is removed with the fix (issue 18 owns services/highway*.py).
-KNOWN = {frozenset({"mfrl.services.highway", "mfrl.services.highway_pictures"})}
+# Circles tolerated for now (none): the test fails when one of these is gone too, so an entry
+# is removed with its fix.
+KNOWN: set[frozenset[str]] = set()
 
 
 def modules() -> dict[str, Path]:

@@ -24,7 +24,7 @@ from mfrl.services.highway_pictures import render_strip
 
 def gallery(result_path: str, out: str, tries: int = 0) -> str:
     """One strip per failure mode of a campaign result (its most likely confirmed failure) and an index page."""
-    from mfrl.services.highway import HighwayScenario
+    from mfrl.services.highway import ACTION_NAMES, HighwayScenario, body
 
     result = json.loads(Path(result_path).read_text())
     fid = result["config"]["fidelities"][-1]
@@ -54,7 +54,8 @@ def gallery(result_path: str, out: str, tries: int = 0) -> str:
                   if rep.tries else "its likelihood was not measured (no re-runs)")
         lines += [f"## {mode} ({len(items)} failures)", "", f"Failure {f['id']}: {likely}.", ""]
         png = f"{mode}.png"
-        render_strip(sim, w.begin_state, [(s.action, s.seed) for s in w.steps], w.begin_seed or 0, str(Path(out) / png))
+        render_strip(sim, w.begin_state, [(s.action, s.seed) for s in w.steps], w.begin_seed or 0, str(Path(out) / png),
+                     body=body, action_names=ACTION_NAMES)
         lines += [f"![{mode}]({png})", ""]
         a = (f.get("info") or {}).get("assessment")
         if a:
