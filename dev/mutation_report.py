@@ -46,7 +46,7 @@ class Row:
     made: int  # mutants the module makes now
     outcomes: Counter  # status -> count, over the mutants made now that have an outcome
     documented: int  # survivors named as equivalent
-    current: bool  # every outcome recorded on the sources as they are now
+    current: int  # outcomes recorded on the sources as they are now (the rest: on older ones)
     gone: int  # recorded mutants the module no longer makes (it changed since)
 
     @property
@@ -92,13 +92,19 @@ def rows(path: Path) -> list[Row]:
         out.append(Row(module=module, record=str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
                        made=len(made), outcomes=Counter(r["status"] for r in have.values()),
                        documented=sum(r["status"] == "survived" and rid in known for rid, r in have.items()),
-                       current=all(r["sources"] == sources_now for r in have.values()),
+                       current=sum(r["sources"] == sources_now for r in have.values()),
                        gone=len(mine) - len(have)))
     return out
 
 
 def _pct(a: int, b: int) -> str:
     return f"{a}/{b} = {a / b:.1%}" if b else "-"
+
+
+def _sources(r: Row) -> str:
+    """Which sources the row's outcomes were recorded on."""
+    n = sum(r.outcomes.values())
+    return "as now" if r.current == n else "older" if r.current == 0 else f"{r.current} as now, {n - r.current} older"
 
 
 def markdown(all_rows: list[Row]) -> str:
@@ -115,7 +121,7 @@ def markdown(all_rows: list[Row]) -> str:
         partial = "" if r.run >= r.made else " (partial)"
         score = _pct(r.killed, r.run - r.documented)
         lines.append(f"| {r.module} | {r.made} | {r.run}{partial} | {r.killed} | {r.survived} ({r.documented}) | "
-                     f"{_pct(r.killed, r.run)} | {score} | {'as now' if r.current else 'older'} | `{r.record}` |")
+                     f"{_pct(r.killed, r.run)} | {score} | {_sources(r)} | `{r.record}` |")
     if not all_rows:
         lines.append("| (no record) | | | | | | | | |")
     return "\n".join(lines) + "\n"

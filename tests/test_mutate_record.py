@@ -143,7 +143,7 @@ def test_the_report_tables_the_latest_outcome_of_the_mutants_a_module_makes_now(
              "{not json"]
     row, = report.rows(write(tmp_path / "r.jsonl", *lines))
     assert (row.module, row.made, row.run, row.killed, row.survived, row.documented, row.gone, row.current) == \
-        ("learner/seeding.py", len(made), 3, 2, 1, int(made[2] in documented), 1, True)
+        ("learner/seeding.py", len(made), 3, 2, 1, int(made[2] in documented), 1, 4)
     assert "r.jsonl:7: not a record line" in capsys.readouterr().err
     text = report.markdown([row])
     assert f"| learner/seeding.py | {len(made)} | 3 (partial) | 2 | 1 (0) | 2/3 = 66.7% | 2/3 = 66.7% | as now |" in text
@@ -153,6 +153,10 @@ def test_the_report_tables_the_latest_outcome_of_the_mutants_a_module_makes_now(
     module = doc.split(":", 1)[0]
     row, = report.rows(write(tmp_path / "o.jsonl", rec(doc, "survived", sources="older"),
                              *[rec(m.id, "killed", sources="older") for m in mutate.mutants(module) if m.id != doc]))
-    assert not row.current and row.run == row.made and row.documented == 1
+    assert row.current == 0 and row.run == row.made and row.documented == 1
     assert f"| {row.made - 1} | 1 (1) | " in report.markdown([row]) and "| 100.0% | older |" not in report.markdown([row])
     assert f"{row.made - 1}/{row.made - 1} = 100.0% | older |" in report.markdown([row])
+    # outcomes of both: counted apart
+    row, = report.rows(write(tmp_path / "m.jsonl", rec(made[0], "killed", sources="older"),
+                             rec(made[1], "killed", sources=sources)))
+    assert row.current == 1 and "| 1 as now, 1 older |" in report.markdown([row])
