@@ -368,6 +368,17 @@ def _check_batch(c: _Checker, sim: Simulator, starts: list[State], seed: int) ->
 
 # -- episodic ---------------------------------------------------------------------------------
 
+def _episode_difference(z: int, plan: list[tuple[int, int]], first: list, again: list) -> str:
+    """What differs between two runs of one episode (the first step whose transitions differ)."""
+    for k, (t1, t2) in enumerate(zip(first, again)):
+        if t1 != t2:
+            action, seed = plan[k]
+            return (f"episode of begin seed {z}: step {k + 1} (action {action}, seed {seed}) gave {t1} then {t2} "
+                    "for the same seeds; is all randomness drawn from the seeds?")
+    return (f"episode of begin seed {z}: the same (action, seed) steps gave {len(first)} then {len(again)} "
+            "transitions; is all randomness drawn from the seeds?")
+
+
 def _one_episode(c: _Checker, sim: EpisodicSimulator, z: int, plan: list[tuple[int, int]]) -> None:
     """The episode of begin seed ``z`` and ``plan``: valid, reproducible, its claims true."""
     info = c.info
@@ -382,8 +393,7 @@ def _one_episode(c: _Checker, sim: EpisodicSimulator, z: int, plan: list[tuple[i
     again_s0, again = _run_episode(sim, z, plan)
     c.check("begin is a function of its seed", again_s0 == s0,
             f"begin(None, {z}) is not a function of its seed: {s0} then {again_s0}")
-    c.check("the same seeds give the same episode", again == first,
-            f"episode of begin seed {z}: the same (action, seed) steps gave different transitions")
+    c.check("the same seeds give the same episode", again == first, _episode_difference(z, plan, first, again))
     if info.deterministic:
         _, other = _run_episode(sim, z, [(a, s + 104729) for a, s in plan])
         c.check("a deterministic claim holds for other step seeds",

@@ -2,6 +2,8 @@
 learner's replay at a fidelity switch, and plausibility by replay (unit tests: no Zenoh)."""
 from __future__ import annotations
 
+import re
+
 import msgpack
 import pytest
 from episodic_fakes import FAIL, Line
@@ -344,7 +346,11 @@ def test_the_conformance_checker_catches_episodes_that_do_not_follow_their_seeds
             return super().step(action, seed + Drifting.calls_made)
 
     report = check_simulator(Drifting("high"), n_starts=3)
-    assert not report.ok and any("gave different transitions" in p for p in report.problems)
+    assert not report.ok
+    # the problem names the step, its action and seed, and both transitions it gave
+    problem = next(p for p in report.problems if p.startswith("episode of begin seed"))
+    assert re.search(r"step \d+ \(action \d+, seed \d+\) gave Transition\(.*\) then Transition\(.*\) for the same "
+                     r"seeds; is all randomness drawn from the seeds\?", problem), problem
 
     class Lenient(Line):  # accepts any action
         def step(self, action: int, seed: int) -> Transition:
