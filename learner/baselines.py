@@ -92,6 +92,11 @@ class CrossEntropy(RandomSearch):
         self.P = np.full((s.t_max, self.A), 1.0 / self.A)  # P_t(a), one row per step
         self.generation: list[Candidate] = []  # this generation's trajectories
         self.generations = 0
+        # per finished generation, what it shows of the search's progress (plain data, kept in
+        # checkpoints): the lowest and median robustness of its trajectories (None: a simulator
+        # without one), how many distinct action sequences it had, and the mean entropy (nats) of
+        # P_t it was drawn from - a distribution collapsed onto one sequence has entropy 0
+        self.generation_log: list[dict[str, float | int | None]] = []
         self._rng = np.random.Generator(np.random.PCG64(self.action_seeds.next()))
 
     def evaluate_state(self, s: State) -> Trajectory:
@@ -106,10 +111,22 @@ class CrossEntropy(RandomSearch):
             robustness = lowest_robustness(robustness, t.info)
         self.generation.append(Candidate([st.action for st in f], sum(st.reward for st in f), robustness))
         if len(self.generation) == self.population:
+            self.generation_log.append(self.summary(self.P, self.generation))
             self.P = self.elite_update(self.P, self.generation, self.n_elite, self.alpha)
             self.generation = []
             self.generations += 1
         return Trajectory(f, converged=False)
+
+    @staticmethod
+    def summary(P: np.ndarray, generation: list["Candidate"]) -> dict[str, float | int | None]:
+        """One generation's entry of ``generation_log`` (drawn from ``P``)."""
+        robust = sorted(c.robustness for c in generation if c.robustness is not None)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            entropy = -np.where(P > 0, P * np.log(P), 0.0).sum(axis=1)
+        return {"lowest_robustness": robust[0] if robust else None,
+                "median_robustness": float(np.median(robust)) if robust else None,
+                "distinct_sequences": len({tuple(c.actions) for c in generation}),
+                "entropy": float(entropy.mean())}
 
     @staticmethod
     def elite(generation: list["Candidate"], n_elite: int) -> list["Candidate"]:

@@ -68,6 +68,27 @@ def test_cross_entropy_ranks_by_robustness_where_given_and_by_return_else(robust
         assert all(ce.P[t, 0] > 0.9 for t in range(4))
 
 
+def test_the_generation_log_shows_the_distribution_collapsing_onto_the_failure():
+    """One entry per finished generation, from that generation's trajectories and the P it was drawn from."""
+    ce = CrossEntropy(Decoy(True), settings=LearnerSettings(t_max=4, ce_population=20, ce_elite_fraction=0.2,
+                                                            ce_smoothing=0.7), seed=1)
+    ce.search((0, 0), 20 * 10)
+    log = ce.generation_log
+    assert len(log) == ce.generations == 10
+    first, last = log[0], log[-1]
+    assert first["entropy"] == pytest.approx(np.log(2))  # drawn from the uniform P
+    assert 0 <= last["entropy"] < 0.35 and last["distinct_sequences"] < first["distinct_sequences"] <= 16
+    # the Decoy's robustness is 4 - (the number of 1s): the lowest over a trajectory, lowest of the generation
+    assert last["lowest_robustness"] == 0.0 and first["lowest_robustness"] in (0.0, 1.0, 2.0)
+    assert all(e["lowest_robustness"] <= e["median_robustness"] for e in log)
+    summary = CrossEntropy.summary(np.full((2, 2), 0.5), [Candidate([0, 1], 0.0, 3.0), Candidate([0, 1], 0.0, 1.0),
+                                                          Candidate([1, 1], 0.0, 2.0)])
+    assert summary == {"lowest_robustness": 1.0, "median_robustness": 2.0, "distinct_sequences": 2,
+                       "entropy": pytest.approx(np.log(2))}
+    none = CrossEntropy.summary(np.array([[1.0, 0.0]]), [Candidate([0], 1.0, None)])
+    assert none == {"lowest_robustness": None, "median_robustness": None, "distinct_sequences": 1, "entropy": 0.0}
+
+
 @pytest.mark.slow
 def test_cross_entropy_finds_the_grid_worlds_failure_in_every_seed():
     """issue 17: from examples/gridworld-mf.toml's start with the dead-end terminal on, ranking by
