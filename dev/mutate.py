@@ -20,14 +20,17 @@ documented as equivalent). Exit status 0 when every module's score reaches ``--t
 (default 0.9) and every survivor is documented, 1 otherwise.
 
 ``--record FILE`` appends each mutant's outcome to FILE as it is known (one JSON line: id,
-outcome, the digest of the tree it ran on) and takes the outcomes FILE already holds for the
-same tree (the packages, tests, examples and this script, byte for byte): a run that was
-stopped goes on where it was, and the same command on the same tree re-runs nothing. With
-``--reuse-killed`` it also takes the *killed* outcomes recorded for the same sources (the
-packages and the definitions of this script that make the mutants, ``MAKER``) whatever the
-tests were then, or how this script chose and ran them: after tests were only added, a
-re-run costs the survivors only. The summary says how many outcomes were taken, and from
-what. A run stopped by SIGINT or SIGTERM prints the summary of what it ran, marked partial.
+outcome, the digest of the tree it ran on, of the packages, and of the mutated module) and
+takes the outcomes FILE already holds for the same tree (the packages, tests, examples and
+this script, byte for byte): a run that was stopped goes on where it was, and the same command
+on the same tree re-runs nothing. With ``--reuse-killed`` it also takes the *killed* outcomes
+recorded for the same mutated module (its text and the definitions of this script that make
+the mutants, ``MAKER``: the very same mutant) whatever the tests and the other modules were
+then: after tests were added, or other modules changed, a re-run costs the survivors and the
+mutants not yet run only, so a run that takes hours can go on across commits. A kill taken so
+was earned on older code; ``dev/mutation_report.py`` says which outcomes were recorded on the
+packages as they are. The summary says how many outcomes were taken, and from what. A run
+stopped by SIGINT or SIGTERM prints the summary of what it ran, marked partial.
 """
 from __future__ import annotations
 
@@ -48,6 +51,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = {"protocol": "mfrl/protocol", "services": "mfrl/services", "learner": "mfrl/learner"}
@@ -442,10 +446,8 @@ MAKER = ("BINOP", "CMPOP", "SWAP_CALLS", "Mutant", "_is_docstring", "_struct_cla
          "_number", "_const", "_variants", "mutants", "mutated_source")
 
 
-def source_digest() -> str:
-    """SHA-256 of what the mutants are made from: the packages and this script's ``MAKER``
-    definitions (by text), so that a change of how tests are chosen or run keeps the kills
-    recorded before it usable with ``--reuse-killed``."""
+def _maker_segments() -> dict[str, str]:
+    """The text of each of this script's ``MAKER`` definitions."""
     script = (ROOT / "dev" / "mutate.py").read_text()
     found: dict[str, str] = {}
     for node in ast.parse(script).body:
@@ -457,14 +459,35 @@ def source_digest() -> str:
     missing = sorted(set(MAKER) - set(found))
     if missing:
         raise RuntimeError(f"dev/mutate.py: MAKER names {missing}, which it does not define")
-    h = hashlib.sha256(tree_digest(list(PACKAGES)).encode())
+    return found
+
+
+def _with_maker(h: Any) -> str:
+    """The hex digest of ``h`` (a SHA-256 under way) after the ``MAKER`` definitions."""
+    found = _maker_segments()
     for name in MAKER:
         h.update(name.encode() + b"\0" + found[name].encode() + b"\0")
     return h.hexdigest()
 
 
-def recorded(path: Path, tree: str, sources: str, reuse_killed: bool) -> dict[str, tuple[str, str]]:
-    """Outcomes in the record at ``path`` that hold for this tree: id -> (outcome, why taken)."""
+def source_digest() -> str:
+    """SHA-256 of the packages and this script's ``MAKER`` definitions (by text): outcomes
+    recorded with it were earned on the code as it is (the report's "as now")."""
+    return _with_maker(hashlib.sha256(tree_digest(list(PACKAGES)).encode()))
+
+
+def module_digest(module: str) -> str:
+    """SHA-256 of what one module's mutants are made from: its path and text and this script's
+    ``MAKER`` definitions - the same digest means the very same mutants, so a kill recorded with
+    it is usable with ``--reuse-killed`` whatever else changed."""
+    h = hashlib.sha256(module.encode() + b"\0" + hashlib.sha256((ROOT / module).read_bytes()).digest())
+    return _with_maker(h)
+
+
+def recorded(path: Path, tree: str, sources: str, reuse_killed: bool,
+             modules: dict[str, str] | None = None) -> dict[str, tuple[str, str]]:
+    """Outcomes in the record at ``path`` that hold for this tree: id -> (outcome, why taken).
+    ``modules``: module -> its ``module_digest`` now (a kill of the same module is reused)."""
     out: dict[str, tuple[str, str]] = {}
     if not path.exists():
         return out
@@ -475,10 +498,13 @@ def recorded(path: Path, tree: str, sources: str, reuse_killed: bool) -> dict[st
         except (ValueError, KeyError, TypeError):
             print(f"{path}:{n}: not a record line, ignored", file=sys.stderr)
             continue
+        module_then = rec.get("module")  # older records have none
+        same_module = module_then is not None and (modules or {}).get(rid.split(":", 1)[0]) == module_then
         if rtree == tree:
             out[rid] = (status, "same tree")
-        elif reuse_killed and rsources == sources and status in ("killed", "timeout") and rid not in out:
-            out[rid] = (status, "killed, same sources")
+        elif reuse_killed and status in ("killed", "timeout") and rid not in out and (rsources == sources
+                                                                                    or same_module):
+            out[rid] = (status, "killed, same sources" if rsources == sources else "killed, same module")
     return out
 
 
@@ -540,7 +566,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.reuse_killed and not args.record:
         p.error("--reuse-killed needs --record FILE")
     tree, sources_made_from = tree_digest(TREE), source_digest()
-    taken = recorded(args.record, tree, sources_made_from, args.reuse_killed) if args.record else {}
+    module_sources = {module: module_digest(module) for module in chosen}
+    taken = recorded(args.record, tree, sources_made_from, args.reuse_killed, module_sources) if args.record else {}
     record_file = args.record.open("a") if args.record else None
 
     results: dict[Mutant, str] = {m: taken[m.id][0] for m in todo if m.id in taken}
@@ -600,7 +627,8 @@ def main(argv: list[str] | None = None) -> int:
                 results[m] = status
                 if record_file is not None:
                     record_file.write(json.dumps({"id": m.id, "status": status, "tree": tree,
-                                                  "sources": sources_made_from}) + "\n")
+                                                  "sources": sources_made_from,
+                                                  "module": module_sources[m.module]}) + "\n")
                     record_file.flush()
                 done = len(results)
                 if done % 100 == 0:

@@ -48,6 +48,7 @@ class Row:
     documented: int  # survivors named as equivalent
     current: int  # outcomes recorded on the sources as they are now (the rest: on older ones)
     gone: int  # recorded mutants the module no longer makes (it changed since)
+    module_current: int = 0  # of the rest, those recorded on this module as it is now (other code older)
 
     @property
     def run(self) -> int:
@@ -68,7 +69,7 @@ def latest(path: Path) -> dict[str, dict]:
     for n, line in enumerate(path.read_text().splitlines(), 1):
         try:
             rec = json.loads(line)
-            out[rec["id"]] = {"status": rec["status"], "sources": rec["sources"]}
+            out[rec["id"]] = {"status": rec["status"], "sources": rec["sources"], "module": rec.get("module")}
         except (ValueError, KeyError, TypeError):
             print(f"{path}:{n}: not a record line, skipped", file=sys.stderr)
     return out
@@ -87,12 +88,15 @@ def rows(path: Path) -> list[Row]:
             print(f"{path}: {module} no longer exists, skipped", file=sys.stderr)
             continue
         made = {m.id for m in mutate.mutants(module)}
+        module_now = mutate.module_digest(module)
         mine = {rid: r for rid, r in recs.items() if rid.split(":", 1)[0] == module}
         have = {rid: r for rid, r in mine.items() if rid in made}
         out.append(Row(module=module, record=str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path),
                        made=len(made), outcomes=Counter(r["status"] for r in have.values()),
                        documented=sum(r["status"] == "survived" and rid in known for rid, r in have.items()),
                        current=sum(r["sources"] == sources_now for r in have.values()),
+                       module_current=sum(r["sources"] != sources_now and r["module"] == module_now
+                                          for r in have.values()),
                        gone=len(mine) - len(have)))
     return out
 
@@ -102,9 +106,14 @@ def _pct(a: int, b: int) -> str:
 
 
 def _sources(r: Row) -> str:
-    """Which sources the row's outcomes were recorded on."""
+    """Which sources the row's outcomes were recorded on: all the packages as now, this module as
+    now (other modules older), or older."""
     n = sum(r.outcomes.values())
-    return "as now" if r.current == n else "older" if r.current == 0 else f"{r.current} as now, {n - r.current} older"
+    parts = [(r.current, "as now"), (r.module_current, "module as now"), (n - r.current - r.module_current, "older")]
+    present = [(k, name) for k, name in parts if k]
+    if len(present) <= 1:
+        return present[0][1] if present else "-"
+    return ", ".join(f"{k} {name}" for k, name in present)
 
 
 def markdown(all_rows: list[Row]) -> str:
@@ -114,7 +123,8 @@ def markdown(all_rows: list[Row]) -> str:
              "an outcome in the record (fewer than *mutants*: the run was stopped, or the module grew since); "
              "*rate* = killed / run; *score* leaves out the survivors documented as equivalent in "
              "`dev/equivalent-mutants.md`. *Sources*: whether the outcomes were recorded on the packages "
-             "as they were when this file was written, or on older ones.", "",
+             "as they were when this file was written (*as now*), on this module as it was then but other "
+             "modules older (*module as now*: kills reused by `--reuse-killed`), or on older code.", "",
              "| module | mutants | run | killed | survived (documented) | rate | score | sources | record |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in all_rows:

@@ -46,6 +46,42 @@ def test_reuse_killed_takes_kills_of_the_same_sources_never_survivors_or_other_s
                                                                   "t": ("timeout", "killed, same sources")}
 
 
+def test_reuse_killed_takes_kills_of_the_same_module_whatever_else_changed(tmp_path):
+    """A kill recorded for the same mutated module (the very same mutant) is reused across commits
+    of other modules; a survivor never is, nor a kill of another version of the module, nor one
+    whose record does not say which module version it was (older records)."""
+    m = {"pkg/a.py": "A1", "pkg/b.py": "B1"}
+    path = write(tmp_path / "r.jsonl",
+                 {**rec("pkg/a.py:1:x", "killed", tree="old", sources="old"), "module": "A1"},
+                 {**rec("pkg/a.py:2:x", "survived", tree="old", sources="old"), "module": "A1"},
+                 {**rec("pkg/a.py:3:x", "timeout", tree="old", sources="old"), "module": "A0"},
+                 rec("pkg/a.py:4:x", "killed", tree="old", sources="old"),
+                 {**rec("pkg/b.py:1:x", "killed", tree="old", sources="old"), "module": "A1"})
+    assert mutate.recorded(path, "T", "S", reuse_killed=True, modules=m) == {"pkg/a.py:1:x": ("killed", "killed, same module")}
+    assert mutate.recorded(path, "T", "S", reuse_killed=False, modules=m) == {}
+
+
+def test_the_module_digest_follows_the_module_and_how_mutants_are_made_only(tmp_path, monkeypatch):
+    (tmp_path / "dev").mkdir()
+    script = (REPO / "dev" / "mutate.py").read_text()
+    (tmp_path / "dev" / "mutate.py").write_text(script)
+    (tmp_path / "learner").mkdir()
+    (tmp_path / "learner" / "a.py").write_text("x = 1\n")
+    (tmp_path / "learner" / "b.py").write_text("y = 1\n")
+    monkeypatch.setattr(mutate, "ROOT", tmp_path)
+    first = mutate.module_digest("learner/a.py")
+    assert len(first) == 64 and first != mutate.module_digest("learner/b.py")
+    (tmp_path / "learner" / "b.py").write_text("y = 2\n")
+    assert mutate.module_digest("learner/a.py") == first  # another module
+    (tmp_path / "dev" / "mutate.py").write_text(script.replace("FIRST = 6", "FIRST = 7"))
+    assert mutate.module_digest("learner/a.py") == first  # how tests are chosen
+    (tmp_path / "dev" / "mutate.py").write_text(script.replace('"min": "max"', '"min": "sum"'))
+    assert mutate.module_digest("learner/a.py") != first  # an operator
+    (tmp_path / "dev" / "mutate.py").write_text(script)
+    (tmp_path / "learner" / "a.py").write_text("x = 2\n")
+    assert mutate.module_digest("learner/a.py") != first  # the module
+
+
 def test_an_outcome_of_this_tree_wins_over_an_older_kill(tmp_path):
     path = write(tmp_path / "r.jsonl", rec("a", "killed", tree="old"), rec("a", "survived"))
     assert mutate.recorded(path, "T", "S", reuse_killed=True) == {"a": ("survived", "same tree")}
@@ -160,3 +196,12 @@ def test_the_report_tables_the_latest_outcome_of_the_mutants_a_module_makes_now(
     row, = report.rows(write(tmp_path / "m.jsonl", rec(made[0], "killed", sources="older"),
                              rec(made[1], "killed", sources=sources)))
     assert row.current == 1 and "| 1 as now, 1 older |" in report.markdown([row])
+    # a kill recorded on this module as it is, other modules older: apart from both
+    here = mutate.module_digest("learner/seeding.py")
+    row, = report.rows(write(tmp_path / "k.jsonl", {**rec(made[0], "killed", sources="older"), "module": here},
+                             {**rec(made[1], "killed", sources="older"), "module": "other"},
+                             {**rec(made[2], "killed", sources=sources), "module": here}))
+    assert (row.current, row.module_current) == (1, 1)
+    assert "| 1 as now, 1 module as now, 1 older |" in report.markdown([row])
+    row, = report.rows(write(tmp_path / "j.jsonl", {**rec(made[0], "killed", sources="older"), "module": here}))
+    assert "| module as now |" in report.markdown([row])
