@@ -107,6 +107,8 @@ def calls(pool: InstancePool) -> dict[str, int]:
 def test_sequential_calls_go_home_and_the_rotation_reaches_instances_sorted_before_it(world):
     instances, make = world
     pool = make("a", "b", "c", home=1)
+    with pool._lock:  # the order calls try instances in: from home round the sorted list, each once
+        assert [m.ref.instance for m in pool._usable(time.monotonic())] == ["b", "c", "a"]
     assert pool.sample(S[0], 1, 3) == HIGH.sample(S[0], 1, 3)
     assert calls(pool) == {"b": 1}  # home 1 of the sorted [a, b, c]
     instances.stop("b")
@@ -441,7 +443,9 @@ def test_a_new_pool_knows_every_live_instance_before_its_first_call_and_refuses_
                 assert pool.instances_used() == [NAMES[home]]  # one answered call is enough
             finally:
                 pool.close()
-    with pytest.raises(SimulatorUnavailable, match=r"gridworld/nobody: no live instance at start .* after 0.3 s"):
+    # this session reaches the instances' peers, so the message says what else may be wrong
+    with pytest.raises(SimulatorUnavailable, match=r"gridworld/nobody: no live instance at start .* after 0.3 s.*; if it "
+                                                   r"runs, the service may be refusing this learner \(credentials"):
         InstancePool(session, "gridworld", "nobody", wait=0.3)
 
 
