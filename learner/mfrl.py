@@ -41,6 +41,17 @@ Decisions where the paper is silent (see README, "Decisions"):
   per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
   model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
   held at fixed optimistic values.
+* Moving up from a noisy fidelity (``move_up = "settled"``, the product's; the paper's "run"
+  only counts known pairs met in a row): the learner also moves up from d once ``m_known``
+  pairs in a row became known at d without moving d's optimistic value of the search's start,
+  max_a Q_d(s0, a), by more than value iteration's own accuracy. The count is per fidelity
+  and survives visits below d (``settled``). Why: a noisy fidelity's sampled runs keep meeting
+  unknown pairs - the noise puts the run where the plan did not go, and 12 samples per noisy
+  pair - so the run of m_known known pairs never comes, and the moves down that the noise
+  causes reset it (measured on the undeclared crossing, docs/defaults.md). Learning events are
+  not broken by noise: when m_known of them in a row leave V_d(s0) unchanged, what d learns no
+  longer changes the value of the best plan from the start - the part of Q_d that the fidelity
+  above takes as its heuristic Q_d + beta - so d has nothing left to pass up on that plan.
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
@@ -168,6 +179,10 @@ class MFRLFalsify:
         self.change_d = False
         self.d = 0
         self.m_k = self.m_u = 0
+        # move_up = "settled": per fidelity, pairs become known in a row without moving V_d(s0), and
+        # the V_d(s0) of the last one (None: none yet since the last move up from d)
+        self.settled = [0] * self.D
+        self.settled_value: list[float | None] = [None] * self.D
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
@@ -447,7 +462,8 @@ class MFRLFalsify:
             f.append(step)
             s, si = step.next_state, sn
 
-            if d < self.D - 1 and self.m_k >= self.settings.m_known:
+            if d < self.D - 1 and (self.m_k >= self.settings.m_known or self.settled[d] >= self.settings.m_known):
+                self.settled[d], self.settled_value[d] = 0, None
                 self.Q[d + 1] = self.plan(d + 1)
                 self._switch(d + 1)
                 self.change_d = False
@@ -481,11 +497,25 @@ class MFRLFalsify:
             if level.update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info):
                 self.change_d = True  # a pair became known at d
                 self.Q[d] = self.plan(d)
+                self.count_settled(d)
         elif level.watched(si, a):  # known on a single outcome so far (learned determinism): still learned
             level.update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info)
             if not level.known(si, a):  # a second outcome: unknown again, every value built on it replanned
                 self.Q[d] = self.plan(d)
         return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed, info), sn, t.terminal, known
+
+    def count_settled(self, d: int) -> None:
+        """After a pair became known at d (move_up = "settled"): one more in a row if max_a Q_d(s0, a)
+        moved by no more than twice value iteration's accuracy (each plan is within tolerance *
+        gamma / (1 - gamma) of its fixed point), else the count starts again."""
+        si = None if self.progress is None else self.K.states.get(self.progress.s0)
+        if self.settings.move_up != "settled" or d == self.D - 1 or si is None:
+            return
+        v = float(self._q(d)[si].max())
+        last = self.settled_value[d]
+        accuracy = 2.0 * self.planner.tolerance * self.settings.gamma / (1.0 - self.settings.gamma)
+        self.settled[d] = self.settled[d] + 1 if last is not None and abs(v - last) <= accuracy else 0
+        self.settled_value[d] = v
 
     def draw(self, d: int, s: State, a: int) -> Transition:
         """One search sample of fidelity d (a step of its episode if episodic), counted; refused

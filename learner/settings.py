@@ -25,12 +25,16 @@ REWARD_KEYS = ("beta", "r_inc", "r_inc_max", "temperature", "vi_tolerance")
 # the home domains (|reward| <= 50) beta = 25 is the paper's 1,250 and temperature 0.1 the
 # earlier product's 5. A pair whose samples all gave one outcome is known after
 # ceil(ln(1/delta) / epsilon) = 3 of them (learn_determinism), whatever the simulator declares.
+# A fidelity is also left upwards once m_known pairs in a row became known there without moving
+# its optimistic value of the search's start (move_up = "settled": a noisy fidelity's sampled runs
+# never give m_known known pairs in a row).
 PRODUCT: dict[str, Any] = {
     "reward_units": "relative",
     "beta": 25.0,
     "temperature": 0.1,
     "learn_determinism": True,
     "reproduction_tries": 3,
+    "move_up": "settled",
 }
 
 
@@ -43,6 +47,8 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     delta: float = 0.5  # KWIK confidence (Hoeffding delta)
     beta: float | list[float] = 1250.0  # fidelity bound beta_d between d and d+1 (one value, or one per pair of neighbours)
     m_known: int = 10  # known pairs in a row before moving up a fidelity
+    move_up: Literal["run", "settled"] = "run"  # up after m_known known pairs met in a row (the paper's), or also
+    # after m_known pairs in a row became known at d without moving max_a Q_d(s0, a) (learner/mfrl.py)
     m_unknown: int = 5  # unknown pairs in a row before moving down a fidelity
     t_max: int = 20  # steps per trajectory
     r_inc: float = 0.0  # marginal update decrement R_inc (0: no marginal update)
