@@ -21,7 +21,8 @@ from D's knowledge still has a witness that re-runs.
 
 The knowledge-based shaping term of the marginal update (the KMDP's R(s, a, K)) lives in
 ``KnowledgeBase.shaping``, apart from the learned reward, so later samples never average
-it away.
+it away; the repeat penalty (``repeat_penalty``, learner/mfrl.py) lowers the same term.
+``KnowledgeBase.failure_paths`` counts, per pair, the distinct confirmed failure paths through it.
 
 States are indexed as they are discovered (``StateIndex``); arrays grow with them, so
 planning works on the explored part of the state space only (the paper's S-hat).
@@ -245,6 +246,8 @@ class KnowledgeBase:
         self.levels = [Knowledge(n_actions, k, record_witnesses=d == n_fidelities - 1, m_single=one)
                        for d, (k, one) in enumerate(zip(ms, singles))]
         self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
+        # per pair, how many distinct confirmed failure paths pass through it (the repeat penalty's choice)
+        self.failure_paths = np.zeros((64, n_actions), dtype=np.int64)
 
     @property
     def capacity(self) -> int:
@@ -256,6 +259,7 @@ class KnowledgeBase:
         if i >= self.capacity:
             rows = 2 * self.capacity
             self.shaping = _grown(self.shaping, rows)
+            self.failure_paths = _grown(self.failure_paths, rows)
             for k in self.levels:
                 k.grow(rows)
         return i

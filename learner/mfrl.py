@@ -52,6 +52,15 @@ Decisions where the paper is silent (see README, "Decisions"):
   not broken by noise: when m_known of them in a row leave V_d(s0) unchanged, what d learns no
   longer changes the value of the best plan from the start - the part of Q_d that the fidelity
   above takes as its heuristic Q_d + beta - so d has nothing left to pass up on that plan.
+* Diversity that lasts (``repeat_penalty`` > 0, the product's): a trajectory whose failure is a
+  high-fidelity path already confirmed lowers, by R_rep, the shaping of the one pair of it that
+  the fewest confirmed failure paths pass through (the latest such), never below minus the
+  largest announced |reward| - at worst a failure found again stops paying, it never costs -
+  and replans. A pair every confirmed path shares is left alone: lowering it would lower every
+  failure alike instead of turning the search to new ones (on the lock every path ends with
+  the same digits). The paper's marginal update lowers the pair with the largest marginal of a
+  converged trajectory, whether or not it failed; this reacts only to a failure re-found, so the
+  rate of new failures is what it answers to. Chosen on selection seeds (docs/defaults.md).
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
@@ -160,6 +169,7 @@ class MFRLFalsify:
         self.planner = PlannerSettings(gamma=s.gamma, tolerance=self.in_units("vi_tolerance", s.vi_tolerance),
                                        max_sweeps=s.vi_max_sweeps)
         self.r_max = max(i.reward_max for i in infos) / self.unit
+        self.reward_scale = reward_unit(infos) / self.unit  # the largest announced |reward|, in planning units
         self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
         self.m = known_threshold(s.epsilon, s.delta)
         self.known_samples = self.thresholds(infos, known_samples)
@@ -344,6 +354,7 @@ class MFRLFalsify:
             fs.times_found += 1
             if fs.confirmed:
                 p.by_id[fs.failure_id - 1].times_found += 1  # type: ignore[operator]
+                self.penalise_repeat(p, steps)
                 return
             verdict = self.plausibility.evidence([steps, fs.steps])
             if not verdict.confirmed:
@@ -361,6 +372,24 @@ class MFRLFalsify:
                 self.plausibility.watch(key, steps, verdict.open_steps)
                 return
         self.confirm(p, fs, verdict, i, start)
+
+    def penalise_repeat(self, p: SearchProgress, steps: list[Step]) -> tuple[int, int] | None:
+        """A failure path found again (``repeat_penalty`` > 0): lower by R_rep the shaping of the pair of
+        ``steps`` that the fewest confirmed failure paths share (the latest of those), down to minus the
+        largest announced |reward|, and replan; none if every confirmed path shares it. The pair, or None."""
+        if self.settings.repeat_penalty <= 0:
+            return None
+        K, target, fewest = self.K, None, None
+        for st in steps:
+            si = K.states.get(st.state)
+            if si is not None and (fewest is None or K.failure_paths[si, st.action] <= fewest):
+                fewest, target = int(K.failure_paths[si, st.action]), (si, st.action)
+        floor = -self.reward_scale
+        if target is None or fewest >= len(p.by_id) or K.shaping[target] <= floor:
+            return None
+        K.shaping[target] = max(K.shaping[target] - self.in_units("repeat_penalty", self.settings.repeat_penalty), floor)
+        self.Q[self.d] = self.plan(self.d)
+        return target
 
     def recheck(self, p: SearchProgress, i: int, start: float) -> int:
         """Re-judge (no sample) the scenarios waiting for what D's knowledge observed this iteration
@@ -387,12 +416,16 @@ class MFRLFalsify:
         if cf is not None:
             cf.times_found += 1
             fs.failure_id = cf.id
+            self.penalise_repeat(p, fs.steps)
             return
         cf = ConfirmedFailure(id=len(p.by_id) + 1, witness=verdict.witness, confirmed_at_iteration=i,
                               high_fidelity_samples=self.high_fidelity_samples, check=verdict.how)
         fs.failure_id = cf.id
         p.failures[cf.key] = cf
         p.by_id.append(cf)
+        on_path = {(si, st.action) for st in cf.witness.steps if (si := self.K.states.get(st.state)) is not None}
+        for si, a in on_path:
+            self.K.failure_paths[si, a] += 1
         p.places.add(failure_state(cf.witness.steps))
         if cf.mode is not None:
             p.modes.add(cf.mode)

@@ -15,7 +15,7 @@ import msgspec
 Profile = Literal["paper", "product"]
 
 # The settings compared with rewards or values: what ``reward_units`` measures.
-REWARD_KEYS = ("beta", "r_inc", "r_inc_max", "temperature", "vi_tolerance")
+REWARD_KEYS = ("beta", "r_inc", "r_inc_max", "repeat_penalty", "temperature", "vi_tolerance")
 
 # The product defaults, where they differ from the paper's (all other keys: the paper's).
 # Chosen by benchmarks/select_defaults.py on the budgeted benchmark's selection seeds
@@ -27,7 +27,9 @@ REWARD_KEYS = ("beta", "r_inc", "r_inc_max", "temperature", "vi_tolerance")
 # ceil(ln(1/delta) / epsilon) = 3 of them (learn_determinism), whatever the simulator declares.
 # A fidelity is also left upwards once m_known pairs in a row became known there without moving
 # its optimistic value of the search's start (move_up = "settled": a noisy fidelity's sampled runs
-# never give m_known known pairs in a row).
+# never give m_known known pairs in a row). A trajectory that ends in a failure path already
+# confirmed lowers, by repeat_penalty, the reward of its pair that the fewest confirmed failure
+# paths share (down to one reward unit at most), so the search turns to failures it has not found.
 PRODUCT: dict[str, Any] = {
     "reward_units": "relative",
     "beta": 25.0,
@@ -35,6 +37,7 @@ PRODUCT: dict[str, Any] = {
     "learn_determinism": True,
     "reproduction_tries": 3,
     "move_up": "settled",
+    "repeat_penalty": 0.02,
 }
 
 
@@ -53,6 +56,8 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     t_max: int = 20  # steps per trajectory
     r_inc: float = 0.0  # marginal update decrement R_inc (0: no marginal update)
     r_inc_max: float = 0.0  # bound on one pair's total shaping (0: unbounded, the paper's)
+    repeat_penalty: float = 0.0  # a failure path found again: lower the reward of its pair the fewest confirmed
+    # failure paths share by this much, down to minus the largest announced |reward| (0: off, the paper's)
     temperature: float = 0.0  # softmax temperature of the action choice over Q_d (0: greedy, the paper's)
     optimism: Literal["values", "model"] = "values"  # unknown pairs: fixed optimistic values, or the uniform R_max model
     trust_deterministic: bool = False  # a fidelity whose info says deterministic knows a pair after one sample
@@ -92,6 +97,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (self.t_max >= 1, f"t_max must be at least 1, got {self.t_max}"),
             (self.r_inc >= 0, f"r_inc must be non-negative, got {self.r_inc}"),
             (self.r_inc_max >= 0, f"r_inc_max must be non-negative (0: unbounded), got {self.r_inc_max}"),
+            (self.repeat_penalty >= 0, f"repeat_penalty must be non-negative (0: off), got {self.repeat_penalty}"),
             (self.temperature >= 0, f"temperature must be non-negative (0: greedy), got {self.temperature}"),
             (self.plausibility_samples >= 1, f"plausibility_samples must be at least 1, got {self.plausibility_samples}"),
             (self.reproduction_tries >= 0, f"reproduction_tries must be non-negative, got {self.reproduction_tries}"),
