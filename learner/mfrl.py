@@ -193,6 +193,7 @@ class MFRLFalsify:
         # the V_d(s0) of the last one (None: none yet since the last move up from d)
         self.settled = [0] * self.D
         self.settled_value: list[float | None] = [None] * self.D
+        self.path_pairs: dict[int, set[tuple[int, int]]] = {}  # confirmed failure id -> the pairs that produced it
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
@@ -354,7 +355,7 @@ class MFRLFalsify:
             fs.times_found += 1
             if fs.confirmed:
                 p.by_id[fs.failure_id - 1].times_found += 1  # type: ignore[operator]
-                self.penalise_repeat(p, steps)
+                self.penalise_repeat(p, fs.failure_id, steps)  # type: ignore[arg-type]
                 return
             verdict = self.plausibility.evidence([steps, fs.steps])
             if not verdict.confirmed:
@@ -373,10 +374,22 @@ class MFRLFalsify:
                 return
         self.confirm(p, fs, verdict, i, start)
 
-    def penalise_repeat(self, p: SearchProgress, steps: list[Step]) -> tuple[int, int] | None:
-        """A failure path found again (``repeat_penalty`` > 0): lower by R_rep the shaping of the pair of
-        ``steps`` that the fewest confirmed failure paths share (the latest of those), down to minus the
-        largest announced |reward|, and replan; none if every confirmed path shares it. The pair, or None."""
+    def register_pairs(self, failure_id: int, steps: list[Step]) -> None:
+        """The pairs of ``steps`` produced confirmed failure path ``failure_id``: each counted once per path
+        in ``K.failure_paths`` (the witness's, and those of every trajectory that found the path again)."""
+        mine = self.path_pairs[failure_id]
+        for st in steps:
+            si = self.K.states.get(st.state)
+            if si is not None and (si, st.action) not in mine:
+                mine.add((si, st.action))
+                self.K.failure_paths[si, st.action] += 1
+
+    def penalise_repeat(self, p: SearchProgress, failure_id: int, steps: list[Step]) -> tuple[int, int] | None:
+        """Confirmed failure path ``failure_id`` found again by ``steps`` (``repeat_penalty`` > 0): lower by
+        R_rep the shaping of the pair of ``steps`` that the fewest confirmed failure paths share (the latest
+        of those), down to minus the largest announced |reward|, and replan; none if every confirmed path
+        shares it. The pair, or None."""
+        self.register_pairs(failure_id, steps)
         if self.settings.repeat_penalty <= 0:
             return None
         K, target, fewest = self.K, None, None
@@ -416,16 +429,15 @@ class MFRLFalsify:
         if cf is not None:
             cf.times_found += 1
             fs.failure_id = cf.id
-            self.penalise_repeat(p, fs.steps)
+            self.penalise_repeat(p, cf.id, fs.steps)
             return
         cf = ConfirmedFailure(id=len(p.by_id) + 1, witness=verdict.witness, confirmed_at_iteration=i,
                               high_fidelity_samples=self.high_fidelity_samples, check=verdict.how)
         fs.failure_id = cf.id
         p.failures[cf.key] = cf
         p.by_id.append(cf)
-        on_path = {(si, st.action) for st in cf.witness.steps if (si := self.K.states.get(st.state)) is not None}
-        for si, a in on_path:
-            self.K.failure_paths[si, a] += 1
+        self.path_pairs[cf.id] = set()
+        self.register_pairs(cf.id, cf.witness.steps)
         p.places.add(failure_state(cf.witness.steps))
         if cf.mode is not None:
             p.modes.add(cf.mode)
