@@ -216,6 +216,51 @@ def failure_spaces(domains: list[str], seeds: list[int], workers: int, quiet: bo
     return {(d, s): counted[(d, st[0])] for (d, s), st in starts.items()}
 
 
+IDEAL_MAX_PATHS = 100_000  # the ideal search is estimated where this few failure paths exist (cheap to count)
+
+
+def paths_by_length(domain: str, seed: int) -> tuple[int, ...]:
+    """How many distinct failure state paths of exactly 1, 2, .. horizon steps exist from the run's start
+    (services/failure_space.py at every horizon)."""
+    from mfrl.services.failure_space import failure_space
+    from mfrl.services.loader import load_simulator
+
+    start, horizon, spec, options = run_start(domain, seed)
+    sim = load_simulator(spec, options)
+    upto = [failure_space(sim, start, k).paths for k in range(1, horizon + 1)]
+    return tuple(n - m for n, m in zip(upto, [0, *upto[:-1]]))
+
+
+def ideal_paths(by_length: tuple[int, ...], budget: int, tries: int) -> int:
+    """The distinct failure paths an ideal search confirms within ``budget`` HF samples: every trajectory
+    it runs in the highest fidelity is a new failure path, the shortest first, and each costs its
+    length there plus its length again for each of the ``tries`` reproduction re-runs (what the
+    benchmark's re-run policy spends; a re-run stops early only if it fails or ends sooner). An
+    estimate of what any search can reach under that policy, not a proof: a failure confirmed from
+    transitions the highest fidelity gave on other trajectories costs less search."""
+    left, found = budget, 0
+    for length, n in enumerate(by_length, start=1):
+        cost = length * (1 + tries)
+        take = min(n, left // cost)
+        found, left = found + take, left - take * cost
+        if take < n:
+            break
+    return found
+
+
+def ideal_limits(spaces: dict[tuple[str, int], Any]) -> dict[tuple[str, int], tuple[int, ...]]:
+    """(domain, seed) -> failure paths by length, where at most IDEAL_MAX_PATHS exist (each start once)."""
+    out: dict[tuple[str, int], tuple[int, ...]] = {}
+    done: dict[tuple[str, State], tuple[int, ...]] = {}
+    for (domain, seed), fs in spaces.items():
+        if fs is not None and fs.paths <= IDEAL_MAX_PATHS:
+            key = (domain, tuple(fs.start))
+            if key not in done:
+                done[key] = paths_by_length(domain, seed)
+            out[(domain, seed)] = done[key]
+    return out
+
+
 def quartiles(values: list[float]) -> tuple[float, float, float]:
     q = statistics.quantiles(values, n=4, method="inclusive") if len(values) > 1 else [values[0]] * 3
     return q[0], statistics.median(values), q[2]
@@ -307,14 +352,17 @@ def table(runs: list[RunSummary]) -> list[str]:
     return lines
 
 
-def limit_table(runs: list[RunSummary], spaces: dict[tuple[str, int], Any]) -> list[str]:
+def limit_table(runs: list[RunSummary], spaces: dict[tuple[str, int], Any],
+                ideal: dict[tuple[str, int], tuple[int, ...]] | None = None) -> list[str]:
     """Where the failures can be counted: how many distinct failure state paths and modes exist
-    within the horizon from each run's start, and each algorithm's share at every budget (median
-    over seeds of found / existing)."""
+    within the horizon from each run's start, each algorithm's share at every budget (median
+    over seeds of found / existing), and - where few enough exist - an ideal search's share."""
     bs = " / ".join(f"{b // 1000 if b % 1000 == 0 else b / 1000:g}k" for b in BUDGETS)
     lines = [f"| domain | start | horizon | failure paths that exist | modes that exist | algorithm "
-             f"| share of the paths found {bs} | modes found at {max(BUDGETS) // 1000}k |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             f"| share of the paths found {bs} | modes found at {max(BUDGETS) // 1000}k | an ideal search's share {bs} |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    ideal = ideal or {}
+    tries = COMMON["reproduction_tries"]
     for (domain, alg), rs in group(runs).items():
         fs = [spaces.get((domain, r.seed)) for r in rs]
         if any(f is None for f in fs):
@@ -326,25 +374,34 @@ def limit_table(runs: list[RunSummary], spaces: dict[tuple[str, int], Any]) -> l
         shares = " / ".join(f"{100 * statistics.median(r.paths[b] / f.paths for r, f in zip(rs, fs)):.3g}%"
                             for b in BUDGETS)
         modes = statistics.median(r.modes[max(BUDGETS)] for r in rs)
+        best = "-"
+        if all((domain, r.seed) in ideal for r in rs):
+            best = " / ".join(f"{100 * statistics.median(ideal_paths(ideal[(domain, r.seed)], b, tries) / f.paths for r, f in zip(rs, fs)):.3g}%"
+                              for b in BUDGETS)
         lines.append(f"| {domain} | {where} | {fs[0].horizon} | {ex} | {statistics.median(len(f.modes) for f in fs):g} "
-                     f"| {alg} | {shares} | {fmt(modes)} |")
+                     f"| {alg} | {shares} | {fmt(modes)} | {best} |")
         over = [r.seed for r, f in zip(rs, fs) if r.paths[max(BUDGETS)] > f.paths]
         if over:  # cannot happen if both counts are right: say so loudly
             lines.append(f"| {domain} | | | | | {alg} | COUNTING ERROR: seeds {over} found more than exist | |")
     return lines
 
 
-def targets(runs: list[RunSummary], mf: str = "MF default",
-            spaces: dict[tuple[str, int], Any] | None = None) -> list[tuple[bool, str]]:
+def targets(runs: list[RunSummary], mf: str = "MF default", spaces: dict[tuple[str, int], Any] | None = None,
+            ideal: dict[tuple[str, int], tuple[int, ...]] | None = None) -> list[tuple[bool, str]]:
     """The issue's targets, for ``mf`` against every baseline present, per domain."""
     g = group(runs)
     out: list[tuple[bool, str]] = []
     if spaces and ("grid-fixed", mf) in g:
         rs = g[("grid-fixed", mf)]
+        exist = spaces[("grid-fixed", rs[0].seed)].paths
         share = statistics.median(r.paths[max(BUDGETS)] / spaces[("grid-fixed", r.seed)].paths for r in rs)
-        out.append((share >= 0.25, f"grid-fixed: {mf} finds {100 * share:.1f}% of the "
-                                   f"{spaces[('grid-fixed', rs[0].seed)].paths:,} failure state paths that exist "
-                                   f"at {max(BUDGETS):,} HF (median; target >= 25%)"))
+        by_length = (ideal or {}).get(("grid-fixed", rs[0].seed))
+        note = "" if by_length is None else (
+            f"; an ideal search confirms about {ideal_paths(by_length, max(BUDGETS), COMMON['reproduction_tries']):,} "
+            f"({100 * ideal_paths(by_length, max(BUDGETS), COMMON['reproduction_tries']) / exist:.1f}%) with "
+            f"{COMMON['reproduction_tries']} re-runs per failure, {ideal_paths(by_length, max(BUDGETS), 0):,} with none")
+        out.append((share >= 0.25, f"grid-fixed: {mf} finds {100 * share:.1f}% of the {exist:,} failure state paths "
+                                   f"that exist at {max(BUDGETS):,} HF (median; target >= 25%{note})"))
     for domain in dict.fromkeys(r.domain for r in runs):
         if (domain, mf) not in g:
             continue
@@ -379,7 +436,8 @@ def targets(runs: list[RunSummary], mf: str = "MF default",
 
 
 def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float, reused: int = 0,
-           spaces: dict[tuple[str, int], Any] | None = None) -> str:
+           spaces: dict[tuple[str, int], Any] | None = None,
+           ideal: dict[tuple[str, int], tuple[int, ...]] | None = None) -> str:
     lines = [f"# Budgeted benchmark: distinct failures per high-fidelity budget ({seed_set} seeds)", "",
              f"Generated by `python benchmarks/bench_budget.py --seeds {seed_set}`: seeds {seeds[0]}..{seeds[-1]} "
              f"({len(seeds)} per cell), HF budgets {', '.join(f'{b:,}' for b in BUDGETS)} (HF = high-fidelity "
@@ -395,9 +453,13 @@ def report(runs: list[RunSummary], seeds: list[int], seed_set: str, wall: float,
         lines += ["The limit: every distinct failure state path of at most the horizon from each run's start that "
                   "the highest fidelity can produce, counted exactly from its `possible_steps` "
                   "(services/failure_space.py; a domain whose simulator cannot list its transitions is left out), "
-                  "and the share each algorithm found (median over seeds):", "", *limit_table(runs, spaces), ""]
+                  "and the share each algorithm found (median over seeds). Where at most "
+                  f"{IDEAL_MAX_PATHS:,} exist, the last column estimates an ideal search under the same re-run "
+                  "policy: every trajectory it runs in the highest fidelity is a new failure path, the shortest "
+                  f"first, each costing its length there and again in each of the {COMMON['reproduction_tries']} "
+                  "reproduction re-runs (`ideal_paths`):", "", *limit_table(runs, spaces, ideal), ""]
     lines += ["Targets (MF with the product defaults against every baseline, every domain):", ""]
-    lines += [f"- **{'PASS' if ok else 'FAIL'}** {text}" for ok, text in targets(runs, spaces=spaces)]
+    lines += [f"- **{'PASS' if ok else 'FAIL'}** {text}" for ok, text in targets(runs, spaces=spaces, ideal=ideal)]
     return "\n".join(lines) + "\n"
 
 
@@ -427,7 +489,8 @@ def main(argv: list[str] | None = None) -> int:
                             cache=None if args.cache is None else args.cache.with_suffix(".spaces.json"))
     runs = run_all(domains, {a: ALGORITHMS[a] for a in algorithms}, seeds, args.workers, args.max_iterations,
                    args.max_wall, cache=args.cache)
-    text = report(runs, seeds, args.seeds, time.perf_counter() - start, min(reused, len(runs)), spaces)
+    ideal = ideal_limits(spaces)
+    text = report(runs, seeds, args.seeds, time.perf_counter() - start, min(reused, len(runs)), spaces, ideal)
     print("\n" + text)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Choose the product defaults of MF on the selection seeds of the budgeted benchmark (never the table's).
 
-    python benchmarks/select_defaults.py [--stage 1|2|3] [--n-seeds 5] [--workers 2] [--base JSON] [--out DIR]
+    python benchmarks/select_defaults.py [--stage 1|2|3|4] [--n-seeds 5] [--workers 2] [--base JSON] [--out DIR]
 
 Runs MF candidates - a small grid of learner settings over the product profile - on every
 domain of ``bench_budget.py`` with the selection seeds (1000 ..), and prints, per candidate
@@ -19,7 +19,11 @@ bound ``r_inc_max``) and the optimism mode. Stage 3 (issue 17) checks the scale-
 profile on every domain of the benchmark but ``pursuit-x10`` (the same search as ``pursuit``
 under ``reward_units = "relative"``, tests/test_scale_free.py): learned determinism on or off,
 and the temperature (in units of the largest |reward|: 0 greedy, 0.1 the earlier product's 5
-on the home domains, 0.3), and writes its figures to ``OUT/defaults-selection.md``.
+on the home domains, 0.3), and writes its figures to ``OUT/defaults-selection.md``. Stage 4
+(issue 17's missed targets) checks the two mechanisms added since: moving up from a noisy
+fidelity (``move_up = "settled"`` against the paper's "run") and the repeat penalty (0.02 against
+off, 0.01 and 0.05), and writes ``OUT/defaults-selection-4.md`` with, for every domain of three
+or more fidelities, the iteration of each seed's first search sample of the highest fidelity.
 """
 from __future__ import annotations
 
@@ -52,23 +56,29 @@ def stage3() -> list[dict[str, Any]]:
     return [{}, {"learn_determinism": False}, {**rel, "temperature": 0.0}, {**rel, "temperature": 0.3}]
 
 
+def stage4() -> list[dict[str, Any]]:
+    rel = {"reward_units": "relative"}
+    return [{}, {"move_up": "run"}, {"repeat_penalty": 0.0}, {**rel, "repeat_penalty": 0.01},
+            {**rel, "repeat_penalty": 0.05}]
+
+
 def label(c: dict[str, Any]) -> str:
     return " ".join(f"{k}={v}" for k, v in c.items()) or "product profile"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--stage", type=int, choices=(1, 2, 3), default=1)
+    ap.add_argument("--stage", type=int, choices=(1, 2, 3, 4), default=1)
     ap.add_argument("--base", type=json.loads, default={}, help="stage 2: the stage-1 choice, as JSON")
     ap.add_argument("--n-seeds", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--domains", default=",".join(d for d in bb.DOMAINS if d != "pursuit-x10"))
-    ap.add_argument("--out", default=None, help="stage 3: write defaults-selection.md here (e.g. docs/results)")
+    ap.add_argument("--out", default=None, help="stages 3, 4: write defaults-selection.md (-4.md) here (e.g. docs/results)")
     ap.add_argument("--max-iterations", type=int, default=30_000)
     ap.add_argument("--max-wall", type=float, default=120.0)
     ap.add_argument("--json", help="write the per-candidate figures here")
     args = ap.parse_args(argv)
-    cands = stage1() if args.stage == 1 else stage2(args.base) if args.stage == 2 else stage3()
+    cands = {1: stage1, 2: lambda: stage2(args.base), 3: stage3, 4: stage4}[args.stage]()
     algorithms = {label(c): {"algorithm": "mf", "profile": "default", "learner": c} for c in cands}
     domains = [d for d in args.domains.split(",") if d]
     seeds = list(range(bb.SEED_SETS["selection"], bb.SEED_SETS["selection"] + args.n_seeds))
@@ -111,11 +121,18 @@ def main(argv: list[str] | None = None) -> int:
             cells = " | ".join(f"{bb.fmt(first[(d, a)])}; " + " / ".join(bb.fmt(paths[(d, a, b)]) for b in bb.BUDGETS)
                                for d in domains)
             lines.append(f"| {a} | {score[a]:.3f} | {'yes' if ok[a] else 'no'} | {cells} |")
+        deep = [d for d in domains if len(g[(d, next(iter(algorithms)))][0].first_sampled) > 2]
+        if deep:
+            lines += ["", "Iteration of the highest fidelity's first search sample, per seed (none: never in the run):", ""]
+            lines += [f"- {a}: " + "; ".join(
+                f"{d} {[next(reversed(list(r.first_sampled.values()))) or 'none' for r in g[(d, a)]]}" for d in deep)
+                for a in sorted(algorithms, key=lambda x: -score[x])]
         lines += ["", f"Chosen: **{chosen}**.", ""]
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "defaults-selection.md").write_text("\n".join(lines))
-        print(f"written: {out / 'defaults-selection.md'}")
+        name = "defaults-selection.md" if args.stage < 4 else f"defaults-selection-{args.stage}.md"
+        (out / name).write_text("\n".join(lines))
+        print(f"written: {out / name}")
     if args.json:
         Path(args.json).write_text(json.dumps({
             "seeds": seeds, "chosen": chosen,

@@ -127,6 +127,7 @@ class Knowledge:
         self.first_reward = np.zeros((capacity, n_actions), dtype=np.float64)  # the reward of each pair's first sample
         self.first_failure = np.zeros((capacity, n_actions), dtype=bool)  # and its failure flag
         self.mixed = np.zeros((capacity, n_actions), dtype=bool)  # the pair gave two outcomes (or two rewards)
+        self.noisy = False  # some pair of this fidelity gave two outcomes (or two rewards)
         self._slots: dict[tuple[int, int, bool], int] = {}
         self._by_pair: dict[int, list[int]] = {}
         self.out_pair = np.zeros(capacity, dtype=np.int64)  # flat pair s * A + a
@@ -177,6 +178,7 @@ class Knowledge:
             self.first_reward[s, a], self.first_failure[s, a] = reward, failure
         elif slot is None or reward != self.first_reward[s, a] or bool(failure) != self.first_failure[s, a]:
             self.mixed[s, a] = True  # a second outcome: not deterministic
+            self.noisy = True
         if slot is None:
             slot = self._slots[key] = self.n_outcomes
             self.n_outcomes += 1

@@ -42,10 +42,13 @@ Decisions where the paper is silent (see README, "Decisions"):
   model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
   held at fixed optimistic values.
 * Moving up from a noisy fidelity (``move_up = "settled"``, the product's; the paper's "run"
-  only counts known pairs met in a row): the learner also moves up from d once ``m_known``
-  pairs in a row became known at d without moving d's optimistic value of the search's start,
-  max_a Q_d(s0, a), by more than value iteration's own accuracy. The count is per fidelity
-  and survives visits below d (``settled``). Why: a noisy fidelity's sampled runs keep meeting
+  only counts known pairs met in a row): the learner also moves up from a fidelity d that has
+  shown noise (a pair with two outcomes) once ``m_known`` pairs in a row became known at d
+  without moving d's optimistic value of the search's start, max_a Q_d(s0, a), by more than
+  value iteration's own accuracy. The count is per fidelity and survives visits below d
+  (``settled``). A deterministic fidelity keeps the run rule alone: applied there (measured on
+  the pursuit) the rule left the low fidelity while its knowledge still mattered, because the
+  start's value stayed pinned at its optimistic bound. Why: a noisy fidelity's sampled runs keep meeting
   unknown pairs - the noise puts the run where the plan did not go, and 12 samples per noisy
   pair - so the run of m_known known pairs never comes, and the moves down that the noise
   causes reset it (measured on the undeclared crossing, docs/defaults.md). Learning events are
@@ -550,11 +553,13 @@ class MFRLFalsify:
         return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed, info), sn, t.terminal, known
 
     def count_settled(self, d: int) -> None:
-        """After a pair became known at d (move_up = "settled"): one more in a row if max_a Q_d(s0, a)
-        moved by no more than twice value iteration's accuracy (each plan is within tolerance *
-        gamma / (1 - gamma) of its fixed point), else the count starts again."""
+        """After a pair became known at a noisy fidelity d (move_up = "settled"; noisy: some pair of d
+        gave two outcomes): one more in a row if max_a Q_d(s0, a) moved by no more than twice value
+        iteration's accuracy (each plan is within tolerance * gamma / (1 - gamma) of its fixed
+        point), else the count starts again. A fidelity that has shown no noise keeps the run rule
+        alone: there the run of known pairs comes once its policy has converged."""
         si = None if self.progress is None else self.K.states.get(self.progress.s0)
-        if self.settings.move_up != "settled" or d == self.D - 1 or si is None:
+        if self.settings.move_up != "settled" or d == self.D - 1 or si is None or not self.K.levels[d].noisy:
             return
         v = float(self._q(d)[si].max())
         last = self.settled_value[d]

@@ -50,8 +50,9 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     delta: float = 0.5  # KWIK confidence (Hoeffding delta)
     beta: float | list[float] = 1250.0  # fidelity bound beta_d between d and d+1 (one value, or one per pair of neighbours)
     m_known: int = 10  # known pairs in a row before moving up a fidelity
-    move_up: Literal["run", "settled"] = "run"  # up after m_known known pairs met in a row (the paper's), or also
-    # after m_known pairs in a row became known at d without moving max_a Q_d(s0, a) (learner/mfrl.py)
+    move_up: Literal["run", "settled"] = "run"  # up after m_known known pairs met in a row (the paper's), or also,
+    # at a fidelity that has shown noise, after m_known pairs in a row became known there without moving
+    # max_a Q_d(s0, a) (learner/mfrl.py)
     m_unknown: int = 5  # unknown pairs in a row before moving down a fidelity
     t_max: int = 20  # steps per trajectory
     r_inc: float = 0.0  # marginal update decrement R_inc (0: no marginal update)

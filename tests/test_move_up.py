@@ -28,12 +28,12 @@ def first_sampled(move_up: str, iterations: int, seed: int = 0) -> dict[str, int
 
 
 def test_the_settled_rule_moves_up_from_the_noisy_middle_fidelity():
-    # measured (seeds 1000-1002, 1,000 iterations): the paper's run rule reaches mid at iterations
-    # 557-612 and never samples high; the settled rule reaches mid by 25 and high by 289
-    run = first_sampled("run", 400)
-    settled = first_sampled("settled", 400)
-    assert run["mid"] is None or run["high"] is None  # the paper's rule: stuck below high
-    assert settled["mid"] is not None and settled["high"] is not None and settled["high"] <= 400
+    # low is deterministic (the run rule moves up from it), mid noisy: only the settled rule leaves mid
+    run = first_sampled("run", 1000)
+    settled = first_sampled("settled", 1000)
+    assert run["mid"] is not None and run["high"] is None  # the paper's rule: stuck in mid
+    assert settled["mid"] == run["mid"]  # the same rule below: low has shown no noise
+    assert settled["high"] is not None and settled["high"] <= 1000
 
 
 class _Learner:
@@ -43,6 +43,7 @@ class _Learner:
         self.l = MFRLFalsify(undeclared_crossing(), ["low", "mid", "high"], profile_settings("product"), seed=0)
         self.l.search((0, 2, 0), 1)  # indexes s0 and sets the search's progress
         self.s0 = self.l.K.states.get((0, 2, 0))
+        self.l.K.levels[1].noisy = True  # as after mid's first pair with two outcomes
 
     def learned_at_mid(self, value: float) -> int:
         """A pair became known at mid and the plan gave the start ``value``: the settled count after it."""
@@ -59,6 +60,12 @@ def test_the_count_grows_only_while_the_start_value_stays():
     assert t.learned_at_mid(7.0 + 0.5 * accuracy) == 4  # within value iteration's accuracy: unchanged
     assert t.learned_at_mid(7.0 - 10 * accuracy) == 0  # the start's value moved: the count starts again
     assert t.learned_at_mid(6.9) == 0
+
+
+def test_a_fidelity_that_showed_no_noise_keeps_the_run_rule_alone():
+    t = _Learner()
+    t.l.K.levels[1].noisy = False
+    assert [t.learned_at_mid(7.0) for _ in range(12)] == [0] * 12
 
 
 def test_a_middle_fidelity_whose_start_value_keeps_moving_never_settles():
