@@ -46,15 +46,16 @@ Decisions where the paper is silent (see README, "Decisions"):
   shown noise (a pair with two outcomes) once ``m_known`` pairs in a row became known at d
   without moving d's optimistic value of the search's start, max_a Q_d(s0, a), by more than
   value iteration's own accuracy. The count is per fidelity and survives visits below d
-  (``settled``). A deterministic fidelity keeps the run rule alone: applied there (measured on
-  the pursuit) the rule left the low fidelity while its knowledge still mattered, because the
-  start's value stayed pinned at its optimistic bound. Why: a noisy fidelity's sampled runs keep meeting
-  unknown pairs - the noise puts the run where the plan did not go, and 12 samples per noisy
-  pair - so the run of m_known known pairs never comes, and the moves down that the noise
-  causes reset it (measured on the undeclared crossing, docs/defaults.md). Learning events are
-  not broken by noise: when m_known of them in a row leave V_d(s0) unchanged, what d learns no
-  longer changes the value of the best plan from the start - the part of Q_d that the fidelity
-  above takes as its heuristic Q_d + beta - so d has nothing left to pass up on that plan.
+  (``settled``). Why: a noisy fidelity's sampled runs keep meeting unknown pairs - the noise
+  puts the run where the plan did not go, and 12 samples per noisy pair - so the run of
+  m_known known pairs never comes, and the moves down that the noise causes reset it
+  (measured on the undeclared crossing, docs/defaults.md). Learning events are not broken by
+  noise: when m_known of them in a row leave V_d(s0) unchanged, what d learns no longer
+  changes the value of the best plan from the start - the part of Q_d that the fidelity above
+  takes as its heuristic Q_d + beta - so d has nothing left to pass up on that plan. A
+  deterministic fidelity keeps the run rule alone: applied there (measured on the pursuit) the
+  rule left the low fidelity while its knowledge still mattered, the start's value pinned at
+  its optimistic bound.
 * Diversity that lasts (``repeat_penalty`` > 0, the product's): a trajectory whose failure is a
   high-fidelity path already confirmed lowers, by R_rep, the shaping of the one pair of it that
   the fewest confirmed failure paths pass through (the latest such), never below minus the
@@ -403,7 +404,8 @@ class MFRLFalsify:
         floor = -self.reward_scale
         if target is None or fewest >= len(p.by_id) or K.shaping[target] <= floor:
             return None
-        K.shaping[target] = max(K.shaping[target] - self.in_units("repeat_penalty", self.settings.repeat_penalty), floor)
+        step = self.in_units("repeat_penalty", self.settings.repeat_penalty)
+        K.shaping[target] = max(K.shaping[target] - step, floor)
         self.Q[self.d] = self.plan(self.d)
         return target
 
