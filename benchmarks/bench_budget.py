@@ -262,8 +262,20 @@ def ideal_limits(spaces: dict[tuple[str, int], Any]) -> dict[tuple[str, int], tu
 
 
 def quartiles(values: list[float]) -> tuple[float, float, float]:
-    q = statistics.quantiles(values, n=4, method="inclusive") if len(values) > 1 else [values[0]] * 3
-    return q[0], statistics.median(values), q[2]
+    """(q1, median, q3), inclusive method; a quartile that falls between an infinite value (a run
+    without a failure) and another is infinite (statistics.quantiles would give inf - inf = nan)."""
+    xs = sorted(values)
+    if len(xs) == 1:
+        return xs[0], xs[0], xs[0]
+
+    def at(p: float) -> float:
+        pos = p * (len(xs) - 1)
+        lo, frac = int(pos), pos - int(pos)
+        if frac == 0:
+            return xs[lo]
+        return math.inf if math.isinf(xs[lo + 1]) else xs[lo] + frac * (xs[lo + 1] - xs[lo])
+
+    return at(0.25), statistics.median(xs), at(0.75)
 
 
 def fmt(x: float) -> str:
