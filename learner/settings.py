@@ -37,7 +37,7 @@ PRODUCT: dict[str, Any] = {
     "learn_determinism": True,
     "reproduction_tries": 3,
     "move_up": "settled",
-    "repeat_penalty": 0.02,
+    "repeat_penalty": 0.01,
 }
 
 

@@ -60,7 +60,7 @@ def test_the_fewest_shared_pair_is_chosen():
     l.path_pairs[99] = {(s0, 0), (s1, 1)}  # the repeated path's own pairs, already counted
     steps = [Step((0,), 0, (1,), 0.0, "only", False, 1, None), Step((1,), 1, (2,), 10.0, "only", True, 2, None)]
     assert l.penalise_repeat(p, 99, steps) == (s1, 1)
-    assert l.K.shaping[s1, 1] == -0.02 and l.K.shaping[s0, 0] == 0.0
+    assert l.K.shaping[s1, 1] == -profile_settings("product").repeat_penalty and l.K.shaping[s0, 0] == 0.0
     l.K.failure_paths[s1, 1] = 3  # now every confirmed path (3) passes through (1, 1), 2 through (0, 0)
     assert l.penalise_repeat(p, 99, steps) == (s0, 0)
     l.K.failure_paths[s0, 0] = 3
