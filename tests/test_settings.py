@@ -61,7 +61,7 @@ def test_profiles_fill_only_unset_keys():
     from mfrl.learner.settings import resolve_profile
 
     product = {"reward_units": "relative", "beta": 25.0, "temperature": 0.1, "learn_determinism": True,
-               "reproduction_tries": 3}
+               "reproduction_tries": 3, "move_up": "settled", "repeat_penalty": 0.01}
     assert resolve_profile({}) == {**product, "profile": "product"}
     assert resolve_profile({}, default="paper") == {"profile": "paper"}
     assert resolve_profile({"profile": "paper", "gamma": 0.9}) == {"profile": "paper", "gamma": 0.9}
