@@ -21,7 +21,8 @@ from D's knowledge still has a witness that re-runs.
 
 The knowledge-based shaping term of the marginal update (the KMDP's R(s, a, K)) lives in
 ``KnowledgeBase.shaping``, apart from the learned reward, so later samples never average
-it away.
+it away; the repeat penalty (``repeat_penalty``, learner/mfrl.py) lowers the same term.
+``KnowledgeBase.failure_paths`` counts, per pair, the distinct confirmed failure paths through it.
 
 States are indexed as they are discovered (``StateIndex``); arrays grow with them, so
 planning works on the explored part of the state space only (the paper's S-hat).
@@ -126,6 +127,7 @@ class Knowledge:
         self.first_reward = np.zeros((capacity, n_actions), dtype=np.float64)  # the reward of each pair's first sample
         self.first_failure = np.zeros((capacity, n_actions), dtype=bool)  # and its failure flag
         self.mixed = np.zeros((capacity, n_actions), dtype=bool)  # the pair gave two outcomes (or two rewards)
+        self.noisy = False  # some pair of this fidelity gave two outcomes (or two rewards)
         self._slots: dict[tuple[int, int, bool], int] = {}
         self._by_pair: dict[int, list[int]] = {}
         self.out_pair = np.zeros(capacity, dtype=np.int64)  # flat pair s * A + a
@@ -176,6 +178,7 @@ class Knowledge:
             self.first_reward[s, a], self.first_failure[s, a] = reward, failure
         elif slot is None or reward != self.first_reward[s, a] or bool(failure) != self.first_failure[s, a]:
             self.mixed[s, a] = True  # a second outcome: not deterministic
+            self.noisy = True
         if slot is None:
             slot = self._slots[key] = self.n_outcomes
             self.n_outcomes += 1
@@ -245,6 +248,8 @@ class KnowledgeBase:
         self.levels = [Knowledge(n_actions, k, record_witnesses=d == n_fidelities - 1, m_single=one)
                        for d, (k, one) in enumerate(zip(ms, singles))]
         self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
+        # per pair, how many distinct confirmed failure paths pass through it (the repeat penalty's choice)
+        self.failure_paths = np.zeros((64, n_actions), dtype=np.int64)
 
     @property
     def capacity(self) -> int:
@@ -256,6 +261,7 @@ class KnowledgeBase:
         if i >= self.capacity:
             rows = 2 * self.capacity
             self.shaping = _grown(self.shaping, rows)
+            self.failure_paths = _grown(self.failure_paths, rows)
             for k in self.levels:
                 k.grow(rows)
         return i

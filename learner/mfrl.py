@@ -41,6 +41,30 @@ Decisions where the paper is silent (see README, "Decisions"):
   per pair (``r_inc_max``), and unknown pairs may be modelled as the paper's literal initial
   model (``optimism = "model"``: reward R_max, uniform transitions over S-hat) instead of
   held at fixed optimistic values.
+* Moving up from a noisy fidelity (``move_up = "settled"``, the product's; the paper's "run"
+  only counts known pairs met in a row): the learner also moves up from a fidelity d that has
+  shown noise (a pair with two outcomes) once ``m_known`` pairs in a row became known at d
+  without moving d's optimistic value of the search's start, max_a Q_d(s0, a), by more than
+  value iteration's own accuracy. The count is per fidelity and survives visits below d
+  (``settled``). Why: a noisy fidelity's sampled runs keep meeting unknown pairs - the noise
+  puts the run where the plan did not go, and 12 samples per noisy pair - so the run of
+  m_known known pairs never comes, and the moves down that the noise causes reset it
+  (measured on the undeclared crossing, docs/defaults.md). Learning events are not broken by
+  noise: when m_known of them in a row leave V_d(s0) unchanged, what d learns no longer
+  changes the value of the best plan from the start - the part of Q_d that the fidelity above
+  takes as its heuristic Q_d + beta - so d has nothing left to pass up on that plan. A
+  deterministic fidelity keeps the run rule alone: applied there (measured on the pursuit) the
+  rule left the low fidelity while its knowledge still mattered, the start's value pinned at
+  its optimistic bound.
+* Diversity that lasts (``repeat_penalty`` > 0, the product's): a trajectory whose failure is a
+  high-fidelity path already confirmed lowers, by R_rep, the shaping of the one pair of it that
+  the fewest confirmed failure paths pass through (the latest such), never below minus the
+  largest announced |reward| - at worst a failure found again stops paying, it never costs -
+  and replans. A pair every confirmed path shares is left alone: lowering it would lower every
+  failure alike instead of turning the search to new ones (on the lock every path ends with
+  the same digits). The paper's marginal update lowers the pair with the largest marginal of a
+  converged trajectory, whether or not it failed; this reacts only to a failure re-found, so the
+  rate of new failures is what it answers to. Chosen on selection seeds (docs/defaults.md).
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
@@ -149,6 +173,7 @@ class MFRLFalsify:
         self.planner = PlannerSettings(gamma=s.gamma, tolerance=self.in_units("vi_tolerance", s.vi_tolerance),
                                        max_sweeps=s.vi_max_sweeps)
         self.r_max = max(i.reward_max for i in infos) / self.unit
+        self.reward_scale = reward_unit(infos) / self.unit  # the largest announced |reward|, in planning units
         self.v_max = self.r_max / (1.0 - s.gamma)  # R_max / (1 - gamma)
         self.m = known_threshold(s.epsilon, s.delta)
         self.known_samples = self.thresholds(infos, known_samples)
@@ -168,6 +193,11 @@ class MFRLFalsify:
         self.change_d = False
         self.d = 0
         self.m_k = self.m_u = 0
+        # move_up = "settled": per fidelity, pairs become known in a row without moving V_d(s0), and
+        # the V_d(s0) of the last one (None: none yet since the last move up from d)
+        self.settled = [0] * self.D
+        self.settled_value: list[float | None] = [None] * self.D
+        self.path_pairs: dict[int, set[tuple[int, int]]] = {}  # confirmed failure id -> the pairs that produced it
 
         self.samples = [0] * self.D
         self.search_seeds = SeedStream(seed, "search")
@@ -329,6 +359,7 @@ class MFRLFalsify:
             fs.times_found += 1
             if fs.confirmed:
                 p.by_id[fs.failure_id - 1].times_found += 1  # type: ignore[operator]
+                self.penalise_repeat(p, fs.failure_id, steps)  # type: ignore[arg-type]
                 return
             verdict = self.plausibility.evidence([steps, fs.steps])
             if not verdict.confirmed:
@@ -346,6 +377,37 @@ class MFRLFalsify:
                 self.plausibility.watch(key, steps, verdict.open_steps)
                 return
         self.confirm(p, fs, verdict, i, start)
+
+    def register_pairs(self, failure_id: int, steps: list[Step]) -> None:
+        """The pairs of ``steps`` produced confirmed failure path ``failure_id``: each counted once per path
+        in ``K.failure_paths`` (the witness's, and those of every trajectory that found the path again)."""
+        mine = self.path_pairs[failure_id]
+        for st in steps:
+            si = self.K.states.get(st.state)
+            if si is not None and (si, st.action) not in mine:
+                mine.add((si, st.action))
+                self.K.failure_paths[si, st.action] += 1
+
+    def penalise_repeat(self, p: SearchProgress, failure_id: int, steps: list[Step]) -> tuple[int, int] | None:
+        """Confirmed failure path ``failure_id`` found again by ``steps`` (``repeat_penalty`` > 0): lower by
+        R_rep the shaping of the pair of ``steps`` that the fewest confirmed failure paths share (the latest
+        of those), down to minus the largest announced |reward|, and replan; none if every confirmed path
+        shares it. The pair, or None."""
+        self.register_pairs(failure_id, steps)
+        if self.settings.repeat_penalty <= 0:
+            return None
+        K, target, fewest = self.K, None, None
+        for st in steps:
+            si = K.states.get(st.state)
+            if si is not None and (fewest is None or K.failure_paths[si, st.action] <= fewest):
+                fewest, target = int(K.failure_paths[si, st.action]), (si, st.action)
+        floor = -self.reward_scale
+        if target is None or fewest >= len(p.by_id) or K.shaping[target] <= floor:
+            return None
+        step = self.in_units("repeat_penalty", self.settings.repeat_penalty)
+        K.shaping[target] = max(K.shaping[target] - step, floor)
+        self.Q[self.d] = self.plan(self.d)
+        return target
 
     def recheck(self, p: SearchProgress, i: int, start: float) -> int:
         """Re-judge (no sample) the scenarios waiting for what D's knowledge observed this iteration
@@ -372,12 +434,15 @@ class MFRLFalsify:
         if cf is not None:
             cf.times_found += 1
             fs.failure_id = cf.id
+            self.penalise_repeat(p, cf.id, fs.steps)
             return
         cf = ConfirmedFailure(id=len(p.by_id) + 1, witness=verdict.witness, confirmed_at_iteration=i,
                               high_fidelity_samples=self.high_fidelity_samples, check=verdict.how)
         fs.failure_id = cf.id
         p.failures[cf.key] = cf
         p.by_id.append(cf)
+        self.path_pairs[cf.id] = set()
+        self.register_pairs(cf.id, cf.witness.steps)
         p.places.add(failure_state(cf.witness.steps))
         if cf.mode is not None:
             p.modes.add(cf.mode)
@@ -447,7 +512,8 @@ class MFRLFalsify:
             f.append(step)
             s, si = step.next_state, sn
 
-            if d < self.D - 1 and self.m_k >= self.settings.m_known:
+            if d < self.D - 1 and (self.m_k >= self.settings.m_known or self.settled[d] >= self.settings.m_known):
+                self.settled[d], self.settled_value[d] = 0, None
                 self.Q[d + 1] = self.plan(d + 1)
                 self._switch(d + 1)
                 self.change_d = False
@@ -481,11 +547,27 @@ class MFRLFalsify:
             if level.update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info):
                 self.change_d = True  # a pair became known at d
                 self.Q[d] = self.plan(d)
+                self.count_settled(d)
         elif level.watched(si, a):  # known on a single outcome so far (learned determinism): still learned
             level.update(si, a, sn, t.reward, t.terminal, t.failure, self.last_seed, info)
             if not level.known(si, a):  # a second outcome: unknown again, every value built on it replanned
                 self.Q[d] = self.plan(d)
         return Step(s, a, t.next_state, t.reward, self.names[d], t.failure, self.last_seed, info), sn, t.terminal, known
+
+    def count_settled(self, d: int) -> None:
+        """After a pair became known at a noisy fidelity d (move_up = "settled"; noisy: some pair of d
+        gave two outcomes): one more in a row if max_a Q_d(s0, a) moved by no more than twice value
+        iteration's accuracy (each plan is within tolerance * gamma / (1 - gamma) of its fixed
+        point), else the count starts again. A fidelity that has shown no noise keeps the run rule
+        alone: there the run of known pairs comes once its policy has converged."""
+        si = None if self.progress is None else self.K.states.get(self.progress.s0)
+        if self.settings.move_up != "settled" or d == self.D - 1 or si is None or not self.K.levels[d].noisy:
+            return
+        v = float(self._q(d)[si].max())
+        last = self.settled_value[d]
+        accuracy = 2.0 * self.planner.tolerance * self.settings.gamma / (1.0 - self.settings.gamma)
+        self.settled[d] = self.settled[d] + 1 if last is not None and abs(v - last) <= accuracy else 0
+        self.settled_value[d] = v
 
     def draw(self, d: int, s: State, a: int) -> Transition:
         """One search sample of fidelity d (a step of its episode if episodic), counted; refused
