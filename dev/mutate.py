@@ -24,7 +24,7 @@ outcome, the digest of the tree it ran on, of the packages, and of the mutated m
 takes the outcomes FILE already holds for the same tree (the packages, tests, examples and
 this script, byte for byte): a run that was stopped goes on where it was, and the same command
 on the same tree re-runs nothing. With ``--reuse-killed`` it also takes the *killed* outcomes
-recorded for the same mutated module (its text and the definitions of this script that make
+(where a kill is the mutant's latest outcome there) recorded for the same mutated module (its text and the definitions of this script that make
 the mutants, ``MAKER``: the very same mutant) whatever the tests and the other modules were
 then: after tests were added, or other modules changed, a re-run costs the survivors and the
 mutants not yet run only, so a run that takes hours can go on across commits. A kill taken so
@@ -489,6 +489,7 @@ def recorded(path: Path, tree: str, sources: str, reuse_killed: bool,
     """Outcomes in the record at ``path`` that hold for this tree: id -> (outcome, why taken).
     ``modules``: module -> its ``module_digest`` now (a kill of the same module is reused)."""
     out: dict[str, tuple[str, str]] = {}
+    reusable: dict[str, tuple[str, str]] = {}  # id -> its latest outcome of the same sources or module
     if not path.exists():
         return out
     for n, line in enumerate(path.read_text().splitlines(), 1):
@@ -502,9 +503,13 @@ def recorded(path: Path, tree: str, sources: str, reuse_killed: bool,
         same_module = module_then is not None and (modules or {}).get(rid.split(":", 1)[0]) == module_then
         if rtree == tree:
             out[rid] = (status, "same tree")
-        elif reuse_killed and status in ("killed", "timeout") and rid not in out and (rsources == sources
-                                                                                    or same_module):
-            out[rid] = (status, "killed, same sources" if rsources == sources else "killed, same module")
+        elif reuse_killed and (rsources == sources or same_module):
+            reusable[rid] = (status, "killed, same sources" if rsources == sources else "killed, same module")
+    # a kill is reused only if it is the mutant's latest outcome on that code: a later survival
+    # (a test since removed, or one that caught it by timing) is run again, not outvoted
+    for rid, (status, why) in reusable.items():
+        if rid not in out and status in ("killed", "timeout"):
+            out[rid] = (status, why)
     return out
 
 

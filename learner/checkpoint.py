@@ -38,10 +38,7 @@ from mfrl.learner.output import write_atomic
 from mfrl.protocol.errors import ConfigError
 
 FORMAT = "mfrl-falsify learner checkpoint"
-# 2: the body is bytes with its SHA-256 beside it; 3: the learner's state holds what issue 17's
-# move-up rule and repeat penalty keep (and cross-entropy its generation log): a version-2 file
-# would resume without them, so it is refused
-VERSION = 3
+VERSION = 3  # 2: the body's SHA-256 beside it; 3: the move-up and repeat-penalty state (issue 17)
 _INT64 = (-(2**63), 2**63 - 1)
 _ALLOWED_PREFIX = "mfrl.learner."
 

@@ -59,6 +59,11 @@ def test_reuse_killed_takes_kills_of_the_same_module_whatever_else_changed(tmp_p
                  {**rec("pkg/b.py:1:x", "killed", tree="old", sources="old"), "module": "A1"})
     assert mutate.recorded(path, "T", "S", reuse_killed=True, modules=m) == {"pkg/a.py:1:x": ("killed", "killed, same module")}
     assert mutate.recorded(path, "T", "S", reuse_killed=False, modules=m) == {}
+    # a later survival on the same code is the mutant's outcome: the older kill is not reused
+    path = write(tmp_path / "s.jsonl", {**rec("pkg/a.py:1:x", "killed", tree="old", sources="old"), "module": "A1"},
+                 {**rec("pkg/a.py:1:x", "survived", tree="older", sources="old2"), "module": "A1"},
+                 rec("pkg/a.py:2:x", "killed", tree="old"), rec("pkg/a.py:2:x", "survived", tree="old2"))
+    assert mutate.recorded(path, "T", "S", reuse_killed=True, modules=m) == {}
 
 
 def test_the_module_digest_follows_the_module_and_how_mutants_are_made_only(tmp_path, monkeypatch):
