@@ -43,6 +43,18 @@ class Freezable(GridWorld):
         return super().sample(state, action, seed)
 
 
+class Counting(GridWorld):
+    """The grid world, counting the samples it answers (a batch's items each count)."""
+
+    def __init__(self) -> None:
+        super().__init__("high")
+        self.samples = 0
+
+    def sample(self, state, action, seed):
+        self.samples += 1
+        return super().sample(state, action, seed)
+
+
 class Instances:
     """Grid-world services by instance name, each on a session of its own listening on its own
     loopback port (so one's slowness does not hold up another's callbacks); start, stop, restart."""
@@ -121,12 +133,15 @@ def test_sequential_calls_go_home_and_the_rotation_reaches_instances_sorted_befo
     assert calls(pool)["a"] == 4  # the one before home takes over when the others are gone
     assert pool.stats().failures.get("b", 0) == 0  # (never tried: known gone, not found dead)
     home2 = make(home=2)
-    instances.start("b")
-    instances.start("c")
+    b, c = instances.start("b", sim=Counting()), instances.start("c", sim=Counting())
     time.sleep(0.3)
     got = home2.sample_batch(S * 3, [k % 5 for k in range(len(S) * 3)], list(range(len(S) * 3)))
     assert got == [HIGH.sample(s, k % 5, k) for k, s in enumerate(S * 3)]
     assert set(calls(home2)) == {"a", "b", "c"}  # the batch's parts went to every idle instance
+    # ... and each part holds items (a split that gives one instance every item and the others
+    # empty batches would still call all three): three times S in three parts of len(S)
+    assert (b.samples, c.samples) == (len(S), len(S)), (b.samples, c.samples)
+    assert sum(calls(home2).values()) == 3  # one call per part, no empty part sent
 
 
 @pytest.mark.slow
