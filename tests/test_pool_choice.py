@@ -238,6 +238,26 @@ def test_instances_that_each_failed_once_are_tried_again_within_retry_for(world)
         a.frozen.clear()
 
 
+def test_a_call_with_no_live_instance_says_so_once_waits_retry_for_and_names_what_it_waited_for(world):
+    """No instance failed (none is live): the call logs that it waits once, not at every poll, and
+    gives up after ``retry_for`` with SimulatorUnavailable (there is no last error to pass on)."""
+    from mfrl.protocol.errors import SimulatorUnavailable
+
+    instances, make = world
+    logs: list[str] = []
+    pool = make("b", home=0, retry_for=0.5, log_fn=logs.append)
+    instances.stop("b")
+    deadline = time.monotonic() + 10
+    while pool.instances() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pool.instances() == []
+    with pytest.raises(SimulatorUnavailable, match=r"^simulator gridworld/high: no instance answered 'sample'; "
+                                                   r"gave up after 0.5 s$"):
+        pool.sample(S[0], 0, 1)
+    waits = [m for m in logs if "no usable instance" in m]
+    assert waits == ["mfrl: no usable instance of gridworld/high; retrying on a live instance for up to 0.5 s"], logs
+
+
 @pytest.mark.slow
 def test_an_instance_whose_info_differs_is_left_out(world):
     instances, make = world
