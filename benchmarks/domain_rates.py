@@ -41,12 +41,11 @@ def rates(domain: str, trajectories: int, seed: int = 0) -> list[tuple[str, int,
     out = []
     for fid, sim in zip(cfg.fidelities, sims):
         rng = np.random.default_rng([seed, len(out)])
-        n_actions = sim.info().n_actions
+        n_actions, episodic = sim.info().n_actions, is_episodic(sim)
         failed, states = 0, set()
         for _ in range(trajectories):
             seeds = rng.integers(0, 2**63 - 1, size=horizon + 1)
             actions = rng.integers(0, n_actions, size=horizon)
-            episodic = is_episodic(sim)
             state = sim.begin(start, int(seeds[-1])) if episodic else start
             for t in range(horizon):
                 tr = (sim.step(int(actions[t]), int(seeds[t])) if episodic
