@@ -44,14 +44,17 @@ class Freezable(GridWorld):
 
 
 class Counting(GridWorld):
-    """The grid world, counting the samples it answers (a batch's items each count)."""
+    """The grid world, counting the samples it answers (a batch's items each count); ``delay_s``
+    a sample keeps a part of a batch busy long enough that the next part finds it busy."""
 
-    def __init__(self) -> None:
+    def __init__(self, delay_s: float = 0.0) -> None:
         super().__init__("high")
-        self.samples = 0
+        self.samples, self.delay_s = 0, delay_s
 
     def sample(self, state, action, seed):
         self.samples += 1
+        if self.delay_s:
+            time.sleep(self.delay_s)
         return super().sample(state, action, seed)
 
 
@@ -356,6 +359,8 @@ def test_the_pool_as_a_simulator_and_what_it_refuses(world):
     with pytest.raises(InvalidRequest, match=r"got 2, 2, 3"):
         pool.sample_batch(S[:2], [0, 1], [1, 2, 3])
     assert pool.sample_batch([S[0]], [1], [2]) == [HIGH.sample(S[0], 1, 2)]
+    assert pool.sample_batch(S[:4], [1] * 4, [2] * 4) == [HIGH.sample(s, 1, 2) for s in S[:4]]  # in two parts
+    assert pool._executor is not None
     session = pool.session
     for bad in (0.0, -1.0):
         with pytest.raises(ValueError, match=f"timeout must be positive, got {bad}"):
@@ -365,8 +370,15 @@ def test_the_pool_as_a_simulator_and_what_it_refuses(world):
             InstancePool(session, "grid/world", "high", wait=0, timeout=timeout)
         with pytest.raises(ConfigError, match="fidelity 'hi gh'"):
             InstancePool(session, "gridworld", "hi gh", wait=0, timeout=timeout)
+    proxies = [m.proxy for m in pool._members.values()]
+    assert all(proxy is not None and proxy._keys for proxy in proxies)
     pool.close()
     assert all(m.proxy is None for m in pool._members.values()) and pool._executor is None
+    assert all(proxy._keys == {} for proxy in proxies)  # their key expressions undeclared
+    assert not [t for t in threading.enumerate() if t.name.startswith("mfrl-pool")]  # the parts' threads ended
+    instances.start("c")  # the liveliness subscriber is gone: a new instance is not followed any more
+    time.sleep(1.0)
+    assert sorted(pool._members) == ["a", "b"]
     pool.close()  # twice: nothing left to close
 
 
@@ -378,8 +390,10 @@ def test_latency_is_an_exponential_average_per_item_and_an_answer_ends_the_back_
     pool = make("a", log_fn=lambda _: None, jitter=lambda: 1.0)
     a = pool._members["a"]
     a.inflight, a.latency, a.calls, a.backoff = 1, None, 0, 4.0
+    a.last_used = 0.0
     pool._release(a, 2.0, items=4)
     assert (a.latency, a.calls, a.backoff, a.inflight) == (0.5, 1, 0.0, 0)
+    assert time.monotonic() - a.last_used < 1.0  # used now: its excess latency fades from now on
     a.inflight, a.backoff = 1, 4.0
     pool._release(a, 1.5)
     assert a.latency == pytest.approx(0.7 * 0.5 + 0.3 * 1.5) and a.calls == 2 and a.backoff == 0.0
@@ -389,9 +403,11 @@ def test_latency_is_an_exponential_average_per_item_and_an_answer_ends_the_back_
     a.inflight, a.backoff = 1, 4.0
     pool._release(a, None)
     assert a.calls == 3 and a.backoff == 4.0 and a.latency == pytest.approx(0.56) and a.inflight == 0
+    a.last_used = 0.0
     for _ in range(3):
         a.inflight += 1
         pool._set_aside(a, SimulatorTimeout("no reply"))
+    assert time.monotonic() - a.last_used < 1.0  # a failed call is a use too
     assert a.backoff == 10.0 and pool.stats().failures["a"] == 3  # 8, then the cap
     instances.stop("a")
     instances.start("a")  # its token goes and comes back: a fresh start
@@ -450,13 +466,13 @@ def test_instance_stats_names_each_kind_of_answer_it_cannot_use():
     session = _StatsSession({"t": _Reply(b"Timeout", ok=False), "g": _Reply(b"\xc1garbage", ok=True),
                              "e": _Reply(encode_reply(ErrorReply(code="internal", message="it broke")), ok=False),
                              "r": _Reply(encode_reply(ResetReply(state=(1, 2, 3, 0))), ok=True), "n": None})
-    refs = [SimInstance("gridworld", "high", n) for n in "tgern"]
+    refs = [SimInstance("gridworld", "high", n) for n in "ntger"]  # (one that does not answer first: the rest still count)
     out = instance_stats(session, refs, timeout=0.7)
     assert [k for k, _ in session.gets] == [str(keys.sim_key(r, "stats")) for r in refs]
     assert {t for _, t in session.gets} == {0.7}
-    assert out[refs[0]] == "timeout"
-    assert out[refs[1]].startswith("bad reply: ")
-    assert out[refs[2]] == "it broke" and out[refs[3]] == "unexpected ResetReply" and out[refs[4]] == "no reply"
+    assert out[refs[0]] == "no reply" and out[refs[1]] == "timeout"
+    assert out[refs[2]].startswith("bad reply: ")
+    assert out[refs[3]] == "it broke" and out[refs[4]] == "unexpected ResetReply"
 
 
 def test_a_new_pool_knows_every_live_instance_before_its_first_call_and_refuses_to_start_without_one(world):
@@ -508,3 +524,128 @@ def test_choosing_among_busy_slow_and_barely_measured_instances(world):
     # all busy: the least busy one that is not slow (b is the least busy, but slow)
     assert pick(a=(1.0, 3, 2), b=(5.0, 3, 1), c=(1.0, 3, 3)) == "a"
     assert pick(a=(1.0, 3, 3), b=(1.0, 3, 1), c=(1.0, 3, 2)) == "b"
+
+
+def test_an_error_the_simulator_answers_reaches_the_caller_once_and_frees_its_instance(world):
+    """An error *reply* (the simulator refuses an action it does not have) is raised as it is and
+    not repeated on another instance (every instance would answer it the same way); the instance
+    it went to is free again, so the next call goes home, and the refused call is not counted."""
+    from mfrl.protocol.errors import InvalidRequest
+    from mfrl.protocol.keys import SimInstance
+    from mfrl.protocol.messages import StatsReply
+    from mfrl.protocol.pool import instance_stats
+
+    instances, make = world
+    pool = make("a", "b", home=0)
+    with pytest.raises(InvalidRequest):
+        pool.sample(S[0], 99, 1)
+    assert pool._members["a"].inflight == 0 and pool._members["b"].inflight == 0
+    assert pool.sample(S[1], 0, 1) == HIGH.sample(S[1], 0, 1)
+    assert calls(pool) == {"a": 1}
+    b = SimInstance("gridworld", "high", "b")
+    stats = instance_stats(pool.session, [b], timeout=2.0)
+    assert isinstance(stats[b], StatsReply) and stats[b].calls == 0  # never asked
+
+
+def test_a_protocol_error_or_another_exception_of_a_call_reaches_the_caller_and_frees_the_instance(world):
+    """A ProtocolError of an instance that is not left out (a reply the proxy cannot read) and any
+    other exception of a call go to the caller as they are, after one try, with the instance freed."""
+    from mfrl.protocol.errors import ProtocolError
+
+    instances, make = world
+    pool = make("a", "b", home=0, log_fn=lambda _: None)
+    assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)  # a's proxy exists, its info checked
+    a = pool._members["a"]
+    for error in (ProtocolError("a reply of another protocol"), RuntimeError("boom")):
+        asked: list[tuple] = []
+
+        def broken(*args, error=error):
+            asked.append(args)
+            raise error
+
+        a.proxy.sample = broken
+        with pytest.raises(type(error), match=str(error)):
+            pool.sample(S[1], 0, 2)
+        assert len(asked) == 1 and a.inflight == 0 and pool._members["b"].inflight == 0, (error, asked)
+        assert calls(pool) == {"a": 1}  # the failed call not counted, b never asked
+
+
+def test_with_no_back_off_a_dead_instance_is_not_asked_again_by_the_same_call(world):
+    """backoff_s = 0 sets a dead instance aside for no time at all; the call still moves on to
+    another instance rather than asking the dead one again and again."""
+    instances, make = world
+    a = instances.start("a", sim=Freezable())
+    pool = make("b", home=0, timeout=0.5, backoff_s=0.0, max_backoff_s=0.0, log_fn=lambda _: None)
+    assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)
+    a.frozen.set()
+    try:
+        assert pool.sample(S[1], 0, 1) == HIGH.sample(S[1], 0, 1)
+        assert pool.stats().failures["a"] == 1 and calls(pool) == {"a": 1, "b": 1}
+    finally:
+        a.frozen.clear()
+
+
+def test_a_call_that_waited_for_an_instance_says_when_one_answers_again(world):
+    instances, make = world
+    logs: list[str] = []
+    pool = make("b", home=0, retry_for=15.0, log_fn=logs.append)
+    instances.stop("b")
+    deadline = time.monotonic() + 10
+    while pool.instances() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pool.instances() == []
+    timer = threading.Timer(0.3, instances.start, args=("b",))
+    timer.start()
+    try:
+        assert pool.sample(S[2], 1, 3) == HIGH.sample(S[2], 1, 3)
+    finally:
+        timer.join()
+    assert [m for m in logs if "usable" in m or "again" in m] == [
+        "mfrl: no usable instance of gridworld/high; retrying on a live instance for up to 15 s",
+        "mfrl: simulator gridworld/high answers again (gridworld/high/b)"], logs
+
+
+def test_each_instance_is_asked_for_its_info_once(world):
+    instances, make = world
+    pool = make("a", home=0)
+    assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)
+    proxy = pool._members["a"].proxy
+    asked: list[int] = []
+    real = proxy.info
+    proxy.info = lambda: asked.append(1) or real()
+    for k in range(3):
+        assert pool.sample(S[k], 1, k) == HIGH.sample(S[k], 1, k)
+    assert pool.sample_batch(S[:2], [0, 1], [5, 6]) == [HIGH.sample(S[0], 0, 5), HIGH.sample(S[1], 1, 6)]
+    assert asked == []  # checked once, at its first call
+
+
+def test_a_batch_goes_whole_to_a_lone_idle_instance_and_in_halves_to_two(world):
+    instances, make = world
+    a = instances.start("a", sim=Counting(delay_s=0.01))
+    pool = make(home=0)
+    assert pool.sample_batch([], [], []) == []  # an empty batch is one (empty) call
+    items, actions, seeds = S[:10], [k % 5 for k in range(10)], list(range(10))
+    expect = [HIGH.sample(s, u, k) for s, u, k in zip(items, actions, seeds)]
+    assert pool.sample_batch(items, actions, seeds) == expect
+    assert calls(pool) == {"a": 2} and a.samples == 10  # one call, not parts sent to the same instance
+    b = instances.start("b", sim=Counting(delay_s=0.01))
+    deadline = time.monotonic() + 10
+    while len(pool.instances()) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pool.sample_batch(items, actions, seeds) == expect
+    assert calls(pool) == {"a": 3, "b": 1} and (a.samples, b.samples) == (15, 5)
+
+
+def test_latency_is_measured_per_item_of_each_part_of_a_split_batch(world):
+    """Every instance sleeps 20 ms a sample, so a latency per item below 20 ms is a miscount: a
+    single call's whole time is its latency, and each part of a split batch is divided by its own
+    number of items."""
+    instances, make = world
+    instances.start("a", delay_s=0.02)
+    instances.start("b", delay_s=0.02)
+    pool = make(home=0)
+    assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)
+    assert pool._members["a"].latency >= 0.02
+    assert pool.sample_batch(S[:10], [0] * 10, list(range(10))) == [HIGH.sample(s, 0, k) for k, s in enumerate(S[:10])]
+    assert calls(pool) == {"a": 2, "b": 1}
+    assert pool._members["a"].latency >= 0.02 and pool._members["b"].latency >= 0.02, pool._members
