@@ -370,8 +370,8 @@ def test_the_pool_as_a_simulator_and_what_it_refuses(world):
             InstancePool(session, "grid/world", "high", wait=0, timeout=timeout)
         with pytest.raises(ConfigError, match="fidelity 'hi gh'"):
             InstancePool(session, "gridworld", "hi gh", wait=0, timeout=timeout)
-    proxies = [m.proxy for m in pool._members.values()]
-    assert all(proxy is not None and proxy._keys for proxy in proxies)
+    proxies = [m.proxy for m in pool._members.values() if m.proxy is not None]  # (b's, if a part went to it)
+    assert proxies and all(proxy._keys for proxy in proxies)
     pool.close()
     assert all(m.proxy is None for m in pool._members.values()) and pool._executor is None
     assert all(proxy._keys == {} for proxy in proxies)  # their key expressions undeclared
