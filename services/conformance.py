@@ -144,7 +144,9 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
         return report
     c.info = info
     report.simulator = f"{info.name}/{info.fidelity}"
-    _check_info(c, info)
+    if not _check_info(c, info):
+        report.skipped.append("every call that takes an action: info.n_actions is not a positive int")
+        return report
     raw = getattr(sim, "raw", None)
     if callable(raw):  # first: the episode table is probed while it is fresh
         _check_wire(c, raw)
@@ -162,18 +164,20 @@ def check_simulator(sim: AnySimulator, *, n_starts: int = 20, seed: int = 0) -> 
 
 # -- info --------------------------------------------------------------------------------------
 
-def _check_info(c: _Checker, info: SimulatorInfo) -> None:
+def _check_info(c: _Checker, info: SimulatorInfo) -> bool:
+    """The info's own fields; False if its actions cannot be tried (n_actions is no positive int)."""
     c.check("info: name", bool(info.name) and "/" not in info.name and "*" not in info.name,
             f"info.name {info.name!r} must be non-empty, without '/' or '*'")
     c.check("info: fidelity", bool(info.fidelity) and "/" not in info.fidelity and "*" not in info.fidelity,
             f"info.fidelity {info.fidelity!r} must be non-empty, without '/' or '*'")
-    c.check("info: n_actions", type(info.n_actions) is int and info.n_actions >= 1,
-            f"info.n_actions {info.n_actions!r} must be a positive int")
+    actions = c.check("info: n_actions", type(info.n_actions) is int and info.n_actions >= 1,
+                      f"info.n_actions {info.n_actions!r} must be a positive int")
     c.check("info: reward bounds", info.reward_min <= info.reward_max, "info.reward_min exceeds info.reward_max")
     c.check("info: action_names", not info.action_names or len(info.action_names) == info.n_actions,
             "info.action_names must name every action or be empty")
     problem = discretization_problem(info)
     c.check("info: discretization", problem is None, f"info.discretization {info.discretization!r}: {problem}")
+    return actions
 
 
 def discretization_problem(info: SimulatorInfo) -> str | None:

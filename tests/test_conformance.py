@@ -286,3 +286,186 @@ def test_one_problem_is_one_problem_in_the_report() -> None:
     assert head.endswith(f"{n} problem" + ("" if n == 1 else "s"))
     report.problems[:] = report.problems[:1]
     assert str(report).splitlines()[0].endswith(", 1 problem")
+
+
+# -- the info handshake, the listing's counts, the report's bookkeeping ------------------------------
+
+class WithInfo(Corridor):
+    """The corridor announcing an info with ``changes``."""
+
+    def __init__(self, **changes) -> None:
+        import dataclasses
+
+        super().__init__()
+        self._info = dataclasses.replace(self._info, **changes)
+
+
+@pytest.mark.parametrize("changes,problem,kind", [
+    ({"name": ""}, "info.name '' must be non-empty, without '/' or '*'", "info: name"),
+    ({"name": "cor/ridor"}, "info.name 'cor/ridor' must be non-empty", "info: name"),
+    ({"name": "cor*"}, "info.name 'cor*' must be non-empty", "info: name"),
+    ({"fidelity": ""}, "info.fidelity '' must be non-empty, without '/' or '*'", "info: fidelity"),
+    ({"fidelity": "hi/gh"}, "info.fidelity 'hi/gh' must be non-empty", "info: fidelity"),
+    ({"fidelity": "hi*"}, "info.fidelity 'hi*' must be non-empty", "info: fidelity"),
+    ({"reward_min": 10.5}, "info.reward_min exceeds info.reward_max", "info: reward bounds"),
+    ({"action_names": ("left", "right")}, "info.action_names must name every action or be empty", "info: action_names"),
+])
+def test_each_wrong_field_of_info_is_its_own_named_problem(changes, problem, kind):
+    report = check_simulator(WithInfo(**changes), n_starts=2)
+    assert any(p.startswith(problem) for p in report.problems), report
+    assert report.kinds[kind] == [0, 1]
+    assert all(counts == [1, 0] for name, counts in report.kinds.items() if name.startswith("info: ") and name != kind)
+
+
+def test_info_names_that_are_fine_and_bounds_that_may_be_equal():
+    for changes in ({"reward_min": 10.0}, {"action_names": ("left", "stay", "right")}, {"action_names": ()}):
+        report = check_simulator(WithInfo(**changes), n_starts=2)
+        assert all(counts == [1, 0] for name, counts in report.kinds.items() if name.startswith("info: ")), changes
+
+
+@pytest.mark.parametrize("n_actions", [0, -1, 3.0, True])
+def test_an_info_whose_actions_cannot_be_tried_is_reported_and_nothing_is_sampled(n_actions):
+    class Counted(WithInfo):
+        calls = 0
+
+        def reset(self, seed):
+            Counted.calls += 1
+            return super().reset(seed)
+
+    report = check_simulator(Counted(n_actions=n_actions), n_starts=2)
+    assert report.problems == [f"info.n_actions {n_actions!r} must be a positive int"], report
+    assert "every call that takes an action: info.n_actions is not a positive int" in report.skipped
+    assert Counted.calls == 0
+
+
+def test_an_info_that_fails_or_is_no_simulator_info_is_the_only_problem():
+    from mfrl.protocol.errors import SimulatorUnavailable
+
+    class Fails(Corridor):
+        def info(self):
+            raise KeyError("no such thing")
+
+    class Plain(Corridor):
+        def info(self):
+            return {"name": "corridor"}
+
+    class Gone(Corridor):
+        def info(self):
+            raise SimulatorUnavailable("nobody there")
+
+    report = check_simulator(Fails())
+    assert report.problems == ["info() raised KeyError: 'no such thing'"] and report.checks == 1
+    assert report.simulator == "Fails"  # (what it is called before it said its name)
+    report = check_simulator(Plain())
+    assert report.problems == ["info() returned dict, expected SimulatorInfo"] and report.checks == 1
+    with pytest.raises(SimulatorUnavailable, match="nobody there"):  # nothing answered: not a check but an error
+        check_simulator(Gone())
+    assert check_simulator(Corridor(), n_starts=1).simulator == "corridor/high"
+
+
+def test_the_listing_counts_what_the_documented_coverage_says():
+    """With the defaults (20 starts, seed 0) the corridor is checked: reset and its determinism
+    from each start; every action from each start and again after another call (20 x 3); a
+    random walk of 40 steps from each start (20 x 40); 200 states drawn from the declared box;
+    two out-of-range actions and one invalid state. The figures are the module's documented
+    constants (WALK_LENGTH, RANDOM_STATES, ...) at work, counted in the listing."""
+    report = check_simulator(Corridor())
+    kinds = report.kinds
+    assert kinds["reset gives a valid state"] == [20, 0] and kinds["reset is a function of its seed"] == [20, 0]
+    assert kinds["the same seed gives the same transition"] == [20 * 3, 0]
+    assert kinds["transitions are valid far from reset"] == [20 * 40, 0]
+    assert kinds["any declared state: refused or a valid transition"] == [200, 0]
+    assert kinds["an out-of-range action is refused"] == [2, 0] and kinds["an invalid state is refused"] == [1, 0]
+    assert report.checks == sum(p + f for p, f in kinds.values())
+    assert check_simulator(Corridor(), n_starts=3).kinds["reset gives a valid state"] == [3, 0]
+    # the seed draws the walks: another seed, other walks (the first start is still cell 2)
+    other = check_simulator(Corridor(), seed=1)
+    assert other.kinds["reset gives a valid state"] == [20, 0] and other.ok
+
+
+class Line:
+    """A deterministic generative simulator on the cells 0..999 (a move of action - 1, clipped;
+    never terminal): enough states for a claim to be tried from 40 of them. ``odd_seed`` makes
+    one seed (of those the claim check tries) give another transition."""
+
+    def __init__(self, odd_seed: int | None = None) -> None:
+        self.odd_seed = odd_seed
+        self._info = SimulatorInfo("line", "high", StateSpace(("x",), (0,), (999,)), 3, -1.0, 0.0,
+                                   deterministic=True)
+
+    def info(self):
+        return self._info
+
+    def reset(self, seed):
+        return ((500 + 37 * seed) % 1000,)  # starts far apart: their walks visit hundreds of cells
+
+    def sample(self, state, action, seed):
+        if len(state) != 1 or not 0 <= state[0] <= 999 or action not in (0, 1, 2):
+            raise InvalidRequest(f"line: {state}, {action}")
+        step = 0 if seed == self.odd_seed else action - 1
+        return Transition((max(0, min(999, state[0] + step)),), -1.0, False, False)
+
+
+def test_a_deterministic_claim_is_tried_from_40_states_with_8_seeds_each():
+    report = check_simulator(Line())
+    assert report.ok, report
+    assert report.kinds["a deterministic claim holds from many states"] == [40, 0]
+    # the first state's claim is tried with the seeds 1000 + 7919 k, k = 0 .. 7: a simulator that
+    # breaks it at the eighth of them is caught, one that breaks it at a ninth is not asked
+    broken = check_simulator(Line(odd_seed=1000 + 7 * 7919))
+    assert "info says deterministic, but sample(" in problems_of(broken) and "56433" in problems_of(broken), broken
+    assert check_simulator(Line(odd_seed=1000 + 8 * 7919)).ok
+
+
+def test_problems_of_one_kind_are_listed_five_times_then_summed_up():
+    class OffTheMap(Corridor):
+        def reset(self, seed):
+            return (99,)
+
+    report = check_simulator(OffTheMap(), n_starts=8)
+    kind = "reset gives a valid state"
+    assert report.kinds[kind] == [0, 8]
+    assert report.problems == [f"reset({z}) returned (99,), not a valid state" for z in range(5)] + [
+        f"{kind}: more problems of this kind (not listed)"], report
+
+
+def test_a_refusal_with_another_exception_is_a_problem_that_names_it():
+    class WrongError(Corridor):
+        def sample(self, state, action, seed):
+            if action not in (0, 1, 2) or not 0 <= state[0] <= 8:
+                raise ValueError("no")
+            return super().sample(state, action, seed)
+
+    report = check_simulator(WrongError(), n_starts=2)
+    assert "out-of-range action -1 raised ValueError, expected InvalidRequest" in report.problems
+    assert "out-of-range action 3 raised ValueError, expected InvalidRequest" in report.problems
+    assert "invalid state (9,) raised ValueError, expected InvalidRequest" in report.problems
+    assert report.kinds["an out-of-range action is refused"] == [0, 2]
+
+
+@pytest.mark.parametrize("declaration,why", [
+    ({"method": "function", "function": "pkg.mod:"}, "module:function"),
+    ({"method": "function", "function": ":cells"}, "module:function"),
+    ({"method": "function", "function": 7}, "module:function"),
+    ({"method": "bins", "low": [], "high": [], "bins": []}, "same, non-zero length"),
+    ({"method": "bins", "low": 0.0, "high": [1.0], "bins": [9]}, "same, non-zero length"),
+    ({"method": "bins", "low": [0.0], "high": [1.0, 2.0], "bins": [9]}, "same, non-zero length"),
+    ({"method": "bins", "low": ["0"], "high": [1.0], "bins": [9]}, "needs numbers low < high"),
+    ({"method": "bins", "low": [0.0], "high": [True], "bins": [9]}, "needs numbers low < high"),
+    ({"method": "bins", "low": [1.0], "high": [0.5], "bins": [9]}, "needs numbers low < high"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [2.0]}, "whole number of bins"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [-1]}, "whole number of bins"),
+    ({"method": "bins", "low": [0.0], "high": [1.0], "bins": [9], "names": "x"}, "name every binned"),
+])
+def test_more_malformed_discretizations_are_flagged(declaration, why):
+    assert why in (discretization_problem(Corridor(discretization=declaration).info()) or ""), declaration
+
+
+def test_edges_of_a_well_formed_discretization():
+    for high, ok in ((0, {"method": "bins", "low": [0.0], "high": [1e-9], "bins": [1]}),  # one bin, a tiny range
+                     (8, {"method": "bins", "low": [0], "high": [1], "bins": [9]}),  # ints are numbers too
+                     (8, {"method": "bins", "low": [0.0], "high": [1.0], "bins": [9]}),  # clip when not said
+                     (8, {"method": "bins", "low": [-1.0], "high": [1.0], "bins": [9], "names": ["x"]})):
+        assert discretization_problem(Corridor(high=high, discretization=ok).info()) is None, ok
+    assert "not [0, 0]" in discretization_problem(Corridor(high=8, discretization={
+        "method": "bins", "low": [0.0], "high": [1.0], "bins": [1]}).info())
