@@ -469,3 +469,104 @@ def test_edges_of_a_well_formed_discretization():
         assert discretization_problem(Corridor(high=high, discretization=ok).info()) is None, ok
     assert "not [0, 0]" in discretization_problem(Corridor(high=8, discretization={
         "method": "bins", "low": [0.0], "high": [1.0], "bins": [1]}).info())
+
+
+def test_a_simulator_whose_every_sample_raises_is_one_problem_then_only_the_refusals():
+    """The first failed call stops what depends on sampling (more starts, the walks, the drawn
+    states); the refusals are still tried, and each says what was raised instead."""
+    class Dead(Corridor):
+        def sample(self, state, action, seed):
+            raise RuntimeError("boom")
+
+    report = check_simulator(Dead(), n_starts=3)
+    assert report.problems == ["sample((2,), 0, 0) raised RuntimeError: boom",
+                               "out-of-range action -1 raised RuntimeError, expected InvalidRequest",
+                               "out-of-range action 3 raised RuntimeError, expected InvalidRequest",
+                               "invalid state (9,) raised RuntimeError, expected InvalidRequest"], report
+    assert report.kinds["reset gives a valid state"] == [1, 0]
+    assert "transitions are valid far from reset" not in report.kinds
+
+
+def test_a_deterministic_claim_broken_at_the_second_seed_tried_is_caught():
+    assert "1000 and 8919" in problems_of(check_simulator(Line(odd_seed=1000 + 7919)))
+
+
+# -- episodic, broken one way each, in this process ---------------------------------------------------
+
+class Broken(EpisodicView):
+    """The episodic corridor broken by ``fault``."""
+
+    def __init__(self, fault: str, inner=None) -> None:
+        super().__init__(inner or Corridor())
+        self.fault, self.begun = fault, 0
+
+    def begin(self, initial_state, seed):
+        self.begun += 1
+        if self.fault == "begin-off-the-map" and initial_state is None:
+            self.state = (99,)
+            return self.state
+        if self.fault == "begin-ignores-seed" and initial_state is None:
+            self.state = (2 + self.begun % 3,)
+            return self.state
+        if self.fault == "accepts-any-initial-state" and initial_state is not None:
+            self.state = tuple(initial_state)
+            return self.state
+        state = super().begin(initial_state, seed)
+        if self.fault == "starts-elsewhere" and initial_state is not None:
+            self.state = state = (state[0] + 1,)
+        if self.fault == "refuses-initial-states" and initial_state is not None:
+            raise InvalidRequest("this simulator starts only from its own reset")
+        return state
+
+    def step(self, action, seed):
+        if self.fault == "begin-off-the-map":  # (steps from anywhere: only the state begin gave is wrong)
+            self.state = None
+            return Transition((8,), -10.0, True, False)
+        if self.fault == "accepts-any-action" and action not in (0, 1, 2):
+            return Transition(self.state, -1.0, False, False)
+        if self.fault == "carries-over" and self.begun > 1:
+            seed += self.begun  # randomness from how many episodes came before
+        t = super().step(action, seed)
+        if self.fault == "bad-reward":
+            return Transition(t.next_state, 99.0, t.terminal, t.failure)
+        return t
+
+    def end(self):
+        if self.fault == "end-raises":
+            raise OSError("the stack is gone")
+        super().end()
+
+
+@pytest.mark.parametrize("fault,expected", [
+    ("begin-off-the-map", "begin(None, 0) returned (99,), not a valid state"),
+    ("begin-ignores-seed", "begin(None, 0) is not a function of its seed"),
+    ("carries-over", "for the same seeds; is all randomness drawn from the seeds?"),
+    ("starts-elsewhere", "begin((2,), 0) started elsewhere than the initial state it was given: (3,)"),
+    ("accepts-any-action", "step accepted the out-of-range action -1 (must raise InvalidRequest)"),
+    ("accepts-any-initial-state", "begin accepted the invalid initial state (9,) (must raise InvalidRequest)"),
+    ("end-raises", "end() raised OSError: the stack is gone"),
+    ("bad-reward", "episode 0 step 0: reward = 99.0: outside the announced bounds [-10.0, 10.0]"),
+])
+def test_each_broken_episodic_simulator_is_flagged_in_this_process(fault, expected):
+    report = check_simulator(Broken(fault), n_starts=3)
+    assert any(expected in p for p in report.problems), report
+
+
+def test_an_episodic_simulator_that_refuses_to_begin_in_a_given_state_conforms():
+    report = check_simulator(Broken("refuses-initial-states"), n_starts=3)
+    assert report.ok and report.kinds["begin in a given state starts there"] == [3, 0], report
+
+
+def test_an_episode_that_never_ends_is_checked_for_30_steps_from_each_begin():
+    report = check_simulator(EpisodicView(Line()), n_starts=4)
+    assert report.ok, report
+    assert report.kinds["every step gives a valid transition"] == [4 * 30, 0]
+    assert report.kinds["begin gives a valid state"] == [4, 0] and report.kinds["a deterministic claim holds for other step seeds"] == [4, 0]
+
+
+def test_an_invalid_begin_or_step_stops_that_episode_only():
+    report = check_simulator(Broken("begin-off-the-map"), n_starts=3)
+    assert report.kinds["begin gives a valid state"] == [0, 3] and "every step gives a valid transition" not in report.kinds
+    report = check_simulator(Broken("bad-reward"), n_starts=3)
+    assert report.kinds["every step gives a valid transition"][0] == 0  # every step of the three first runs
+    assert "begin is a function of its seed" not in report.kinds  # (an episode found invalid is not re-run)
