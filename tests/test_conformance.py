@@ -570,3 +570,86 @@ def test_an_invalid_begin_or_step_stops_that_episode_only():
     report = check_simulator(Broken("bad-reward"), n_starts=3)
     assert report.kinds["every step gives a valid transition"][0] == 0  # every step of the three first runs
     assert "begin is a function of its seed" not in report.kinds  # (an episode found invalid is not re-run)
+
+
+# -- the wire and the episode table, broken one way each, in this process ------------------------------
+
+class WiredMore(Wired):
+    """``Wired`` with faults of the episode table that the outside service has no option for."""
+
+    def __init__(self, sim, *faults: str, table: EpisodeTable | None = None) -> None:
+        super().__init__(sim, *faults, table=table)
+        self.limited = False
+
+    def raw(self, op, payload):
+        from mfrl.protocol.messages import ErrorReply, encode_reply
+
+        def error(code: str) -> tuple[bool, bytes]:
+            return False, encode_reply(ErrorReply(code=code, message=f"the {code} fault"))
+
+        if op == "begin" and "begin-refused" in self.faults:
+            return error("internal")
+        if op == "step" and "step-refused" in self.faults:
+            return error("internal")
+        if op == "begin" and self.limited and "keeps-its-limit" in self.faults:
+            return error("too_many_episodes")
+        if op == "end" and "end-raises" in self.faults:
+            raise InvalidRequest("end is broken")
+        ok, data = super().raw(op, payload)
+        reply = msgpack.unpackb(data)
+        if not ok and reply.get("code") == "too_many_episodes":
+            self.limited = True
+            if "limit-other-code" in self.faults:
+                return error("internal")
+        if op == "info" and "no-reply" in self.faults and len(payload) > 0 and payload[:1] == b"\xc1":
+            return None
+        return ok, data
+
+
+def counter_ids(repeat_after: int):
+    """Episode ids that start again from 0 after ``repeat_after`` (a table that reuses ids)."""
+    n = iter(range(10**6))
+    return lambda: f"e{next(n) % repeat_after}"
+
+
+@pytest.mark.parametrize("faults,table,expected", [
+    (("begin-refused",), None, "begin answered internal"),
+    (("step-refused",), None, "a step of an open episode answered internal"),
+    (("limit-other-code",), EpisodeTable(max_episodes=8), "of 80 episodes begun at once, 72 were answered with "
+                                                        "['internal'] (expected a begin_reply or too_many_episodes)"),
+    (("keeps-its-limit",), EpisodeTable(max_episodes=8), "after ending every episode, a begin was answered with "
+                                                       "too_many_episodes"),
+    ((), EpisodeTable(new_id=counter_ids(20)), "80 episodes begun at once got 20 distinct ids"),
+    (("end-raises",), None, "end of an open episode answered 'InvalidRequest: end is broken'"),
+    (("no-reply",), None, "info with garbage bytes was answered with no reply (its handler gave none), expected an "
+                          "error of code protocol"),
+])
+def test_each_broken_episode_table_or_wire_is_flagged_in_this_process(faults, table, expected):
+    report = check_simulator(WiredMore(episodic_corridor(), *faults, table=table), n_starts=2)
+    assert expected in report.problems or any(p.startswith(expected) for p in report.problems), report
+
+
+def test_the_limit_probe_begins_80_episodes_at_once():
+    """A table of 80 holds the probe's 80 episodes (nothing refused, so nothing to free); one of
+    79 refuses the 80th, and once every episode has ended it takes a begin again."""
+    roomy = check_simulator(Wired(episodic_corridor(), table=EpisodeTable(max_episodes=80)), n_starts=2)
+    assert roomy.ok and "an ended episode frees its place" not in roomy.kinds, roomy
+    tight = check_simulator(Wired(episodic_corridor(), table=EpisodeTable(max_episodes=79)), n_starts=2)
+    assert tight.ok and tight.kinds["an ended episode frees its place"] == [1, 0], tight
+    assert tight.kinds["beyond its limit a begin is too_many_episodes"] == [1, 0]
+
+
+def test_an_episode_that_never_ends_on_the_wire_skips_the_terminal_step_check():
+    report = check_simulator(Wired(EpisodicView(Line())), n_starts=2)
+    assert report.ok, report
+    assert "a step after a terminal step: no episode ended within 500 random steps" in report.skipped
+    assert "a step after a terminal step is unknown_episode" not in report.kinds
+
+
+def test_the_malformed_requests_sent_on_the_wire_are_five_and_each_a_protocol_error():
+    for sim in (episodic_corridor(), Corridor()):
+        report = check_simulator(Wired(sim), n_starts=2)
+        assert report.ok and report.kinds["a malformed request is a protocol error"] == [5, 0], report
+    report = check_simulator(Wired(episodic_corridor(), "any-version", "accept-unknown-fields"), n_starts=2)
+    wrong = [p for p in report.problems if p.startswith("info with ")]
+    assert len(wrong) == 3, report  # no version at all is accepted too by the any-version fault (it sets one)
