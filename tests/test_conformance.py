@@ -318,6 +318,7 @@ def test_each_wrong_field_of_info_is_its_own_named_problem(changes, problem, kin
 
 
 def test_info_names_that_are_fine_and_bounds_that_may_be_equal():
+    assert check_simulator(WithInfo(n_actions=1), n_starts=1).kinds["info: n_actions"] == [1, 0]  # one action is enough
     for changes in ({"reward_min": 10.0}, {"action_names": ("left", "stay", "right")}, {"action_names": ()}):
         report = check_simulator(WithInfo(**changes), n_starts=2)
         assert all(counts == [1, 0] for name, counts in report.kinds.items() if name.startswith("info: ")), changes
@@ -427,6 +428,10 @@ def test_problems_of_one_kind_are_listed_five_times_then_summed_up():
     assert report.kinds[kind] == [0, 8]
     assert report.problems == [f"reset({z}) returned (99,), not a valid state" for z in range(5)] + [
         f"{kind}: more problems of this kind (not listed)"], report
+    six = check_simulator(OffTheMap(), n_starts=6)  # the sixth problem is the first not listed
+    assert six.problems[-1] == f"{kind}: more problems of this kind (not listed)" and len(six.problems) == 6, six
+    five = check_simulator(OffTheMap(), n_starts=5)
+    assert len(five.problems) == 5 and all("more problems" not in p for p in five.problems), five
 
 
 def test_a_refusal_with_another_exception_is_a_problem_that_names_it():
