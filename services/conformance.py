@@ -41,7 +41,7 @@ from typing import Any, Callable
 
 import msgpack
 
-from mfrl.protocol.errors import InvalidRequest, MfrlError, SimulatorUnavailable
+from mfrl.protocol.errors import InvalidRequest, SimulatorUnavailable
 from mfrl.protocol.messages import (BeginReply, BeginRequest, EndReply, EndRequest, ErrorReply, InfoRequest,
                                     StepReply, StepRequest, decode_reply, encode_request)
 from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition
@@ -249,7 +249,10 @@ def _check_generative(c: _Checker, sim: Simulator, n_starts: int, seed: int) -> 
         if not c.check("reset gives a valid state", not state_problems(info, s, "state"),
                        f"reset({z}) returned {s!r}, not a valid state"):
             continue
-        c.check("reset is a function of its seed", sim.reset(z) == s, f"reset({z}) is not a function of its seed")
+        ok, again = c.call("reset is a function of its seed", f"reset({z}) again", lambda: sim.reset(z))
+        if not ok:
+            return
+        c.check("reset is a function of its seed", again == s, f"reset({z}) is not a function of its seed")
         starts.append(s)
         if not _every_action(c, sim, s, k):
             broken = True
@@ -287,14 +290,22 @@ def _every_action(c: _Checker, sim: Simulator, s: State, k: int) -> bool:
             continue
         # repeat after one other call and right away: a generative model keeps no hidden state
         # between calls, so call order and count cannot matter
-        sim.sample(s, (a + 1) % info.n_actions, 7 + k)
-        t2, t3 = sim.sample(s, a, z), sim.sample(s, a, z)
+        other = (a + 1) % info.n_actions
+        ok, repeats = c.call("the same seed gives the same transition",
+                             f"sample({s}, {other}, {7 + k}) or sample({s}, {a}, {z}) again",
+                             lambda: (sim.sample(s, other, 7 + k), sim.sample(s, a, z), sim.sample(s, a, z)))
+        if not ok:
+            return False
+        _, t2, t3 = repeats
         c.check("the same seed gives the same transition", t1 == t2 == t3,
                 f"sample({s}, {a}, {z}) gave different transitions for the same seed {z} (once before and "
                 f"twice after another call): {t1} / {t2} / {t3}; is all randomness drawn from the seed?")
         if not t1.terminal:
-            t4 = sim.sample(t1.next_state, a, 3 + k)
-            c.transition("sample gives a valid transition", t4, f"sample({t1.next_state}, {a}, {3 + k})")
+            where = f"sample({t1.next_state}, {a}, {3 + k})"
+            ok, t4 = c.call("sample gives a valid transition", where, lambda: sim.sample(t1.next_state, a, 3 + k))
+            if not ok:
+                return False
+            c.transition("sample gives a valid transition", t4, where)
     return True
 
 
@@ -339,8 +350,9 @@ def _claim(c: _Checker, sim: Simulator, states: list[State]) -> None:
     distinct = list(dict.fromkeys(states))
     step = max(1, len(distinct) // DETERMINISM_STATES)
     for i, s in enumerate(distinct[::step][:DETERMINISM_STATES]):
-        problem = determinism_problem(sim, s, i % c.info.n_actions, 1000 + i)
-        if not c.check("a deterministic claim holds from many states", problem is None, problem or ""):
+        ok, problem = c.call("a deterministic claim holds from many states", f"the samples of the claim from {s}",
+                             lambda: determinism_problem(sim, s, i % c.info.n_actions, 1000 + i))
+        if not ok or not c.check("a deterministic claim holds from many states", problem is None, problem or ""):
             return  # one counterexample says it; do not repeat it
 
 
@@ -363,8 +375,10 @@ def _check_batch(c: _Checker, sim: Simulator, starts: list[State], seed: int) ->
         return
     for i, ((s, a, z), t) in enumerate(zip(items, got)):
         if c.transition(name, t, f"sample_batch item {i} ({s}, {a}, {z})"):
-            c.check(name, t == sim.sample(s, a, z), f"sample_batch item {i} differs from sample({s}, {a}, {z}) "
-                                                    "with the same seed")
+            ok, alone = c.call(name, f"sample({s}, {a}, {z})", lambda: sim.sample(s, a, z))
+            if not ok:
+                return
+            c.check(name, t == alone, f"sample_batch item {i} differs from sample({s}, {a}, {z}) with the same seed")
     ok, empty = c.call(name, "sample_batch of no items", lambda: batch([], [], []))
     if ok:
         c.check(name, empty == [], f"sample_batch of no items returned {empty!r}, expected []")
@@ -453,13 +467,13 @@ def _answer(raw: Raw, op: str, payload: bytes) -> Any:
     """The decoded reply to raw bytes (an error reply as an ErrorReply); a str says why there was none."""
     try:
         got = raw(op, payload)
-    except MfrlError as e:
+    except Exception as e:  # noqa: BLE001 - whatever the wire or a handler raised is the answer reported
         return f"{type(e).__name__}: {e}"
     if got is None:
         return "no reply (its handler gave none)"
     try:
         return decode_reply(got[1])
-    except MfrlError as e:
+    except Exception as e:  # noqa: BLE001
         return f"an undecodable reply ({e})"
 
 

@@ -658,3 +658,75 @@ def test_the_malformed_requests_sent_on_the_wire_are_five_and_each_a_protocol_er
     report = check_simulator(Wired(episodic_corridor(), "any-version", "accept-unknown-fields"), n_starts=2)
     wrong = [p for p in report.problems if p.startswith("info with ")]
     assert len(wrong) == 3, report  # no version at all is accepted too by the any-version fault (it sets one)
+
+
+class RaisesAt(Corridor):
+    """The corridor (no slip) whose ``sample`` raises in ``cell``, or at its ``nth`` call."""
+
+    def __init__(self, cell: int | None = None, nth: int | None = None, **kw) -> None:
+        super().__init__(slip_beyond=9, **kw)
+        self.cell, self.nth, self.calls = cell, nth, 0
+
+    def sample(self, state, action, seed):
+        self.calls += 1
+        if state[0] == self.cell or self.calls == self.nth:
+            raise ZeroDivisionError(f"boom at call {self.calls}")
+        return super().sample(state, action, seed)
+
+
+@pytest.mark.parametrize("nth", range(1, 12))
+def test_an_exception_at_any_call_of_the_first_start_is_a_problem_not_a_crash(nth):
+    """Whichever sample of the first start's checks raises (the first, the one between, the
+    repeats, the step after), it is one reported problem, and the check goes on to the refusals."""
+    report = check_simulator(RaisesAt(nth=nth), n_starts=3)
+    assert sum(f"boom at call {nth}" in p for p in report.problems) == 1, report
+    assert "an out-of-range action is refused" in report.kinds
+
+
+def test_an_exception_one_step_from_a_start_or_during_a_walk_stops_the_walks_and_the_drawn_states():
+    report = check_simulator(RaisesAt(cell=3), n_starts=3)  # the step after start 2's first action reaches 3
+    assert [p for p in report.problems if "boom" in p] == ["sample((3,), 0, 3) raised ZeroDivisionError: boom at call 5"]
+    assert "transitions are valid far from reset" not in report.kinds
+    walked = check_simulator(RaisesAt(cell=7), n_starts=3)  # only a walk gets there
+    problems = [p for p in walked.problems if "boom" in p]
+    assert len(problems) == 1 and "of a random walk from" in problems[0], walked
+    assert "any declared state: refused or a valid transition" not in walked.kinds
+    assert walked.kinds["an out-of-range action is refused"] == [2, 0]
+
+
+def test_exceptions_inside_the_claim_and_the_batch_comparison_are_problems_not_crashes():
+    class ClaimRaises(Line):
+        def sample(self, state, action, seed):
+            if seed == 1000 + 7919:  # the second seed of the claim's first state
+                raise ZeroDivisionError("claim boom")
+            return super().sample(state, action, seed)
+
+    report = check_simulator(ClaimRaises())
+    assert any("the samples of the claim from" in p and "claim boom" in p for p in report.problems), report
+
+    class Batched(RaisesAt):
+        def sample_batch(self, states, actions, seeds):
+            self.batching = True
+            out = [Corridor.sample(self, s, a, z) for s, a, z in zip(states, actions, seeds)]
+            self.batching = False
+            return out
+
+        def sample(self, state, action, seed):
+            if 5000 <= seed < 6000 and not getattr(self, "batching", False):  # the batch check's own seeds
+                raise ZeroDivisionError("alone boom")
+            return super().sample(state, action, seed)
+
+    report = check_simulator(Batched(), n_starts=2)
+    assert any(p.startswith("sample((2,), 0, 5000) raised ZeroDivisionError: alone boom") for p in report.problems), report
+
+
+def test_a_wire_whose_handler_raises_is_answered_with_the_exception():
+    class RaisingWire(Wired):
+        def raw(self, op, payload):
+            if op == "info":
+                raise ValueError("handler bug")
+            return super().raw(op, payload)
+
+    report = check_simulator(RaisingWire(episodic_corridor()), n_starts=2)
+    assert "info with garbage bytes was answered with ValueError: handler bug, expected an error of code protocol" \
+        in report.problems, report
