@@ -730,3 +730,65 @@ def test_a_wire_whose_handler_raises_is_answered_with_the_exception():
     report = check_simulator(RaisingWire(episodic_corridor()), n_starts=2)
     assert "info with garbage bytes was answered with ValueError: handler bug, expected an error of code protocol" \
         in report.problems, report
+
+
+class WithBatch(Corridor):
+    """The corridor with a ``sample_batch`` broken by ``fault`` (None: a true one)."""
+
+    def __init__(self, fault: str | None = None) -> None:
+        super().__init__()
+        self.fault = fault
+
+    def sample_batch(self, states, actions, seeds):
+        out = [self.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
+        if self.fault == "short":
+            return out[:-1]
+        if self.fault == "tuple":
+            return tuple(out)
+        if self.fault == "reordered" and len(out) > 1:
+            return out[1:] + out[:1]
+        if self.fault == "empty-answered" and not out:
+            return [self.sample((2,), 0, 0)]
+        if self.fault == "bad-item" and out:
+            return [Transition(out[0].next_state, 99.0, out[0].terminal, out[0].failure)] + out[1:]
+        return out
+
+
+@pytest.mark.parametrize("fault,expected", [
+    ("short", "sample_batch of 6 items returned list of length 5"),
+    ("tuple", "sample_batch of 6 items returned tuple of length 6"),
+    ("reordered", "sample_batch item 0 differs from sample((2,), 0, 5000) with the same seed"),
+    ("empty-answered", "sample_batch of no items returned [Transition("),
+    ("bad-item", "sample_batch item 0 ((2,), 0, 5000): reward = 99.0"),
+])
+def test_a_broken_sample_batch_is_flagged(fault, expected):
+    report = check_simulator(WithBatch(fault), n_starts=2)
+    assert any(p.startswith(expected) for p in report.problems), report
+
+
+def test_a_true_sample_batch_is_checked_item_by_item_against_sample():
+    report = check_simulator(WithBatch(), n_starts=2)
+    assert report.ok, report
+    # its length; each of the 2 x 3 items valid and equal to sample's; a batch of no items
+    assert report.kinds["sample_batch gives what sample gives"] == [1 + 6 * 2 + 1, 0]
+    assert not any("sample_batch" in why for why in report.skipped)
+
+
+def test_the_seeds_of_the_checks_are_fixed_so_a_message_can_be_replayed():
+    """Start k's actions a are sampled with seed 1000 k + a; the refusals with seed 0."""
+    class Recording(Corridor):
+        def __init__(self) -> None:
+            super().__init__()
+            self.calls: list[tuple] = []
+
+        def sample(self, state, action, seed):
+            self.calls.append((state, action, seed))
+            return super().sample(state, action, seed)
+
+    sim = Recording()
+    check_simulator(sim, n_starts=3)
+    firsts = list(dict.fromkeys(c for c in sim.calls if c[2] in range(0, 3000) and c[2] % 1000 < 3
+                                and c[1] == c[2] % 1000))
+    assert firsts[:3] == [((2,), 0, 0), ((2,), 1, 1), ((2,), 2, 2)]
+    assert ((3,), 0, 1000) in firsts and ((4,), 2, 2002) in firsts
+    assert sim.calls[-3:] == [((2,), -1, 0), ((2,), 3, 0), ((9,), 0, 0)]  # the refusals, last
