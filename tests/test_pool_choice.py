@@ -637,15 +637,35 @@ def test_a_batch_goes_whole_to_a_lone_idle_instance_and_in_halves_to_two(world):
 
 
 def test_latency_is_measured_per_item_of_each_part_of_a_split_batch(world):
-    """Every instance sleeps 20 ms a sample, so a latency per item below 20 ms is a miscount: a
-    single call's whole time is its latency, and each part of a split batch is divided by its own
-    number of items."""
+    """Every instance sleeps 100 ms a sample, so a latency per item below 100 ms is a miscount: a
+    single call's whole time is its latency (not half of it), and each part of a split batch is
+    divided by its own number of items (not by more)."""
     instances, make = world
-    instances.start("a", delay_s=0.02)
-    instances.start("b", delay_s=0.02)
+    instances.start("a", delay_s=0.1)
+    instances.start("b", delay_s=0.1)
     pool = make(home=0)
     assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)
-    assert pool._members["a"].latency >= 0.02
-    assert pool.sample_batch(S[:10], [0] * 10, list(range(10))) == [HIGH.sample(s, 0, k) for k, s in enumerate(S[:10])]
+    assert pool._members["a"].latency >= 0.1
+    assert pool.sample_batch(S[:4], [0] * 4, list(range(4))) == [HIGH.sample(s, 0, k) for k, s in enumerate(S[:4])]
     assert calls(pool) == {"a": 2, "b": 1}
-    assert pool._members["a"].latency >= 0.02 and pool._members["b"].latency >= 0.02, pool._members
+    assert pool._members["a"].latency >= 0.1 and pool._members["b"].latency >= 0.1, pool._members
+
+
+@pytest.mark.slow
+def test_with_no_back_off_an_instance_that_failed_is_asked_again_at_once_not_after_a_wait(world):
+    """The only instance times out; with backoff_s = 0 it is usable again at once, so the call
+    asks it again straight away (no "no usable instance" wait) until it answers."""
+    instances, make = world
+    a = instances.start("a", sim=Freezable())
+    logs: list[str] = []
+    pool = make(home=0, timeout=0.5, backoff_s=0.0, max_backoff_s=0.0, retry_for=15.0, log_fn=logs.append)
+    assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)
+    a.frozen.set()
+    timer = threading.Timer(0.8, a.frozen.clear)
+    timer.start()
+    try:
+        assert pool.sample(S[1], 2, 4) == HIGH.sample(S[1], 2, 4)
+    finally:
+        timer.join()
+    assert pool.stats().failures["a"] >= 1 and any("set aside for 0 s" in line for line in logs), logs
+    assert not [line for line in logs if "no usable instance" in line], logs
