@@ -792,3 +792,4 @@ def test_the_seeds_of_the_checks_are_fixed_so_a_message_can_be_replayed():
     assert firsts[:3] == [((2,), 0, 0), ((2,), 1, 1), ((2,), 2, 2)]
     assert ((3,), 0, 1000) in firsts and ((4,), 2, 2002) in firsts
     assert sim.calls[-3:] == [((2,), -1, 0), ((2,), 3, 0), ((9,), 0, 0)]  # the refusals, last
+
