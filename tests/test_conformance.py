@@ -681,6 +681,8 @@ def test_an_exception_at_any_call_of_the_first_start_is_a_problem_not_a_crash(nt
     report = check_simulator(RaisesAt(nth=nth), n_starts=3)
     assert sum(f"boom at call {nth}" in p for p in report.problems) == 1, report
     assert "an out-of-range action is refused" in report.kinds
+    assert "transitions are valid far from reset" not in report.kinds  # no walks after a failed call
+    assert report.kinds["reset gives a valid state"] == [1, 0]  # nor more starts
 
 
 def test_an_exception_one_step_from_a_start_or_during_a_walk_stops_the_walks_and_the_drawn_states():
@@ -787,9 +789,92 @@ def test_the_seeds_of_the_checks_are_fixed_so_a_message_can_be_replayed():
 
     sim = Recording()
     check_simulator(sim, n_starts=3)
+    # the first start, action 0: the sample, another action's sample between (seed 7 + k), the
+    # same sample twice again, then one step from where it led (seed 3 + k); then action 1
+    t1 = Corridor().sample((2,), 0, 0)
+    assert sim.calls[:6] == [((2,), 0, 0), ((2,), 1, 7), ((2,), 0, 0), ((2,), 0, 0), (t1.next_state, 0, 3),
+                             ((2,), 1, 1)], sim.calls[:6]
+    walks = [z for _, _, z in sim.calls if z >= 10**6]  # the walks' and the drawn states' seeds: 62 bits
+    assert len(walks) > 300 and max(walks) < 2**62 and sum(z >= 2**61 for z in walks) > len(walks) // 4
     firsts = list(dict.fromkeys(c for c in sim.calls if c[2] in range(0, 3000) and c[2] % 1000 < 3
                                 and c[1] == c[2] % 1000))
     assert firsts[:3] == [((2,), 0, 0), ((2,), 1, 1), ((2,), 2, 2)]
     assert ((3,), 0, 1000) in firsts and ((4,), 2, 2002) in firsts
     assert sim.calls[-3:] == [((2,), -1, 0), ((2,), 3, 0), ((9,), 0, 0)]  # the refusals, last
 
+
+
+def test_an_invalid_first_transition_skips_only_that_action():
+    class BadAction0(Corridor):
+        def sample(self, state, action, seed):
+            t = super().sample(state, action, seed)
+            return Transition(t.next_state, 99.0, t.terminal, t.failure) if action == 0 else t
+
+    report = check_simulator(BadAction0(), n_starts=4)
+    assert report.kinds["the same seed gives the same transition"] == [4 * 2, 0]  # actions 1 and 2 of each start
+
+
+def test_states_far_from_reset_refused_or_raising_and_the_drawn_states_after_a_bad_walk():
+    """Drawn states the simulator refuses count as passed, all 200 of them; one that raises
+    another exception is a problem that stops the claim and the batch check; a walk that found an
+    invalid transition still lets the drawn states be checked."""
+    roomy = check_simulator(Corridor(high=10))  # declares cells 9 and 10, refuses them (InvalidRequest)
+    assert roomy.ok and roomy.kinds["any declared state: refused or a valid transition"] == [200, 0], roomy
+
+    class RaisesBeyond(WithBatch):
+        def __init__(self) -> None:
+            super().__init__()
+            import dataclasses
+            self._info = dataclasses.replace(self._info, state_space=StateSpace(("cell",), (0,), (10,)),
+                                             deterministic=True)
+
+        def sample(self, state, action, seed):
+            if state[0] > 8:
+                raise ValueError("off the end")
+            return super().sample(state, action, seed)
+
+    report = check_simulator(RaisesBeyond())
+    assert any("of a declared state raised ValueError: off the end" in p for p in report.problems), report
+    assert report.kinds["any declared state: refused or a valid transition"][1] == 1
+    assert "sample_batch gives what sample gives" not in report.kinds
+    assert "a deterministic claim holds from many states" not in report.kinds
+    low = check_simulator(Corridor(high=5))  # walks leave the declared box
+    assert low.kinds["transitions are valid far from reset"][1] > 0
+    assert sum(low.kinds["any declared state: refused or a valid transition"]) == 200
+
+
+def test_a_claim_over_few_states_tries_each_and_later_states_get_seeds_of_their_own():
+    report = check_simulator(Corridor(slip_beyond=9, deterministic=True))
+    assert report.ok and report.kinds["a deterministic claim holds from many states"] == [7, 0], report  # cells 1-7 (0 and 8 end a walk)
+    broken = check_simulator(Line(odd_seed=1002 + 7 * 7919))  # the third state's eighth seed (its action 2 moves)
+    assert "differs between seeds 1002 and 56435" in problems_of(broken), broken
+
+
+def test_the_batch_check_sends_eight_starts_every_action_and_stops_at_a_failed_batch():
+    class Recorded(WithBatch):
+        def __init__(self, fault=None) -> None:
+            super().__init__(fault)
+            self.batches: list[tuple] = []
+
+        def sample_batch(self, states, actions, seeds):
+            self.batches.append((list(states), list(actions), list(seeds)))
+            if self.fault == "raises":
+                raise RuntimeError("batch down")
+            return super().sample_batch(states, actions, seeds)
+
+    sim = Recorded()
+    report = check_simulator(sim, n_starts=10)
+    states, actions, seeds = sim.batches[0]
+    assert len(states) == 8 * 3 and actions == [0, 1, 2] * 8
+    assert seeds == [5000 + 97 * i + a for i in range(8) for a in range(3)]
+    assert states[:3] == [(2,)] * 3 and states[-1] == Corridor().reset(7)
+    assert sim.batches[1] == ([], [], []) and report.ok
+    down = Recorded("raises")
+    report = check_simulator(down, n_starts=2)
+    assert report.kinds["sample_batch gives what sample gives"] == [0, 1]
+    assert [p for p in report.problems if "batch" in p] == ["sample_batch of 6 items raised RuntimeError: batch down"]
+    assert len(down.batches) == 1  # not asked again for no items
+
+
+def test_a_simulator_without_a_batch_is_said_to_have_none():
+    assert "sample_batch: this simulator has none (every service has one)" in check_simulator(Corridor(), n_starts=2).skipped
