@@ -15,7 +15,7 @@ from procs import REPO, mfrl_sim_command
 
 from mfrl.protocol.client import RemoteSimulator
 from mfrl.protocol.errors import InvalidRequest
-from mfrl.protocol.messages import decode_request
+from mfrl.protocol.messages import EndReply, EndRequest, ErrorReply, InfoRequest, decode_request, encode_reply, encode_request
 from mfrl.protocol.server import EpisodeTable, SimulatorService
 from mfrl.protocol.simulator import SimulatorInfo, StateSpace, Transition
 from mfrl.services.conformance import check_simulator, discretization_problem
@@ -878,3 +878,163 @@ def test_the_batch_check_sends_eight_starts_every_action_and_stops_at_a_failed_b
 
 def test_a_simulator_without_a_batch_is_said_to_have_none():
     assert "sample_batch: this simulator has none (every service has one)" in check_simulator(Corridor(), n_starts=2).skipped
+
+
+# -- episodic: what the checks send, in order (so a message can be replayed) -------------------------
+
+class RecordingEpisodes(EpisodicView):
+    """An episodic view recording every begin (initial state, seed) and step (action, seed)."""
+
+    def __init__(self, inner=None) -> None:
+        super().__init__(inner or Corridor())
+        self.calls: list[tuple] = []
+
+    def begin(self, initial_state, seed):
+        self.calls.append(("begin", initial_state, seed))
+        return super().begin(initial_state, seed)
+
+    def step(self, action, seed):
+        self.calls.append(("step", action, seed))
+        return super().step(action, seed)
+
+
+def test_the_episodes_the_checks_run_in_order():
+    """Begin seeds seed + k; each episode run, another (begin seed + 7919, the plan reversed) in
+    between, the same again, the plan with step seeds + 104729 for a deterministic claim, then a
+    begin in the first state; the plan's seeds are 62-bit; then the refusals."""
+    sim = RecordingEpisodes(Line())
+    check_simulator(sim, n_starts=2, seed=5)
+    at = [i for i, c in enumerate(sim.calls) if c[0] == "begin"]  # where each begin is in the calls
+    begins = [sim.calls[i] for i in at]
+    assert [b[2] for b in begins[:5]] == [5, 5 + 7919, 5, 5, 5] and begins[4][1] == Line().reset(5)
+    assert [b[1] for b in begins[:4]] == [None] * 4 and begins[5][2] == 6
+    steps = sim.calls[at[0] + 1:at[1]]
+    assert len(steps) == 30 and all(c[0] == "step" and 0 <= c[2] < 2**62 for c in steps)
+    assert max(z for _, _, z in steps) >= 2**58
+    assert sim.calls[at[1] + 1:at[2]] == steps[::-1]  # the episode in between: the plan reversed
+    assert sim.calls[at[2] + 1:at[3]] == steps  # the same again
+    assert sim.calls[at[3] + 1:at[4]] == [("step", a, z + 104729) for _, a, z in steps]
+    tail = sim.calls[-5:]  # each refusal after a begin of its own, then the invalid initial state
+    assert tail == [("begin", None, 5), ("step", -1, 0), ("begin", None, 5), ("step", 3, 0), ("begin", (1000,), 5)]
+
+
+def test_a_state_carried_into_the_next_episode_is_caught_by_the_episode_in_between():
+    class Leaky(EpisodicView):
+        """Begins where the previous episode began (a stale start), whatever the seed says."""
+
+        def __init__(self) -> None:
+            super().__init__(Line())
+            self.last: int | None = None
+
+        def begin(self, initial_state, seed):
+            if initial_state is not None:
+                return super().begin(initial_state, seed)
+            start = super().begin(None, seed if self.last is None else self.last)
+            self.last = seed
+            return start
+
+    report = check_simulator(Leaky(), n_starts=2)
+    assert "begin(None, 0) is not a function of its seed" in problems_of(report), report
+
+
+def test_an_episode_with_one_bad_step_is_not_run_again_and_a_failing_episode_stops_the_rest():
+    class BadSecond(EpisodicView):
+        def begin(self, initial_state, seed):
+            self.n = 0
+            return super().begin(initial_state, seed)
+
+        def step(self, action, seed):
+            self.n += 1
+            t = super().step(action, seed)
+            return Transition(t.next_state, 99.0, t.terminal, t.failure) if self.n == 2 else t
+
+    report = check_simulator(BadSecond(Line()), n_starts=2)
+    assert report.kinds["every step gives a valid transition"] == [2 * 29, 2]
+    assert "begin is a function of its seed" not in report.kinds
+
+    class Breaks(EpisodicView):
+        def step(self, action, seed):
+            raise RuntimeError("the stack fell over")
+
+    broken = check_simulator(Breaks(Corridor()), n_starts=3)
+    assert broken.kinds["an episode runs"] == [0, 1]  # the first episode's failure stops the others
+
+
+def test_an_out_of_range_action_is_tried_in_an_episode_of_its_own():
+    """A simulator that refuses every step outside an episode but takes any action inside one:
+    the refusal check begins an episode first, so the wrong acceptance is seen."""
+    class LaxInside(EpisodicView):
+        def begin(self, initial_state, seed):
+            if initial_state is not None:
+                raise InvalidRequest("starts only from its own reset")
+            return super().begin(None, seed)
+
+        def step(self, action, seed):
+            if self.state is None:
+                raise InvalidRequest("no open episode")
+            if action not in (0, 1, 2):
+                t = Transition(self.state, -1.0, True, False)
+                self.state = None  # (a terminal step: no episode stays open)
+                return t
+            return super().step(action, seed)
+
+        def end(self):
+            self.state = None
+
+    report = check_simulator(LaxInside(Corridor()), n_starts=2)
+    assert "step accepted the out-of-range action -1 (must raise InvalidRequest)" in report.problems, report
+    assert "step accepted the out-of-range action 3 (must raise InvalidRequest)" in report.problems, report
+
+
+def test_the_malformed_requests_are_the_five_named_and_the_episode_table_probe_uses_fixed_seeds():
+    class Recorded(WiredMore):
+        def __init__(self, sim) -> None:
+            super().__init__(sim)
+            self.sent: list[tuple[str, bytes]] = []
+
+        def raw(self, op, payload):
+            self.sent.append((op, payload))
+            return super().raw(op, payload)
+
+    for sim, other in ((episodic_corridor(), {"type": "reset", "seed": 1, "v": 1}),
+                       (Corridor(), msgpack.unpackb(encode_request(EndRequest(episode="x"))))):
+        wired = Recorded(sim)
+        check_simulator(wired, n_starts=1)
+        infos = [msgpack.unpackb(p) if p[:1] != b"\xc1" else p for op, p in wired.sent[:5]]
+        assert [op for op, _ in wired.sent[:5]] == ["info"] * 5
+        good = msgpack.unpackb(encode_request(InfoRequest()))
+        assert infos == [b"\xc1\x00garbage", {**good, "no_such_field": 1}, {**good, "v": 2},
+                         {k: v for k, v in good.items() if k != "v"}, other]
+    wired = Recorded(episodic_corridor())
+    check_simulator(wired, n_starts=1)
+    begins = [decode_request(p).seed for op, p in wired.sent if op == "begin"]
+    assert begins[:3] == [100, 101, 102] and 300 in begins and 379 in begins
+
+
+def test_an_undecodable_reply_and_wrong_answers_about_episodes_never_begun_or_ended():
+    class Odd(WiredMore):
+        def __init__(self, sim, fault) -> None:
+            super().__init__(sim)
+            self.fault, self.ended = fault, set()
+
+        def raw(self, op, payload):
+            if self.fault == "garbage-reply" and op == "info":
+                return True, b"\xc1 not msgpack"
+            request = decode_request(payload) if op in ("end", "step") and payload[:1] != b"\xc1" else None
+            if self.fault == "never-begun-open" and op == "end" and request.episode.startswith("never-begun"):
+                return True, encode_reply(EndReply(was_open=True))
+            if self.fault == "ended-invalid" and op == "step" and request.episode in self.ended:
+                return False, encode_reply(ErrorReply(code="invalid_request", message="gone"))
+            if op == "end":
+                self.ended.add(request.episode)
+            return super().raw(op, payload)
+
+    garbage = check_simulator(Odd(episodic_corridor(), "garbage-reply"), n_starts=1)
+    assert any(p.startswith("info with garbage bytes was answered with an undecodable reply (") for p in garbage.problems)
+    never = check_simulator(Odd(episodic_corridor(), "never-begun-open"), n_starts=1)
+    assert [p for p in never.problems if "never begun" in p] == [
+        "end of an episode never begun answered EndReply(was_open=True, v=1, id=UNSET)"], never
+    ended = check_simulator(Odd(episodic_corridor(), "ended-invalid"), n_starts=1)
+    assert [p for p in ended.problems if "unknown_episode" in p] == [
+        "a step of an ended episode was answered with invalid_request, expected unknown_episode (a client "
+        "recovers a lost episode on that code alone)"], ended
