@@ -1038,3 +1038,37 @@ def test_an_undecodable_reply_and_wrong_answers_about_episodes_never_begun_or_en
     assert [p for p in ended.problems if "unknown_episode" in p] == [
         "a step of an ended episode was answered with invalid_request, expected unknown_episode (a client "
         "recovers a lost episode on that code alone)"], ended
+
+
+def test_the_episode_table_probe_leaves_no_episode_open_and_checks_a_terminal_step_once():
+    """Every episode the checks begin on the wire is ended (or ended itself): the service's table
+    is empty afterwards, also when no episode ever ends by itself; the step after a terminal step
+    is checked once."""
+    table = EpisodeTable(max_episodes=79)
+    report = check_simulator(Wired(episodic_corridor(), table=table), n_starts=2)
+    assert report.ok and report.kinds["a step after a terminal step is unknown_episode"] == [1, 0], report
+    assert len(table) == 0
+    endless = EpisodeTable(max_episodes=80)  # 20 episodes of 500 steps that never end, then the probe's 80
+    report = check_simulator(Wired(EpisodicView(Line()), table=endless), n_starts=1)
+    assert report.ok and "an ended episode frees its place" not in report.kinds, report  # each was ended
+    assert len(endless) == 0
+
+
+def test_a_begin_that_fails_while_looking_for_a_terminal_step_stops_the_search():
+    class FailsLater(WiredMore):
+        def __init__(self, sim) -> None:
+            super().__init__(sim)
+            self.begins = 0
+
+        def raw(self, op, payload):
+            if op == "begin":
+                self.begins += 1
+                if self.begins == 4:  # the first begin of the search for a terminal step (after the three)
+                    return False, encode_reply(ErrorReply(code="internal", message="busy"))
+            return super().raw(op, payload)
+
+    wired = FailsLater(EpisodicView(Line()))
+    report = check_simulator(wired, n_starts=1)
+    assert not any("a step after a terminal step" in why for why in report.skipped), report
+    assert "a step after a terminal step is unknown_episode" not in report.kinds
+    assert report.kinds["beyond its limit a begin is too_many_episodes"] == [1, 0]  # the probe still ran
