@@ -910,7 +910,7 @@ def test_the_episodes_the_checks_run_in_order():
     assert [b[1] for b in begins[:4]] == [None] * 4 and begins[5][2] == 6
     steps = sim.calls[at[0] + 1:at[1]]
     assert len(steps) == 30 and all(c[0] == "step" and 0 <= c[2] < 2**62 for c in steps)
-    assert max(z for _, _, z in steps) >= 2**58
+    assert sum(z >= 2**61 for _, _, z in steps) > 5  # 62 bits, not 61
     assert sim.calls[at[1] + 1:at[2]] == steps[::-1]  # the episode in between: the plan reversed
     assert sim.calls[at[2] + 1:at[3]] == steps  # the same again
     assert sim.calls[at[3] + 1:at[4]] == [("step", a, z + 104729) for _, a, z in steps]
