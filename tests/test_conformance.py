@@ -555,6 +555,10 @@ class Broken(EpisodicView):
 def test_each_broken_episodic_simulator_is_flagged_in_this_process(fault, expected):
     report = check_simulator(Broken(fault), n_starts=3)
     assert any(expected in p for p in report.problems), report
+    if fault == "carries-over":  # the message names the first step that differs, and how
+        line = next(p for p in report.problems if expected in p)
+        first, again = line.split(" gave ", 1)[1].split(" for the same seeds")[0].split(" then ")
+        assert first != again, line
 
 
 def test_an_episodic_simulator_that_refuses_to_begin_in_a_given_state_conforms():
@@ -794,8 +798,13 @@ def test_the_seeds_of_the_checks_are_fixed_so_a_message_can_be_replayed():
     t1 = Corridor().sample((2,), 0, 0)
     assert sim.calls[:6] == [((2,), 0, 0), ((2,), 1, 7), ((2,), 0, 0), ((2,), 0, 0), (t1.next_state, 0, 3),
                              ((2,), 1, 1)], sim.calls[:6]
-    walks = [z for _, _, z in sim.calls if z >= 10**6]  # the walks' and the drawn states' seeds: 62 bits
-    assert len(walks) > 300 and max(walks) < 2**62 and sum(z >= 2**61 for z in walks) > len(walks) // 4
+    # start 1 (cell 3): the call between with seed 7 + 1, the step after with seed 3 + 1
+    at = sim.calls.index(((3,), 0, 1000))
+    assert sim.calls[at + 1] == ((3,), 1, 8) and sim.calls[at + 4][2] == 4, sim.calls[at:at + 5]
+    big = [z for _, _, z in sim.calls if z >= 10**6]  # 3 walks of 40 steps, then 200 drawn states: 62-bit seeds
+    assert len(big) == 3 * 40 + 200
+    for seeds in (big[:120], big[120:]):
+        assert max(seeds) < 2**62 and sum(z >= 2**61 for z in seeds) > len(seeds) // 4
     firsts = list(dict.fromkeys(c for c in sim.calls if c[2] in range(0, 3000) and c[2] % 1000 < 3
                                 and c[1] == c[2] % 1000))
     assert firsts[:3] == [((2,), 0, 0), ((2,), 1, 1), ((2,), 2, 2)]
@@ -1072,3 +1081,15 @@ def test_a_begin_that_fails_while_looking_for_a_terminal_step_stops_the_search()
     assert not any("a step after a terminal step" in why for why in report.skipped), report
     assert "a step after a terminal step is unknown_episode" not in report.kinds
     assert report.kinds["beyond its limit a begin is too_many_episodes"] == [1, 0]  # the probe still ran
+
+
+def test_the_step_after_each_starts_action_is_checked_too():
+    class BadOneStepOn(Corridor):
+        """Valid everywhere but from cell 3 with seed 3 (the step after start 0's actions)."""
+
+        def sample(self, state, action, seed):
+            t = super().sample(state, action, seed)
+            return Transition(t.next_state, 99.0, t.terminal, t.failure) if (state, seed) == ((3,), 3) else t
+
+    report = check_simulator(BadOneStepOn(slip_beyond=9), n_starts=1)
+    assert "sample((3,), 0, 3): reward = 99.0: outside the announced bounds [-10.0, 10.0]" in report.problems, report
