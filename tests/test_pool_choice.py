@@ -119,6 +119,18 @@ def calls(pool: InstancePool) -> dict[str, int]:
     return {k: v for k, v in pool.stats().calls.items() if v}
 
 
+def lone_instance_gone(world, **options) -> InstancePool:
+    """A pool of the one instance b, after b stopped and the pool saw its token go."""
+    instances, make = world
+    pool = make("b", home=0, **options)
+    instances.stop("b")
+    deadline = time.monotonic() + 10
+    while pool.instances() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert pool.instances() == []
+    return pool
+
+
 def test_sequential_calls_go_home_and_the_rotation_reaches_instances_sorted_before_it(world):
     instances, make = world
     pool = make("a", "b", "c", home=1)
@@ -246,14 +258,8 @@ def test_a_call_with_no_live_instance_says_so_once_waits_retry_for_and_names_wha
     gives up after ``retry_for`` with SimulatorUnavailable (there is no last error to pass on)."""
     from mfrl.protocol.errors import SimulatorUnavailable
 
-    instances, make = world
     logs: list[str] = []
-    pool = make("b", home=0, retry_for=0.5, log_fn=logs.append)
-    instances.stop("b")
-    deadline = time.monotonic() + 10
-    while pool.instances() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert pool.instances() == []
+    pool = lone_instance_gone(world, retry_for=0.5, log_fn=logs.append)
     with pytest.raises(SimulatorUnavailable, match=r"^simulator gridworld/high: no instance answered 'sample'; "
                                                    r"gave up after 0.5 s$"):
         pool.sample(S[0], 0, 1)
@@ -586,14 +592,9 @@ def test_with_no_back_off_a_dead_instance_is_not_asked_again_by_the_same_call(wo
 
 
 def test_a_call_that_waited_for_an_instance_says_when_one_answers_again(world):
-    instances, make = world
+    instances, _ = world
     logs: list[str] = []
-    pool = make("b", home=0, retry_for=15.0, log_fn=logs.append)
-    instances.stop("b")
-    deadline = time.monotonic() + 10
-    while pool.instances() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert pool.instances() == []
+    pool = lone_instance_gone(world, retry_for=15.0, log_fn=logs.append)
     timer = threading.Timer(0.3, instances.start, args=("b",))
     timer.start()
     try:
