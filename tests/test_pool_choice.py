@@ -119,6 +119,17 @@ def calls(pool: InstancePool) -> dict[str, int]:
     return {k: v for k, v in pool.stats().calls.items() if v}
 
 
+def sample_thawing(pool: InstancePool, sim: Freezable, after_s: float, state, action: int, seed: int):
+    """``pool.sample`` while ``sim`` is frozen, thawed ``after_s`` seconds after the call began."""
+    sim.frozen.set()
+    timer = threading.Timer(after_s, sim.frozen.clear)
+    timer.start()
+    try:
+        return pool.sample(state, action, seed)
+    finally:
+        timer.join()
+
+
 def lone_instance_gone(world, **options) -> InstancePool:
     """A pool of the one instance b, after b stopped and the pool saw its token go."""
     instances, make = world
@@ -275,13 +286,8 @@ def test_an_instance_whose_info_differs_is_left_out(world):
     logs: list[str] = []
     pool = make(home=0, timeout=1.0, backoff_s=0.2, max_backoff_s=0.2, log_fn=logs.append, jitter=lambda: 1.0)
     pool.sample(S[0], 0, 1)  # a's info is the pool's
-    a.frozen.set()  # a times out: the call goes to b, whose info differs: left out, and a answers once thawed
-    timer = threading.Timer(0.8, a.frozen.clear)
-    timer.start()
-    try:
-        assert pool.sample(S[1], 1, 2) == HIGH.sample(S[1], 1, 2)
-    finally:
-        timer.join()
+    # a times out: the call goes to b, whose info differs: left out, and a answers once thawed
+    assert sample_thawing(pool, a, 0.8, S[1], 1, 2) == HIGH.sample(S[1], 1, 2)
     assert [r.instance for r in pool.instances()] == ["a"] and any("its info differs" in line for line in logs)
     assert pool.stats().calls.get("b", 0) == 0
 
@@ -661,12 +667,6 @@ def test_with_no_back_off_an_instance_that_failed_is_asked_again_at_once_not_aft
     logs: list[str] = []
     pool = make(home=0, timeout=0.5, backoff_s=0.0, max_backoff_s=0.0, retry_for=15.0, log_fn=logs.append)
     assert pool.sample(S[0], 0, 1) == HIGH.sample(S[0], 0, 1)
-    a.frozen.set()
-    timer = threading.Timer(0.8, a.frozen.clear)
-    timer.start()
-    try:
-        assert pool.sample(S[1], 2, 4) == HIGH.sample(S[1], 2, 4)
-    finally:
-        timer.join()
+    assert sample_thawing(pool, a, 0.8, S[1], 2, 4) == HIGH.sample(S[1], 2, 4)
     assert pool.stats().failures["a"] >= 1 and any("set aside for 0 s" in line for line in logs), logs
     assert not [line for line in logs if "no usable instance" in line], logs
