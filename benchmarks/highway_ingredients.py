@@ -13,7 +13,8 @@ its perception noise, its traffic and driver noise, all noise). A variant with n
 by 7919; a variant without noise is deterministic and runs once. A cell says in how many runs
 the SUT was responsible for a collision (a failure), in how many runs there was a collision at
 all (in brackets; RSS may hold the other car responsible), and the median of the runs' minimum
-distance to the car it came closest to. The reference is the high fidelity as it is, in the last column.
+distance to the car it came closest to. The reference is the high fidelity as it is, in the
+last column. A second table gives each variant's CPU time per decision against the low one's.
 
 This answers why multi-fidelity search gets no help from the low fidelity on highway: the same
 actions that make the high fidelity's failure are a near miss there, and the table names the
@@ -25,6 +26,7 @@ import argparse
 import json
 import statistics
 import sys
+import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -45,8 +47,10 @@ VARIANTS: list[tuple[str, dict]] = [
 ]
 
 
-def replay(witness: dict, scenario: str, sut: str, options: dict, tries: int) -> list[tuple[bool, bool, float]]:
-    """(failure, contact, minimum distance) of each run of the witness's actions in one variant."""
+def replay(witness: dict, scenario: str, sut: str, options: dict, tries: int,
+           cpu: list[float] | None = None) -> list[tuple[bool, bool, float]]:
+    """(failure, contact, minimum distance) of each run of the witness's actions in one variant;
+    the CPU seconds of each decision it simulated are appended to ``cpu``."""
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario(scenario=scenario, sut=sut, **options)
@@ -57,7 +61,10 @@ def replay(witness: dict, scenario: str, sut: str, options: dict, tries: int) ->
         sim.begin(witness["begin"]["initial_state"], witness["begin"]["seed"])
         t = None
         for step in witness["steps"]:
+            started = time.process_time()
             t = sim.step(step["action"], step["seed"] + 7919 * k)
+            if cpu is not None:
+                cpu.append(time.process_time() - started)
             if t.terminal:
                 break
         assert t is not None
@@ -88,15 +95,23 @@ def main() -> int:
           f"a variant with noise runs {args.tries} times. A cell: failures / runs (collisions, whoever was responsible), median minimum distance [m].\n")
     print("| result | failure | mode | SUT's broken rule | actions | " + " | ".join(v for v, _ in VARIANTS) + " |")
     print("| --- " * (5 + len(VARIANTS)) + "|")
+    cost: dict[str, list[float]] = {label: [] for label, _ in VARIANTS}
     for name, failure, scenario, sut, witness in rows:
         cells = []
-        for _, options in VARIANTS:
-            runs = replay(witness, scenario, sut, options, args.tries)
+        for label, options in VARIANTS:
+            runs = replay(witness, scenario, sut, options, args.tries, cost[label])
             hits, contacts = sum(f for f, _, _ in runs), sum(c for _, c, _ in runs)
             cells.append(f"{hits} / {len(runs)} ({contacts}), {statistics.median(d for _, _, d in runs):.1f}")
         actions = [s["action"] for s in witness["steps"]]
         rule = failure["info"]["assessment"]["rule"]
         print(f"| {name} | {failure['id']} | {failure.get('mode', '-')} | {rule} | {actions} | " + " | ".join(cells) + " |")
+    low = statistics.median(cost["low"])
+    print("\nWhat a decision (one adversary action, a simulated second) costs in each variant, median CPU time of the "
+          "decisions above (the process's own time, which other jobs do not inflate), against the low fidelity's:\n")
+    print("| variant | ms per decision | x low |\n| --- | --- | --- |")
+    for label, _ in VARIANTS:
+        ms = statistics.median(cost[label]) * 1000
+        print(f"| {label} | {ms:.1f} | {ms / (low * 1000):.1f} |")
     return 0
 
 
