@@ -10,7 +10,7 @@ fidelities: the low one with one part of the high one added (its dynamic bicycle
 lags, its 20 Hz rate, both), the high one with one part taken away (its physics made kinematic,
 its perception noise, its traffic and driver noise, all noise). A variant with noise runs
 ``--tries`` times, the first with the witness's own step seeds and each next one with them moved
-by 7919; a variant without noise is deterministic and runs once. A cell says in how many runs
+by 7919; a fidelity its info declares deterministic (the low one) runs once. A cell says in how many runs
 the SUT was responsible for a collision (a failure), in how many runs there was a collision at
 all (in brackets; RSS may hold the other car responsible), and the median of the runs' minimum
 distance to the car it came closest to. The reference is the high fidelity as it is, in the
@@ -54,10 +54,8 @@ def replay(witness: dict, scenario: str, sut: str, options: dict, tries: int,
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario(scenario=scenario, sut=sut, **options)
-    noisy = options["fidelity"] == "high" and not (options.get("perception_noise") == 0.0
-                                                   and options.get("driver_variation") == 0.0)
     out = []
-    for k in range(tries if noisy else 1):
+    for k in range(1 if sim.info().deterministic else tries):
         sim.begin(witness["begin"]["initial_state"], witness["begin"]["seed"])
         t = None
         for step in witness["steps"]:

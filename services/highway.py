@@ -41,7 +41,6 @@ highway-env cannot be put into an arbitrary scene mid-episode, so this simulator
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -548,6 +547,5 @@ class HighwayScenario:
         and save a strip of frames as PNG (services/highway_pictures.py)."""
         from mfrl.services.highway_pictures import render_strip
 
-        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         start = self.initial_state if initial_state is None else tuple(initial_state)
         return render_strip(self, start, steps, begin_seed, path, body=body, action_names=ACTION_NAMES)

@@ -13,18 +13,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 from mfrl.learner.reproduction import reproduce
 from mfrl.learner.results import Reproduction, Witness, wilson
-from mfrl.services.highway_pictures import render_strip
 
 
 def gallery(result_path: str, out: str, tries: int = 0) -> str:
     """One strip per failure mode of a campaign result (its most likely confirmed failure) and an index page."""
-    from mfrl.services.highway import ACTION_NAMES, HighwayScenario, body
+    from mfrl.services.highway import HighwayScenario
 
     result = json.loads(Path(result_path).read_text())
     fid = result["config"]["fidelities"][-1]
@@ -54,8 +52,7 @@ def gallery(result_path: str, out: str, tries: int = 0) -> str:
                   if rep.tries else "its likelihood was not measured (no re-runs)")
         lines += [f"## {mode} ({len(items)} failures)", "", f"Failure {f['id']}: {likely}.", ""]
         png = f"{mode}.png"
-        render_strip(sim, w.begin_state, [(s.action, s.seed) for s in w.steps], w.begin_seed or 0, str(Path(out) / png),
-                     body=body, action_names=ACTION_NAMES)
+        sim.render_scenario(w.begin_state, [(s.action, s.seed) for s in w.steps], w.begin_seed or 0, str(Path(out) / png))
         lines += [f"![{mode}]({png})", ""]
         a = (f.get("info") or {}).get("assessment")
         if a:
@@ -77,7 +74,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tries", type=int, default=0, help="fresh high-fidelity re-runs of each failure to add to the "
                    "campaign's own (default 0)")
     args = p.parse_args(argv)
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     print(gallery(args.result, args.out, args.tries))
     return 0
 
