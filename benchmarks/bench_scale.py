@@ -16,6 +16,16 @@ least 0.8 x N times the one-instance throughput, up to N = 8 (the delay is sleep
 cores do not limit it). Every trial's result must equal the in-process trial's; the
 services' own counts (the ``stats`` operation) show how the samples were spread.
 Exit status 1 if a target or an equality fails. This is a benchmark, never a test.
+
+    python benchmarks/bench_scale.py --part independent [--rounds 5] [--budget 600]
+
+Independent callers (issue 21 item 1): two ``mfrl-learner run`` processes (SF campaigns on the
+high fidelity, seeds 1 and 2, ``--budget`` HF samples each) started at once against the same two
+``--delay-ms 20`` instances, which neither is told to share; each round with fresh services and
+fresh learner sessions. Figure: the samples each instance served (its ``stats``) and the less
+used one's share of the other's. Target: at least 30% in every round. The reference is what
+main did before: every learner started on the first instance in sorted order and stayed there
+while it answered (the issue's measurement: 42 against 1 CPU ticks).
 """
 from __future__ import annotations
 
@@ -82,13 +92,63 @@ def stop(procs: list[subprocess.Popen]) -> None:
             p.wait()
 
 
+SPREAD_TARGET = 0.3
+
+
+def independent(rounds: int, budget: int) -> bool:
+    """Two campaigns in processes of their own, started at once against two instances (see the module doc)."""
+    import tempfile
+
+    print(f"bench_scale independent: {rounds} rounds of two SF campaigns (seeds 1, 2; {budget} HF samples each) "
+          f"started at once against two instances at {DELAY_MS:g} ms a sample")
+    print("\n| round | samples per instance | less used / more used | target | met | campaigns' wall time |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    ok = True
+    for k in range(rounds):
+        name = f"indep{k}"
+        procs, endpoints = start_services(name, 2)
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                config = Path(tmp) / "campaign.toml"
+                config.write_text(
+                    f'algorithm = "sf"\niterations = 0\nhf_budget = {budget}\ninitial_state = [0, 0, 3, 0]\n'
+                    '[[fidelities]]\nname = "high"\n'
+                    f'remote = {{ name = "{name}", fidelity = "high" }}\n'
+                    f'[zenoh]\nconnect = {endpoints!r}\n'.replace("'", '"'))
+                start = time.perf_counter()
+                learners = [subprocess.Popen([sys.executable, "-m", "mfrl.learner", "run", str(config), "--seed", str(seed),
+                                              "--quiet", "--json", str(Path(tmp) / f"r{seed}.json")],
+                                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            for seed in (1, 2)]
+                outs = [p.communicate(timeout=600)[0] for p in learners]
+                wall = time.perf_counter() - start
+                if any(p.returncode != 0 for p in learners):
+                    raise SystemExit("bench_scale: a campaign failed:\n" + "\n".join(outs))
+            with open_session(ZenohOptions(connect=tuple(endpoints))) as session:
+                stats = instance_stats(session, [SimInstance(name, "high", f"{name}-{i}") for i in range(2)], 5)
+        finally:
+            stop(procs)
+        spread = [getattr(stats[r], "samples", 0) for r in sorted(stats, key=str)]
+        share = min(spread) / max(spread) if max(spread) else 0.0
+        met = share >= SPREAD_TARGET
+        ok &= met
+        print(f"| {k + 1} | {spread} | {100 * share:.0f}% | {100 * SPREAD_TARGET:.0f}% | {'yes' if met else 'NO'} | "
+              f"{wall:.1f} s |", flush=True)
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--part", choices=["study", "independent"], default="study")
     ap.add_argument("--instances", default="1,2,4,8")
     ap.add_argument("--workers", type=int, default=8)
     ap.add_argument("--trials", type=int, default=64)
     ap.add_argument("--iterations", type=int, default=6)
+    ap.add_argument("--rounds", type=int, default=5, help="--part independent: rounds with fresh processes")
+    ap.add_argument("--budget", type=int, default=600, help="--part independent: HF samples of each campaign")
     args = ap.parse_args()
+    if args.part == "independent":
+        return 0 if independent(args.rounds, args.budget) else 1
     ns = [int(x) for x in args.instances.split(",")]
 
     local = parse_study_config(study("local", [], args.trials, args.iterations))
@@ -140,4 +200,5 @@ def main() -> int:
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from record import run
-    sys.exit(run(main))
+    part = sys.argv[sys.argv.index("--part") + 1] if "--part" in sys.argv[:-1] else "study"
+    sys.exit(run(main, name="bench_scale" if part == "study" else f"bench_scale_{part}"))

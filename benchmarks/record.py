@@ -44,14 +44,16 @@ def _versions() -> str:
     return ", ".join([f"Python {platform.python_version()}", *found])
 
 
-def run(main: Callable[[], int | None]) -> int:
-    """Run a benchmark's ``main``; with ``--record`` in argv, also write its report's file."""
+def run(main: Callable[[], int | None], name: str | None = None) -> int:
+    """Run a benchmark's ``main``; with ``--record`` in argv, also write its report's file
+    (``name``.md, by default the script's name: a benchmark of several parts names each part's)."""
     record = "--record" in sys.argv[1:]
     if not record:
         return main() or 0
     sys.argv = [a for a in sys.argv if a != "--record"]
-    name = Path(sys.argv[0]).stem
-    command = " ".join(["python", f"benchmarks/{name}.py", *sys.argv[1:]])
+    script = Path(sys.argv[0]).stem
+    name = name or script
+    command = " ".join(["python", f"benchmarks/{script}.py", *sys.argv[1:]])
     load_before = os.getloadavg()[0]
     started = datetime.datetime.now(datetime.timezone.utc)
     captured = io.StringIO()

@@ -7,8 +7,14 @@ uses that to keep every instance busy:
 * it follows the instances' liveliness tokens (a subscriber with history), so instances
   that start later join the pool and instances that stop leave it;
 * a call goes to an idle instance (no call of this pool in flight there) that is not slow,
-  trying instances in order from ``home``: callers in different processes given different
-  ``home`` values (a study's worker slots) start out on different instances;
+  trying instances in order from the pool's *home*: at first the instance ``home`` indexes
+  (a study's worker slot; unset, a hash of the Zenoh session's id, so that independent
+  learners start out on different instances), then, every ``balance_s`` seconds or so, the
+  instance least busy with *other* callers' queries: each instance's ``stats`` (calls and
+  mean latency served) give the time it spent serving in the last period, less the calls of
+  this pool (``_Balancer``). A pool moves home only when its home is busier with others by
+  more than ``BALANCE_MARGIN`` of the time, and then only with probability one half, so that
+  two pools that both see the other on their shared instance do not both move every period;
 * an instance is *slow* when its recent latency (an exponential average of this pool's
   calls, once it has answered ``MIN_CALLS``) is more than ``slow_factor`` times the best
   instance's; the gap decays with time
@@ -32,6 +38,7 @@ import math
 import random
 import threading
 import time
+import zlib
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -47,6 +54,7 @@ from mfrl.protocol.simulator import SimulatorInfo, State, Transition
 
 log = logging.getLogger("mfrl.pool")
 MIN_CALLS = 3  # calls an instance must have answered before its latency can make it "slow"
+BALANCE_MARGIN = 0.1  # how much busier with other callers (fraction of the time) the home must be to move
 
 
 @dataclass
@@ -62,6 +70,7 @@ class _Member:
     down_until: float = 0.0
     backoff: float = 0.0
     calls: int = 0
+    served: int = 0  # calls of this pool the service counts in its stats (all but info)
     failures: int = 0
     checked: bool = False  # its info() was compared with the pool's
     excluded: str | None = None  # why it is never used (it disagrees with the others)
@@ -79,15 +88,20 @@ class InstancePool:
     """A ``Simulator`` over every live instance of ``name``/``fidelity`` (see the module doc)."""
 
     def __init__(self, session: zenoh.Session, name: str, fidelity: str, *, timeout: float = 10.0,
-                 wait: float = 5.0, retry_for: float = 30.0, home: int = 0, slow_factor: float = 3.0,
+                 wait: float = 5.0, retry_for: float = 30.0, home: int | None = None, slow_factor: float = 3.0,
                  forget_s: float = 5.0, backoff_s: float = 0.5, max_backoff_s: float = 10.0,
-                 log_fn: Callable[[str], None] | None = None, jitter: Callable[[], float] = random.random) -> None:
+                 balance_s: float | None = 1.0, log_fn: Callable[[str], None] | None = None,
+                 jitter: Callable[[], float] = random.random) -> None:
         keys.check_chunk(name, "simulator name")
         keys.check_chunk(fidelity, "fidelity")
         if timeout <= 0:
             raise ValueError(f"timeout must be positive, got {timeout}")
         self.session, self.name, self.fidelity = session, name, fidelity
-        self.timeout, self.retry_for, self.home = float(timeout), float(retry_for), int(home)
+        if balance_s is not None and not balance_s > 0:
+            raise ValueError(f"balance_s must be positive (or None: no balancing), got {balance_s}")
+        self.timeout, self.retry_for = float(timeout), float(retry_for)
+        self.home = session_home(session) if home is None else int(home)
+        self.preferred: str | None = None  # the home instance the balancer chose (None: the one ``home`` indexes)
         self.slow_factor, self.forget_s = slow_factor, forget_s
         self.backoff_s, self.max_backoff_s, self.jitter = backoff_s, max_backoff_s, jitter
         self.log = log_fn or log.warning
@@ -96,6 +110,7 @@ class InstancePool:
         self._members: dict[str, _Member] = {}
         self._info: SimulatorInfo | None = None
         self._executor: ThreadPoolExecutor | None = None
+        self._balancer = None if balance_s is None else _Balancer(self, float(balance_s))
         self._subscriber = session.liveliness().declare_subscriber(
             keys.sim_alive_pattern(name, fidelity), self._on_token, history=True)
         # the subscriber's history comes in over a while; one liveliness get has the whole list now,
@@ -146,7 +161,7 @@ class InstancePool:
         names = sorted(i for i, m in self._members.items() if m.alive and m.excluded is None and m.down_until <= now)
         if not names:
             return []
-        k = self.home % len(names)
+        k = names.index(self.preferred) if self.preferred in names else self.home % len(names)
         return [self._members[i] for i in names[k:] + names[:k]]
 
     def _wait_for_member(self, wait: float, when: str) -> None:
@@ -186,7 +201,7 @@ class InstancePool:
         chosen.inflight += 1
         return chosen
 
-    def _release(self, m: _Member, elapsed: float | None, items: int = 1) -> None:
+    def _release(self, m: _Member, elapsed: float | None, items: int = 1, served: bool = True) -> None:
         with self._lock:
             m.inflight -= 1
             m.last_used = time.monotonic()
@@ -194,6 +209,7 @@ class InstancePool:
                 per_item = elapsed / max(items, 1)
                 m.latency = per_item if m.latency is None else 0.7 * m.latency + 0.3 * per_item
                 m.calls += 1
+                m.served += served
                 m.backoff = 0.0
 
     def _set_aside(self, m: _Member, why: Exception) -> None:
@@ -222,6 +238,8 @@ class InstancePool:
 
     def _call(self, op: str, *args: Any, items: int = 1) -> Any:
         """Run ``op`` on one instance, moving to another when one is dead or frozen."""
+        if self._balancer is not None:
+            self._balancer.start()
         deadline = time.monotonic() + self.retry_for
         tried: set[str] = set()
         last: Exception | None = None
@@ -267,7 +285,7 @@ class InstancePool:
             except BaseException:
                 self._release(m, None)
                 raise
-            self._release(m, time.perf_counter() - start, items)
+            self._release(m, time.perf_counter() - start, items, served=op != "info")
             if waited:
                 self.log(f"mfrl: simulator {self.name}/{self.fidelity} answers again ({m.ref})")
             return result
@@ -308,7 +326,9 @@ class InstancePool:
         return out
 
     def close(self) -> None:
-        """Undeclare the liveliness subscriber and the proxies' key expressions."""
+        """Stop the balancer; undeclare the liveliness subscriber and the proxies' key expressions."""
+        if self._balancer is not None:
+            self._balancer.stop()
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
@@ -321,6 +341,113 @@ class InstancePool:
                 if m.proxy is not None:
                     m.proxy.close()
                     m.proxy = None
+
+
+def session_home(session: zenoh.Session) -> int:
+    """A pool's first choice of instance when its caller gives none: a hash of the session's id (so
+    that learners in different processes and hosts start out spread over the instances)."""
+    return zlib.crc32(str(session.info.zid()).encode())
+
+
+class _Balancer:
+    """Moves a pool's home to the instance least busy with other callers (see the module doc).
+
+    A thread, started by the pool's first call and stopped by ``close``, asks every usable instance
+    for its ``stats`` about every ``period`` seconds (drawn between half and one and a half of it,
+    so that pools do not ask in step). Between two answers of an instance, the time it spent
+    serving is the growth of calls x mean latency; the share of it spent on other callers' calls is
+    that time scaled by (its calls - this pool's calls there) / its calls, where this pool's calls
+    in flight at either answer count as its own (the service may have counted them, the pool not
+    yet). An instance restarted
+    (fewer calls than before) or without an answer is left out of that round."""
+
+    def __init__(self, pool: InstancePool, period: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.pool, self.period, self.clock = pool, period, clock
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._seen: dict[str, tuple[float, int, float, int, int]] = {}  # instance -> time, calls, busy s,
+        # our calls there answered and in flight
+        self.rounds = 0
+
+    def start(self) -> None:
+        if self._thread is None and not self._stop.is_set():
+            self._thread = threading.Thread(target=self._run, name="mfrl-pool-balance", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period * (0.5 + self.pool.jitter())):
+            try:
+                self.round()
+            except Exception as e:  # noqa: BLE001 - balancing only moves load, never a result
+                if self._stop.is_set():
+                    return
+                log.debug("mfrl: load balancing round failed: %s", e)
+
+    def round(self) -> str | None:
+        """Ask the usable instances for their stats; move the pool's home if one is less busy with
+        other callers by ``BALANCE_MARGIN``, with probability one half. The new home, or None."""
+        pool = self.pool
+        with pool._lock:
+            members = pool._usable(time.monotonic())
+        if len(members) < 2:
+            return None
+        answers = instance_stats(pool.session, [m.ref for m in members], timeout=min(1.0, self.period))
+        now = self.clock()
+        with pool._lock:  # (a call of ours in flight now may be in the service's count and not yet in ours)
+            ours = {m.ref.instance: (m.served, m.inflight) for m in members}
+        others: dict[str, float] = {}
+        for m in members:
+            st, name = answers.get(m.ref), m.ref.instance
+            if not isinstance(st, StatsReply):
+                self._seen.pop(name, None)
+                continue
+            busy, (served, inflight) = st.calls * st.mean_latency_ms / 1000.0, ours[name]
+            before, self._seen[name] = self._seen.get(name), (now, st.calls, busy, served, inflight)
+            if before is None or st.calls < before[1] or now <= before[0]:
+                continue
+            calls, mine = st.calls - before[1], served - before[3]
+            share = max(calls - mine - inflight - before[4], 0) / calls if calls else 0.0
+            others[name] = max(busy - before[2], 0.0) * share / (now - before[0])
+        self.rounds += 1
+        home = members[0].ref.instance  # (in order from the home)
+        if home not in others:
+            return None
+        best = min(others, key=lambda name: (others[name], [m.ref.instance for m in members].index(name)))
+        if others[home] - others[best] <= BALANCE_MARGIN or pool.jitter() >= 0.5:
+            return None
+        with pool._lock:
+            pool.preferred = best
+        log.info("mfrl: %s/%s: home moves from %s (%.0f%% busy with others) to %s (%.0f%%)", pool.name,
+                 pool.fidelity, home, 100 * others[home], best, 100 * others[best])
+        return best
+
+
+def quietest_instance(session: zenoh.Session, refs: list[SimInstance], home: int, window: float = 0.25) -> SimInstance:
+    """The instance of ``refs`` (sorted) that spent the least time serving in ``window`` seconds (two
+    ``stats`` answers apart); ties, and instances that do not answer, in order from ``home``. For a
+    caller that keeps to one instance (an episodic fidelity's episodes live on one)."""
+    if not refs:
+        raise ValueError("quietest_instance needs at least one instance")
+    k = home % len(refs)
+    ordered = refs[k:] + refs[:k]
+    if len(ordered) == 1:
+        return ordered[0]
+    first = instance_stats(session, ordered, timeout=1.0)
+    time.sleep(window)
+    second = instance_stats(session, ordered, timeout=1.0)
+
+    def busy(ref: SimInstance) -> float:
+        a, b = first.get(ref), second.get(ref)
+        if not isinstance(a, StatsReply) or not isinstance(b, StatsReply) or b.calls < a.calls:
+            return math.inf
+        return b.calls * b.mean_latency_ms - a.calls * a.mean_latency_ms
+
+    return min(ordered, key=lambda ref: (busy(ref), ordered.index(ref)))
 
 
 def instance_stats(session: zenoh.Session, refs: list[SimInstance],

@@ -102,12 +102,26 @@ def test_fail_over_to_a_second_live_instance_gives_the_same_result(start_service
     sp = learner("run", str(REMOTE), "--iterations", "400", "--instance", "t-failover", "--listen", learner_ep,
                  "--json", str(out), connect=[s.endpoint for s in services.values()])
     wait_for_status(zenoh_session(learner_ep), "t-failover", 30, sp)
-    # the high fidelity's instance in use (the first in sorted order) dies: the highest fidelity is
-    # called until the end (search, checks, re-runs), whereas a search that has learned the low
-    # fidelity may never call it again (with learned determinism it leaves low early)
-    services[("high", "a")].proc.kill()
+    # the high fidelity's instance in use (an episodic fidelity keeps to one: the quietest when it
+    # connected, ties in order from its session's hash) dies: the highest fidelity is called until
+    # the end (search, checks, re-runs), whereas a search that has learned the low fidelity may
+    # never call it again (with learned determinism it leaves low early)
+    from mfrl.protocol.pool import instance_stats
+
+    watcher = zenoh_session(*[s.endpoint for s in services.values()])
+    refs = [keys.SimInstance("frozenlake", "high", f"f-high-{k}") for k in ("a", "b")]
+    deadline = time.monotonic() + 60
+    while True:
+        stats = instance_stats(watcher, refs, timeout=5)
+        used = [r.instance[-1] for r in refs if getattr(stats[r], "calls", 0) > 0]
+        if used or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert len(used) == 1, stats  # one instance at a time
+    other = "b" if used[0] == "a" else "a"
+    services[("high", used[0])].proc.kill()
     assert finish(sp) == 0, sp.text
-    assert "frozenlake/high/f-high-b" in sp.text  # it went on there
+    assert f"frozenlake/high/f-high-{other}" in sp.text  # it went on there
     assert comparable(json.loads(out.read_text())) == in_process(400)
 
 

@@ -99,6 +99,7 @@ def world():
                 for name in names:
                     if name not in instances.running:
                         instances.start(name)
+                options = {"home": 0, "balance_s": None, **options}  # (the rules of choosing, unmoved by balancing)
                 p = InstancePool(session, "gridworld", "high", wait=5, **options)
                 pools.append(p)
                 deadline = time.monotonic() + 10
@@ -318,9 +319,9 @@ def test_the_defaults_and_the_rules_of_choosing_at_their_edges(world):
 
     params = inspect.signature(InstancePool).parameters
     assert {k: params[k].default for k in ("timeout", "wait", "retry_for", "home", "slow_factor", "forget_s",
-                                           "backoff_s", "max_backoff_s")} == {
-        "timeout": 10.0, "wait": 5.0, "retry_for": 30.0, "home": 0, "slow_factor": 3.0, "forget_s": 5.0,
-        "backoff_s": 0.5, "max_backoff_s": 10.0}
+                                           "backoff_s", "max_backoff_s", "balance_s")} == {
+        "timeout": 10.0, "wait": 5.0, "retry_for": 30.0, "home": None, "slow_factor": 3.0, "forget_s": 5.0,
+        "backoff_s": 0.5, "max_backoff_s": 10.0, "balance_s": 1.0}
     instances, make = world
     pool = make("a", "b", "c", log_fn=lambda _: None)  # every default but wait (the fixture's 5 s) and the log
     a, b, c = (pool._members[n] for n in "abc")

@@ -24,10 +24,12 @@ from mfrl.services.specs import import_spec
 WaitReport = Callable[[str, float, float], None]  # (simulator name/fidelity, seconds waited, seconds it may wait)
 
 
-def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int = 0,
+def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, home: int | None = None,
                      on_wait: WaitReport | None = None) -> Simulator:
     """``ref`` over Zenoh: every live instance (an ``InstancePool``), or the one ``ref.instance``
-    names through a proxy that survives its crash. ``home``: the pool's first choice of instance.
+    names through a proxy that survives its crash. ``home``: the pool's first choice of instance
+    (None: a hash of the session's id); an episodic fidelity keeps to one instance, the one
+    least busy when it connects (ties in order from ``home``).
 
     It first waits up to ``wait`` (default ``ref.wait``) seconds for a live instance, calling
     ``on_wait`` every few seconds while it waits (a service that is starting can take a while)."""
@@ -53,8 +55,13 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
     def connect() -> Simulator:
         # The first connection waits for an instance to appear; a reconnect looks briefly
         # (the retry loop repeats it until retry_for runs out).
-        return RemoteSimulator(session, ref.name, ref.fidelity, instance=ref.instance,
-                               timeout=ref.timeout, wait=next(waits, 0.5))
+        from mfrl.protocol.pool import quietest_instance, session_home
+
+        instance, limit = ref.instance, next(waits, 0.5)
+        if instance is None:
+            live = wait_for_instances(session, ref.name, ref.fidelity, limit)
+            instance = quietest_instance(session, live, session_home(session) if home is None else home).instance
+        return RemoteSimulator(session, ref.name, ref.fidelity, instance=instance, timeout=ref.timeout, wait=limit)
 
     return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
 
@@ -71,7 +78,7 @@ def learner_view(sim: Simulator) -> Simulator:
 
 
 def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | None = None,
-                     home: int = 0, on_wait: WaitReport | None = None) -> list[Simulator]:
+                     home: int | None = None, on_wait: WaitReport | None = None) -> list[Simulator]:
     """One simulator per configured fidelity, lowest first (remote ones need ``session``; ``wait``
     and ``on_wait`` as in ``remote_simulator``), each wrapped so that a result that breaks its own
     ``info`` is an ``InvalidReply`` naming it."""
