@@ -8,12 +8,13 @@ Every confirmed failure of the highway benchmark's results (its witness: the sce
 the adversary's actions, the step seeds) is re-run with the same actions in variants of the two
 fidelities: the low one with one part of the high one added (its dynamic bicycle with actuator
 lags, its 20 Hz rate, both), the high one with one part taken away (its physics made kinematic,
-its perception noise, its traffic and driver noise, all noise). A variant with noise runs
+its perception noise, its traffic and driver noise, all noise; its rate lowered to 10 and 5 Hz). A variant with noise runs
 ``--tries`` times, the first with the witness's own step seeds and each next one with them moved
 by 7919; a fidelity its info declares deterministic (the low one) runs once. A cell says in how many runs
 the SUT was responsible for a collision (a failure), in how many runs there was a collision at
 all (in brackets; RSS may hold the other car responsible), and the median of the runs' minimum
-distance to the car it came closest to. The reference is the high fidelity as it is, in the
+distance to the car it came closest to, and in how many runs the SUT broke RSS at all (a
+breach of its proper response towards any car, whether or not anything hit). The reference is the high fidelity as it is, in the
 last column. A second table gives each variant's CPU time per decision against the low one's.
 
 This answers why multi-fidelity search gets no help from the low fidelity on highway: the same
@@ -43,30 +44,34 @@ VARIANTS: list[tuple[str, dict]] = [
     ("high - perception noise", {"fidelity": "high", "perception_noise": 0.0}),
     ("high - traffic noise", {"fidelity": "high", **NO_NOISE}),
     ("high - all noise", {"fidelity": "high", **NO_NOISE, "perception_noise": 0.0}),
+    ("high at 10 Hz", {"fidelity": "high", "simulation_hz": 10}),
+    ("high at 5 Hz", {"fidelity": "high", "simulation_hz": 5}),
     ("high", {"fidelity": "high"}),
 ]
 
 
 def replay(witness: dict, scenario: str, sut: str, options: dict, tries: int,
-           cpu: list[float] | None = None) -> list[tuple[bool, bool, float]]:
-    """(failure, contact, minimum distance) of each run of the witness's actions in one variant;
-    the CPU seconds of each decision it simulated are appended to ``cpu``."""
+           cpu: list[float] | None = None) -> list[tuple[bool, bool, float, bool]]:
+    """(failure, contact, minimum distance, the SUT broke RSS) of each run of the witness's actions in
+    one variant; the CPU seconds of each decision it simulated are appended to ``cpu``."""
     from mfrl.services.highway import HighwayScenario
 
     sim = HighwayScenario(scenario=scenario, sut=sut, **options)
     out = []
     for k in range(1 if sim.info().deterministic else tries):
         sim.begin(witness["begin"]["initial_state"], witness["begin"]["seed"])
-        t = None
+        t, breach = None, False
         for step in witness["steps"]:
             started = time.process_time()
             t = sim.step(step["action"], step["seed"] + 7919 * k)
             if cpu is not None:
                 cpu.append(time.process_time() - started)
+            violations = (t.info.get("assessment") or {}).get("violations", {})
+            breach |= "sut_breach" in t.info or bool(violations.get("sut"))
             if t.terminal:
                 break
         assert t is not None
-        out.append((bool(t.failure), "collision" in t.info, float(t.info["criticality"]["min_distance_m"])))
+        out.append((bool(t.failure), "collision" in t.info, float(t.info["criticality"]["min_distance_m"]), breach))
     return out
 
 
@@ -90,7 +95,9 @@ def main() -> int:
         print(f"no confirmed high-fidelity failure with a witness in {folder}")
         return 1
     print(f"{len(rows)} recorded failures of {folder.relative_to(ROOT) if folder.is_relative_to(ROOT) else folder}; "
-          f"a variant with noise runs {args.tries} times. A cell: failures / runs (collisions, whoever was responsible), median minimum distance [m].\n")
+          f"a variant with noise runs {args.tries} times. A cell: failures / runs (collisions, whoever was responsible), "
+          "median minimum distance [m], b: runs in which the SUT broke RSS (a near miss of its own fault, or the "
+          "failure).\n")
     print("| result | failure | mode | SUT's broken rule | actions | " + " | ".join(v for v, _ in VARIANTS) + " |")
     print("| --- " * (5 + len(VARIANTS)) + "|")
     cost: dict[str, list[float]] = {label: [] for label, _ in VARIANTS}
@@ -98,8 +105,9 @@ def main() -> int:
         cells = []
         for label, options in VARIANTS:
             runs = replay(witness, scenario, sut, options, args.tries, cost[label])
-            hits, contacts = sum(f for f, _, _ in runs), sum(c for _, c, _ in runs)
-            cells.append(f"{hits} / {len(runs)} ({contacts}), {statistics.median(d for _, _, d in runs):.1f}")
+            hits, contacts, breaches = (sum(r[k] for r in runs) for k in (0, 1, 3))
+            cells.append(f"{hits} / {len(runs)} ({contacts}), {statistics.median(r[2] for r in runs):.1f}, "
+                         f"b {breaches}")
         actions = [s["action"] for s in witness["steps"]]
         rule = failure["info"]["assessment"]["rule"]
         print(f"| {name} | {failure['id']} | {failure.get('mode', '-')} | {rule} | {actions} | " + " | ".join(cells) + " |")

@@ -78,7 +78,7 @@ MODULES: dict[str, list[str]] = {
                               "tests/test_baselines.py", "tests/test_paper_golden.py"],
     "protocol/messages.py": ["tests/test_messages.py", "tests/test_protocol.py", "tests/test_deterministic.py"],
     # (issue 20) services of these tests run in this process, on loopback sessions of their own
-    "protocol/pool.py": ["tests/test_pool_choice.py", "tests/test_bounded.py"],
+    "protocol/pool.py": ["tests/test_pool_choice.py", "tests/test_pool_balance.py", "tests/test_bounded.py"],
     "protocol/validation.py": ["tests/test_reply_validation.py", "tests/test_conformance.py"],
     "learner/checkpoint.py": ["tests/test_checkpoint_plain.py", "tests/test_output.py", "tests/test_checkpoint.py"],
     "learner/output.py": ["tests/test_output.py", "tests/test_checkpoint.py"],
