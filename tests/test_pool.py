@@ -265,3 +265,26 @@ def test_where_the_hf_budget_could_cut_a_check_it_goes_step_by_step():
     assert judged(reference) == ([0, 1], True) and reference._draws == cut_one._draws
     enough = checker(sim, 60)
     assert judged(enough) == ([0, 1], False) and sim.batches and enough.samples == 60  # rounds: batched
+
+
+@pytest.mark.slow
+def test_two_learner_processes_started_at_once_spread_over_two_instances(start_service, zenoh_session, tmp_path):
+    """Issue 21 item 1 with real processes: two ``mfrl-learner run`` campaigns (SF on the high
+    fidelity, 20 ms a sample), started together against the same two instances and told nothing
+    of each other, both get served; each instance serves a good part of the other's samples
+    (by the services' own counts). Before load spreading every learner began on the first
+    instance in sorted order and stayed there while it answered: one instance served nearly all."""
+    from test_learner_remote import finish, learner
+
+    services = highs(start_service, 2, "--delay-ms", "20")
+    config = tmp_path / "sf.toml"
+    config.write_text('algorithm = "sf"\niterations = 0\nhf_budget = 400\ninitial_state = [0, 0, 3, 0]\n'
+                      '[[fidelities]]\nname = "high"\nremote = { name = "gridworld", fidelity = "high" }\n')
+    runs = [learner("run", str(config), "--seed", str(seed), "--json", str(tmp_path / f"r{seed}.json"),
+                    connect=[s.endpoint for s in services]) for seed in (1, 2)]
+    for sp in runs:
+        assert finish(sp) == 0, sp.text
+    stats = served(zenoh_session(*[s.endpoint for s in services]), 2)
+    samples = sorted(st.samples for st in stats.values())
+    assert sum(samples) == 800  # (no learner's sample lost or repeated)
+    assert samples[0] >= 0.3 * samples[1], samples
