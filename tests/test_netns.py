@@ -103,9 +103,8 @@ def test_a_campaign_across_five_hosts_survives_losing_a_high_fidelity_host(names
     try:
         start("rt", *py("mfrl.services.cli", "router", "--listen", ROUTER))
         start("low", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "low", "--instance", "n-low", *client))
-        h1 = start("h1", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--instance", "n-h1",
-                             *client))
-        start("h2", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--instance", "n-h2", *client))
+        highs = {h: start(h, *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--instance",
+                                  f"n-{h}", *client)) for h in ("h1", "h2")}
         out = tmp_path / "netns.json"
         learner = start("ln", *py("mfrl.learner", "run", str(REPO / "examples" / "gridworld-mf-remote.toml"),
                                   "--iterations", str(ITERATIONS), "--instance", "n-learner", "--quiet",
@@ -117,20 +116,22 @@ def test_a_campaign_across_five_hosts_survives_losing_a_high_fidelity_host(names
             return {row[3]: row for row in (line.split() for line in p.stdout.splitlines()[1:])}
 
         deadline = time.monotonic() + 120
-        while True:  # until the learner is well into its search on n-h1 (its first choice)
+        used = None
+        while used is None:  # until the learner is well into its search on one high host (its first choice)
             assert learner.proc.poll() is None, learner.text
             assert time.monotonic() < deadline, "the learner never got going"
             rows = listing()
-            if "n-h1" in rows and rows["n-h1"][4] != "-" and int(rows["n-h1"][4]) >= 50:
-                break
+            used = next((h for h in ("h1", "h2") if f"n-{h}" in rows and rows[f"n-{h}"][4] != "-"
+                         and int(rows[f"n-{h}"][4]) >= 50), None)
             time.sleep(0.3)
-        assert "n-learner" in rows and rows["n-h2"][1:3] == ["gridworld", "high"]  # every host reached the router
-        h1.proc.kill()  # the high-fidelity host dies mid-run
-        h1.proc.wait()
+        other = "h2" if used == "h1" else "h1"
+        assert "n-learner" in rows and rows[f"n-{other}"][1:3] == ["gridworld", "high"]  # every host reached the router
+        highs[used].proc.kill()  # the high-fidelity host in use dies mid-run
+        highs[used].proc.wait()
         assert finish(learner, 300) == 0, learner.text
         result = json.loads(out.read_text())
         rows = listing()
-        assert "n-h1" not in rows and int(rows["n-h2"][4]) > 0, rows  # n-h2 took over
+        assert f"n-{used}" not in rows and int(rows[f"n-{other}"][4]) > 0, rows  # the other took over
         assert result["iterations"] == ITERATIONS and result["error"] is None
         same_search(result, in_process(ITERATIONS))  # as if nothing had happened
     finally:
