@@ -56,7 +56,8 @@ class ServiceProcess:
     output: list[str] = field(default_factory=list)
     stopped: bool = False
 
-    def wait_for_line(self, prefix: str, timeout: float = READY_TIMEOUT) -> str:
+    def wait_for_line(self, prefix: str, timeout: float = READY_TIMEOUT, anywhere: bool = False) -> str:
+        """The first line (of either stream) that starts with ``prefix`` (``anywhere``: that contains it)."""
         deadline = time.monotonic() + timeout
         while True:
             try:
@@ -69,7 +70,7 @@ class ServiceProcess:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{self.command} printed no {prefix!r} within {timeout} s:\n{self.text}")
                 continue
-            if line.startswith(prefix):
+            if line.startswith(prefix) or anywhere and prefix in line:
                 return line
 
     @property

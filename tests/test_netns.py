@@ -49,21 +49,26 @@ def unavailable() -> str | None:
 
 @pytest.fixture
 def namespaces():
+    yield from made_namespaces(HOSTS)
+
+
+def made_namespaces(hosts: tuple[str, ...]):
+    """Namespaces named after ``hosts`` (the first the router's, with the bridge), deleted at the end."""
     reason = unavailable()
     if reason:
         pytest.skip(reason)
-    names = {h: f"mfrl{os.getpid()}-{h}" for h in HOSTS}
+    names = {h: f"mfrl{os.getpid()}-{h}" for h in hosts}
     made: list[str] = []
     try:
         for h, ns in names.items():
             ip("netns", "add", ns)
             made.append(ns)
             ip("-n", ns, "link", "set", "lo", "up")
-        rt = names["rt"]
+        rt = names[hosts[0]]
         ip("-n", rt, "link", "add", "br0", "type", "bridge")
         ip("-n", rt, "addr", "add", f"{SUBNET}.1/24", "dev", "br0")
         ip("-n", rt, "link", "set", "br0", "up")
-        for k, h in enumerate(HOSTS[1:], start=2):
+        for k, h in enumerate(hosts[1:], start=2):
             ns, port = names[h], f"p-{h}"
             # both ends are made inside the namespaces: nothing appears in the test's own
             ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", port, "netns", rt)
@@ -134,6 +139,114 @@ def test_a_campaign_across_five_hosts_survives_losing_a_high_fidelity_host(names
         assert f"n-{used}" not in rows and int(rows[f"n-{other}"][4]) > 0, rows  # the other took over
         assert result["iterations"] == ITERATIONS and result["error"] is None
         same_search(result, in_process(ITERATIONS))  # as if nothing had happened
+    finally:
+        for sp in reversed(started):
+            sp.cleanup()
+
+
+# -- a study on a Dask cluster across hosts (issue 21 item 4) -------------------------------------
+
+CLUSTER_HOSTS = ("head", "low", "high", "w1", "w2")  # router + scheduler + the client, simulators, workers
+SCHEDULER = f"tcp://{SUBNET}.1:8786"
+CLUSTER_STUDY = """
+[study]
+name = "cluster"
+seed = 5
+trials = 3
+iterations = 40
+r_inc = [0.0, 5.0]
+algorithms = ["sf", "mf"]
+high_fidelity_delay_s = 0.01
+
+[[fidelities]]
+name = "low"
+{low}
+
+[[fidelities]]
+name = "high"
+{high}
+"""
+
+
+@pytest.fixture
+def cluster_namespaces():
+    yield from made_namespaces(CLUSTER_HOSTS)
+
+
+@pytest.mark.slow
+def test_a_study_on_a_dask_cluster_across_hosts_survives_losing_a_worker_host(cluster_namespaces, tmp_path):
+    """A head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment --executor dask``), the
+    two fidelities' services on hosts of their own, two worker hosts; once trials are being stored one
+    worker host is SIGKILLed: the study completes on the other, every trial stored once, each equal to
+    the in-process run of the same trial."""
+    pytest.importorskip("distributed")
+    from mfrl.learner.study.db import StudyDB
+    from mfrl.learner.study.runner import enumerate_trials, load_study_config, run_trial
+
+    ns = cluster_namespaces
+    client = ("--mode", "client", "--connect", ROUTER)
+    local = tmp_path / "local.toml"
+    local.write_text(CLUSTER_STUDY.format(low='simulator = "gridworld"\noptions = { fidelity = "low" }',
+                                          high='simulator = "gridworld"\noptions = { fidelity = "high" }'))
+    remote = tmp_path / "remote.toml"
+    remote.write_text(CLUSTER_STUDY.format(low='remote = { name = "gridworld", fidelity = "low", wait = 60 }',
+                                           high='remote = { name = "gridworld", fidelity = "high", wait = 60 }')
+                      + f'\n[zenoh]\nmode = "client"\nconnect = ["{ROUTER}"]\n')
+    cfg = load_study_config(local)
+    expected = {s.key: run_trial(cfg, s).comparable() for s in enumerate_trials(cfg)}
+    started = []
+
+    def start(host: str, *cmd: str, ready: str | None = None):
+        if cmd[2].startswith("distributed."):  # Dask logs on stderr: one stream, the same process (exec)
+            cmd = ("sh", "-c", "exec " + " ".join(cmd) + " 2>&1")
+        sp = spawn(in_ns(ns[host], *cmd))
+        started.append(sp)
+        if ready:
+            sp.wait_for_line(ready, anywhere=True)  # (Dask's lines begin with a time)
+        return sp
+
+    try:
+        start("head", *py("mfrl.services.cli", "router", "--listen", ROUTER), ready="mfrl-sim: ")
+        start("head", *py("distributed.cli.dask_scheduler", "--host", f"{SUBNET}.1", "--port", "8786",
+                          "--no-dashboard"), ready="Scheduler at")
+        start("low", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "low", "--instance", "c-low",
+                         *client), ready="mfrl-sim: ")
+        start("high", *py("mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--instance", "c-high",
+                          *client), ready="mfrl-sim: ")
+        workers = {h: start(h, *py("distributed.cli.dask_worker", SCHEDULER, "--host", f"{SUBNET}.{k}",
+                                   "--nworkers", "1", "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                                   "--local-directory", str(tmp_path / h)), ready="Registered to")
+                   for k, h in ((4, "w1"), (5, "w2"))}
+        db = tmp_path / "cluster.sqlite"
+        experiment = start("head", *py("mfrl.learner", "experiment", str(remote), "--db", str(db), "--executor",
+                                       "dask", "--address", SCHEDULER, "--quiet"))
+        deadline = time.monotonic() + 180
+        while True:  # until trials are being stored
+            assert experiment.proc.poll() is None, experiment.text
+            assert time.monotonic() < deadline, "no trial was stored"
+            if db.exists():
+                try:
+                    with StudyDB(db) as d:
+                        sid = d.studies()[0].study_id if d.studies() else None
+                        done = sum(v == "done" for v in d.trial_status(sid).values()) if sid else 0
+                except Exception:  # noqa: BLE001 - (the database is being created)
+                    done = 0
+                if done >= 2:
+                    break
+            time.sleep(0.2)
+        assert done < len(expected), "the study ended before a worker could be lost; make it longer"
+        workers["w1"].proc.kill()  # a worker host dies mid-study
+        workers["w1"].proc.wait()
+        assert finish(experiment, 300) == 0, experiment.text
+        assert f"{len(expected)}/{len(expected)} trials done" in experiment.text, experiment.text
+        with StudyDB(db) as d:
+            assert d.integrity() == []
+            sid = d.studies()[0].study_id
+            assert sorted(t["trial_key"] for t in d.trials(sid)) == sorted(expected)  # each trial once
+            for key, want in expected.items():
+                got = d.read_trial(sid, key).comparable()
+                assert {k: v for k, v in got.items() if k not in ("config", "versions")} == \
+                    {k: v for k, v in want.items() if k not in ("config", "versions")}, key
     finally:
         for sp in reversed(started):
             sp.cleanup()

@@ -34,6 +34,9 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
     from mfrl.learner.output import check_writable
 
+    from mfrl.learner.study.executors import check_executor
+
+    check_executor(args.executor, args.address, args.workers)
     check_writable(args.db, "--db")  # before the first trial, not after hours of them
     cfg = with_study_overrides(load_study_config(args.config), trials=args.trials, iterations=args.iterations,
                                high_fidelity_delay_s=args.hf_delay, workers=args.workers, hf_budget=args.hf_budget)
@@ -44,7 +47,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if warning:
         print(f"mfrl-learner: warning: {warning}", file=sys.stderr)
     try:
-        run = run_study(cfg, args.db, progress=not args.quiet)
+        run = run_study(cfg, args.db, progress=not args.quiet, executor=args.executor, address=args.address)
     except KeyboardInterrupt:
         print("mfrl-learner: interrupted; finished trials are stored - rerun the same command to resume",
               file=sys.stderr)
@@ -128,6 +131,11 @@ def add_study_commands(sub: argparse._SubParsersAction) -> None:
     exp.add_argument("--workers", type=int, help="worker processes (0: one per core)")
     exp.add_argument("--hf-budget", type=int, dest="hf_budget", metavar="N",
                      help="most highest-fidelity samples per trial (overrides [study] hf_budget)")
+    exp.add_argument("--executor", choices=["local", "dask"], default="local",
+                     help="where trials run: local worker processes (default) or a Dask distributed cluster "
+                          "(needs --address; pip install 'mfrl-falsify[dask]')")
+    exp.add_argument("--address", metavar="ADDR", help="with --executor dask: the Dask scheduler, e.g. "
+                     "tcp://10.0.0.1:8786 (start it with `dask scheduler`, workers with `dask worker ADDR`)")
     exp.add_argument("--quiet", action="store_true", help="no progress bar")
     exp.set_defaults(func=cmd_experiment)
 

@@ -222,9 +222,10 @@ def _session(cfg: StudyConfig) -> Any:
     return open_session(session_options(cfg.zenoh))
 
 
-_SLOT = 0  # this worker process's slot (0, 1, ...): the instance its pools try first
+_SLOT: int | None = None  # a local worker process's slot (0, 1, ...): the instance its pools try first
 _IN_WORKER = False
 _SESSION: tuple[Any, Any] | None = None  # (options, session): a worker's session, kept between trials
+_SESSION_LOCK = threading.Lock()  # (a Dask worker runs trials in threads)
 
 
 def _close_worker_session() -> None:
@@ -242,13 +243,14 @@ def _worker_session(cfg: StudyConfig) -> Any:
     from multiprocessing import util
 
     options = session_options(cfg.zenoh)
-    if _SESSION is not None and _SESSION[0] == options:
+    with _SESSION_LOCK:
+        if _SESSION is not None and _SESSION[0] == options:
+            return _SESSION[1]
+        if _SESSION is None:
+            util.Finalize(None, _close_worker_session, exitpriority=100)
+        _close_worker_session()
+        _SESSION = (options, _session(cfg))
         return _SESSION[1]
-    if _SESSION is None:
-        util.Finalize(None, _close_worker_session, exitpriority=100)
-    _close_worker_session()
-    _SESSION = (options, _session(cfg))
-    return _SESSION[1]
 
 
 def run_trial(cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
@@ -350,10 +352,25 @@ TrialFn = Callable[[StudyConfig, TrialSpec], SearchResult]
 
 
 def run_study(cfg: StudyConfig, db_path: str | Path, *, progress: bool = True, trial_fn: TrialFn = run_trial,
-              install_signals: bool = True) -> StudyRun:
-    """Run (or resume) the study ``cfg`` into the database at ``db_path``."""
+              install_signals: bool = True, executor: str = "local", address: str | None = None) -> StudyRun:
+    """Run (or resume) the study ``cfg`` into the database at ``db_path``; its trials in local worker
+    processes, or (``executor = "dask"``) on the Dask cluster whose scheduler is at ``address``
+    (learner/study/executors.py)."""
+    from mfrl.learner.study.executors import check_executor, dask_executor
+
     start = time.perf_counter()
+    check_executor(executor, address, None)
     specs = enumerate_trials(cfg)
+    cluster = dask_executor(address or "") if executor == "dask" else None
+    try:
+        return _run_study(cfg, db_path, specs, start, progress, trial_fn, install_signals, cluster)
+    finally:
+        if cluster is not None:
+            cluster[2]()
+
+
+def _run_study(cfg: StudyConfig, db_path: str | Path, specs: list[TrialSpec], start: float, progress: bool,
+               trial_fn: TrialFn, install_signals: bool, cluster: tuple[Any, int, Any] | None) -> StudyRun:
     with StudyDB(db_path) as db:
         study_id, created = db.get_or_create_study(cfg.study.name, cfg.to_dict(), cfg.config_hash(), cfg.study.seed,
                                                    versions())
@@ -361,7 +378,7 @@ def run_study(cfg: StudyConfig, db_path: str | Path, *, progress: bool = True, t
         db.reset_unfinished(study_id)
         status = db.trial_status(study_id)
         todo = [s for s in specs if status[s.key] != "done"]
-        n_workers = min(cfg.study.workers or available_cores(), len(todo))
+        n_workers = min(cluster[1] if cluster else cfg.study.workers or available_cores(), len(todo))
         run = StudyRun(study_id, db.start_run(study_id, n_workers, versions()), created, len(specs),
                        len(specs) - len(todo), workers=n_workers)
         stop = _Stop()
@@ -370,7 +387,7 @@ def run_study(cfg: StudyConfig, db_path: str | Path, *, progress: bool = True, t
             previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             if todo:
-                _run_pool(cfg, todo, db, run, n_workers, stop, trial_fn, progress)
+                _run_pool(cfg, todo, db, run, n_workers, stop, trial_fn, progress, None if cluster is None else cluster[0])
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
@@ -383,15 +400,22 @@ def run_study(cfg: StudyConfig, db_path: str | Path, *, progress: bool = True, t
 
 
 def _run_pool(cfg: StudyConfig, todo: list[TrialSpec], db: StudyDB, run: StudyRun, n_workers: int, stop: _Stop,
-              trial_fn: TrialFn, progress: bool) -> None:
+              trial_fn: TrialFn, progress: bool, cluster: Any = None) -> None:
+    """The trials ``todo`` on ``n_workers`` local processes, or on ``cluster`` (a Dask executor)."""
     from tqdm import tqdm
+
+    from mfrl.learner.study.executors import on_dask_worker
 
     bar = tqdm(total=run.total, initial=run.already_done, unit="trial", desc=cfg.study.name, disable=not progress,
                dynamic_ncols=True, file=sys.stderr)
-    ctx = get_context("spawn")
-    pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
-                               initargs=(os.getpid(), ctx.Value("i", 0)))
-    pending: dict[Future, TrialSpec] = {pool.submit(trial_fn, cfg, s): s for s in todo}
+    if cluster is not None:
+        pool = cluster
+        pending: dict[Future, TrialSpec] = {pool.submit(on_dask_worker, trial_fn, cfg, s): s for s in todo}
+    else:
+        ctx = get_context("spawn")
+        pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
+                                   initargs=(os.getpid(), ctx.Value("i", 0)))
+        pending = {pool.submit(trial_fn, cfg, s): s for s in todo}
     broken = False
     try:
         while pending:
