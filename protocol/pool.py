@@ -14,7 +14,9 @@ uses that to keep every instance busy:
   mean latency served) give the time it spent serving in the last period, less the calls of
   this pool (``_Balancer``). A pool moves home only when its home is busier with others by
   more than ``BALANCE_MARGIN`` of the time, and then only with probability one half, so that
-  two pools that both see the other on their shared instance do not both move every period;
+  two pools that both see the other on their shared instance do not both move every period.
+  A new pool of a session starts on the home its session's last pool moved to (a study
+  worker's trials are short: each trial's pool would start over from the hash otherwise);
 * an instance is *slow* when its recent latency (an exponential average of this pool's
   calls, once it has answered ``MIN_CALLS``) is more than ``slow_factor`` times the best
   instance's; the gap decays with time
@@ -55,6 +57,7 @@ from mfrl.protocol.simulator import SimulatorInfo, State, Transition
 log = logging.getLogger("mfrl.pool")
 MIN_CALLS = 3  # calls an instance must have answered before its latency can make it "slow"
 BALANCE_MARGIN = 0.1  # how much busier with other callers (fraction of the time) the home must be to move
+_LAST_HOME: dict[tuple[str, str, str], str] = {}  # (session id, name, fidelity) -> the home its last pool moved to
 
 
 @dataclass
@@ -101,7 +104,10 @@ class InstancePool:
             raise ValueError(f"balance_s must be positive (or None: no balancing), got {balance_s}")
         self.timeout, self.retry_for = float(timeout), float(retry_for)
         self.home = session_home(session) if home is None else int(home)
-        self.preferred: str | None = None  # the home instance the balancer chose (None: the one ``home`` indexes)
+        # the home instance the balancer chose (None: the one ``home`` indexes); a new pool of the same
+        # session, name and fidelity starts where the last one's balancer left it (a worker's next trial)
+        self._homes_key = (str(session.info.zid()), name, fidelity)
+        self.preferred: str | None = _LAST_HOME.get(self._homes_key)
         self.slow_factor, self.forget_s = slow_factor, forget_s
         self.backoff_s, self.max_backoff_s, self.jitter = backoff_s, max_backoff_s, jitter
         self.log = log_fn or log.warning
@@ -421,7 +427,7 @@ class _Balancer:
         if others[home] - others[best] <= BALANCE_MARGIN or pool.jitter() >= 0.5:
             return None
         with pool._lock:
-            pool.preferred = best
+            pool.preferred = _LAST_HOME[pool._homes_key] = best
         log.info("mfrl: %s/%s: home moves from %s (%.0f%% busy with others) to %s (%.0f%%)", pool.name,
                  pool.fidelity, home, 100 * others[home], best, 100 * others[best])
         return best

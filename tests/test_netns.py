@@ -13,13 +13,12 @@ made (not root, no ``ip``, no permission).
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import time
 
 import pytest
+from netns_hosts import hosts_in_namespaces, in_ns, unavailable
 from procs import REPO, spawn
 
 from test_learner_remote import finish, in_process, same_search
@@ -30,62 +29,17 @@ HOSTS = ("rt", "low", "h1", "h2", "ln")  # router, low fidelity, two high fideli
 ITERATIONS = 1500
 
 
-def ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, text=True, timeout=30)
-
-
-def unavailable() -> str | None:
-    if os.geteuid() != 0:
-        return "network namespaces need root"
-    if shutil.which("ip") is None:
-        return "no ip command (iproute2)"
-    probe = f"mfrl-probe-{os.getpid()}"
-    p = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
-    if p.returncode != 0:
-        return f"cannot create a network namespace: {p.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
-    return None
-
-
 @pytest.fixture
 def namespaces():
     yield from made_namespaces(HOSTS)
 
 
 def made_namespaces(hosts: tuple[str, ...]):
-    """Namespaces named after ``hosts`` (the first the router's, with the bridge), deleted at the end."""
     reason = unavailable()
     if reason:
         pytest.skip(reason)
-    names = {h: f"mfrl{os.getpid()}-{h}" for h in hosts}
-    made: list[str] = []
-    try:
-        for h, ns in names.items():
-            ip("netns", "add", ns)
-            made.append(ns)
-            ip("-n", ns, "link", "set", "lo", "up")
-        rt = names[hosts[0]]
-        ip("-n", rt, "link", "add", "br0", "type", "bridge")
-        ip("-n", rt, "addr", "add", f"{SUBNET}.1/24", "dev", "br0")
-        ip("-n", rt, "link", "set", "br0", "up")
-        for k, h in enumerate(hosts[1:], start=2):
-            ns, port = names[h], f"p-{h}"
-            # both ends are made inside the namespaces: nothing appears in the test's own
-            ip("-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", port, "netns", rt)
-            ip("-n", ns, "addr", "add", f"{SUBNET}.{k}/24", "dev", "eth0")
-            ip("-n", ns, "link", "set", "eth0", "up")
-            ip("-n", rt, "link", "set", port, "master", "br0")
-            ip("-n", rt, "link", "set", port, "up")
+    with hosts_in_namespaces(hosts, SUBNET) as names:
         yield names
-    finally:
-        for ns in made:
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
-        assert not [ns for ns in made if ns in left], f"namespaces left behind: {left}"
-
-
-def in_ns(ns: str, *cmd: str) -> list[str]:
-    return ["ip", "netns", "exec", ns, *cmd]
 
 
 def py(module: str, *args: str) -> list[str]:

@@ -89,6 +89,12 @@ def test_two_callers_on_one_instance_spread_over_two_by_the_services_stats():
             mover.close()
             stayer.close()
             assert not mover._balancer._thread.is_alive() and not stayer._balancer._thread.is_alive()
+            # the next pool of the mover's session (a study worker's next trial) starts where it moved to
+            for session, first in ((s1, "b"), (s2, "a")):
+                nxt = pool_on(session, home=0, balance_s=None)
+                nxt.sample(S[0], 0, 1)
+                assert nxt.preferred == (None if first == "a" else "b") and set(since(nxt, {})) == {first}
+                nxt.close()
         finally:
             s1.close()
             s2.close()
