@@ -18,6 +18,7 @@ services' own counts (the ``stats`` operation) show how the samples were spread.
 Exit status 1 if a target or an equality fails. This is a benchmark, never a test.
 
     python benchmarks/bench_scale.py --part independent [--rounds 5] [--budget 600]
+    python benchmarks/bench_scale.py --part cluster [--hosts 3] [--trials 64] [--iterations 6]   # root
 
 Independent callers (issue 21 item 1): two ``mfrl-learner run`` processes (SF campaigns on the
 high fidelity, seeds 1 and 2, ``--budget`` HF samples each) started at once against the same two
@@ -26,6 +27,13 @@ fresh learner sessions. Figure: the samples each instance served (its ``stats``)
 used one's share of the other's. Target: at least 30% in every round. The reference is what
 main did before: every learner started on the first instance in sorted order and stayed there
 while it answered (the issue's measurement: 42 against 1 CPU ticks).
+
+A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
+tests/netns_hosts.py): a head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment
+--executor dask``) and ``--hosts`` worker hosts, each one Dask worker of one thread and one
+high-fidelity instance at 20 ms a sample. The same trials with one worker host (the reference,
+in the same run), then all of them; every stored trial must equal the in-process one. Target:
+at least 2.4x the one-host throughput (HF samples per second of the study's own wall time).
 """
 from __future__ import annotations
 
@@ -93,6 +101,122 @@ def stop(procs: list[subprocess.Popen]) -> None:
 
 
 SPREAD_TARGET = 0.3
+CLUSTER_TARGET = 2.4
+CLUSTER_SUBNET = "10.78.0"
+
+
+def cluster(trials: int, iterations: int, hosts: int) -> bool:
+    """A study on a Dask cluster across network-namespace hosts (see the module doc): one worker host,
+    then ``hosts``; each worker host also serves one high-fidelity instance at 20 ms a sample."""
+    import json
+    import tempfile
+
+    sys.path.insert(0, str(REPO / "tests"))
+    from netns_hosts import hosts_in_namespaces, in_ns, unavailable
+
+    reason = unavailable()
+    if reason:
+        print(f"bench_scale cluster: cannot run here: {reason}")
+        return False
+    names = ("head",) + tuple(f"w{k}" for k in range(1, hosts + 1))
+    router, scheduler = f"tcp/{CLUSTER_SUBNET}.1:7447", f"tcp://{CLUSTER_SUBNET}.1:8786"
+    local = parse_study_config(study("local", [], trials, iterations))
+    expected = {s.key: run_trial(local, s).comparable() | {"config": None, "versions": None}
+                for s in enumerate_trials(local)}
+    print(f"bench_scale cluster: {len(expected)} SF trials of {iterations} iterations on a Dask cluster of network-"
+          f"namespace hosts (a head: router, scheduler, client; each worker host: one Dask worker of one thread and "
+          f"one high-fidelity instance at {DELAY_MS:g} ms a sample); reference: one worker host, in the same run")
+    rows, ok = [], True
+    with hosts_in_namespaces(names, CLUSTER_SUBNET) as ns, tempfile.TemporaryDirectory() as tmp:
+        procs: list[subprocess.Popen] = []
+
+        def start(host: str, *cmd: str, ready: str) -> None:
+            p = subprocess.Popen(in_ns(ns[host], sys.executable, *cmd), stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True)
+            procs.append(p)
+            for line in p.stdout:
+                if ready in line:
+                    return
+            raise SystemExit(f"bench_scale: {' '.join(cmd)} did not start")
+
+        def worker_host(k: int) -> None:
+            host = f"w{k}"
+            start(host, "-m", "mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--name", "cluster",
+                  "--instance", f"cluster-{k}", "--delay-ms", f"{DELAY_MS:g}", "--mode", "client", "--connect",
+                  router, ready="mfrl-sim: serving")
+            start(host, "-m", "distributed.cli.dask_worker", scheduler, "--host", f"{CLUSTER_SUBNET}.{k + 1}",
+                  "--nworkers", "1", "--nthreads", "1", "--no-nanny", "--no-dashboard", "--local-directory",
+                  f"{tmp}/{host}", ready="Registered to")
+
+        try:
+            start("head", "-m", "mfrl.services.cli", "router", "--listen", router, ready="mfrl-sim: ")
+            start("head", "-m", "distributed.cli.dask_scheduler", "--host", f"{CLUSTER_SUBNET}.1", "--port", "8786",
+                  "--no-dashboard", ready="Scheduler at")
+            config = Path(tmp) / "cluster.toml"
+            data = study("cluster", [router], trials, iterations)
+            data["zenoh"] = {"mode": "client", "connect": [router]}
+            config.write_text(_toml(data))
+            running = 0
+            for n in (1, hosts):
+                while running < n:  # (the reference's host stays for the larger run)
+                    running += 1
+                    worker_host(running)
+                db = Path(tmp) / f"n{n}.sqlite"
+                p = subprocess.run(in_ns(ns["head"], sys.executable, "-m", "mfrl.learner", "experiment", str(config),
+                                         "--db", str(db), "--executor", "dask", "--address", scheduler, "--quiet"),
+                                   capture_output=True, text=True, timeout=1800)
+                if p.returncode != 0:
+                    raise SystemExit(f"bench_scale: the study failed:\n{p.stdout}{p.stderr}")
+                wall = float(p.stdout.rsplit(", ", 1)[1].split(" s)")[0])  # run_study's own wall time
+                from mfrl.learner.study.db import StudyDB
+
+                with StudyDB(db) as d:
+                    sid = d.studies()[0].study_id
+                    got = {key: d.read_trial(sid, key).comparable() | {"config": None, "versions": None}
+                           for key in expected}
+                same = got == expected
+                ok &= same
+                hf = sum(r["samples"]["high"] for r in got.values())
+                rows.append((n, hf / wall, wall, same))
+                print(f"  {n} worker host(s): {wall:.1f} s, {hf / wall:.1f} HF samples/s, results "
+                      f"{'equal' if same else 'DIFFER'} ({json.dumps(p.stdout.strip().splitlines()[-1])})", flush=True)
+        finally:
+            for p in reversed(procs):
+                p.terminate()
+            for p in procs:
+                try:
+                    p.wait(15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+    speedup = rows[-1][1] / rows[0][1]
+    met = speedup >= CLUSTER_TARGET
+    print(f"\n| worker hosts | HF samples/s | wall time | speed-up | target | met |\n| --- | --- | --- | --- | --- | --- |")
+    for n, rate, wall, same in rows:
+        print(f"| {n} | {rate:.1f} | {wall:.1f} s | {rate / rows[0][1]:.2f}x | "
+              f"{'-' if n == 1 else f'{CLUSTER_TARGET}x'} | {'-' if n == 1 else ('yes' if met else 'NO')} |")
+    return ok and met
+
+
+def _toml(data: dict) -> str:
+    """A study config dict as TOML (tables of scalars and lists, arrays of tables of those)."""
+    import json
+
+    def value(v):
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        return json.dumps(v)
+
+    out = []
+    for name, table in data.items():
+        if isinstance(table, list):
+            for item in table:
+                out.append(f"[[{name}]]")
+                out += [f"{k} = {value(v)}" for k, v in item.items()]
+        else:
+            out.append(f"[{name}]")
+            out += [f"{k} = {value(v)}" for k, v in table.items()]
+    return "\n".join(out) + "\n"
 
 
 def independent(rounds: int, budget: int) -> bool:
@@ -139,7 +263,8 @@ def independent(rounds: int, budget: int) -> bool:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", choices=["study", "independent"], default="study")
+    ap.add_argument("--part", choices=["study", "independent", "cluster"], default="study")
+    ap.add_argument("--hosts", type=int, default=3, help="--part cluster: worker hosts")
     ap.add_argument("--instances", default="1,2,4,8")
     ap.add_argument("--workers", type=int, default=8)
     ap.add_argument("--trials", type=int, default=64)
@@ -149,6 +274,8 @@ def main() -> int:
     args = ap.parse_args()
     if args.part == "independent":
         return 0 if independent(args.rounds, args.budget) else 1
+    if args.part == "cluster":
+        return 0 if cluster(args.trials, args.iterations, args.hosts) else 1
     ns = [int(x) for x in args.instances.split(",")]
 
     local = parse_study_config(study("local", [], args.trials, args.iterations))
