@@ -90,6 +90,7 @@ from mfrl.learner.results import (ConfirmedFailure, FailureScenario, IterationRe
                                   failure_state, path_key, scenario_key, simulator_record)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
+from mfrl.learner.sweeping import SweepingPlanner
 from mfrl.protocol import errors
 from mfrl.protocol.errors import MfrlError
 from mfrl.protocol.simulator import AnySimulator, State, Transition
@@ -220,6 +221,14 @@ class MFRLFalsify:
         self.replans = 0
         self.plan_seconds: list[float] = []
         self.vi_unconverged = 0  # plans that hit vi_max_sweeps
+        # planning = "incremental": per fidelity, the prioritized-sweeping state (learner/sweeping.py),
+        # how many times plan(d) ran (a change of Q_{d-1} changes d's heuristic everywhere), and
+        # the count of d-1's plans that d's last plan saw
+        self.sweepers = ([SweepingPlanner(self.K, d, s.gamma, self.planner.tolerance, self.unit, 0)
+                          for d in range(self.D)] if s.planning == "incremental" else [])
+        self.plans_of = [0] * self.D
+        self.lower_plans_seen = [0] * self.D
+        self.incremental_plans = 0  # replans done by sweeping alone
         self.progress: SearchProgress | None = None  # the running search's loop state (checkpointed)
 
     # -- search(s, n) -------------------------------------------------------------------
@@ -405,7 +414,7 @@ class MFRLFalsify:
         if target is None or fewest >= len(p.by_id) or K.shaping[target] <= floor:
             return None
         step = self.in_units("repeat_penalty", self.settings.repeat_penalty)
-        K.shaping[target] = max(K.shaping[target] - step, floor)
+        K.set_shaping(*target, max(K.shaping[target] - step, floor))
         self.Q[self.d] = self.plan(self.d)
         return target
 
@@ -642,8 +651,20 @@ class MFRLFalsify:
     # -- plan(d) ------------------------------------------------------------------------
 
     def plan(self, d: int) -> np.ndarray:
-        """Value iteration on fidelity d's knowledge model, warm-started from Q_d."""
+        """Value iteration on fidelity d's knowledge model, warm-started from Q_d; with
+        ``planning = "incremental"``, prioritized sweeping from the pairs whose model changed
+        where the change is local (``plan_incremental``), else the same value iteration."""
         start = time.perf_counter()
+        self.plans_of[d] += 1
+        q = self.plan_incremental(d) if self.sweepers else None
+        if q is None:
+            q = self.plan_full(d)
+        self.replans += 1
+        self.plan_seconds.append(time.perf_counter() - start)
+        return q
+
+    def plan_full(self, d: int) -> np.ndarray:
+        """Value iteration on fidelity d's whole knowledge model, warm-started from Q_d (the reference)."""
         rows = len(self.K.states)
         lower = self._lower_q(d, rows) if d > 0 else np.full((rows, self.A), self.v_max)
         model = self.planning_model(d, lower)
@@ -652,9 +673,40 @@ class MFRLFalsify:
             self.in_fidelity[d] = self.gap[d] <= self.beta[d - 1]
         result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower),
                                                  **self.initial_model(d, model)), self.Q[d])
-        self.replans += 1
-        self.plan_seconds.append(time.perf_counter() - start)
-        return self._padded(result.q, self._unknown_fill(d))
+        q = self._padded(result.q, self._unknown_fill(d))
+        if self.sweepers:
+            self.sweepers[d].rebase(q, rows, result.converged and self.local_changes(d))
+            self.lower_plans_seen[d] = self.plans_of[d - 1] if d > 0 else 0
+        return q
+
+    def local_changes(self, d: int) -> bool:
+        """Can plan(d) follow a change by sweeping (learner/sweeping.py)? Not with optimism = "model"
+        (an unknown pair's value is the mean of every V), nor above the lowest fidelity while the
+        in-fidelity test runs (it solves another model every plan) or rho is not the identity."""
+        if self.settings.optimism == "model":
+            return False
+        return d == 0 or (not self.settings.fidelity_check and self.rho is identity_rho)
+
+    def plan_incremental(self, d: int) -> np.ndarray | None:
+        """Q_d updated in place by prioritized sweeping from the pairs whose model changed since the
+        last plan(d), or None where full value iteration must run: no converged full plan to start
+        from, a change that is not local (``local_changes``), Q_{d-1} replanned since (the heuristic
+        Q_{d-1} + beta moved everywhere), or a sweep past its work limit (its partial work then
+        warm-starts value iteration). Within 2 tol gamma / (1 - gamma) of the model's fixed point."""
+        sweeper = self.sweepers[d]
+        if not sweeper.valid or (d > 0 and self.lower_plans_seen[d] != self.plans_of[d - 1]):
+            return None
+        rows = len(self.K.states)
+        q = self._q(d)
+        sweeper.work_limit = max(1_000, rows * self.A // 50)
+        if d == 0:
+            lower, bonus = None, self.v_max
+        else:
+            lower, bonus = self._q(d - 1), self.beta[d - 1]
+        if not sweeper.sweep(q, rows, lower, bonus):
+            return None
+        self.incremental_plans += 1
+        return q
 
     def _solve(self, model: PlanningModel, q0: np.ndarray) -> PlanResult:
         result = value_iteration(model, q0, self.planner)
@@ -740,9 +792,9 @@ class MFRLFalsify:
         if target is None:
             return None
         if bound == 0:
-            self.K.shaping[target] -= self.r_inc
+            self.K.set_shaping(*target, self.K.shaping[target] - self.r_inc)
         else:
-            self.K.shaping[target] = max(self.K.shaping[target] - self.r_inc, -bound)
+            self.K.set_shaping(*target, max(self.K.shaping[target] - self.r_inc, -bound))
         self.Q[self.d] = self.plan(self.d)
         return self.K.states.states[target[0]], target[1]
 

@@ -84,6 +84,9 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     # each trajectory where the highest fidelity's reset puts it for that seed)
     vi_tolerance: float = 1e-6  # value iteration stops when no Q moves by more
     vi_max_sweeps: int = 10_000
+    planning: Literal["full", "incremental"] = "full"  # each replan: value iteration over every pair, or
+    # prioritized sweeping from the pairs whose model changed, value iteration where a change is not
+    # local (learner/sweeping.py); the same Q within the planner's accuracy
     ce_population: int = 25  # cross-entropy baseline: trajectories per generation (N)
     ce_elite_fraction: float = 0.2  # cross-entropy baseline: share of a generation kept as elite (rho)
     ce_smoothing: float = 0.7  # cross-entropy baseline: weight of the elite frequencies in the update (alpha)
@@ -108,6 +111,8 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (set(self.absolute_keys) <= set(REWARD_KEYS),
              f"absolute_keys must name reward-valued keys {list(REWARD_KEYS)}, got {list(self.absolute_keys)}"),
             (self.vi_max_sweeps >= 1, f"vi_max_sweeps must be at least 1, got {self.vi_max_sweeps}"),
+            (self.planning in ("full", "incremental"),
+             f"planning must be \"full\" or \"incremental\", got {self.planning!r}"),
             (self.ce_population >= 1, f"ce_population must be at least 1, got {self.ce_population}"),
             (0.0 < self.ce_elite_fraction <= 1.0, f"ce_elite_fraction must be in (0, 1], got {self.ce_elite_fraction}"),
             (0.0 < self.ce_smoothing <= 1.0, f"ce_smoothing must be in (0, 1], got {self.ce_smoothing}"),
