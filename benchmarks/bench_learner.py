@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""Learner speed: warm-started replans on 4x4 and 10x10 grids, and a 1000-iteration MF search.
+"""Learner speed: warm-started replans on 4x4 and 10x10 grids, incremental replans at 10^5 and 10^6 states, and a 1000-iteration MF search.
 
-    python benchmarks/bench_learner.py [--replans 200] [--seed 0]
+    python benchmarks/bench_learner.py [--replans 200] [--seed 0] [--large 104976,1048576]
 
 Replan figures: every joint state of the grid is discovered and most pairs are known
 (sampled m times in high fidelity); then, one at a time, an unknown pair is made known and
@@ -9,6 +9,19 @@ plan(d) replans warm-started from the previous Q - the work the learner does eac
 pair becomes known. The reference measured in the same run is the same replan started
 cold (from the optimistic initial Q), so the warm-start gain is visible too.
 Targets on a 2-core machine: 4x4 <= 2 ms, 10x10 <= 50 ms, 1000-iteration MF search <= 3 s.
+
+Incremental figures (``planning = "incremental"``, learner/sweeping.py): a synthetic
+deterministic MDP of 104,976 (324^2, as many as an 18^4 grid world) and 1,048,576 (1024^2, as
+32^4) discovered states - a 2-D grid, the grid world's five moves clipped at the border,
+reward -1 a step and +50 on entering the far corner (terminal) - of which 90% of the pairs
+are known, each as if sampled m = 12 times with its one outcome. Sampling that many pairs
+through the simulator in Python would take hours at 10^6 states, so the knowledge arrays are
+filled directly (vectorised); the sampler's own lookup dicts are left empty, as planning
+never reads them. Then, one at a time, an unknown pair gets its m samples through
+``Knowledge.update`` (the learner's path) and plan(0) replans by sweeping. The reference
+measured in the same run is full value iteration warm-started from the same previous Q on a
+few of these changes; the table gives both medians, the largest |Q difference| and the
+number of states whose greedy action differs. Targets: <= 2 ms at 10^5, <= 20 ms at 10^6.
 """
 from __future__ import annotations
 
@@ -26,7 +39,7 @@ from mfrl.learner.campaign.build import build_simulators, run_campaign
 from mfrl.learner.campaign.config import load_config, with_overrides
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.settings import LearnerSettings
-from mfrl.services.gridworld import GridWorld
+from mfrl.services.gridworld import MOVES, GridWorld
 
 
 def grid_learner(size: int, known_fraction: float, seed: int) -> tuple[MFRLFalsify, list[tuple]]:
@@ -83,6 +96,86 @@ def replan_times(size: int, n: int, seed: int) -> dict[str, float]:
             "cold_median_ms": 1e3 * statistics.median(cold)}
 
 
+def synthetic_learner(n_states: int, known_fraction: float, seed: int) -> tuple[MFRLFalsify, list[int]]:
+    """A learner on the synthetic grid MDP above (side ceil(sqrt(n_states))), its knowledge filled
+    vectorised, planned once in full; returns the unknown flat pairs in a random order."""
+    rng = np.random.default_rng(seed)
+    side = int(np.ceil(np.sqrt(n_states)))
+    sim = GridWorld("high", size=4, goal=(3, 3))  # only its info (5 actions, R_max 50) is used
+    learner = MFRLFalsify([sim], None, LearnerSettings(planning="incremental"), seed=seed)
+    K, A, m = learner.K, learner.A, learner.m
+    S = side * side
+    K.states.states = [(i // side, i % side) for i in range(S)]
+    K.states._index = {s: i for i, s in enumerate(K.states.states)}
+    rows = 1 << int(np.ceil(np.log2(S)))  # the capacity K.index would have grown to
+    K.shaping, K.failure_paths = np.zeros((rows, A)), np.zeros((rows, A), dtype=np.int64)
+    K.levels[0].grow(rows)
+    x, y = np.divmod(np.arange(S), side)
+    moves = np.asarray(MOVES)
+    nx = np.clip(x[:, None] + moves[None, :, 0], 0, side - 1)
+    ny = np.clip(y[:, None] + moves[None, :, 1], 0, side - 1)
+    nxt = (nx * side + ny).ravel()
+    terminal = nxt == S - 1
+    reward = np.where(terminal, 50.0, -1.0)
+    known = rng.random(S * A) < known_fraction
+    known[(S - 1) * A:] = False  # the goal's own pairs are never taken
+    level = K.levels[0]
+    pairs = np.flatnonzero(known)
+    n = pairs.size
+    cap = 1 << int(np.ceil(np.log2(n + 1024)))
+    level.out_pair, level.out_next = np.zeros(cap, np.int64), np.zeros(cap, np.int64)
+    level.out_terminal, level.out_count = np.zeros(cap, bool), np.zeros(cap, np.int64)
+    level.out_pair[:n], level.out_next[:n], level.out_terminal[:n] = pairs, nxt[pairs], terminal[pairs]
+    level.out_count[:n] = m
+    level.n_outcomes = n
+    level.count.ravel()[pairs] = m
+    level.reward_sum.ravel()[pairs] = m * reward[pairs]
+    level.first_reward.ravel()[pairs] = reward[pairs]
+    learner.Q[0] = learner.plan(0)  # cold, full: the sweeping baseline
+    unknown = np.flatnonzero(~known)
+    unknown = unknown[unknown < (S - 1) * A]
+    rng.shuffle(unknown)
+    learner.synthetic = (nxt, terminal, reward)  # type: ignore[attr-defined]
+    return learner, unknown.tolist()
+
+
+def incremental_times(n_states: int, n: int, n_reference: int, seed: int) -> dict[str, float]:
+    """Median incremental replan after one changed pair, against full warm value iteration from the same Q."""
+    t0 = time.perf_counter()
+    learner, unknown = synthetic_learner(n_states, 0.9, seed)
+    setup_s = time.perf_counter() - t0
+    K, A, m = learner.K, learner.A, learner.m
+    nxt, terminal, reward = learner.synthetic  # type: ignore[attr-defined]
+    rows = len(K.states)
+    inc, full, diffs, flips = [], [], [], 0
+    every = max(1, n // max(1, n_reference))
+    for i, p in enumerate(unknown[: n + 1]):
+        s, a = divmod(p, A)
+        for _ in range(m):
+            K.levels[0].update(s, a, int(nxt[p]), float(reward[p]), bool(terminal[p]))
+        reference = i > 0 and i % every == 0 and len(full) < n_reference
+        q_prev = learner.Q[0].copy() if reference else None
+        t0 = time.perf_counter()
+        learner.Q[0] = learner.plan(0)
+        if i > 0:  # the first sweep also builds the predecessor index
+            inc.append(time.perf_counter() - t0)
+        if reference:
+            q_inc, sweepers = learner.Q[0], learner.sweepers
+            learner.sweepers, learner.Q[0] = [], q_prev  # plain value iteration, nothing rebased
+            t0 = time.perf_counter()
+            q_full = learner.plan(0)
+            full.append(time.perf_counter() - t0)
+            learner.sweepers, learner.Q[0] = sweepers, q_inc
+            diffs.append(float(np.max(np.abs(q_inc[:rows] - q_full[:rows]))))
+            flips += int(np.count_nonzero(q_inc[:rows].argmax(axis=1) != q_full[:rows].argmax(axis=1)))
+    return {"states": rows, "pairs_known": int(K.levels[0].known_mask(rows).sum()), "setup_s": setup_s,
+            "incremental_median_ms": 1e3 * statistics.median(inc),
+            "incremental_p90_ms": 1e3 * float(np.percentile(inc, 90)),
+            "full_median_ms": 1e3 * statistics.median(full), "references": len(full),
+            "max_q_difference": max(diffs), "greedy_differs": flips,
+            "swept_fully": learner.incremental_plans, "replans": len(inc) + 1}
+
+
 def mf_search_time(seed: int, repeats: int = 3) -> dict[str, float]:
     cfg = with_overrides(load_config("examples/gridworld-mf.toml"), seed=seed)
     walls = []
@@ -98,19 +191,27 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--replans", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--large", default="104976,1048576", help="state counts of the incremental cases")
     parser.add_argument("--json", action="store_true", help="print one JSON line only")
     args = parser.parse_args()
     small = replan_times(4, args.replans, args.seed)
     large = replan_times(10, args.replans, args.seed)
+    sizes = [int(v) for v in args.large.split(",") if v]
+    incremental = {n: incremental_times(n, args.replans if n < 500_000 else max(1, args.replans // 4),
+                                        10 if n < 500_000 else 5, args.seed) for n in sizes}
     search = mf_search_time(args.seed)
     if args.json:
-        print(json.dumps({"replan_4x4": small, "replan_10x10": large, "mf_search": search}))
+        print(json.dumps({"replan_4x4": small, "replan_10x10": large, "mf_search": search,
+                          **{f"incremental_{n}": r for n, r in incremental.items()}}))
         return
     rows = [
         ("replan, 4x4 grid (warm)", f"{small['warm_median_ms']:.3f} ms", f"{small['cold_median_ms']:.3f} ms cold",
          "<= 2 ms", small["warm_median_ms"] <= 2),
         ("replan, 10x10 grid (warm)", f"{large['warm_median_ms']:.2f} ms", f"{large['cold_median_ms']:.2f} ms cold",
          "<= 50 ms", large["warm_median_ms"] <= 50),
+        *[(f"incremental replan, {r['states']:,} st.", f"{r['incremental_median_ms']:.3f} ms",
+           f"{r['full_median_ms']:.1f} ms full", f"<= {2 if n < 500_000 else 20} ms",
+           r["incremental_median_ms"] <= (2 if n < 500_000 else 20)) for n, r in incremental.items()],
         ("MF search, 1000 iterations", f"{search['median_s']:.3f} s", "-", "<= 3 s", search["median_s"] <= 3),
     ]
     print(f"{'figure':32} {'measured':>12} {'reference (same run)':>22} {'target':>10}  met")
@@ -119,6 +220,11 @@ def main() -> None:
     print(f"4x4: {small['states']} states, {small['pairs_known']} pairs known; "
           f"10x10: {large['states']} states, {large['pairs_known']} pairs known; "
           f"p90 warm replan 4x4 {small['warm_p90_ms']:.3f} ms, 10x10 {large['warm_p90_ms']:.2f} ms")
+    for n, r in incremental.items():
+        print(f"{r['states']:,} states, {r['pairs_known']:,} pairs known (set up in {r['setup_s']:.1f} s): "
+              f"p90 incremental {r['incremental_p90_ms']:.3f} ms; {r['swept_fully']} of {r['replans']} replans "
+              f"swept alone; against {r['references']} full replans max |Q difference| "
+              f"{r['max_q_difference']:.2g}, greedy action differs in {r['greedy_differs']} states")
     print(f"MF search: samples {search['samples']}, {search['failures']} confirmed failures")
 
 
