@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Learner speed: warm-started replans on 4x4 and 10x10 grids, incremental replans at 10^5 and 10^6 states, and a 1000-iteration MF search.
 
-    python benchmarks/bench_learner.py [--replans 200] [--seed 0] [--large 104976,1048576]
+    python benchmarks/bench_learner.py [--replans 200] [--seed 0] [--large 104976,1048576] [--known 0.9]
 
 Replan figures: every joint state of the grid is discovered and most pairs are known
 (sampled m times in high fidelity); then, one at a time, an unknown pair is made known and
@@ -22,6 +22,9 @@ never reads them. Then, one at a time, an unknown pair gets its m samples throug
 measured in the same run is full value iteration warm-started from the same previous Q on a
 few of these changes; the table gives both medians, the largest |Q difference| and the
 number of states whose greedy action differs. Targets: <= 2 ms at 10^5, <= 20 ms at 10^6.
+With 10% of the pairs unknown (held at R_max / (1 - gamma)), most changes stop within a few
+backups; ``--known 0.99`` or ``0.999`` gives changes that reach much further (fewer
+optimistic pairs to stop them), a harder case than the targets were set for.
 """
 from __future__ import annotations
 
@@ -139,15 +142,16 @@ def synthetic_learner(n_states: int, known_fraction: float, seed: int) -> tuple[
     return learner, unknown.tolist()
 
 
-def incremental_times(n_states: int, n: int, n_reference: int, seed: int) -> dict[str, float]:
+def incremental_times(n_states: int, n: int, n_reference: int, seed: int, known_fraction: float = 0.9
+                      ) -> dict[str, float]:
     """Median incremental replan after one changed pair, against full warm value iteration from the same Q."""
     t0 = time.perf_counter()
-    learner, unknown = synthetic_learner(n_states, 0.9, seed)
+    learner, unknown = synthetic_learner(n_states, known_fraction, seed)
     setup_s = time.perf_counter() - t0
     K, A, m = learner.K, learner.A, learner.m
     nxt, terminal, reward = learner.synthetic  # type: ignore[attr-defined]
     rows = len(K.states)
-    inc, full, diffs, flips = [], [], [], 0
+    inc, full, diffs, flips, backups = [], [], [], 0, []
     every = max(1, n // max(1, n_reference))
     for i, p in enumerate(unknown[: n + 1]):
         s, a = divmod(p, A)
@@ -159,6 +163,7 @@ def incremental_times(n_states: int, n: int, n_reference: int, seed: int) -> dic
         learner.Q[0] = learner.plan(0)
         if i > 0:  # the first sweep also builds the predecessor index
             inc.append(time.perf_counter() - t0)
+            backups.append(learner.sweepers[0].backups)
         if reference:
             q_inc, sweepers = learner.Q[0], learner.sweepers
             learner.sweepers, learner.Q[0] = [], q_prev  # plain value iteration, nothing rebased
@@ -173,7 +178,8 @@ def incremental_times(n_states: int, n: int, n_reference: int, seed: int) -> dic
             "incremental_p90_ms": 1e3 * float(np.percentile(inc, 90)),
             "full_median_ms": 1e3 * statistics.median(full), "references": len(full),
             "max_q_difference": max(diffs), "greedy_differs": flips,
-            "swept_fully": learner.incremental_plans, "replans": len(inc) + 1}
+            "swept_fully": learner.incremental_plans, "replans": len(inc) + 1,
+            "backups_median": statistics.median(backups)}
 
 
 def mf_search_time(seed: int, repeats: int = 3) -> dict[str, float]:
@@ -192,13 +198,14 @@ def main() -> None:
     parser.add_argument("--replans", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--large", default="104976,1048576", help="state counts of the incremental cases")
+    parser.add_argument("--known", type=float, default=0.9, help="share of known pairs in the incremental cases")
     parser.add_argument("--json", action="store_true", help="print one JSON line only")
     args = parser.parse_args()
     small = replan_times(4, args.replans, args.seed)
     large = replan_times(10, args.replans, args.seed)
     sizes = [int(v) for v in args.large.split(",") if v]
     incremental = {n: incremental_times(n, args.replans if n < 500_000 else max(1, args.replans // 4),
-                                        10 if n < 500_000 else 5, args.seed) for n in sizes}
+                                        10 if n < 500_000 else 5, args.seed, args.known) for n in sizes}
     search = mf_search_time(args.seed)
     if args.json:
         print(json.dumps({"replan_4x4": small, "replan_10x10": large, "mf_search": search,
@@ -222,8 +229,8 @@ def main() -> None:
           f"p90 warm replan 4x4 {small['warm_p90_ms']:.3f} ms, 10x10 {large['warm_p90_ms']:.2f} ms")
     for n, r in incremental.items():
         print(f"{r['states']:,} states, {r['pairs_known']:,} pairs known (set up in {r['setup_s']:.1f} s): "
-              f"p90 incremental {r['incremental_p90_ms']:.3f} ms; {r['swept_fully']} of {r['replans']} replans "
-              f"swept alone; against {r['references']} full replans max |Q difference| "
+              f"p90 incremental {r['incremental_p90_ms']:.3f} ms, median {r['backups_median']:g} pairs backed up; "
+              f"{r['swept_fully']} of {r['replans']} replans swept alone (the others fell back to value iteration); against {r['references']} full replans max |Q difference| "
               f"{r['max_q_difference']:.2g}, greedy action differs in {r['greedy_differs']} states")
     print(f"MF search: samples {search['samples']}, {search['failures']} confirmed failures")
 

@@ -65,6 +65,10 @@ Decisions where the paper is silent (see README, "Decisions"):
   the same digits). The paper's marginal update lowers the pair with the largest marginal of a
   converged trajectory, whether or not it failed; this reacts only to a failure re-found, so the
   rate of new failures is what it answers to. Chosen on selection seeds (docs/defaults.md).
+* Incremental planning (``planning = "incremental"``, beyond the paper): plan(d) replans by
+  prioritized sweeping from the pairs whose model changed (learner/sweeping.py), with this
+  value iteration as the reference and the fall-back wherever a change is not local; the same
+  Q within the planner's accuracy.
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
