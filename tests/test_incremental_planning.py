@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mfrl.learner import checkpoint
 from mfrl.learner.campaign import build
 from mfrl.learner.campaign.config import load_config, parse_config
 from mfrl.learner.mfrl import MFRLFalsify
@@ -210,3 +211,39 @@ def test_a_whole_mf_search_finds_the_same_failures(profile, monkeypatch):
     assert learner.incremental_plans >= 100  # the low fidelity did sweep (110 and 112 of 270 and 830 replans)
     assert len(full_failures) >= 20 and inc_failures == full_failures
     assert inc.samples == full.samples and inc.iterations == full.iterations
+
+
+@pytest.mark.slow
+def test_a_checkpointed_incremental_search_resumes_bit_for_bit(tmp_path):
+    """The sweeping state (seen values, indexes, log cursors) is part of the checkpoint: stopped
+    at iteration k and resumed by a fresh learner, the search ends as the uninterrupted one."""
+    data = tomllib.loads(Path("examples/gridworld-mf.toml").read_text())
+    data["learner"]["planning"] = "incremental"
+    data["iterations"] = 240
+    data.pop("output")
+    cfg = parse_config(data, "test")
+
+    def fresh():
+        sims = build.build_simulators(cfg)
+        return build.make_learner(cfg, sims), build.initial_state(cfg, sims)
+
+    def comparable(result):
+        return {k: v for k, v in result.to_dict().items() if k not in ("wall_time_s", "first_failure_wall_s")}
+
+    learner, s0 = fresh()
+    reference = comparable(learner.search(s0, cfg.iterations))
+    assert learner.incremental_plans > 0
+    for k in (17, 120):
+        path = tmp_path / f"{k}.ck"
+        learner, s0 = fresh()
+
+        def boundary(final: bool) -> None:
+            if learner.progress.iteration == k or final:
+                checkpoint.save(path, learner, cfg.to_dict())
+
+        learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
+        assert learner.sweepers[0].valid
+        resumed, s0 = fresh()
+        checkpoint.restore(path, resumed, cfg.to_dict())
+        assert resumed.sweepers[0].valid and resumed.sweepers[0].preds is not None
+        assert comparable(resumed.search(s0, cfg.iterations, resume=True)) == reference, k
