@@ -99,9 +99,11 @@ def replan_times(size: int, n: int, seed: int) -> dict[str, float]:
             "cold_median_ms": 1e3 * statistics.median(cold)}
 
 
-def synthetic_learner(n_states: int, known_fraction: float, seed: int) -> tuple[MFRLFalsify, list[int]]:
+def synthetic_learner(n_states: int, known_fraction: float, seed: int
+                      ) -> tuple[MFRLFalsify, list[int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """A learner on the synthetic grid MDP above (side ceil(sqrt(n_states))), its knowledge filled
-    vectorised, planned once in full; returns the unknown flat pairs in a random order."""
+    vectorised, planned once in full; returns it, the unknown flat pairs in a random order, and
+    the MDP as (next state, terminal, reward) per flat pair."""
     rng = np.random.default_rng(seed)
     side = int(np.ceil(np.sqrt(n_states)))
     sim = GridWorld("high", size=4, goal=(3, 3))  # only its info (5 actions, R_max 50) is used
@@ -138,18 +140,16 @@ def synthetic_learner(n_states: int, known_fraction: float, seed: int) -> tuple[
     unknown = np.flatnonzero(~known)
     unknown = unknown[unknown < (S - 1) * A]
     rng.shuffle(unknown)
-    learner.synthetic = (nxt, terminal, reward)  # type: ignore[attr-defined]
-    return learner, unknown.tolist()
+    return learner, unknown.tolist(), (nxt, terminal, reward)
 
 
 def incremental_times(n_states: int, n: int, n_reference: int, seed: int, known_fraction: float = 0.9
                       ) -> dict[str, float]:
     """Median incremental replan after one changed pair, against full warm value iteration from the same Q."""
     t0 = time.perf_counter()
-    learner, unknown = synthetic_learner(n_states, known_fraction, seed)
+    learner, unknown, (nxt, terminal, reward) = synthetic_learner(n_states, known_fraction, seed)
     setup_s = time.perf_counter() - t0
     K, A, m = learner.K, learner.A, learner.m
-    nxt, terminal, reward = learner.synthetic  # type: ignore[attr-defined]
     rows = len(K.states)
     inc, full, diffs, flips, backups = [], [], [], 0, []
     every = max(1, n // max(1, n_reference))

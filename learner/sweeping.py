@@ -94,11 +94,14 @@ class SweepingPlanner:
         self.shaped = len(K.shaped)
         return dirty
 
-    def rebase(self, q: np.ndarray, rows: int, converged: bool) -> None:
-        """After a full value iteration giving ``q``: every change so far is in it."""
+    def rebase(self, q: np.ndarray, rows: int, valid: bool) -> None:
+        """After a full value iteration giving ``q``: every change so far is in it. ``valid``: it
+        converged and the next change may be swept (else the next plan is value iteration too,
+        and ``seen`` is not worth computing)."""
         self.pending()
-        self.seen = q[:rows].max(axis=1) if rows else np.zeros(0)
-        self.valid = converged
+        self.valid = valid
+        if valid:
+            self.seen = q[:rows].max(axis=1) if rows else np.zeros(0)
 
     def _index(self) -> None:
         """Bring the predecessor and slot indexes up to date with the knowledge (new slots only)."""
