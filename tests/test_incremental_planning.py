@@ -21,6 +21,7 @@ from mfrl.learner.campaign import build
 from mfrl.learner.campaign.config import load_config, parse_config
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol.errors import ConfigError
 from mfrl.protocol.simulator import SimulatorInfo, StateSpace, Transition
 
 GAMMA, TOL = 0.95, 1e-6
@@ -177,8 +178,28 @@ def test_the_setting_is_validated_and_full_is_the_default():
         LearnerSettings(planning="sweep")  # type: ignore[arg-type]
     data = load_config("examples/gridworld-mf.toml").to_dict()
     data["learner"]["planning"] = "sweep"
-    with pytest.raises(Exception, match="planning"):
+    with pytest.raises(ConfigError, match=r"'sweep' \(at config key 'learner.planning'\)"):
         parse_config(data, "test")
+
+
+@pytest.mark.parametrize("case", ["optimism model", "in-fidelity test"])
+def test_changes_that_are_not_local_go_to_value_iteration(case):
+    """optimism = "model" (every unknown pair's value is the mean of all V) never sweeps; above the
+    lowest fidelity, while the in-fidelity test runs, d = 1 never sweeps (d = 0 still does)."""
+    if case == "optimism model":
+        sims = [RandomMDP("only", 30, 3, structure_seed=4)]
+        settings = LearnerSettings(planning="incremental", optimism="model", gamma=GAMMA, vi_tolerance=TOL)
+        fidelities = [0]
+    else:
+        sims = [RandomMDP("lo", 30, 3, structure_seed=5), RandomMDP("hi", 30, 3, structure_seed=6)]
+        settings = LearnerSettings(planning="incremental", beta=2.0, gamma=GAMMA, vi_tolerance=TOL)
+        fidelities = [0, 1, 1, 1, 1]
+    learner = MFRLFalsify(sims, settings=settings, seed=1, known_samples=[2] * len(sims))
+    check = Checked(learner)
+    walk(learner, 1500, 1, fidelities, shaping_every=30)
+    assert learner.plans_of[-1] >= 20 and check.swept_at[-1] == 0 and not learner.sweepers[-1].valid
+    if case == "in-fidelity test":
+        assert check.swept_at[0] >= 5
 
 
 def _search(planning: str, profile: str, monkeypatch):
