@@ -228,7 +228,7 @@ class MFRLFalsify:
         # planning = "incremental": per fidelity, the prioritized-sweeping state (learner/sweeping.py),
         # how many times plan(d) ran (a change of Q_{d-1} changes d's heuristic everywhere), and
         # the count of d-1's plans that d's last plan saw
-        self.sweepers = ([SweepingPlanner(self.K, d, s.gamma, self.planner.tolerance, self.unit, 0)
+        self.sweepers = ([SweepingPlanner(self.K, d, s.gamma, self.planner.tolerance, self.unit)
                           for d in range(self.D)] if s.planning == "incremental" else [])
         self.plans_of = [0] * self.D
         self.lower_plans_seen = [0] * self.D
@@ -702,12 +702,12 @@ class MFRLFalsify:
             return None
         rows = len(self.K.states)
         q = self._q(d)
-        sweeper.work_limit = max(1_000, rows * self.A // 50)
         if d == 0:
             lower, bonus = None, self.v_max
         else:
             lower, bonus = self._q(d - 1), self.beta[d - 1]
-        if not sweeper.sweep(q, rows, lower, bonus):
+        # past 2% of the pairs a sweep costs about what value iteration does
+        if not sweeper.sweep(q, rows, lower, bonus, work_limit=max(1_000, rows * self.A // 50)):
             return None
         self.incremental_plans += 1
         return q

@@ -32,8 +32,9 @@ The learner (``MFRLFalsify.plan``) uses this only where a change is local: it fa
 full value iteration for the first plan, after a full plan that did not converge, with
 ``optimism = "model"`` (an unknown pair's value depends on the mean of all V), at d > 0 when
 the in-fidelity test runs or rho is not the identity or Q_{d-1} was replanned (the heuristic
-changed everywhere), and when a sweep would back up more pairs than ``work_limit`` (then
-value iteration starts from the partly swept Q, which only warms it).
+changed everywhere), and when a sweep would back up more than 2% of the pairs (at least
+1,000: past that a sweep costs about what value iteration does; value iteration then starts
+from the partly swept Q, which only warms it).
 """
 from __future__ import annotations
 
@@ -68,10 +69,10 @@ class _SlotIndex:
 class SweepingPlanner:
     """Prioritized sweeping for fidelity d of ``K`` (see the module docstring)."""
 
-    def __init__(self, K: KnowledgeBase, d: int, gamma: float, tolerance: float, unit: float,
-                 work_limit: int) -> None:
+    def __init__(self, K: KnowledgeBase, d: int, gamma: float, tolerance: float, unit: float) -> None:
+        """``tolerance``: value iteration's (in planning units); ``unit``: the reward unit the
+        learner plans in (learned rewards are divided by it, as in ``MFRLFalsify.planning_model``)."""
         self.K, self.d, self.gamma, self.tolerance, self.unit = K, d, gamma, tolerance, unit
-        self.work_limit = work_limit
         self.valid = False  # a converged full plan gave the baseline
         self.seen = np.zeros(0)
         self.cursors = [0] * len(K.levels)  # per level >= d: position in its change log
@@ -125,8 +126,9 @@ class SweepingPlanner:
 
     # -- the sweep ---------------------------------------------------------------------
 
-    def sweep(self, q: np.ndarray, rows: int, lower: np.ndarray | None, bonus: float) -> bool:
-        """Update ``q`` (Q_d, at least ``rows`` rows) in place; False if the work limit stopped it.
+    def sweep(self, q: np.ndarray, rows: int, lower: np.ndarray | None, bonus: float, work_limit: int) -> bool:
+        """Update ``q`` (Q_d, at least ``rows`` rows) in place; False if more than ``work_limit``
+        backups were needed (``q`` is then partly swept: a warm start for value iteration).
 
         Unknown pairs take ``lower[s, a] + bonus`` (``lower`` None: ``bonus``), as plan(d)'s heuristic.
         """
@@ -171,7 +173,7 @@ class SweepingPlanner:
 
         back_up(self.pending())
         while heap:
-            if self.backups > self.work_limit:
+            if self.backups > work_limit:
                 return False
             _, s = heapq.heappop(heap)
             v = float(q[s].max())
