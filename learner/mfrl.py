@@ -230,6 +230,11 @@ class MFRLFalsify:
         # the count of d-1's plans that d's last plan saw
         self.sweepers = ([SweepingPlanner(self.K, d, s.gamma, self.planner.tolerance, self.unit)
                           for d in range(self.D)] if s.planning == "incremental" else [])
+        # and, per d > 0, the same for the in-fidelity test's Q (unknown pairs at Q_{d-1}, no + beta),
+        # which ``gap_q`` keeps between plans
+        self.gap_sweepers = [SweepingPlanner(self.K, d, s.gamma, self.planner.tolerance, self.unit)
+                             for d in range(self.D)] if self.sweepers else []
+        self.gap_q: list[np.ndarray | None] = [None] * self.D
         self.plans_of = [0] * self.D
         self.lower_plans_seen = [0] * self.D
         self.incremental_plans = 0  # replans done by sweeping alone
@@ -673,7 +678,7 @@ class MFRLFalsify:
         lower = self._lower_q(d, rows) if d > 0 else np.full((rows, self.A), self.v_max)
         model = self.planning_model(d, lower)
         if d > 0 and self.settings.fidelity_check:
-            self.gap[d] = self.fidelity_gap(model, lower)
+            self.gap[d] = self.fidelity_gap(model, lower, d if self.sweepers else None)
             self.in_fidelity[d] = self.gap[d] <= self.beta[d - 1]
         result = self._solve(dataclasses.replace(model, heuristic=self.heuristic(d, lower),
                                                  **self.initial_model(d, model)), self.Q[d])
@@ -685,24 +690,31 @@ class MFRLFalsify:
 
     def local_changes(self, d: int) -> bool:
         """Can plan(d) follow a change by sweeping (learner/sweeping.py)? Not with optimism = "model"
-        (an unknown pair's value is the mean of every V), nor above the lowest fidelity while the
-        in-fidelity test runs (it solves another model every plan) or rho is not the identity."""
+        (an unknown pair's value is the mean of every V), nor above the lowest fidelity when rho is
+        not the identity (Q_{d-1}(rho(s), a) would need mapping every plan)."""
         if self.settings.optimism == "model":
             return False
-        return d == 0 or (not self.settings.fidelity_check and self.rho is identity_rho)
+        return d == 0 or self.rho is identity_rho
 
     def plan_incremental(self, d: int) -> np.ndarray | None:
         """Q_d updated in place by prioritized sweeping from the pairs whose model changed since the
         last plan(d), or None where full value iteration must run: no converged full plan to start
         from, a change that is not local (``local_changes``), Q_{d-1} replanned since (the heuristic
-        Q_{d-1} + beta moved everywhere), or a sweep past its work limit (its partial work then
-        warm-starts value iteration). Within 2 tol gamma / (1 - gamma) of the model's fixed point."""
+        Q_{d-1} + beta moved everywhere), the in-fidelity test changing its verdict (the heuristic
+        of every unknown pair changes with it), or a sweep past its work limit (its partial work
+        then warm-starts value iteration). Within 2 tol gamma / (1 - gamma) of the model's fixed
+        point; the in-fidelity test's own Q (``gap_incremental``) is swept the same way."""
         sweeper = self.sweepers[d]
         if not sweeper.valid or (d > 0 and self.lower_plans_seen[d] != self.plans_of[d - 1]):
             return None
         rows = len(self.K.states)
+        if d > 0 and self.settings.fidelity_check:
+            gap = self.gap_incremental(d, rows, self._q(d - 1))
+            if gap is None or (gap <= self.beta[d - 1]) != self.in_fidelity[d]:
+                return None
+            self.gap[d] = gap
         q = self._q(d)
-        if d == 0:
+        if d == 0 or not self.in_fidelity[d]:
             lower, bonus = None, self.v_max
         else:
             lower, bonus = self._q(d - 1), self.beta[d - 1]
@@ -760,16 +772,38 @@ class MFRLFalsify:
             return {}
         return {"uniform": ~model.known, "uniform_reward": self.r_max}
 
-    def fidelity_gap(self, model: PlanningModel, lower: np.ndarray) -> float:
+    def fidelity_gap(self, model: PlanningModel, lower: np.ndarray, d: int | None = None) -> float:
         """Delta = max |Q_d(s, a) - Q_{d-1}(rho(s), a)| over the pairs known at d (0 if none).
 
         Q_d here is planned on d's known pairs (``model``) with Q_{d-1}(rho(s), a) - ``lower``,
         without + beta - for the others: the optimism must not enter the test that decides on it.
+        With ``planning = "incremental"`` (``d`` given), that Q is kept to be swept next time.
         """
         if not model.known.any():
+            if d is not None:
+                self.gap_sweepers[d].rebase(lower, 0, False)
             return 0.0
-        q = self._solve(dataclasses.replace(model, heuristic=lower), lower).q
+        result = self._solve(dataclasses.replace(model, heuristic=lower), lower)
+        if d is not None:
+            self.gap_q[d] = self._padded(result.q, self._unknown_fill(d - 1))
+            self.gap_sweepers[d].rebase(self.gap_q[d], model.n_states, result.converged and self.local_changes(d))
+        q = result.q
         return float(np.max(np.abs(q[model.known] - lower[model.known])))
+
+    def gap_incremental(self, d: int, rows: int, lower: np.ndarray) -> float | None:
+        """Delta of ``fidelity_gap`` with its Q swept from the pairs whose model changed (Q_{d-1}
+        unchanged since the last plan(d)), or None where value iteration must run instead."""
+        sweeper, q = self.gap_sweepers[d], self.gap_q[d]
+        if not sweeper.valid or q is None:
+            return None
+        if q.shape[0] < lower.shape[0]:  # states discovered since: their pairs unknown, at Q_{d-1}
+            q = self.gap_q[d] = np.concatenate([q, lower[q.shape[0]:]])
+        if not sweeper.sweep(q, rows, lower, 0.0, work_limit=max(1_000, rows * self.A // 50)):
+            return None
+        known = np.logical_or.reduce([self.K.levels[dd].known_mask(rows) for dd in range(d, self.D)])
+        if not known.any():
+            return 0.0
+        return float(np.max(np.abs(q[:rows][known] - lower[:rows][known])))
 
     def _lower_q(self, d: int, rows: int) -> np.ndarray:
         """Q_{d-1}(rho(s), a) for the first ``rows`` states (mapping first: it may grow Q)."""

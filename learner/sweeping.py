@@ -31,8 +31,9 @@ exactly, as in full value iteration.
 The learner (``MFRLFalsify.plan``) uses this only where a change is local: it falls back to
 full value iteration for the first plan, after a full plan that did not converge, with
 ``optimism = "model"`` (an unknown pair's value depends on the mean of all V), at d > 0 when
-the in-fidelity test runs or rho is not the identity or Q_{d-1} was replanned (the heuristic
-changed everywhere), and when a sweep would back up more than 2% of the pairs (at least
+rho is not the identity, Q_{d-1} was replanned (the heuristic changed everywhere) or the
+in-fidelity test changed its verdict (its Q, planned with Q_{d-1} for the unknown pairs, is
+swept by a planner of its own), and when a sweep would back up more than 2% of the pairs (at least
 1,000: past that a sweep costs about what value iteration does; value iteration then starts
 from the partly swept Q, which only warms it).
 """

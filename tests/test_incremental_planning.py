@@ -70,6 +70,7 @@ class Checked:
         self.known_before = 0
         self.backups = []
         self.swept_at = [0] * learner.D  # sweeps per fidelity
+        self.verdicts = set()  # the in-fidelity test's verdicts met on swept plans
         learner.plan = self  # type: ignore[method-assign]
 
     def full(self, d: int, q0: np.ndarray) -> np.ndarray:
@@ -95,8 +96,14 @@ class Checked:
         self.backups.append(l.sweepers[d].backups)
         self.swept_at[d] += 1
         l.Q[d] = q
+        swept_gap = (l.gap[d], l.in_fidelity[d])
         warm = self.full(d, q_prev)
         cold = self.full(d, np.full_like(q_prev, l._unknown_fill(d)))
+        # the in-fidelity test's Delta, from its own swept Q, and its verdict (value iteration's
+        # Delta just computed by ``full``)
+        self.worst = max(self.worst, abs(swept_gap[0] - l.gap[d]))
+        assert swept_gap[1] == l.in_fidelity[d]
+        self.verdicts.add(l.in_fidelity[d])
         for ref in (warm, cold):
             diff = np.abs(q[:rows] - ref[:rows])
             self.worst = max(self.worst, float(diff.max()))
@@ -141,18 +148,23 @@ def test_sweeping_gives_the_q_of_value_iteration_on_random_mdps(seed):
     assert len(learner.K.states) > 20 and check.greedy_checked > 1000
 
 
-def test_sweeping_above_the_lowest_fidelity():
-    """Two fidelities without the in-fidelity test: d = 1 sweeps while Q_0 stands still, and falls
-    back to value iteration when Q_0 was replanned (its heuristic Q_0 + beta moved)."""
+@pytest.mark.parametrize("fidelity_check", [False, True])
+def test_sweeping_above_the_lowest_fidelity(fidelity_check):
+    """Two fidelities: d = 1 sweeps while Q_0 stands still, and falls back to value iteration when
+    Q_0 was replanned (its heuristic Q_0 + beta moved). With the in-fidelity test, its Delta is
+    swept too and must match value iteration's, verdict included; a change of verdict goes to
+    value iteration (every unknown pair's heuristic changes), and both verdicts are met here."""
     sims = [RandomMDP("lo", 30, 3, structure_seed=5), RandomMDP("hi", 30, 3, structure_seed=6)]
-    settings = LearnerSettings(planning="incremental", fidelity_check=False, beta=2.0, gamma=GAMMA,
-                               vi_tolerance=TOL)
+    settings = LearnerSettings(planning="incremental", fidelity_check=fidelity_check, beta=5.0, gamma=GAMMA,
+                               vi_tolerance=TOL, learn_determinism=True)
     learner = MFRLFalsify(sims, settings=settings, seed=3, known_samples=[2, None])
     check = Checked(learner)
-    walk(learner, 1500, 3, [0, 1, 1, 1, 1], shaping_every=30)
+    walk(learner, 3000, 3, [0] + [1] * 9, shaping_every=30)
     assert check.worst <= BOUND, check.worst
-    assert learner.plans_of[0] >= 10 and learner.plans_of[1] >= 10 and learner.incremental_plans >= 30
-    assert check.swept_at[0] >= 5 and check.swept_at[1] >= 5
+    assert check.swept_at[0] >= 20 and check.swept_at[1] >= 20
+    assert learner.plans_of[1] > 3 * check.swept_at[1]  # (3 plans per swept one: it and its references)
+    if fidelity_check:
+        assert check.verdicts == {False, True}
 
 
 def test_a_change_the_sweep_is_not_told_of_is_caught():
@@ -182,23 +194,23 @@ def test_the_setting_is_validated_and_full_is_the_default():
         parse_config(data, "test")
 
 
-@pytest.mark.parametrize("case", ["optimism model", "in-fidelity test"])
+@pytest.mark.parametrize("case", ["optimism model", "rho"])
 def test_changes_that_are_not_local_go_to_value_iteration(case):
     """optimism = "model" (every unknown pair's value is the mean of all V) never sweeps; above the
-    lowest fidelity, while the in-fidelity test runs, d = 1 never sweeps (d = 0 still does)."""
+    lowest fidelity, a rho that is not the identity keeps d = 1 on value iteration (d = 0 sweeps)."""
     if case == "optimism model":
         sims = [RandomMDP("only", 30, 3, structure_seed=4)]
         settings = LearnerSettings(planning="incremental", optimism="model", gamma=GAMMA, vi_tolerance=TOL)
-        fidelities = [0]
+        fidelities, rho = [0], {}
     else:
         sims = [RandomMDP("lo", 30, 3, structure_seed=5), RandomMDP("hi", 30, 3, structure_seed=6)]
-        settings = LearnerSettings(planning="incremental", beta=2.0, gamma=GAMMA, vi_tolerance=TOL)
-        fidelities = [0, 1, 1, 1, 1]
-    learner = MFRLFalsify(sims, settings=settings, seed=1, known_samples=[2] * len(sims))
+        settings = LearnerSettings(planning="incremental", beta=5.0, gamma=GAMMA, vi_tolerance=TOL)
+        fidelities, rho = [0, 1, 1, 1, 1], {"rho": lambda d, state: state}  # the identity, but not identity_rho
+    learner = MFRLFalsify(sims, settings=settings, seed=1, known_samples=[2] * len(sims), **rho)
     check = Checked(learner)
     walk(learner, 1500, 1, fidelities, shaping_every=30)
     assert learner.plans_of[-1] >= 20 and check.swept_at[-1] == 0 and not learner.sweepers[-1].valid
-    if case == "in-fidelity test":
+    if case == "rho":
         assert check.swept_at[0] >= 5
 
 
@@ -221,15 +233,15 @@ def _search(planning: str, profile: str, monkeypatch):
 @pytest.mark.slow
 @pytest.mark.parametrize("profile", ["paper", "product"])
 def test_a_whole_mf_search_finds_the_same_failures(profile, monkeypatch):
-    """The grid world's MF search (examples/gridworld-mf.toml; the in-fidelity test keeps the high
-    fidelity on value iteration, the low one sweeps), in the paper's profile (greedy, the marginal
+    """The grid world's MF search (examples/gridworld-mf.toml; both fidelities sweep, the high one
+    with its in-fidelity test), in the paper's profile (greedy, the marginal
     update) and the product's (softmax, learned determinism, repeat penalty): the same confirmed
     failures in the same order, the same samples. (Sweeping's Q differs from value iteration's by
     up to 3 tol gamma / (1 - gamma), so a greedy tie or a softmax draw decided by less could part
     the runs; on these searches none does.)"""
     full, full_failures, _ = _search("full", profile, monkeypatch)
     inc, inc_failures, learner = _search("incremental", profile, monkeypatch)
-    assert learner.incremental_plans >= 100  # the low fidelity did sweep (110 and 112 of 270 and 830 replans)
+    assert learner.incremental_plans >= 0.9 * learner.replans  # swept: 266 of 270 and 827 of 830 replans
     assert len(full_failures) >= 20 and inc_failures == full_failures
     assert inc.samples == full.samples and inc.iterations == full.iterations
 
