@@ -7,7 +7,8 @@ Replan figures: every joint state of the grid is discovered and most pairs are k
 (sampled m times in high fidelity); then, one at a time, an unknown pair is made known and
 plan(d) replans warm-started from the previous Q - the work the learner does each time a
 pair becomes known. The reference measured in the same run is the same replan started
-cold (from the optimistic initial Q), so the warm-start gain is visible too.
+cold (from the optimistic initial Q), so the warm-start gain is visible too. The 10x10 changes
+are also replanned with ``planning = "incremental"`` (a line below the table).
 Targets on a 2-core machine: 4x4 <= 2 ms, 10x10 <= 50 ms, 1000-iteration MF search <= 3 s.
 
 Incremental figures (``planning = "incremental"``, learner/sweeping.py): a synthetic
@@ -45,12 +46,13 @@ from mfrl.learner.settings import LearnerSettings
 from mfrl.services.gridworld import MOVES, GridWorld
 
 
-def grid_learner(size: int, known_fraction: float, seed: int) -> tuple[MFRLFalsify, list[tuple]]:
+def grid_learner(size: int, known_fraction: float, seed: int, planning: str = "full"
+                 ) -> tuple[MFRLFalsify, list[tuple]]:
     """A learner on a size x size grid whose every state is discovered; returns the unknown pairs."""
     rng = np.random.default_rng(seed)
     puddles = [(x, y) for x in range(1, size - 1) for y in range(1, size - 1) if (x + y) % 3 == 0]
     sim = GridWorld("high", size=size, goal=(size - 1, size - 1), puddles=puddles)
-    learner = MFRLFalsify([sim], None, LearnerSettings(), seed=seed)
+    learner = MFRLFalsify([sim], None, LearnerSettings(planning=planning), seed=seed)
     K, m = learner.K, learner.m
     states = [s for s in itertools.product(range(size), repeat=4)]
     for s in states:
@@ -73,8 +75,8 @@ def grid_learner(size: int, known_fraction: float, seed: int) -> tuple[MFRLFalsi
     return learner, unknown
 
 
-def replan_times(size: int, n: int, seed: int) -> dict[str, float]:
-    learner, unknown = grid_learner(size, known_fraction=0.9, seed=seed)
+def replan_times(size: int, n: int, seed: int, planning: str = "full") -> dict[str, float]:
+    learner, unknown = grid_learner(size, known_fraction=0.9, seed=seed, planning=planning)
     sim, K = learner.sims[0], learner.K
     warm, cold = [], []
     z = 10**9
@@ -87,7 +89,7 @@ def replan_times(size: int, n: int, seed: int) -> dict[str, float]:
         t0 = time.perf_counter()
         learner.Q[0] = learner.plan(0)
         warm.append(time.perf_counter() - t0)
-    for _ in range(max(5, n // 20)):
+    for _ in range(max(5, n // 20) if planning == "full" else 0):  # (a sweep is no cold start)
         saved = learner.Q[0]
         learner.Q[0] = np.full_like(saved, learner._unknown_fill(0))
         t0 = time.perf_counter()
@@ -96,7 +98,7 @@ def replan_times(size: int, n: int, seed: int) -> dict[str, float]:
         learner.Q[0] = saved
     return {"states": len(K.states), "pairs_known": int(K.levels[0].known_mask(len(K.states)).sum()),
             "warm_median_ms": 1e3 * statistics.median(warm), "warm_p90_ms": 1e3 * float(np.percentile(warm, 90)),
-            "cold_median_ms": 1e3 * statistics.median(cold)}
+            "cold_median_ms": 1e3 * statistics.median(cold) if cold else None}
 
 
 def synthetic_learner(n_states: int, known_fraction: float, seed: int
@@ -203,12 +205,14 @@ def main() -> None:
     args = parser.parse_args()
     small = replan_times(4, args.replans, args.seed)
     large = replan_times(10, args.replans, args.seed)
+    large_swept = replan_times(10, args.replans, args.seed, planning="incremental")
     sizes = [int(v) for v in args.large.split(",") if v]
     incremental = {n: incremental_times(n, args.replans if n < 500_000 else max(1, args.replans // 4),
                                         10 if n < 500_000 else 5, args.seed, args.known) for n in sizes}
     search = mf_search_time(args.seed)
     if args.json:
-        print(json.dumps({"replan_4x4": small, "replan_10x10": large, "mf_search": search,
+        print(json.dumps({"replan_4x4": small, "replan_10x10": large, "replan_10x10_incremental": large_swept,
+                          "mf_search": search,
                           **{f"incremental_{n}": r for n, r in incremental.items()}}))
         return
     rows = [
@@ -227,6 +231,8 @@ def main() -> None:
     print(f"4x4: {small['states']} states, {small['pairs_known']} pairs known; "
           f"10x10: {large['states']} states, {large['pairs_known']} pairs known; "
           f"p90 warm replan 4x4 {small['warm_p90_ms']:.3f} ms, 10x10 {large['warm_p90_ms']:.2f} ms")
+    print(f"10x10 with planning = \"incremental\": median replan {large_swept['warm_median_ms']:.3f} ms, "
+          f"p90 {large_swept['warm_p90_ms']:.3f} ms (the same changes; value iteration above)")
     for n, r in incremental.items():
         print(f"{r['states']:,} states, {r['pairs_known']:,} pairs known (set up in {r['setup_s']:.1f} s): "
               f"p90 incremental {r['incremental_p90_ms']:.3f} ms, median {r['backups_median']:g} pairs backed up; "
