@@ -13,12 +13,12 @@ executor is Dask's own ``concurrent.futures`` view of its client (``Client.get_e
 How workers find the simulators: a trial carries the study's config, whose ``[zenoh]`` table
 says where to connect (a router, or the services' endpoints) - the same as for a local
 worker. Each Dask worker process keeps one Zenoh session for its trials, as a local worker
-does (``runner._worker_session``), closed when the process exits.
+does (``runner._on_dask_worker``), closed when the process exits.
 """
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from typing import Any, Callable
+from typing import Callable
 
 from mfrl.protocol.errors import ConfigError
 
@@ -56,11 +56,3 @@ def dask_executor(address: str) -> tuple[Executor, int, Callable[[], None]]:
                           key="address") from e
     threads = sum(client.nthreads().values())
     return client.get_executor(pure=False), threads, client.close
-
-
-def on_dask_worker(trial_fn: Callable[[Any, Any], Any], cfg: Any, spec: Any) -> Any:
-    """One trial in a Dask worker process: it keeps one Zenoh session for its trials, like a local worker."""
-    from mfrl.learner.study import runner
-
-    runner._IN_WORKER = True
-    return trial_fn(cfg, spec)

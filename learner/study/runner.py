@@ -314,6 +314,14 @@ def _worker_init(parent: int, slots: Any = None) -> None:
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True).start()
 
 
+def _on_dask_worker(trial_fn: TrialFn, cfg: StudyConfig, spec: TrialSpec) -> SearchResult:
+    """One trial in a Dask worker process: it keeps one Zenoh session for its trials, like a local
+    worker (learner/study/executors.py)."""
+    global _IN_WORKER
+    _IN_WORKER = True
+    return trial_fn(cfg, spec)
+
+
 class _Stop:
     """First SIGINT / SIGTERM: finish the running trials, start no more. Second: stop now."""
 
@@ -404,13 +412,11 @@ def _run_pool(cfg: StudyConfig, todo: list[TrialSpec], db: StudyDB, run: StudyRu
     """The trials ``todo`` on ``n_workers`` local processes, or on ``cluster`` (a Dask executor)."""
     from tqdm import tqdm
 
-    from mfrl.learner.study.executors import on_dask_worker
-
     bar = tqdm(total=run.total, initial=run.already_done, unit="trial", desc=cfg.study.name, disable=not progress,
                dynamic_ncols=True, file=sys.stderr)
     if cluster is not None:
         pool = cluster
-        pending: dict[Future, TrialSpec] = {pool.submit(on_dask_worker, trial_fn, cfg, s): s for s in todo}
+        pending: dict[Future, TrialSpec] = {pool.submit(_on_dask_worker, trial_fn, cfg, s): s for s in todo}
     else:
         ctx = get_context("spawn")
         pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
