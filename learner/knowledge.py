@@ -136,8 +136,10 @@ class Knowledge:
         self.out_count = np.zeros(capacity, dtype=np.int64)
         self.n_outcomes = 0
         # flat pairs, one per sample of a pair known before or after it: the pairs whose planning
-        # model may have changed (what incremental planning, learner/sweeping.py, replans from)
+        # model may have changed (what incremental planning, learner/sweeping.py, replans from);
+        # kept only while ``log_changes`` (set by incremental planning: nothing grows otherwise)
         self.changed: list[int] = []
+        self.log_changes = False
 
     def grow(self, rows: int) -> None:
         if rows > self.count.shape[0]:
@@ -170,7 +172,7 @@ class Knowledge:
         ``failure``, ``seed`` and ``info`` are kept as evidence (``witnesses``) when this
         knowledge records witnesses and the sample has a seed."""
         pair = s * self.n_actions + a
-        was_known = self.known(s, a)
+        was_known = self.log_changes and self.known(s, a)
         if self.record_witnesses and seed is not None:
             evidence = (pair, s_next, bool(terminal), bool(failure))
             if evidence not in self.witnesses:
@@ -197,7 +199,7 @@ class Knowledge:
         self.out_count[slot] += 1
         self.count[s, a] += 1
         self.reward_sum[s, a] += reward
-        if was_known or self.known(s, a):
+        if self.log_changes and (was_known or self.known(s, a)):
             self.changed.append(pair)
         n = self.count[s, a]
         if self.m_single is not None and not self.mixed[s, a]:
@@ -254,7 +256,7 @@ class KnowledgeBase:
         self.levels = [Knowledge(n_actions, k, record_witnesses=d == n_fidelities - 1, m_single=one)
                        for d, (k, one) in enumerate(zip(ms, singles))]
         self.shaping = np.zeros((64, n_actions))  # R_K(s, a): the marginal update's term
-        self.shaped: list[int] = []  # flat pairs whose shaping changed, in order (set_shaping)
+        self.shaped: list[int] = []  # flat pairs whose shaping changed, in order (set_shaping, while logging)
         # per pair, how many distinct confirmed failure paths pass through it (the repeat penalty's choice)
         self.failure_paths = np.zeros((64, n_actions), dtype=np.int64)
 
@@ -274,9 +276,20 @@ class KnowledgeBase:
         return i
 
     def set_shaping(self, s: int, a: int, value: float) -> None:
-        """Set R_K(s, a), logging the pair for incremental planning."""
+        """Set R_K(s, a), logging the pair for incremental planning (``log_changes``)."""
         self.shaping[s, a] = value
-        self.shaped.append(s * self.n_actions + a)
+        if self.log_changes:
+            self.shaped.append(s * self.n_actions + a)
+
+    @property
+    def log_changes(self) -> bool:
+        """Whether every level logs the pairs whose model changed (incremental planning reads the logs)."""
+        return all(k.log_changes for k in self.levels)
+
+    @log_changes.setter
+    def log_changes(self, on: bool) -> None:
+        for k in self.levels:
+            k.log_changes = on
 
     def known_at(self, d: int, s: int, a: int) -> bool:
         """Known at fidelity d: K_{d'} knows (s, a) for some d' >= d (information passed down)."""

@@ -74,6 +74,7 @@ class SweepingPlanner:
         """``tolerance``: value iteration's (in planning units); ``unit``: the reward unit the
         learner plans in (learned rewards are divided by it, as in ``MFRLFalsify.planning_model``)."""
         self.K, self.d, self.gamma, self.tolerance, self.unit = K, d, gamma, tolerance, unit
+        K.log_changes = True  # the logs this planner reads (full planning keeps none)
         self.valid = False  # a converged full plan gave the baseline
         self.seen = np.zeros(0)
         self.cursors = [0] * len(K.levels)  # per level >= d: position in its change log

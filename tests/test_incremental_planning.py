@@ -239,8 +239,11 @@ def test_a_whole_mf_search_finds_the_same_failures(profile, monkeypatch):
     failures in the same order, the same samples. (Sweeping's Q differs from value iteration's by
     up to 3 tol gamma / (1 - gamma), so a greedy tie or a softmax draw decided by less could part
     the runs; on these searches none does.)"""
-    full, full_failures, _ = _search("full", profile, monkeypatch)
+    full, full_failures, full_learner = _search("full", profile, monkeypatch)
     inc, inc_failures, learner = _search("incremental", profile, monkeypatch)
+    # full planning keeps no change log (nothing grows with the samples); incremental planning does
+    assert not full_learner.K.shaped and not any(k.changed for k in full_learner.K.levels)
+    assert learner.K.shaped and all(k.changed for k in learner.K.levels)
     assert learner.incremental_plans >= 0.9 * learner.replans  # swept: 266 of 270 and 827 of 830 replans
     assert len(full_failures) >= 20 and inc_failures == full_failures
     assert inc.samples == full.samples and inc.iterations == full.iterations
