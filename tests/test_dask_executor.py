@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from contextlib import contextmanager
 
 import pytest
@@ -96,3 +97,82 @@ def test_the_experiment_command_runs_on_the_cluster(tmp_path):
                            capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "2/2 trials done (2 in this run, 1 workers" in p.stdout, p.stdout
+
+
+@pytest.mark.slow
+def test_the_daemons_campaigns_run_as_tasks_of_the_cluster(start_service, tmp_path):
+    """``mfrl-learner daemon --executor dask --address ADDR``: a submitted campaign runs on a Dask
+    worker (not as a child of the daemon) and its result is the in-process run's; a running one is
+    cancelled through its task (the daemon's SIGTERM reaches the campaign on the worker)."""
+    import json
+    import signal
+
+    from test_daemon import EXIT_CANCELLED, cli, config, start_daemon, submit, wait_result
+    from test_learner_remote import finish, gridworld_services, in_process, same_search
+
+    low, high = gridworld_services(start_service)
+    with loopback_cluster(tmp_path, workers=1) as (address, procs):
+        daemon = start_daemon(tmp_path, [low, high], "--executor", "dask", "--address", address)
+        ep = daemon.endpoint
+        try:
+            cid = submit(config(tmp_path, 300), ep)
+            assert wait_result(cid, ep, tmp_path / "r.json") == 0
+            same_search(json.loads((tmp_path / "r.json").read_text()), in_process(300))
+            with distributed.Client(address, set_as_default=False) as client:  # the scheduler ran its task
+                ran = client.run_on_scheduler(lambda dask_scheduler: [str(t[0]) for t in dask_scheduler.transition_log])
+            assert f"campaign-{cid}-1" in ran
+            assert not (tmp_path / "queue.sqlite.d" / cid / "checkpoint.msgpack").exists()  # (a local child's)
+            long_ = submit(config(tmp_path, 100000, "long.toml"), ep)
+            deadline = time.monotonic() + 60
+            while True:  # until it runs and its progress (published on the worker) reaches the daemon
+                status = cli("status", "--connect", ep).stdout
+                line = next((x for x in status.splitlines() if x.startswith(f"{long_}: running")), "")
+                if line.split(" to d-test", 1)[-1].strip(", "):
+                    break
+                assert time.monotonic() < deadline, status
+                time.sleep(0.3)
+            assert cli("cancel", long_, "--connect", ep).returncode == 0
+            assert wait_result(long_, ep, tmp_path / "l.json", timeout=60) == EXIT_CANCELLED
+        finally:
+            daemon.proc.send_signal(signal.SIGTERM)
+            assert finish(daemon, 30) == 0, daemon.text
+
+
+@pytest.mark.slow
+def test_a_daemons_campaign_whose_worker_dies_runs_again_on_another(start_service, tmp_path):
+    """The Dask worker running a daemon's campaign is SIGKILLed mid-campaign: its campaign process
+    exits with it (it watches its parent), the scheduler runs the task again on the other worker,
+    and the result is the in-process run's."""
+    import json
+    import os
+    import signal
+
+    from test_daemon import start_daemon, submit, wait_result
+    from test_learner_remote import finish, gridworld_services, in_process, same_search
+
+    low, high = gridworld_services(start_service)
+    with loopback_cluster(tmp_path, workers=2) as (address, procs):
+        daemon = start_daemon(tmp_path, [low, high], "--executor", "dask", "--address", address)
+        ep = daemon.endpoint
+        try:
+            cid = submit(__import__("test_daemon").config(tmp_path, 3000), ep)
+            with distributed.Client(address, set_as_default=False) as client:
+                deadline, running_on = time.monotonic() + 60, None
+                while running_on is None:
+                    assert time.monotonic() < deadline, "the campaign's task never ran"
+                    running_on = next((w for w, ks in client.processing().items()
+                                       if any(str(k) == f"campaign-{cid}-1" for k in ks)), None)
+                    time.sleep(0.1)
+                time.sleep(1.0)  # well into the campaign
+                pid = client.run(os.getpid, workers=[running_on])[running_on]
+                os.kill(pid, signal.SIGKILL)
+            assert wait_result(cid, ep, tmp_path / "r.json", timeout=300) == 0
+            same_search(json.loads((tmp_path / "r.json").read_text()), in_process(3000))
+            key = f"campaign-{cid}-1"
+            with distributed.Client(address, set_as_default=False) as client:  # it did run twice
+                runs = client.run_on_scheduler(lambda dask_scheduler: sum(
+                    1 for t in dask_scheduler.transition_log if str(t[0]) == key and t[2] == "processing"))
+            assert runs == 2
+        finally:
+            daemon.proc.send_signal(signal.SIGTERM)
+            assert finish(daemon, 30) == 0, daemon.text

@@ -62,7 +62,7 @@ def check_allowed(cfg: CampaignConfig, allowed: set[str]) -> None:
 
 @dataclass
 class _Running:
-    proc: subprocess.Popen
+    proc: Any  # a subprocess.Popen, or a DaskCampaign (learner/campaign/dask_campaigns.py): the same calls
     out: Path
     log_path: Path
 
@@ -71,7 +71,10 @@ class CampaignDaemon:
     """Queryables, liveliness, progress and the run loop of one campaign daemon."""
 
     def __init__(self, session: Any, name: str, queue: CampaignQueue, workdir: Path, *, parallel: int = 1,
-                 allow_modules: set[str] | None = None, child_args: list[str] | None = None) -> None:
+                 allow_modules: set[str] | None = None, child_args: list[str] | None = None,
+                 dask_client: Any = None) -> None:
+        """``dask_client``: run each campaign as a task of that Dask cluster instead of a local child
+        (learner/campaign/dask_campaigns.py)."""
         keys.check_chunk(name, "daemon instance")
         if parallel < 1:
             raise ConfigError(f"--parallel must be at least 1, got {parallel}")
@@ -79,6 +82,7 @@ class CampaignDaemon:
         self.parallel = parallel
         self.allowed = set(allow_modules or ())
         self.child_args = list(child_args or [])
+        self.dask_client = dask_client
         self.running: dict[str, _Running] = {}
         self.progress: dict[str, int] = {}  # campaign -> last iteration its child published
         self._lock = threading.Lock()  # the queue is used from Zenoh callbacks and the main loop
@@ -233,13 +237,18 @@ class CampaignDaemon:
         d.mkdir(parents=True, exist_ok=True)
         (d / "config.json").write_text(json.dumps(config))
         out, log_path = d / f"result-{attempt}.json", d / f"log-{attempt}.txt"
-        cmd = [sys.executable, "-m", "mfrl.learner.campaign.worker", str(d / "config.json"), str(out),
-               "--parent", str(os.getpid()), "--instance", cid, "--checkpoint", str(d / "checkpoint.msgpack"),
-               *self.child_args]
-        with log_path.open("w") as f:
-            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        if self.dask_client is not None:
+            from mfrl.learner.campaign.dask_campaigns import DaskCampaign
+
+            proc: Any = DaskCampaign(self.dask_client, config, cid, self.child_args, out, log_path, attempt)
+        else:
+            cmd = [sys.executable, "-m", "mfrl.learner.campaign.worker", str(d / "config.json"), str(out),
+                   "--parent", str(os.getpid()), "--instance", cid, "--checkpoint", str(d / "checkpoint.msgpack"),
+                   *self.child_args]
+            with log_path.open("w") as f:
+                proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
         self.running[cid] = _Running(proc, out, log_path)
-        log.info("campaign %s started (attempt %d, pid %d)", cid, attempt, proc.pid)
+        log.info("campaign %s started (attempt %d, pid %s)", cid, attempt, proc.pid)
         self._changed()
         return True
 

@@ -128,6 +128,10 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     from mfrl.learner.output import check_writable
 
     check_writable(args.db, "--db")
+    from mfrl.learner.study.executors import check_executor, dask_client
+
+    check_executor(args.executor, args.address, None)
+    client = dask_client(args.address) if args.executor == "dask" else None  # (before the queue is opened)
     db = Path(args.db)
     queue = CampaignQueue(db)
     # the children connect to this daemon (it hears their progress) and to where it connects
@@ -143,7 +147,8 @@ def cmd_daemon(args: argparse.Namespace) -> int:
     try:
         with stop_on_signals() as stop, open_session(options) as session:
             service = CampaignDaemon(session, name, queue, db.with_name(db.name + ".d"), parallel=args.parallel,
-                                      allow_modules=set(args.allow_module), child_args=child_args)
+                                      allow_modules=set(args.allow_module), child_args=child_args,
+                                      dask_client=client)
             with service:
                 print(f"mfrl-learner daemon {name}: ready ({describe(options)}; queue {db})", flush=True)
                 print(f"  submit: mfrl-learner submit CONFIG.toml {reach(options)}\n"
@@ -151,6 +156,8 @@ def cmd_daemon(args: argparse.Namespace) -> int:
                 service.run(stop)
     finally:
         queue.close()
+        if client is not None:
+            client.close()
     return 0
 
 
@@ -243,6 +250,10 @@ def add_daemon_commands(sub: Any) -> None:
     p.add_argument("--db", default="learnerd.sqlite", help="the queue and results (SQLite; default learnerd.sqlite)")
     p.add_argument("--name", help="this daemon's name in Zenoh keys (default HOST-PID)")
     p.add_argument("--parallel", type=int, default=1, metavar="N", help="campaigns run at once (default 1)")
+    p.add_argument("--executor", choices=["local", "dask"], default="local",
+                   help="where campaigns run: child processes here (default) or tasks of a Dask cluster "
+                        "(needs --address; the daemon must listen where the workers can reach it)")
+    p.add_argument("--address", metavar="ADDR", help="with --executor dask: the Dask scheduler, e.g. tcp://10.0.0.1:8786")
     p.add_argument("--allow-module", action="append", default=[], metavar="MODULE",
                    help="accept configs that import Python code from MODULE (repeatable; default: none)")
     add_zenoh_arguments(p)

@@ -18,7 +18,7 @@ does (``runner._on_dask_worker``), closed when the process exits.
 from __future__ import annotations
 
 from concurrent.futures import Executor
-from typing import Callable
+from typing import Any, Callable
 
 from mfrl.protocol.errors import ConfigError
 
@@ -41,18 +41,23 @@ def check_executor(executor: str, address: str | None, workers: int | None) -> N
                           "(start more with `dask worker ADDRESS`)", key="workers")
 
 
-def dask_executor(address: str) -> tuple[Executor, int, Callable[[], None]]:
-    """Dask's executor on the scheduler at ``address``, the cluster's worker threads, and how to close it."""
+def dask_client(address: str) -> Any:
+    """A ``distributed.Client`` of the scheduler at ``address`` (a ConfigError naming what is missing)."""
     try:
         from distributed import Client
     except ImportError as e:
         raise ConfigError("--executor dask needs Dask distributed: pip install 'mfrl-falsify[dask]'",
                           key="executor") from e
     try:
-        client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+        return Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as e:
         raise ConfigError(f"--address {address}: no Dask scheduler answered within {CONNECT_TIMEOUT_S:g} s ({e}); "
                           "start one with `dask scheduler` and its workers with `dask worker ADDRESS`",
                           key="address") from e
+
+
+def dask_executor(address: str) -> tuple[Executor, int, Callable[[], None]]:
+    """Dask's executor on the scheduler at ``address``, the cluster's worker threads, and how to close it."""
+    client = dask_client(address)
     threads = sum(client.nthreads().values())
     return client.get_executor(pure=False), threads, client.close
