@@ -131,8 +131,8 @@ def cluster(trials: int, iterations: int, hosts: int) -> bool:
         procs: list[subprocess.Popen] = []
 
         def start(host: str, *cmd: str, ready: str) -> None:
-            p = subprocess.Popen(in_ns(ns[host], sys.executable, *cmd), stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT, text=True)
+            p = subprocess.Popen(in_ns(ns[host], "env", f"DASK_TEMPORARY_DIRECTORY={tmp}", sys.executable, *cmd),
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             procs.append(p)
             for line in p.stdout:
                 if ready in line:

@@ -22,8 +22,9 @@ distributed = pytest.importorskip("distributed")
 
 
 def scheduler_cmd(host: str, port: int, tmp) -> list[str]:
-    return [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", host, "--port", str(port),
-            "--no-dashboard"]
+    # (its scratch space in the test's folder, not /tmp/dask-scratch-space)
+    return ["env", f"DASK_TEMPORARY_DIRECTORY={tmp}", sys.executable, "-m", "distributed.cli.dask_scheduler",
+            "--host", host, "--port", str(port), "--no-dashboard"]
 
 
 def worker_cmd(address: str, host: str, tmp) -> list[str]:

@@ -152,7 +152,7 @@ def test_a_study_on_a_dask_cluster_across_hosts_survives_losing_a_worker_host(cl
 
     def start(host: str, *cmd: str, ready: str | None = None):
         if cmd[2].startswith("distributed."):  # Dask logs on stderr: one stream, the same process (exec)
-            cmd = ("sh", "-c", "exec " + " ".join(cmd) + " 2>&1")
+            cmd = ("sh", "-c", f"DASK_TEMPORARY_DIRECTORY={tmp_path} exec " + " ".join(cmd) + " 2>&1")
         sp = spawn(in_ns(ns[host], *cmd))
         started.append(sp)
         if ready:
