@@ -181,14 +181,7 @@ def cluster(trials: int, iterations: int, hosts: int) -> bool:
                 print(f"  {n} worker host(s): {wall:.1f} s, {hf / wall:.1f} HF samples/s, results "
                       f"{'equal' if same else 'DIFFER'} ({json.dumps(p.stdout.strip().splitlines()[-1])})", flush=True)
         finally:
-            for p in reversed(procs):
-                p.terminate()
-            for p in procs:
-                try:
-                    p.wait(15)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+            stop(procs[::-1])  # (the workers before the scheduler and the router)
     speedup = rows[-1][1] / rows[0][1]
     met = speedup >= CLUSTER_TARGET
     print(f"\n| worker hosts | HF samples/s | wall time | speed-up | target | met |\n| --- | --- | --- | --- | --- | --- |")
