@@ -84,6 +84,7 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.concurrent import Rounds
 from mfrl.learner.episodes import Episodes, reset_state
 from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold, single_outcome_threshold
@@ -96,7 +97,7 @@ from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.learner.sweeping import SweepingPlanner
 from mfrl.protocol import errors
-from mfrl.protocol.errors import MfrlError
+from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import AnySimulator, State, Transition
 
 logger = logging.getLogger("mfrl.learner")
@@ -210,6 +211,11 @@ class MFRLFalsify:
         # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
         # the simulator's own reset puts them
         self.episodes = Episodes(simulators, seed)
+        if s.workers > 1 and self.episodes.any:
+            episodic = [name for name, e in zip(self.names, self.episodes.episodic) if e]
+            raise ConfigError(f"learner.workers = {s.workers} needs generative fidelities: {', '.join(episodic)} "
+                              "episodic (an episode is one simulator object's; run it with workers = 1)",
+                              key="learner.workers")
         self.begin_from_state = begin_from_state
         self.last_seed: int | None = None  # the seed of the last search sample
         self.plausibility: TransitionCheck | EpisodeCheck = (
@@ -266,6 +272,7 @@ class MFRLFalsify:
         error: str | None = None
         error_code: str | None = None
         self.episodes.start_state = s0 if self.begin_from_state else None
+        rounds = Rounds(self, self.settings.workers) if self.settings.workers > 1 else None
         while n is None or p.iteration < n:
             spent = self.spent_budget()
             if spent is not None:
@@ -274,6 +281,29 @@ class MFRLFalsify:
             if should_stop is not None and should_stop():
                 stopped_on = "signal"
                 break
+            if rounds is not None:  # workers > 1: a round of trajectories in lockstep (learner/concurrent.py)
+                out = rounds.run(p, s0, start, rounds.width if n is None else min(rounds.width, n - p.iteration))
+                p.log.extend(out.records)
+                p.iteration += len(out.records)
+                p.elapsed_s = time.perf_counter() - start
+                if out.error is not None:
+                    error, error_code = self._stopping_error(out.error, p.iteration + 1)
+                    stopped_on = "error"
+                try:
+                    for record in out.records:
+                        if on_iteration is not None:
+                            on_iteration(record)
+                    if on_boundary is not None and error is None and out.stopped_on is None:
+                        on_boundary(False)
+                except Exception as e:  # noqa: BLE001
+                    error, error_code = self._stopping_error(e, p.iteration)
+                    stopped_on = "error"
+                if error is not None:
+                    break
+                if out.stopped_on is not None:
+                    stopped_on = out.stopped_on
+                    break
+                continue
             i = p.iteration + 1
             try:
                 # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
@@ -291,11 +321,7 @@ class MFRLFalsify:
                 error, error_code = self._stopping_error(e, i)
                 stopped_on = "error"
                 break
-            record = IterationRecord(
-                iteration=i, samples=self.sample_counts(), plausibility_samples=self.check_samples,
-                failures=p.failed_iterations, distinct_failures=len(p.scenarios), confirmed=len(p.failures),
-                fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
-                confirmed_failure_states=len(p.places), confirmed_modes=len(p.modes), rechecked=rechecked)
+            record = self.iteration_record(p, i, f, rechecked)
             p.log.append(record)
             p.iteration = i
             p.elapsed_s = time.perf_counter() - start
@@ -331,6 +357,14 @@ class MFRLFalsify:
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget, lf_budget=self.lf_budget,
             time_budget_s=self.time_budget_s)
+
+    def iteration_record(self, p: SearchProgress, i: int, f: Trajectory, rechecked: int) -> IterationRecord:
+        """The log entry of iteration i (trajectory f), with the counts as they stand now."""
+        return IterationRecord(
+            iteration=i, samples=self.sample_counts(), plausibility_samples=self.check_samples,
+            failures=p.failed_iterations, distinct_failures=len(p.scenarios), confirmed=len(p.failures),
+            fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
+            confirmed_failure_states=len(p.places), confirmed_modes=len(p.modes), rechecked=rechecked)
 
     @property
     def r_inc(self) -> float:
@@ -541,6 +575,10 @@ class MFRLFalsify:
                     s, si, terminal, unknown = self._replay(d + 1, f)
                     met_unknown |= unknown
 
+        return self.finish_trajectory(f, met_unknown)
+
+    def finish_trajectory(self, f: list[Step], met_unknown: bool) -> Trajectory:
+        """The trajectory f is over: isConverged(f), and on a converged one the marginal update."""
         converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
             self.marginal_update(f)

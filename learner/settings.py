@@ -87,6 +87,9 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     planning: Literal["full", "incremental"] = "full"  # each replan: value iteration over every pair, or
     # prioritized sweeping from the pairs whose model changed, value iteration where a change is not
     # local (learner/sweeping.py); the same Q within the planner's accuracy
+    workers: int = 1  # trajectories in flight at once, in lockstep rounds sharing one knowledge base and one
+    # planner, each step's samples of a fidelity drawn in one sample_batch (learner/concurrent.py; 1: Algorithm 1's
+    # one at a time; > 1: generative fidelities only)
     ce_population: int = 25  # cross-entropy baseline: trajectories per generation (N)
     ce_elite_fraction: float = 0.2  # cross-entropy baseline: share of a generation kept as elite (rho)
     ce_smoothing: float = 0.7  # cross-entropy baseline: weight of the elite frequencies in the update (alpha)
@@ -113,6 +116,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
             (self.vi_max_sweeps >= 1, f"vi_max_sweeps must be at least 1, got {self.vi_max_sweeps}"),
             (self.planning in ("full", "incremental"),
              f"planning must be \"full\" or \"incremental\", got {self.planning!r}"),
+            (self.workers >= 1, f"workers must be at least 1, got {self.workers}"),
             (self.ce_population >= 1, f"ce_population must be at least 1, got {self.ce_population}"),
             (0.0 < self.ce_elite_fraction <= 1.0, f"ce_elite_fraction must be in (0, 1], got {self.ce_elite_fraction}"),
             (0.0 < self.ce_smoothing <= 1.0, f"ce_smoothing must be in (0, 1], got {self.ce_smoothing}"),

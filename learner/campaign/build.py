@@ -163,6 +163,9 @@ def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
     """The learner for cfg.algorithm: MF uses every fidelity, SF only the highest (baselines: see baselines.py)."""
     names, known = [f.name for f in cfg.fidelities], cfg.known_samples()
     if cfg.algorithm in ("random", "cross-entropy", "unidirectional"):
+        if cfg.learner.workers > 1:
+            raise ConfigError(f"learner.workers = {cfg.learner.workers}: concurrent search is MF-RL-falsify's (algorithm "
+                              f"\"mf\" or \"sf\"), not the {cfg.algorithm} baseline's", key="learner.workers")
         from mfrl.learner.baselines import make_baseline
 
         learner = make_baseline(cfg.algorithm, sims, names, cfg.learner, seed=cfg.seed, rho=load_rho(cfg.rho),
@@ -240,11 +243,14 @@ def run_campaign(cfg: CampaignConfig, sims: list[Simulator],
         elif checkpoint.resume:
             checkpoint.log(f"no checkpoint at {checkpoint.path} yet: starting from the beginning")
 
-        def on_boundary(final: bool) -> None:
+        last = [learner.progress.iteration if learner.progress is not None else 0]
+
+        def on_boundary(final: bool) -> None:  # (workers > 1: after whole rounds, which may pass a multiple)
             assert learner.progress is not None
-            if final or learner.progress.iteration % checkpoint.every == 0:
-                checkpoints.save(checkpoint.path, learner, config,
-                                 extra={"iteration": learner.progress.iteration, "final": final})
+            done = learner.progress.iteration
+            if final or done // checkpoint.every > last[0] // checkpoint.every:
+                last[0] = done
+                checkpoints.save(checkpoint.path, learner, config, extra={"iteration": done, "final": final})
 
     result = learner.search(s0, cfg.iteration_limit, on_iteration=on_iteration, should_stop=should_stop,
                             on_boundary=on_boundary, resume=resumed)

@@ -219,7 +219,7 @@ def checkpoint_plan(args: argparse.Namespace) -> CheckpointPlan | None:
 def _overridden(cfg: CampaignConfig, args: argparse.Namespace) -> CampaignConfig:
     return with_overrides(cfg, seed=args.seed, iterations=args.iterations, r_inc=args.r_inc, json=args.json,
                           hf_budget=args.hf_budget, lf_budget=args.lf_budget, time_budget_s=args.time_budget,
-                          temperature=args.temperature)
+                          temperature=args.temperature, workers=args.workers)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -321,6 +321,9 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
     p.add_argument("--time-budget", type=float, dest="time_budget", metavar="S",
                    help="stop the search once it has run for S seconds of wall time")
     p.add_argument("--temperature", type=float, help=helps[5])
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="override the config's [learner] workers: N trajectories in flight at once, sharing one "
+                        "knowledge base (their samples of a fidelity in one batch over its instances; 1: one at a time)")
     p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
     p.add_argument("--json", metavar="PATH", help=helps[3])
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -182,7 +182,7 @@ def with_overrides(cfg: CampaignConfig, **overrides: Any) -> CampaignConfig:
     for key, value in overrides.items():
         if value is None:
             continue
-        if key in ("r_inc", "temperature"):
+        if key in ("r_inc", "temperature", "workers"):
             data["learner"][key] = value
         elif key == "json":
             data["output"]["json"] = value

@@ -1,0 +1,201 @@
+"""Concurrent search (``workers`` = N > 1): N trajectories in flight, one knowledge base, one planner.
+
+Algorithm 1 runs one trajectory at a time, so a fidelity served by N instances answers one
+sample at a time. With ``workers`` = N the search runs its trajectories in *rounds* of N
+(Guo and Brunskill, "Concurrent PAC RL", AAAI 2015: concurrent agents sharing KWIK-style
+knowledge keep the guarantees with a near-linear speed-up), in lockstep:
+
+* **choose**: for each trajectory still running, in order, its action at the current
+  fidelity d exactly as ``evaluate_state`` chooses it (argmax / softmax of Q_d), then the
+  move-down test; a move down switches d for every trajectory and the step is chosen again
+  at d-1. *Claimed pairs*: an unknown pair whose count at d plus the samples earlier
+  trajectories of this step already claimed reaches its known threshold is claimed - the
+  earlier samples will make it known, one more would be wasted - and the trajectory takes
+  its best other action by Q_d instead (the best unclaimed one; the choice stands if every
+  action is claimed). Without the rule, N greedy trajectories from one start all take the
+  same pair and a deterministic fidelity wastes N-1 of every N samples.
+* **draw**: the step's samples, all of fidelity d, in one ``sample_batch`` (an
+  ``InstancePool`` splits it over its idle instances and sends the parts at once: N samples
+  cost about one sample's latency), seeds drawn in trajectory order, each sample's budget
+  checked in order; a trajectory the budget cuts is dropped, as in the sequential search,
+  and the search stops after the step.
+* **apply**: the results in trajectory order with the sequential update logic - learn (K_d,
+  a replan when a pair becomes known), m_k / m_u, the move-up test. Once a trajectory has
+  moved the fidelity, the later samples of the step (of the old fidelity) are still learned
+  from but no longer counted in m_k / m_u, which count the samples of the fidelity in use.
+* **finish**: a trajectory that ended (terminal, or ``t_max`` steps) is finished as in the
+  sequential search - convergence, marginal update - and its failure recorded (checked in D)
+  at once, in order; it is the next iteration (iterations are numbered in the order
+  trajectories end). The round ends when all its trajectories have.
+
+The learner's state is a consistent checkpoint only between rounds (``on_boundary``). A run
+is reproducible given its seed and N; N = 1 is the sequential search, which ``workers = 1``
+runs on its own code path. Generative fidelities only: an episodic fidelity holds one
+episode per simulator object (the learner raises a ConfigError).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from mfrl.learner.plausibility import BudgetExhausted, sample_many
+from mfrl.learner.results import IterationRecord, Step
+from mfrl.protocol.simulator import State, Transition
+
+
+@dataclass
+class Slot:
+    """One trajectory of a round."""
+
+    s: State
+    si: int
+    steps: list[Step] = field(default_factory=list)
+    terminal: bool = False
+    met_unknown: bool = False
+    a: int = 0  # this step's action
+
+    def ended(self, t_max: int) -> bool:
+        return self.terminal or len(self.steps) >= t_max
+
+
+@dataclass
+class RoundOutcome:
+    records: list[IterationRecord]  # one per trajectory finished, in order
+    stopped_on: str | None = None  # the budget that cut the round
+    error: Exception | None = None  # what stopped it otherwise (the round's records so far stand)
+
+
+class Rounds:
+    """The round logic over one learner (an ``MFRLFalsify``)."""
+
+    def __init__(self, learner: Any, width: int) -> None:
+        self.L = learner
+        self.width = width
+
+    def run(self, p: Any, s0: State, start: float, trajectories: int) -> RoundOutcome:
+        """One round of ``trajectories`` (<= width) trajectories from s0; p is the search's progress."""
+        L = self.L
+        out = RoundOutcome([])
+        t_max = L.settings.t_max
+        try:
+            slots = []
+            for j in range(trajectories):
+                s = L.trajectory_start(s0, p.iteration + j + 1)
+                slots.append(Slot(s, L.K.index(s)))
+            while slots:
+                d = self.choose(slots)
+                transitions, seeds, cut = self.draw(d, slots)
+                sampled = slots[: len(transitions)]
+                for slot, t, z in zip(sampled, transitions, seeds):
+                    self.apply(d, slot, t, z)
+                for slot in sampled:
+                    if slot.ended(t_max):
+                        self.finish(p, slot, start, out)
+                if cut is not None:  # the cut trajectories and the unfinished ones are dropped
+                    out.stopped_on = cut
+                    break
+                slots = [slot for slot in sampled if not slot.ended(t_max)]
+        except BudgetExhausted as e:
+            out.stopped_on = e.budget or L.spent_budget() or "hf_budget"
+        except Exception as e:  # noqa: BLE001 - the search reports it, keeping what was found
+            out.error = e
+        return out
+
+    # -- choose -----------------------------------------------------------------------
+
+    def choose(self, slots: list[Slot]) -> int:
+        """Each trajectory's action at the current fidelity (after any move down); that fidelity."""
+        L, K = self.L, self.L.K
+        while True:
+            d = L.d
+            claims: dict[tuple[int, int], int] = {}
+            for slot in slots:
+                q = L._q(d)[slot.si]
+                a = self.unclaimed(d, slot.si, q, L.choose(q), claims)
+                if (d > 0 and L.change_d and L.m_u >= L.settings.m_unknown
+                        and not K.known_at(d - 1, K.index(L.rho(d, slot.s)), a)):
+                    L.Q[d - 1] = L.plan(d - 1)
+                    L._switch(d - 1)
+                    break  # the whole step is chosen again at d - 1
+                slot.a = a
+                claims[slot.si, a] = claims.get((slot.si, a), 0) + 1
+            else:
+                return d
+
+    def unclaimed(self, d: int, si: int, q: Any, a: int, claims: dict[tuple[int, int], int]) -> int:
+        """``a``, or if this step's earlier trajectories claimed it, the best unclaimed action by Q_d."""
+        if not self.claimed(d, si, a, claims):
+            return a
+        free = [b for b in range(len(q)) if b != a and not self.claimed(d, si, b, claims)]
+        return max(free, key=lambda b: (q[b], -b)) if free else a  # (ties: the lowest index, as greedy)
+
+    def claimed(self, d: int, si: int, a: int, claims: dict[tuple[int, int], int]) -> bool:
+        """Will the samples already claimed this step make (si, a), unknown at d, known?"""
+        c = claims.get((si, a), 0)
+        if c == 0 or self.L.K.known_at(d, si, a):
+            return False
+        level = self.L.K.levels[d]
+        need = level.m_single if level.m_single is not None and not level.mixed[si, a] else level.m
+        return int(level.count[si, a]) + c >= need
+
+    # -- draw -------------------------------------------------------------------------
+
+    def draw(self, d: int, slots: list[Slot]) -> tuple[list[Transition], list[int], str | None]:
+        """The step's samples of fidelity d in one batch, for the trajectories the budgets allow, in
+        order; the budget that cut the rest (None: none)."""
+        L = self.L
+        seeds: list[int] = []
+        cut = None
+        for _ in slots:
+            try:
+                L.check_budget(d)
+            except BudgetExhausted as e:
+                cut = e.budget or L.spent_budget() or "hf_budget"
+                break
+            L.samples[d] += 1  # counted at once: the next one's budget check sees it
+            seeds.append(L.search_seeds.next())
+        n = len(seeds)
+        if n == 0:
+            return [], [], cut
+        try:
+            transitions = sample_many(L.sims[d], [s.s for s in slots[:n]], [s.a for s in slots[:n]], seeds)
+        except BaseException:
+            L.samples[d] -= n
+            raise
+        return transitions, seeds, cut
+
+    # -- apply ------------------------------------------------------------------------
+
+    def apply(self, d: int, slot: Slot, t: Transition, z: int) -> None:
+        """One trajectory's sample, learned from as ``evaluate_state`` does."""
+        L, K = self.L, self.L.K
+        L.last_seed = z
+        step, sn, terminal, known = L.learn(d, slot.s, slot.si, slot.a, K.known_at(d, slot.si, slot.a), t)
+        slot.met_unknown |= not known
+        slot.steps.append(step)
+        slot.s, slot.si, slot.terminal = step.next_state, sn, terminal
+        if L.d != d:  # an earlier trajectory of this step moved the fidelity: m_k, m_u count the new one's
+            return
+        if known:
+            L.m_k, L.m_u = L.m_k + 1, 0
+        else:
+            L.m_u, L.m_k = L.m_u + 1, 0
+        s = L.settings
+        if d < L.D - 1 and (L.m_k >= s.m_known or L.settled[d] >= s.m_known):
+            L.settled[d], L.settled_value[d] = 0, None
+            L.Q[d + 1] = L.plan(d + 1)
+            L._switch(d + 1)
+            L.change_d = False
+
+    # -- finish -----------------------------------------------------------------------
+
+    def finish(self, p: Any, slot: Slot, start: float, out: RoundOutcome) -> None:
+        """A trajectory that ended: converged / marginal update, its failure checked, its record."""
+        L = self.L
+        f = L.finish_trajectory(slot.steps, slot.met_unknown)
+        i = p.iteration + len(out.records) + 1
+        if f.failed:
+            p.failed_iterations += 1
+            L.record_failure(p, f.steps, i, start)
+        rechecked = L.recheck(p, i, start)
+        out.records.append(L.iteration_record(p, i, f, rechecked))
