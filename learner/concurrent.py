@@ -5,10 +5,15 @@ sample at a time. With ``workers`` = N the search runs its trajectories in *roun
 (Guo and Brunskill, "Concurrent PAC RL", AAAI 2015: concurrent agents sharing KWIK-style
 knowledge keep the guarantees with a near-linear speed-up), in lockstep:
 
+* **slots**: trajectory j of every round runs in slot j, which keeps its own m_k and m_u
+  (unknown / known pairs met in a row) across rounds: N interleaved trajectories would
+  break each other's runs (one on known pairs resets the other's unknown run), so the
+  shared counters of Algorithm 1 would almost never reach m_known or m_unknown - the search
+  stuck at the fidelity it is in. A switch of fidelity, by any slot, resets every slot's.
 * **choose**: for each trajectory still running, in order, its action at the current
   fidelity d exactly as ``evaluate_state`` chooses it (argmax / softmax of Q_d), then the
-  move-down test; a move down switches d for every trajectory and the step is chosen again
-  at d-1. *Claimed pairs*: an unknown pair whose count at d plus the samples earlier
+  move-down test on its slot's m_u; a move down switches d for every trajectory and the
+  step is chosen again at d-1. *Claimed pairs*: an unknown pair whose count at d plus the samples earlier
   trajectories of this step already claimed reaches its known threshold is claimed - the
   earlier samples will make it known, one more would be wasted - and the trajectory takes
   its best other action by Q_d instead (the best unclaimed one; the choice stands if every
@@ -20,9 +25,9 @@ knowledge keep the guarantees with a near-linear speed-up), in lockstep:
   checked in order; a trajectory the budget cuts is dropped, as in the sequential search,
   and the search stops after the step.
 * **apply**: the results in trajectory order with the sequential update logic - learn (K_d,
-  a replan when a pair becomes known), m_k / m_u, the move-up test. Once a trajectory has
-  moved the fidelity, the later samples of the step (of the old fidelity) are still learned
-  from but no longer counted in m_k / m_u, which count the samples of the fidelity in use.
+  a replan when a pair becomes known), its slot's m_k / m_u, the move-up test. Once a
+  trajectory has moved the fidelity, the later samples of the step (of the old fidelity) are
+  still learned from but no longer counted in m_k / m_u, which count the fidelity in use.
 * **finish**: a trajectory that ended (terminal, or ``t_max`` steps) is finished as in the
   sequential search - convergence, marginal update - and its failure recorded (checked in D)
   at once, in order; it is the next iteration (iterations are numbered in the order
@@ -45,8 +50,9 @@ from mfrl.protocol.simulator import State, Transition
 
 @dataclass
 class Slot:
-    """One trajectory of a round."""
+    """One trajectory of a round; ``run`` is its slot's [m_k, m_u] (the learner's ``runs``)."""
 
+    run: list[int]
     s: State
     si: int
     steps: list[Step] = field(default_factory=list)
@@ -81,7 +87,7 @@ class Rounds:
             slots = []
             for j in range(trajectories):
                 s = L.trajectory_start(s0, p.iteration + j + 1)
-                slots.append(Slot(s, L.K.index(s)))
+                slots.append(Slot(L.runs[j], s, L.K.index(s)))
             while slots:
                 d = self.choose(slots)
                 transitions, seeds, cut = self.draw(d, slots)
@@ -112,10 +118,10 @@ class Rounds:
             for slot in slots:
                 q = L._q(d)[slot.si]
                 a = self.unclaimed(d, slot.si, q, L.choose(q), claims)
-                if (d > 0 and L.change_d and L.m_u >= L.settings.m_unknown
+                if (d > 0 and L.change_d and slot.run[1] >= L.settings.m_unknown
                         and not K.known_at(d - 1, K.index(L.rho(d, slot.s)), a)):
                     L.Q[d - 1] = L.plan(d - 1)
-                    L._switch(d - 1)
+                    self.switch(d - 1)
                     break  # the whole step is chosen again at d - 1
                 slot.a = a
                 claims[slot.si, a] = claims.get((slot.si, a), 0) + 1
@@ -176,16 +182,20 @@ class Rounds:
         slot.s, slot.si, slot.terminal = step.next_state, sn, terminal
         if L.d != d:  # an earlier trajectory of this step moved the fidelity: m_k, m_u count the new one's
             return
-        if known:
-            L.m_k, L.m_u = L.m_k + 1, 0
-        else:
-            L.m_u, L.m_k = L.m_u + 1, 0
+        run = slot.run
+        run[:] = [run[0] + 1, 0] if known else [0, run[1] + 1]
         s = L.settings
-        if d < L.D - 1 and (L.m_k >= s.m_known or L.settled[d] >= s.m_known):
+        if d < L.D - 1 and (run[0] >= s.m_known or L.settled[d] >= s.m_known):
             L.settled[d], L.settled_value[d] = 0, None
             L.Q[d + 1] = L.plan(d + 1)
-            L._switch(d + 1)
+            self.switch(d + 1)
             L.change_d = False
+
+    def switch(self, d: int) -> None:
+        """Fidelity d for every trajectory: every slot's m_k and m_u start again."""
+        self.L._switch(d)
+        for run in self.L.runs:
+            run[:] = [0, 0]
 
     # -- finish -----------------------------------------------------------------------
 

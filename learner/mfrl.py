@@ -199,6 +199,8 @@ class MFRLFalsify:
         self.change_d = False
         self.d = 0
         self.m_k = self.m_u = 0
+        # workers > 1 (learner/concurrent.py): m_k and m_u of each of the round's trajectory slots
+        self.runs = [[0, 0] for _ in range(s.workers)] if s.workers > 1 else []
         # move_up = "settled": per fidelity, pairs become known in a row without moving V_d(s0), and
         # the V_d(s0) of the last one (None: none yet since the last move up from d)
         self.settled = [0] * self.D
