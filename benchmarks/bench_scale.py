@@ -28,6 +28,20 @@ used one's share of the other's. Target: at least 30% in every round. The refere
 main did before: every learner started on the first instance in sorted order and stayed there
 while it answered (the issue's measurement: 42 against 1 CPU ticks).
 
+    python benchmarks/bench_scale.py --part campaign [--instances 1,2,4,8] [--seeds 0,1,2] [--domains gridworld]
+
+Concurrent search within one campaign (issue 21 item 2): one MF campaign (the paper's profile, as
+examples/gridworld-mf-remote.toml; the crossing: examples/crossing/crossing-mf.toml) whose high
+fidelity is N ``--delay-ms 20`` instances and whose lower fidelities are in-process, with
+``workers = N`` and an HF budget of ``--hf-budget`` (2,000) samples, for N = 1, 2, 4, 8. Figures per
+N: the search's wall time (its own, ``wall_time_s``) summed over the seeds and the speed-up against
+N = 1 in the same run; the mean HF samples to the first confirmed failure and the mean distinct
+confirmed failures. Targets: a speed-up of at least 0.7 N; HF samples to the first failure at most
+15% above N = 1's, distinct failures at least 85% of N = 1's. Every remote result must equal the
+in-process run with the same seed and N, and the services' stats show the spread. The issue asks
+for 10 seeds and both domains: ``--seeds 0,1,2,3,4,5,6,7,8,9 --domains gridworld,crossing`` (about
+an hour); the default, 3 seeds of the grid world, takes about 5 minutes.
+
 A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
 tests/netns_hosts.py): a head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment
 --executor dask``) and ``--hosts`` worker hosts, each one Dask worker of one thread and one
@@ -74,11 +88,12 @@ def warm(cfg, seconds: float) -> None:
     time.sleep(seconds)
 
 
-def start_services(name: str, n: int) -> tuple[list[subprocess.Popen], list[str]]:
+def start_services(name: str, n: int, simulator: tuple[str, ...] = ("gridworld",)
+                   ) -> tuple[list[subprocess.Popen], list[str]]:
     procs, endpoints = [], []
     for i in range(n):
         ep = f"tcp/127.0.0.1:{free_loopback_port()}"
-        cmd = [sys.executable, "-m", "mfrl.services.cli", "serve", "gridworld", "--fidelity", "high", "--name", name,
+        cmd = [sys.executable, "-m", "mfrl.services.cli", "serve", *simulator, "--fidelity", "high", "--name", name,
                "--instance", f"{name}-{i}", "--delay-ms", f"{DELAY_MS:g}", "--listen", ep]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
         endpoints.append(ep)
@@ -261,9 +276,99 @@ def independent(rounds: int, budget: int) -> bool:
     return ok
 
 
+CAMPAIGN_TARGET = 0.7  # x N
+QUALITY_TOLERANCE = 0.15
+DOMAINS = {  # the campaign's config, and how its high fidelity is served
+    "gridworld": ("examples/gridworld-mf.toml", ("gridworld",)),
+    "crossing": ("examples/crossing/crossing-mf.toml",
+                 ("--plugin", "mfrl.services.crossing:Crossing", "--plugin-args", '{"fidelity": "high"}')),
+}
+
+
+def campaign_config(domain: str, name: str | None, endpoints: list[str], workers: int, seed: int, budget: int):
+    """The domain's example campaign with its highest fidelity remote (``name``; None: in-process)."""
+    import tomllib
+
+    from mfrl.learner.campaign.config import parse_config
+
+    data = tomllib.loads((REPO / DOMAINS[domain][0]).read_text())
+    data.pop("output", None)
+    data.update(seed=seed, iterations=0, hf_budget=budget)
+    data["learner"]["workers"] = workers
+    if name is not None:
+        data["fidelities"][-1] = {"name": data["fidelities"][-1]["name"],
+                                  "remote": {"name": name, "fidelity": "high", "wait": 30.0}}
+        data["zenoh"] = {"connect": endpoints}
+    return parse_config(data, f"bench_scale campaign {domain}")
+
+
+def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int) -> bool:
+    """One MF campaign with workers = N against N high-fidelity instances (see the module doc)."""
+    from statistics import mean
+
+    from mfrl.learner.campaign.build import build_simulators, close_simulators, run_campaign
+
+    def plain(r) -> dict:
+        return r.comparable() | {"config": None, "versions": None}
+
+    print(f"bench_scale campaign: one MF campaign per seed {seeds}, HF budget {budget}, its high fidelity N "
+          f"instances at {DELAY_MS:g} ms a sample, workers = N; {os.cpu_count()} cores")
+    ok = True
+    for domain in domains:
+        rows = []
+        for n in ns:
+            name = f"camp{domain[:4]}{n}"
+            procs, endpoints = start_services(name, n, DOMAINS[domain][1])
+            walls, firsts, distinct, same = [], [], [], True
+            try:
+                with open_session(ZenohOptions(connect=tuple(endpoints))) as session:
+                    for seed in seeds:
+                        cfg = campaign_config(domain, name, endpoints, n, seed, budget)
+                        sims = build_simulators(cfg, session)
+                        try:
+                            r = run_campaign(cfg, sims)
+                        finally:
+                            close_simulators(sims)
+                        if r.error:
+                            raise SystemExit(f"bench_scale: the campaign failed: {r.error}")
+                        local = campaign_config(domain, None, [], n, seed, budget)
+                        same &= plain(r) == plain(run_campaign(local, build_simulators(local)))
+                        walls.append(r.wall_time_s)
+                        firsts.append(r.first_failure_high_fidelity_samples)
+                        distinct.append(len(r.failures))
+                    stats = instance_stats(session, [SimInstance(name, "high", f"{name}-{i}") for i in range(n)], 5)
+            finally:
+                stop(procs)
+            ok &= same
+            spread = [getattr(stats[k], "samples", "?") for k in sorted(stats, key=str)]
+            found = [f for f in firsts if f is not None]
+            rows.append((n, sum(walls), mean(found) if found else None, len(found), mean(distinct)))
+            print(f"  {domain} N={n}: {sum(walls):.1f} s ({', '.join(f'{w:.1f}' for w in walls)}), first confirmed "
+                  f"failure at {firsts} HF samples, distinct confirmed failures {distinct}, samples per instance "
+                  f"{spread}, results {'equal' if same else 'DIFFER'} to the in-process runs", flush=True)
+        base = rows[0]
+        print(f"\n{domain}: {len(seeds)} seeds\n| N | wall time | speed-up | target ({CAMPAIGN_TARGET} N) | met | "
+              f"HF samples to the 1st failure (mean) | distinct failures (mean) | within {100 * QUALITY_TOLERANCE:.0f}% |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        for n, wall, first, found, dist in rows:
+            speedup = base[1] / wall
+            target = CAMPAIGN_TARGET * n / base[0]
+            met = speedup >= target or n == base[0]
+            quality = (first is not None and found == base[3] and (base[2] is None or first <= (1 + QUALITY_TOLERANCE) * base[2])
+                       and dist >= (1 - QUALITY_TOLERANCE) * base[4])
+            ok &= met and quality
+            first_s = "-" if first is None else f"{first:.1f}" + ("" if found == len(seeds) else f" ({found} found)")
+            print(f"| {n} | {wall:.1f} s | {speedup:.2f}x | {target:.1f}x | {'yes' if met else 'NO'} | {first_s} | "
+                  f"{dist:.1f} | {'yes' if quality else 'NO'} |")
+    return ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", choices=["study", "independent", "cluster"], default="study")
+    ap.add_argument("--part", choices=["study", "independent", "cluster", "campaign"], default="study")
+    ap.add_argument("--seeds", default="0,1,2", help="--part campaign: the campaigns' seeds (the issue's: 0..9)")
+    ap.add_argument("--domains", default="gridworld", help="--part campaign: gridworld and/or crossing")
+    ap.add_argument("--hf-budget", type=int, default=2000, dest="hf_budget", help="--part campaign: HF budget")
     ap.add_argument("--hosts", type=int, default=3, help="--part cluster: worker hosts")
     ap.add_argument("--instances", default="1,2,4,8")
     ap.add_argument("--workers", type=int, default=8)
@@ -274,6 +379,9 @@ def main() -> int:
     args = ap.parse_args()
     if args.part == "independent":
         return 0 if independent(args.rounds, args.budget) else 1
+    if args.part == "campaign":
+        return 0 if campaign(args.domains.split(","), [int(x) for x in args.instances.split(",")],
+                             [int(x) for x in args.seeds.split(",")], args.hf_budget) else 1
     if args.part == "cluster":
         return 0 if cluster(args.trials, args.iterations, args.hosts) else 1
     ns = [int(x) for x in args.instances.split(",")]
