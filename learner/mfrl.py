@@ -69,6 +69,10 @@ Decisions where the paper is silent (see README, "Decisions"):
   prioritized sweeping from the pairs whose model changed (learner/sweeping.py), with this
   value iteration as the reference and the fall-back wherever a change is not local; the same
   Q within the planner's accuracy.
+* Concurrent search (``workers`` = N > 1, beyond the paper): N trajectories in lockstep rounds
+  sharing K, Q and d, each step's samples in one batch, the results applied in order; a pair
+  earlier trajectories of the step will make known is left to them, and each trajectory slot
+  keeps its own m_k, m_u (learner/concurrent.py). ``workers = 1`` is this loop.
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.

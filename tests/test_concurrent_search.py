@@ -1,0 +1,185 @@
+"""Concurrent search within one campaign (``workers`` = N, learner/concurrent.py; issue 21 item 2)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from episodic_fakes import Line
+from procs import REPO
+
+from mfrl.learner import checkpoint, mfrl
+from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner, run_campaign
+from mfrl.learner.campaign.cli import build_parser
+from mfrl.learner.campaign.config import load_config, parse_config, with_overrides
+from mfrl.learner.concurrent import Rounds, Slot
+from mfrl.learner.mfrl import MFRLFalsify
+from mfrl.learner.settings import LearnerSettings
+from mfrl.protocol.errors import ConfigError
+from mfrl.protocol.keys import SimInstance
+from mfrl.protocol.pool import instance_stats
+
+MF = REPO / "examples" / "gridworld-mf.toml"
+CROSSING = REPO / "examples" / "crossing" / "crossing-mf.toml"
+TIMINGS = ("wall_time_s", "first_failure_wall_s")
+
+
+def comparable(d: dict) -> dict:
+    """The result without timings, and without its config (which records ``workers``)."""
+    return {k: v for k, v in d.items() if k not in TIMINGS + ("config", "versions")}
+
+
+def fresh(cfg):
+    sims = build_simulators(cfg)
+    return make_learner(cfg, sims), initial_state(cfg, sims)
+
+
+def search(cfg) -> dict:
+    learner, s0 = fresh(cfg)
+    return comparable(learner.search(s0, cfg.iteration_limit).to_dict())
+
+
+def hf_used(r: dict) -> int:
+    return r["samples"]["high"] + r["plausibility_samples"] + r["reproduction_samples"]
+
+
+def test_workers_1_is_the_search_without_the_key():
+    plain = load_config(MF)
+    assert plain.learner.workers == 1
+    cfg = with_overrides(plain, iterations=150)
+    assert search(cfg) == search(with_overrides(cfg, workers=1))
+
+
+@pytest.mark.parametrize("path,profile", [(MF, "paper"), (MF, "product"), (CROSSING, "paper")])
+def test_rounds_of_one_trajectory_are_the_sequential_search(path, profile, monkeypatch):
+    """The round logic itself, run one trajectory at a time, is Algorithm 1's loop bit for bit
+    (what differs with N > 1 is only that N trajectories interleave)."""
+    cfg = with_overrides(load_config(path), iterations=0, hf_budget=400)
+    if profile == "product":
+        data = cfg.to_dict()
+        data["learner"] = {"profile": "product"}
+        cfg = parse_config(data)
+    reference = search(cfg)
+    monkeypatch.setattr(mfrl, "Rounds", lambda learner, width: Rounds(learner, 1))
+    assert search(with_overrides(cfg, workers=2)) == reference
+
+
+def test_workers_4_is_reproducible_finds_failures_and_keeps_the_budget():
+    cfg = with_overrides(load_config(MF), iterations=0, hf_budget=600, workers=4)
+    a, b = search(cfg), search(cfg)
+    assert a == b
+    sequential = search(with_overrides(cfg, workers=1))
+    assert a != sequential  # interleaved trajectories: another search ...
+    assert a["failures"] and a["first_failure_high_fidelity_samples"] is not None  # ... that finds confirmed failures
+    assert all(f["plausible"] for f in a["failures"])
+    assert a["stopped_on"] == sequential["stopped_on"] == "hf_budget"
+    assert hf_used(a) <= 600
+    # one record per trajectory, numbered in the order they ended
+    assert [r["iteration"] for r in a["log"]] == list(range(1, len(a["log"]) + 1))
+
+
+@pytest.mark.parametrize("budget", [1, 7, 10, 33])
+def test_the_hf_budget_is_never_exceeded_wherever_it_cuts_a_round(budget):
+    cfg = with_overrides(load_config(MF), iterations=0, hf_budget=budget, workers=8)
+    r = search(cfg)
+    assert r["stopped_on"] == "hf_budget"
+    assert hf_used(r) <= budget
+    assert all(rec["samples"]["high"] + rec["plausibility_samples"] <= budget for rec in r["log"])
+
+
+def claimed_actions(known_samples: int, n: int) -> list[int]:
+    """The actions n trajectories at the start state choose at the low fidelity (known after ``known_samples``)."""
+    cfg = load_config(MF)
+    data = cfg.to_dict()
+    for f in data["fidelities"]:
+        f["known_samples"] = known_samples
+    data["learner"]["workers"] = n
+    learner, s0 = fresh(parse_config(data))
+    learner.progress = mfrl.SearchProgress(s0=s0, n=None)
+    rounds = Rounds(learner, n)
+    slots = [Slot(learner.runs[j], s0, learner.K.index(s0)) for j in range(n)]
+    assert rounds.choose(slots) == 0
+    return [slot.a for slot in slots]
+
+
+def test_trajectories_at_one_state_take_different_unknown_actions():
+    # every pair unknown, Q ties everywhere: greedy alone would send all four the same way
+    assert claimed_actions(1, 4) == [0, 1, 2, 3]
+    assert claimed_actions(2, 4) == [0, 0, 1, 1]  # two samples make a pair known: two trajectories each
+    assert claimed_actions(12, 4) == [0, 0, 0, 0]  # (the paper's m: the four samples do not)
+    assert claimed_actions(1, 7) == [0, 1, 2, 3, 4, 0, 0]  # five actions: the rest keep the greedy one
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("k", [4, 8, 60])
+def test_a_checkpoint_at_a_round_boundary_resumes_to_the_same_result(k, tmp_path):
+    cfg = with_overrides(load_config(MF), iterations=120, workers=4)
+    reference = search(cfg)
+    learner, s0 = fresh(cfg)
+    path = tmp_path / f"k{k}.ck"
+
+    def boundary(final: bool) -> None:
+        if learner.progress.iteration == k or final:
+            checkpoint.save(path, learner, cfg.to_dict())
+
+    learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
+    resumed, s0 = fresh(cfg)
+    checkpoint.restore(path, resumed, cfg.to_dict())
+    assert resumed.progress.iteration == k
+    assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference
+
+
+def test_checkpoints_every_n_iterations_are_written_when_a_round_passes_a_multiple(tmp_path, monkeypatch):
+    from mfrl.learner.campaign.build import CheckpointPlan
+
+    cfg = with_overrides(load_config(MF), iterations=24, workers=4)
+    written = []
+    real = checkpoint.save
+    monkeypatch.setattr(checkpoint, "save", lambda path, learner, config, extra=None: (
+        written.append(extra), real(path, learner, config, extra)))
+    run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(tmp_path / "c.ck", every=10, log=lambda m: None))
+    assert [(e["iteration"], e["final"]) for e in written] == [(12, False), (20, False), (24, True)]
+
+
+def test_an_episodic_fidelity_with_workers_above_1_is_a_config_error():
+    with pytest.raises(ConfigError, match="workers = 2 needs generative fidelities: low, high episodic"):
+        MFRLFalsify([Line("low"), Line("high")], settings=LearnerSettings(workers=2))
+    MFRLFalsify([Line("low"), Line("high")], settings=LearnerSettings(workers=1))  # (one at a time: fine)
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        LearnerSettings(workers=0)
+
+
+def test_a_baseline_with_workers_above_1_is_a_config_error():
+    cfg = with_overrides(load_config(MF), algorithm="random", workers=2)
+    with pytest.raises(ConfigError, match="not the random baseline's"):
+        fresh(cfg)
+
+
+def test_workers_on_the_command_line():
+    args = build_parser().parse_args(["run", str(MF), "--workers", "3"])
+    from mfrl.learner.campaign.cli import _overridden
+
+    assert _overridden(load_config(MF), args).learner.workers == 3
+
+
+@pytest.mark.slow
+def test_over_four_instances_the_samples_spread_and_the_result_is_the_in_process_one(start_service, zenoh_session):
+    services = [start_service("gridworld", "--fidelity", "high", "--instance", f"c{i}", "--delay-ms", "20")
+                for i in range(4)]
+    session = zenoh_session(*[s.endpoint for s in services])
+    local = with_overrides(load_config(MF), iterations=0, hf_budget=200, workers=4)
+    data = local.to_dict()
+    data["fidelities"][1] = {"name": "high", "remote": {"name": "gridworld", "fidelity": "high", "wait": 30.0}}
+    remote = parse_config(data)
+    sims = build_simulators(remote, session)
+    try:
+        got = run_campaign(remote, sims)
+    finally:
+        for sim in sims:
+            getattr(sim, "close", lambda: None)()
+    assert got.error is None
+    same = run_campaign(local, build_simulators(local))
+    assert got.comparable() | {"config": None} == same.comparable() | {"config": None}
+    stats = instance_stats(session, [SimInstance("gridworld", "high", f"c{i}") for i in range(4)], timeout=5)
+    served = sorted(stats[ref].samples for ref in stats)
+    assert sum(served) == 200
+    assert served[0] >= 200 / 4 / 3, served  # every instance took a fair part of the samples
