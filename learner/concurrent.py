@@ -1,9 +1,13 @@
 """Concurrent search (``workers`` = N > 1): N trajectories in flight, one knowledge base, one planner.
 
 Algorithm 1 runs one trajectory at a time, so a fidelity served by N instances answers one
-sample at a time. With ``workers`` = N the search runs its trajectories in *rounds* of N
-(Guo and Brunskill, "Concurrent PAC RL", AAAI 2015: concurrent agents sharing KWIK-style
-knowledge keep the guarantees with a near-linear speed-up), in lockstep:
+sample at a time. With ``workers`` = N the search runs N trajectories at once, in lockstep, in
+N *slots* (Guo and Brunskill, "Concurrent PAC RL", AAAI 2015: concurrent agents sharing
+KWIK-style knowledge keep the guarantees with a near-linear speed-up). A *round* is
+``PER_SLOT`` x N trajectories: a slot whose trajectory ends takes the round's next one at the
+next step, so that slots do not idle while the longest trajectory of N finishes (on the grid
+world at N = 8: 7.4 instead of 6.9 high-fidelity samples per batch); the round ends when all
+its trajectories have. Each step:
 
 * **slots**: trajectory j of every round runs in slot j, which keeps its own m_k and m_u
   (unknown / known pairs met in a row) across rounds: N interleaved trajectories would
@@ -31,7 +35,8 @@ knowledge keep the guarantees with a near-linear speed-up), in lockstep:
 * **finish**: a trajectory that ended (terminal, or ``t_max`` steps) is finished as in the
   sequential search - convergence, marginal update - and its failure recorded (checked in D)
   at once, in order; it is the next iteration (iterations are numbered in the order
-  trajectories end). The round ends when all its trajectories have.
+  trajectories end, the start of trajectory i - its reset seed with ``reset_seed =
+  "trajectory"`` - in the order they begin).
 
 The learner's state is a consistent checkpoint only between rounds (``on_boundary``). A run
 is reproducible given its seed and N; N = 1 is the sequential search, which ``workers = 1``
@@ -47,11 +52,14 @@ from mfrl.learner.plausibility import BudgetExhausted, sample_many
 from mfrl.learner.results import IterationRecord, Step
 from mfrl.protocol.simulator import State, Transition
 
+PER_SLOT = 4  # trajectories per slot and round: a slot whose trajectory ends takes the next one of its round
+
 
 @dataclass
 class Slot:
     """One trajectory of a round; ``run`` is its slot's [m_k, m_u] (the learner's ``runs``)."""
 
+    j: int  # its slot
     run: list[int]
     s: State
     si: int
@@ -78,16 +86,26 @@ class Rounds:
         self.L = learner
         self.width = width
 
+    @property
+    def size(self) -> int:
+        """Trajectories per round: ``PER_SLOT`` per slot."""
+        return self.width * PER_SLOT
+
     def run(self, p: Any, s0: State, start: float, trajectories: int) -> RoundOutcome:
-        """One round of ``trajectories`` (<= width) trajectories from s0; p is the search's progress."""
+        """One round of ``trajectories`` (<= size) trajectories from s0; p is the search's progress."""
         L = self.L
         out = RoundOutcome([])
         t_max = L.settings.t_max
+        started = 0
+
+        def begin(j: int) -> Slot:  # the round's next trajectory, in slot j
+            nonlocal started
+            started += 1
+            s = L.trajectory_start(s0, p.iteration + started)
+            return Slot(j, L.runs[j], s, L.K.index(s))
+
         try:
-            slots = []
-            for j in range(trajectories):
-                s = L.trajectory_start(s0, p.iteration + j + 1)
-                slots.append(Slot(L.runs[j], s, L.K.index(s)))
+            slots = [begin(j) for j in range(min(self.width, trajectories))]
             while slots:
                 d = self.choose(slots)
                 transitions, seeds, cut = self.draw(d, slots)
@@ -100,7 +118,12 @@ class Rounds:
                 if cut is not None:  # the cut trajectories and the unfinished ones are dropped
                     out.stopped_on = cut
                     break
-                slots = [slot for slot in sampled if not slot.ended(t_max)]
+                slots = []
+                for slot in sampled:  # a slot whose trajectory ended takes the round's next one, in slot order
+                    if not slot.ended(t_max):
+                        slots.append(slot)
+                    elif started < trajectories and L.spent_budget() is None:  # (the search's test before a trajectory)
+                        slots.append(begin(slot.j))
         except BudgetExhausted as e:
             out.stopped_on = e.budget or L.spent_budget() or "hf_budget"
         except Exception as e:  # noqa: BLE001 - the search reports it, keeping what was found

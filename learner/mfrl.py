@@ -288,7 +288,7 @@ class MFRLFalsify:
                 stopped_on = "signal"
                 break
             if rounds is not None:  # workers > 1: a round of trajectories in lockstep (learner/concurrent.py)
-                out = rounds.run(p, s0, start, rounds.width if n is None else min(rounds.width, n - p.iteration))
+                out = rounds.run(p, s0, start, rounds.size if n is None else min(rounds.size, n - p.iteration))
                 p.log.extend(out.records)
                 p.iteration += len(out.records)
                 p.elapsed_s = time.perf_counter() - start

@@ -11,7 +11,7 @@ from mfrl.learner import checkpoint, mfrl
 from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner, run_campaign
 from mfrl.learner.campaign.cli import build_parser
 from mfrl.learner.campaign.config import load_config, parse_config, with_overrides
-from mfrl.learner.concurrent import Rounds, Slot
+from mfrl.learner.concurrent import PER_SLOT, Rounds, Slot
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import ConfigError
@@ -59,7 +59,7 @@ def test_rounds_of_one_trajectory_are_the_sequential_search(path, profile, monke
         data["learner"] = {"profile": "product"}
         cfg = parse_config(data)
     reference = search(cfg)
-    monkeypatch.setattr(mfrl, "Rounds", lambda learner, width: Rounds(learner, 1))
+    monkeypatch.setattr(mfrl, "Rounds", lambda learner, width: Rounds(learner, 1))  # (rounds of PER_SLOT)
     assert search(with_overrides(cfg, workers=2)) == reference
 
 
@@ -70,7 +70,7 @@ def test_workers_4_is_reproducible_finds_failures_and_keeps_the_budget():
     sequential = search(with_overrides(cfg, workers=1))
     assert a != sequential  # interleaved trajectories: another search ...
     assert a["failures"] and a["first_failure_high_fidelity_samples"] is not None  # ... that finds confirmed failures
-    assert all(f["plausible"] for f in a["failures"])
+    assert all(f["witness"]["fidelity"] == "high" for f in a["failures"])  # each produced by D itself
     assert a["stopped_on"] == sequential["stopped_on"] == "hf_budget"
     assert hf_used(a) <= 600
     # one record per trajectory, numbered in the order they ended
@@ -96,7 +96,7 @@ def claimed_actions(known_samples: int, n: int) -> list[int]:
     learner, s0 = fresh(parse_config(data))
     learner.progress = mfrl.SearchProgress(s0=s0, n=None)
     rounds = Rounds(learner, n)
-    slots = [Slot(learner.runs[j], s0, learner.K.index(s0)) for j in range(n)]
+    slots = [Slot(j, learner.runs[j], s0, learner.K.index(s0)) for j in range(n)]
     assert rounds.choose(slots) == 0
     return [slot.a for slot in slots]
 
@@ -110,34 +110,38 @@ def test_trajectories_at_one_state_take_different_unknown_actions():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("k", [4, 8, 60])
+@pytest.mark.parametrize("k", [1, 17, 60])
 def test_a_checkpoint_at_a_round_boundary_resumes_to_the_same_result(k, tmp_path):
     cfg = with_overrides(load_config(MF), iterations=120, workers=4)
     reference = search(cfg)
     learner, s0 = fresh(cfg)
     path = tmp_path / f"k{k}.ck"
+    boundaries = []
 
     def boundary(final: bool) -> None:
-        if learner.progress.iteration == k or final:
-            checkpoint.save(path, learner, cfg.to_dict())
+        boundaries.append(learner.progress.iteration)
+        checkpoint.save(path, learner, cfg.to_dict())
 
     learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
+    size = 4 * PER_SLOT
+    assert boundaries[0] == size and all(b % size == 0 for b in boundaries)  # only between whole rounds
     resumed, s0 = fresh(cfg)
     checkpoint.restore(path, resumed, cfg.to_dict())
-    assert resumed.progress.iteration == k
+    assert resumed.progress.iteration == boundaries[-1] >= k
     assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference
 
 
 def test_checkpoints_every_n_iterations_are_written_when_a_round_passes_a_multiple(tmp_path, monkeypatch):
     from mfrl.learner.campaign.build import CheckpointPlan
 
-    cfg = with_overrides(load_config(MF), iterations=24, workers=4)
+    cfg = with_overrides(load_config(MF), iterations=24, workers=4)  # every 10: the rounds pass 10 and 20
     written = []
     real = checkpoint.save
     monkeypatch.setattr(checkpoint, "save", lambda path, learner, config, extra=None: (
         written.append(extra), real(path, learner, config, extra)))
     run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(tmp_path / "c.ck", every=10, log=lambda m: None))
-    assert [(e["iteration"], e["final"]) for e in written] == [(12, False), (20, False), (24, True)]
+    assert PER_SLOT == 4  # rounds of 16 trajectories: 16, then the last 8
+    assert [(e["iteration"], e["final"]) for e in written] == [(16, False), (24, False), (24, True)]
 
 
 def test_an_episodic_fidelity_with_workers_above_1_is_a_config_error():
