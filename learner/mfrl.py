@@ -259,7 +259,8 @@ class MFRLFalsify:
                on_boundary: Callable[[bool], None] | None = None, resume: bool = False) -> SearchResult:
         """Run up to n trajectories from s0 (n None: no limit, until the HF budget is spent).
 
-        ``on_boundary(final)`` is called after every whole iteration (``final=False``) and once
+        ``on_boundary(final)`` is called after every whole iteration (with ``workers`` > 1: every
+        whole round of trajectories, learner/concurrent.py) (``final=False``) and once
         when the search stops without an error (``final=True``): the moments at which the
         learner's state is a consistent checkpoint. ``resume`` continues ``self.progress``
         (restored from a checkpoint) instead of starting afresh.
