@@ -187,3 +187,28 @@ def test_over_four_instances_the_samples_spread_and_the_result_is_the_in_process
     served = sorted(stats[ref].samples for ref in stats)
     assert sum(served) == 200
     assert served[0] >= 200 / 4 / 3, served  # every instance took a fair part of the samples
+
+
+@pytest.mark.slow
+def test_the_daemon_runs_a_campaign_with_workers_as_the_in_process_one(start_service, tmp_path):
+    import json
+    import signal
+
+    from test_daemon import REMOTE, finish, start_daemon, submit, wait_result
+    from test_learner_remote import gridworld_services, same_search
+
+    low, high = gridworld_services(start_service)
+    daemon = start_daemon(tmp_path, [low, high])
+    try:
+        path = tmp_path / "w.toml"
+        path.write_text(REMOTE.read_text().replace("iterations = 1000", "iterations = 200")
+                        .replace("r_inc = 5.0", "r_inc = 5.0\nworkers = 4"))
+        cid = submit(str(path), daemon.endpoint)
+        assert wait_result(cid, daemon.endpoint, tmp_path / "w.json") == 0
+        result = json.loads((tmp_path / "w.json").read_text())
+        assert result["config"]["learner"]["workers"] == 4
+        local = with_overrides(load_config(MF), iterations=200, workers=4)
+        same_search(result, run_campaign(local, build_simulators(local)))
+    finally:
+        daemon.proc.send_signal(signal.SIGTERM)
+        assert finish(daemon, 30) == 0, daemon.text
