@@ -69,6 +69,10 @@ Decisions where the paper is silent (see README, "Decisions"):
   prioritized sweeping from the pairs whose model changed (learner/sweeping.py), with this
   value iteration as the reference and the fall-back wherever a change is not local; the same
   Q within the planner's accuracy.
+* Concurrent search (``workers`` = N > 1, beyond the paper): N trajectories in lockstep rounds
+  sharing K, Q and d, each step's samples in one batch, the results applied in order; a pair
+  earlier trajectories of the step will make known is left to them, and each trajectory slot
+  keeps its own m_k, m_u (learner/concurrent.py). ``workers = 1`` is this loop.
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
@@ -84,6 +88,7 @@ from typing import Callable
 
 import numpy as np
 
+from mfrl.learner.concurrent import Rounds
 from mfrl.learner.episodes import Episodes, reset_state
 from mfrl.learner.exploration import ActionChoice
 from mfrl.learner.knowledge import KnowledgeBase, known_threshold, single_outcome_threshold
@@ -96,7 +101,7 @@ from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
 from mfrl.learner.sweeping import SweepingPlanner
 from mfrl.protocol import errors
-from mfrl.protocol.errors import MfrlError
+from mfrl.protocol.errors import ConfigError, MfrlError
 from mfrl.protocol.simulator import AnySimulator, State, Transition
 
 logger = logging.getLogger("mfrl.learner")
@@ -198,6 +203,8 @@ class MFRLFalsify:
         self.change_d = False
         self.d = 0
         self.m_k = self.m_u = 0
+        # workers > 1 (learner/concurrent.py): m_k and m_u of each of the round's trajectory slots
+        self.runs = [[0, 0] for _ in range(s.workers)] if s.workers > 1 else []
         # move_up = "settled": per fidelity, pairs become known in a row without moving V_d(s0), and
         # the V_d(s0) of the last one (None: none yet since the last move up from d)
         self.settled = [0] * self.D
@@ -210,6 +217,11 @@ class MFRLFalsify:
         # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
         # the simulator's own reset puts them
         self.episodes = Episodes(simulators, seed)
+        if s.workers > 1 and self.episodes.any:
+            episodic = [name for name, e in zip(self.names, self.episodes.episodic) if e]
+            raise ConfigError(f"learner.workers = {s.workers} needs generative fidelities: {', '.join(episodic)} "
+                              "episodic (an episode is one simulator object's; run it with workers = 1)",
+                              key="learner.workers")
         self.begin_from_state = begin_from_state
         self.last_seed: int | None = None  # the seed of the last search sample
         self.plausibility: TransitionCheck | EpisodeCheck = (
@@ -247,7 +259,8 @@ class MFRLFalsify:
                on_boundary: Callable[[bool], None] | None = None, resume: bool = False) -> SearchResult:
         """Run up to n trajectories from s0 (n None: no limit, until the HF budget is spent).
 
-        ``on_boundary(final)`` is called after every whole iteration (``final=False``) and once
+        ``on_boundary(final)`` is called after every whole iteration (with ``workers`` > 1: every
+        whole round of trajectories, learner/concurrent.py) (``final=False``) and once
         when the search stops without an error (``final=True``): the moments at which the
         learner's state is a consistent checkpoint. ``resume`` continues ``self.progress``
         (restored from a checkpoint) instead of starting afresh.
@@ -266,6 +279,7 @@ class MFRLFalsify:
         error: str | None = None
         error_code: str | None = None
         self.episodes.start_state = s0 if self.begin_from_state else None
+        rounds = Rounds(self, self.settings.workers) if self.settings.workers > 1 else None
         while n is None or p.iteration < n:
             spent = self.spent_budget()
             if spent is not None:
@@ -274,6 +288,29 @@ class MFRLFalsify:
             if should_stop is not None and should_stop():
                 stopped_on = "signal"
                 break
+            if rounds is not None:  # workers > 1: a round of trajectories in lockstep (learner/concurrent.py)
+                out = rounds.run(p, s0, start, rounds.size if n is None else min(rounds.size, n - p.iteration))
+                p.log.extend(out.records)
+                p.iteration += len(out.records)
+                p.elapsed_s = time.perf_counter() - start
+                if out.error is not None:
+                    error, error_code = self._stopping_error(out.error, p.iteration + 1)
+                    stopped_on = "error"
+                try:
+                    for record in out.records:
+                        if on_iteration is not None:
+                            on_iteration(record)
+                    if on_boundary is not None and error is None and out.stopped_on is None:
+                        on_boundary(False)
+                except Exception as e:  # noqa: BLE001
+                    error, error_code = self._stopping_error(e, p.iteration)
+                    stopped_on = "error"
+                if error is not None:
+                    break
+                if out.stopped_on is not None:
+                    stopped_on = out.stopped_on
+                    break
+                continue
             i = p.iteration + 1
             try:
                 # reinitialize(Sigma): a no-op for generative fidelities, a new episode for episodic ones
@@ -291,11 +328,7 @@ class MFRLFalsify:
                 error, error_code = self._stopping_error(e, i)
                 stopped_on = "error"
                 break
-            record = IterationRecord(
-                iteration=i, samples=self.sample_counts(), plausibility_samples=self.check_samples,
-                failures=p.failed_iterations, distinct_failures=len(p.scenarios), confirmed=len(p.failures),
-                fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
-                confirmed_failure_states=len(p.places), confirmed_modes=len(p.modes), rechecked=rechecked)
+            record = self.iteration_record(p, i, f, rechecked)
             p.log.append(record)
             p.iteration = i
             p.elapsed_s = time.perf_counter() - start
@@ -331,6 +364,14 @@ class MFRLFalsify:
             wall_time_s=time.perf_counter() - start, stopped_early=stopped_on in ("signal", "error"), error=error,
             error_code=error_code, stopped_on=stopped_on, hf_budget=self.hf_budget, lf_budget=self.lf_budget,
             time_budget_s=self.time_budget_s)
+
+    def iteration_record(self, p: SearchProgress, i: int, f: Trajectory, rechecked: int) -> IterationRecord:
+        """The log entry of iteration i (trajectory f), with the counts as they stand now."""
+        return IterationRecord(
+            iteration=i, samples=self.sample_counts(), plausibility_samples=self.check_samples,
+            failures=p.failed_iterations, distinct_failures=len(p.scenarios), confirmed=len(p.failures),
+            fidelity=self.names[self.d], converged=f.converged, failed=f.failed,
+            confirmed_failure_states=len(p.places), confirmed_modes=len(p.modes), rechecked=rechecked)
 
     @property
     def r_inc(self) -> float:
@@ -541,6 +582,10 @@ class MFRLFalsify:
                     s, si, terminal, unknown = self._replay(d + 1, f)
                     met_unknown |= unknown
 
+        return self.finish_trajectory(f, met_unknown)
+
+    def finish_trajectory(self, f: list[Step], met_unknown: bool) -> Trajectory:
+        """The trajectory f is over: isConverged(f), and on a converged one the marginal update."""
         converged = self.is_converged(f, met_unknown)
         if converged and self.settings.r_inc > 0:
             self.marginal_update(f)
