@@ -322,8 +322,8 @@ def _campaign_options(p: argparse.ArgumentParser, demo: CampaignConfig | None = 
                    help="stop the search once it has run for S seconds of wall time")
     p.add_argument("--temperature", type=float, help=helps[5])
     p.add_argument("--workers", type=int, metavar="N",
-                   help="override the config's [learner] workers: N trajectories in flight at once, sharing one "
-                        "knowledge base (their samples of a fidelity in one batch over its instances; 1: one at a time)")
+                   help="N trajectories in flight at once (overrides [learner] workers), sharing one knowledge "
+                        "base (their samples of a fidelity in one batch over its instances; 1: one at a time)")
     p.add_argument("--r-inc", type=float, dest="r_inc", help=helps[2])
     p.add_argument("--json", metavar="PATH", help=helps[3])
     p.add_argument("--quiet", action="store_true", help="no progress bar")
