@@ -349,6 +349,12 @@ class InstancePool:
                     m.proxy = None
 
 
+def served_s(st: StatsReply) -> float:
+    """Seconds an instance has spent serving calls since it started (its calls x their mean latency):
+    two answers apart, how busy it was in between."""
+    return st.calls * st.mean_latency_ms / 1000.0
+
+
 def session_home(session: zenoh.Session) -> int:
     """A pool's first choice of instance when its caller gives none: a hash of the session's id (so
     that learners in different processes and hosts start out spread over the instances)."""
@@ -412,7 +418,7 @@ class _Balancer:
             if not isinstance(st, StatsReply):
                 self._seen.pop(name, None)
                 continue
-            busy, (served, inflight) = st.calls * st.mean_latency_ms / 1000.0, ours[name]
+            busy, (served, inflight) = served_s(st), ours[name]
             before, self._seen[name] = self._seen.get(name), (now, st.calls, busy, served, inflight)
             if before is None or st.calls < before[1] or now <= before[0]:
                 continue
@@ -451,7 +457,7 @@ def quietest_instance(session: zenoh.Session, refs: list[SimInstance], home: int
         a, b = first.get(ref), second.get(ref)
         if not isinstance(a, StatsReply) or not isinstance(b, StatsReply) or b.calls < a.calls:
             return math.inf
-        return b.calls * b.mean_latency_ms - a.calls * a.mean_latency_ms
+        return served_s(b) - served_s(a)
 
     return min(ordered, key=lambda ref: (busy(ref), ordered.index(ref)))
 
