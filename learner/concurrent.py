@@ -34,9 +34,10 @@ its trajectories have. Each step:
   still learned from but no longer counted in m_k / m_u, which count the fidelity in use.
 * **finish**: a trajectory that ended (terminal, or ``t_max`` steps) is finished as in the
   sequential search - convergence, marginal update - and its failure recorded (checked in D)
-  at once, in order; it is the next iteration (iterations are numbered in the order
-  trajectories end, the start of trajectory i - its reset seed with ``reset_seed =
-  "trajectory"`` - in the order they begin).
+  at once, in order (the checks of the step's new failure scenarios draw D together first,
+  ``TransitionCheck.prefetch``; a check's rounds are N wide, ``TransitionCheck._rounds``); it
+  is the next iteration (iterations are numbered in the order trajectories end, the start of
+  trajectory i - its reset seed with ``reset_seed = "trajectory"`` - in the order they begin).
 
 The learner's state is a consistent checkpoint only between rounds (``on_boundary``). A run
 is reproducible given its seed and N; N = 1 is the sequential search, which ``workers = 1``
@@ -48,9 +49,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from mfrl.learner.plausibility import BudgetExhausted, sample_many
-from mfrl.learner.results import IterationRecord, Step
-from mfrl.protocol.simulator import State, Transition
+from mfrl.learner.plausibility import BudgetExhausted
+from mfrl.learner.results import IterationRecord, Step, scenario_key
+from mfrl.protocol.simulator import State, Transition, sample_many
 
 PER_SLOT = 4  # trajectories per slot and round: a slot whose trajectory ends takes the next one of its round
 
@@ -112,9 +113,10 @@ class Rounds:
                 sampled = slots[: len(transitions)]
                 for slot, t, z in zip(sampled, transitions, seeds):
                     self.apply(d, slot, t, z)
-                for slot in sampled:
-                    if slot.ended(t_max):
-                        self.finish(p, slot, start, out)
+                ended = [slot for slot in sampled if slot.ended(t_max)]
+                self.prefetch_checks(p, ended)
+                for slot in ended:
+                    self.finish(p, slot, start, out)
                 if cut is not None:  # the cut trajectories and the unfinished ones are dropped
                     out.stopped_on = cut
                     break
@@ -221,6 +223,17 @@ class Rounds:
             run[:] = [0, 0]
 
     # -- finish -----------------------------------------------------------------------
+
+    def prefetch_checks(self, p: Any, ended: list[Slot]) -> None:
+        """The draws in D that the checks of the new failure scenarios these trajectories found will
+        make, at once (``TransitionCheck.prefetch``: the same draws as the checks one by one)."""
+        new: dict[tuple, list[Step]] = {}
+        for slot in ended:
+            if slot.steps and slot.steps[-1].failure:
+                key = scenario_key(slot.steps)
+                if key not in p.scenarios:
+                    new.setdefault(key, slot.steps)
+        self.L.plausibility.prefetch(list(new.values()))
 
     def finish(self, p: Any, slot: Slot, start: float, out: RoundOutcome) -> None:
         """A trajectory that ended: converged / marginal update, its failure checked, its record."""

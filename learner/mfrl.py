@@ -232,7 +232,8 @@ class MFRLFalsify:
             TransitionCheck(simulators[-1], self.names[-1], self.K.levels[-1], self.K.states,
                             s.plausibility_samples, seed,
                             deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
-                            may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left, rule=s.confirmation))
+                            may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left, rule=s.confirmation,
+                            width=s.workers))
         self.reproduction_samples = 0  # D samples of the reproduction re-runs
         self.replans = 0
         self.plan_seconds: list[float] = []
@@ -514,7 +515,8 @@ class MFRLFalsify:
 
             try:
                 reproduce(self.sims[-1], cf.witness, self.settings.reproduction_tries, self.seed,
-                          may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction)
+                          may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction,
+                          budget_left=self.hf_budget_left)
             except BudgetExhausted:
                 pass  # the tries done count; the iteration ends as usual and the search stops on the budget
 

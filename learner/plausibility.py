@@ -89,9 +89,9 @@ from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.reproduction import BudgetExhausted, witness_of
 from mfrl.learner.results import Step, Witness
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import AnySimulator, Simulator, State, Transition
+from mfrl.protocol.simulator import AnySimulator, Simulator, State, Transition, sample_many
 
-__all__ = ["BudgetExhausted", "EpisodeCheck", "RULES", "TransitionCheck", "Verdict", "sample_many", "zigzag"]
+__all__ = ["BudgetExhausted", "EpisodeCheck", "RULES", "TransitionCheck", "Verdict", "zigzag"]
 
 RULES = ("failure", "transitions")  # TransitionCheck: the next state with D's flags, or the next state alone
 MODES = ("steps", "closed-loop", "open-loop")  # EpisodeCheck
@@ -119,14 +119,6 @@ def zigzag(x: int) -> int:
     return 2 * x if x >= 0 else -2 * x - 1
 
 
-def sample_many(sim: Simulator, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
-    """Independent samples: one ``sample_batch`` call where ``sim`` has one, else one by one."""
-    batch = getattr(sim, "sample_batch", None)
-    if batch is not None and len(states) > 1:
-        return list(batch(states, actions, seeds))
-    return [sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
-
-
 def wanted(steps: Sequence[Step], i: int) -> tuple[State, bool, bool]:
     """What D must give for step i of a failure scenario: its next state, terminal and failure
     flags (only the last step is terminal, and it is the failure)."""
@@ -142,7 +134,8 @@ class TransitionCheck:
     def __init__(self, sim: Simulator, fidelity: str, knowledge: Knowledge, states: StateIndex,
                  max_samples: int, seed: int, deterministic: bool = False,
                  may_sample: Callable[[], bool] = lambda: True,
-                 budget_left: Callable[[], float] = lambda: float("inf"), rule: str = "failure") -> None:
+                 budget_left: Callable[[], float] = lambda: float("inf"), rule: str = "failure",
+                 width: int = 1) -> None:
         if rule not in RULES:
             raise ValueError(f"check rule must be one of {RULES}, got {rule!r}")
         self.sim = sim
@@ -154,6 +147,7 @@ class TransitionCheck:
         self.budget_left = budget_left
         self.seed = seed
         self.rule = rule
+        self.width = width  # samples D serves at once (the learner's workers; see ``_rounds``)
         self.samples = 0
         self._draws: dict[tuple[State, int], list[Draw]] = {}
         self._waiting: dict[tuple[int, int], dict[tuple, None]] = {}  # (pair, next) -> scenarios needing it
@@ -200,8 +194,10 @@ class TransitionCheck:
         return derived_seed(self.seed, "plausibility", *[zigzag(x) for x in state], action, n)
 
     def _draw(self, pairs: list[tuple[State, int]]) -> None:
-        """The next draw of each pair, all at once (one ``sample_batch``)."""
-        seeds = [self._seed(s, a, len(self._draws.setdefault((s, a), []))) for s, a in pairs]
+        """The next draw of each pair (a pair listed k times: its next k), all at once (one ``sample_batch``)."""
+        seeds = []
+        for n, (s, a) in enumerate(pairs):
+            seeds.append(self._seed(s, a, len(self._draws.setdefault((s, a), [])) + pairs[:n].count((s, a))))
         for pair, t in zip(pairs, sample_many(self.sim, [s for s, _ in pairs], [a for _, a in pairs], seeds)):
             self._draws[pair].append((t.next_state, t.terminal, t.failure, t.reward,
                                       dict(t.info) if t.failure else None))
@@ -209,6 +205,23 @@ class TransitionCheck:
 
     def _short(self, step: Step) -> bool:
         return len(self._draws.get((step.state, step.action), ())) < self.max_samples
+
+    def _rounds(self, want: list[tuple[Sequence[Step], int]]) -> None:
+        """Draw D, in rounds, for these open steps (scenario, step) until each has its outcome or
+        its pair ``max_samples`` draws: a round draws every pair still needed at once. With
+        ``width`` > 1 (the concurrent search) a pair gets more draws a round, doubling from one up to
+        width / pairs, so a long check takes a few round trips instead of up to ``max_samples``;
+        the draws past a pair's first match (a check that ends early) are at most as many as it
+        needed. Width 1: one draw a pair a round."""
+        k = 1
+        while True:
+            want = [(steps, i) for steps, i in want if self._drawn(steps[i], wanted(steps, i)) is None]
+            pairs = list(dict.fromkeys((steps[i].state, steps[i].action) for steps, i in want if self._short(steps[i])))
+            if not pairs:
+                return
+            per = min(k, max(1, self.width // len(pairs)))
+            self._draw([p for p in pairs for _ in range(min(per, self.max_samples - len(self._draws.get(p, ()))))])
+            k *= 2
 
     # -- verdicts ------------------------------------------------------------------------------
 
@@ -240,16 +253,8 @@ class TransitionCheck:
             return None if e is None else (e, False)
 
         if most <= self.budget_left():
-            while True:  # in rounds: the next draw of every pair with a step still open
-                wanted_pairs = list(dict.fromkeys((steps[i].state, steps[i].action) for i in open_
-                                                  if found[i] is None and self._short(steps[i])))
-                if not wanted_pairs:
-                    break
-                self._draw(wanted_pairs)
-                for i in open_:
-                    if found[i] is None:
-                        found[i] = drawn(i)
-            return self._verdict(found)
+            self._rounds([(steps, i) for i in open_])
+            return self._verdict([e if e is not None else drawn(i) for i, e in enumerate(found)])
         for i in open_:  # step by step: a budget cut falls where it always did
             found[i] = drawn(i)  # (an earlier step's draws of the same pair may have matched)
             while found[i] is None and self._short(steps[i]):
@@ -258,6 +263,22 @@ class TransitionCheck:
                 self._draw([(steps[i].state, steps[i].action)])
                 found[i] = drawn(i)
         return self._verdict(found)
+
+    def prefetch(self, scenarios: Sequence[Sequence[Step]]) -> None:
+        """Draw at once what ``judge`` of each scenario, one after the other, would draw (the
+        concurrent search: the scenarios its trajectories found in one step, learner/concurrent.py).
+
+        A pair's draws are seeded by their index, whoever takes them: ``_rounds`` over the open
+        steps of all the scenarios takes the draws their judges would take (at ``width`` 1 exactly
+        those; wider, the rounds' extra draws differ) and the judges then draw nothing, with the same
+        verdicts. Nothing when the budget might cut one of the checks - the judges then draw step by step,
+        as they do alone - or when there is one scenario (its judge batches its own draws)."""
+        if len(scenarios) < 2:
+            return
+        want = [(steps, i) for steps in scenarios for i in range(len(steps)) if self._evidence(steps, i) is None]
+        pairs = {(steps[i].state, steps[i].action) for steps, i in want}
+        if sum(max(0, self.max_samples - len(self._draws.get(p, ()))) for p in pairs) <= self.budget_left():
+            self._rounds(want)
 
     # -- scenarios waiting for D's knowledge ----------------------------------------------------
 
@@ -432,6 +453,9 @@ class EpisodeCheck:
             if callable(end):
                 end()
         return None
+
+    def prefetch(self, scenarios: Sequence[Sequence[Step]]) -> None:
+        """(``TransitionCheck.prefetch``) An episode check's tries begin episodes: each judge runs its own."""
 
     def watch(self, key: tuple, steps: Sequence[Step], open_steps: list[int]) -> None:
         """Verdicts of episode checks are final: nothing to wait for."""

@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 
 from mfrl.learner.results import Reproduction, Step, Witness
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import AnySimulator, Transition, is_episodic
+from mfrl.protocol.simulator import AnySimulator, Simulator, Transition, is_episodic, sample_many
 
 
 class BudgetExhausted(Exception):
@@ -59,6 +59,24 @@ def rerun(sim: AnySimulator, witness: Witness, seeds: Sequence[int],
     return out
 
 
+def rerun_together(sim: Simulator, witness: Witness, seeds: list[Sequence[int]],
+                   counted: Callable[[], None] = lambda: None) -> list[list[Transition]]:
+    """``rerun`` of a generative D once per seed list, in lockstep: step i of every re-run not yet
+    ended in one ``sample_batch`` (no budget check: the caller made room)."""
+    states = [witness.steps[0].state] * len(seeds)
+    out: list[list[Transition]] = [[] for _ in seeds]
+    for i, step in enumerate(witness.steps):
+        live = [r for r in range(len(seeds)) if not (out[r] and out[r][-1].terminal)]
+        if not live:
+            break
+        for r, t in zip(live, sample_many(sim, [states[r] for r in live], [step.action] * len(live),
+                                          [int(seeds[r][i]) for r in live])):
+            counted()
+            out[r].append(t)
+            states[r] = t.next_state
+    return out
+
+
 def same_as_witness(witness: Witness, transitions: list[Transition]) -> bool:
     """Whether re-run transitions are the witness's, bit for bit (states, rewards, flags), ending in its failure."""
     if len(transitions) != len(witness.steps):
@@ -83,11 +101,22 @@ def fresh_seeds(seed: int, witness: Witness, k: int) -> list[int]:
 
 def reproduce(sim: AnySimulator, witness: Witness, tries: int, seed: int, first_try: int = 0,
               may_sample: Callable[[], bool] = lambda: True, counted: Callable[[], None] = lambda: None,
-              into: Reproduction | None = None) -> Reproduction:
+              into: Reproduction | None = None, budget_left: Callable[[], float] = lambda: float("inf")
+              ) -> Reproduction:
     """``tries`` re-runs of the witness's actions with fresh step seeds (tries first_try, first_try+1,
     ...); a try counts as a failure when D fails at any of its steps. A try the budget cuts is not
-    counted (BudgetExhausted propagates, ``into`` holds the tries done)."""
+    counted (BudgetExhausted propagates, ``into`` holds the tries done).
+
+    In a generative D whose budget (``budget_left``: samples) has room for every try's every
+    step, the tries run side by side (``rerun_together``: each step of all of them in one
+    ``sample_batch``, which a pool of instances serves at once) with the same outcome."""
     rep = into if into is not None else Reproduction()
+    if tries > 1 and not is_episodic(sim) and tries * len(witness.steps) <= budget_left() and may_sample():
+        for ts in rerun_together(sim, witness, [fresh_seeds(seed, witness, k)
+                                                for k in range(first_try, first_try + tries)], counted):
+            rep.tries += 1
+            rep.failures += any(t.failure for t in ts)
+        return rep
     for k in range(first_try, first_try + tries):
         ts = rerun(sim, witness, fresh_seeds(seed, witness, k), may_sample, counted)
         rep.tries += 1

@@ -153,3 +153,12 @@ AnySimulator = Simulator | EpisodicSimulator
 def is_episodic(sim: Any) -> bool:
     """Whether ``sim`` is episodic (by its info's kind; a remote proxy follows its service)."""
     return sim.info().kind == EPISODIC
+
+
+def sample_many(sim: Simulator, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
+    """Independent samples: one ``sample_batch`` call where ``sim`` has one (an ``InstancePool``
+    splits it over its instances), else one by one."""
+    batch = getattr(sim, "sample_batch", None)
+    if batch is not None and len(states) > 1:
+        return list(batch(states, actions, seeds))
+    return [sim.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]

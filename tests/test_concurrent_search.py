@@ -59,7 +59,12 @@ def test_rounds_of_one_trajectory_are_the_sequential_search(path, profile, monke
         data["learner"] = {"profile": "product"}
         cfg = parse_config(data)
     reference = search(cfg)
-    monkeypatch.setattr(mfrl, "Rounds", lambda learner, width: Rounds(learner, 1))  # (rounds of PER_SLOT)
+
+    def one_slot(learner, width):  # (rounds of PER_SLOT)
+        learner.plausibility.width = 1  # a check's draws one a pair a round, as with workers = 1
+        return Rounds(learner, 1)
+
+    monkeypatch.setattr(mfrl, "Rounds", one_slot)
     assert search(with_overrides(cfg, workers=2)) == reference
 
 

@@ -338,3 +338,35 @@ def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_ru
     for f in result.failures:
         assert f.witness.kind == "episodic" and f.witness.begin_state == (0, 0, 3, 0)
         assert same_as_witness(f.witness, witness_transitions(EpisodicView(GridWorld("high")), f.witness))
+
+
+def test_reproduction_tries_run_side_by_side_with_the_same_outcome():
+    """With room in the budget the tries of a generative D run in lockstep (each step of all of
+    them in one sample_batch); the count is the one-by-one re-runs' (a function of the seed)."""
+    class Batching(GridWorld):
+        def __init__(self, fidelity):
+            super().__init__(fidelity)
+            self.batches, self.samples = [], 0
+
+        def sample(self, state, action, seed):
+            self.samples += 1
+            return super().sample(state, action, seed)
+
+        def sample_batch(self, states, actions, seeds):
+            self.batches.append(len(states))
+            return [self.sample(s, a, z) for s, a, z in zip(states, actions, seeds)]
+
+    lrn = MFRLFalsify([GridWorld("low"), GridWorld("high")], ["low", "high"], profile_settings("product"), seed=4)
+    result = lrn.search((0, 0, 3, 0), 200)
+    assert result.failures
+    seen = set()
+    for f in result.failures:
+        sim = Batching("high")
+        counted = []
+        together = reproduce(sim, f.witness, 8, seed=4, counted=lambda: counted.append(1))
+        one_by_one = reproduce(Batching("high"), f.witness, 8, seed=4, budget_left=lambda: 0)
+        assert (together.tries, together.failures) == (one_by_one.tries, one_by_one.failures) and together.tries == 8
+        assert 0 < len(sim.batches) <= len(f.witness.steps) and sim.batches[0] == 8  # a step of every try at once
+        assert len(counted) == sim.samples  # (a step with one try left: a plain sample call)
+        seen.add(together.failures)
+    assert len(seen) > 1 or seen - {0, 8}  # (the tries' outcomes differ: they are fresh draws)

@@ -291,3 +291,66 @@ def test_judge_counts_only_the_draws_a_pair_has_left_against_the_budget():
     budget[0] = 5
     assert verdict(check.judge(second)) == ([1], False)
     assert high.calls[3:] == [(3,), (4,)]  # one sample call each: step by step
+
+
+# -- width > 1 (the concurrent search): more draws a round, fewer round trips -----------------------
+
+def test_a_wide_check_doubles_a_pairs_draws_a_round_and_comes_to_the_same_verdict():
+    """Rare's (1,0) reaches 2 on its 4th draw. Width 1: four rounds of one draw. Width 8: rounds
+    of 1, 2 and 4 draws (three round trips), the 4th draw matches; 3 draws past it are wasted.
+    The draws' seeds are the pair's draws 0, 1, 2, ... as at width 1, so the witness is the same."""
+    step = Step((1,), 0, (2,), 0.0, "low")
+    narrow, wide = Rare(), Rare()
+    check1, _ = checker(narrow)
+    check8, _ = checker(wide)
+    check8.width = 8
+    v1, v8 = check1.judge([step]), check8.judge([step])
+    assert v1.confirmed and v8.witness == v1.witness
+    assert (check1.samples, check8.samples) == (4, 7)
+    assert wide.seeds == [derived_seed(7, "plausibility", 2, 0, k) for k in range(7)]
+    assert wide.seeds[:4] == narrow.seeds
+    # an implausible step: every one of the 20 draws, in rounds of 1, 2, 4, 8 and the 5 left
+    calls = []
+    never = Rare()
+    never.sample_batch = lambda states, actions, seeds: calls.append(len(states)) or [
+        Rare.sample(never, s, a, z) for s, a, z in zip(states, actions, seeds)]
+    check, _ = checker(never)
+    check.width = 8
+    assert check.judge([Step((1,), 0, (3,), 0.0, "low")]).open_steps == [0]
+    assert check.samples == 20 and calls == [2, 4, 8, 5]  # (the first round's one draw: a plain sample call)
+
+
+def test_a_wide_check_shares_its_width_among_the_pairs_still_open():
+    """JUDGED at width 4, budget 9: round 1 one draw of each of 3 pairs; round 2 two pairs open,
+    4 // 2 = 2 draws each ((1,0)'s 2nd matches, its 3rd is wasted; (2,0) 7, 7); then (2,0) has its 3."""
+    check, high = judging(lambda: 9)
+    check.width = 4
+    assert verdict(check.judge(JUDGED)) == ([2], False)
+    assert high.calls == [[(0,), (1,), (2,)], [(1,), (1,), (2,), (2,)]]
+    assert drawn(check) == {((0,), 0): [(1,)], ((1,), 0): [(5,), (2,), (2,)], ((2,), 0): [(7,), (7,), (7,)]}
+
+
+def test_prefetch_takes_the_judges_draws_at_once_and_they_then_draw_nothing():
+    """Two scenarios found in one step of the concurrent search: JUDGED and one over (3,0) and
+    (1,0). Width 1: the prefetch draws exactly what the two judges would, in rounds over both
+    (3 batches instead of 3 + 1), and the judges draw nothing more, with the same verdicts."""
+    other = [Step((3,), 0, (4,), 0.0, "low"), Step((1,), 0, (2,), 0.0, "low")]
+    alone, high = judging(lambda: 20)
+    high.table[3, 0] = [4]
+    verdicts = [verdict(alone.judge(JUDGED)), verdict(alone.judge(other))]
+    assert len(high.calls) == 4
+    check, high = judging(lambda: 20)
+    high.table[3, 0] = [4]
+    check.prefetch([JUDGED, other])
+    assert high.calls == [[(0,), (1,), (2,), (3,)], [(1,), (2,)], (2,)]
+    n = check.samples
+    assert [verdict(check.judge(JUDGED)), verdict(check.judge(other))] == verdicts == [([2], False), ([], False)]
+    assert check.samples == n == alone.samples and drawn(check) == drawn(alone)
+
+
+def test_prefetch_leaves_the_draws_to_the_judges_where_the_budget_could_cut_them():
+    """At most 3 + 3 + 3 + 3 = 12 draws for the two scenarios, a budget of 11: no prefetch."""
+    check, high = judging(lambda: 11)
+    high.table[3, 0] = [4]
+    check.prefetch([JUDGED, [Step((3,), 0, (4,), 0.0, "low")]])
+    assert high.calls == [] and check.samples == 0
