@@ -40,7 +40,12 @@ confirmed failures. Targets: a speed-up of at least 0.7 N; HF samples to the fir
 15% above N = 1's, distinct failures at least 85% of N = 1's. Every remote result must equal the
 in-process run with the same seed and N, and the services' stats show the spread. The issue asks
 for 10 seeds and both domains: ``--seeds 0,1,2,3,4,5,6,7,8,9 --domains gridworld,crossing`` (about
-an hour); the default, 3 seeds of the grid world, takes about 5 minutes.
+40 minutes); the default, 3 seeds of the grid world, takes about 5 minutes. The first failure's
+ratio to N = 1's comes with a 90% paired bootstrap interval over the seeds: the figure is
+heavy-tailed, and 10 seeds' mean of it moves by more than the tolerance from one seed set to
+another. ``--quality-seeds K`` adds the quality figures of seeds 0..K-1 run in-process (a timed
+run equals its in-process run, so they are the remote runs' figures; about 5 minutes for 100
+seeds of both domains).
 
 A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
 tests/netns_hosts.py): a head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment
@@ -295,7 +300,7 @@ def campaign_config(domain: str, name: str | None, endpoints: list[str], workers
     return parse_config(data, f"bench_scale campaign {domain}")
 
 
-def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int) -> bool:
+def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int, quality_seeds: list[int]) -> bool:
     """One MF campaign with workers = N against N high-fidelity instances (see the module doc)."""
     from statistics import mean
 
@@ -335,15 +340,16 @@ def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int) -
             ok &= same
             spread = [getattr(stats[k], "samples", "?") for k in sorted(stats, key=str)]
             found = [f for f in firsts if f is not None]
-            rows.append((n, sum(walls), mean(found) if found else None, len(found), mean(distinct)))
+            rows.append((n, sum(walls), mean(found) if found else None, len(found), mean(distinct), firsts, distinct))
             print(f"  {domain} N={n}: {sum(walls):.1f} s ({', '.join(f'{w:.1f}' for w in walls)}), first confirmed "
                   f"failure at {firsts} HF samples, distinct confirmed failures {distinct}, samples per instance "
                   f"{spread}, results {'equal' if same else 'DIFFER'} to the in-process runs", flush=True)
         base = rows[0]
         print(f"\n{domain}: {len(seeds)} seeds\n| N | wall time | speed-up | target ({CAMPAIGN_TARGET} N) | met | "
-              f"HF samples to the 1st failure (mean) | distinct failures (mean) | within {100 * QUALITY_TOLERANCE:.0f}% |")
-        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
-        for n, wall, first, found, dist in rows:
+              f"HF samples to the 1st failure (mean) | distinct failures (mean) | within {100 * QUALITY_TOLERANCE:.0f}% | "
+              f"1st failure / N = {base[0]}'s (90% interval) |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+        for n, wall, first, found, dist, firsts, _ in rows:
             speedup = base[1] / wall
             target = CAMPAIGN_TARGET * n / base[0]
             met = speedup >= target or n == base[0]
@@ -352,8 +358,55 @@ def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int) -
             ok &= met and quality
             first_s = "-" if first is None else f"{first:.1f}" + ("" if found == len(seeds) else f" ({found} found)")
             print(f"| {n} | {wall:.1f} s | {speedup:.2f}x | {target:.1f}x | {'yes' if met else 'NO'} | {first_s} | "
-                  f"{dist:.1f} | {'yes' if quality else 'NO'} |")
+                  f"{dist:.1f} | {'yes' if quality else 'NO'} | {ratio_text(firsts, base[5], budget)} |")
+        if quality_seeds:
+            campaign_quality(domain, ns, quality_seeds, budget)
     return ok
+
+
+def ratio_text(firsts: list, reference: list, budget: int) -> str:
+    """mean(firsts) / mean(reference) over the same seeds, with a 90% paired bootstrap interval
+    (2,000 resamples of the seeds); a campaign without a failure counts as the HF budget."""
+    import numpy as np
+
+    a = np.array([budget if f is None else f for f in firsts], dtype=float)
+    b = np.array([budget if f is None else f for f in reference], dtype=float)
+    idx = np.random.default_rng(0).integers(0, len(a), size=(2000, len(a)))
+    boot = a[idx].mean(axis=1) / b[idx].mean(axis=1)
+    lo, hi = np.quantile(boot, [0.05, 0.95])
+    return f"{a.mean() / b.mean():.2f} ({lo:.2f}-{hi:.2f})"
+
+
+def campaign_quality(domain: str, ns: list[int], seeds: list[int], budget: int) -> None:
+    """The quality figures over many seeds, in-process (every timed remote run above equals its
+    in-process run, so these are the remote runs' figures): HF samples to the first failure is
+    heavy-tailed, and 10 seeds' mean of it moves by more than the 15% tolerance from one seed set
+    to another."""
+    from statistics import mean, median
+
+    from mfrl.learner.campaign.build import build_simulators, run_campaign
+
+    runs = {}
+    for n in ns:
+        out = []
+        for seed in seeds:
+            cfg = campaign_config(domain, None, [], n, seed, budget)
+            r = run_campaign(cfg, build_simulators(cfg))
+            out.append((r.first_failure_high_fidelity_samples, len(r.failures)))
+        runs[n] = out
+    base = runs[ns[0]]
+    print(f"\n{domain}: the same campaigns in-process, seeds {seeds[0]}-{seeds[-1]} ({len(seeds)}; no failure counts "
+          f"as the HF budget)\n| N | HF samples to the 1st failure: mean (median) | / N = {ns[0]}'s (90% interval) | "
+          f"distinct failures (mean) | / N = {ns[0]}'s | within {100 * QUALITY_TOLERANCE:.0f}% |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for n in ns:
+        firsts = [budget if f is None else f for f, _ in runs[n]]
+        dist = mean(d for _, d in runs[n])
+        base_dist = mean(d for _, d in base)
+        ratio = mean(firsts) / mean(budget if f is None else f for f, _ in base)
+        within = ratio <= 1 + QUALITY_TOLERANCE and dist >= (1 - QUALITY_TOLERANCE) * base_dist
+        print(f"| {n} | {mean(firsts):.1f} ({median(firsts):g}) | {ratio_text([f for f, _ in runs[n]], [f for f, _ in base], budget)} | "
+              f"{dist:.1f} | {dist / base_dist:.2f} | {'yes' if within else 'NO'} |", flush=True)
 
 
 def main() -> int:
@@ -362,6 +415,8 @@ def main() -> int:
     ap.add_argument("--seeds", default="0,1,2", help="--part campaign: the campaigns' seeds (the issue's: 0..9)")
     ap.add_argument("--domains", default="gridworld", help="--part campaign: gridworld and/or crossing")
     ap.add_argument("--hf-budget", type=int, default=2000, dest="hf_budget", help="--part campaign: HF budget")
+    ap.add_argument("--quality-seeds", type=int, default=0, dest="quality_seeds",
+                    help="--part campaign: also the quality figures of seeds 0..K-1 in-process (0: none)")
     ap.add_argument("--hosts", type=int, default=3, help="--part cluster: worker hosts")
     ap.add_argument("--instances", default="1,2,4,8")
     ap.add_argument("--workers", type=int, default=8)
@@ -374,7 +429,8 @@ def main() -> int:
         return 0 if independent(args.rounds, args.budget) else 1
     if args.part == "campaign":
         return 0 if campaign(args.domains.split(","), [int(x) for x in args.instances.split(",")],
-                             [int(x) for x in args.seeds.split(",")], args.hf_budget) else 1
+                             [int(x) for x in args.seeds.split(",")], args.hf_budget,
+                             list(range(args.quality_seeds))) else 1
     if args.part == "cluster":
         return 0 if cluster(args.trials, args.iterations, args.hosts) else 1
     ns = [int(x) for x in args.instances.split(",")]
