@@ -45,11 +45,14 @@ episode per simulator object (the learner raises a ConfigError).
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
+from mfrl.learner.episodes import Episodes
 from mfrl.learner.plausibility import BudgetExhausted, sample_many
 from mfrl.learner.results import IterationRecord, Step
+from mfrl.learner.slots import run_all
 from mfrl.protocol.simulator import State, Transition
 
 PER_SLOT = 4  # trajectories per slot and round: a slot whose trajectory ends takes the next one of its round
@@ -67,9 +70,11 @@ class Slot:
     terminal: bool = False
     met_unknown: bool = False
     a: int = 0  # this step's action
+    episodes: Episodes | None = None  # its slot's episodes (episodic fidelities, learner/slots.py)
+    stopped: bool = False  # ended at a switch into an episodic fidelity (episodic_switch = "end")
 
     def ended(self, t_max: int) -> bool:
-        return self.terminal or len(self.steps) >= t_max
+        return self.terminal or self.stopped or len(self.steps) >= t_max
 
 
 @dataclass
@@ -85,6 +90,14 @@ class Rounds:
     def __init__(self, learner: Any, width: int) -> None:
         self.L = learner
         self.width = width
+        # episodic fidelities: the slots' episode calls run at once, one thread per slot
+        self.executor = (ThreadPoolExecutor(max_workers=width, thread_name_prefix="mfrl-slot")
+                         if learner.slot_episodes and width > 1 else None)
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.shutdown(wait=True)
+            self.executor = None
 
     @property
     def size(self) -> int:
@@ -101,17 +114,19 @@ class Rounds:
         def begin(j: int) -> Slot:  # the round's next trajectory, in slot j
             nonlocal started
             started += 1
-            s = L.trajectory_start(s0, p.iteration + started)
-            return Slot(j, L.runs[j], s, L.K.index(s))
+            return self.start(j, s0, p.iteration + started)
 
         try:
             slots = [begin(j) for j in range(min(self.width, trajectories))]
             while slots:
-                d = self.choose(slots)
-                transitions, seeds, cut = self.draw(d, slots)
-                sampled = slots[: len(transitions)]
-                for slot, t, z in zip(sampled, transitions, seeds):
+                d = self.choose(slots)  # (an episodic d: every trajectory brought there first, ``sync``)
+                done = {id(slot) for slot in slots if slot.ended(t_max)}  # ended there (a replay, "end")
+                running = [slot for slot in slots if id(slot) not in done]
+                transitions, seeds, cut = self.draw(d, running)
+                for slot, t, z in zip(running, transitions, seeds):
                     self.apply(d, slot, t, z)
+                drawn = done | {id(slot) for slot in running[: len(transitions)]}
+                sampled = [slot for slot in slots if id(slot) in drawn]
                 for slot in sampled:
                     if slot.ended(t_max):
                         self.finish(p, slot, start, out)
@@ -135,10 +150,14 @@ class Rounds:
     def choose(self, slots: list[Slot]) -> int:
         """Each trajectory's action at the current fidelity (after any move down); that fidelity."""
         L, K = self.L, self.L.K
+        t_max = L.settings.t_max
         while True:
             d = L.d
+            self.sync(d, slots)
             claims: dict[tuple[int, int], int] = {}
             for slot in slots:
+                if slot.ended(t_max):  # (ended at the switch into d)
+                    continue
                 q = L._q(d)[slot.si]
                 a = self.unclaimed(d, slot.si, q, L.choose(q), claims)
                 if (d > 0 and L.change_d and slot.run[1] >= L.settings.m_unknown
@@ -187,7 +206,7 @@ class Rounds:
         if n == 0:
             return [], [], cut
         try:
-            transitions = sample_many(L.sims[d], [s.s for s in slots[:n]], [s.a for s in slots[:n]], seeds)
+            transitions = self.sample(d, slots[:n], seeds)
         except BaseException:
             L.samples[d] -= n
             raise
@@ -213,6 +232,7 @@ class Rounds:
             L.Q[d + 1] = L.plan(d + 1)
             self.switch(d + 1)
             L.change_d = False
+            self.replay_now(d + 1, slot)
 
     def switch(self, d: int) -> None:
         """Fidelity d for every trajectory: every slot's m_k and m_u start again."""
@@ -225,6 +245,7 @@ class Rounds:
     def finish(self, p: Any, slot: Slot, start: float, out: RoundOutcome) -> None:
         """A trajectory that ended: converged / marginal update, its failure checked, its record."""
         L = self.L
+        self.release(slot)
         f = L.finish_trajectory(slot.steps, slot.met_unknown)
         i = p.iteration + len(out.records) + 1
         if f.failed:
@@ -232,3 +253,107 @@ class Rounds:
             L.record_failure(p, f.steps, i, start)
         rechecked = L.recheck(p, i, start)
         out.records.append(L.iteration_record(p, i, f, rechecked))
+
+    # -- episodic fidelities (slot objects, learner/slots.py) -------------------------------
+
+    def start(self, j: int, s0: State, i: int) -> Slot:
+        """Trajectory i in slot j: where it starts (its reset seed, with episodic fidelities its
+        slot's; an episodic fidelity's episode is begun by ``sync``, with the other slots')."""
+        L = self.L
+        if not L.slot_episodes:
+            s = L.trajectory_start(s0, i)
+            return Slot(j, L.runs[j], s, L.K.index(s))
+        L.use_slot(j)
+        episodes = L.episodes
+        episodes.finish()
+        s = L.trajectory_start(s0, i)
+        # (an episodic fidelity: the state is the one its episode begins in; ``sync`` sets it)
+        return Slot(j, L.runs[j], s, -1 if episodes.episodic[L.d] else L.K.index(s), episodes=episodes)
+
+    def sync(self, d: int, slots: list[Slot]) -> None:
+        """Bring every running trajectory to episodic fidelity d, as the sequential search does at
+        a switch (learner/episodes.py): a new trajectory's episode begins, one that has steps is
+        replayed in d from its start (or, with ``episodic_switch = "end"``, ends). The slots'
+        replays run at once - each on its slot's object - when the budget of d covers every step
+        they could take, else one after another with the budget checked before each step as in
+        the sequential search; either way they are learned from in trajectory order, the same
+        updates in the same order."""
+        L = self.L
+        if not L.slot_episodes or not L.episodes.episodic[d]:
+            return
+        t_max = L.settings.t_max
+        todo = [slot for slot in slots if not slot.ended(t_max) and slot.episodes.needs_replay(d)]  # type: ignore[union-attr]
+        if L.settings.episodic_switch == "end":
+            for slot in todo:
+                slot.stopped = bool(slot.steps)
+            todo = [slot for slot in todo if not slot.stopped]
+        if not todo:
+            return
+        if sum(len(slot.episodes.history) for slot in todo) <= self.room(d):  # type: ignore[union-attr]
+            taken = run_all(self.executor, [lambda e=slot.episodes: e.retake(d) for slot in todo])
+            for slot, (s, ts) in zip(todo, taken):
+                self.adopt(d, slot, s, ts)
+        else:
+            for slot in todo:
+                self.replay_one(d, slot)
+
+    def room(self, d: int) -> float:
+        """How many more samples of fidelity d its budget allows now (0: the clock has run out)."""
+        L = self.L
+        if L.out_of_time() is not None:
+            return 0.0
+        if d == L.D - 1:
+            return L.hf_budget_left()
+        return float("inf") if L.lf_budget is None else L.lf_budget - L.low_fidelity_samples
+
+    def adopt(self, d: int, slot: Slot, s: State, ts: list[Transition]) -> None:
+        """The replay of slot's trajectory in d (its first state s, transitions ts) becomes its steps."""
+        steps: list[Step] = []
+        terminal = False
+        for (a, z), t in zip(slot.episodes.history, ts):  # type: ignore[union-attr]
+            step, known = self.L.replayed(d, s, a, z, t)
+            steps.append(step)
+            slot.met_unknown |= not known
+            s, terminal = step.next_state, bool(t.terminal)
+        self.land(slot, steps, s, terminal)
+
+    def replay_one(self, d: int, slot: Slot) -> None:
+        """Slot's trajectory replayed in d alone, the budget checked before each step (learner/episodes.py)."""
+        L = self.L
+        steps, s, terminal, unknown = slot.episodes.replay(d, L.replayed, L.check_budget)  # type: ignore[union-attr]
+        slot.met_unknown |= unknown
+        self.land(slot, steps, s, terminal)
+
+    def land(self, slot: Slot, steps: list[Step], s: State, terminal: bool) -> None:
+        slot.steps[:] = steps
+        slot.s, slot.si, slot.terminal = tuple(s), self.L.K.index(tuple(s)), terminal
+
+    def replay_now(self, d: int, slot: Slot) -> None:
+        """Slot's trajectory moved the fidelity up to d: replayed there at once if d is episodic
+        (as the sequential search does, its last step included); the other slots' at the next step."""
+        if slot.episodes is None or not slot.episodes.needs_replay(d):
+            return
+        if self.L.settings.episodic_switch == "end":
+            slot.stopped = True  # (it has a step: the one just taken)
+            return
+        self.replay_one(d, slot)
+
+    def sample(self, d: int, slots: list[Slot], seeds: list[int]) -> list[Transition]:
+        """The step's samples of fidelity d: one batch of a generative d; the slots' steps of their
+        episodes of an episodic d, at once, each on its slot's object."""
+        L = self.L
+        if not (L.slot_episodes and L.episodes.episodic[d]):
+            transitions = sample_many(L.sims[d], [s.s for s in slots], [s.a for s in slots], seeds)
+            for slot, z in zip(slots, seeds):  # (the trajectory's history: what a switch into an episodic d replays)
+                if slot.episodes is not None:
+                    slot.episodes.history.append((slot.a, z))
+            return transitions
+        return run_all(self.executor, [lambda slot=slot, z=z: slot.episodes.step(d, slot.s, slot.a, z)  # type: ignore[union-attr]
+                                       for slot, z in zip(slots, seeds)])
+
+    def release(self, slot: Slot) -> None:
+        """Slot's trajectory ended: its episodes end, and its failure is checked (an episodic D) on
+        its slot's object of D, with its reset seed."""
+        if slot.episodes is not None:
+            slot.episodes.finish()
+            self.L.use_slot(slot.j)

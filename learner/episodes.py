@@ -114,6 +114,27 @@ class Episodes:
                 break
         return steps, s, terminal, met_unknown
 
+    def retake(self, d: int) -> tuple[State, list[Transition]]:
+        """``replay``'s samples alone, nothing learned (the concurrent search takes several slots'
+        at once and learns from them in order, learner/concurrent.py): begin fidelity d's
+        episode and take the trajectory's actions and seeds again, up to a terminal step (the
+        history then ends there); the first state and the transitions."""
+        s = self.begin(d)
+        out: list[Transition] = []
+        for i, (a, z) in enumerate(self.history):
+            t = self.sims[d].step(a, z)  # type: ignore[union-attr]
+            self._taken[d] = i + 1
+            out.append(t)
+            if t.terminal:
+                del self.history[i + 1:]
+                break
+        return s, out
+
+    @property
+    def open(self) -> bool:
+        """Whether an episode of this trajectory may be open (``finish`` has not ended them since)."""
+        return any(taken is not None for taken in self._taken)
+
     def finish(self) -> None:
         """The trajectory is over: end the open episodes (a service then frees them)."""
         for d, taken in enumerate(self._taken):

@@ -99,6 +99,7 @@ from mfrl.learner.results import (ConfirmedFailure, FailureScenario, IterationRe
                                   failure_state, path_key, scenario_key, simulator_record)
 from mfrl.learner.seeding import SeedStream
 from mfrl.learner.settings import LearnerSettings
+from mfrl.learner.slots import slot_objects
 from mfrl.learner.sweeping import SweepingPlanner
 from mfrl.protocol import errors
 from mfrl.protocol.errors import ConfigError, MfrlError
@@ -157,7 +158,8 @@ class MFRLFalsify:
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
                  algorithm: str | None = None, known_samples: list[int | None] | None = None,
                  hf_budget: int | None = None, begin_from_state: bool = True, lf_budget: int | None = None,
-                 time_budget_s: float | None = None) -> None:
+                 time_budget_s: float | None = None,
+                 slot_simulators: list[list[AnySimulator] | None] | None = None) -> None:
         if not simulators:
             raise ValueError("MF-RL-falsify needs at least one simulator")
         self.sims = simulators
@@ -217,11 +219,11 @@ class MFRLFalsify:
         # episodic fidelities: episodes begin in search's s0, or (begin_from_state=False) where
         # the simulator's own reset puts them
         self.episodes = Episodes(simulators, seed)
-        if s.workers > 1 and self.episodes.any:
-            episodic = [name for name, e in zip(self.names, self.episodes.episodic) if e]
-            raise ConfigError(f"learner.workers = {s.workers} needs generative fidelities: {', '.join(episodic)} "
-                              "episodic (an episode is one simulator object's; run it with workers = 1)",
-                              key="learner.workers")
+        # workers > 1 with episodic fidelities: slot j's trajectories are episodes of its own objects
+        # (learner/slots.py); ``episodes`` is then the Episodes of the slot being worked on
+        self.slot_episodes = self.episodes_per_slot(slot_simulators)
+        if self.slot_episodes:
+            self.episodes = self.slot_episodes[0]
         self.begin_from_state = begin_from_state
         self.last_seed: int | None = None  # the seed of the last search sample
         self.plausibility: TransitionCheck | EpisodeCheck = (
@@ -278,7 +280,8 @@ class MFRLFalsify:
         stopped_on = "iterations"
         error: str | None = None
         error_code: str | None = None
-        self.episodes.start_state = s0 if self.begin_from_state else None
+        for episodes in self.slot_episodes or [self.episodes]:
+            episodes.start_state = s0 if self.begin_from_state else None
         rounds = Rounds(self, self.settings.workers) if self.settings.workers > 1 else None
         while n is None or p.iteration < n:
             spent = self.spent_budget()
@@ -341,10 +344,13 @@ class MFRLFalsify:
                 error, error_code = self._stopping_error(e, i)
                 stopped_on = "error"
                 break
-        try:
-            self.episodes.finish()  # (after a stop: free what a live service still holds)
-        except MfrlError:
-            pass
+        if rounds is not None:
+            rounds.close()
+        for episodes in self.slot_episodes or [self.episodes]:
+            try:
+                episodes.finish()  # (after a stop: free what a live service still holds)
+            except MfrlError:
+                pass
         if error is None and on_boundary is not None:
             try:
                 on_boundary(True)
@@ -397,7 +403,7 @@ class MFRLFalsify:
         z = self.episodes.trajectory_reset(i)
         if self.begin_from_state or all(self.episodes.episodic):
             return s0
-        return reset_state(self.sims[-1], z)
+        return reset_state(self.episodes.sims[-1], z)  # (with slot objects: this slot's, free now)
 
     def _stopping_error(self, e: Exception, i: int) -> tuple[str, str]:
         """(message, code) of the error that stops the search at iteration i; a bug is logged in full."""
@@ -513,7 +519,7 @@ class MFRLFalsify:
                 self.reproduction_samples += 1
 
             try:
-                reproduce(self.sims[-1], cf.witness, self.settings.reproduction_tries, self.seed,
+                reproduce(self.plausibility.sim, cf.witness, self.settings.reproduction_tries, self.seed,
                           may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction)
             except BudgetExhausted:
                 pass  # the tries done count; the iteration ends as usual and the search stops on the budget
@@ -671,14 +677,45 @@ class MFRLFalsify:
 
     def _replay(self, d: int, f: list[Step]) -> tuple[State, int, bool, bool]:
         """Replay the trajectory in episodic fidelity d; f becomes d's episode (learner/episodes.py)."""
-        def learn(d: int, s: State, a: int, z: int, t: Transition) -> tuple[Step, bool]:
-            self.samples[d] += 1
-            self.last_seed, si = z, self.K.index(s)
-            step, _, _, known = self.learn(d, s, si, a, self.K.known_at(d, si, a), t)
-            return step, known
-
-        f[:], s, terminal, met_unknown = self.episodes.replay(d, learn, self.check_budget)
+        f[:], s, terminal, met_unknown = self.episodes.replay(d, self.replayed, self.check_budget)
         return s, self.K.index(s), terminal, met_unknown
+
+    def replayed(self, d: int, s: State, a: int, z: int, t: Transition) -> tuple[Step, bool]:
+        """A replayed step (from s, action a, seed z, transition t) of episodic fidelity d: counted
+        and learned from; the step, and whether (s, a) was known at d."""
+        self.samples[d] += 1
+        self.last_seed, si = z, self.K.index(s)
+        step, _, _, known = self.learn(d, s, si, a, self.K.known_at(d, si, a), t)
+        return step, known
+
+    def episodes_per_slot(self, given: list[list[AnySimulator] | None] | None) -> list[Episodes]:
+        """``workers`` = N > 1 with an episodic fidelity: one ``Episodes`` per slot, slot j's over object
+        j of each episodic fidelity (``given[d]``, N objects; None: the ``SlotSimulators`` of
+        learner/slots.py in ``simulators``) and the one object of each generative one; else none."""
+        n = self.settings.workers
+        if n == 1 or not self.episodes.any:
+            return []
+        objects = slot_objects(self.sims) if given is None else list(given)
+        if len(objects) != self.D:
+            raise ValueError(f"slot_simulators lists {len(objects)} fidelities for {self.D}")
+        episodic = self.episodes.episodic
+        missing = [name for name, e, objs in zip(self.names, episodic, objects) if e and objs is None]
+        if missing:
+            raise ConfigError(f"learner.workers = {n}: episodic fidelities ({', '.join(missing)}) need one simulator "
+                              f"object per slot, {n} each (an episode is one object's; see learner/slots.py)",
+                              key="learner.workers")
+        for name, e, objs in zip(self.names, episodic, objects):
+            if e and len(objs) != n:  # type: ignore[arg-type]
+                raise ValueError(f"fidelity {name!r}: {len(objs)} slot simulators for workers = {n}")  # type: ignore[arg-type]
+        return [Episodes([objs[j] if e else sim for sim, e, objs in zip(self.sims, episodic, objects)],  # type: ignore[index]
+                         self.seed) for j in range(n)]
+
+    def use_slot(self, j: int) -> None:
+        """Work on slot j's trajectory (slot objects only): its ``Episodes`` (reset seed, begin), and
+        an episodic D's checks and re-runs on its object of D (free: its episodes have ended)."""
+        self.episodes = self.slot_episodes[j]
+        if isinstance(self.plausibility, EpisodeCheck):
+            self.plausibility.sim = self.episodes.sims[-1]
 
     def hf_budget_left(self) -> float:
         """How many more fidelity-D samples the HF budget allows (inf: no budget)."""

@@ -443,12 +443,19 @@ def quietest_instance(session: zenoh.Session, refs: list[SimInstance], home: int
     """The instance of ``refs`` (sorted) that spent the least time serving in ``window`` seconds (two
     ``stats`` answers apart); ties, and instances that do not answer, in order from ``home``. For a
     caller that keeps to one instance (an episodic fidelity's episodes live on one)."""
+    return quiet_order(session, refs, home, window)[0]
+
+
+def quiet_order(session: zenoh.Session, refs: list[SimInstance], home: int, window: float = 0.25) -> list[SimInstance]:
+    """``refs`` (sorted) from the quietest to the busiest, as ``quietest_instance`` ranks them: the
+    instances for N connections that each keep to one (the slots of a concurrent search over an
+    episodic fidelity, learner/slots.py), the quietest first."""
     if not refs:
         raise ValueError("quietest_instance needs at least one instance")
     k = home % len(refs)
     ordered = refs[k:] + refs[:k]
     if len(ordered) == 1:
-        return ordered[0]
+        return ordered
     first = instance_stats(session, ordered, timeout=1.0)
     time.sleep(window)
     second = instance_stats(session, ordered, timeout=1.0)
@@ -459,7 +466,7 @@ def quietest_instance(session: zenoh.Session, refs: list[SimInstance], home: int
             return math.inf
         return served_s(b) - served_s(a)
 
-    return min(ordered, key=lambda ref: (busy(ref), ordered.index(ref)))
+    return sorted(ordered, key=lambda ref: (busy(ref), ordered.index(ref)))
 
 
 def instance_stats(session: zenoh.Session, refs: list[SimInstance],

@@ -144,8 +144,9 @@ def test_checkpoints_every_n_iterations_are_written_when_a_round_passes_a_multip
     assert [(e["iteration"], e["final"]) for e in written] == [(16, False), (24, False), (24, True)]
 
 
-def test_an_episodic_fidelity_with_workers_above_1_is_a_config_error():
-    with pytest.raises(ConfigError, match="workers = 2 needs generative fidelities: low, high episodic"):
+def test_an_episodic_fidelity_with_workers_above_1_needs_an_object_per_slot():
+    # (tests/test_concurrent_episodic.py: the search with one object per slot)
+    with pytest.raises(ConfigError, match=r"workers = 2: episodic fidelities \(low, high\) need one simulator object"):
         MFRLFalsify([Line("low"), Line("high")], settings=LearnerSettings(workers=2))
     MFRLFalsify([Line("low"), Line("high")], settings=LearnerSettings(workers=1))  # (one at a time: fine)
     with pytest.raises(ValueError, match="workers must be at least 1"):

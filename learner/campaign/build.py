@@ -14,6 +14,7 @@ from mfrl.learner.episodes import reset_state
 from mfrl.learner.campaign.config import HIGHEST_ONLY, CampaignConfig, RemoteRef, ZenohConfig
 from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
+from mfrl.learner.slots import SlotSimulators
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, error_code
 from mfrl.protocol.simulator import Simulator, State, is_episodic
 from mfrl.protocol.validation import ValidatedSimulator
@@ -33,37 +34,63 @@ def remote_simulator(session: Any, ref: RemoteRef, wait: float | None = None, ho
 
     It first waits up to ``wait`` (default ``ref.wait``) seconds for a live instance, calling
     ``on_wait`` every few seconds while it waits (a service that is starting can take a while)."""
+    return remote_simulators(session, ref, 1, wait, home, on_wait)[0]
+
+
+def remote_simulators(session: Any, ref: RemoteRef, n: int, wait: float | None = None, home: int | None = None,
+                      on_wait: WaitReport | None = None) -> list[Simulator]:
+    """``remote_simulator`` for ``n`` slots of a concurrent search (learner/slots.py): a generative
+    fidelity is one simulator still (its pool spreads each batch over the instances); an episodic
+    one, whose open episode lives on one instance per connection, is ``n`` connections - connection
+    j to the j-th quietest live instance, so that the slots' steps run on different instances at
+    once (with fewer instances than n, connections share instances in turn: a service holds
+    several open episodes and replays one before stepping it when another ran in between,
+    correct but slower - PROTOCOL.md 9.2). A connection whose instance dies reconnects to the
+    quietest live one and replays its episode there (``RetryingSimulator``); with ``ref.instance``
+    every connection is to that instance."""
     from mfrl.protocol.client import RemoteSimulator, RetryingSimulator, wait_for_instances
+    from mfrl.protocol.pool import quiet_order, quietest_instance, session_home
 
     limit = ref.wait if wait is None else wait
     label = f"{ref.name}/{ref.fidelity}" + (f"/{ref.instance}" if ref.instance else "")
     wait_for_instances(session, ref.name, ref.fidelity, limit, instance=ref.instance,
                        on_wait=None if on_wait is None else (lambda waited: on_wait(label, waited, limit)))
     # an instance is live: the pool or proxy finds it at once (a few seconds if it just left)
-    waits = iter([min(limit, _FOUND_WAIT_S)])
+    found = min(limit, _FOUND_WAIT_S)
     if ref.instance is None:
         from mfrl.protocol.pool import InstancePool
 
-        pool = InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout, wait=next(waits),
+        pool = InstancePool(session, ref.name, ref.fidelity, timeout=ref.timeout, wait=found,
                             retry_for=ref.retry_for, home=home)
         if not pool.info().episodic:
-            return pool
+            return [pool]
         # an open episode lives on one instance: episodic fidelities use one at a time (and
         # replay the episode on another when it dies)
         pool.close()
+    start = session_home(session) if home is None else home
+    firsts: list[str | None] = [ref.instance] * n  # (n = 1: the quietest when it connects)
+    if ref.instance is None and n > 1:
+        order = quiet_order(session, wait_for_instances(session, ref.name, ref.fidelity, found), start)
+        firsts = [order[j % len(order)].instance for j in range(n)]
 
-    def connect() -> Simulator:
-        # The first connection waits for an instance to appear; a reconnect looks briefly
-        # (the retry loop repeats it until retry_for runs out).
-        from mfrl.protocol.pool import quietest_instance, session_home
+    def connector(first: str | None) -> Callable[[], Simulator]:
+        waits = iter([found])
 
-        instance, limit = ref.instance, next(waits, 0.5)
-        if instance is None:
-            live = wait_for_instances(session, ref.name, ref.fidelity, limit)
-            instance = quietest_instance(session, live, session_home(session) if home is None else home).instance
-        return RemoteSimulator(session, ref.name, ref.fidelity, instance=instance, timeout=ref.timeout, wait=limit)
+        def connect() -> Simulator:
+            # The first connection waits for an instance to appear; a reconnect looks briefly
+            # (the retry loop repeats it until retry_for runs out).
+            nonlocal first
+            instance, limit = ref.instance or first, next(waits, 0.5)
+            first = None  # (a reconnect: the quietest live instance then)
+            if instance is None:
+                live = wait_for_instances(session, ref.name, ref.fidelity, limit)
+                instance = quietest_instance(session, live, start).instance
+            return RemoteSimulator(session, ref.name, ref.fidelity, instance=instance, timeout=ref.timeout, wait=limit)
 
-    return RetryingSimulator(connect, ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
+        return connect
+
+    return [RetryingSimulator(connector(first), ref.retry_for, label=f"simulator {ref.name}/{ref.fidelity}")
+            for first in firsts]
 
 
 _FOUND_WAIT_S = 5.0
@@ -83,25 +110,39 @@ def build_simulators(cfg: CampaignConfig, session: Any = None, wait: float | Non
     and ``on_wait`` as in ``remote_simulator``), each wrapped so that a result that breaks its own
     ``info`` is an ``InvalidReply`` naming it."""
     sims: list[Simulator] = []
+    slots = slots_wanted(cfg)
     for i, fid in enumerate(cfg.fidelities):
         if fid.remote is not None:
             if session is None:
                 raise ConfigError(f"fidelities[{i}].remote ({fid.name!r}): a Zenoh session is needed")
-            sim = learner_view(remote_simulator(session, fid.remote, wait, home, on_wait))
+            objects = [learner_view(sim) for sim in
+                       remote_simulators(session, fid.remote, slots[i], wait, home, on_wait)]
         else:
             assert fid.simulator is not None
             try:
-                sim = load_simulator(fid.simulator, fid.options)
+                objects = [load_simulator(fid.simulator, fid.options)]
+                if slots[i] > 1 and is_episodic(objects[0]):  # the other slots' objects, from the same spec
+                    objects += [load_simulator(fid.simulator, fid.options) for _ in range(slots[i] - 1)]
             except ConfigError as e:
                 key = f"fidelities[{i}].{e.key or 'simulator'}"
                 raise ConfigError(f"{key} (fidelity {fid.name!r}): {e}", key=key) from e
         # every result is checked against the simulator's info before the learner sees it
-        sims.append(ValidatedSimulator(sim))
+        checked = [ValidatedSimulator(sim) for sim in objects]
+        sims.append(checked[0] if len(checked) == 1 else SlotSimulators(checked))
     return sims
 
 
+def slots_wanted(cfg: CampaignConfig) -> list[int]:
+    """Per fidelity, how many simulator objects an episodic one needs: one per slot of a concurrent
+    MF-RL-falsify search (``workers`` = N > 1, learner/slots.py) for each fidelity it uses, else 1."""
+    n = cfg.learner.workers if cfg.algorithm in ("mf", "sf") else 1
+    used = len(cfg.fidelities) - 1 if cfg.algorithm in HIGHEST_ONLY else 0
+    return [n if i >= used else 1 for i in range(len(cfg.fidelities))]
+
+
 def close_simulators(sims: list[Simulator]) -> None:
-    """Release what remote simulators hold on their session (local ones hold nothing)."""
+    """Release what remote simulators hold on their session (local ones hold nothing); a
+    ``SlotSimulators`` closes each of its objects."""
     for sim in sims:
         close = getattr(sim, "close", None)
         if close is not None:
