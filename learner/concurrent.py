@@ -38,10 +38,29 @@ its trajectories have. Each step:
   trajectories end, the start of trajectory i - its reset seed with ``reset_seed =
   "trajectory"`` - in the order they begin).
 
-The learner's state is a consistent checkpoint only between rounds (``on_boundary``). A run
-is reproducible given its seed and N; N = 1 is the sequential search, which ``workers = 1``
-runs on its own code path. Generative fidelities only: an episodic fidelity holds one
-episode per simulator object (the learner raises a ConfigError).
+Episodic fidelities (learner/episodes.py, learner/slots.py): an episodic fidelity holds one
+open episode per simulator object, so it has N objects here, and slot j's trajectory is an
+episode of object j (each slot has its own ``Episodes``: history, open episodes, reset seed).
+
+* **sync** (at the top of each choice at an episodic d): every running trajectory is brought
+  to d as the sequential search brings one at a switch - a new trajectory's episode begins,
+  one with steps is replayed in d from its start (``Episodes.retake``), or with
+  ``episodic_switch = "end"`` ends there. The slots' replays run at once (a thread per slot:
+  each remote call blocks on its Zenoh query) when d's budget covers every step they could
+  take, else one after another with the budget checked before each step; either way they are
+  learned from in trajectory order. The trajectory that moves the fidelity up is replayed at
+  once in ``apply``, as in the sequential search.
+* **draw** at an episodic d: each slot's step of its own episode, all at once; a generative d
+  keeps the one ``sample_batch`` (and the step joins each slot's history, which a later
+  switch into an episodic fidelity replays).
+* **finish**: a trajectory's episodes end before it is finished; an episodic D's checks and
+  re-runs of its failure then run on its slot's object of D, with its reset seed, and the
+  whole-episode tries of a check also on the objects of D no running trajectory holds, at
+  once (``EpisodeCheck.spare``, learner/plausibility.py).
+
+The learner's state is a consistent checkpoint only between rounds (``on_boundary``; no
+episode is open then). A run is reproducible given its seed and N whatever the threads'
+timing; N = 1 is the sequential search, which ``workers = 1`` runs on its own code path.
 """
 from __future__ import annotations
 
@@ -50,7 +69,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mfrl.learner.episodes import Episodes
-from mfrl.learner.plausibility import BudgetExhausted, sample_many
+from mfrl.learner.plausibility import BudgetExhausted, EpisodeCheck, sample_many
 from mfrl.learner.results import IterationRecord, Step
 from mfrl.learner.slots import run_all
 from mfrl.protocol.simulator import State, Transition
@@ -356,4 +375,9 @@ class Rounds:
         its slot's object of D, with its reset seed."""
         if slot.episodes is not None:
             slot.episodes.finish()
-            self.L.use_slot(slot.j)
+            L = self.L
+            L.use_slot(slot.j)
+            check = L.plausibility
+            if isinstance(check, EpisodeCheck):  # whole-episode tries at once on the free slots' objects of D
+                check.executor = self.executor
+                check.spare = [e.sims[-1] for e in L.slot_episodes if e is not slot.episodes and not e.holds(L.D - 1)]

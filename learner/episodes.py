@@ -130,10 +130,9 @@ class Episodes:
                 break
         return s, out
 
-    @property
-    def open(self) -> bool:
-        """Whether an episode of this trajectory may be open (``finish`` has not ended them since)."""
-        return any(taken is not None for taken in self._taken)
+    def holds(self, d: int) -> bool:
+        """Whether fidelity d's object may hold an open episode of this trajectory (not ended since)."""
+        return self._taken[d] is not None
 
     def finish(self) -> None:
         """The trajectory is over: end the open episodes (a service then frees them)."""

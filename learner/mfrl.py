@@ -72,7 +72,8 @@ Decisions where the paper is silent (see README, "Decisions"):
 * Concurrent search (``workers`` = N > 1, beyond the paper): N trajectories in lockstep rounds
   sharing K, Q and d, each step's samples in one batch, the results applied in order; a pair
   earlier trajectories of the step will make known is left to them, and each trajectory slot
-  keeps its own m_k, m_u (learner/concurrent.py). ``workers = 1`` is this loop.
+  keeps its own m_k, m_u (learner/concurrent.py). ``workers = 1`` is this loop. An episodic
+  fidelity has one simulator object per slot (``slot_simulators``, learner/slots.py).
 * An episodic fidelity (one that can only be reset and stepped) runs a trajectory as an
   episode; at a switch into one in mid-trajectory the trajectory is replayed there from
   its start (or, with ``episodic_switch = "end"``, ends). See learner/episodes.py.
@@ -152,7 +153,12 @@ class Trajectory:
 
 
 class MFRLFalsify:
-    """The learner. ``simulators`` run from the lowest fidelity to the highest (D)."""
+    """The learner. ``simulators`` run from the lowest fidelity to the highest (D).
+
+    With ``workers`` = N > 1 an episodic fidelity d needs one simulator object per trajectory
+    slot: ``slot_simulators[d]``, N objects (None for a generative d), or - ``slot_simulators``
+    None - ``simulators[d]`` a ``SlotSimulators`` of them (learner/slots.py; what
+    ``build_simulators`` gives a campaign). The caller closes them."""
 
     def __init__(self, simulators: list[AnySimulator], fidelity_names: list[str] | None = None,
                  settings: LearnerSettings | None = None, seed: int = 0, rho: Rho = identity_rho,
@@ -235,6 +241,8 @@ class MFRLFalsify:
                             s.plausibility_samples, seed,
                             deterministic=s.trust_deterministic and getattr(infos[-1], "deterministic", False),
                             may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left, rule=s.confirmation))
+        if self.slot_episodes and isinstance(self.plausibility, EpisodeCheck):  # (tries at once on free objects)
+            self.plausibility.budget_left = lambda: 0.0 if self.out_of_time() else self.hf_budget_left()
         self.reproduction_samples = 0  # D samples of the reproduction re-runs
         self.replans = 0
         self.plan_seconds: list[float] = []
@@ -716,6 +724,7 @@ class MFRLFalsify:
         self.episodes = self.slot_episodes[j]
         if isinstance(self.plausibility, EpisodeCheck):
             self.plausibility.sim = self.episodes.sims[-1]
+            self.plausibility.spare = []  # (``Rounds.release`` names the free ones while it checks)
 
     def hf_budget_left(self) -> float:
         """How many more fidelity-D samples the HF budget allows (inf: no budget)."""

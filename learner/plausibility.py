@@ -73,6 +73,11 @@ benchmarks/bench_confirm.py --parts modes --mode-domains frozenlake`` (selection
   fresh runs): the whole episode must be replayed. Closed-loop spoils it: once D's cell
   differs, the learner's policy replaces the actions that made the failure.
 
+In the concurrent search (learner/concurrent.py) the "closed-loop" and "open-loop" tries run
+at once on D's objects that no running trajectory holds (``spare``), in batches, when the
+budget covers every try: the first failing try in try order confirms, with the witness the
+tries one after another give (a batch's later tries are counted samples too).
+
 "steps" first costs little where it cannot confirm (a few seeds per step, the prefix
 replayed), and open-loop second catches the failures a noisy D reproduces as a whole.
 Its failures are real episodes of D; how rarely they recur is what the reproduction re-runs
@@ -299,6 +304,11 @@ class EpisodeCheck:
         self.n_actions = n_actions
         self.seed = seed
         self.samples = 0
+        # the concurrent search (learner/concurrent.py): other objects of D free now, and the pool
+        # that runs tries on them at once (``_episodes``); none: one try after another
+        self.spare: list[AnySimulator] = []
+        self.executor: Any = None
+        self.budget_left: Callable[[], float] = lambda: float("inf")
 
     def _sampled(self, steps: Sequence[Step]) -> Witness | None:
         if steps and all(st.fidelity == self.fidelity and st.seed is not None for st in steps):
@@ -329,7 +339,16 @@ class EpisodeCheck:
         return first
 
     def _episodes(self, steps: Sequence[Step], mode: str) -> Verdict:
-        """Modes "closed-loop" and "open-loop": up to ``max_samples`` tries of whole episodes."""
+        """Modes "closed-loop" and "open-loop": up to ``max_samples`` tries of whole episodes.
+
+        With ``spare`` objects of D (the concurrent search's free slots) and a budget that covers
+        every step the tries could take, the tries run in batches, one per object, at once: the
+        first try that fails in try order confirms, with the witness the sequential tries give;
+        the batch's later tries are counted samples too."""
+        width = 1 + len(self.spare)
+        limit = len(steps) if mode == "open-loop" else max(self.t_max, len(steps))
+        if width > 1 and self.executor is not None and self.max_samples * limit <= self.budget_left():
+            return self._episodes_at_once(steps, mode, width)
         try:
             for k in range(self.max_samples):
                 w = self._try(steps, k, mode)
@@ -394,18 +413,41 @@ class EpisodeCheck:
         return Verdict(witness_of(ts, before, actions, kept, self.fidelity, self.kind, begin_state, begin_seed),
                        [], False, "steps")
 
-    def _try(self, steps: Sequence[Step], k: int, mode: str) -> Witness | None:
-        """One episode of D for the scenario; D's witness if it fails."""
+    def _episodes_at_once(self, steps: Sequence[Step], mode: str, width: int) -> Verdict:
+        from mfrl.learner.slots import run_all
+
+        sims = [self.sim, *self.spare]
+        for k0 in range(0, self.max_samples, width):
+            ks = list(range(k0, min(k0 + width, self.max_samples)))
+            tries = run_all(self.executor, [lambda k=k, sim=sim: self._counted_try(steps, k, mode, sim)
+                                            for k, sim in zip(ks, sims)])
+            self.samples += sum(n for _, n in tries)
+            w = next((w for w, _ in tries if w is not None), None)
+            if w is not None:
+                return Verdict(w, [], False, mode)
+        return Verdict(None, [len(steps) - 1])
+
+    def _counted_try(self, steps: Sequence[Step], k: int, mode: str, sim: AnySimulator) -> tuple[Witness | None, int]:
+        """``_try`` on ``sim`` (another thread's: its samples are returned, not counted here)."""
+        count: list[int] = []
+        w = self._try(steps, k, mode, sim, count)
+        return w, len(count)
+
+    def _try(self, steps: Sequence[Step], k: int, mode: str, sim: AnySimulator | None = None,
+             counter: list[int] | None = None) -> Witness | None:
+        """One episode of D for the scenario (on ``sim``, default ``self.sim``); D's witness if it fails.
+        With ``counter`` its samples are appended there instead of counted in ``samples``."""
+        sim = self.sim if sim is None else sim
         actions = [st.action for st in steps]
         begin_state, begin_seed = self.begin()
-        state = tuple(self.sim.begin(begin_state, begin_seed))  # type: ignore[union-attr]
+        state = tuple(sim.begin(begin_state, begin_seed))  # type: ignore[union-attr]
         limit = len(actions) if mode == "open-loop" else max(self.t_max, len(actions))
         before: list[State] = []
         taken: list[int] = []
         seeds: list[int] = []
         ts: list[Transition] = []
         on_path = True
-        end: Any = getattr(self.sim, "end", None)
+        end: Any = getattr(sim, "end", None)
         try:
             for i in range(limit):
                 z = derived_seed(self.seed, "plausibility", len(actions), *actions, k, i)
@@ -415,10 +457,13 @@ class EpisodeCheck:
                 else:
                     chosen = self.policy(state)
                     a = chosen if chosen is not None else z % self.n_actions
-                if not self.may_sample():
+                if counter is None and not self.may_sample():
                     raise BudgetExhausted
-                t = self.sim.step(a, z)  # type: ignore[union-attr]
-                self.samples += 1
+                t = sim.step(a, z)  # type: ignore[union-attr]
+                if counter is None:
+                    self.samples += 1
+                else:
+                    counter.append(1)
                 before.append(state)
                 taken.append(a)
                 seeds.append(z)

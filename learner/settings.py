@@ -89,7 +89,7 @@ class LearnerSettings(msgspec.Struct, forbid_unknown_fields=True, frozen=True, k
     # local (learner/sweeping.py); the same Q within the planner's accuracy
     workers: int = 1  # trajectories in flight at once, in lockstep rounds sharing one knowledge base and one
     # planner, each step's samples of a fidelity drawn in one sample_batch (learner/concurrent.py; 1: Algorithm 1's
-    # one at a time; > 1: generative fidelities only)
+    # one at a time; > 1: an episodic fidelity gets one simulator object per trajectory slot, learner/slots.py)
     ce_population: int = 25  # cross-entropy baseline: trajectories per generation (N)
     ce_elite_fraction: float = 0.2  # cross-entropy baseline: share of a generation kept as elite (rho)
     ce_smoothing: float = 0.7  # cross-entropy baseline: weight of the elite frequencies in the update (alpha)

@@ -245,3 +245,52 @@ def test_an_episodic_high_fidelity_on_two_instances_is_searched_by_two_slots_at_
                        known_samples=local.known_samples()).search(S0, None)
     ignored = {"simulators": None, "config": None, "versions": None}
     assert got.comparable() | ignored == same.comparable() | ignored
+
+
+def test_whole_episode_tries_on_the_free_slots_objects_give_the_sequential_verdict():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mfrl.learner.plausibility import EpisodeCheck
+    from mfrl.learner.results import Step
+
+    # three steps right: "high" reaches the failure cell 6 only when every seed is divisible by 3
+    scenario = [Step((x,), 1, (x + 1,), 0.0, "low", False, seed=x) for x in range(2)] + [
+        Step((2,), 1, (6,), 1.0, "low", True, seed=2)]
+
+    class Ending(Line):
+        def end(self) -> None:
+            self.x = None
+
+    def check(spare: int, tries: int = 200):
+        sims = [Ending("high") for _ in range(1 + spare)]
+        c = EpisodeCheck(sims[0], "high", lambda: ((0,), 7), tries, seed=3, mode="open-loop")
+        if spare:
+            c.spare, c.executor = sims[1:], ThreadPoolExecutor(spare + 1)
+        v = c.judge(scenario)
+        assert all(s.x is None for s in sims)  # every try's episode ended
+        return v, c.samples, sims
+
+    alone, n_alone, _ = check(0)
+    assert alone.confirmed and alone.how == "open-loop" and n_alone > 3 * 3  # (not at the first try)
+    at_once, n_at_once, sims = check(3)
+    assert at_once.witness == alone.witness  # the same first failing try
+    assert n_alone <= n_at_once < n_alone + 3 * 3  # (at most the batch's three later tries more)
+    assert all(s.steps for s in sims)  # every object took tries
+    never, n_never, _ = check(3, tries=5)  # too few tries: none fails, the same open step either way
+    assert never.open_steps == check(0, tries=5)[0].open_steps == [2] and n_never <= 5 * 3
+
+
+def test_a_search_checks_by_whole_episodes_on_the_free_slots_objects_reproducibly(monkeypatch):
+    from mfrl.learner.plausibility import EpisodeCheck
+
+    batches = []
+    real = EpisodeCheck._episodes_at_once
+    monkeypatch.setattr(EpisodeCheck, "_episodes_at_once",
+                        lambda self, steps, mode, width: (batches.append(width), real(self, steps, mode, width))[1])
+    result, used, _, boundaries = search(4, episodic_low=True, episodic_check=("open-loop",))
+    assert batches and max(batches) >= 2  # checks ran on several objects at once
+    assert result.comparable() == search(4, episodic_low=True, episodic_check=("open-loop",))[0].comparable()
+    assert result.failures and all(f.check == "open-loop" or f.check == "sampled" for f in result.failures)
+    for f in result.failures:
+        assert same_as_witness(f.witness, witness_transitions(EpisodicView(GridWorld(fidelity="high")), f.witness))
+    assert not any(boundaries) and not any(o.open for o in used)
