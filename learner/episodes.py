@@ -114,6 +114,26 @@ class Episodes:
                 break
         return steps, s, terminal, met_unknown
 
+    def retake(self, d: int) -> tuple[State, list[Transition]]:
+        """``replay``'s samples alone, nothing learned (the concurrent search takes several slots'
+        at once and learns from them in order, learner/concurrent.py): begin fidelity d's
+        episode and take the trajectory's actions and seeds again, up to a terminal step (the
+        history then ends there); the first state and the transitions."""
+        s = self.begin(d)
+        out: list[Transition] = []
+        for i, (a, z) in enumerate(self.history):
+            t = self.sims[d].step(a, z)  # type: ignore[union-attr]
+            self._taken[d] = i + 1
+            out.append(t)
+            if t.terminal:
+                del self.history[i + 1:]
+                break
+        return s, out
+
+    def holds(self, d: int) -> bool:
+        """Whether fidelity d's object may hold an open episode of this trajectory (not ended since)."""
+        return self._taken[d] is not None
+
     def finish(self) -> None:
         """The trajectory is over: end the open episodes (a service then frees them)."""
         for d, taken in enumerate(self._taken):
