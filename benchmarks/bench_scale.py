@@ -45,7 +45,9 @@ ratio to N = 1's comes with a 90% paired bootstrap interval over the seeds: the 
 heavy-tailed, and 10 seeds' mean of it moves by more than the tolerance from one seed set to
 another. ``--quality-seeds K`` adds the quality figures of seeds 0..K-1 run in-process (a timed
 run equals its in-process run, so they are the remote runs' figures; about 5 minutes for 100
-seeds of both domains).
+seeds of both domains). ``--domains gridworld-episodic`` is the grid world whose high fidelity is
+episodic (``mfrl-sim serve gridworld --episodic``): with ``workers = N`` the learner holds N
+connections, one per slot, and the slots' episode steps, replays and checks run at once.
 
 A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
 tests/netns_hosts.py): a head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment
@@ -280,7 +282,20 @@ DOMAINS = {  # the campaign's config, and how its high fidelity is served
     "gridworld": ("examples/gridworld-mf.toml", ("gridworld",)),
     "crossing": ("examples/crossing/crossing-mf.toml",
                  ("--plugin", "mfrl.services.crossing:Crossing", "--plugin-args", '{"fidelity": "high"}')),
+    # the grid world with an episodic high fidelity: N connections, one per slot (learner/slots.py)
+    "gridworld-episodic": ("examples/gridworld-mf.toml", ("gridworld", "--episodic")),
 }
+LOCAL_HIGH = {  # the in-process twin of a high fidelity served otherwise than the example's
+    "gridworld-episodic": {"simulator": "bench_scale:episodic_gridworld", "options": {"fidelity": "high"}},
+}
+
+
+def episodic_gridworld(fidelity: str = "high"):
+    """The grid world seen as an episodic simulator: ``mfrl-sim serve gridworld --episodic`` in-process."""
+    from mfrl.services.episodic import EpisodicView
+    from mfrl.services.gridworld import GridWorld
+
+    return EpisodicView(GridWorld(fidelity=fidelity))
 
 
 def campaign_config(domain: str, name: str | None, endpoints: list[str], workers: int, seed: int, budget: int):
@@ -293,6 +308,8 @@ def campaign_config(domain: str, name: str | None, endpoints: list[str], workers
     data.pop("output", None)
     data.update(seed=seed, iterations=0, hf_budget=budget)
     data["learner"]["workers"] = workers
+    if name is None and domain in LOCAL_HIGH:
+        data["fidelities"][-1] = {"name": data["fidelities"][-1]["name"], **LOCAL_HIGH[domain]}
     if name is not None:
         data["fidelities"][-1] = {"name": data["fidelities"][-1]["name"],
                                   "remote": {"name": name, "fidelity": "high", "wait": 30.0}}
@@ -315,7 +332,7 @@ def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int, q
     for domain in domains:
         rows = []
         for n in ns:
-            name = f"camp{domain[:4]}{n}"
+            name = f"camp{list(DOMAINS).index(domain)}n{n}"  # (a name per domain and N)
             procs, endpoints = start_services(name, n, DOMAINS[domain][1])
             walls, firsts, distinct, same = [], [], [], True
             try:
@@ -413,7 +430,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--part", choices=["study", "independent", "cluster", "campaign"], default="study")
     ap.add_argument("--seeds", default="0,1,2", help="--part campaign: the campaigns' seeds (the issue's: 0..9)")
-    ap.add_argument("--domains", default="gridworld", help="--part campaign: gridworld and/or crossing")
+    ap.add_argument("--domains", default="gridworld", help="--part campaign: gridworld, crossing and/or gridworld-episodic")
     ap.add_argument("--hf-budget", type=int, default=2000, dest="hf_budget", help="--part campaign: HF budget")
     ap.add_argument("--quality-seeds", type=int, default=0, dest="quality_seeds",
                     help="--part campaign: also the quality figures of seeds 0..K-1 in-process (0: none)")

@@ -58,7 +58,7 @@ services:
       - router
       - sim-low
       - sim-high
-    command: ["mfrl-learner", "run", "examples/gridworld-mf-remote.toml", "--quiet",
+    command: ["mfrl-learner", "run", "examples/gridworld-mf-remote.toml", "--quiet", "--workers", "2",
               "--mode", "client", "--connect", "tcp/router:7447",
               "--wait-for-simulators", "60", "--json", "/results/gridworld-mf-remote.json"]
     volumes:

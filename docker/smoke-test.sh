@@ -15,8 +15,10 @@
 #    the learner; waits for the learner's result.
 #    Every container authenticates with a secret file made for this run (mode 0600, owned by
 #    the containers' uid 1000), mounted into each; the router refuses everything else.
-# 5. The result must equal the in-process run of examples/gridworld-mf.toml (same seed), run
-#    in a container of the same image (no Python of the host is used, no .venv needed).
+#    The learner runs two trajectories at once (--workers 2): the less used replica must serve at
+#    least 30% of the other's calls.
+# 5. The result must equal the in-process run of examples/gridworld-mf.toml (same seed and
+#    workers), run in a container of the same image (no Python of the host is used, no .venv needed).
 # Everything it made (containers, network, images, the base rootfs, the secret, dockerd - and,
 # if it started dockerd, its folders and mounts, the docker0 bridge, the firewall tables,
 # chains and policies dockerd set, the folders it makes in /run) is removed at the end, whatever
@@ -245,10 +247,16 @@ log "learner finished"
 cat "$WORK/list.txt" >&2
 HIGH_ROWS=$(grep -c '^simulator  *gridworld  *high' "$WORK/list.txt" || true)
 [ "$HIGH_ROWS" = 2 ] || { echo "smoke-test: expected 2 live sim-high replicas, found $HIGH_ROWS" >&2; exit 1; }
+# the learner (workers = 2: two trajectories in flight) spreads its calls: the less used replica
+# served at least 30% of the other's
+SPREAD=$(awk '/^simulator  *gridworld  *high/ {c[n++] = $5} END {lo = c[0] < c[1] ? c[0] : c[1]; hi = c[0] < c[1] ? c[1] : c[0];
+              printf "%d %d %s", lo, hi, (hi > 0 && lo >= 0.3 * hi) ? "yes" : "no"}' "$WORK/list.txt")
+log "the replicas served $(echo "$SPREAD" | cut -d' ' -f2) and $(echo "$SPREAD" | cut -d' ' -f1) calls"
+[ "${SPREAD##* }" = yes ] || { echo "smoke-test: the less used replica served under 30% of the other's calls ($SPREAD)" >&2; exit 1; }
 
 # -- 5. the same result as in-process, in a container of the same image --------------------
 docker run --rm --network none -v "$WORK/results:/results" "$IMAGE" \
-    mfrl-learner run examples/gridworld-mf.toml --quiet --no-auth --json /results/local.json >/dev/null
+    mfrl-learner run examples/gridworld-mf.toml --quiet --no-auth --workers 2 --json /results/local.json >/dev/null
 docker run --rm -i --network none -v "$WORK/results:/results:ro" "$IMAGE" \
     python - /results/gridworld-mf-remote.json /results/local.json >"$WORK/compare.txt" <<'EOF'
 import json, sys

@@ -530,7 +530,7 @@ class MFRLFalsify:
             try:
                 reproduce(self.plausibility.sim, cf.witness, self.settings.reproduction_tries, self.seed,
                           may_sample=self.hf_sample_allowed, counted=counted, into=cf.reproduction,
-                          budget_left=self.hf_budget_left)
+                          budget_left=self.hf_budget_left, together=self.settings.workers > 1)
             except BudgetExhausted:
                 pass  # the tries done count; the iteration ends as usual and the search stops on the budget
 

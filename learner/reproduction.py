@@ -101,17 +101,19 @@ def fresh_seeds(seed: int, witness: Witness, k: int) -> list[int]:
 
 def reproduce(sim: AnySimulator, witness: Witness, tries: int, seed: int, first_try: int = 0,
               may_sample: Callable[[], bool] = lambda: True, counted: Callable[[], None] = lambda: None,
-              into: Reproduction | None = None, budget_left: Callable[[], float] = lambda: float("inf")
-              ) -> Reproduction:
+              into: Reproduction | None = None, budget_left: Callable[[], float] = lambda: float("inf"),
+              together: bool = False) -> Reproduction:
     """``tries`` re-runs of the witness's actions with fresh step seeds (tries first_try, first_try+1,
     ...); a try counts as a failure when D fails at any of its steps. A try the budget cuts is not
     counted (BudgetExhausted propagates, ``into`` holds the tries done).
 
-    In a generative D whose budget (``budget_left``: samples) has room for every try's every
-    step, the tries run side by side (``rerun_together``: each step of all of them in one
-    ``sample_batch``, which a pool of instances serves at once) with the same outcome."""
+    ``together`` (the concurrent search's, ``workers`` > 1): in a generative D whose budget
+    (``budget_left``: samples) has room for every try's every step, the tries run side by side
+    (``rerun_together``: each step of all of them in one ``sample_batch``, which a pool of
+    instances serves at once), with the same outcome; a batch that fails is not counted (as the
+    concurrent search's)."""
     rep = into if into is not None else Reproduction()
-    if tries > 1 and not is_episodic(sim) and tries * len(witness.steps) <= budget_left() and may_sample():
+    if together and tries > 1 and not is_episodic(sim) and tries * len(witness.steps) <= budget_left() and may_sample():
         for ts in rerun_together(sim, witness, [fresh_seeds(seed, witness, k)
                                                 for k in range(first_try, first_try + tries)], counted):
             rep.tries += 1

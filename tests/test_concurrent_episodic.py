@@ -137,14 +137,12 @@ def test_workers_n_with_episodic_fidelities_is_reproducible_and_finds_failures_t
 
 
 def test_the_slots_episodes_are_stepped_at_once():
+    """(Concurrency, not speed: a speed-up is a benchmark's figure, never a timed test.)"""
     learner, used, board = grid(4, episodic_low=True, delay=0.01, hf_budget=40)
-    start = time.perf_counter()
     result = learner.search(S0, 16)
-    wall = time.perf_counter() - start
     steps = sum(o.steps for o in used)
     assert result.error is None and steps >= 100
-    assert board.most == 4  # four slots' steps in flight together
-    assert wall < 0.01 * steps * 0.6, (wall, steps)  # one after another they would take 0.01 s each
+    assert board.most == 4  # four slots' steps in flight together (each sleeps 10 ms inside its step)
 
 
 def test_run_all_returns_in_order_and_raises_the_first_error_once_all_have_returned():

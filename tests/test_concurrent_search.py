@@ -218,3 +218,21 @@ def test_the_daemon_runs_a_campaign_with_workers_as_the_in_process_one(start_ser
     finally:
         daemon.proc.send_signal(signal.SIGTERM)
         assert finish(daemon, 30) == 0, daemon.text
+
+
+def test_workers_n_runs_a_failures_reproduction_tries_side_by_side(monkeypatch):
+    """(product profile: 3 re-runs of every confirmed failure) the learner asks for them together."""
+    from mfrl.learner import reproduction
+
+    asked = []
+
+    def spy(*args, **kw):
+        asked.append(kw.get("together"))
+        return reproduction.reproduce(*args, **kw)
+
+    monkeypatch.setattr(mfrl, "reproduce", spy)
+    data = with_overrides(load_config(MF), iterations=0, hf_budget=400).to_dict()
+    data["learner"] = {"profile": "product", "workers": 2}
+    r = search(parse_config(data))
+    assert r["failures"] and asked == [True] * len(r["failures"])
+    assert all(f["reproduction"]["tries"] == 3 for f in r["failures"][:-1])  # (the last may meet the budget)

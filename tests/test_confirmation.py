@@ -341,8 +341,9 @@ def test_step_by_step_on_a_stochastic_episodic_grid_is_a_real_failure_that_re_ru
 
 
 def test_reproduction_tries_run_side_by_side_with_the_same_outcome():
-    """With room in the budget the tries of a generative D run in lockstep (each step of all of
-    them in one sample_batch); the count is the one-by-one re-runs' (a function of the seed)."""
+    """Asked to (workers > 1) and with room in the budget, the tries of a generative D run in
+    lockstep (each step of all of them in one sample_batch); the count is the one-by-one re-runs'
+    (a function of the seed)."""
     class Batching(GridWorld):
         def __init__(self, fidelity):
             super().__init__(fidelity)
@@ -363,8 +364,9 @@ def test_reproduction_tries_run_side_by_side_with_the_same_outcome():
     for f in result.failures:
         sim = Batching("high")
         counted = []
-        together = reproduce(sim, f.witness, 8, seed=4, counted=lambda: counted.append(1))
-        one_by_one = reproduce(Batching("high"), f.witness, 8, seed=4, budget_left=lambda: 0)
+        together = reproduce(sim, f.witness, 8, seed=4, counted=lambda: counted.append(1), together=True)
+        one_by_one = reproduce(Batching("high"), f.witness, 8, seed=4, together=True, budget_left=lambda: 0)
+        assert reproduce(Batching("high"), f.witness, 8, seed=4) == one_by_one  # (one by one unless asked)
         assert (together.tries, together.failures) == (one_by_one.tries, one_by_one.failures) and together.tries == 8
         assert 0 < len(sim.batches) <= len(f.witness.steps) and sim.batches[0] == 8  # a step of every try at once
         assert len(counted) == sim.samples  # (a step with one try left: a plain sample call)

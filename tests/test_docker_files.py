@@ -34,6 +34,10 @@ def test_compose_commands_parse_and_name_existing_files(compose):
         if prog == "mfrl-learner":
             cfg = load_config(REPO / ns.config)
             assert {f.remote.fidelity for f in cfg.fidelities} == {"low", "high"}
+            # two trajectories in flight, one per sim-high replica; the smoke test's in-process
+            # comparison runs with the same workers
+            assert ns.workers == services["sim-high"]["deploy"]["replicas"] == 2
+            assert "--workers 2 --json /results/local.json" in (DOCKER / "smoke-test.sh").read_text()
         assert service["build"]["dockerfile"] == "docker/Dockerfile"
 
 
