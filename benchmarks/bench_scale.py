@@ -47,7 +47,8 @@ another. ``--quality-seeds K`` adds the quality figures of seeds 0..K-1 run in-p
 run equals its in-process run, so they are the remote runs' figures; about 5 minutes for 100
 seeds of both domains). ``--domains gridworld-episodic`` is the grid world whose high fidelity is
 episodic (``mfrl-sim serve gridworld --episodic``): with ``workers = N`` the learner holds N
-connections, one per slot, and the slots' episode steps, replays and checks run at once.
+connections, one per slot, and the slots' episode steps, replays and checks run at once
+(recorded on its own: ``--domains gridworld-episodic --record`` writes bench_scale_campaign_episodic.md).
 
 A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
 tests/netns_hosts.py): a head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment
@@ -502,4 +503,6 @@ if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from record import run
     part = sys.argv[sys.argv.index("--part") + 1] if "--part" in sys.argv[:-1] else "study"
-    sys.exit(run(main, name="bench_scale" if part == "study" else f"bench_scale_{part}"))
+    domains = sys.argv[sys.argv.index("--domains") + 1] if "--domains" in sys.argv[:-1] else ""
+    name = "bench_scale" if part == "study" else f"bench_scale_{part}"
+    sys.exit(run(main, name=name + ("_episodic" if domains == "gridworld-episodic" else "")))

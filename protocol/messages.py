@@ -401,7 +401,7 @@ class StatsReply(_Reply, tag="stats_reply"):
     """What one service instance has served since it started (``info`` and ``stats`` not counted)."""
 
     calls: NonNegInt  # reset, sample and sample_batch queries answered (errors included)
-    samples: NonNegInt  # transitions computed (a batch counts its items)
+    samples: NonNegInt  # transitions served (a batch counts its items, an episode step one)
     errors: NonNegInt  # queries answered with an error reply
     mean_latency_ms: NonNegFloat  # mean time from query to reply inside the service, per call
     uptime_s: NonNegFloat

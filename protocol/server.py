@@ -228,7 +228,9 @@ class SimulatorService:
                         return True, self._encode(self._begin(initial_state, seed), rid)
                 case StepRequest(episode=eid, action=action, seed=seed):
                     with self._lock:
-                        return True, self._encode(self._step(eid, action, seed), rid)
+                        reply = self._step(eid, action, seed)
+                        self.samples += 1  # (the step's transition; a replay to reach it is not counted)
+                        return True, self._encode(reply, rid)
                 case EndRequest(episode=eid):
                     with self._lock:
                         was_open = self.episodes.close(eid)

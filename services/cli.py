@@ -309,11 +309,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.delay_ms is not None:
         if args.delay_ms < 0:
             raise ConfigError(f"--delay-ms must be non-negative, got {args.delay_ms:g}")
-        if sim.info().episodic:
-            raise ConfigError("--delay-ms applies to generative simulators (reset/sample), not episodic ones")
-        from mfrl.services.costly import CostlySimulator
+        from mfrl.services.costly import costly
 
-        sim = CostlySimulator(sim, args.delay_ms / 1000.0)
+        sim = costly(sim, args.delay_ms / 1000.0)
     own = sim.info().fidelity
     if args.fidelity and own and args.fidelity != own:
         # allowed (a class may be served under another fidelity's name), but most often a slip:
@@ -439,7 +437,7 @@ def build_parser(kind: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--name", help="simulator name in the keys (default: the simulator's own)")
     p.add_argument("--instance", help="instance id in the keys (default: HOST-PID); unique per service")
     p.add_argument("--delay-ms", type=float, default=None, metavar="MS",
-                   help="add MS milliseconds of wall time to every sample (stand in for an expensive simulator)")
+                   help="add MS milliseconds of wall time to every sample or episode step (stand in for an expensive simulator)")
     p.add_argument("--max-episodes", type=int, default=64, metavar="N",
                    help="episodic: most open episodes at once (default 64)")
     p.add_argument("--idle-timeout", type=float, default=300.0, metavar="SECONDS",

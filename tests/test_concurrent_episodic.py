@@ -236,6 +236,10 @@ def test_an_episodic_high_fidelity_on_two_instances_is_searched_by_two_slots_at_
     after = instance_stats(session, [SimInstance("gridworld", "high", f"h{i}") for i in range(2)], timeout=5)
     served = [after[ref].calls - before[ref].calls for ref in after]
     assert min(served) >= 0.2 * sum(served), served  # both instances served the slots' steps
+    # an episode step counts as a transition served; the search's and its checks' steps in D
+    # (re-runs with reproduction_tries 0 and no replays of a lost episode here) are every one
+    steps = sum(after[ref].samples - before[ref].samples for ref in after)
+    assert steps == got.samples["high"] + got.plausibility_samples, (steps, got.samples, got.plausibility_samples)
     # the same search as with the episodic high fidelity in-process, one object per slot
     board = Board()
     same = MFRLFalsify([GridWorld(fidelity="low"), SlotSimulators([Watched("high", board) for _ in range(2)])],

@@ -375,3 +375,22 @@ def test_fewer_than_five_trials_are_warned_about():
 
     assert MIN_TRIALS_FOR_BANDS == 5 and few_trials_warning(5) is None and few_trials_warning(25) is None
     assert "3.2 standard errors" in few_trials_warning(4) and "no 95% confidence band" in few_trials_warning(1)
+
+
+def test_an_episodic_simulator_made_costly_sleeps_each_step_and_gives_the_same_episodes(monkeypatch):
+    """``mfrl-sim serve ... --episodic --delay-ms MS``: the delay goes on every step (services/costly.py)."""
+    from mfrl.services import costly as costly_module
+    from mfrl.services.costly import CostlyEpisodicSimulator, costly
+    from mfrl.services.episodic import EpisodicView
+    from mfrl.services.gridworld import GridWorld
+
+    slept = []
+    monkeypatch.setattr(costly_module.time, "sleep", slept.append)
+    sim = costly(EpisodicView(GridWorld("high")), 0.02)
+    plain = EpisodicView(GridWorld("high"))
+    assert isinstance(sim, CostlyEpisodicSimulator) and sim.info() == plain.info()
+    assert sim.begin((0, 0, 3, 0), 1) == plain.begin((0, 0, 3, 0), 1)
+    for k in range(3):
+        assert sim.step(k % 4, 10 + k) == plain.step(k % 4, 10 + k)
+    assert slept == [0.02] * 3  # one per step, none for begin
+    sim.end()
