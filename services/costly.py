@@ -15,10 +15,10 @@ import time
 from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition, is_episodic
 
 
-class CostlySimulator:
-    """``inner`` with ``delay_s`` seconds of wall time added to every ``sample``."""
+class _Costly:
+    """``inner`` and its ``delay_s``: the wall time a call costs (``wait``)."""
 
-    def __init__(self, inner: Simulator, delay_s: float) -> None:
+    def __init__(self, inner: AnySimulator, delay_s: float) -> None:
         if delay_s < 0:
             raise ValueError(f"delay_s must be non-negative, got {delay_s}")
         self.inner = inner
@@ -26,34 +26,35 @@ class CostlySimulator:
 
     def info(self) -> SimulatorInfo:
         return self.inner.info()
+
+    def wait(self) -> None:
+        if self.delay_s > 0:
+            time.sleep(self.delay_s)
+
+
+class CostlySimulator(_Costly):
+    """``inner`` with ``delay_s`` seconds of wall time added to every ``sample``."""
+
+    inner: Simulator
 
     def reset(self, seed: int) -> State:
         return self.inner.reset(seed)
 
     def sample(self, state: State, action: int, seed: int) -> Transition:
-        if self.delay_s > 0:
-            time.sleep(self.delay_s)
+        self.wait()
         return self.inner.sample(state, action, seed)
 
 
-class CostlyEpisodicSimulator:
+class CostlyEpisodicSimulator(_Costly):
     """An episodic ``inner`` with ``delay_s`` seconds of wall time added to every ``step``."""
 
-    def __init__(self, inner: EpisodicSimulator, delay_s: float) -> None:
-        if delay_s < 0:
-            raise ValueError(f"delay_s must be non-negative, got {delay_s}")
-        self.inner = inner
-        self.delay_s = float(delay_s)
-
-    def info(self) -> SimulatorInfo:
-        return self.inner.info()
+    inner: EpisodicSimulator
 
     def begin(self, initial_state: State | None, seed: int) -> State:
         return self.inner.begin(initial_state, seed)
 
     def step(self, action: int, seed: int) -> Transition:
-        if self.delay_s > 0:
-            time.sleep(self.delay_s)
+        self.wait()
         return self.inner.step(action, seed)
 
     def end(self) -> None:
