@@ -417,11 +417,11 @@ def campaign_quality(domain: str, ns: list[int], seeds: list[int], budget: int) 
           f"as the HF budget)\n| N | HF samples to the 1st failure: mean (median) | / N = {ns[0]}'s (90% interval) | "
           f"distinct failures (mean) | / N = {ns[0]}'s | within {100 * QUALITY_TOLERANCE:.0f}% |")
     print("| --- | --- | --- | --- | --- | --- |")
+    base_first, base_dist = mean(budget if f is None else f for f, _ in base), mean(d for _, d in base)
     for n in ns:
         firsts = [budget if f is None else f for f, _ in runs[n]]
         dist = mean(d for _, d in runs[n])
-        base_dist = mean(d for _, d in base)
-        ratio = mean(firsts) / mean(budget if f is None else f for f, _ in base)
+        ratio = mean(firsts) / base_first
         within = ratio <= 1 + QUALITY_TOLERANCE and dist >= (1 - QUALITY_TOLERANCE) * base_dist
         print(f"| {n} | {mean(firsts):.1f} ({median(firsts):g}) | {ratio_text([f for f, _ in runs[n]], [f for f, _ in base], budget)} | "
               f"{dist:.1f} | {dist / base_dist:.2f} | {'yes' if within else 'NO'} |", flush=True)

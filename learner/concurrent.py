@@ -321,22 +321,13 @@ class Rounds:
             todo = [slot for slot in todo if not slot.stopped]
         if not todo:
             return
-        if sum(len(slot.episodes.history) for slot in todo) <= self.room(d):  # type: ignore[union-attr]
+        if sum(len(slot.episodes.history) for slot in todo) <= L.budget_left(d):  # type: ignore[union-attr]
             taken = run_all(self.executor, [lambda e=slot.episodes: e.retake(d) for slot in todo])
             for slot, (s, ts) in zip(todo, taken):
                 self.adopt(d, slot, s, ts)
         else:
             for slot in todo:
                 self.replay_one(d, slot)
-
-    def room(self, d: int) -> float:
-        """How many more samples of fidelity d its budget allows now (0: the clock has run out)."""
-        L = self.L
-        if L.out_of_time() is not None:
-            return 0.0
-        if d == L.D - 1:
-            return L.hf_budget_left()
-        return float("inf") if L.lf_budget is None else L.lf_budget - L.low_fidelity_samples
 
     def adopt(self, d: int, slot: Slot, s: State, ts: list[Transition]) -> None:
         """The replay of slot's trajectory in d (its first state s, transitions ts) becomes its steps."""

@@ -243,7 +243,7 @@ class MFRLFalsify:
                             may_sample=self.hf_sample_allowed, budget_left=self.hf_budget_left, rule=s.confirmation,
                             width=s.workers))
         if self.slot_episodes and isinstance(self.plausibility, EpisodeCheck):  # (tries at once on free objects)
-            self.plausibility.budget_left = lambda: 0.0 if self.out_of_time() else self.hf_budget_left()
+            self.plausibility.budget_left = lambda: self.budget_left(self.D - 1)
         self.reproduction_samples = 0  # D samples of the reproduction re-runs
         self.replans = 0
         self.plan_seconds: list[float] = []
@@ -727,6 +727,15 @@ class MFRLFalsify:
         if isinstance(self.plausibility, EpisodeCheck):
             self.plausibility.sim = self.episodes.sims[-1]
             self.plausibility.spare = []  # (``Rounds.release`` names the free ones while it checks)
+
+    def budget_left(self, d: int) -> float:
+        """How many more samples of fidelity d the budgets allow now (its HF or LF budget; 0 once
+        the wall-clock budget is spent): what a batch of d's samples may take without a cut."""
+        if self.out_of_time() is not None:
+            return 0.0
+        if d == self.D - 1:
+            return self.hf_budget_left()
+        return float("inf") if self.lf_budget is None else self.lf_budget - self.low_fidelity_samples
 
     def hf_budget_left(self) -> float:
         """How many more fidelity-D samples the HF budget allows (inf: no budget)."""

@@ -87,6 +87,7 @@ Verdicts are final; every step of every try is a counted D sample.
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -94,6 +95,7 @@ from mfrl.learner.knowledge import Knowledge, StateIndex
 from mfrl.learner.reproduction import BudgetExhausted, witness_of
 from mfrl.learner.results import Step, Witness
 from mfrl.learner.seeding import derived_seed
+from mfrl.learner.slots import run_all
 from mfrl.protocol.simulator import AnySimulator, Simulator, State, Transition, sample_many
 
 __all__ = ["BudgetExhausted", "EpisodeCheck", "RULES", "TransitionCheck", "Verdict", "zigzag"]
@@ -200,9 +202,10 @@ class TransitionCheck:
 
     def _draw(self, pairs: list[tuple[State, int]]) -> None:
         """The next draw of each pair (a pair listed k times: its next k), all at once (one ``sample_batch``)."""
-        seeds = []
-        for n, (s, a) in enumerate(pairs):
-            seeds.append(self._seed(s, a, len(self._draws.setdefault((s, a), [])) + pairs[:n].count((s, a))))
+        seeds, listed = [], Counter()
+        for s, a in pairs:
+            seeds.append(self._seed(s, a, len(self._draws.setdefault((s, a), [])) + listed[s, a]))
+            listed[s, a] += 1
         for pair, t in zip(pairs, sample_many(self.sim, [s for s, _ in pairs], [a for _, a in pairs], seeds)):
             self._draws[pair].append((t.next_state, t.terminal, t.failure, t.reward,
                                       dict(t.info) if t.failure else None))
@@ -435,8 +438,6 @@ class EpisodeCheck:
                        [], False, "steps")
 
     def _episodes_at_once(self, steps: Sequence[Step], mode: str, width: int) -> Verdict:
-        from mfrl.learner.slots import run_all
-
         sims = [self.sim, *self.spare]
         for k0 in range(0, self.max_samples, width):
             ks = list(range(k0, min(k0 + width, self.max_samples)))

@@ -451,7 +451,7 @@ def quiet_order(session: zenoh.Session, refs: list[SimInstance], home: int, wind
     instances for N connections that each keep to one (the slots of a concurrent search over an
     episodic fidelity, learner/slots.py), the quietest first."""
     if not refs:
-        raise ValueError("quietest_instance needs at least one instance")
+        raise ValueError("quiet_order needs at least one instance")
     k = home % len(refs)
     ordered = refs[k:] + refs[:k]
     if len(ordered) == 1:
