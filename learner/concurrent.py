@@ -13,7 +13,12 @@ its trajectories have. Each step:
   (unknown / known pairs met in a row) across rounds: N interleaved trajectories would
   break each other's runs (one on known pairs resets the other's unknown run), so the
   shared counters of Algorithm 1 would almost never reach m_known or m_unknown - the search
-  stuck at the fidelity it is in. A switch of fidelity, by any slot, resets every slot's.
+  stuck at the fidelity it is in. One exception: an unknown pair of d met by any trajectory
+  resets every slot's m_k (its m_u counts on). Algorithm 1's m_k says that d has taught nothing
+  new for m_known samples; a slot's own run of known pairs while another slot is still learning
+  d would move the search up from a fidelity that has not settled (on the crossing at N = 2
+  that took it to the high fidelity before the first failure more often than the sequential
+  search). A switch of fidelity, by any slot, resets every slot's m_k and m_u.
 * **choose**: for each trajectory still running, in order, its action at the current
   fidelity d exactly as ``evaluate_state`` chooses it (argmax / softmax of Q_d), then the
   move-down test on its slot's m_u; a move down switches d for every trajectory and the
@@ -246,7 +251,12 @@ class Rounds:
         if L.d != d:  # an earlier trajectory of this step moved the fidelity: m_k, m_u count the new one's
             return
         run = slot.run
-        run[:] = [run[0] + 1, 0] if known else [0, run[1] + 1]
+        if known:  # m_k: the slot's own known pairs in a row ...
+            run[:] = [run[0] + 1, 0]
+        else:  # ... while no trajectory meets an unknown pair of d: one resets every slot's m_k
+            for r in L.runs:
+                r[0] = 0
+            run[1] += 1
         s = L.settings
         if d < L.D - 1 and (run[0] >= s.m_known or L.settled[d] >= s.m_known):
             L.settled[d], L.settled_value[d] = 0, None

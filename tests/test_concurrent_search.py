@@ -114,6 +114,26 @@ def test_trajectories_at_one_state_take_different_unknown_actions():
     assert claimed_actions(1, 7) == [0, 1, 2, 3, 4, 0, 0]  # five actions: the rest keep the greedy one
 
 
+def test_an_unknown_pair_met_by_one_slot_resets_every_slots_known_run():
+    """m_k counts a slot's own known pairs in a row, while no trajectory meets an unknown pair of d;
+    m_u stays the slot's own (learner/concurrent.py, "slots")."""
+    cfg = load_config(MF)
+    data = cfg.to_dict()
+    for f in data["fidelities"]:
+        f["known_samples"] = 1  # one sample makes a pair known
+    data["learner"]["workers"] = 2
+    learner, s0 = fresh(parse_config(data))
+    rounds = Rounds(learner, 2)
+    si = learner.K.index(s0)
+    a, b = Slot(0, learner.runs[0], s0, si), Slot(1, learner.runs[1], s0, si)
+    a.a = b.a = 1
+    learner.runs[0][:], learner.runs[1][:] = [5, 0], [3, 0]
+    rounds.apply(0, b, learner.sims[0].sample(s0, 1, 7), 7)  # (s0, 1): unknown
+    assert learner.runs == [[0, 0], [0, 1]]
+    rounds.apply(0, a, learner.sims[0].sample(s0, 1, 8), 8)  # the same pair, now known: a's own run only
+    assert learner.runs == [[1, 0], [0, 1]]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("k", [1, 17, 60])
 def test_a_checkpoint_at_a_round_boundary_resumes_to_the_same_result(k, tmp_path):
