@@ -26,7 +26,7 @@ from typing import Callable
 
 from mfrl.learner.results import Step
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import AnySimulator, State, Transition, is_episodic
+from mfrl.protocol.simulator import AnySimulator, State, Transition, end_episode, is_episodic
 
 Learn = Callable[[int, State, int, int, Transition], tuple[Step, bool]]  # (d, s, a, seed, t) -> (step, known)
 
@@ -36,9 +36,7 @@ def reset_state(sim: AnySimulator, z: int) -> State:
     the first state of ``begin(None, z)`` (the episode is ended at once)."""
     if is_episodic(sim):
         state = tuple(sim.begin(None, z))  # type: ignore[union-attr]
-        end = getattr(sim, "end", None)
-        if callable(end):
-            end()
+        end_episode(sim)
         return state
     return tuple(sim.reset(z))  # type: ignore[union-attr]
 
@@ -138,8 +136,6 @@ class Episodes:
         """The trajectory is over: end the open episodes (a service then frees them)."""
         for d, taken in enumerate(self._taken):
             if taken is not None:
-                end = getattr(self.sims[d], "end", None)
-                if callable(end):
-                    end()
+                end_episode(self.sims[d])
         self._taken = [None] * len(self.sims)
         self.history = []

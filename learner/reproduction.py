@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 
 from mfrl.learner.results import Reproduction, Step, Witness
 from mfrl.learner.seeding import derived_seed
-from mfrl.protocol.simulator import AnySimulator, Simulator, Transition, is_episodic, sample_many
+from mfrl.protocol.simulator import AnySimulator, Simulator, Transition, end_episode, is_episodic, sample_many
 
 
 class BudgetExhausted(Exception):
@@ -53,9 +53,8 @@ def rerun(sim: AnySimulator, witness: Witness, seeds: Sequence[int],
             if t.terminal:
                 break
     finally:
-        end: Any = getattr(sim, "end", None)
-        if episodic and callable(end):
-            end()
+        if episodic:
+            end_episode(sim)
     return out
 
 

@@ -155,6 +155,14 @@ def is_episodic(sim: Any) -> bool:
     return sim.info().kind == EPISODIC
 
 
+def end_episode(sim: Any) -> None:
+    """The learner is done with ``sim``'s open episode: its ``end()``, if it has one (optional,
+    ``EpisodicSimulator``)."""
+    end = getattr(sim, "end", None)
+    if callable(end):
+        end()
+
+
 def sample_many(sim: Simulator, states: list[State], actions: list[int], seeds: list[int]) -> list[Transition]:
     """Independent samples: one ``sample_batch`` call where ``sim`` has one (an ``InstancePool``
     splits it over its instances), else one by one."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 
-from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition, is_episodic
+from mfrl.protocol.simulator import AnySimulator, EpisodicSimulator, Simulator, SimulatorInfo, State, Transition, end_episode, is_episodic
 
 
 class _Costly:
@@ -58,9 +58,7 @@ class CostlyEpisodicSimulator(_Costly):
         return self.inner.step(action, seed)
 
     def end(self) -> None:
-        end = getattr(self.inner, "end", None)
-        if callable(end):
-            end()
+        end_episode(self.inner)
 
 
 def costly(sim: AnySimulator, delay_s: float) -> AnySimulator:

@@ -26,7 +26,7 @@ import numpy as np
 
 from mfrl.protocol.discretization import learner_bins
 from mfrl.protocol.errors import ConfigError, InvalidRequest, SimulatorError
-from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, Transition
+from mfrl.protocol.simulator import EPISODIC, SimulatorInfo, State, StateSpace, Transition, end_episode
 
 
 @runtime_checkable
@@ -212,9 +212,7 @@ class Binned:
         return Transition(cell, t.reward, t.terminal, t.failure, {**t.info, "obs_clipped": True} if clipped else t.info)
 
     def end(self) -> None:
-        end = getattr(self.sim, "end", None)
-        if end is not None:
-            end()
+        end_episode(self.sim)
 
     def close(self) -> None:
         close = getattr(self.sim, "close", None)
@@ -254,6 +252,4 @@ class LeftToLearner:
         return self.sim.step(action, seed)
 
     def end(self) -> None:
-        end = getattr(self.sim, "end", None)
-        if end is not None:
-            end()
+        end_episode(self.sim)

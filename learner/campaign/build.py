@@ -16,7 +16,7 @@ from mfrl.learner.mfrl import MFRLFalsify, Rho, identity_rho
 from mfrl.learner.results import IterationRecord, SearchResult, versions
 from mfrl.learner.slots import SlotSimulators
 from mfrl.protocol.errors import ConfigError, InvalidRequest, MfrlError, error_code
-from mfrl.protocol.simulator import Simulator, State, is_episodic
+from mfrl.protocol.simulator import Simulator, State, end_episode, is_episodic
 from mfrl.protocol.validation import ValidatedSimulator
 from mfrl.services.loader import load_simulator
 from mfrl.services.specs import import_spec
@@ -195,9 +195,7 @@ def _check_episodes_begin(cfg: CampaignConfig, sims: list[Simulator], state: Sta
         except InvalidRequest as e:
             raise ConfigError(f"initial_state {list(state)}: fidelity {fid.name!r} cannot begin an episode there "
                               f"({e})", key="initial_state") from None
-        end = getattr(sim, "end", None)
-        if callable(end):
-            end()
+        end_episode(sim)
 
 
 def make_learner(cfg: CampaignConfig, sims: list[Simulator]) -> MFRLFalsify:
