@@ -50,6 +50,16 @@ episodic (``mfrl-sim serve gridworld --episodic``): with ``workers = N`` the lea
 connections, one per slot, and the slots' episode steps, replays and checks run at once
 (recorded on its own: ``--domains gridworld-episodic --record`` writes bench_scale_campaign_episodic.md).
 
+    python benchmarks/bench_scale.py --part profile [--instances 1,8] [--seeds 0,1,2] [--domains crossing]
+
+Where a campaign's wall time goes (the same campaigns as ``--part campaign``, not a target): the
+high fidelity's calls timed by who made them - the search, the plausibility checks, the
+reproduction re-runs - with their round trips, samples per round trip and milliseconds per round
+trip; the rest of the wall time is the learner's own work (planning, learning, the in-process lower
+fidelities). With ``workers = N`` the search's batches are counted by size: a batch below N leaves
+instances idle. What a target of ``--part campaign`` would need is read from these: the wall time
+of N = 1 over the one at N, against the round trips and the learner's time at each.
+
 A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
 tests/netns_hosts.py): a head (the Zenoh router, the Dask scheduler, ``mfrl-learner experiment
 --executor dask``) and ``--hosts`` worker hosts, each one Dask worker of one thread and one
@@ -382,6 +392,101 @@ def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int, q
     return ok
 
 
+class TimedCalls:
+    """A simulator whose calls are timed and counted by who made them (``--part profile``): a
+    plausibility check (learner/plausibility.py), a reproduction re-run (learner/reproduction.py),
+    else the search. Everything else passes through, so the campaign runs as it does unwrapped."""
+
+    CALLS = ("sample", "sample_batch", "begin", "step")
+    CALLERS = (("plausibility.py", "checks"), ("reproduction.py", "re-runs"))
+
+    def __init__(self, sim) -> None:
+        from collections import Counter, defaultdict
+
+        self._sim = sim
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.trips: Counter = Counter()
+        self.samples: Counter = Counter()
+        self.batches: Counter = Counter()  # the search's sample_batch calls by size
+
+    @classmethod
+    def caller(cls) -> str:
+        f = sys._getframe(2)
+        while f is not None:
+            for file, who in cls.CALLERS:
+                if f.f_code.co_filename.endswith(file):
+                    return who
+            f = f.f_back
+        return "search"
+
+    def __getattr__(self, name: str):
+        attr = getattr(self._sim, name)
+        if name not in self.CALLS:
+            return attr
+
+        def timed(*args):
+            who = self.caller()
+            start = time.perf_counter()
+            out = attr(*args)
+            self.seconds[who] += time.perf_counter() - start
+            n = len(args[0]) if name == "sample_batch" else int(name != "begin")
+            self.trips[who] += 1
+            self.samples[who] += n
+            if who == "search":  # (a batch of one may go as a sample)
+                self.batches[n] += 1
+            return out
+        return timed
+
+
+def profile(domains: list[str], ns: list[int], seeds: list[int], budget: int) -> bool:
+    """Where the wall time of ``--part campaign``'s campaigns goes (see the module doc)."""
+    from mfrl.learner.campaign.build import build_simulators, close_simulators, run_campaign
+
+    print(f"bench_scale profile: one MF campaign per seed {seeds}, HF budget {budget}, its high fidelity N "
+          f"instances at {DELAY_MS:g} ms a sample, workers = N; {os.cpu_count()} cores; per campaign (mean)")
+    for domain in domains:
+        for n in ns:
+            name = f"prof{list(DOMAINS).index(domain)}n{n}"
+            procs, endpoints = start_services(name, n, DOMAINS[domain][1])
+            wall, timed = 0.0, []
+            try:
+                with open_session(ZenohOptions(connect=tuple(endpoints))) as session:
+                    for seed in seeds:
+                        cfg = campaign_config(domain, name, endpoints, n, seed, budget)
+                        sims = build_simulators(cfg, session)
+                        high = sims[-1]
+                        sims[-1] = t = TimedCalls(high)
+                        try:
+                            r = run_campaign(cfg, sims)
+                        finally:
+                            close_simulators(sims[:-1] + [high])
+                        if r.error:
+                            raise SystemExit(f"bench_scale: the campaign failed: {r.error}")
+                        wall += r.wall_time_s
+                        timed.append(t)
+            finally:
+                stop(procs)
+            k = len(seeds)
+            waits = sum(sum(t.seconds.values()) for t in timed)
+            print(f"  {domain} N={n}: wall {wall / k:.2f} s = HF calls {waits / k:.2f} s + the learner's own "
+                  f"{(wall - waits) / k:.2f} s")
+            for who in ("search", "checks", "re-runs"):
+                trips = sum(t.trips[who] for t in timed)
+                if not trips:
+                    continue
+                secs, samples = sum(t.seconds[who] for t in timed), sum(t.samples[who] for t in timed)
+                print(f"    {who}: {secs / k:.2f} s, {trips / k:.1f} round trips, {samples / k:.1f} samples "
+                      f"({samples / trips:.2f} a trip), {1000 * secs / trips:.1f} ms a trip")
+            sizes: dict[int, int] = {}
+            for t in timed:
+                for size, c in t.batches.items():
+                    sizes[size] = sizes.get(size, 0) + c
+            if n > 1 and sizes:
+                print(f"    the search's batches by size: "
+                      + ", ".join(f"{size}: {c / k:.1f}" for size, c in sorted(sizes.items())), flush=True)
+    return True
+
+
 def ratio_text(firsts: list, reference: list, budget: int) -> str:
     """mean(firsts) / mean(reference) over the same seeds, with a 90% paired bootstrap interval
     (2,000 resamples of the seeds); a campaign without a failure counts as the HF budget."""
@@ -429,7 +534,7 @@ def campaign_quality(domain: str, ns: list[int], seeds: list[int], budget: int) 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--part", choices=["study", "independent", "cluster", "campaign"], default="study")
+    ap.add_argument("--part", choices=["study", "independent", "cluster", "campaign", "profile"], default="study")
     ap.add_argument("--seeds", default="0,1,2", help="--part campaign: the campaigns' seeds (the issue's: 0..9)")
     ap.add_argument("--domains", default="gridworld", help="--part campaign: gridworld, crossing and/or gridworld-episodic")
     ap.add_argument("--hf-budget", type=int, default=2000, dest="hf_budget", help="--part campaign: HF budget")
@@ -449,6 +554,9 @@ def main() -> int:
         return 0 if campaign(args.domains.split(","), [int(x) for x in args.instances.split(",")],
                              [int(x) for x in args.seeds.split(",")], args.hf_budget,
                              list(range(args.quality_seeds))) else 1
+    if args.part == "profile":
+        return 0 if profile(args.domains.split(","), [int(x) for x in args.instances.split(",")],
+                            [int(x) for x in args.seeds.split(",")], args.hf_budget) else 1
     if args.part == "cluster":
         return 0 if cluster(args.trials, args.iterations, args.hosts) else 1
     ns = [int(x) for x in args.instances.split(",")]
