@@ -38,11 +38,19 @@ its trajectories have. Each step:
   trajectory has moved the fidelity, the later samples of the step (of the old fidelity) are
   still learned from but no longer counted in m_k / m_u, which count the fidelity in use.
 * **finish**: a trajectory that ended (terminal, or ``t_max`` steps) is finished as in the
-  sequential search - convergence, marginal update - and its failure recorded (checked in D)
-  at once, in order (the checks of the step's new failure scenarios draw D together first,
-  ``TransitionCheck.prefetch``; a check's rounds are N wide, ``TransitionCheck._rounds``); it
+  sequential search - convergence, marginal update - at once; its failure is recorded (checked
+  in D) in order, the checks of the new failure scenarios drawing D together first
+  (``TransitionCheck.prefetch``; a check's rounds are N wide, ``TransitionCheck._rounds``). It
   is the next iteration (iterations are numbered in the order trajectories end, the start of
   trajectory i - its reset seed with ``reset_seed = "trajectory"`` - in the order they begin).
+  *Queued checks* (a generative D): while the search is below D, the checks wait in a queue
+  until the pairs they would draw fill a batch of N, the search is about to sample D, or the
+  round ends - a step's one or two new scenarios alone would leave most instances idle (on the
+  crossing at N = 8, 4.1 draws a round trip). D is not sampled while they wait, so their
+  evidence and verdicts are those of checks at once, and the HF samples before a confirmation
+  are the same; what waits is the confirmation's effect on the search (a confirmed repeat's
+  penalty, its re-runs) and the iteration's record, which keeps the sample counts and fidelity
+  of the trajectory's end. With the search in D, or an episodic D, checks run at once.
 
 Episodic fidelities (learner/episodes.py, learner/slots.py): an episodic fidelity holds one
 open episode per simulator object, so it has N objects here, and slot j's trajectory is an
@@ -70,12 +78,13 @@ timing; N = 1 is the sequential search, which ``workers = 1`` runs on its own co
 """
 from __future__ import annotations
 
+import dataclasses
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 from mfrl.learner.episodes import Episodes
-from mfrl.learner.plausibility import BudgetExhausted, EpisodeCheck
+from mfrl.learner.plausibility import BudgetExhausted, EpisodeCheck, TransitionCheck
 from mfrl.learner.results import IterationRecord, Step, scenario_key
 from mfrl.learner.slots import run_all
 from mfrl.protocol.simulator import State, Transition, sample_many
@@ -115,6 +124,11 @@ class Rounds:
     def __init__(self, learner: Any, width: int) -> None:
         self.L = learner
         self.width = width
+        # queued checks (module doc, "finish"): a generative D, N > 1
+        self.defer = width > 1 and not learner.slot_episodes and isinstance(learner.plausibility, TransitionCheck)
+        self.pending: list[tuple] = []  # (slot, trajectory, iteration, sample counts and fidelity at its end)
+        self.pending_keys: set[tuple] = set()  # the queue's new failure scenarios
+        self.pending_open: set[tuple] = set()  # the (state, action) pairs their checks would draw
         # episodic fidelities: the slots' episode calls run at once, one thread per slot
         self.executor = (ThreadPoolExecutor(max_workers=width, thread_name_prefix="mfrl-slot")
                          if learner.slot_episodes and width > 1 else None)
@@ -147,16 +161,24 @@ class Rounds:
                 d = self.choose(slots)  # (an episodic d: every trajectory brought there first, ``sync``)
                 done = {id(slot) for slot in slots if slot.ended(t_max)}  # ended there (a replay, "end")
                 running = [slot for slot in slots if id(slot) not in done]
+                if d == L.D - 1:
+                    self.record(p, start, out)
                 transitions, seeds, cut = self.draw(d, running)
                 for slot, t, z in zip(running, transitions, seeds):
                     self.apply(d, slot, t, z)
                 drawn = done | {id(slot) for slot in running[: len(transitions)]}
                 sampled = [slot for slot in slots if id(slot) in drawn]
                 ended = [slot for slot in sampled if slot.ended(t_max)]
-                self.prefetch_checks(p, ended)
+                if not self.defer:
+                    self.prefetch_checks(p, ended)
                 for slot in ended:
                     self.finish(p, slot, start, out)
+                    if not self.defer:
+                        self.record(p, start, out)
+                if not self.waiting():
+                    self.record(p, start, out)
                 if cut is not None:  # the cut trajectories and the unfinished ones are dropped
+                    self.record(p, start, out)
                     out.stopped_on = cut
                     break
                 slots = []
@@ -165,10 +187,18 @@ class Rounds:
                         slots.append(slot)
                     elif started < trajectories and L.spent_budget() is None:  # (the search's test before a trajectory)
                         slots.append(begin(slot.j))
+            self.record(p, start, out)
         except BudgetExhausted as e:
             out.stopped_on = e.budget or L.spent_budget() or "hf_budget"
         except Exception as e:  # noqa: BLE001 - the search reports it, keeping what was found
             out.error = e
+        if self.pending:  # (trajectories that ended before the round stopped: checked and recorded)
+            try:
+                self.record(p, start, out)
+            except BudgetExhausted as e:
+                out.stopped_on = out.stopped_on or e.budget or L.spent_budget() or "hf_budget"
+            except Exception as e:  # noqa: BLE001
+                out.error = out.error or e
         return out
 
     # -- choose -----------------------------------------------------------------------
@@ -285,16 +315,46 @@ class Rounds:
         self.L.plausibility.prefetch(list(new.values()))
 
     def finish(self, p: Any, slot: Slot, start: float, out: RoundOutcome) -> None:
-        """A trajectory that ended: converged / marginal update, its failure checked, its record."""
+        """A trajectory that ended: converged / marginal update; its failure check and record queued."""
         L = self.L
         self.release(slot)
         f = L.finish_trajectory(slot.steps, slot.met_unknown)
-        i = p.iteration + len(out.records) + 1
-        if f.failed:
-            p.failed_iterations += 1
-            L.record_failure(p, f.steps, i, start)
-        rechecked = L.recheck(p, i, start)
-        out.records.append(L.iteration_record(p, i, f, rechecked))
+        i = p.iteration + len(out.records) + len(self.pending) + 1
+        self.pending.append((slot, f, i, L.sample_counts(), L.names[L.d]))
+        if self.defer:
+            self.queue_pairs(p, slot.steps)
+
+    def waiting(self) -> bool:
+        """Do the queued checks wait for more? Below D, with pairs to draw but fewer than N (one batch)."""
+        return self.defer and self.L.d < self.L.D - 1 and 0 < len(self.pending_open) < self.width
+
+    def queue_pairs(self, p: Any, steps: list[Step]) -> None:
+        """Count the pairs the check of this trajectory's failure scenario would draw, if it is new
+        (its evidence cannot change before the queue's checks run: D is not sampled meanwhile)."""
+        if not steps or not steps[-1].failure:
+            return
+        key = scenario_key(steps)
+        if key in p.scenarios or key in self.pending_keys:
+            return
+        self.pending_keys.add(key)
+        self.pending_open.update((st[i].state, st[i].action) for st, i in self.L.plausibility.open_steps([steps]))
+
+    def record(self, p: Any, start: float, out: RoundOutcome) -> None:
+        """The queued trajectories' failures checked (their draws at once) and their records, in order."""
+        if not self.pending:
+            return
+        L = self.L
+        pending, self.pending = self.pending, []
+        self.pending_keys, self.pending_open = set(), set()
+        if self.defer:
+            self.prefetch_checks(p, [slot for slot, *_ in pending])
+        for slot, f, i, samples, fidelity in pending:
+            if f.failed:
+                p.failed_iterations += 1
+                L.record_failure(p, f.steps, i, start)
+            rechecked = L.recheck(p, i, start)
+            record = L.iteration_record(p, i, f, rechecked)
+            out.records.append(dataclasses.replace(record, samples=samples, fidelity=fidelity) if self.defer else record)
 
     # -- episodic fidelities (slot objects, learner/slots.py) -------------------------------
 

@@ -283,10 +283,14 @@ class TransitionCheck:
         as they do alone - or when there is one scenario (its judge batches its own draws)."""
         if len(scenarios) < 2:
             return
-        want = [(steps, i) for steps in scenarios for i in range(len(steps)) if self._evidence(steps, i) is None]
+        want = self.open_steps(scenarios)
         pairs = {(steps[i].state, steps[i].action) for steps, i in want}
         if sum(max(0, self.max_samples - len(self._draws.get(p, ()))) for p in pairs) <= self.budget_left():
             self._rounds(want)
+
+    def open_steps(self, scenarios: Sequence[Sequence[Step]]) -> list[tuple[Sequence[Step], int]]:
+        """The (scenario, step) pairs without D's evidence yet: what checking these scenarios would draw for."""
+        return [(steps, i) for steps in scenarios for i in range(len(steps)) if self._evidence(steps, i) is None]
 
     # -- scenarios waiting for D's knowledge ----------------------------------------------------
 

@@ -256,3 +256,51 @@ def test_workers_n_runs_a_failures_reproduction_tries_side_by_side(monkeypatch):
     r = search(parse_config(data))
     assert r["failures"] and asked == [True] * len(r["failures"])
     assert all(f["reproduction"]["tries"] == 3 for f in r["failures"][:-1])  # (the last may meet the budget)
+
+
+class CountedBatches:
+    """A simulator whose ``sample_batch`` calls are counted (the check's round trips to D)."""
+
+    def __init__(self, sim) -> None:
+        self.sim, self.batches = sim, 0
+
+    def __getattr__(self, name):
+        return getattr(self.sim, name)
+
+    def sample_batch(self, states, actions, seeds):
+        self.batches += 1
+        return self.sim.sample_batch(states, actions, seeds)
+
+
+def checked_search(cfg, monkeypatch, queued: bool = True) -> tuple[dict, int, list, list]:
+    """The search; the checker's round trips to D; the iterations' records; the sample counts as
+    each trajectory ended (in the order they ended)."""
+    learner, s0 = fresh(cfg)
+    learner.plausibility.sim = counted = CountedBatches(learner.plausibility.sim)
+    at_end = []
+    finish = learner.finish_trajectory
+
+    def spy(steps, met_unknown):
+        at_end.append(learner.sample_counts())
+        return finish(steps, met_unknown)
+
+    with monkeypatch.context() as m:
+        m.setattr(learner, "finish_trajectory", spy)
+        if not queued:  # every step's checks at once (before the queue)
+            m.setattr(Rounds, "waiting", lambda self: False)
+        result = learner.search(s0, cfg.iteration_limit)
+    return comparable(result.to_dict()), counted.batches, result.log, at_end
+
+
+def test_checks_of_failures_found_below_d_are_queued_into_fuller_batches(monkeypatch):
+    """With N > 1 the checks of failure scenarios found below D wait until the pairs they would draw
+    fill a batch of N (or the search samples D, or the round ends): fewer round trips to D. The
+    iterations' records keep the counts as each trajectory ended, not as they were when its check ran."""
+    cfg = with_overrides(load_config(CROSSING), iterations=0, hf_budget=1000, workers=8, seed=5)
+    queued, queued_trips, log, at_end = checked_search(cfg, monkeypatch)
+    at_once, at_once_trips, _, _ = checked_search(cfg, monkeypatch, queued=False)
+    assert queued["failures"] and queued_trips < at_once_trips
+    # (below D the search draws no D sample while checks wait: the first confirmation costs the same)
+    assert queued["first_failure_high_fidelity_samples"] == at_once["first_failure_high_fidelity_samples"]
+    assert [r.iteration for r in log] == list(range(1, len(log) + 1))
+    assert [r.samples for r in log] == at_end[: len(log)]
