@@ -45,10 +45,10 @@ its trajectories have. Each step:
   trajectory i - its reset seed with ``reset_seed = "trajectory"`` - in the order they begin).
   *Queued checks* (a generative D): while the search is below D, the checks wait in a queue
   until the pairs they would draw fill a batch of N, the search is about to sample D, or the
-  round ends - a step's one or two new scenarios alone would leave most instances idle (on the
-  crossing at N = 8, 4.1 draws a round trip). D is not sampled while they wait, so their
-  evidence and verdicts are those of checks at once, and the HF samples before a confirmation
-  are the same; what waits is the confirmation's effect on the search (a confirmed repeat's
+  round ends - a step's one or two new scenarios alone would leave most instances idle
+  (``benchmarks/bench_scale.py --part profile`` counts the checks' round trips). D is not
+  sampled while they wait, so their evidence and verdicts are those of checks at once, and the
+  HF samples before a confirmation are the same; what waits is the confirmation's effect on the search (a confirmed repeat's
   penalty, its re-runs) and the iteration's record, which keeps the sample counts and fidelity
   of the trajectory's end. With the search in D, or an episodic D, checks run at once.
 
