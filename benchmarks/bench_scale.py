@@ -50,7 +50,7 @@ episodic (``mfrl-sim serve gridworld --episodic``): with ``workers = N`` the lea
 connections, one per slot, and the slots' episode steps, replays and checks run at once
 (recorded on its own: ``--domains gridworld-episodic --record`` writes bench_scale_campaign_episodic.md).
 
-    python benchmarks/bench_scale.py --part profile [--instances 1,8] [--seeds 0,1,2] [--domains crossing]
+    python benchmarks/bench_scale.py --part profile [--instances 1,2,4,8] [--seeds 0,1,2] [--domains gridworld]
 
 Where a campaign's wall time goes (the same campaigns as ``--part campaign``, not a target): the
 high fidelity's calls timed by who made them - the search, the plausibility checks, the
