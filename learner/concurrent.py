@@ -47,10 +47,12 @@ its trajectories have. Each step:
   until the pairs they would draw fill a batch of N, the search is about to sample D, or the
   round ends - a step's one or two new scenarios alone would leave most instances idle
   (``benchmarks/bench_scale.py --part profile`` counts the checks' round trips). D is not
-  sampled while they wait, so their evidence and verdicts are those of checks at once, and the
-  HF samples before a confirmation are the same; what waits is the confirmation's effect on the search (a confirmed repeat's
-  penalty, its re-runs) and the iteration's record, which keeps the sample counts and fidelity
-  of the trajectory's end. With the search in D, or an episodic D, checks run at once.
+  sampled while they wait, so their evidence and verdicts are those of checks at once; the HF
+  samples counted at a confirmation include the other queued checks' draws of its batch (the
+  queue runs at N pairs: about one batch). What waits is the confirmation's effect on the
+  search (a confirmed repeat's penalty, its re-runs) and the iteration's record, which keeps
+  the sample counts and fidelity of the trajectory's end. With the search in D, or an episodic
+  D, checks run at once.
 
 Episodic fidelities (learner/episodes.py, learner/slots.py): an episodic fidelity holds one
 open episode per simulator object, so it has N objects here, and slot j's trajectory is an
