@@ -438,7 +438,7 @@ class TimedCalls:
         return timed
 
 
-def profile(domains: list[str], ns: list[int], seeds: list[int], budget: int) -> bool:
+def profile(domains: list[str], ns: list[int], seeds: list[int], budget: int) -> None:
     """Where the wall time of ``--part campaign``'s campaigns goes (see the module doc)."""
     from mfrl.learner.campaign.build import build_simulators, close_simulators, run_campaign
 
@@ -484,7 +484,6 @@ def profile(domains: list[str], ns: list[int], seeds: list[int], budget: int) ->
             if n > 1 and sizes:
                 print(f"    the search's batches by size: "
                       + ", ".join(f"{size}: {c / k:.1f}" for size, c in sorted(sizes.items())), flush=True)
-    return True
 
 
 def ratio_text(firsts: list, reference: list, budget: int) -> str:
@@ -555,8 +554,9 @@ def main() -> int:
                              [int(x) for x in args.seeds.split(",")], args.hf_budget,
                              list(range(args.quality_seeds))) else 1
     if args.part == "profile":
-        return 0 if profile(args.domains.split(","), [int(x) for x in args.instances.split(",")],
-                            [int(x) for x in args.seeds.split(",")], args.hf_budget) else 1
+        profile(args.domains.split(","), [int(x) for x in args.instances.split(",")],
+                [int(x) for x in args.seeds.split(",")], args.hf_budget)
+        return 0  # (no target)
     if args.part == "cluster":
         return 0 if cluster(args.trials, args.iterations, args.hosts) else 1
     ns = [int(x) for x in args.instances.split(",")]

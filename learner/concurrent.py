@@ -180,7 +180,6 @@ class Rounds:
                 if not self.waiting():
                     self.record(p, start, out)
                 if cut is not None:  # the cut trajectories and the unfinished ones are dropped
-                    self.record(p, start, out)
                     out.stopped_on = cut
                     break
                 slots = []
@@ -189,19 +188,21 @@ class Rounds:
                         slots.append(slot)
                     elif started < trajectories and L.spent_budget() is None:  # (the search's test before a trajectory)
                         slots.append(begin(slot.j))
-            self.record(p, start, out)
         except BudgetExhausted as e:
-            out.stopped_on = e.budget or L.spent_budget() or "hf_budget"
+            out.stopped_on = self.spent(e)
         except Exception as e:  # noqa: BLE001 - the search reports it, keeping what was found
             out.error = e
-        if self.pending:  # (trajectories that ended before the round stopped: checked and recorded)
-            try:
-                self.record(p, start, out)
-            except BudgetExhausted as e:
-                out.stopped_on = out.stopped_on or e.budget or L.spent_budget() or "hf_budget"
-            except Exception as e:  # noqa: BLE001
-                out.error = out.error or e
+        try:  # the queue's last checks and records (however the round ended: what was found stands)
+            self.record(p, start, out)
+        except BudgetExhausted as e:
+            out.stopped_on = out.stopped_on or self.spent(e)
+        except Exception as e:  # noqa: BLE001
+            out.error = out.error or e
         return out
+
+    def spent(self, e: BudgetExhausted) -> str:
+        """The budget that ``e`` says is spent."""
+        return e.budget or self.L.spent_budget() or "hf_budget"
 
     # -- choose -----------------------------------------------------------------------
 
@@ -256,7 +257,7 @@ class Rounds:
             try:
                 L.check_budget(d)
             except BudgetExhausted as e:
-                cut = e.budget or L.spent_budget() or "hf_budget"
+                cut = self.spent(e)
                 break
             L.samples[d] += 1  # counted at once: the next one's budget check sees it
             seeds.append(L.search_seeds.next())
@@ -355,8 +356,8 @@ class Rounds:
                 p.failed_iterations += 1
                 L.record_failure(p, f.steps, i, start)
             rechecked = L.recheck(p, i, start)
-            record = L.iteration_record(p, i, f, rechecked)
-            out.records.append(dataclasses.replace(record, samples=samples, fidelity=fidelity) if self.defer else record)
+            # (the counts of the trajectory's end, not of its check)
+            out.records.append(dataclasses.replace(L.iteration_record(p, i, f, rechecked), samples=samples, fidelity=fidelity))
 
     # -- episodic fidelities (slot objects, learner/slots.py) -------------------------------
 
