@@ -53,11 +53,12 @@ connections, one per slot, and the slots' episode steps, replays and checks run 
     python benchmarks/bench_scale.py --part profile [--instances 1,2,4,8] [--seeds 0,1,2] [--domains gridworld]
 
 Where a campaign's wall time goes (the same campaigns as ``--part campaign``, not a target): the
-high fidelity's calls timed by who made them - the search, the plausibility checks, the
-reproduction re-runs - with their round trips, samples per round trip and milliseconds per round
-trip; the rest of the wall time is the learner's own work (planning, learning, the in-process lower
-fidelities). With ``workers = N`` the search's batches are counted by size: a batch below N leaves
-instances idle. What a target of ``--part campaign`` would need is read from these: the wall time
+high fidelity's calls timed by who made them - the search, the plausibility checks, the queued
+checks drawn in the background, the reproduction re-runs - with their round trips, samples per
+round trip and milliseconds per round trip; the rest of the wall time is the learner's own work
+(planning, learning, the in-process lower fidelities) and its waits for checks in the background
+(whose calls overlap that work, so they are not part of the sum). With ``workers = N`` the search's
+batches are counted by size: a batch below N leaves instances idle. What a target of ``--part campaign`` would need is read from these: the wall time
 of N = 1 over the one at N, against the round trips and the learner's time at each.
 
 A study on a Dask cluster across hosts (issue 21 items 4-5; root, for the network namespaces of
@@ -118,7 +119,9 @@ def start_services(name: str, n: int, simulator: tuple[str, ...] = ("gridworld",
     for p in procs:
         line = p.stdout.readline()
         if not line.startswith("mfrl-sim: serving"):
-            raise SystemExit(f"bench_scale: a service did not start: {line}{p.stdout.read()}")
+            why = f"{line}{p.stdout.read()}"
+            stop(procs)  # (the ones that did start would serve on, unused)
+            raise SystemExit(f"bench_scale: a service did not start: {why}")
     return procs, endpoints
 
 
@@ -392,10 +395,14 @@ def campaign(domains: list[str], ns: list[int], seeds: list[int], budget: int, q
     return ok
 
 
+BACKGROUND = "checks in the background"
+
+
 class TimedCalls:
     """A simulator whose calls are timed and counted by who made them (``--part profile``): a
-    plausibility check (learner/plausibility.py), a reproduction re-run (learner/reproduction.py),
-    else the search. Everything else passes through, so the campaign runs as it does unwrapped."""
+    plausibility check (learner/plausibility.py) - on the search's thread, or queued checks drawn in
+    the background (learner/concurrent.py) -, a reproduction re-run (learner/reproduction.py), else
+    the search. Everything else passes through, so the campaign runs as it does unwrapped."""
 
     CALLS = ("sample", "sample_batch", "begin", "step")
     CALLERS = (("plausibility.py", "checks"), ("reproduction.py", "re-runs"))
@@ -411,6 +418,10 @@ class TimedCalls:
 
     @classmethod
     def caller(cls) -> str:
+        import threading
+
+        if threading.current_thread().name.startswith("mfrl-checks"):
+            return BACKGROUND
         f = sys._getframe(2)
         while f is not None:
             for file, who in cls.CALLERS:
@@ -467,10 +478,10 @@ def profile(domains: list[str], ns: list[int], seeds: list[int], budget: int) ->
             finally:
                 stop(procs)
             k = len(seeds)
-            waits = sum(sum(t.seconds.values()) for t in timed)
-            print(f"  {domain} N={n}: wall {wall / k:.2f} s = HF calls {waits / k:.2f} s + the learner's own "
-                  f"{(wall - waits) / k:.2f} s")
-            for who in ("search", "checks", "re-runs"):
+            waits = sum(sum(v for who, v in t.seconds.items() if who != BACKGROUND) for t in timed)
+            print(f"  {domain} N={n}: wall {wall / k:.2f} s = HF calls {waits / k:.2f} s + the rest {(wall - waits) / k:.2f} s "
+                  f"(the learner's own work, and its waits for checks in the background, whose calls overlap it)")
+            for who in ("search", "checks", BACKGROUND, "re-runs"):
                 trips = sum(t.trips[who] for t in timed)
                 if not trips:
                     continue

@@ -38,7 +38,8 @@ from mfrl.learner.output import write_atomic
 from mfrl.protocol.errors import ConfigError
 
 FORMAT = "mfrl-falsify learner checkpoint"
-VERSION = 3  # 2: the body's SHA-256 beside it; 3: the move-up and repeat-penalty state (issue 17)
+VERSION = 4  # 2: the body's SHA-256 beside it; 3: the move-up and repeat-penalty state (issue 17);
+# 4: what a concurrent search's round leaves to the next (issue 21)
 _INT64 = (-(2**63), 2**63 - 1)
 _ALLOWED_PREFIX = "mfrl.learner."
 

@@ -3,11 +3,17 @@
 Algorithm 1 runs one trajectory at a time, so a fidelity served by N instances answers one
 sample at a time. With ``workers`` = N the search runs N trajectories at once, in lockstep, in
 N *slots* (Guo and Brunskill, "Concurrent PAC RL", AAAI 2015: concurrent agents sharing
-KWIK-style knowledge keep the guarantees with a near-linear speed-up). A *round* is
-``PER_SLOT`` x N trajectories: a slot whose trajectory ends takes the round's next one at the
-next step, so that slots do not idle while the longest trajectory of N finishes (on the grid
-world at N = 8: 7.4 instead of 6.9 high-fidelity samples per batch); the round ends when all
-its trajectories have. Each step:
+KWIK-style knowledge keep the guarantees with a near-linear speed-up). A slot whose trajectory
+ends takes the search's next one at the next step, so that slots do not idle while the longest
+trajectory of N finishes. The search runs in *rounds* of ``PER_SLOT`` x N trajectories begun,
+the points at which its state is a consistent checkpoint and a stop is taken: a round ends once
+its trajectories have begun and a slot is free. With generative fidelities the trajectories
+still running then go on in the next round, and so do the queued checks below (``Carry``, kept
+in the search's progress, so a checkpoint holds them): the search is the same whatever the
+rounds' size, and no slot idles at a round's end (``benchmarks/bench_scale.py --part profile``
+counts the search's batches to D by size: drained rounds left part-full ones). With episodic
+fidelities a round ends when all its trajectories have (an open episode cannot be checkpointed).
+Each step:
 
 * **slots**: trajectory j of every round runs in slot j, which keeps its own m_k and m_u
   (unknown / known pairs met in a row) across rounds: N interleaved trajectories would
@@ -44,15 +50,20 @@ its trajectories have. Each step:
   is the next iteration (iterations are numbered in the order trajectories end, the start of
   trajectory i - its reset seed with ``reset_seed = "trajectory"`` - in the order they begin).
   *Queued checks* (a generative D): while the search is below D, the checks wait in a queue
-  until the pairs they would draw fill a batch of N, the search is about to sample D, or the
-  round ends - a step's one or two new scenarios alone would leave most instances idle
-  (``benchmarks/bench_scale.py --part profile`` counts the checks' round trips). D is not
-  sampled while they wait, so their evidence and verdicts are those of checks at once; the HF
-  samples counted at a confirmation include the other queued checks' draws of its batch (the
-  queue runs at N pairs: about one batch). What waits is the confirmation's effect on the
-  search (a confirmed repeat's penalty, its re-runs) and the iteration's record, which keeps
-  the sample counts and fidelity of the trajectory's end. With the search in D, or an episodic
-  D, checks run at once.
+  until the pairs they would draw fill a batch of N - a step's one or two new scenarios alone
+  would leave most instances idle (``benchmarks/bench_scale.py --part profile`` counts the
+  checks' round trips). The queue then becomes the *background batch*: its draws are taken on
+  a thread of their own (``TransitionCheck.apart``, into a twin of the check) while the search
+  goes on below D, and its verdicts and records come at the next *join* - when the next batch
+  fills, before the search samples D, or when the search ends; the trajectories that end
+  meanwhile queue behind it. D is not sampled while checks wait or draw, and the twin's draws
+  reach the check only at the join, so evidence and verdicts are those of checks at once, and
+  when the join falls does not depend on the threads' timing; the HF samples counted at a
+  confirmation include the other draws of its batch. What waits is the confirmation's effect
+  on the search (a confirmed repeat's penalty, its re-runs) and the iteration's record, which
+  keeps the sample counts and fidelity of the trajectory's end. A checkpoint holds the queue
+  and the batch's entries, not its draws: a resumed search draws them again, with the same
+  seeds. With the search in D, or an episodic D, checks run at once.
 
 Episodic fidelities (learner/episodes.py, learner/slots.py): an episodic fidelity holds one
 open episode per simulator object, so it has N objects here, and slot j's trajectory is an
@@ -74,14 +85,16 @@ episode of object j (each slot has its own ``Episodes``: history, open episodes,
   whole-episode tries of a check also on the objects of D no running trajectory holds, at
   once (``EpisodeCheck.spare``, learner/plausibility.py).
 
-The learner's state is a consistent checkpoint only between rounds (``on_boundary``; no
-episode is open then). A run is reproducible given its seed and N whatever the threads'
-timing; N = 1 is the sequential search, which ``workers = 1`` runs on its own code path.
+The learner's state is a consistent checkpoint only between rounds (``on_boundary``). A search
+stopped between rounds (a signal, the wall clock) judges its queued checks for its result after
+the last checkpoint, which keeps them queued, so a search resumed from it goes on as one never
+stopped. A run is reproducible given its seed and N whatever the threads' timing; N = 1 is the
+sequential search, which ``workers = 1`` runs on its own code path.
 """
 from __future__ import annotations
 
 import dataclasses
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -91,7 +104,7 @@ from mfrl.learner.results import IterationRecord, Step, scenario_key
 from mfrl.learner.slots import run_all
 from mfrl.protocol.simulator import State, Transition, sample_many
 
-PER_SLOT = 4  # trajectories per slot and round: a slot whose trajectory ends takes the next one of its round
+PER_SLOT = 4  # trajectories begun per slot and round (module doc)
 
 
 @dataclass
@@ -114,6 +127,20 @@ class Slot:
 
 
 @dataclass
+class Carry:
+    """What a round leaves to the next, kept in the search's progress (``SearchProgress.carry``), so a
+    checkpoint holds it (module doc, "rounds" and "finish")."""
+
+    begun: int = 0  # trajectories begun in the search
+    slots: list[Slot] = field(default_factory=list)  # the trajectories still running, in slot order
+    pending: list[tuple] = field(default_factory=list)  # the queue: (slot, trajectory, iteration, counts and fidelity at its end)
+    keys: set[tuple] = field(default_factory=set)  # the queue's new failure scenarios
+    open: set[tuple] = field(default_factory=set)  # the (state, action) pairs their checks would draw
+    batch: list[tuple] = field(default_factory=list)  # the entries whose checks' draws run in the background
+    batch_keys: set[tuple] = field(default_factory=set)  # their new failure scenarios
+
+
+@dataclass
 class RoundOutcome:
     records: list[IterationRecord]  # one per trajectory finished, in order
     stopped_on: str | None = None  # the budget that cut the round
@@ -128,37 +155,55 @@ class Rounds:
         self.width = width
         # queued checks (module doc, "finish"): a generative D, N > 1
         self.defer = width > 1 and not learner.slot_episodes and isinstance(learner.plausibility, TransitionCheck)
-        self.pending: list[tuple] = []  # (slot, trajectory, iteration, sample counts and fidelity at its end)
-        self.pending_keys: set[tuple] = set()  # the queue's new failure scenarios
-        self.pending_open: set[tuple] = set()  # the (state, action) pairs their checks would draw
+        # generative fidelities: the trajectories still running when a round ends go on in the next
+        self.carries = width > 1 and not learner.slot_episodes
+        self.c = Carry()  # (the search's: ``run``)
+        self.job: tuple[Future, TransitionCheck] | None = None  # the background batch's draws and the twin that takes them
+        self.executor_checks: ThreadPoolExecutor | None = None
         # episodic fidelities: the slots' episode calls run at once, one thread per slot
         self.executor = (ThreadPoolExecutor(max_workers=width, thread_name_prefix="mfrl-slot")
                          if learner.slot_episodes and width > 1 else None)
 
-    def close(self) -> None:
-        if self.executor is not None:
-            self.executor.shutdown(wait=True)
-            self.executor = None
+    def shutdown(self) -> None:
+        for executor in (self.executor, self.executor_checks):
+            if executor is not None:
+                executor.shutdown(wait=True)
+        self.executor = self.executor_checks = None
 
     @property
     def size(self) -> int:
         """Trajectories per round: ``PER_SLOT`` per slot."""
         return self.width * PER_SLOT
 
-    def run(self, p: Any, s0: State, start: float, trajectories: int) -> RoundOutcome:
-        """One round of ``trajectories`` (<= size) trajectories from s0; p is the search's progress."""
+    def run(self, p: Any, s0: State, start: float, n: int | None) -> RoundOutcome:
+        """One round from s0 (p: the search's progress, n its iteration limit or None): up to ``size``
+        trajectories begun, each in a free slot (module doc, "rounds")."""
         L = self.L
+        if p.carry is None:
+            p.carry = Carry()
+        c = self.c = p.carry
         out = RoundOutcome([])
         t_max = L.settings.t_max
+        quota = self.size if n is None else min(self.size, n - c.begun)
+        last = n is not None and c.begun + quota >= n  # no trajectory after this round's: it ends with its last
         started = 0
+        carried = False
 
-        def begin(j: int) -> Slot:  # the round's next trajectory, in slot j
+        def begin(j: int) -> Slot:  # the search's next trajectory, in slot j
             nonlocal started
             started += 1
-            return self.start(j, s0, p.iteration + started)
+            c.begun += 1
+            return self.start(j, s0, c.begun)
 
         try:
-            slots = [begin(j) for j in range(min(self.width, trajectories))]
+            if c.batch and self.job is None:  # (resumed from a checkpoint: the background batch's draws again)
+                self.submit(p)
+            slots, c.slots = c.slots, []  # the last round's still running ...
+            held = {slot.j for slot in slots}
+            for j in range(self.width):  # ... and the free slots' new ones, in slot order
+                if j not in held and started < quota:
+                    slots.append(begin(j))
+            slots.sort(key=lambda slot: slot.j)
             while slots:
                 d = self.choose(slots)  # (an episodic d: every trajectory brought there first, ``sync``)
                 done = {id(slot) for slot in slots if slot.ended(t_max)}  # ended there (a replay, "end")
@@ -177,17 +222,24 @@ class Rounds:
                     self.finish(p, slot, start, out)
                     if not self.defer:
                         self.record(p, start, out)
-                if not self.waiting():
-                    self.record(p, start, out)
+                self.flush(p, start, out)
                 if cut is not None:  # the cut trajectories and the unfinished ones are dropped
                     out.stopped_on = cut
                     break
                 slots = []
-                for slot in sampled:  # a slot whose trajectory ended takes the round's next one, in slot order
+                for slot in sampled:  # a slot whose trajectory ended takes the next one, in slot order
                     if not slot.ended(t_max):
                         slots.append(slot)
-                    elif started < trajectories and L.spent_budget() is None:  # (the search's test before a trajectory)
+                    elif L.spent_budget() is not None:  # (the search's test before a trajectory)
+                        continue
+                    elif started < quota:
                         slots.append(begin(slot.j))
+                    elif self.carries and not last:
+                        carried = True  # free until the next round, which the others go on in
+                if carried:
+                    c.slots = slots
+                    self.turn(p, start, out)
+                    return out
         except BudgetExhausted as e:
             out.stopped_on = self.spent(e)
         except Exception as e:  # noqa: BLE001 - the search reports it, keeping what was found
@@ -309,27 +361,90 @@ class Rounds:
     def prefetch_checks(self, p: Any, ended: list[Slot]) -> None:
         """The draws in D that the checks of the new failure scenarios these trajectories found will
         make, at once (``TransitionCheck.prefetch``: the same draws as the checks one by one)."""
+        self.L.plausibility.prefetch(list(self.new_scenarios(p, ended).values()))
+
+    @staticmethod
+    def new_scenarios(p: Any, ended: list[Slot]) -> dict[tuple, list[Step]]:
+        """The failure scenarios these trajectories found that are not known yet, by key, in order."""
         new: dict[tuple, list[Step]] = {}
         for slot in ended:
             if slot.steps and slot.steps[-1].failure:
                 key = scenario_key(slot.steps)
                 if key not in p.scenarios:
                     new.setdefault(key, slot.steps)
-        self.L.plausibility.prefetch(list(new.values()))
+        return new
 
     def finish(self, p: Any, slot: Slot, start: float, out: RoundOutcome) -> None:
         """A trajectory that ended: converged / marginal update; its failure check and record queued."""
         L = self.L
         self.release(slot)
         f = L.finish_trajectory(slot.steps, slot.met_unknown)
-        i = p.iteration + len(out.records) + len(self.pending) + 1
-        self.pending.append((slot, f, i, L.sample_counts(), L.names[L.d]))
+        i = p.iteration + len(out.records) + self.queued() + 1
+        self.c.pending.append((slot, f, i, L.sample_counts(), L.names[L.d]))
         if self.defer:
             self.queue_pairs(p, slot.steps)
 
-    def waiting(self) -> bool:
-        """Do the queued checks wait for more? Below D, with pairs to draw but fewer than N (one batch)."""
-        return self.defer and self.L.d < self.L.D - 1 and 0 < len(self.pending_open) < self.width
+    def flush(self, p: Any, start: float, out: RoundOutcome) -> None:
+        """After a step, the queue (module doc, "finish"): at D, its checks and records now; below D,
+        once its pairs fill a batch of N, its checks' draws begin in the background (``close``); with
+        nothing to draw and no batch in the background, its records now; else it waits."""
+        c = self.c
+        if not c.pending:
+            return
+        if self.L.d == self.L.D - 1:
+            self.record(p, start, out)
+        elif len(c.open) >= self.width:
+            self.close(p, start, out)
+        elif not c.open and not c.batch:
+            self.record(p, start, out)
+
+    def take(self) -> list[tuple]:
+        """The queue's entries, the queue emptied."""
+        c = self.c
+        pending = c.pending
+        c.pending, c.keys, c.open = [], set(), set()
+        return pending
+
+    def close(self, p: Any, start: float, out: RoundOutcome) -> None:
+        """The queue becomes the background batch: its checks' draws are taken while the search goes on
+        below D, its verdicts and records come at the next ``join``. The batch before is joined first
+        (one at a time)."""
+        self.join(p, start, out)
+        c = self.c
+        c.batch, c.batch_keys = self.take(), c.keys
+        self.submit(p)
+
+    def submit(self, p: Any) -> None:
+        """The background batch's draws begun (``TransitionCheck.apart``: into a twin of the check, so
+        that nothing the search reads changes before ``join``); none when the budget might cut one of
+        its checks (``join`` then judges them as at once)."""
+        job = self.L.plausibility.apart(list(self.new_scenarios(p, [slot for slot, *_ in self.c.batch]).values()))
+        if job is None:
+            return
+        twin, draw = job
+        if self.executor_checks is None:
+            self.executor_checks = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mfrl-checks")
+        self.job = (self.executor_checks.submit(draw), twin)
+
+    def join(self, p: Any, start: float, out: RoundOutcome) -> None:
+        """The background batch's draws added to the check (waited for), then its verdicts and records,
+        in order. Called before D is sampled and before the queue's next checks are judged."""
+        c = self.c
+        if not c.batch:
+            return
+        pending, job = c.batch, self.job
+        c.batch, c.batch_keys, self.job = [], set(), None
+        if job is not None:
+            future, twin = job
+            try:
+                future.result()
+            finally:  # (the rounds drawn before an error count, as in a check at once)
+                self.L.plausibility.merge(twin)
+        self.judge(p, start, out, pending)
+
+    def queued(self) -> int:
+        """Trajectories ended whose records wait: in the background batch and in the queue."""
+        return len(self.c.pending) + len(self.c.batch)
 
     def queue_pairs(self, p: Any, steps: list[Step]) -> None:
         """Count the pairs the check of this trajectory's failure scenario would draw, if it is new
@@ -337,20 +452,43 @@ class Rounds:
         if not steps or not steps[-1].failure:
             return
         key = scenario_key(steps)
-        if key in p.scenarios or key in self.pending_keys:
+        c = self.c
+        if key in p.scenarios or key in c.keys or key in c.batch_keys:
             return
-        self.pending_keys.add(key)
-        self.pending_open.update((st[i].state, st[i].action) for st, i in self.L.plausibility.open_steps([steps]))
+        c.keys.add(key)
+        c.open.update((st[i].state, st[i].action) for st, i in self.L.plausibility.open_steps([steps]))
 
     def record(self, p: Any, start: float, out: RoundOutcome) -> None:
-        """The queued trajectories' failures checked (their draws at once) and their records, in order."""
-        if not self.pending:
+        """The background batch joined, then the queued trajectories' failures checked (their draws at
+        once) and their records, in order."""
+        self.join(p, start, out)
+        if not self.c.pending:
             return
-        L = self.L
-        pending, self.pending = self.pending, []
-        self.pending_keys, self.pending_open = set(), set()
+        pending = self.take()
         if self.defer:
             self.prefetch_checks(p, [slot for slot, *_ in pending])
+        self.judge(p, start, out, pending)
+
+    def turn(self, p: Any, start: float, out: RoundOutcome) -> None:
+        """A round's end with trajectories going on: the background batch joined (a record waits one
+        round at most); the queue's checks, if they draw, become the next background batch, else its
+        records now."""
+        self.join(p, start, out)
+        if self.c.open:
+            self.close(p, start, out)
+        else:
+            self.record(p, start, out)
+
+    def settle(self, p: Any, start: float) -> list[IterationRecord]:
+        """A search stopped between rounds (a signal, the wall clock): the queued trajectories' checks
+        and records (the trajectories still running are dropped, as a budget cut drops them)."""
+        out = RoundOutcome([])
+        self.record(p, start, out)
+        return out.records
+
+    def judge(self, p: Any, start: float, out: RoundOutcome, pending: list[tuple]) -> None:
+        """These queued trajectories' failures checked and their records, in order."""
+        L = self.L
         for slot, f, i, samples, fidelity in pending:
             if f.failed:
                 p.failed_iterations += 1

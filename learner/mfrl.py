@@ -85,7 +85,7 @@ import logging
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -140,6 +140,7 @@ class SearchProgress:
     first_iter: int | None = None
     first_wall: float | None = None
     elapsed_s: float = 0.0  # wall time so far, earlier sessions included
+    carry: Any = None  # workers > 1: what a round left to the next (learner/concurrent.py, ``Carry``)
 
 
 @dataclass
@@ -301,7 +302,7 @@ class MFRLFalsify:
                 stopped_on = "signal"
                 break
             if rounds is not None:  # workers > 1: a round of trajectories in lockstep (learner/concurrent.py)
-                out = rounds.run(p, s0, start, rounds.size if n is None else min(rounds.size, n - p.iteration))
+                out = rounds.run(p, s0, start, n)
                 p.log.extend(out.records)
                 p.iteration += len(out.records)
                 p.elapsed_s = time.perf_counter() - start
@@ -353,8 +354,6 @@ class MFRLFalsify:
                 error, error_code = self._stopping_error(e, i)
                 stopped_on = "error"
                 break
-        if rounds is not None:
-            rounds.close()
         for episodes in self.slot_episodes or [self.episodes]:
             try:
                 episodes.finish()  # (after a stop: free what a live service still holds)
@@ -365,6 +364,23 @@ class MFRLFalsify:
                 on_boundary(True)
             except Exception as e:  # noqa: BLE001
                 error, error_code = self._stopping_error(e, p.iteration)
+        if rounds is not None:
+            # stopped between rounds (a signal, the wall clock, a hook's error): the queued checks judged for
+            # the result - after the last checkpoint, which keeps them queued, so that a search resumed
+            # from it goes on as one never stopped
+            try:
+                records = rounds.settle(p, start)
+                p.log.extend(records)
+                p.iteration += len(records)
+                for record in records:
+                    if on_iteration is not None:
+                        on_iteration(record)
+            except Exception as e:  # noqa: BLE001
+                if error is None:
+                    error, error_code = self._stopping_error(e, p.iteration + 1)
+                    stopped_on = "error"
+            finally:
+                rounds.shutdown()
         # copies: the progress stays what a checkpoint resumes from
         scenarios = [dataclasses.replace(fs, unconfirmed_steps=list(fs.unconfirmed_steps)) for fs in p.scenarios.values()]
         failures = [dataclasses.replace(cf, reproduction=dataclasses.replace(cf.reproduction)) for cf in p.by_id]

@@ -87,6 +87,8 @@ Verdicts are final; every step of every try is a counted D sample.
 """
 from __future__ import annotations
 
+import copy
+import functools
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
@@ -283,10 +285,35 @@ class TransitionCheck:
         as they do alone - or when there is one scenario (its judge batches its own draws)."""
         if len(scenarios) < 2:
             return
+        job = self.apart(scenarios)
+        if job is not None:
+            twin, draw = job
+            try:
+                draw()
+            finally:  # (the rounds drawn before an error count, as they would here)
+                self.merge(twin)
+
+    def apart(self, scenarios: Sequence[Sequence[Step]]) -> tuple[TransitionCheck, Callable[[], None]] | None:
+        """A twin of this check and the call that takes, on the twin, the draws ``prefetch`` of these
+        scenarios would take, for ``merge`` to add later: the concurrent search's queued checks,
+        drawn while the search goes on below D (learner/concurrent.py). The twin holds copies of the
+        draws of the pairs it needs, so this check's evidence stays what it was until ``merge``;
+        D must not be sampled meanwhile. None when there is nothing to draw or when the budget might
+        cut one of the checks (the judges then draw step by step, as they do alone)."""
         want = self.open_steps(scenarios)
         pairs = {(steps[i].state, steps[i].action) for steps, i in want}
-        if sum(max(0, self.max_samples - len(self._draws.get(p, ()))) for p in pairs) <= self.budget_left():
-            self._rounds(want)
+        if not pairs or sum(max(0, self.max_samples - len(self._draws.get(p, ()))) for p in pairs) > self.budget_left():
+            return None
+        twin = copy.copy(self)
+        twin._draws = {p: list(self._draws.get(p, ())) for p in pairs}
+        twin.samples = 0
+        return twin, functools.partial(twin._rounds, want)
+
+    def merge(self, twin: TransitionCheck) -> None:
+        """Add a twin's draws (``apart``: each of its pairs' lists is this check's draws of the pair,
+        which nothing else changed meanwhile, and the twin's after them) and count its samples."""
+        self._draws.update(twin._draws)
+        self.samples += twin.samples
 
     def open_steps(self, scenarios: Sequence[Sequence[Step]]) -> list[tuple[Sequence[Step], int]]:
         """The (scenario, step) pairs without D's evidence yet: what checking these scenarios would draw for."""

@@ -63,7 +63,7 @@ def test_the_file_its_version_and_its_refusals(tmp_path):
     path = tmp_path / "c.ck"
     run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(path, every=5))
     doc = msgpack.unpackb(path.read_bytes(), strict_map_key=False)
-    assert doc["format"] == ck.FORMAT and doc["version"] == 3 == ck.VERSION  # the documented format version
+    assert doc["format"] == ck.FORMAT and doc["version"] == 4 == ck.VERSION  # the documented format version
     assert ck.config_hash({"a": 1, "b": 2}) == ck.config_hash({"b": 2, "a": 1})
     with pytest.raises(ck.CheckpointError, match="cannot read the checkpoint"):
         ck.read(tmp_path / "missing.ck", cfg.to_dict())

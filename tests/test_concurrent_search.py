@@ -11,7 +11,7 @@ from mfrl.learner import checkpoint, mfrl
 from mfrl.learner.campaign.build import build_simulators, initial_state, make_learner, run_campaign
 from mfrl.learner.campaign.cli import build_parser
 from mfrl.learner.campaign.config import load_config, parse_config, with_overrides
-from mfrl.learner.concurrent import PER_SLOT, Rounds, Slot
+from mfrl.learner.concurrent import Rounds, Slot
 from mfrl.learner.mfrl import MFRLFalsify
 from mfrl.learner.settings import LearnerSettings
 from mfrl.protocol.errors import ConfigError
@@ -135,38 +135,59 @@ def test_an_unknown_pair_met_by_one_slot_resets_every_slots_known_run():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("k", [1, 17, 60])
-def test_a_checkpoint_at_a_round_boundary_resumes_to_the_same_result(k, tmp_path):
-    cfg = with_overrides(load_config(MF), iterations=120, workers=4)
+@pytest.mark.parametrize("path,workers,iterations,at", [
+    (MF, 4, 120, 1), (MF, 4, 120, 60),  # (trajectories in lockstep here: each round ends with its last)
+    (CROSSING, 4, 400, "trajectories"), (CROSSING, 8, 600, "checks")])
+def test_a_checkpoint_at_a_round_boundary_resumes_to_the_same_result(path, workers, iterations, at, tmp_path):
+    """A round ends once its trajectories have begun and a slot is free: the trajectories still
+    running, the queued checks and the background batch go on in the next round, and a checkpoint
+    at the boundary holds them; a search resumed from it is the one never stopped. ``at``: stop at
+    the first boundary past that iteration, or at the first with trajectories / checks in flight."""
+    cfg = with_overrides(load_config(path), iterations=iterations, workers=workers)
     reference = search(cfg)
-    learner, s0 = fresh(cfg)
-    path = tmp_path / f"k{k}.ck"
-    boundaries = []
 
-    def boundary(final: bool) -> None:
-        boundaries.append(learner.progress.iteration)
-        checkpoint.save(path, learner, cfg.to_dict())
+    def run(k: int | None, ck=None) -> tuple[mfrl.SearchResult, list[tuple[int, int, int]]]:
+        learner, s0 = fresh(cfg)
+        held = []  # at each boundary: iterations recorded, trajectories running, checks queued
 
-    learner.search(s0, cfg.iterations, should_stop=lambda: learner.progress.iteration >= k, on_boundary=boundary)
-    size = 4 * PER_SLOT
-    assert boundaries[0] == size and all(b % size == 0 for b in boundaries)  # only between whole rounds
+        def boundary(final: bool) -> None:
+            c = learner.progress.carry
+            held.append((learner.progress.iteration, len(c.slots), len(c.pending) + len(c.batch)))
+            if ck is not None:
+                checkpoint.save(ck, learner, cfg.to_dict())
+
+        stop = None if k is None else (lambda: learner.progress.iteration >= k)
+        return learner.search(s0, cfg.iterations, should_stop=stop, on_boundary=boundary), held
+
+    if isinstance(at, int):
+        k = at
+    else:  # the first boundary with them in flight (the search is deterministic: the stopped run meets it)
+        k = next(i for i, slots, queued in run(None)[1] if (slots if at == "trajectories" else queued))
+    stopped, held = run(k, tmp_path / "c.ck")
+    done, slots, queued = held[-1]  # (the stop's checkpoint)
+    assert done >= k and [i for i, *_ in held] == sorted(i for i, *_ in held)
+    assert slots > 0 if at == "trajectories" else queued > 0 if at == "checks" else True
+    # the stopped search's result has the queued checks judged; its checkpoint keeps them queued
+    assert stopped.iterations == done + queued
     resumed, s0 = fresh(cfg)
-    checkpoint.restore(path, resumed, cfg.to_dict())
-    assert resumed.progress.iteration == boundaries[-1] >= k
+    checkpoint.restore(tmp_path / "c.ck", resumed, cfg.to_dict())
+    assert resumed.progress.iteration == done
     assert comparable(resumed.search(s0, cfg.iterations, resume=True).to_dict()) == reference
 
 
 def test_checkpoints_every_n_iterations_are_written_when_a_round_passes_a_multiple(tmp_path, monkeypatch):
     from mfrl.learner.campaign.build import CheckpointPlan
 
-    cfg = with_overrides(load_config(MF), iterations=24, workers=4)  # every 10: the rounds pass 10 and 20
+    cfg = with_overrides(load_config(MF), iterations=60, workers=4)
     written = []
     real = checkpoint.save
     monkeypatch.setattr(checkpoint, "save", lambda path, learner, config, extra=None: (
         written.append(extra), real(path, learner, config, extra)))
     run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(tmp_path / "c.ck", every=10, log=lambda m: None))
-    assert PER_SLOT == 4  # rounds of 16 trajectories: 16, then the last 8
-    assert [(e["iteration"], e["final"]) for e in written] == [(16, False), (24, False), (24, True)]
+    at = [(e["iteration"], e["final"]) for e in written]
+    assert at[-1] == (60, True) and not any(final for _, final in at[:-1])
+    decades = [i // 10 for i, _ in at[:-1]]
+    assert len(decades) >= 3 and decades == sorted(set(decades))  # one write in each multiple of 10 a round passes
 
 
 def test_an_episodic_fidelity_with_workers_above_1_needs_an_object_per_slot():
@@ -287,7 +308,7 @@ def checked_search(cfg, monkeypatch, queued: bool = True) -> tuple[dict, int, li
     with monkeypatch.context() as m:
         m.setattr(learner, "finish_trajectory", spy)
         if not queued:  # every step's checks at once (before the queue)
-            m.setattr(Rounds, "waiting", lambda self: False)
+            m.setattr(Rounds, "flush", Rounds.record)
         result = learner.search(s0, cfg.iteration_limit)
     return comparable(result.to_dict()), counted.batches, result.log, at_end
 
@@ -304,3 +325,49 @@ def test_checks_of_failures_found_below_d_are_queued_into_fuller_batches(monkeyp
     assert queued["first_failure_high_fidelity_samples"] == at_once["first_failure_high_fidelity_samples"]
     assert [r.iteration for r in log] == list(range(1, len(log) + 1))
     assert [r.samples for r in log] == at_end[: len(log)]
+
+
+class Gated:
+    """A simulator whose calls from the queued checks' thread wait (up to ``patience`` s) until the
+    search has sampled ``other`` meanwhile: the checks' draws then overlap the search below D."""
+
+    def __init__(self, sim, other: CountedBatches, patience: float = 0.2) -> None:
+        self.sim, self.other, self.patience = sim, other, patience
+        self.background = self.overlapped = 0
+
+    def __getattr__(self, name):
+        return getattr(self.sim, name)
+
+    def _wait(self) -> None:
+        import threading
+        import time
+
+        if not threading.current_thread().name.startswith("mfrl-checks"):
+            return
+        self.background += 1
+        seen, deadline = self.other.batches, time.monotonic() + self.patience
+        while self.other.batches == seen and time.monotonic() < deadline:
+            time.sleep(0.001)
+        self.overlapped += self.other.batches > seen
+
+    def sample(self, state, action, seed):
+        self._wait()
+        return self.sim.sample(state, action, seed)
+
+    def sample_batch(self, states, actions, seeds):
+        self._wait()
+        return self.sim.sample_batch(states, actions, seeds)
+
+
+def test_queued_checks_draw_while_the_search_goes_on_below_d_and_the_result_does_not_depend_on_when():
+    """The queue's draws run on a thread of their own while the search samples the lower fidelities;
+    their verdicts come at a join point fixed by the search, not by the threads: the same result
+    whether the draws are quick or wait for the search."""
+    cfg = with_overrides(load_config(CROSSING), iterations=0, hf_budget=600, workers=8, seed=5)
+    quick = search(cfg)
+    learner, s0 = fresh(cfg)
+    learner.sims[0] = low = CountedBatches(learner.sims[0])
+    learner.plausibility.sim = gated = Gated(learner.plausibility.sim, low)
+    slow = comparable(learner.search(s0, cfg.iteration_limit).to_dict())
+    assert gated.background > 0 and gated.overlapped > 0
+    assert slow == quick and quick["failures"]
