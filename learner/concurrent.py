@@ -54,12 +54,13 @@ Each step:
   would leave most instances idle (``benchmarks/bench_scale.py --part profile`` counts the
   checks' round trips). The queue then becomes the *background batch*: its draws are taken on
   a thread of their own (``TransitionCheck.apart``, into a twin of the check) while the search
-  goes on below D, and its verdicts and records come at the next *join* - when the next batch
-  fills, before the search samples D, or when the search ends; the trajectories that end
-  meanwhile queue behind it. D is not sampled while checks wait or draw, and the twin's draws
-  reach the check only at the join, so evidence and verdicts are those of checks at once, and
-  when the join falls does not depend on the threads' timing; the HF samples counted at a
-  confirmation include the other draws of its batch. What waits is the confirmation's effect
+  goes on below D, and its verdicts and records come at its *join*: before the search samples
+  D, when the search ends, or - once it has drawn for ``JOIN_AFTER`` steps of the search - when
+  the queue behind it fills or a round ends (the queue then becomes the next batch). The
+  trajectories that end meanwhile queue behind it. D is not sampled while checks wait or draw,
+  and the twin's draws reach the check only at the join, so evidence and verdicts are those of
+  checks at once, and when the join falls does not depend on the threads' timing; the HF
+  samples counted at a confirmation include the other draws of its batch. What waits is the confirmation's effect
   on the search (a confirmed repeat's penalty, its re-runs) and the iteration's record, which
   keeps the sample counts and fidelity of the trajectory's end. A checkpoint holds the queue
   and the batch's entries, not its draws: a resumed search draws them again, with the same
@@ -105,6 +106,11 @@ from mfrl.learner.slots import run_all
 from mfrl.protocol.simulator import State, Transition, sample_many
 
 PER_SLOT = 4  # trajectories begun per slot and round (module doc)
+# Steps of the search a background batch draws for before a full queue or a round's end may join it
+# (before D is sampled it is joined whatever its age): its draws are a few round trips to D, the
+# search's steps below D are quick, and joining sooner mostly waited for the draws (chosen on
+# seeds 2000-2003 of the crossing at N = 8 from 50, 150 and 400 steps).
+JOIN_AFTER = 400
 
 
 @dataclass
@@ -138,6 +144,7 @@ class Carry:
     open: set[tuple] = field(default_factory=set)  # the (state, action) pairs their checks would draw
     batch: list[tuple] = field(default_factory=list)  # the entries whose checks' draws run in the background
     batch_keys: set[tuple] = field(default_factory=set)  # their new failure scenarios
+    age: int = 0  # the search's steps since the batch began
 
 
 @dataclass
@@ -386,14 +393,16 @@ class Rounds:
 
     def flush(self, p: Any, start: float, out: RoundOutcome) -> None:
         """After a step, the queue (module doc, "finish"): at D, its checks and records now; below D,
-        once its pairs fill a batch of N, its checks' draws begin in the background (``close``); with
-        nothing to draw and no batch in the background, its records now; else it waits."""
+        once its pairs fill a batch of N and no batch younger than ``JOIN_AFTER`` steps draws, its
+        checks' draws begin in the background (``close``); with nothing to draw and no batch in the
+        background, its records now; else it waits."""
         c = self.c
+        c.age += 1
         if not c.pending:
             return
         if self.L.d == self.L.D - 1:
             self.record(p, start, out)
-        elif len(c.open) >= self.width:
+        elif len(c.open) >= self.width and (not c.batch or c.age >= JOIN_AFTER):
             self.close(p, start, out)
         elif not c.open and not c.batch:
             self.record(p, start, out)
@@ -407,11 +416,11 @@ class Rounds:
 
     def close(self, p: Any, start: float, out: RoundOutcome) -> None:
         """The queue becomes the background batch: its checks' draws are taken while the search goes on
-        below D, its verdicts and records come at the next ``join``. The batch before is joined first
-        (one at a time)."""
+        below D, its verdicts and records come at its ``join``. The batch before is joined first (one
+        at a time)."""
         self.join(p, start, out)
         c = self.c
-        c.batch, c.batch_keys = self.take(), c.keys
+        c.batch, c.batch_keys, c.age = self.take(), c.keys, 0
         self.submit(p)
 
     def submit(self, p: Any) -> None:
@@ -470,9 +479,11 @@ class Rounds:
         self.judge(p, start, out, pending)
 
     def turn(self, p: Any, start: float, out: RoundOutcome) -> None:
-        """A round's end with trajectories going on: the background batch joined (a record waits one
-        round at most); the queue's checks, if they draw, become the next background batch, else its
-        records now."""
+        """A round's end with trajectories going on: unless a background batch is younger than
+        ``JOIN_AFTER`` steps, the batch joined and the queue's checks, if they draw, the next one, else
+        its records now (so that a record waits a bounded while)."""
+        if self.c.batch and self.c.age < JOIN_AFTER:
+            return
         self.join(p, start, out)
         if self.c.open:
             self.close(p, start, out)

@@ -178,16 +178,26 @@ def test_a_checkpoint_at_a_round_boundary_resumes_to_the_same_result(path, worke
 def test_checkpoints_every_n_iterations_are_written_when_a_round_passes_a_multiple(tmp_path, monkeypatch):
     from mfrl.learner.campaign.build import CheckpointPlan
 
-    cfg = with_overrides(load_config(MF), iterations=60, workers=4)
-    written = []
-    real = checkpoint.save
+    cfg = with_overrides(load_config(CROSSING), iterations=400, workers=4)
+    written, boundaries = [], []
+    real_save, real_search = checkpoint.save, MFRLFalsify.search
+
+    def search_seen(self, *args, on_boundary=None, **kw):  # the rounds' boundaries, as the search reports them
+        def seen(final: bool) -> None:
+            boundaries.append((self.progress.iteration, final))
+            on_boundary(final)
+        return real_search(self, *args, on_boundary=seen, **kw)
+
+    monkeypatch.setattr(MFRLFalsify, "search", search_seen)
     monkeypatch.setattr(checkpoint, "save", lambda path, learner, config, extra=None: (
-        written.append(extra), real(path, learner, config, extra)))
-    run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(tmp_path / "c.ck", every=10, log=lambda m: None))
-    at = [(e["iteration"], e["final"]) for e in written]
-    assert at[-1] == (60, True) and not any(final for _, final in at[:-1])
-    decades = [i // 10 for i, _ in at[:-1]]
-    assert len(decades) >= 3 and decades == sorted(set(decades))  # one write in each multiple of 10 a round passes
+        written.append((extra["iteration"], extra["final"])), real_save(path, learner, config, extra)))
+    run_campaign(cfg, build_simulators(cfg), checkpoint=CheckpointPlan(tmp_path / "c.ck", every=50, log=lambda m: None))
+    expected, last = [], 0
+    for done, final in boundaries:  # a boundary that passes a multiple of 50 since the last write, and the stop
+        if final or done // 50 > last // 50:
+            expected.append((done, final))
+            last = done
+    assert written == expected and written[-1] == (400, True) and len(written) >= 6
 
 
 def test_an_episodic_fidelity_with_workers_above_1_needs_an_object_per_slot():
@@ -331,7 +341,7 @@ class Gated:
     """A simulator whose calls from the queued checks' thread wait (up to ``patience`` s) until the
     search has sampled ``other`` meanwhile: the checks' draws then overlap the search below D."""
 
-    def __init__(self, sim, other: CountedBatches, patience: float = 0.2) -> None:
+    def __init__(self, sim, other: CountedBatches, patience: float = 0.05) -> None:
         self.sim, self.other, self.patience = sim, other, patience
         self.background = self.overlapped = 0
 
