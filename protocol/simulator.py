@@ -44,11 +44,12 @@ class StateSpace:
         return len(self.names)
 
     def contains(self, state: Any) -> bool:
-        return (
-            isinstance(state, tuple)
-            and len(state) == self.dim
-            and all(type(x) is int and lo <= x <= hi for x, lo, hi in zip(state, self.low, self.high))
-        )
+        if not isinstance(state, tuple) or len(state) != len(self.names):
+            return False
+        for x, lo, hi in zip(state, self.low, self.high):  # (a loop: every sample of a simulator asks)
+            if type(x) is not int or not lo <= x <= hi:
+                return False
+        return True
 
     @property
     def size(self) -> int:

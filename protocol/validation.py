@@ -41,6 +41,8 @@ class Problem:
 def state_problems(info: SimulatorInfo, state: Any, field: str) -> list[Problem]:
     """Problems of a state: a tuple of ``dim`` ints within ``[low, high]``."""
     space = info.state_space
+    if space.contains(state):  # (every sample's next state: the common case first)
+        return []
     if not isinstance(state, tuple) or not all(type(x) is int for x in state):
         return [Problem(field, state, "not a tuple of ints")]
     if len(state) != space.dim:
