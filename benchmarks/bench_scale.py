@@ -74,6 +74,7 @@ import argparse
 import os
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -418,8 +419,6 @@ class TimedCalls:
 
     @classmethod
     def caller(cls) -> str:
-        import threading
-
         if threading.current_thread().name.startswith("mfrl-checks"):
             return BACKGROUND
         f = sys._getframe(2)
